@@ -1,0 +1,424 @@
+"""Typed messages on the wire, each with a schema name, a schema version and an encoding.
+
+JSON (Zenoh encoding ``application/json``) for everything a person or a foreign client
+reads: poses, maps, alerts, hazards, console lines, clock, commands, low-rate sensors.
+Camera frames are a compact binary: a fixed little-endian header then raw RGB bytes
+(encoding ``application/octet-stream;nao-home/camera/1``). No pickle anywhere.
+
+Every JSON object carries ``"schema": "<name>"`` and ``"v": <version>``. ``decode``
+refuses what does not fit with :class:`shared.codec.DecodeError` (never another exception),
+so services can count and log bad input and go on.
+
+Frames: world frame is the home's plan frame (x east, y north, metres, yaw counter-clockwise
+from +x in radians). Robot frame: x forward, y left.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+from typing import ClassVar, Literal, TypeVar
+
+import numpy as np
+
+from shared import keys
+from shared.codec import DecodeError, check, from_dict, to_dict
+
+JSON_ENCODING = "application/json"
+CAMERA_ENCODING = "application/octet-stream;nao-home/camera/1"
+
+HazardType = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
+HAZARD_TYPES: tuple[str, ...] = ("fire", "bottle", "plate", "misplaced_object", "misaligned_furniture")
+LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
+
+M = TypeVar("M", bound="JsonMessage")
+
+
+def _finite(value: float, name: str) -> None:
+    check(math.isfinite(value), name, "must be a finite number")
+
+
+def _cov(values: list[float], n: int, name: str) -> None:
+    check(len(values) == n * n, name, f"must hold {n * n} numbers (row-major {n}x{n})")
+    m = np.asarray(values, dtype=float).reshape(n, n)
+    check(bool(np.allclose(m, m.T, atol=1e-9)), name, "must be symmetric")
+    check(bool(np.all(np.diag(m) >= 0.0)), name, "diagonal must be non-negative")
+
+
+def _robot(robot_id: str) -> None:
+    check(keys.valid_id(robot_id), "robot_id", "must be 1-64 letters, digits, '_' or '-'")
+
+
+class JsonMessage:
+    """Mixin: ``encode()`` to UTF-8 JSON bytes with schema and version; ``decode()`` back."""
+
+    SCHEMA: ClassVar[str]
+    VERSION: ClassVar[int] = 1
+    ENCODING: ClassVar[str] = JSON_ENCODING
+
+    def to_json_dict(self) -> dict:
+        return {"schema": self.SCHEMA, "v": self.VERSION, **to_dict(self)}
+
+    def encode(self) -> bytes:
+        return json.dumps(self.to_json_dict(), separators=(",", ":"), allow_nan=False).encode()
+
+    @classmethod
+    def from_json_dict(cls: type[M], obj: object) -> M:
+        if not isinstance(obj, dict):
+            raise DecodeError("", f"{cls.SCHEMA}: expected a JSON object")
+        obj = dict(obj)
+        schema, version = obj.pop("schema", None), obj.pop("v", None)
+        if schema != cls.SCHEMA:
+            raise DecodeError("schema", f"expected {cls.SCHEMA!r}, got {schema!r}")
+        if version != cls.VERSION:
+            raise DecodeError("v", f"{cls.SCHEMA}: unsupported schema version {version!r} (expected {cls.VERSION})")
+        return from_dict(cls, obj)
+
+    @classmethod
+    def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
+        try:
+            obj = json.loads(bytes(payload).decode("utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
+            raise DecodeError("", f"{cls.SCHEMA}: not valid UTF-8 JSON ({exc.__class__.__name__})") from None
+        return cls.from_json_dict(obj)
+
+
+# --- simulation -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ClockTick(JsonMessage):
+    """Sim → all, once per control tick. In lockstep the sim then waits for every live agent's command."""
+
+    SCHEMA: ClassVar[str] = "nao-home/clock"
+    tick: int
+    t_s: float
+    dt_s: float
+    mode: Literal["lockstep", "realtime"] = "lockstep"
+    robots: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        check(self.tick >= 0, "tick", "must be >= 0")
+        check(self.dt_s > 0, "dt_s", "must be > 0")
+
+
+@dataclass(frozen=True)
+class ImuBatch(JsonMessage):
+    """Sim → agent: the IMU samples of one control tick (gyro, accelerometer) plus the
+    inertial unit's derived angles (``inertial unit`` in Webots) at the tick's end."""
+
+    SCHEMA: ClassVar[str] = "nao-home/imu"
+    robot_id: str
+    tick: int
+    t_s: float
+    sample_t_s: list[float]
+    gyro_radps: list[tuple[float, float, float]]
+    accel_mps2: list[tuple[float, float, float]]
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        n = len(self.sample_t_s)
+        check(len(self.gyro_radps) == n, "gyro_radps", f"must have {n} samples like sample_t_s")
+        check(len(self.accel_mps2) == n, "accel_mps2", f"must have {n} samples like sample_t_s")
+
+
+@dataclass(frozen=True)
+class SonarReading(JsonMessage):
+    """Sim → agent: minimum range in each chest sonar cone (``Sonar/Left``, ``Sonar/Right``);
+    ``None`` when nothing echoes within range (or the reading dropped out)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/sonar"
+    robot_id: str
+    tick: int
+    t_s: float
+    left_m: float | None
+    right_m: float | None
+    min_range_m: float = 0.25
+    max_range_m: float = 2.55
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        for name in ("left_m", "right_m"):
+            v = getattr(self, name)
+            check(v is None or v >= 0.0, name, "must be >= 0 or null")
+
+
+@dataclass(frozen=True)
+class OdometryIncrement(JsonMessage):
+    """Sim → agent: the walking engine's own motion estimate for one tick, in the robot frame
+    at the tick's start (x forward, y left), plus its integrated odometry pose. It carries
+    scale error, slip and heading drift: it is *not* ground truth."""
+
+    SCHEMA: ClassVar[str] = "nao-home/odometry"
+    robot_id: str
+    tick: int
+    t_s: float
+    dx_m: float
+    dy_m: float
+    dtheta_rad: float
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+
+
+@dataclass(frozen=True)
+class TruthPose(JsonMessage):
+    """Sim → viewer/evaluation only (``home/truth/**``; agents are denied)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/truth-pose"
+    robot_id: str
+    tick: int
+    t_s: float
+    x_m: float
+    y_m: float
+    z_m: float
+    theta_rad: float
+    collisions: int = 0
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+
+
+@dataclass(frozen=True)
+class TruthObject:
+    name: str
+    kind: str
+    x_m: float
+    y_m: float
+    yaw_rad: float
+
+
+@dataclass(frozen=True)
+class TruthObjects(JsonMessage):
+    SCHEMA: ClassVar[str] = "nao-home/truth-objects"
+    tick: int
+    t_s: float
+    objects: list[TruthObject]
+
+
+# --- agent ----------------------------------------------------------------------------------
+MotionAction = Literal["Forwards", "TurnLeft", "TurnRight", "Stop", "Scan", "Backwards", "Goto"]
+
+
+@dataclass(frozen=True)
+class MotionCommand(JsonMessage):
+    """Agent → sim, one per tick: body velocity in the robot frame and head joint targets.
+    ``action`` names the paper's motion primitive (NAO motion-file words)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/cmd"
+    robot_id: str
+    tick: int
+    action: MotionAction
+    vx_mps: float = 0.0
+    vy_mps: float = 0.0
+    wz_radps: float = 0.0
+    head_yaw_rad: float = 0.0
+    head_pitch_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+
+
+@dataclass(frozen=True)
+class PoseEstimate(JsonMessage):
+    """Agent → all: the EKF's pose with its 3x3 covariance (row-major, x, y, theta)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/pose"
+    robot_id: str
+    tick: int
+    t_s: float
+    x_m: float
+    y_m: float
+    theta_rad: float
+    cov: list[float]
+    distance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        _cov(self.cov, 3, "cov")
+
+
+@dataclass(frozen=True)
+class MapPoint:
+    id: int
+    x_m: float
+    y_m: float
+    observations: int = 1
+
+
+@dataclass(frozen=True)
+class FeatureMap(JsonMessage):
+    """Agent → all: its feature map (landmarks shared with the estimator) and the hazards it
+    holds (its own and the other robots', through the registry)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/map"
+    robot_id: str
+    tick: int
+    t_s: float
+    points: list[MapPoint]
+    hazard_ids: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+
+
+@dataclass(frozen=True)
+class LogLine(JsonMessage):
+    """A console line, in the reference paper's words where it has them."""
+
+    SCHEMA: ClassVar[str] = "nao-home/log"
+    source: str
+    tick: int
+    t_s: float
+    level: LogLevel
+    text: str
+
+
+@dataclass(frozen=True)
+class Alert(JsonMessage):
+    """Agent → registry: one tracked observation of a hazard (not one per frame).
+
+    ``alert_id`` is unique per robot and object track (``<robot>-<n>``); ``seq`` grows each
+    time the robot re-publishes the track with more evidence. Position in the world frame,
+    metres, with a 2x2 covariance (row-major)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/alert"
+    robot_id: str
+    alert_id: str
+    seq: int
+    tick: int
+    t_s: float
+    hazard_type: HazardType
+    x_m: float
+    y_m: float
+    cov: list[float]
+    confidence: float
+    observations: int
+    status: Literal["seen", "gone"] = "seen"
+    info: str = ""
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        check(keys.valid_id(self.alert_id), "alert_id", "must be 1-64 letters, digits, '_' or '-'")
+        check(self.seq >= 0, "seq", "must be >= 0")
+        check(0.0 <= self.confidence <= 1.0, "confidence", "must be within [0, 1]")
+        check(self.observations >= 1, "observations", "must be >= 1")
+        _cov(self.cov, 2, "cov")
+
+
+@dataclass(frozen=True)
+class Hazard(JsonMessage):
+    """Registry → all (``home/hazards/<hazard_id>``): one physical hazard, merged over robots."""
+
+    SCHEMA: ClassVar[str] = "nao-home/hazard"
+    hazard_id: str
+    hazard_type: HazardType
+    state: Literal["tentative", "confirmed", "cleared"]
+    x_m: float
+    y_m: float
+    cov: list[float]
+    confidence: float
+    observations: int
+    robots: list[str]
+    first_seen_t_s: float
+    last_seen_t_s: float
+    revision: int = 0
+    info: str = ""
+
+    def __post_init__(self) -> None:
+        check(keys.valid_id(self.hazard_id), "hazard_id", "must be 1-64 letters, digits, '_' or '-'")
+        _cov(self.cov, 2, "cov")
+
+
+@dataclass(frozen=True)
+class AlertAck(JsonMessage):
+    """Registry → agent: these alerts (``alert_id``, ``seq``) are stored durably."""
+
+    SCHEMA: ClassVar[str] = "nao-home/alert-ack"
+    robot_id: str
+    acked: list[tuple[str, int]]
+
+
+# --- camera (binary) -------------------------------------------------------------------------
+_CAM_MAGIC = b"NHCF"
+_CAM_VERSION = 1
+# magic, version, tick, t_s, width, height, channels, id_len,
+# head_yaw, head_pitch, fovy_deg, cam_x, cam_y, cam_z (camera in robot base frame, from kinematics)
+_CAM_HEADER = struct.Struct("<4sHIdHHBB8f")
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """Sim → agent: one rendered head-camera image (``CameraTop``), RGB8, row 0 at the top.
+
+    ``cam_xyz_m`` and the head angles come from the robot's kinematics (joint encoders and
+    nominal body height), which a real NAO also knows; they are not ground truth of the body."""
+
+    SCHEMA: ClassVar[str] = "nao-home/camera"
+    VERSION: ClassVar[int] = _CAM_VERSION
+    ENCODING: ClassVar[str] = CAMERA_ENCODING
+    robot_id: str
+    tick: int
+    t_s: float
+    head_yaw_rad: float
+    head_pitch_rad: float
+    fovy_deg: float
+    cam_xyz_m: tuple[float, float, float]
+    image: np.ndarray = field(repr=False)  # (H, W, 3) uint8
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        check(self.image.dtype == np.uint8 and self.image.ndim == 3 and self.image.shape[2] == 3,
+              "image", "must be an (H, W, 3) uint8 array")
+
+    def encode(self) -> bytes:
+        rid = self.robot_id.encode()
+        h, w, c = self.image.shape
+        header = _CAM_HEADER.pack(_CAM_MAGIC, _CAM_VERSION, self.tick, self.t_s, w, h, c, len(rid),
+                                  self.head_yaw_rad, self.head_pitch_rad, self.fovy_deg,
+                                  *self.cam_xyz_m, 0.0, 0.0)
+        return header + rid + np.ascontiguousarray(self.image).tobytes()
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> CameraFrame:
+        buf = memoryview(bytes(payload))
+        if len(buf) < _CAM_HEADER.size:
+            raise DecodeError("", f"camera frame: {len(buf)} bytes is shorter than its header")
+        (magic, version, tick, t_s, w, h, c, id_len, yaw, pitch, fovy, cx, cy, cz, _, _) = _CAM_HEADER.unpack_from(buf)
+        if magic != _CAM_MAGIC:
+            raise DecodeError("magic", "not a nao-home camera frame")
+        if version != _CAM_VERSION:
+            raise DecodeError("v", f"camera frame: unsupported version {version} (expected {_CAM_VERSION})")
+        if c != 3 or w == 0 or h == 0:
+            raise DecodeError("shape", f"camera frame: unsupported shape {w}x{h}x{c}")
+        off = _CAM_HEADER.size
+        rid_b = bytes(buf[off:off + id_len])
+        off += id_len
+        if len(buf) - off != w * h * c:
+            raise DecodeError("image", f"camera frame: expected {w * h * c} pixel bytes, got {len(buf) - off}")
+        try:
+            rid = rid_b.decode()
+        except UnicodeDecodeError:
+            raise DecodeError("robot_id", "not UTF-8") from None
+        floats = (t_s, yaw, pitch, fovy, cx, cy, cz)
+        if not all(math.isfinite(v) for v in floats):
+            raise DecodeError("header", "camera frame: non-finite number in header")
+        image = np.frombuffer(buf[off:], dtype=np.uint8).reshape(h, w, c)
+        return cls(rid, tick, t_s, yaw, pitch, fovy, (cx, cy, cz), image)
+
+
+def cov_matrix(values: list[float]) -> np.ndarray:
+    n = int(round(math.sqrt(len(values))))
+    return np.asarray(values, dtype=float).reshape(n, n)
+
+
+def cov_list(matrix: np.ndarray) -> list[float]:
+    m = np.asarray(matrix, dtype=float)
+    m = 0.5 * (m + m.T)
+    return [float(v) for v in m.ravel()]

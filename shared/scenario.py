@@ -1,0 +1,368 @@
+"""The scenario format: a home (rooms, walls, doors, furniture, objects), robot start poses
+and the ground-truth hazard list, in one TOML file (documented in ``scenarios/README.md``).
+
+:func:`load_scenario` validates everything and refuses a bad file with the field and the
+reason. :meth:`Scenario.plan` is the part an agent may know: the home's *expected* layout
+(walls, doors, furniture and objects where they belong, its own start pose), never where
+things actually are and never the hazard list.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from shared import keys
+from shared.codec import DecodeError, check, from_dict, to_dict
+
+SCHEMA_VERSION = 1
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_SCENARIO = REPO_ROOT / "scenarios" / "default_home.toml"
+
+Texture = Literal["wood", "tiles", "carpet", "plaster", "brick", "wallpaper", "fabric", "oak",
+                  "marble", "metal", "plain"]
+ObjectKind = Literal["fire", "bottle", "plate", "red_box", "toy", "book"]
+FurnitureKind = Literal["sofa", "table", "shelf", "bed", "counter", "chair", "cabinet"]
+HazardKind = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be used; ``field`` names the offending entry."""
+
+    def __init__(self, source: str, field: str, reason: str):
+        self.field, self.reason = field, reason
+        super().__init__(f"{source}: {field}: {reason}")
+
+
+@dataclass(frozen=True)
+class Room:
+    name: str
+    bounds_m: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max
+    floor_texture: Texture = "wood"
+
+    def __post_init__(self) -> None:
+        x0, y0, x1, y1 = self.bounds_m
+        check(x1 > x0 and y1 > y0, "bounds_m", "must be [x_min, y_min, x_max, y_max] with max > min")
+
+    def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
+        x0, y0, x1, y1 = self.bounds_m
+        return x0 + margin <= x <= x1 - margin and y0 + margin <= y <= y1 - margin
+
+    @property
+    def area_m2(self) -> float:
+        x0, y0, x1, y1 = self.bounds_m
+        return (x1 - x0) * (y1 - y0)
+
+
+@dataclass(frozen=True)
+class Wall:
+    start_m: Vec2
+    end_m: Vec2
+    thickness_m: float = 0.1
+    height_m: float = 1.0
+    texture: Texture = "plaster"
+
+    def __post_init__(self) -> None:
+        check(math.dist(self.start_m, self.end_m) > 1e-3, "end_m", "wall has zero length")
+        check(0.01 <= self.thickness_m <= 1.0, "thickness_m", "must be within [0.01, 1.0] m")
+        check(0.2 <= self.height_m <= 4.0, "height_m", "must be within [0.2, 4.0] m")
+
+
+@dataclass(frozen=True)
+class Door:
+    name: str
+    center_m: Vec2
+    width_m: float
+    rooms: tuple[str, str]
+
+    def __post_init__(self) -> None:
+        check(0.5 <= self.width_m <= 3.0, "width_m", "must be within [0.5, 3.0] m (a NAO is 0.3 m wide)")
+
+
+@dataclass(frozen=True)
+class Furniture:
+    name: str
+    kind: FurnitureKind
+    center_m: Vec2
+    size_m: Vec3  # length along its own x, width, height
+    yaw_deg: float = 0.0
+    texture: Texture = "oak"
+    # Where the home's plan says it stands; misaligned furniture differs from it.
+    expected_center_m: Vec2 | None = None
+    expected_yaw_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        check(all(0.05 <= s <= 5.0 for s in self.size_m), "size_m", "each side must be within [0.05, 5] m")
+
+    @property
+    def plan_center_m(self) -> Vec2:
+        return self.expected_center_m if self.expected_center_m is not None else self.center_m
+
+    @property
+    def plan_yaw_deg(self) -> float:
+        return self.expected_yaw_deg if self.expected_yaw_deg is not None else self.yaw_deg
+
+    def footprint(self, center: Vec2 | None = None, yaw_deg: float | None = None) -> list[Vec2]:
+        cx, cy = center if center is not None else self.center_m
+        yaw = math.radians(self.yaw_deg if yaw_deg is None else yaw_deg)
+        hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
+        c, s = math.cos(yaw), math.sin(yaw)
+        return [(cx + c * dx - s * dy, cy + s * dx + c * dy)
+                for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    name: str
+    kind: ObjectKind
+    center_m: Vec2
+    yaw_deg: float = 0.0
+    lying: bool = False  # bottles: standing (False) or lying on the floor (True)
+    # Where the plan says it belongs (None: it has no fixed place); a misplaced object differs.
+    expected_center_m: Vec2 | None = None
+
+    @property
+    def radius_m(self) -> float:
+        return {"fire": 0.2, "bottle": 0.12 if self.lying else 0.05, "plate": 0.12,
+                "red_box": 0.18, "toy": 0.1, "book": 0.12}[self.kind]
+
+
+@dataclass(frozen=True)
+class RobotStart:
+    id: str
+    room: str
+    start_m: Vec2
+    start_yaw_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        check(keys.valid_id(self.id), "id", "must be 1-64 letters, digits, '_' or '-'")
+
+
+@dataclass(frozen=True)
+class HazardTruth:
+    id: str
+    type: HazardKind
+    position_m: Vec2
+    source: str  # the object or furniture it comes from
+
+
+@dataclass(frozen=True)
+class Scenario:
+    schema_version: int
+    name: str
+    rooms: list[Room]
+    walls: list[Wall]
+    robots: list[RobotStart]
+    doors: list[Door] = field(default_factory=list)
+    furniture: list[Furniture] = field(default_factory=list)
+    objects: list[SceneObject] = field(default_factory=list)
+    hazards: list[HazardTruth] = field(default_factory=list)
+    description: str = ""
+    seed: int = 0  # default noise seed (the run's --seed overrides it)
+
+    def room(self, name: str) -> Room:
+        for r in self.rooms:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+    def room_at(self, x: float, y: float) -> Room | None:
+        for r in self.rooms:
+            if r.contains(x, y):
+                return r
+        return None
+
+    def robot(self, robot_id: str) -> RobotStart:
+        for r in self.robots:
+            if r.id == robot_id:
+                return r
+        raise KeyError(robot_id)
+
+    def plan(self, robot_id: str | None = None) -> Plan:
+        """What an agent may know: the expected layout and (optionally) its own start."""
+        return Plan(
+            name=self.name,
+            rooms=list(self.rooms),
+            walls=list(self.walls),
+            doors=list(self.doors),
+            furniture=[PlanFurniture(f.name, f.kind, f.plan_center_m, f.size_m, f.plan_yaw_deg)
+                       for f in self.furniture],
+            objects=[PlanObject(o.name, o.kind, o.expected_center_m)
+                     for o in self.objects if o.expected_center_m is not None],
+            robots=[r for r in self.robots if robot_id is None or r.id == robot_id],
+        )
+
+    def to_toml(self) -> str:
+        return dump_toml(to_dict(self))
+
+
+@dataclass(frozen=True)
+class PlanFurniture:
+    name: str
+    kind: FurnitureKind
+    center_m: Vec2
+    size_m: Vec3
+    yaw_deg: float
+
+
+@dataclass(frozen=True)
+class PlanObject:
+    name: str
+    kind: ObjectKind
+    center_m: Vec2
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The home as it should be: all an agent knows before it looks."""
+
+    name: str
+    rooms: list[Room]
+    walls: list[Wall]
+    doors: list[Door]
+    furniture: list[PlanFurniture]
+    objects: list[PlanObject]
+    robots: list[RobotStart]
+
+    def to_toml(self) -> str:
+        return dump_toml({"schema_version": SCHEMA_VERSION, **to_dict(self)})
+
+
+def _dist_point_segment(p: Vec2, a: Vec2, b: Vec2) -> float:
+    ax, ay = a
+    bx, by = b
+    px, py = p
+    dx, dy = bx - ax, by - ay
+    t = max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)))
+    return math.hypot(px - ax - t * dx, py - ay - t * dy)
+
+
+def _inside_polygon(p: Vec2, poly: list[Vec2]) -> bool:
+    x, y = p
+    inside = False
+    for (x1, y1), (x2, y2) in zip(poly, poly[1:] + poly[:1], strict=True):
+        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
+            inside = not inside
+    return inside
+
+
+def _validate(sc: Scenario) -> None:
+    """Cross-field checks; raises DecodeError(field, reason)."""
+    check(sc.schema_version == SCHEMA_VERSION, "schema_version",
+          f"unsupported version {sc.schema_version} (expected {SCHEMA_VERSION})")
+    check(len(sc.rooms) >= 1, "rooms", "at least one room is required")
+    check(len(sc.robots) >= 1, "robots", "at least one robot start is required")
+    for name, items in (("rooms", sc.rooms), ("furniture", sc.furniture), ("objects", sc.objects),
+                        ("robots", [type("R", (), {"name": r.id}) for r in sc.robots]),
+                        ("hazards", [type("H", (), {"name": h.id}) for h in sc.hazards])):
+        seen: set[str] = set()
+        for i, it in enumerate(items):
+            check(it.name not in seen, f"{name}[{i}]", f"duplicate name {it.name!r}")
+            seen.add(it.name)
+    room_names = {r.name for r in sc.rooms}
+    for i, d in enumerate(sc.doors):
+        for r in d.rooms:
+            check(r in room_names, f"doors[{i}].rooms", f"unknown room {r!r}")
+    for i, f in enumerate(sc.furniture):
+        for j, corner in enumerate(f.footprint()):
+            check(sc.room_at(*corner) is not None, f"furniture[{i}].center_m",
+                  f"{f.name!r} corner {j} at ({corner[0]:.2f}, {corner[1]:.2f}) is outside every room")
+    for i, o in enumerate(sc.objects):
+        check(sc.room_at(*o.center_m) is not None, f"objects[{i}].center_m",
+              f"{o.name!r} at {o.center_m} is outside every room")
+        for f in sc.furniture:
+            check(not _inside_polygon(o.center_m, f.footprint()), f"objects[{i}].center_m",
+                  f"{o.name!r} overlaps furniture {f.name!r}")
+    for i, r in enumerate(sc.robots):
+        check(r.room in room_names, f"robots[{i}].room", f"unknown room {r.room!r}")
+        check(sc.room(r.room).contains(*r.start_m, margin=0.2), f"robots[{i}].start_m",
+              f"{r.id!r} must start inside room {r.room!r}, 0.2 m from its walls")
+        for f in sc.furniture:
+            inflated = Furniture(f.name, f.kind, f.center_m, (f.size_m[0] + 0.5, f.size_m[1] + 0.5, f.size_m[2]), f.yaw_deg)
+            check(not _inside_polygon(r.start_m, inflated.footprint()), f"robots[{i}].start_m",
+                  f"{r.id!r} starts within 0.25 m of furniture {f.name!r}")
+        for w in sc.walls:
+            check(_dist_point_segment(r.start_m, w.start_m, w.end_m) > 0.25, f"robots[{i}].start_m",
+                  f"{r.id!r} starts within 0.25 m of a wall")
+    sources = {o.name: o for o in sc.objects} | {f.name: f for f in sc.furniture}
+    valid_source = {"fire": ("fire",), "bottle": ("bottle",), "plate": ("plate",)}
+    for i, h in enumerate(sc.hazards):
+        check(h.source in sources, f"hazards[{i}].source", f"unknown object or furniture {h.source!r}")
+        src = sources[h.source]
+        if h.type in valid_source:
+            check(isinstance(src, SceneObject) and src.kind in valid_source[h.type],
+                  f"hazards[{i}].type", f"{h.type!r} does not fit source {h.source!r}")
+        elif h.type == "misplaced_object":
+            check(isinstance(src, SceneObject) and src.expected_center_m is not None,
+                  f"hazards[{i}].source", f"{h.source!r} has no expected_center_m to be misplaced from")
+        else:
+            check(isinstance(src, Furniture) and (src.expected_center_m is not None or src.expected_yaw_deg is not None),
+                  f"hazards[{i}].source", f"{h.source!r} has no expected pose to be misaligned from")
+
+
+def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
+    try:
+        sc = from_dict(Scenario, data)
+        _validate(sc)
+    except DecodeError as exc:
+        raise ScenarioError(source, exc.field, exc.reason) from None
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    p = Path(path)
+    if not p.is_file():
+        raise ScenarioError(str(p), "<file>", "scenario file not found")
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(str(p), "<file>", f"not valid TOML ({exc})") from None
+    return parse_scenario(data, str(p))
+
+
+def load_plan(path: str | Path) -> Plan:
+    data = tomllib.loads(Path(path).read_text())
+    version = data.pop("schema_version", None)
+    if version != SCHEMA_VERSION:
+        raise ScenarioError(str(path), "schema_version", f"unsupported plan version {version!r}")
+    try:
+        return from_dict(Plan, data)
+    except DecodeError as exc:
+        raise ScenarioError(str(path), exc.field, exc.reason) from None
+
+
+# --- a small TOML writer (the standard library reads TOML but does not write it) -------------
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(round(v, 6)) if isinstance(v, float) else str(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def dump_toml(data: dict) -> str:
+    """Write a dict of scalars, arrays of scalars and arrays of flat tables (None is omitted)."""
+    lines, tables = [], []
+    for k, v in data.items():
+        if v is None:
+            continue
+        if isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+            tables.append((k, v))
+        elif isinstance(v, list) and not v:
+            continue
+        else:
+            lines.append(f"{k} = {_toml_value(v)}")
+    for k, rows in tables:
+        for row in rows:
+            lines.append(f"\n[[{k}]]")
+            lines.extend(f"{rk} = {_toml_value(rv)}" for rk, rv in row.items() if rv is not None)
+    return "\n".join(lines) + "\n"
