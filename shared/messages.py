@@ -96,6 +96,10 @@ class ClockTick(JsonMessage):
     dt_s: float
     mode: Literal["lockstep", "realtime"] = "lockstep"
     robots: list[str] = field(default_factory=list)
+    # Sensor kinds published for this tick (before this message): an agent waits for all of
+    # them before it answers, since Zenoh orders samples per key, not across keys.
+    sensors: list[str] = field(default_factory=list)
+    final: bool = False  # the last tick of the run: no command is expected
 
     def __post_init__(self) -> None:
         check(self.tick >= 0, "tick", "must be >= 0")
