@@ -1,0 +1,186 @@
+"""Trajectory evaluation: association, ATE (optionally SE(2)-aligned), RPE, drift,
+localization precision, path length, NEES, and TUM trajectory files that ``evo`` reads.
+
+Pure numpy. Trajectories are arrays: ``xy`` (N, 2) or poses (N, 3) as (x, y, theta).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def associate(t_est, t_gt, max_dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Pair each estimate with the nearest ground-truth time within ``max_dt`` seconds.
+
+    ``t_gt`` must be sorted ascending. Returns index arrays (i_est, i_gt) of equal length,
+    keeping only the estimates that found a partner.
+    """
+    t_est = np.asarray(t_est, dtype=float)
+    t_gt = np.asarray(t_gt, dtype=float)
+    if t_est.size == 0 or t_gt.size == 0:
+        return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
+    j = np.clip(np.searchsorted(t_gt, t_est), 1, len(t_gt) - 1) if len(t_gt) > 1 \
+        else np.zeros(len(t_est), dtype=int)
+    if len(t_gt) > 1:
+        left_closer = np.abs(t_est - t_gt[j - 1]) <= np.abs(t_gt[j] - t_est)
+        j = np.where(left_closer, j - 1, j)
+    ok = np.abs(t_gt[j] - t_est) <= max_dt
+    return np.nonzero(ok)[0], j[ok]
+
+
+def align_se2(est_xy, gt_xy) -> tuple[np.ndarray, np.ndarray]:
+    """R (2x2), t minimising sum ||R est + t - gt||^2 (Umeyama without scale)."""
+    a = np.asarray(est_xy, float)[:, :2]
+    b = np.asarray(gt_xy, float)[:, :2]
+    ma, mb = a.mean(axis=0), b.mean(axis=0)
+    C = (b - mb).T @ (a - ma) / len(a)
+    U, _, Vt = np.linalg.svd(C)
+    D = np.diag([1.0, np.sign(np.linalg.det(U @ Vt)) or 1.0])
+    R = U @ D @ Vt
+    return R, mb - R @ ma
+
+
+def ate_rmse(est_xy, gt_xy) -> float:
+    """Root-mean-square position error of already associated (N, 2) trajectories, metres."""
+    e = np.asarray(est_xy, float)[:, :2] - np.asarray(gt_xy, float)[:, :2]
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1))))
+
+
+@dataclass(frozen=True)
+class AteStats:
+    """Absolute trajectory error statistics in metres (after alignment when asked)."""
+
+    rmse_m: float
+    mean_m: float
+    median_m: float
+    max_m: float
+    final_m: float
+    errors_m: np.ndarray  # per-pose position error
+
+
+def ate(est, gt, align: bool = False) -> AteStats:
+    """ATE of associated trajectories (N, >=2). ``align`` first applies the best SE(2)."""
+    est = np.asarray(est, float)[:, :2]
+    gt = np.asarray(gt, float)[:, :2]
+    if len(est) == 0:
+        raise ValueError("ate of an empty trajectory")
+    if align:
+        R, t = align_se2(est, gt)
+        est = est @ R.T + t
+    err = np.linalg.norm(est - gt, axis=1)
+    return AteStats(rmse_m=float(np.sqrt(np.mean(err ** 2))), mean_m=float(err.mean()),
+                    median_m=float(np.median(err)), max_m=float(err.max()),
+                    final_m=float(err[-1]), errors_m=err)
+
+
+def path_length(xy, t=None, resample_dt: float | None = None) -> float:
+    """Distance travelled along ``xy`` (N, 2), metres.
+
+    Summing raw high-rate positions (e.g. 100 Hz motion capture) adds the jitter of every
+    sample; with times ``t`` and ``resample_dt`` the path is first linearly resampled every
+    ``resample_dt`` seconds, which removes most of it.
+    """
+    xy = np.asarray(xy, float)[:, :2]
+    if len(xy) < 2:
+        return 0.0
+    if resample_dt is not None and t is not None:
+        t = np.asarray(t, float)
+        grid = np.arange(t[0], t[-1], resample_dt)
+        grid = np.append(grid, t[-1]) if grid[-1] < t[-1] else grid
+        xy = np.column_stack([np.interp(grid, t, xy[:, 0]), np.interp(grid, t, xy[:, 1])])
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
+
+
+def rpe_per_m(est, gt, delta_m: float = 1.0) -> float:
+    """Mean relative translation error per metre over ground-truth segments of ``delta_m``.
+
+    For each start pose i, j is the first pose at least ``delta_m`` further along the ground
+    truth path; the relative motion of gt (i->j, in gt's frame i) is compared with the
+    estimate's (i->j, in its frame i). Returns mean ||error|| / segment length (m per m).
+    Poses need (x, y, theta).
+    """
+    est = np.asarray(est, float)
+    gt = np.asarray(gt, float)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(gt[:, :2], axis=0), axis=1))])
+    j_all = np.searchsorted(s, s + delta_m)
+    errs = []
+    for i, j in enumerate(j_all):
+        if j >= len(gt):
+            break
+        rel = []
+        for p in (est, gt):
+            d = p[j, :2] - p[i, :2]
+            c, si = np.cos(p[i, 2]), np.sin(p[i, 2])
+            rel.append(np.array([c * d[0] + si * d[1], -si * d[0] + c * d[1]]))
+        errs.append(np.linalg.norm(rel[0] - rel[1]) / (s[j] - s[i]))
+    return float(np.mean(errs)) if errs else float("nan")
+
+
+def drift_percent(est, gt, distance_m: float | None = None) -> float:
+    """Final position error as a percentage of the distance travelled (gt path by default)."""
+    d = path_length(gt) if distance_m is None else distance_m
+    e = np.linalg.norm(np.asarray(est, float)[-1, :2] - np.asarray(gt, float)[-1, :2])
+    return float(100.0 * e / d) if d > 0 else float("nan")
+
+
+def localization_precision(est, gt, distance_m: float | None = None) -> float:
+    """Localization precision := 1 - ATE_RMSE / distance travelled (dimensionless, <= 1).
+
+    1.0 is a perfect estimate; 0.95 means the RMS position error is 5 % of the path length.
+    It goes negative when the RMS error exceeds the distance travelled. ``distance_m``
+    defaults to the (unresampled) ground-truth path length; pass a resampled one when gt is
+    jittery high-rate data (see :func:`path_length`).
+    """
+    d = path_length(gt) if distance_m is None else distance_m
+    if d <= 0:
+        return float("nan")
+    return float(1.0 - ate_rmse(est, gt) / d)
+
+
+def average_nees(errors, covs) -> float:
+    """Mean normalised estimation error squared: mean_i e_i^T P_i^-1 e_i.
+
+    ``errors`` (N, k), ``covs`` (N, k, k). For a consistent filter it is close to k. When k
+    is 3 the third component is taken as an angle and wrapped.
+    """
+    e = np.array(errors, dtype=float)
+    if e.ndim == 1:
+        e = e[:, None]
+    if e.shape[1] == 3:
+        e[:, 2] = _wrap(e[:, 2])
+    P = np.asarray(covs, dtype=float).reshape(len(e), e.shape[1], e.shape[1])
+    sol = np.linalg.solve(P, e[:, :, None])[:, :, 0]
+    return float(np.mean(np.sum(e * sol, axis=1)))
+
+
+def write_tum(path, t, x, y, theta, z=0.0) -> None:
+    """Write a TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` (yaw-only quaternion)."""
+    t = np.asarray(t, float)
+    n = len(t)
+    x, y, th = (np.broadcast_to(np.asarray(v, float), (n,)) for v in (x, y, theta))
+    zz = np.broadcast_to(np.asarray(z, float), (n,))
+    data = np.column_stack([t, x, y, zz, np.zeros(n), np.zeros(n), np.sin(th / 2), np.cos(th / 2)])
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, data, fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
+
+
+def read_tum(path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Read a TUM trajectory; returns (t, x, y, theta) with theta the yaw of the quaternion."""
+    d = np.loadtxt(path, comments="#", ndmin=2)
+    if d.shape[1] != 8:
+        raise ValueError(f"{path}: TUM rows need 8 columns, got {d.shape[1]}")
+    qx, qy, qz, qw = d[:, 4], d[:, 5], d[:, 6], d[:, 7]
+    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    return d[:, 0], d[:, 1], d[:, 2], yaw
+
+
+__all__ = ["AteStats", "align_se2", "associate", "ate", "ate_rmse", "average_nees",
+           "drift_percent", "localization_precision", "path_length", "read_tum", "rpe_per_m",
+           "write_tum"]
