@@ -1,0 +1,41 @@
+"""The registry's one frozen config (TOML section ``[registry]``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from services.hazard_registry.fusion import FusionParams
+from shared.codec import check
+
+
+@dataclass(frozen=True)
+class RegistryConfig:
+    """Gating, lifecycle, batching and storage of the hazard registry."""
+
+    # Squared Mahalanobis gate; 9.21 = chi-square 99 % quantile, 2 degrees of freedom.
+    gate_chi2: float = 9.21
+    # Covariance floor added to every alert's diagonal (m^2; 0.0025 = 5 cm std).
+    cov_floor_m2: float = 0.0025
+    # Summed observations that confirm a hazard.
+    confirm_observations: int = 3
+    # Distinct robots whose sightings confirm a hazard at once.
+    confirm_robots: int = 2
+    # Most alerts fused and committed in one SQLite transaction.
+    max_batch: int = 512
+    # SQLite synchronous mode: NORMAL survives a killed process (WAL), FULL also power loss.
+    sqlite_synchronous: Literal["NORMAL", "FULL"] = "NORMAL"
+    # Output folder (hazards.json at stop; the database unless db_file is set).
+    out_dir: str = "out/registry"
+    # SQLite file; empty means <out_dir>/registry.sqlite.
+    db_file: str = ""
+
+    def __post_init__(self) -> None:
+        self.fusion_params()  # runs FusionParams' own checks
+        check(self.max_batch >= 1, "max_batch", "must be >= 1")
+        check(bool(self.out_dir), "out_dir", "must not be empty")
+
+    def fusion_params(self) -> FusionParams:
+        return FusionParams(gate_chi2=self.gate_chi2, cov_floor_m2=self.cov_floor_m2,
+                            confirm_observations=self.confirm_observations,
+                            confirm_robots=self.confirm_robots)

@@ -1,0 +1,229 @@
+"""Pure alert fusion: alerts of any robot that refer to one physical object become one hazard.
+
+No Zenoh here: alerts in, hazards out, so gating and lifecycle are testable on synthetic data.
+
+Model. A *track* is one robot's running estimate of one object, named by
+``(robot_id, alert_id)``; its latest alert (highest ``seq``) is its whole contribution, so a
+re-published track replaces what it said before instead of counting twice. A hazard is a set of
+tracks. Its position is the information-form (inverse-covariance weighted) fusion of its
+tracks' latest positions; its observation count is the sum of their ``observations``.
+
+Gating. A new track joins the nearest hazard of the same type whose squared Mahalanobis
+distance, with the sum of both covariances plus a small floor, is within ``gate_chi2``; else
+it starts a new hazard ``<type>-<n>`` (n counts per type from 1, so ids are deterministic for
+a given alert order).
+
+Lifecycle. tentative -> confirmed once seen ``confirm_observations`` times or by
+``confirm_robots`` robots -> cleared when a robot that observed it reports ``status="gone"``.
+A cleared hazard takes no new tracks; a track of it that reports "seen" again re-opens it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+import numpy as np
+
+from shared.codec import check
+from shared.messages import Alert, Hazard, cov_list, cov_matrix
+
+Outcome = Literal["new", "updated", "duplicate", "ignored"]
+
+
+@dataclass(frozen=True)
+class FusionParams:
+    """Tuning of gating and lifecycle (the registry's config carries the same fields)."""
+
+    # Squared Mahalanobis gate; 9.21 is the chi-square 99 % quantile for 2 degrees of freedom.
+    gate_chi2: float = 9.21
+    # Added to the diagonal of every alert covariance (m^2): no alert is over-confident.
+    cov_floor_m2: float = 0.0025
+    # Observations (summed over tracks) after which a hazard is confirmed.
+    confirm_observations: int = 3
+    # Distinct robots whose sighting confirms a hazard at once.
+    confirm_robots: int = 2
+
+    def __post_init__(self) -> None:
+        check(self.gate_chi2 > 0, "gate_chi2", "must be > 0")
+        check(self.cov_floor_m2 > 0, "cov_floor_m2", "must be > 0 (keeps covariances invertible)")
+        check(self.confirm_observations >= 1, "confirm_observations", "must be >= 1")
+        check(self.confirm_robots >= 1, "confirm_robots", "must be >= 1")
+
+
+@dataclass
+class Track:
+    """One robot's track of one object: its latest alert and the hazard it feeds."""
+
+    alert: Alert
+    hazard_id: str
+
+
+@dataclass
+class _Entry:
+    """A hazard's mutable state: the published record plus the tracks that feed it."""
+
+    hazard: Hazard
+    tracks: set[tuple[str, str]] = field(default_factory=set)
+
+
+@dataclass(frozen=True)
+class IngestResult:
+    """What one alert did and the hazards it changed (empty when nothing changed)."""
+
+    outcome: Outcome
+    changed: tuple[Hazard, ...] = ()
+
+
+class HazardFusion:
+    """The registry's state: tracks and hazards. Not thread-safe (the service holds a lock)."""
+
+    def __init__(self, params: FusionParams | None = None):
+        self.params = params or FusionParams()
+        self._tracks: dict[tuple[str, str], Track] = {}
+        self._entries: dict[str, _Entry] = {}
+        self._next_n: dict[str, int] = {}
+
+    # --- queries --------------------------------------------------------------------------
+    def hazards(self) -> list[Hazard]:
+        """Every hazard, in creation order."""
+        return [e.hazard for e in self._entries.values()]
+
+    def hazard(self, hazard_id: str) -> Hazard | None:
+        e = self._entries.get(hazard_id)
+        return e.hazard if e else None
+
+    def tracks(self) -> dict[tuple[str, str], Track]:
+        return dict(self._tracks)
+
+    def track(self, robot_id: str, alert_id: str) -> Track | None:
+        return self._tracks.get((robot_id, alert_id))
+
+    def stored_seq(self, robot_id: str, alert_id: str) -> int | None:
+        t = self._tracks.get((robot_id, alert_id))
+        return t.alert.seq if t else None
+
+    # --- updates --------------------------------------------------------------------------
+    def ingest(self, alert: Alert) -> IngestResult:
+        """Apply one alert; idempotent for a (robot_id, alert_id, seq) already applied."""
+        key = (alert.robot_id, alert.alert_id)
+        track = self._tracks.get(key)
+        if track is not None and alert.seq <= track.alert.seq:
+            return IngestResult("duplicate")
+        if alert.status == "gone":
+            return self._gone(alert, track)
+        if track is not None:
+            entry = self._entries[track.hazard_id]
+            if entry.hazard.hazard_type == alert.hazard_type:
+                track.alert = alert
+                return IngestResult("updated", (self._refresh(entry, alert, reopen=True),))
+            # The robot re-classified its track: it leaves its old hazard and is gated anew.
+            entry.tracks.discard(key)
+            del self._tracks[key]
+            left = (self._refresh(entry, None),)
+        else:
+            left = ()
+        hid = self._gate(alert)
+        is_new = hid is None
+        if is_new:
+            hid = self._new_hazard(alert)
+        entry = self._entries[hid]
+        entry.tracks.add(key)
+        self._tracks[key] = Track(alert, hid)
+        return IngestResult("new" if is_new else "updated", left + (self._refresh(entry, alert),))
+
+    def _gone(self, alert: Alert, track: Track | None) -> IngestResult:
+        if track is not None:
+            entry = self._entries[track.hazard_id]
+            # Keep the track's last position ("gone" carries no position evidence), new seq.
+            track.alert = replace(track.alert, seq=alert.seq)
+        else:
+            hid = self._gate(alert)
+            entry = self._entries.get(hid) if hid else None
+            if entry is None or alert.robot_id not in entry.hazard.robots:
+                return IngestResult("ignored")  # only a robot that saw it may clear it
+        h = entry.hazard
+        entry.hazard = replace(h, state="cleared", revision=h.revision + 1,
+                               last_seen_t_s=max(h.last_seen_t_s, alert.t_s),
+                               info=alert.info or h.info)
+        return IngestResult("updated", (entry.hazard,))
+
+    def _floor(self, cov: np.ndarray) -> np.ndarray:
+        return cov + self.params.cov_floor_m2 * np.eye(2)
+
+    def _gate(self, alert: Alert) -> str | None:
+        z = np.array([alert.x_m, alert.y_m])
+        ca = self._floor(cov_matrix(alert.cov))
+        best, best_d2 = None, self.params.gate_chi2
+        for hid, e in self._entries.items():
+            h = e.hazard
+            if h.hazard_type != alert.hazard_type or h.state == "cleared" or not e.tracks:
+                continue
+            r = z - np.array([h.x_m, h.y_m])
+            s = ca + cov_matrix(h.cov)
+            d2 = float(r @ np.linalg.solve(s, r))
+            if d2 <= best_d2:
+                best, best_d2 = hid, d2
+        return best
+
+    def _new_hazard(self, alert: Alert) -> str:
+        n = self._next_n.get(alert.hazard_type, 1)
+        self._next_n[alert.hazard_type] = n + 1
+        hid = f"{alert.hazard_type}-{n}"
+        self._entries[hid] = _Entry(Hazard(
+            hazard_id=hid, hazard_type=alert.hazard_type, state="tentative",
+            x_m=alert.x_m, y_m=alert.y_m, cov=list(alert.cov), confidence=alert.confidence,
+            observations=0, robots=[], first_seen_t_s=alert.t_s, last_seen_t_s=alert.t_s,
+            revision=-1))
+        return hid
+
+    def _refresh(self, entry: _Entry, alert: Alert | None, reopen: bool = False) -> Hazard:
+        """Recompute the fused estimate of ``entry`` from its tracks; bump its revision."""
+        h = entry.hazard
+        alerts = [self._tracks[k].alert for k in sorted(entry.tracks)]
+        if not alerts:  # its only track left: nothing supports it any more
+            entry.hazard = replace(h, state="cleared", revision=h.revision + 1,
+                                   info="retracted: its track changed type")
+            return entry.hazard
+        info = np.zeros((2, 2))
+        vec = np.zeros(2)
+        miss = 1.0
+        for a in alerts:
+            w = np.linalg.inv(self._floor(cov_matrix(a.cov)))
+            info += w
+            vec += w @ np.array([a.x_m, a.y_m])
+            miss *= 1.0 - a.confidence
+        cov = np.linalg.inv(info)
+        x, y = cov @ vec
+        robots = sorted({a.robot_id for a in alerts})
+        obs = sum(a.observations for a in alerts)
+        state = h.state
+        if state == "cleared" and not reopen:
+            pass
+        elif obs >= self.params.confirm_observations or len(robots) >= self.params.confirm_robots:
+            state = "confirmed"
+        elif state == "cleared":
+            state = "tentative"
+        t = alert.t_s if alert else h.last_seen_t_s
+        entry.hazard = replace(
+            h, state=state, x_m=float(x), y_m=float(y), cov=cov_list(cov),
+            confidence=float(1.0 - miss), observations=obs, robots=robots,
+            first_seen_t_s=min(h.first_seen_t_s, t), last_seen_t_s=max(h.last_seen_t_s, t),
+            revision=h.revision + 1, info=(alert.info if alert and alert.info else h.info))
+        return entry.hazard
+
+    # --- persistence ------------------------------------------------------------------------
+    def restore(self, hazards: list[Hazard], tracks: list[Track]) -> None:
+        """Load a stored state (hazards in creation order); replaces the current one."""
+        self._entries = {h.hazard_id: _Entry(h) for h in hazards}
+        self._tracks = {}
+        self._next_n = {}
+        for h in hazards:
+            _, _, n = h.hazard_id.rpartition("-")
+            if n.isdigit():
+                self._next_n[h.hazard_type] = max(self._next_n.get(h.hazard_type, 1), int(n) + 1)
+        for t in tracks:
+            key = (t.alert.robot_id, t.alert.alert_id)
+            self._tracks[key] = Track(t.alert, t.hazard_id)
+            if t.hazard_id in self._entries:
+                self._entries[t.hazard_id].tracks.add(key)

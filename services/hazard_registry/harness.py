@@ -1,0 +1,104 @@
+"""Run the registry on loopback for tests and benchmarks: an in-process Zenoh router on a free
+port (multicast scouting off), clients of it, and the registry as a real subprocess in its own
+process group, stopped with SIGTERM. Waits on liveliness, never on sleeps.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import zenoh
+
+from services.hazard_registry.service import SERVICE
+from shared import keys
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _config(mode: str, endpoint: str) -> zenoh.Config:
+    zc = zenoh.Config()
+    zc.insert_json5("mode", json.dumps(mode))
+    key = "listen/endpoints" if mode == "router" else "connect/endpoints"
+    zc.insert_json5(key, json.dumps([endpoint]))
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    return zc
+
+
+def open_router(port: int) -> zenoh.Session:
+    return zenoh.open(_config("router", f"tcp/127.0.0.1:{port}"))
+
+
+def open_client(port: int) -> zenoh.Session:
+    return zenoh.open(_config("client", f"tcp/127.0.0.1:{port}"))
+
+
+class RegistryProcess:
+    """``python -m services.hazard_registry`` as a subprocess of its own process group."""
+
+    def __init__(self, port: int, out_dir: Path, extra: list[str] | None = None):
+        self.port, self.out_dir = port, Path(out_dir)
+        self.args = [sys.executable, "-m", "services.hazard_registry",
+                     "--connect", f"tcp/127.0.0.1:{port}", "--out-dir", str(out_dir),
+                     *(extra or [])]
+        self.proc: subprocess.Popen | None = None
+        self.log_path = self.out_dir / "registry.log"
+
+    def start(self, session: zenoh.Session, timeout_s: float = 20.0) -> None:
+        """Start it and wait until its liveliness token appears (it is ready then)."""
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        ready = threading.Event()
+
+        def on_token(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                ready.set()
+
+        sub = session.liveliness().declare_subscriber(keys.service_alive(SERVICE), on_token,
+                                                      history=True)
+        env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
+        with open(self.log_path, "ab") as log_file:
+            self.proc = subprocess.Popen(self.args, cwd=REPO_ROOT, env=env, stdout=log_file,
+                                         stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            deadline_ok = ready.wait(timeout_s)
+        finally:
+            sub.undeclare()
+        if not deadline_ok:
+            self.kill()
+            raise RuntimeError(f"registry not alive within {timeout_s}s:\n{self.log()}")
+
+    def log(self) -> str:
+        return self.log_path.read_text() if self.log_path.exists() else ""
+
+    def _signal(self, sig: int) -> None:
+        if self.proc is not None and self.proc.poll() is None:
+            os.killpg(self.proc.pid, sig)
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGTERM the process group and wait; SIGKILL if it does not exit in time."""
+        if self.proc is None:
+            return 0
+        self._signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise
+
+    def kill(self) -> None:
+        """SIGKILL (a crash): no chance to write anything at exit."""
+        if self.proc is not None:
+            self._signal(signal.SIGKILL)
+            self.proc.wait(10.0)

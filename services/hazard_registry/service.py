@@ -1,0 +1,194 @@
+"""The registry's Zenoh wiring: alerts in, durable state, hazards and acknowledgements out.
+
+Threads: Zenoh's callback thread only decodes and validates an alert, then queues it; one
+worker thread takes whatever is queued (up to ``max_batch``), fuses it, commits it to SQLite
+in one transaction, and only then publishes the changed hazards and acknowledges the alerts
+(write-ahead: an acknowledged alert survives SIGKILL). Queries read a snapshot under a lock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import queue
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from services.hazard_registry.config import RegistryConfig
+from services.hazard_registry.fusion import HazardFusion, Track
+from services.hazard_registry.query import QueryError, parse_filter, split_parameters
+from services.hazard_registry.store import RegistryStore
+from shared import keys
+from shared.codec import DecodeError
+from shared.messages import JSON_ENCODING, Alert, AlertAck, Hazard
+from shared.session import ServiceContext
+
+log = logging.getLogger("nao_home.hazard_registry")
+SERVICE = "hazard_registry"
+
+
+@dataclass
+class Stats:
+    """Counters the service reports at stop (``registry_stats.json``)."""
+
+    alerts: int = 0  # valid alerts processed
+    fused: int = 0  # alerts that changed a hazard (new or updated track)
+    duplicates: int = 0  # alerts already stored (resends, stale seq)
+    ignored: int = 0  # "gone" from a robot that never saw the hazard
+    batches: int = 0  # SQLite commits
+    published: int = 0  # hazard samples published
+    rejected: int = 0  # malformed alerts (filled from the session's bad-input counter)
+
+
+class Registry:
+    """The running registry: owns the fusion state, the store and the worker thread."""
+
+    def __init__(self, ctx: ServiceContext, cfg: RegistryConfig, store: RegistryStore):
+        self.ctx, self.cfg, self.store = ctx, cfg, store
+        self.fusion = HazardFusion(cfg.fusion_params())
+        self.fusion.restore(*store.load())
+        self.stats = Stats()
+        # Last state of each hazard, to print a console line when it changes.
+        self._states = {h.hazard_id: h.state for h in self.fusion.hazards()}
+        self._lock = threading.Lock()
+        self._queue: queue.SimpleQueue[Alert | None] = queue.SimpleQueue()
+        self._hazard_pubs: dict[str, zenoh.Publisher] = {}
+        self._ack_pubs: dict[str, zenoh.Publisher] = {}
+        self._worker = threading.Thread(target=self._run, name="registry-worker", daemon=True)
+        self._encoding = zenoh.Encoding(JSON_ENCODING)
+
+    # --- inputs (Zenoh threads) ----------------------------------------------------------------
+    def on_alert(self, key: str, payload: bytes) -> None:
+        alert = Alert.decode(payload)
+        sender = keys.robot_of(key)
+        if sender != alert.robot_id:
+            # A robot may only speak for itself (access control grants it only its own keys).
+            raise DecodeError("robot_id", f"{alert.robot_id!r} does not match key robot {sender!r}")
+        self._queue.put(alert)
+
+    def on_query(self, query: zenoh.Query) -> None:
+        try:
+            flt = parse_filter(split_parameters(str(query.parameters)))
+        except QueryError as exc:
+            query.reply_err(str(exc).encode(), encoding=zenoh.Encoding("text/plain"))
+            return
+        selector = query.key_expr
+        with self._lock:
+            hazards = flt.apply(self.fusion.hazards())
+        for h in hazards:
+            key = keys.hazard(h.hazard_id)
+            if selector.intersects(zenoh.KeyExpr(key)):
+                query.reply(key, h.encode(), encoding=self._encoding)
+
+    # --- worker ------------------------------------------------------------------------------
+    def start(self) -> None:
+        self._worker.start()
+
+    def stop(self) -> None:
+        """Process what is queued, then end the worker."""
+        self._queue.put(None)
+        self._worker.join()
+
+    def snapshot(self) -> list[Hazard]:
+        with self._lock:
+            return self.fusion.hazards()
+
+    def _run(self) -> None:
+        while True:
+            first = self._queue.get()
+            batch: list[Alert] = []
+            done = first is None
+            if first is not None:
+                batch.append(first)
+            while not done and len(batch) < self.cfg.max_batch:
+                try:
+                    item = self._queue.get_nowait()
+                except queue.Empty:
+                    break
+                if item is None:
+                    done = True
+                else:
+                    batch.append(item)
+            if batch:
+                try:
+                    self.process(batch)
+                except Exception:  # noqa: BLE001 - unacked alerts will be resent
+                    log.exception("registry: batch of %d alerts failed", len(batch))
+            if done:
+                return
+
+    def process(self, batch: list[Alert]) -> list[Hazard]:
+        """Fuse, commit, then publish and acknowledge one batch. Returns changed hazards."""
+        changed: dict[str, Hazard] = {}
+        tracks: dict[tuple[str, str], Track] = {}
+        acks: dict[str, list[tuple[str, int]]] = {}
+        events: list[tuple[Alert, Hazard, str]] = []
+        with self._lock:
+            for a in batch:
+                res = self.fusion.ingest(a)
+                self.stats.alerts += 1
+                acks.setdefault(a.robot_id, []).append((a.alert_id, a.seq))
+                if res.outcome == "duplicate":
+                    self.stats.duplicates += 1
+                    continue
+                if res.outcome == "ignored":
+                    self.stats.ignored += 1
+                    continue
+                self.stats.fused += 1
+                t = self.fusion.track(a.robot_id, a.alert_id)
+                if t is not None:
+                    tracks[(a.robot_id, a.alert_id)] = t
+                for h in res.changed:
+                    changed[h.hazard_id] = h
+                    if self._states.get(h.hazard_id) != h.state:
+                        events.append((a, h, "new" if h.hazard_id not in self._states else "state"))
+                        self._states[h.hazard_id] = h.state
+            # Copy the tracks' alerts now: the Track objects change with the next batch.
+            rows = [Track(t.alert, t.hazard_id) for t in tracks.values()]
+            self.store.write(rows, changed.values())
+            self.stats.batches += 1
+        for h in changed.values():
+            self._publish(h)
+        for robot_id, acked in acks.items():
+            self._ack(robot_id, acked)
+        for a, h, outcome in events:
+            self._announce(a, h, outcome)
+        return list(changed.values())
+
+    def _publish(self, h: Hazard) -> None:
+        pub = self._hazard_pubs.get(h.hazard_id)
+        if pub is None:
+            pub = self._hazard_pubs[h.hazard_id] = self.ctx.publisher(keys.hazard(h.hazard_id))
+        pub.put(h.encode())
+        self.stats.published += 1
+
+    def _ack(self, robot_id: str, acked: list[tuple[str, int]]) -> None:
+        pub = self._ack_pubs.get(robot_id)
+        if pub is None:
+            pub = self._ack_pubs[robot_id] = self.ctx.publisher(keys.hazard_ack(robot_id))
+        pub.put(AlertAck(robot_id, acked).encode())
+
+    def _announce(self, a: Alert, h: Hazard, outcome: str) -> None:
+        if outcome == "new":
+            text = (f"Registry: new {h.hazard_type} hazard {h.hazard_id} at "
+                    f"({h.x_m:.2f}, {h.y_m:.2f}) reported by {a.robot_id}")
+        else:
+            text = f"Registry: hazard {h.hazard_id} is {h.state} (robots: {', '.join(h.robots)})"
+        self.ctx.console(keys.service_log(SERVICE), a.tick, a.t_s, "INFO", text)
+
+    # --- outputs at stop -----------------------------------------------------------------------
+    def write_outputs(self, out_dir: Path) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.stats.rejected = self.ctx.bad_input.total
+        _write_json(out_dir / "hazards.json", [h.to_json_dict() for h in self.snapshot()])
+        _write_json(out_dir / "registry_stats.json", self.stats.__dict__)
+
+
+def _write_json(path: Path, obj: object) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    os.replace(tmp, path)
