@@ -88,7 +88,10 @@ def _coerce(tp: Any, value: Any, path: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise DecodeError(path, f"expected {len(args)} items, got {len(value)}")
-            return tuple(_coerce(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True)))
+            return tuple(
+                _coerce(a, v, f"{path}[{i}]")
+                for i, (a, v) in enumerate(zip(args, value, strict=True))
+            )
         item_t = args[0] if args else Any
         items = [_coerce(item_t, v, f"{path}[{i}]") for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
@@ -96,7 +99,9 @@ def _coerce(tp: Any, value: Any, path: str) -> Any:
         if not isinstance(value, dict):
             raise DecodeError(path, f"expected a table, got {type(value).__name__}")
         k_t, v_t = get_args(tp) or (Any, Any)
-        return {_coerce(k_t, k, path): _coerce(v_t, v, _join(path, str(k))) for k, v in value.items()}
+        return {
+            _coerce(k_t, k, path): _coerce(v_t, v, _join(path, str(k))) for k, v in value.items()
+        }
     if dataclasses.is_dataclass(tp):
         return from_dict(tp, value, path)
     raise DecodeError(path, f"unsupported field type {tp!r}")
@@ -110,7 +115,9 @@ def from_dict(cls: type[T], data: Any, path: str = "") -> T:
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise DecodeError(_join(path, unknown[0]), f"unknown field (allowed: {', '.join(sorted(fields))})")
+        raise DecodeError(
+            _join(path, unknown[0]), f"unknown field (allowed: {', '.join(sorted(fields))})"
+        )
     kwargs = {}
     for name, f in fields.items():
         if name not in data:

@@ -41,7 +41,11 @@ class ZenohConfig:
 
     def __post_init__(self) -> None:
         for i, ep in enumerate(self.connect + self.listen):
-            check("/" in ep, f"endpoints[{i}]", f"{ep!r} is not a Zenoh locator like tcp/127.0.0.1:7447")
+            check(
+                "/" in ep,
+                f"endpoints[{i}]",
+                f"{ep!r} is not a Zenoh locator like tcp/127.0.0.1:7447",
+            )
 
 
 def read_toml(path: str | Path) -> dict:

@@ -180,4 +180,4 @@ def robot_of(key: str) -> str | None:
 def hazard_id_of(key: str) -> str | None:
     prefix = f"{ROOT}/hazards/"
     key = str(key)
-    return key[len(prefix):] if key.startswith(prefix) else None
+    return key[len(prefix) :] if key.startswith(prefix) else None

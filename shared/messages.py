@@ -30,7 +30,13 @@ JSON_ENCODING = "application/json"
 CAMERA_ENCODING = "application/octet-stream;nao-home/camera/1"
 
 HazardType = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
-HAZARD_TYPES: tuple[str, ...] = ("fire", "bottle", "plate", "misplaced_object", "misaligned_furniture")
+HAZARD_TYPES: tuple[str, ...] = (
+    "fire",
+    "bottle",
+    "plate",
+    "misplaced_object",
+    "misaligned_furniture",
+)
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 
 M = TypeVar("M", bound="JsonMessage")
@@ -73,7 +79,10 @@ class JsonMessage:
         if schema != cls.SCHEMA:
             raise DecodeError("schema", f"expected {cls.SCHEMA!r}, got {schema!r}")
         if version != cls.VERSION:
-            raise DecodeError("v", f"{cls.SCHEMA}: unsupported schema version {version!r} (expected {cls.VERSION})")
+            raise DecodeError(
+                "v",
+                f"{cls.SCHEMA}: unsupported schema version {version!r} (expected {cls.VERSION})",
+            )
         return from_dict(cls, obj)
 
     @classmethod
@@ -81,7 +90,9 @@ class JsonMessage:
         try:
             obj = json.loads(bytes(payload).decode("utf-8"))
         except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise DecodeError("", f"{cls.SCHEMA}: not valid UTF-8 JSON ({exc.__class__.__name__})") from None
+            raise DecodeError(
+                "", f"{cls.SCHEMA}: not valid UTF-8 JSON ({exc.__class__.__name__})"
+            ) from None
         return cls.from_json_dict(obj)
 
 
@@ -336,7 +347,9 @@ class Hazard(JsonMessage):
     info: str = ""
 
     def __post_init__(self) -> None:
-        check(keys.valid_id(self.hazard_id), "hazard_id", "must be 1-64 letters, digits, '_' or '-'")
+        check(
+            keys.valid_id(self.hazard_id), "hazard_id", "must be 1-64 letters, digits, '_' or '-'"
+        )
         _cov(self.cov, 2, "cov")
 
 
@@ -378,15 +391,31 @@ class CameraFrame:
 
     def __post_init__(self) -> None:
         _robot(self.robot_id)
-        check(self.image.dtype == np.uint8 and self.image.ndim == 3 and self.image.shape[2] == 3,
-              "image", "must be an (H, W, 3) uint8 array")
+        check(
+            self.image.dtype == np.uint8 and self.image.ndim == 3 and self.image.shape[2] == 3,
+            "image",
+            "must be an (H, W, 3) uint8 array",
+        )
 
     def encode(self) -> bytes:
         rid = self.robot_id.encode()
         h, w, c = self.image.shape
-        header = _CAM_HEADER.pack(_CAM_MAGIC, _CAM_VERSION, self.tick, self.t_s, w, h, c, len(rid),
-                                  self.head_yaw_rad, self.head_pitch_rad, self.fovy_deg,
-                                  *self.cam_xyz_m, 0.0, 0.0)
+        header = _CAM_HEADER.pack(
+            _CAM_MAGIC,
+            _CAM_VERSION,
+            self.tick,
+            self.t_s,
+            w,
+            h,
+            c,
+            len(rid),
+            self.head_yaw_rad,
+            self.head_pitch_rad,
+            self.fovy_deg,
+            *self.cam_xyz_m,
+            0.0,
+            0.0,
+        )
         return header + rid + np.ascontiguousarray(self.image).tobytes()
 
     @classmethod
@@ -394,18 +423,24 @@ class CameraFrame:
         buf = memoryview(bytes(payload))
         if len(buf) < _CAM_HEADER.size:
             raise DecodeError("", f"camera frame: {len(buf)} bytes is shorter than its header")
-        (magic, version, tick, t_s, w, h, c, id_len, yaw, pitch, fovy, cx, cy, cz, _, _) = _CAM_HEADER.unpack_from(buf)
+        (magic, version, tick, t_s, w, h, c, id_len, yaw, pitch, fovy, cx, cy, cz, _, _) = (
+            _CAM_HEADER.unpack_from(buf)
+        )
         if magic != _CAM_MAGIC:
             raise DecodeError("magic", "not a nao-home camera frame")
         if version != _CAM_VERSION:
-            raise DecodeError("v", f"camera frame: unsupported version {version} (expected {_CAM_VERSION})")
+            raise DecodeError(
+                "v", f"camera frame: unsupported version {version} (expected {_CAM_VERSION})"
+            )
         if c != 3 or w == 0 or h == 0:
             raise DecodeError("shape", f"camera frame: unsupported shape {w}x{h}x{c}")
         off = _CAM_HEADER.size
-        rid_b = bytes(buf[off:off + id_len])
+        rid_b = bytes(buf[off : off + id_len])
         off += id_len
         if len(buf) - off != w * h * c:
-            raise DecodeError("image", f"camera frame: expected {w * h * c} pixel bytes, got {len(buf) - off}")
+            raise DecodeError(
+                "image", f"camera frame: expected {w * h * c} pixel bytes, got {len(buf) - off}"
+            )
         try:
             rid = rid_b.decode()
         except UnicodeDecodeError:

@@ -21,7 +21,11 @@ class NaoGeometry:
     body_radius_m: float = 0.16  # collision cylinder around the body (shoulders are ~0.31 m wide)
     torso_height_m: float = 0.333  # torso centre above the floor when standing
     head_pivot_height_m: float = 0.459  # HeadYaw/HeadPitch axes above the floor
-    camera_offset_m: tuple[float, float, float] = (0.0539, 0.0, 0.0679)  # CameraTop in the head frame
+    camera_offset_m: tuple[float, float, float] = (
+        0.0539,
+        0.0,
+        0.0679,
+    )  # CameraTop in the head frame
     camera_fovx_deg: float = 60.9  # CameraTop horizontal field of view
     head_yaw_limit_rad: float = math.radians(119.5)
     head_pitch_min_rad: float = math.radians(-38.5)  # looking up
@@ -55,7 +59,9 @@ def head_rotation(head_yaw: float, head_pitch: float) -> np.ndarray:
 R_HEAD_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
 
-def camera_in_base(head_yaw: float, head_pitch: float, geom: NaoGeometry = NAO) -> tuple[np.ndarray, np.ndarray]:
+def camera_in_base(
+    head_yaw: float, head_pitch: float, geom: NaoGeometry = NAO
+) -> tuple[np.ndarray, np.ndarray]:
     """(R, t): the optical frame's rotation and origin in the robot base frame."""
     r_head = head_rotation(head_yaw, head_pitch)
     t = np.array([0.0, 0.0, geom.head_pivot_height_m]) + r_head @ np.asarray(geom.camera_offset_m)
@@ -82,8 +88,14 @@ def base_to_world(x: float, y: float, theta: float) -> tuple[np.ndarray, np.ndar
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.array([x, y, 0.0])
 
 
-def project_world_point(p_world: np.ndarray, pose: tuple[float, float, float], head_yaw: float,
-                        head_pitch: float, intr: Intrinsics, geom: NaoGeometry = NAO) -> tuple[float, float, float]:
+def project_world_point(
+    p_world: np.ndarray,
+    pose: tuple[float, float, float],
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    geom: NaoGeometry = NAO,
+) -> tuple[float, float, float]:
     """Pixel (u, v) and depth of a world point seen from a robot at ``pose`` (x, y, theta)."""
     r_wb, t_wb = base_to_world(*pose)
     r_bc, t_bc = camera_in_base(head_yaw, head_pitch, geom)
@@ -92,8 +104,15 @@ def project_world_point(p_world: np.ndarray, pose: tuple[float, float, float], h
     return intr.fx * pc[0] / pc[2] + intr.cx, intr.fy * pc[1] / pc[2] + intr.cy, float(pc[2])
 
 
-def pixel_ray_world(u: float, v: float, pose: tuple[float, float, float], head_yaw: float,
-                    head_pitch: float, intr: Intrinsics, geom: NaoGeometry = NAO) -> tuple[np.ndarray, np.ndarray]:
+def pixel_ray_world(
+    u: float,
+    v: float,
+    pose: tuple[float, float, float],
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    geom: NaoGeometry = NAO,
+) -> tuple[np.ndarray, np.ndarray]:
     """Origin and unit direction in the world frame of the ray through pixel (u, v)."""
     r_wb, t_wb = base_to_world(*pose)
     r_bc, t_bc = camera_in_base(head_yaw, head_pitch, geom)
@@ -102,8 +121,15 @@ def pixel_ray_world(u: float, v: float, pose: tuple[float, float, float], head_y
     return r_wb @ t_bc + t_wb, d_w / np.linalg.norm(d_w)
 
 
-def pixel_to_floor(u: float, v: float, pose: tuple[float, float, float], head_yaw: float,
-                   head_pitch: float, intr: Intrinsics, geom: NaoGeometry = NAO) -> np.ndarray | None:
+def pixel_to_floor(
+    u: float,
+    v: float,
+    pose: tuple[float, float, float],
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    geom: NaoGeometry = NAO,
+) -> np.ndarray | None:
     """World (x, y) where the ray through pixel (u, v) meets the floor z=0, or None above the horizon."""
     o, d = pixel_ray_world(u, v, pose, head_yaw, head_pitch, intr, geom)
     if d[2] >= -1e-6:

@@ -22,8 +22,19 @@ SCHEMA_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_SCENARIO = REPO_ROOT / "scenarios" / "default_home.toml"
 
-Texture = Literal["wood", "tiles", "carpet", "plaster", "brick", "wallpaper", "fabric", "oak",
-                  "marble", "metal", "plain"]
+Texture = Literal[
+    "wood",
+    "tiles",
+    "carpet",
+    "plaster",
+    "brick",
+    "wallpaper",
+    "fabric",
+    "oak",
+    "marble",
+    "metal",
+    "plain",
+]
 ObjectKind = Literal["fire", "bottle", "plate", "red_box", "toy", "book"]
 FurnitureKind = Literal["sofa", "table", "shelf", "bed", "counter", "chair", "cabinet"]
 HazardKind = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
@@ -47,7 +58,9 @@ class Room:
 
     def __post_init__(self) -> None:
         x0, y0, x1, y1 = self.bounds_m
-        check(x1 > x0 and y1 > y0, "bounds_m", "must be [x_min, y_min, x_max, y_max] with max > min")
+        check(
+            x1 > x0 and y1 > y0, "bounds_m", "must be [x_min, y_min, x_max, y_max] with max > min"
+        )
 
     def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
         x0, y0, x1, y1 = self.bounds_m
@@ -81,7 +94,11 @@ class Door:
     rooms: tuple[str, str]
 
     def __post_init__(self) -> None:
-        check(0.5 <= self.width_m <= 3.0, "width_m", "must be within [0.5, 3.0] m (a NAO is 0.3 m wide)")
+        check(
+            0.5 <= self.width_m <= 3.0,
+            "width_m",
+            "must be within [0.5, 3.0] m (a NAO is 0.3 m wide)",
+        )
 
 
 @dataclass(frozen=True)
@@ -97,7 +114,11 @@ class Furniture:
     expected_yaw_deg: float | None = None
 
     def __post_init__(self) -> None:
-        check(all(0.05 <= s <= 5.0 for s in self.size_m), "size_m", "each side must be within [0.05, 5] m")
+        check(
+            all(0.05 <= s <= 5.0 for s in self.size_m),
+            "size_m",
+            "each side must be within [0.05, 5] m",
+        )
 
     @property
     def plan_center_m(self) -> Vec2:
@@ -112,8 +133,10 @@ class Furniture:
         yaw = math.radians(self.yaw_deg if yaw_deg is None else yaw_deg)
         hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
         c, s = math.cos(yaw), math.sin(yaw)
-        return [(cx + c * dx - s * dy, cy + s * dx + c * dy)
-                for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+        return [
+            (cx + c * dx - s * dy, cy + s * dx + c * dy)
+            for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+        ]
 
 
 @dataclass(frozen=True)
@@ -128,8 +151,14 @@ class SceneObject:
 
     @property
     def radius_m(self) -> float:
-        return {"fire": 0.2, "bottle": 0.12 if self.lying else 0.05, "plate": 0.12,
-                "red_box": 0.18, "toy": 0.1, "book": 0.12}[self.kind]
+        return {
+            "fire": 0.2,
+            "bottle": 0.12 if self.lying else 0.05,
+            "plate": 0.12,
+            "red_box": 0.18,
+            "toy": 0.1,
+            "book": 0.12,
+        }[self.kind]
 
 
 @dataclass(frozen=True)
@@ -190,10 +219,15 @@ class Scenario:
             rooms=list(self.rooms),
             walls=list(self.walls),
             doors=list(self.doors),
-            furniture=[PlanFurniture(f.name, f.kind, f.plan_center_m, f.size_m, f.plan_yaw_deg)
-                       for f in self.furniture],
-            objects=[PlanObject(o.name, o.kind, o.expected_center_m)
-                     for o in self.objects if o.expected_center_m is not None],
+            furniture=[
+                PlanFurniture(f.name, f.kind, f.plan_center_m, f.size_m, f.plan_yaw_deg)
+                for f in self.furniture
+            ],
+            objects=[
+                PlanObject(o.name, o.kind, o.expected_center_m)
+                for o in self.objects
+                if o.expected_center_m is not None
+            ],
             robots=[r for r in self.robots if robot_id is None or r.id == robot_id],
         )
 
@@ -253,13 +287,20 @@ def _inside_polygon(p: Vec2, poly: list[Vec2]) -> bool:
 
 def _validate(sc: Scenario) -> None:
     """Cross-field checks; raises DecodeError(field, reason)."""
-    check(sc.schema_version == SCHEMA_VERSION, "schema_version",
-          f"unsupported version {sc.schema_version} (expected {SCHEMA_VERSION})")
+    check(
+        sc.schema_version == SCHEMA_VERSION,
+        "schema_version",
+        f"unsupported version {sc.schema_version} (expected {SCHEMA_VERSION})",
+    )
     check(len(sc.rooms) >= 1, "rooms", "at least one room is required")
     check(len(sc.robots) >= 1, "robots", "at least one robot start is required")
-    for name, items in (("rooms", sc.rooms), ("furniture", sc.furniture), ("objects", sc.objects),
-                        ("robots", [type("R", (), {"name": r.id}) for r in sc.robots]),
-                        ("hazards", [type("H", (), {"name": h.id}) for h in sc.hazards])):
+    for name, items in (
+        ("rooms", sc.rooms),
+        ("furniture", sc.furniture),
+        ("objects", sc.objects),
+        ("robots", [type("R", (), {"name": r.id}) for r in sc.robots]),
+        ("hazards", [type("H", (), {"name": h.id}) for h in sc.hazards]),
+    ):
         seen: set[str] = set()
         for i, it in enumerate(items):
             check(it.name not in seen, f"{name}[{i}]", f"duplicate name {it.name!r}")
@@ -270,39 +311,75 @@ def _validate(sc: Scenario) -> None:
             check(r in room_names, f"doors[{i}].rooms", f"unknown room {r!r}")
     for i, f in enumerate(sc.furniture):
         for j, corner in enumerate(f.footprint()):
-            check(sc.room_at(*corner) is not None, f"furniture[{i}].center_m",
-                  f"{f.name!r} corner {j} at ({corner[0]:.2f}, {corner[1]:.2f}) is outside every room")
+            check(
+                sc.room_at(*corner) is not None,
+                f"furniture[{i}].center_m",
+                f"{f.name!r} corner {j} at ({corner[0]:.2f}, {corner[1]:.2f}) is outside every room",
+            )
     for i, o in enumerate(sc.objects):
-        check(sc.room_at(*o.center_m) is not None, f"objects[{i}].center_m",
-              f"{o.name!r} at {o.center_m} is outside every room")
+        check(
+            sc.room_at(*o.center_m) is not None,
+            f"objects[{i}].center_m",
+            f"{o.name!r} at {o.center_m} is outside every room",
+        )
         for f in sc.furniture:
-            check(not _inside_polygon(o.center_m, f.footprint()), f"objects[{i}].center_m",
-                  f"{o.name!r} overlaps furniture {f.name!r}")
+            check(
+                not _inside_polygon(o.center_m, f.footprint()),
+                f"objects[{i}].center_m",
+                f"{o.name!r} overlaps furniture {f.name!r}",
+            )
     for i, r in enumerate(sc.robots):
         check(r.room in room_names, f"robots[{i}].room", f"unknown room {r.room!r}")
-        check(sc.room(r.room).contains(*r.start_m, margin=0.2), f"robots[{i}].start_m",
-              f"{r.id!r} must start inside room {r.room!r}, 0.2 m from its walls")
+        check(
+            sc.room(r.room).contains(*r.start_m, margin=0.2),
+            f"robots[{i}].start_m",
+            f"{r.id!r} must start inside room {r.room!r}, 0.2 m from its walls",
+        )
         for f in sc.furniture:
-            inflated = Furniture(f.name, f.kind, f.center_m, (f.size_m[0] + 0.5, f.size_m[1] + 0.5, f.size_m[2]), f.yaw_deg)
-            check(not _inside_polygon(r.start_m, inflated.footprint()), f"robots[{i}].start_m",
-                  f"{r.id!r} starts within 0.25 m of furniture {f.name!r}")
+            inflated = Furniture(
+                f.name,
+                f.kind,
+                f.center_m,
+                (f.size_m[0] + 0.5, f.size_m[1] + 0.5, f.size_m[2]),
+                f.yaw_deg,
+            )
+            check(
+                not _inside_polygon(r.start_m, inflated.footprint()),
+                f"robots[{i}].start_m",
+                f"{r.id!r} starts within 0.25 m of furniture {f.name!r}",
+            )
         for w in sc.walls:
-            check(_dist_point_segment(r.start_m, w.start_m, w.end_m) > 0.25, f"robots[{i}].start_m",
-                  f"{r.id!r} starts within 0.25 m of a wall")
+            check(
+                _dist_point_segment(r.start_m, w.start_m, w.end_m) > 0.25,
+                f"robots[{i}].start_m",
+                f"{r.id!r} starts within 0.25 m of a wall",
+            )
     sources = {o.name: o for o in sc.objects} | {f.name: f for f in sc.furniture}
     valid_source = {"fire": ("fire",), "bottle": ("bottle",), "plate": ("plate",)}
     for i, h in enumerate(sc.hazards):
-        check(h.source in sources, f"hazards[{i}].source", f"unknown object or furniture {h.source!r}")
+        check(
+            h.source in sources, f"hazards[{i}].source", f"unknown object or furniture {h.source!r}"
+        )
         src = sources[h.source]
         if h.type in valid_source:
-            check(isinstance(src, SceneObject) and src.kind in valid_source[h.type],
-                  f"hazards[{i}].type", f"{h.type!r} does not fit source {h.source!r}")
+            check(
+                isinstance(src, SceneObject) and src.kind in valid_source[h.type],
+                f"hazards[{i}].type",
+                f"{h.type!r} does not fit source {h.source!r}",
+            )
         elif h.type == "misplaced_object":
-            check(isinstance(src, SceneObject) and src.expected_center_m is not None,
-                  f"hazards[{i}].source", f"{h.source!r} has no expected_center_m to be misplaced from")
+            check(
+                isinstance(src, SceneObject) and src.expected_center_m is not None,
+                f"hazards[{i}].source",
+                f"{h.source!r} has no expected_center_m to be misplaced from",
+            )
         else:
-            check(isinstance(src, Furniture) and (src.expected_center_m is not None or src.expected_yaw_deg is not None),
-                  f"hazards[{i}].source", f"{h.source!r} has no expected pose to be misaligned from")
+            check(
+                isinstance(src, Furniture)
+                and (src.expected_center_m is not None or src.expected_yaw_deg is not None),
+                f"hazards[{i}].source",
+                f"{h.source!r} has no expected pose to be misaligned from",
+            )
 
 
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:

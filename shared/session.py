@@ -30,20 +30,31 @@ log = logging.getLogger("nao_home.session")
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     """The flags every service shares (zenoh-python examples' shape)."""
     g = parser.add_argument_group("zenoh")
-    g.add_argument("--connect", action="append", metavar="ENDPOINT",
-                   help="endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447")
-    g.add_argument("--listen", action="append", metavar="ENDPOINT",
-                   help="endpoint to listen on (repeatable); none by default")
+    g.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447",
+    )
+    g.add_argument(
+        "--listen",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable); none by default",
+    )
     g.add_argument("--mode", choices=["client", "peer"], help="zenoh mode (default client)")
     g.add_argument("--config", metavar="FILE", help="service config (TOML) with a [zenoh] table")
-    g.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 file merged first (auth, TLS)")
+    g.add_argument(
+        "--zenoh-config", metavar="FILE", help="zenoh json5 file merged first (auth, TLS)"
+    )
     g.add_argument("--log-level", default="INFO", help="python logging level")
 
 
 def zenoh_config_from_args(args: argparse.Namespace) -> ZenohConfig:
     cfg = load(ZenohConfig, args.config, "zenoh")
-    return with_overrides(cfg, connect=args.connect, listen=args.listen, mode=args.mode,
-                          config_file=args.zenoh_config)
+    return with_overrides(
+        cfg, connect=args.connect, listen=args.listen, mode=args.mode, config_file=args.zenoh_config
+    )
 
 
 def build_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -72,7 +83,9 @@ def open_session(cfg: ZenohConfig, timeout_s: float = 20.0) -> zenoh.Session:
             return zenoh.open(build_config(cfg))
         except zenoh.ZError as exc:
             if time.monotonic() > deadline:
-                raise ConnectionError(f"cannot reach zenoh router at {cfg.connect}: {exc}") from None
+                raise ConnectionError(
+                    f"cannot reach zenoh router at {cfg.connect}: {exc}"
+                ) from None
             time.sleep(0.2)
 
 
@@ -141,9 +154,13 @@ class ServiceContext:
     def publisher(self, key_expr: str, encoding: str = JSON_ENCODING, reliable: bool = True):
         assert self.session is not None
         return self.session.declare_publisher(
-            key_expr, encoding=zenoh.Encoding(encoding),
+            key_expr,
+            encoding=zenoh.Encoding(encoding),
             reliability=zenoh.Reliability.RELIABLE if reliable else zenoh.Reliability.BEST_EFFORT,
-            congestion_control=zenoh.CongestionControl.BLOCK if reliable else zenoh.CongestionControl.DROP)
+            congestion_control=zenoh.CongestionControl.BLOCK
+            if reliable
+            else zenoh.CongestionControl.DROP,
+        )
 
     def console(self, key_expr: str, tick: int, t_s: float, level: str, text: str) -> None:
         """Print a console line and publish it as a LogLine on ``key_expr``."""
@@ -171,5 +188,7 @@ class ServiceContext:
 
 
 def setup_logging(level: str) -> None:
-    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=getattr(logging, level.upper(), logging.INFO),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )

@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# Installs nao-home into .venv (Python 3.11) with its test extras; idempotent and quick when
+# nothing changed (a stamp holds the hash of pyproject.toml). Sourced by run.sh and test.sh.
+set -euo pipefail
+repo="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="${NAO_HOME_VENV:-$repo/.venv}"
+py="${PYTHON:-python3.11}"
+command -v "$py" >/dev/null 2>&1 || py=python3
+
+# MuJoCo renders offscreen through EGL (Mesa); install it from Debian if it is missing.
+if ! ldconfig -p 2>/dev/null | grep -q "libEGL.so.1"; then
+  if command -v apt-get >/dev/null 2>&1; then
+    (apt-get update -qq && apt-get install -y -qq libegl1 libgl1-mesa-dri libegl-mesa0) >/dev/null
+  fi
+fi
+
+if [ ! -x "$venv/bin/python" ]; then
+  "$py" -m venv "$venv"
+fi
+stamp="$venv/.nao-home-installed"
+want="$(sha256sum "$repo/pyproject.toml" | cut -d' ' -f1)"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  "$venv/bin/python" -m pip install -q --upgrade pip >/dev/null
+  "$venv/bin/python" -m pip install -q -e "$repo[test]"
+  echo "$want" > "$stamp"
+fi
+export PATH="$venv/bin:$PATH"
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+export RERUN_ANALYTICS=0

@@ -1,0 +1,156 @@
+"""Run metrics (metrics.json): localization against ground truth, hazards against the
+scenario's ground-truth list, registry duplicates, and the sim's own statistics.
+
+Evaluation may read ground truth (the sim's TUM files and the scenario's hazard list); the
+agents never do. Localization precision is 1 − ATE RMSE / distance travelled (see
+:func:`shared.evaluation.localization_precision`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from shared import evaluation as ev
+from shared.scenario import Scenario
+
+HAZARD_MATCH_RADIUS_M = 0.5  # a registry hazard within this of a true one of its type is a hit
+
+
+def _load(path: Path):
+    t, x, y, th = ev.read_tum(path)
+    return t, np.column_stack([x, y, th])
+
+
+def trajectory_metrics(est_path: Path, truth_path: Path, odom_path: Path | None = None) -> dict:
+    t_e, est = _load(est_path)
+    t_g, gt = _load(truth_path)
+    i_e, i_g = ev.associate(t_e, t_g, max_dt=0.03)
+    if len(i_e) < 2:
+        return {"error": "too few associated poses"}
+    e, g = est[i_e], gt[i_g]
+    dist = ev.path_length(gt[:, :2], t_g, resample_dt=0.5)
+    raw = ev.ate(e, g)
+    out = {
+        "distance_m": round(dist, 3),
+        "poses": int(len(i_e)),
+        "ate_rmse_m": raw.rmse_m,
+        "ate_aligned_rmse_m": ev.ate(e, g, align=True).rmse_m,
+        "max_error_m": raw.max_m,
+        "final_error_m": raw.final_m,
+        "rpe_per_m": ev.rpe_per_m(e, g, delta_m=1.0) if dist > 1.0 else None,
+        "drift_percent": ev.drift_percent(e, g, dist) if dist > 0 else None,
+        "localization_precision": ev.localization_precision(e, g, dist) if dist > 0 else None,
+    }
+    if odom_path is not None and odom_path.is_file():
+        t_o, odo = _load(odom_path)
+        j_o, j_g = ev.associate(t_o, t_g, max_dt=0.03)
+        if len(j_o) >= 2:
+            dr = ev.ate(odo[j_o], gt[j_g])
+            out["dead_reckoning_ate_rmse_m"] = dr.rmse_m
+            out["dead_reckoning_final_error_m"] = dr.final_m
+            out["ekf_vs_dead_reckoning_ratio"] = dr.rmse_m / raw.rmse_m if raw.rmse_m > 0 else None
+    return {
+        k: (round(v, 5) if isinstance(v, float) and math.isfinite(v) else v) for k, v in out.items()
+    }
+
+
+def hazard_metrics(
+    hazards: list[dict], scenario: Scenario, radius_m: float = HAZARD_MATCH_RADIUS_M
+) -> dict:
+    """Greedy nearest matching by type. Cleared hazards are not counted as reported."""
+    reported = [h for h in hazards if h.get("state") != "cleared"]
+    truth = list(scenario.hazards)
+    pairs = sorted(
+        (
+            (math.dist((h["x_m"], h["y_m"]), t.position_m), i, j)
+            for i, h in enumerate(reported)
+            for j, t in enumerate(truth)
+            if h["hazard_type"] == t.type
+        ),
+    )
+    used_r, used_t, errors, matches = set(), set(), [], []
+    duplicates = 0
+    for d, i, j in pairs:
+        if d > radius_m:
+            break
+        if i in used_r:
+            continue
+        if j in used_t:
+            duplicates += 1  # a second registry hazard on an already found object
+            used_r.add(i)
+            continue
+        used_r.add(i)
+        used_t.add(j)
+        errors.append(d)
+        matches.append(
+            {
+                "hazard_id": reported[i]["hazard_id"],
+                "truth_id": truth[j].id,
+                "type": truth[j].type,
+                "error_m": round(d, 3),
+            }
+        )
+    tp = len(used_t)
+    fp = len(reported) - tp - duplicates
+    per_class = {}
+    for cls in sorted({t.type for t in truth} | {h["hazard_type"] for h in reported}):
+        n_t = sum(1 for t in truth if t.type == cls)
+        n_r = sum(1 for h in reported if h["hazard_type"] == cls)
+        hit = sum(1 for m in matches if m["type"] == cls)
+        per_class[cls] = {
+            "truth": n_t,
+            "reported": n_r,
+            "matched": hit,
+            "precision": hit / n_r if n_r else None,
+            "recall": hit / n_t if n_t else None,
+        }
+    return {
+        "reported": len(reported),
+        "truth": len(truth),
+        "matched": tp,
+        "false_positives": fp,
+        "registry_duplicates": duplicates,
+        "precision": tp / (tp + fp) if (tp + fp) else None,
+        "recall": tp / len(truth) if truth else None,
+        "median_position_error_m": float(np.median(errors)) if errors else None,
+        "p90_position_error_m": float(np.percentile(errors, 90)) if errors else None,
+        "per_class": per_class,
+        "matches": matches,
+    }
+
+
+def compute(run_dir: Path, scenario: Scenario, robot_ids: list[str]) -> dict:
+    metrics: dict = {"robots": {}}
+    sim_stats = _json(run_dir / "sim_stats.json")
+    for rid in robot_ids:
+        est, truth = run_dir / f"{rid}_est.tum", run_dir / f"truth_{rid}.tum"
+        r: dict = {}
+        if est.is_file() and truth.is_file() and est.stat().st_size and truth.stat().st_size:
+            r.update(trajectory_metrics(est, truth, run_dir / f"{rid}_odom.tum"))
+        else:
+            r["error"] = "missing trajectory files"
+        agent = _json(run_dir / f"agent_{rid}_stats.json")
+        if agent:
+            r["agent"] = agent
+        if sim_stats and "collisions" in sim_stats:
+            r["collisions"] = sim_stats["collisions"].get(rid)
+        metrics["robots"][rid] = r
+    hazards = _json(run_dir / "hazards.json") or []
+    metrics["hazards"] = hazard_metrics(hazards, scenario)
+    metrics["hazards_registered"] = hazards
+    if sim_stats:
+        metrics["sim"] = sim_stats
+    return metrics
+
+
+def _json(path: Path):
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None

@@ -1,0 +1,421 @@
+"""The process supervisor: ``python -m deploy.supervisor`` / ``nao-home run``.
+
+It opens the Zenoh router, writes the run folder (each agent's plan, the scenario), starts
+the services as real subprocesses in their own process groups in order — registry, viewer,
+agents, sim — waiting for each one's liveliness token (never a sleep), restarts a service
+that crashes (with backoff, up to a limit), shows progress from the sim clock, and on the
+sim's end, Ctrl-C or SIGTERM stops everything in order and writes metrics and the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+
+import zenoh
+
+from deploy.router import open_router
+from shared import keys
+from shared.codec import DecodeError, check
+from shared.config import DEFAULT_ROUTER_ENDPOINT
+from shared.messages import ClockTick
+from shared.scenario import DEFAULT_SCENARIO, REPO_ROOT, ScenarioError, load_scenario
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    # Sim seconds to run.
+    duration_s: float = 120.0
+    # Robots to start (the first N of the scenario's robot starts).
+    robots: int = 2
+    scenario: str = str(DEFAULT_SCENARIO)
+    # Noise seed; None takes the scenario's own.
+    seed: int | None = None
+    # Run folder; None makes runs/<timestamp>.
+    out: str | None = None
+    realtime: bool = False
+    # The router listens here only (loopback by default).
+    router_endpoint: str = DEFAULT_ROUTER_ENDPOINT
+    resolution: str = "320x240"
+    # Seconds a service may take to announce its liveliness token.
+    ready_timeout_s: float = 60.0
+    # Restarts per service before the run is given up.
+    max_restarts: int = 3
+    # First restart delay; doubled each time.
+    restart_backoff_s: float = 0.5
+    # Seconds each service gets to exit after SIGTERM before SIGKILL.
+    stop_timeout_s: float = 15.0
+    viewer: bool = True
+    live: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        check(self.duration_s > 0, "duration_s", "must be > 0")
+        check(self.robots >= 1, "robots", "must be >= 1")
+        check(self.max_restarts >= 0, "max_restarts", "must be >= 0")
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    ready_key: str
+    log_path: Path
+    critical_exit_ok: bool = False  # the sim's exit 0 means "run complete"
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    log_file: object = None
+    exit_codes: list[int] = field(default_factory=list)
+
+
+class Liveliness:
+    """Tracks liveliness tokens (alive keys) seen on the router."""
+
+    def __init__(self, session: zenoh.Session):
+        self._alive: set[str] = set()
+        self._cond = threading.Condition()
+        self._subs = [
+            session.liveliness().declare_subscriber(k, self._on, history=True)
+            for k in (keys.service_alive_all(), keys.alive_all())
+        ]
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.add(key)
+            else:
+                self._alive.discard(key)
+            self._cond.notify_all()
+
+    def wait(self, key: str, timeout_s: float, proc: subprocess.Popen | None = None) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while key not in self._alive:
+                left = deadline - time.monotonic()
+                if left <= 0 or (proc is not None and proc.poll() is not None):
+                    return False
+                self._cond.wait(min(left, 0.2))
+            return True
+
+    def is_alive(self, key: str) -> bool:
+        with self._cond:
+            return key in self._alive
+
+    def snapshot(self) -> set[str]:
+        with self._cond:
+            return set(self._alive)
+
+
+class Supervisor:
+    def __init__(self, cfg: SupervisorConfig):
+        self.cfg = cfg
+        self.stop_event = threading.Event()
+        self.children: list[Child] = []
+        self.run_dir = (
+            Path(cfg.out)
+            if cfg.out
+            else REPO_ROOT / "runs" / datetime.now().strftime("%Y%m%d-%H%M%S")
+        )
+        self.sim_t_s = 0.0
+        self.sim_done = False
+        self.events: list[str] = []
+
+    # --- setup ---------------------------------------------------------------------------
+    def prepare(self):
+        scenario = load_scenario(self.cfg.scenario)
+        if self.cfg.robots > len(scenario.robots):
+            raise ScenarioError(
+                self.cfg.scenario,
+                "robots",
+                f"{self.cfg.robots} robots asked for, the scenario has {len(scenario.robots)} starts",
+            )
+        self.scenario = scenario
+        self.robot_ids = [r.id for r in scenario.robots[: self.cfg.robots]]
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        (self.run_dir / "logs").mkdir(exist_ok=True)
+        (self.run_dir / "scenario.toml").write_text(scenario.to_toml())
+        for rid in self.robot_ids:
+            (self.run_dir / f"plan_{rid}.toml").write_text(scenario.plan(rid).to_toml())
+        seed = self.cfg.seed if self.cfg.seed is not None else scenario.seed
+        zargs = ["--connect", self.cfg.router_endpoint]
+        py = [sys.executable, "-m"]
+        d = str(self.run_dir)
+        self.children.append(
+            Child(
+                "hazard_registry",
+                py + ["services.hazard_registry", "--out-dir", d] + zargs,
+                keys.service_alive("hazard_registry"),
+                self.run_dir / "logs" / "hazard_registry.log",
+            )
+        )
+        if self.cfg.viewer:
+            viewer_argv = (
+                py
+                + [
+                    "services.viewer",
+                    "--out",
+                    str(self.run_dir / "recording.rrd"),
+                    "--scenario",
+                    str(self.run_dir / "scenario.toml"),
+                ]
+                + zargs
+            )
+            if self.cfg.live:
+                viewer_argv.append("--live")
+            self.children.append(
+                Child(
+                    "viewer",
+                    viewer_argv,
+                    keys.service_alive("viewer"),
+                    self.run_dir / "logs" / "viewer.log",
+                )
+            )
+        for rid in self.robot_ids:
+            self.children.append(
+                Child(
+                    f"agent-{rid}",
+                    py
+                    + [
+                        "services.robot_agent",
+                        "--robot-id",
+                        rid,
+                        "--plan",
+                        str(self.run_dir / f"plan_{rid}.toml"),
+                        "--out-dir",
+                        d,
+                    ]
+                    + zargs,
+                    keys.alive(rid),
+                    self.run_dir / "logs" / f"agent_{rid}.log",
+                )
+            )
+        sim_argv = (
+            py
+            + [
+                "services.sim",
+                "--scenario",
+                str(self.run_dir / "scenario.toml"),
+                "--robots",
+                str(self.cfg.robots),
+                "--seed",
+                str(seed),
+                "--duration",
+                str(self.cfg.duration_s),
+                "--out-dir",
+                d,
+                "--resolution",
+                self.cfg.resolution,
+            ]
+            + zargs
+        )
+        if self.cfg.realtime:
+            sim_argv.append("--realtime")
+        self.children.append(
+            Child(
+                "sim",
+                sim_argv,
+                keys.service_alive("sim"),
+                self.run_dir / "logs" / "sim.log",
+                critical_exit_ok=True,
+            )
+        )
+        return scenario
+
+    # --- processes ------------------------------------------------------------------------
+    def _spawn(self, child: Child) -> None:
+        child.log_file = open(child.log_path, "a")  # noqa: SIM115 - closed in stop()
+        env = dict(os.environ)
+        env.setdefault("MUJOCO_GL", "egl")
+        env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+        env["PYTHONUNBUFFERED"] = "1"
+        child.proc = subprocess.Popen(
+            child.argv,
+            stdout=child.log_file,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            cwd=REPO_ROOT,
+            env=env,
+            start_new_session=True,
+        )
+
+    def _signal(self, child: Child, sig: int) -> None:
+        if child.proc is not None and child.proc.poll() is None:
+            try:
+                os.killpg(child.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def start_all(self, live: Liveliness) -> None:
+        for child in self.children:
+            self._spawn(child)
+            if not live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc):
+                code = child.proc.poll() if child.proc else None
+                raise RuntimeError(
+                    f"{child.name} did not become ready (exit code {code}); see {child.log_path}"
+                )
+            self.note(f"{child.name} ready (pid {child.proc.pid})")
+
+    def note(self, text: str) -> None:
+        self.events.append(text)
+        (self.run_dir / "logs" / "supervisor.log").open("a").write(
+            f"{time.strftime('%H:%M:%S')} {text}\n"
+        )
+
+    def watch(self, live: Liveliness, wall_timeout_s: float) -> bool:
+        """Until the sim finishes, restart crashed services. Returns True on a complete run."""
+        deadline = time.monotonic() + wall_timeout_s
+        while not self.stop_event.wait(0.2):
+            if time.monotonic() > deadline:
+                self.note(f"run exceeded its wall-clock limit of {wall_timeout_s:.0f} s")
+                return False
+            for child in self.children:
+                code = child.proc.poll() if child.proc else None
+                if code is None:
+                    continue
+                if child.critical_exit_ok and code == 0:
+                    self.sim_done = True
+                    return True
+                child.exit_codes.append(code)
+                if child.restarts >= self.cfg.max_restarts:
+                    self.note(
+                        f"{child.name} exited with {code}; restart limit reached, stopping the run"
+                    )
+                    return False
+                delay = self.cfg.restart_backoff_s * (2**child.restarts)
+                child.restarts += 1
+                self.note(
+                    f"{child.name} exited with {code}; restart {child.restarts} in {delay:.1f} s"
+                )
+                if self.stop_event.wait(delay):
+                    return False
+                child.log_file.close()
+                self._spawn(child)
+                live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc)
+        return False
+
+    def stop_all(self) -> None:
+        """Stop in order: the sim first (no more ticks), then agents, registry, viewer last."""
+        order = [c for c in self.children if c.name == "sim"]
+        order += [c for c in self.children if c.name.startswith("agent-")]
+        order += [c for c in self.children if c.name == "hazard_registry"]
+        order += [c for c in self.children if c.name == "viewer"]
+        for child in order:
+            self._signal(child, signal.SIGTERM)
+            try:
+                if child.proc is not None:
+                    child.proc.wait(self.cfg.stop_timeout_s)
+            except subprocess.TimeoutExpired:
+                self.note(f"{child.name} ignored SIGTERM; killing it")
+                self._signal(child, signal.SIGKILL)
+                child.proc.wait(5)
+            if child.log_file:
+                child.log_file.close()
+
+
+def run(cfg: SupervisorConfig) -> int:
+    from deploy.progress import RunProgress
+    from deploy.summary import finish_run
+
+    sup = Supervisor(cfg)
+    try:
+        scenario = sup.prepare()
+    except ScenarioError as exc:
+        print(f"nao-home: refused scenario: {exc}", file=sys.stderr)
+        return 2
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: sup.stop_event.set())
+    wall_start = time.monotonic()
+    router = open_router([cfg.router_endpoint])
+    progress = RunProgress(cfg.duration_s, enabled=cfg.progress)
+    ok = False
+    try:
+        live = Liveliness(router)
+
+        def on_clock(sample: zenoh.Sample) -> None:
+            try:
+                tick = ClockTick.decode(sample.payload.to_bytes())
+            except DecodeError:
+                return
+            sup.sim_t_s = tick.t_s
+            progress.update(tick.t_s)
+
+        clock_sub = router.declare_subscriber(keys.clock(), on_clock)
+        try:
+            print(f"nao-home: run folder {sup.run_dir}", flush=True)
+            sup.start_all(live)
+            progress.start()
+            ok = sup.watch(live, wall_timeout_s=max(600.0, 60.0 * cfg.duration_s))
+        except RuntimeError as exc:
+            print(f"nao-home: {exc}", file=sys.stderr)
+        finally:
+            progress.stop()
+            sup.stop_all()
+            clock_sub.undeclare()
+            del live
+    finally:
+        router.close()
+    wall_s = time.monotonic() - wall_start
+    finish_run(sup, scenario, ok, wall_s)
+    return 0 if ok else 1
+
+
+def add_run_args(p: argparse.ArgumentParser) -> None:
+    d = SupervisorConfig()
+    p.add_argument(
+        "--duration", type=float, default=d.duration_s, help="sim seconds (default %(default)s)"
+    )
+    p.add_argument(
+        "--robots", type=int, default=d.robots, help="number of robots (default %(default)s)"
+    )
+    p.add_argument(
+        "--scenario", default=d.scenario, help="scenario TOML (default: the default home)"
+    )
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    p.add_argument("--out", default=None, help="run folder (default runs/<timestamp>)")
+    p.add_argument("--realtime", action="store_true", help="pace the sim to the wall clock")
+    p.add_argument("--router-endpoint", default=d.router_endpoint, help="router listen endpoint")
+    p.add_argument("--resolution", default=d.resolution, help="camera WxH (default %(default)s)")
+    p.add_argument("--no-viewer", action="store_true", help="run without the Rerun recorder")
+    p.add_argument(
+        "--live", action="store_true", help="also stream to a local Rerun viewer (127.0.0.1)"
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
+    return SupervisorConfig(
+        duration_s=a.duration,
+        robots=a.robots,
+        scenario=a.scenario,
+        seed=a.seed,
+        out=a.out,
+        realtime=a.realtime,
+        router_endpoint=a.router_endpoint,
+        resolution=a.resolution,
+        viewer=not a.no_viewer,
+        live=a.live,
+        progress=not a.no_progress,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="nao-home run", description=__doc__.splitlines()[0])
+    add_run_args(p)
+    try:
+        cfg = config_from_args(p.parse_args(argv))
+    except DecodeError as exc:
+        p.error(str(exc))
+    return run(cfg)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

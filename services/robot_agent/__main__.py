@@ -1,0 +1,263 @@
+"""``python -m services.robot_agent --robot-id nao1``: one robot's stack as a Zenoh service.
+
+Zenoh callbacks only decode and enqueue; one main thread runs the :class:`AgentCore`, so
+the algorithms never see concurrency. The agent subscribes to its own sensors, the clock,
+the registry's merged hazards and its alert acknowledgements — never to ``home/truth/**``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import math
+import queue
+import sys
+import time
+from pathlib import Path
+
+from services.robot_agent.config import AgentConfig
+from services.robot_agent.core import AgentCore
+from shared import keys
+from shared.codec import DecodeError
+from shared.config import ConfigError, load
+from shared.messages import (
+    AlertAck,
+    CameraFrame,
+    ClockTick,
+    FeatureMap,
+    Hazard,
+    ImuBatch,
+    LogLine,
+    OdometryIncrement,
+    SonarReading,
+)
+from shared.outbox import AlertOutbox
+from shared.scenario import ScenarioError, load_plan
+from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
+
+log = logging.getLogger("nao_home.agent")
+
+DATALOG_FIELDS = [
+    "t_s",
+    "x_m",
+    "y_m",
+    "heading_deg",
+    "imu_roll_deg",
+    "imu_pitch_deg",
+    "imu_yaw_deg",
+    "sonar_left_m",
+    "sonar_right_m",
+    "info",
+]
+
+_SENSOR_TYPES = {"imu": ImuBatch, "sonar": SonarReading, "odometry": OdometryIncrement}
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="nao-home-agent", description=__doc__)
+    p.add_argument("--robot-id", required=True, help="this robot's id (a key chunk, e.g. nao1)")
+    p.add_argument("--plan", required=True, help="the home's plan (TOML written by the supervisor)")
+    p.add_argument(
+        "--out-dir", help="run folder: data log CSV and estimated TUM trajectory go here"
+    )
+    add_zenoh_args(p)
+    return p.parse_args(argv)
+
+
+class AgentService:
+    def __init__(self, ctx: ServiceContext, core: AgentCore, out_dir: Path | None, resend_s: float):
+        self.ctx = ctx
+        self.core = core
+        self.rid = core.robot_id
+        self.inbox: queue.Queue = queue.Queue()
+        self.outbox = AlertOutbox(core.robot_id, first_backoff_s=resend_s)
+        self.out_dir = out_dir
+        self._datalog = None
+        self._tum = None
+        self._clock: ClockTick | None = None
+        self._clock_wall = 0.0
+        self.ticks = 0
+        self.sensor_timeouts = 0
+        self._last_map_t = -1e9
+
+    # --- wiring ---------------------------------------------------------------------------
+    def start(self) -> None:
+        ctx, rid = self.ctx, self.rid
+        self.pub_cmd = ctx.publisher(keys.cmd(rid))
+        self.pub_pose = ctx.publisher(keys.pose(rid))
+        self.pub_map = ctx.publisher(keys.feature_map(rid))
+        self.pub_alert = ctx.publisher(keys.alert(rid))
+        self.pub_log = ctx.publisher(keys.log(rid))
+
+        def on_sensor(key: str, payload: bytes) -> None:
+            kind = key.rsplit("/", 1)[-1]
+            msg = (
+                CameraFrame.decode(payload)
+                if kind == "camera"
+                else _SENSOR_TYPES[kind].decode(payload)
+            )
+            if msg.robot_id != rid:
+                raise DecodeError("robot_id", f"{msg.robot_id!r} on {rid}'s key")
+            self.inbox.put((kind, msg))
+
+        ctx.subscribe(keys.sensors_of(rid), on_sensor)
+        ctx.subscribe(keys.clock(), lambda k, p: self.inbox.put(("clock", ClockTick.decode(p))))
+        ctx.subscribe(keys.hazards_all(), lambda k, p: self.inbox.put(("hazard", Hazard.decode(p))))
+        ctx.subscribe(
+            keys.hazard_ack(rid), lambda k, p: self.inbox.put(("ack", AlertAck.decode(p)))
+        )
+        if self.out_dir is not None:
+            self.out_dir.mkdir(parents=True, exist_ok=True)
+            f = open(self.out_dir / f"datalog_{rid}.csv", "w", newline="")  # noqa: SIM115
+            self._datalog = (f, csv.DictWriter(f, fieldnames=DATALOG_FIELDS))
+            self._datalog[1].writeheader()
+            self._tum = open(self.out_dir / f"{rid}_est.tum", "w")  # noqa: SIM115
+        ctx.announce()
+
+    def close(self) -> None:
+        self.write_features()
+        if self._datalog:
+            self._datalog[0].close()
+        if self._tum:
+            self._tum.close()
+        stats = {
+            "robot_id": self.rid,
+            "ticks": self.ticks,
+            "sensor_wait_timeouts": self.sensor_timeouts,
+            "camera_frames": self.core.frames,
+            "bad_input": self.ctx.bad_input.counts,
+            "alerts_unacked": len(self.outbox),
+        }
+        if self.out_dir is not None:
+            (self.out_dir / f"agent_{self.rid}_stats.json").write_text(json.dumps(stats, indent=2))
+
+    def console(self, tick: int, t_s: float, level: str, text: str) -> None:
+        print(f"[{self.rid}] {text}", flush=True)
+        self.pub_log.put(LogLine(self.rid, tick, t_s, level, text).encode())
+
+    # --- main loop -------------------------------------------------------------------------
+    def run(self) -> None:
+        while not self.ctx.stop_event.is_set():
+            try:
+                kind, msg = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                self._maybe_answer(force=False)
+                self._resend()
+                continue
+            self.handle(kind, msg)
+            self._maybe_answer(force=False)
+            if self._clock is not None and self._clock.final:
+                break
+
+    def handle(self, kind: str, msg) -> None:
+        core = self.core
+        if kind == "clock":
+            if self._clock is not None and self._clock.tick < msg.tick:
+                # A new tick arrived before the old one was answered: answer the old one now.
+                self._maybe_answer(force=True)
+            self._clock, self._clock_wall = msg, time.monotonic()
+        elif kind == "odometry":
+            core.on_odometry(msg)
+        elif kind == "imu":
+            core.on_imu(msg)
+        elif kind == "sonar":
+            core.on_sonar(msg)
+        elif kind == "camera":
+            for alert in core.on_camera(msg):
+                self.outbox.add(alert, time.monotonic())
+                self.pub_alert.put(alert.encode())
+        elif kind == "hazard":
+            line = core.on_hazard(msg)
+            if line and self._clock is not None:
+                self.console(self._clock.tick, self._clock.t_s, "INFO", line)
+        elif kind == "ack":
+            if msg.robot_id == self.rid:
+                self.outbox.ack(msg)
+
+    def _resend(self) -> None:
+        for alert in self.outbox.due(time.monotonic()):
+            self.pub_alert.put(alert.encode())
+
+    def _maybe_answer(self, force: bool) -> None:
+        clock = self._clock
+        if clock is None or clock.final:
+            return
+        if not self.core.sync.ready(clock):
+            waited = time.monotonic() - self._clock_wall
+            if not force and waited < self.core.cfg.sensor_wait_timeout_s:
+                return
+            self.sensor_timeouts += 1
+            log.warning(
+                "%s: tick %d answered without all sensors after %.2fs", self.rid, clock.tick, waited
+            )
+        out = self.core.tick(clock)
+        self.pub_cmd.put(out.command.encode())
+        self._clock = None
+        self.ticks += 1
+        if out.pose is not None:
+            self.pub_pose.put(out.pose.encode())
+            if self._tum:
+                p = out.pose
+                self._tum.write(
+                    f"{p.t_s:.3f} {p.x_m:.5f} {p.y_m:.5f} 0 0 0 "
+                    f"{math.sin(p.theta_rad / 2):.6f} {math.cos(p.theta_rad / 2):.6f}\n"
+                )
+        for level, text in out.logs:
+            self.console(clock.tick, clock.t_s, level, text)
+        if self._datalog:
+            for row in out.datalog:
+                self._datalog[1].writerow(row)
+        if clock.t_s - self._last_map_t >= self.core.cfg.map_period_s:
+            self._last_map_t = clock.t_s
+            self.publish_map(clock)
+        self._resend()
+
+    def publish_map(self, clock: ClockTick) -> None:
+        points = self.core.map_points()
+        self.pub_map.put(
+            FeatureMap(
+                self.rid, clock.tick, clock.t_s, points, sorted(self.core.known_hazards)
+            ).encode()
+        )
+
+    def write_features(self) -> None:
+        if self.out_dir is None:
+            return
+        with open(self.out_dir / f"features_{self.rid}.csv", "w") as f:
+            f.write("x_m,y_m\n")
+            for p in self.core.map_points():
+                f.write(f"{p.x_m:.4f},{p.y_m:.4f}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        zcfg = zenoh_config_from_args(args)
+        cfg = load(AgentConfig, args.config, "agent")
+        plan = load_plan(args.plan)
+    except (ConfigError, ScenarioError) as exc:
+        print(f"nao-home-agent: {exc}", file=sys.stderr)
+        return 2
+    starts = [r for r in plan.robots if r.id == args.robot_id]
+    if not starts:
+        print(
+            f"nao-home-agent: the plan has no start pose for robot {args.robot_id!r}",
+            file=sys.stderr,
+        )
+        return 2
+    start = starts[0]
+    core = AgentCore(args.robot_id, cfg, start.start_m, math.radians(start.start_yaw_deg), plan)
+    out_dir = Path(args.out_dir) if args.out_dir else None
+    with ServiceContext(f"agent-{args.robot_id}", zcfg, alive_key=keys.alive(args.robot_id)) as ctx:
+        svc = AgentService(ctx, core, out_dir, cfg.alert_resend_s)
+        ctx.on_close(svc.close)
+        svc.start()
+        svc.run()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,40 @@
+"""The robot agent's configuration: one frozen dataclass, TOML section ``[agent]``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from services.robot_agent.estimator import EkfConfig
+from services.robot_agent.motion import MotionConfig
+from services.robot_agent.perception import PerceptionConfig
+from shared.codec import check
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    # How long to wait for a tick's listed sensors before answering anyway (lockstep safety).
+    sensor_wait_timeout_s: float = 2.0
+    # Publish the pose every N control ticks (20 Hz ticks: 2 → 10 Hz).
+    pose_every_ticks: int = 2
+    # Print "Current position: X=…, Y=…, Heading=…°" every this many sim seconds.
+    position_log_period_s: float = 5.0
+    # Write a data-log row (the paper's Table 1) every this many sim seconds.
+    datalog_period_s: float = 1.0
+    # Publish the feature map every this many sim seconds.
+    map_period_s: float = 2.0
+    # Std-dev of the inertial unit's yaw as a measurement of heading.
+    imu_yaw_std_rad: float = 0.02
+    # Resend an unacknowledged alert after this long (the registry may be restarting).
+    alert_resend_s: float = 1.0
+    # Keep this far from a known fire; other hazards get half of it.
+    fire_margin_m: float = 1.0
+    motion: MotionConfig = field(default_factory=MotionConfig)
+    ekf: EkfConfig = field(default_factory=EkfConfig)
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+
+    def __post_init__(self) -> None:
+        check(self.sensor_wait_timeout_s > 0, "sensor_wait_timeout_s", "must be > 0")
+        check(self.pose_every_ticks >= 1, "pose_every_ticks", "must be >= 1")
+        check(self.position_log_period_s > 0, "position_log_period_s", "must be > 0")
+        check(self.datalog_period_s > 0, "datalog_period_s", "must be > 0")
+        check(self.fire_margin_m >= 0, "fire_margin_m", "must be >= 0")

@@ -1,0 +1,246 @@
+"""The agent's brain without transport: sensors in, command, pose, alerts and console lines out.
+
+:class:`AgentCore` owns the EKF, the perception pipeline, the hazard tracker, the motion
+controller and the knowledge of other robots' hazards. The service module feeds it decoded
+messages and publishes what it returns; tests drive it directly with synthetic messages.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from services.robot_agent.config import AgentConfig
+from services.robot_agent.estimator import PoseEkf
+from services.robot_agent.motion import MotionController
+from services.robot_agent.perception import HazardDetector, HazardTracker, console_level, locate
+from shared.messages import (
+    HAZARD_TYPES,
+    Alert,
+    CameraFrame,
+    ClockTick,
+    Hazard,
+    ImuBatch,
+    MotionCommand,
+    OdometryIncrement,
+    PoseEstimate,
+    SonarReading,
+    cov_list,
+)
+from shared.robot_model import NAO, Intrinsics
+from shared.scenario import Plan
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class TickOutput:
+    command: MotionCommand
+    pose: PoseEstimate | None
+    logs: list[tuple[str, str]] = field(default_factory=list)  # (level, text)
+    datalog: list[dict] = field(default_factory=list)
+
+
+class TickSync:
+    """Which sensors of which tick have arrived; a tick is ready when all listed ones have."""
+
+    def __init__(self) -> None:
+        self._seen: dict[int, set[str]] = {}
+
+    def mark(self, tick: int, kind: str) -> None:
+        self._seen.setdefault(tick, set()).add(kind)
+        for old in [t for t in self._seen if t < tick - 50]:
+            del self._seen[old]
+
+    def ready(self, clock: ClockTick) -> bool:
+        return set(clock.sensors) <= self._seen.get(clock.tick, set())
+
+
+class AgentCore:
+    def __init__(
+        self,
+        robot_id: str,
+        cfg: AgentConfig,
+        start_xy: tuple[float, float],
+        start_yaw_rad: float,
+        plan: Plan | None = None,
+    ):
+        self.robot_id = robot_id
+        self.plan = plan
+        self.cfg = cfg
+        self.ekf = PoseEkf(cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad)
+        self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
+        self.detector = HazardDetector(cfg.perception)
+        self.tracker = HazardTracker(cfg.perception, robot_id)
+        self.sync = TickSync()
+        self.start_yaw_rad = start_yaw_rad
+        self._imu_yaw_offset: float | None = None
+        self.sonar: tuple[float | None, float | None] = (None, None)
+        self.imu_rpy = (0.0, 0.0, 0.0)
+        self.known_hazards: dict[str, Hazard] = {}
+        self.distance_m = 0.0
+        self.trajectory: list[tuple[float, float, float, float]] = []
+        self._next_position_log = 0.0
+        self._next_datalog = 0.0
+        self._pending_info: list[str] = []
+        self._pending_logs: list[tuple[str, str]] = []
+        self.last_cmd = MotionCommand(robot_id, 0, "Stop")
+        self.frames = 0
+
+    # --- sensors ------------------------------------------------------------------------------
+    def on_odometry(self, msg: OdometryIncrement) -> None:
+        self.ekf.predict_odometry(msg.dx_m, msg.dy_m, msg.dtheta_rad)
+        self.distance_m += math.hypot(msg.dx_m, msg.dy_m)
+        self.sync.mark(msg.tick, "odometry")
+
+    def on_imu(self, msg: ImuBatch) -> None:
+        # The inertial unit's yaw starts at an arbitrary zero: anchor it to the known start heading.
+        if self._imu_yaw_offset is None:
+            self._imu_yaw_offset = wrap(self.ekf.theta_rad - msg.yaw_rad)
+        self.ekf.update_yaw(wrap(msg.yaw_rad + self._imu_yaw_offset), self.cfg.imu_yaw_std_rad)
+        self.imu_rpy = (msg.roll_rad, msg.pitch_rad, msg.yaw_rad)
+        self.sync.mark(msg.tick, "imu")
+
+    def on_sonar(self, msg: SonarReading) -> None:
+        self.sonar = (msg.left_m, msg.right_m)
+        self.sync.mark(msg.tick, "sonar")
+
+    def on_camera(self, frame: CameraFrame) -> list[Alert]:
+        """Hazard detection on one frame (Algorithm 2); returns the alerts to publish."""
+        self.sync.mark(frame.tick, "camera")
+        self.frames += 1
+        h, w = frame.image.shape[:2]
+        intr = Intrinsics.from_fovy(w, h, frame.fovy_deg)
+        pose = tuple(float(v) for v in self.ekf.pose)
+        cov = self.ekf.cov
+        observations = []
+        for det in self.detector.detect(frame.image, frame.t_s):
+            loc = locate(det, pose, frame.head_yaw_rad, frame.head_pitch_rad, intr, cov)
+            if loc is not None:
+                observations.append((det.kind, loc[0], loc[1]))
+        alerts = []
+        for ev in self.tracker.update(frame.t_s, observations):
+            for line in ev.console:
+                self._pending_logs.append((console_level(line), line))
+                self._pending_info.append(line)
+            if ev.hazard_type not in HAZARD_TYPES:
+                continue  # e.g. a red object that texture analysis says is not fire
+            alerts.append(
+                Alert(
+                    robot_id=self.robot_id,
+                    alert_id=ev.alert_id,
+                    seq=ev.seq,
+                    tick=frame.tick,
+                    t_s=frame.t_s,
+                    hazard_type=ev.hazard_type,
+                    x_m=float(ev.xy[0]),
+                    y_m=float(ev.xy[1]),
+                    cov=cov_list(ev.cov),
+                    confidence=float(ev.confidence),
+                    observations=int(ev.observations),
+                )
+            )
+        return alerts
+
+    def on_hazard(self, hz: Hazard) -> str | None:
+        """A merged hazard from the registry (any robot's): keep it in the map, steer clear."""
+        new = hz.hazard_id not in self.known_hazards
+        if hz.state == "cleared":
+            self.known_hazards.pop(hz.hazard_id, None)
+            return None
+        self.known_hazards[hz.hazard_id] = hz
+        if new and self.robot_id not in hz.robots:
+            return (
+                f"Received {hz.hazard_type} hazard from {', '.join(hz.robots)} "
+                f"at ({hz.x_m:.2f}, {hz.y_m:.2f})"
+            )
+        return None
+
+    # --- control ------------------------------------------------------------------------------
+    def _hazard_virtual_sonar(self) -> tuple[float | None, float | None]:
+        """Known hazards inside the margin act as obstacles in the sonar cone they fall in."""
+        left, right = self.sonar
+        x, y, th = (float(v) for v in self.ekf.pose)
+        obstacle = self.cfg.motion.obstacle_distance_m
+        for hz in self.known_hazards.values():
+            margin = (
+                self.cfg.fire_margin_m if hz.hazard_type == "fire" else 0.5 * self.cfg.fire_margin_m
+            )
+            if hz.hazard_type in ("misaligned_furniture", "misplaced_object"):
+                continue
+            dx, dy = hz.x_m - x, hz.y_m - y
+            d = math.hypot(dx, dy)
+            bearing = wrap(math.atan2(dy, dx) - th)
+            if d > margin + obstacle or abs(bearing) > math.radians(55):
+                continue
+            virtual = max(0.0, d - margin + obstacle)
+            if bearing >= 0:
+                left = virtual if left is None else min(left, virtual)
+            else:
+                right = virtual if right is None else min(right, virtual)
+        return left, right
+
+    def tick(self, clock: ClockTick) -> TickOutput:
+        t = clock.t_s
+        left, right = self._hazard_virtual_sonar()
+        cmd = self.motion.step(t, left, right)
+        logs = list(self._pending_logs)
+        self._pending_logs.clear()
+        logs.extend(("INFO", e) for e in self.motion.events)
+        x, y, th = (float(v) for v in self.ekf.pose)
+        self.trajectory.append((t, x, y, th))
+        if t >= self._next_position_log:
+            self._next_position_log = t + self.cfg.position_log_period_s
+            logs.append(
+                ("INFO", f"Current position: X={x:.2f}, Y={y:.2f}, Heading={math.degrees(th):.2f}°")
+            )
+        datalog = []
+        if t >= self._next_datalog or self._pending_info:
+            if t >= self._next_datalog:
+                self._next_datalog = t + self.cfg.datalog_period_s
+            roll, pitch, yaw = self.imu_rpy
+            datalog.append(
+                {
+                    "t_s": round(t, 3),
+                    "x_m": round(x, 3),
+                    "y_m": round(y, 3),
+                    "heading_deg": round(math.degrees(th), 2),
+                    "imu_roll_deg": round(math.degrees(roll), 2),
+                    "imu_pitch_deg": round(math.degrees(pitch), 2),
+                    "imu_yaw_deg": round(math.degrees(yaw), 2),
+                    "sonar_left_m": "" if self.sonar[0] is None else round(self.sonar[0], 2),
+                    "sonar_right_m": "" if self.sonar[1] is None else round(self.sonar[1], 2),
+                    "info": "; ".join(self._pending_info) or "-",
+                }
+            )
+            self._pending_info.clear()
+        self.last_cmd = MotionCommand(
+            self.robot_id,
+            clock.tick,
+            cmd.action,
+            cmd.vx_mps,
+            0.0,
+            cmd.wz_radps,
+            cmd.head_yaw_rad,
+            cmd.head_pitch_rad,
+        )
+        pose = None
+        if clock.tick % self.cfg.pose_every_ticks == 0:
+            pose = PoseEstimate(
+                self.robot_id,
+                clock.tick,
+                t,
+                x,
+                y,
+                th,
+                cov_list(self.ekf.cov),
+                round(self.distance_m, 4),
+            )
+        return TickOutput(self.last_cmd, pose, logs, datalog)
+
+    def pose_array(self) -> np.ndarray:
+        return np.asarray(self.ekf.pose, dtype=float)

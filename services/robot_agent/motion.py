@@ -1,0 +1,139 @@
+"""Motion control: the reference paper's Algorithm 3 as a small state machine.
+
+Sonar obstacle → stop, turn away (towards the side with more room) until the cones are
+clear, resume ``Forwards``; every ``scan_every_steps`` forward steps stop and scan by
+sweeping the head's yaw. Pure: sonar ranges and time in, a velocity command out.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+from shared.codec import check
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    # Walking speed; NAO walks at 0.1-0.2 m/s.
+    forward_speed_mps: float = 0.15
+    # Turning rate on the spot (TurnLeft60-like primitive).
+    turn_rate_radps: float = 0.7
+    # A sonar reading below this is an obstacle (Algorithm 3's CheckObstacles).
+    obstacle_distance_m: float = 0.55
+    # Keep turning until both cones read at least this far (hysteresis over the obstacle distance).
+    clear_distance_m: float = 0.85
+    # Stand still this long before turning (the paper's Stop()).
+    stop_duration_s: float = 0.3
+    # Forward control steps between two stop-and-scan pauses.
+    scan_every_steps: int = 300
+    # Head yaw sweep amplitude of a scan and its duration.
+    scan_yaw_rad: float = 1.0
+    scan_duration_s: float = 4.0
+    # Head pitch while walking: looks down so that floor hazards 0.5-3 m ahead are in view.
+    walk_head_pitch_rad: float = 0.38
+    # Longest single turn before trying the other way (avoids spinning in a corner forever).
+    max_turn_s: float = 6.0
+
+    def __post_init__(self) -> None:
+        check(0.0 < self.forward_speed_mps <= 0.25, "forward_speed_mps", "must be in (0, 0.25] m/s")
+        check(self.turn_rate_radps > 0, "turn_rate_radps", "must be > 0")
+        check(
+            self.clear_distance_m >= self.obstacle_distance_m,
+            "clear_distance_m",
+            "must be >= obstacle_distance_m",
+        )
+        check(self.scan_every_steps >= 1, "scan_every_steps", "must be >= 1")
+
+
+class Mode(Enum):
+    FORWARD = "Forwards"
+    STOP = "Stop"
+    TURN = "Turn"
+    SCAN = "Scan"
+
+
+@dataclass(frozen=True)
+class Command:
+    action: str  # NAO motion words: Forwards, TurnLeft, TurnRight, Stop, Scan
+    vx_mps: float
+    wz_radps: float
+    head_yaw_rad: float
+    head_pitch_rad: float
+
+
+def _r(v: float | None, max_range: float) -> float:
+    return max_range if v is None else v
+
+
+class MotionController:
+    """Algorithm 3. Call :meth:`step` once per control tick with the latest sonar ranges."""
+
+    def __init__(self, cfg: MotionConfig, max_range_m: float = 2.55):
+        self.cfg = cfg
+        self.max_range_m = max_range_m
+        self.mode = Mode.FORWARD
+        self.step_count = 0
+        self.turn_after_obstacle = False
+        self._mode_t0 = 0.0
+        self._turn_sign = 1.0
+        self.events: list[str] = []  # console lines produced by the last step
+
+    def _enter(self, mode: Mode, t_s: float) -> None:
+        self.mode = mode
+        self._mode_t0 = t_s
+
+    def step(
+        self,
+        t_s: float,
+        sonar_left_m: float | None,
+        sonar_right_m: float | None,
+        steer_bias_radps: float = 0.0,
+    ) -> Command:
+        """``steer_bias_radps``: a gentle turn added while walking (e.g. away from a known hazard)."""
+        cfg = self.cfg
+        self.events = []
+        left, right = _r(sonar_left_m, self.max_range_m), _r(sonar_right_m, self.max_range_m)
+        nearest = min(left, right)
+        elapsed = t_s - self._mode_t0
+        pitch = cfg.walk_head_pitch_rad
+
+        if self.mode in (Mode.FORWARD, Mode.SCAN) and nearest < cfg.obstacle_distance_m:
+            # Obstacle: Stop, then Turn towards the side with more room.
+            self._turn_sign = 1.0 if left >= right else -1.0
+            self.turn_after_obstacle = True
+            self.events.append(f"Obstacle at {nearest:.2f} m - stopping and turning")
+            self._enter(Mode.STOP, t_s)
+            return Command("Stop", 0.0, 0.0, 0.0, pitch)
+        if self.mode is Mode.STOP:
+            if elapsed < cfg.stop_duration_s:
+                return Command("Stop", 0.0, 0.0, 0.0, pitch)
+            self._enter(Mode.TURN, t_s)
+            elapsed = 0.0
+        if self.mode is Mode.TURN:
+            if nearest >= cfg.clear_distance_m and elapsed > 0.2:
+                # Resume Forwards and clear the flag (Algorithm 3, lines 6-8).
+                self.turn_after_obstacle = False
+                self._enter(Mode.FORWARD, t_s)
+                return Command("Forwards", cfg.forward_speed_mps, 0.0, 0.0, pitch)
+            if elapsed > cfg.max_turn_s:
+                self._turn_sign = -self._turn_sign
+                self._mode_t0 = t_s
+            action = "TurnLeft" if self._turn_sign > 0 else "TurnRight"
+            return Command(action, 0.0, self._turn_sign * cfg.turn_rate_radps, 0.0, pitch)
+        if self.mode is Mode.SCAN:
+            if elapsed >= cfg.scan_duration_s:
+                self._enter(Mode.FORWARD, t_s)
+                return Command("Forwards", cfg.forward_speed_mps, 0.0, 0.0, pitch)
+            # One full sweep left-right-left over the scan.
+            yaw = cfg.scan_yaw_rad * math.sin(2 * math.pi * elapsed / cfg.scan_duration_s)
+            return Command("Scan", 0.0, 0.0, yaw, pitch * 0.6)
+        # FORWARD
+        if self.step_count >= cfg.scan_every_steps:
+            self.step_count = 0
+            self.events.append("Pausing to scan the environment")
+            self._enter(Mode.SCAN, t_s)
+            return Command("Stop", 0.0, 0.0, 0.0, pitch)
+        self.step_count += 1
+        return Command("Forwards", cfg.forward_speed_mps, steer_bias_radps, 0.0, pitch)
