@@ -1,0 +1,130 @@
+"""Unit tests of the registry's pure fusion: gating, fusion, track replacement, lifecycle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from services.hazard_registry.fusion import FusionParams, HazardFusion
+from shared.codec import DecodeError
+from shared.messages import Alert, cov_matrix
+
+
+def alert(robot="r1", aid=None, seq=0, x=1.0, y=2.0, var=0.01, kind="fire", obs=1,
+          status="seen", t=1.0, conf=0.8) -> Alert:
+    return Alert(robot_id=robot, alert_id=aid or f"{robot}-1", seq=seq, tick=int(t * 20),
+                 t_s=t, hazard_type=kind, x_m=x, y_m=y, cov=[var, 0.0, 0.0, var],
+                 confidence=conf, observations=obs, status=status)
+
+
+def test_two_robots_same_object_fuse_into_one_confirmed_hazard():
+    f = HazardFusion()
+    r1 = f.ingest(alert("r1", x=1.0, var=0.01))
+    r2 = f.ingest(alert("r2", x=1.1, var=0.04, t=2.0))
+    assert r1.outcome == "new" and r2.outcome == "updated"
+    [h] = f.hazards()
+    assert h.hazard_id == "fire-1" and h.state == "confirmed" and h.robots == ["r1", "r2"]
+    # Information form with the floor: weights 1/(0.0125) and 1/(0.0425).
+    w1, w2 = 1 / 0.0125, 1 / 0.0425
+    assert h.x_m == pytest.approx((w1 * 1.0 + w2 * 1.1) / (w1 + w2))
+    assert cov_matrix(h.cov)[0, 0] == pytest.approx(1 / (w1 + w2))
+    assert h.observations == 2 and h.first_seen_t_s == 1.0 and h.last_seen_t_s == 2.0
+    assert h.confidence == pytest.approx(1 - 0.2 * 0.2)
+
+
+def test_gating_uses_type_and_mahalanobis_distance():
+    f = HazardFusion()
+    f.ingest(alert("r1", x=1.0, var=0.01))
+    # Same place, other type: its own hazard.
+    assert f.ingest(alert("r2", kind="bottle")).outcome == "new"
+    # 1 m away with 10 cm std: d^2 = 1/(0.0125+0.0125) = 40 > 9.21 -> new hazard.
+    assert f.ingest(alert("r2", aid="r2-2", x=2.0)).outcome == "new"
+    # 0.4 m from fire-1 with 1 m std: within its gate and nearer to it than to fire-2.
+    assert f.ingest(alert("r3", x=1.4, var=1.0)).outcome == "updated"
+    ids = sorted(h.hazard_id for h in f.hazards())
+    assert ids == ["bottle-1", "fire-1", "fire-2"]
+    assert f.hazard("fire-1").robots == ["r1", "r3"]
+
+
+def test_gate_picks_the_nearest_hazard():
+    f = HazardFusion(FusionParams(gate_chi2=100.0))
+    f.ingest(alert("r1", aid="r1-1", x=0.0))
+    f.ingest(alert("r1", aid="r1-2", x=3.0, var=0.0001))  # far enough even for a wide gate
+    assert len(f.hazards()) == 2
+    res = f.ingest(alert("r2", x=2.6))
+    assert res.changed[0].hazard_id == "fire-2"
+
+
+def test_covariance_floor_keeps_zero_covariance_usable():
+    f = HazardFusion()
+    f.ingest(alert("r1", var=0.0))
+    res = f.ingest(alert("r2", var=0.0, x=1.05))  # 5 cm apart, both "exact"
+    assert res.outcome == "updated"
+    assert np.all(np.isfinite(cov_matrix(res.changed[0].cov)))
+
+
+def test_republished_track_replaces_its_contribution():
+    f = HazardFusion(FusionParams(confirm_observations=10))
+    f.ingest(alert("r1", seq=0, x=1.0, obs=2))
+    h = f.ingest(alert("r1", seq=1, x=1.2, obs=3, t=3.0)).changed[0]
+    assert h.observations == 3  # replaced, not 2 + 3
+    assert h.x_m == pytest.approx(1.2) and h.robots == ["r1"] and h.state == "tentative"
+    assert f.ingest(alert("r1", seq=1, x=5.0)).outcome == "duplicate"  # a resend
+    assert f.ingest(alert("r1", seq=0, x=5.0)).outcome == "duplicate"  # stale
+    assert f.hazard("fire-1").x_m == pytest.approx(1.2)
+    assert len(f.hazards()) == 1
+
+
+def test_lifecycle_confirm_by_count_then_clear_by_observer():
+    f = HazardFusion(FusionParams(confirm_observations=3))
+    assert f.ingest(alert("r1", seq=0, obs=1)).changed[0].state == "tentative"
+    assert f.ingest(alert("r1", seq=1, obs=2)).changed[0].state == "tentative"
+    assert f.ingest(alert("r1", seq=2, obs=3)).changed[0].state == "confirmed"
+    # A robot that never saw it cannot clear it.
+    assert f.ingest(alert("r9", status="gone")).outcome == "ignored"
+    assert f.hazard("fire-1").state == "confirmed"
+    h = f.ingest(alert("r1", seq=3, status="gone", t=9.0)).changed[0]
+    assert h.state == "cleared" and h.last_seen_t_s == 9.0
+    # A cleared hazard takes no new track: a new fire there is a new hazard.
+    assert f.ingest(alert("r2", x=1.0)).outcome == "new"
+    # Its own track seeing it again re-opens it.
+    assert f.ingest(alert("r1", seq=4, obs=4)).changed[0].state == "confirmed"
+
+
+def test_gone_from_another_observing_robot_by_gating():
+    f = HazardFusion()
+    f.ingest(alert("r1"))
+    f.ingest(alert("r2", x=1.05))
+    res = f.ingest(alert("r2", aid="r2-7", status="gone"))
+    assert res.outcome == "updated" and res.changed[0].state == "cleared"
+
+
+def test_retyped_track_moves_to_another_hazard():
+    f = HazardFusion()
+    f.ingest(alert("r1", kind="fire"))
+    res = f.ingest(alert("r1", seq=1, kind="plate"))
+    assert [h.hazard_id for h in res.changed] == ["fire-1", "plate-1"]
+    assert f.hazard("fire-1").state == "cleared" and f.hazard("plate-1").robots == ["r1"]
+
+
+def test_ids_are_deterministic_per_type_and_restore_continues_numbering():
+    alerts = [alert("r1", aid=f"r1-{i}", x=3.0 * i, kind=k)
+              for i, k in enumerate(["fire", "bottle", "fire", "misplaced_object"])]
+    a, b = HazardFusion(), HazardFusion()
+    for al in alerts:
+        a.ingest(al)
+        b.ingest(al)
+    assert [h.hazard_id for h in a.hazards()] == ["fire-1", "bottle-1", "fire-2",
+                                                  "misplaced_object-1"]
+    assert a.hazards() == b.hazards()
+    c = HazardFusion()
+    c.restore(a.hazards(), list(a.tracks().values()))
+    assert c.ingest(alert("r2", x=50.0)).changed[0].hazard_id == "fire-3"
+    assert c.ingest(alert("r1", aid="r1-0", seq=0)).outcome == "duplicate"
+
+
+def test_params_are_validated():
+    with pytest.raises(DecodeError):
+        FusionParams(cov_floor_m2=0.0)
+    with pytest.raises(DecodeError):
+        FusionParams(confirm_observations=0)
