@@ -1,0 +1,91 @@
+"""PerceptionConfig: every threshold of the camera pipeline in one frozen dataclass.
+
+HSV values are OpenCV's 8-bit convention: hue 0..179 (degrees / 2), saturation and value
+0..255. Units are in the field names; each default says why it is what it is. The agent's
+service config can embed it (it is a plain dataclass the strict loader understands).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from shared.codec import check
+
+HsvRange = tuple[int, int, int, int, int, int]  # h_min, h_max, s_min, s_max, v_min, v_max
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    # --- colour masks (Algorithm 2, step 3 and 6) ------------------------------------------
+    # Red wraps around hue 0: two ranges. Fire and red non-fire objects share this mask; the
+    # texture analysis tells them apart. S>=180: the sim's brick wall (hue 13 deg) has S~173,
+    # wood/oak floors ~140-155; the red cushion ~221 and flame red tips > 230.
+    hsv_red_low: HsvRange = (0, 10, 180, 255, 70, 255)
+    hsv_red_high: HsvRange = (168, 179, 180, 255, 70, 255)
+    # Orange flame tongues (hue 22-44 degrees) belong to the fire blob; wood and oak have the
+    # same hue, so only very saturated, bright orange counts.
+    hsv_orange: HsvRange = (11, 21, 200, 255, 150, 255)
+    hsv_white: HsvRange = (0, 179, 0, 45, 185, 255)  # plates: unsaturated and bright
+    hsv_blue: HsvRange = (95, 130, 90, 255, 50, 255)  # bottles: a saturated blue
+    hsv_yellow: HsvRange = (22, 35, 110, 255, 110, 255)  # toys: saturated yellow
+    # --- blobs --------------------------------------------------------------------------------
+    min_area_px: int = 40  # smaller blobs are noise at 320x240 (a bottle at 3 m is ~60 px)
+    max_area_frac: float = 0.35  # larger blobs are walls or floor, never a floor object
+    morph_kernel_px: int = 3  # opening/closing kernel: removes speckle, fills texture holes
+    # --- texture analysis (fire vs red object) ------------------------------------------------
+    # A flame mixes red, orange and yellow (hue spread) and is rough in brightness at the
+    # pixel scale; a red box is one hue with smooth shading. Scores are ratios to these
+    # reference values, averaged with the weights below; >= fire_min_score is fire.
+    fire_ref_hue_std_deg: float = 8.0  # circular std of hue inside the blob, degrees
+    fire_ref_roughness_v: float = 18.0  # mean |Laplacian(V)| inside the eroded blob, 8-bit units
+    fire_ref_entropy_bits: float = 3.0  # Shannon entropy of V in 16 bins
+    fire_ref_flicker_v: float = 20.0  # mean |V_t - V_t-1| of the matched blob, 8-bit units
+    fire_weight_hue: float = 0.35  # weights of the four ratios (sum to 1)
+    fire_weight_roughness: float = 0.35
+    fire_weight_entropy: float = 0.15
+    fire_weight_flicker: float = 0.15
+    fire_min_score: float = 0.55  # decision threshold on the weighted score (0..1)
+    fire_min_area_px: int = 80  # texture statistics need pixels; smaller red blobs are skipped
+    flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
+    # --- shape analysis -----------------------------------------------------------------------
+    plate_min_ellipse_fill: float = 0.80  # blob area / fitted ellipse area (a disc seen at any angle)
+    plate_max_rect_fill: float = 0.90  # blob area / min-area rectangle (a rectangle is ~1.0)
+    bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
+    bottle_standing_max_tilt_deg: float = 30.0  # long axis within this of image vertical -> standing
+    # --- locating on the floor ----------------------------------------------------------------
+    pixel_sigma_px: float = 2.0  # contact-point noise (blob edges, mask threshold)
+    head_pitch_sigma_rad: float = 0.02  # gait pitch oscillation the head angles do not report
+    head_yaw_sigma_rad: float = 0.01  # head yaw encoder and gait sway
+    max_locate_range_m: float = 4.5  # farther floor points are too uncertain to map
+    # Contact point -> object centre along the viewing direction (the object's radius):
+    # bottom-centre of a standing object is its front edge, not its centre.
+    centre_offset_fire_m: float = 0.12
+    centre_offset_bottle_m: float = 0.035  # bottle radius (standing or lying)
+    centre_offset_other_m: float = 0.05
+    # --- tracking -----------------------------------------------------------------------------
+    track_gate_chi2: float = 13.8  # Mahalanobis gate, chi-square 2 dof at 99.9 %
+    track_gate_max_m: float = 0.8  # never associate farther than this, whatever the covariance
+    track_min_sigma_m: float = 0.05  # covariance floor: frames share pose error, not independent
+    track_confirm_observations: int = 2  # frames before a track is announced (one-frame noise)
+    track_confirm_window_s: float = 3.0  # ...within this time, else the tentative track is dropped
+    track_confidence_half_obs: float = 3.0  # confidence = n / (n + this): 2 obs 0.4, 10 obs 0.77
+    track_republish_s: float = 1.0  # re-publish a track with new evidence at most this often
+
+    def __post_init__(self) -> None:
+        for name in ("hsv_red_low", "hsv_red_high", "hsv_orange", "hsv_white", "hsv_blue",
+                     "hsv_yellow"):
+            h0, h1, s0, s1, v0, v1 = getattr(self, name)
+            check(0 <= h0 <= h1 <= 179 and 0 <= s0 <= s1 <= 255 and 0 <= v0 <= v1 <= 255, name,
+                  "must be (h_min, h_max, s_min, s_max, v_min, v_max) within 0..179/255, min <= max")
+        check(self.min_area_px >= 1, "min_area_px", "must be >= 1")
+        check(0.0 < self.max_area_frac <= 1.0, "max_area_frac", "must be within (0, 1]")
+        w = (self.fire_weight_hue + self.fire_weight_roughness + self.fire_weight_entropy
+             + self.fire_weight_flicker)
+        check(abs(w - 1.0) < 1e-6, "fire_weight_hue", "the four fire weights must sum to 1")
+        check(0.0 < self.fire_min_score < 1.0, "fire_min_score", "must be within (0, 1)")
+        check(self.pixel_sigma_px > 0 and self.head_pitch_sigma_rad >= 0, "pixel_sigma_px",
+              "noise sigmas must be positive")
+        check(self.track_gate_chi2 > 0 and self.track_gate_max_m > 0, "track_gate_chi2",
+              "gates must be positive")
+        check(self.track_confirm_observations >= 1, "track_confirm_observations", "must be >= 1")
+        check(self.track_min_sigma_m > 0, "track_min_sigma_m", "must be > 0")

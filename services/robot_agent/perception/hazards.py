@@ -1,0 +1,241 @@
+"""Hazard detection on one camera image (the reference paper's Algorithm 2).
+
+RGB -> HSV -> colour masks (red/orange, white, blue, yellow) -> contours -> per-blob analysis:
+
+* red/orange blobs: texture analysis decides *fire* or *red_object*. A flame mixes hues
+  (red, orange, yellow core) and is rough in brightness at the pixel scale, and it changes
+  from frame to frame; a red box or cushion is one hue with smooth shading and is static.
+  Four measurements, each a ratio to a reference value (PerceptionConfig.fire_ref_*):
+  circular hue std, mean |Laplacian(V)| (roughness), V entropy, and flicker (mean |dV|
+  against the previous frame at the blob's motion-compensated position). Their weighted,
+  saturated mean is the fire score.
+* white blobs: a plate is a disc on the floor, an ellipse in the image: the blob must fill its
+  fitted ellipse and must *not* fill its minimum-area rectangle (walls, doors, paper are boxes).
+* blue blobs: bottles; the minimum-area rectangle's long axis says standing or lying.
+* yellow blobs: toys (for placement validation; never a hazard by themselves).
+
+Each Detection carries the pixel where the object touches the floor (contact_px), which
+:func:`perception.locate.locate` projects onto the floor with the camera pose.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+
+from .config import HsvRange, PerceptionConfig
+
+DetectionKind = Literal["fire", "red_object", "bottle", "plate", "toy"]
+
+
+@dataclass(frozen=True)
+class Detection:
+    kind: DetectionKind
+    bbox: tuple[int, int, int, int]  # x, y, w, h in pixels
+    contact_px: tuple[float, float]  # (u, v): where the object meets the floor
+    area_px: float  # contour area
+    score: float  # 0..1: fire score for red blobs, shape fit for the others
+    shape: str = ""  # "standing" / "lying" (bottles), "ellipse" (plates), "blob"
+    ellipse: tuple[tuple[float, float], tuple[float, float], float] | None = None  # cv2.fitEllipse
+    texture: dict[str, float] = field(default_factory=dict)  # red blobs: the four measurements
+    centre_offset_m: float = 0.0  # contact point -> object centre along the view direction
+
+
+def _mask(hsv: np.ndarray, r: HsvRange) -> np.ndarray:
+    h0, h1, s0, s1, v0, v1 = r
+    return cv2.inRange(hsv, (h0, s0, v0), (h1, s1, v1))
+
+
+def _circular_std_deg(hue: np.ndarray) -> float:
+    """Circular standard deviation of OpenCV hues (0..179), in degrees."""
+    if hue.size == 0:
+        return 0.0
+    ang = hue.astype(np.float32) * (np.pi / 90.0)
+    c, s = float(np.mean(np.cos(ang))), float(np.mean(np.sin(ang)))
+    r = min(1.0, math.hypot(c, s))
+    return math.degrees(math.sqrt(max(0.0, -2.0 * math.log(max(r, 1e-9)))))
+
+
+def _entropy_bits(values: np.ndarray, bins: int = 16) -> float:
+    if values.size == 0:
+        return 0.0
+    hist = np.bincount((values.astype(np.int32) * bins) >> 8, minlength=bins).astype(np.float64)
+    p = hist[hist > 0] / values.size
+    return float(-(p * np.log2(p)).sum())
+
+
+@dataclass
+class _RedBlob:
+    centroid: tuple[float, float]
+    bbox: tuple[int, int, int, int]
+
+
+class HazardDetector:
+    """Stateful only for flicker: it remembers the previous frame's V channel and red blobs."""
+
+    def __init__(self, cfg: PerceptionConfig | None = None):
+        self.cfg = cfg or PerceptionConfig()
+        k = self.cfg.morph_kernel_px
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        self._prev_v: np.ndarray | None = None
+        self._prev_t: float = -math.inf
+        self._prev_red: list[_RedBlob] = []
+
+    # -- public ------------------------------------------------------------------------------
+    def detect(self, rgb: np.ndarray, t_s: float) -> list[Detection]:
+        cfg = self.cfg
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        v = hsv[:, :, 2]
+        max_area = cfg.max_area_frac * rgb.shape[0] * rgb.shape[1]
+        prev_ok = self._prev_v is not None and 0.0 < t_s - self._prev_t <= cfg.flicker_max_dt_s
+        dets: list[Detection] = []
+        red_now: list[_RedBlob] = []
+
+        red = _mask(hsv, cfg.hsv_red_low) | _mask(hsv, cfg.hsv_red_high) | _mask(hsv, cfg.hsv_orange)
+        for cnt, area in self._blobs(red, max_area, cfg.fire_min_area_px):
+            det, blob = self._red_blob(cnt, area, hsv, v, prev_ok)
+            dets.append(det)
+            red_now.append(blob)
+        fires = [d.bbox for d in dets if d.kind == "fire"]
+
+        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_white), max_area, cfg.min_area_px):
+            d = self._plate(cnt, area)
+            if d is not None:
+                dets.append(d)
+        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_blue), max_area, cfg.min_area_px):
+            dets.append(self._bottle(cnt, area))
+        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_yellow), max_area, cfg.min_area_px):
+            x, y, w, h = cv2.boundingRect(cnt)
+            if any(_overlap((x, y, w, h), f) > 0.3 for f in fires):
+                continue  # a flame's yellow core, not a toy
+            dets.append(Detection("toy", (x, y, w, h), (x + w / 2.0, float(y + h)), area, 1.0,
+                                  "blob", centre_offset_m=cfg.centre_offset_other_m))
+
+        self._prev_v, self._prev_t, self._prev_red = v.copy(), t_s, red_now
+        return dets
+
+    # -- blobs -------------------------------------------------------------------------------
+    def _blobs(self, mask: np.ndarray, max_area: float, min_area: float):
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        for cnt in contours:
+            area = cv2.contourArea(cnt)
+            if min_area <= area <= max_area:
+                yield cnt, float(area)
+
+    def texture_metrics(self, cnt: np.ndarray, hsv: np.ndarray, prev_shift: tuple[int, int] | None
+                        ) -> dict[str, float]:
+        """The four fire measurements inside one contour (see the module docstring)."""
+        x, y, w, h = cv2.boundingRect(cnt)
+        roi = hsv[y:y + h, x:x + w]
+        filled = np.zeros((h, w), np.uint8)
+        cv2.drawContours(filled, [cnt - np.array([x, y])], -1, 255, thickness=cv2.FILLED)
+        inner = cv2.erode(filled, self._kernel, iterations=1)
+        if not inner.any():
+            inner = filled
+        sel = inner > 0
+        colourful = sel & (roi[:, :, 1] >= 60)  # hue is meaningless on grey pixels
+        v_roi = roi[:, :, 2]
+        lap = cv2.Laplacian(v_roi, cv2.CV_16S, ksize=1)
+        m = {
+            "hue_std_deg": _circular_std_deg(roi[:, :, 0][colourful]),
+            "roughness_v": float(np.abs(lap[sel]).mean()),
+            "entropy_bits": _entropy_bits(v_roi[sel]),
+            "flicker_v": -1.0,  # unknown (no previous frame)
+        }
+        if prev_shift is not None and self._prev_v is not None:
+            dx, dy = prev_shift
+            ys, xs = np.nonzero(sel)
+            px, py = xs + x - dx, ys + y - dy
+            hh, ww = self._prev_v.shape
+            ok = (px >= 0) & (px < ww) & (py >= 0) & (py < hh)
+            if ok.sum() >= 10:
+                now = v_roi[ys[ok], xs[ok]].astype(np.int16)
+                before = self._prev_v[py[ok], px[ok]].astype(np.int16)
+                m["flicker_v"] = float(np.abs(now - before).mean())
+        return m
+
+    def fire_score(self, m: dict[str, float]) -> float:
+        """Weighted mean of the measurements' ratios to their references, each capped at 1.
+        Without a previous frame the flicker weight is spread over the other three."""
+        c = self.cfg
+        parts = [(c.fire_weight_hue, m["hue_std_deg"] / c.fire_ref_hue_std_deg),
+                 (c.fire_weight_roughness, m["roughness_v"] / c.fire_ref_roughness_v),
+                 (c.fire_weight_entropy, m["entropy_bits"] / c.fire_ref_entropy_bits)]
+        if m["flicker_v"] >= 0.0:
+            parts.append((c.fire_weight_flicker, m["flicker_v"] / c.fire_ref_flicker_v))
+        wsum = sum(w for w, _ in parts)
+        return float(sum(w * min(1.0, r) for w, r in parts) / wsum)
+
+    def _red_blob(self, cnt, area, hsv, v, prev_ok) -> tuple[Detection, _RedBlob]:
+        cfg = self.cfg
+        x, y, w, h = cv2.boundingRect(cnt)
+        mom = cv2.moments(cnt)
+        cen = (mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]) if mom["m00"] else (x + w / 2, y + h / 2)
+        shift = None
+        if prev_ok and self._prev_red:
+            best = max(self._prev_red, key=lambda b: _overlap((x, y, w, h), b.bbox))
+            if _overlap((x, y, w, h), best.bbox) > 0.3:
+                shift = (int(round(cen[0] - best.centroid[0])), int(round(cen[1] - best.centroid[1])))
+        m = self.texture_metrics(cnt, hsv, shift)
+        score = self.fire_score(m)
+        fire = score >= cfg.fire_min_score
+        det = Detection("fire" if fire else "red_object", (x, y, w, h), (x + w / 2.0, float(y + h)),
+                        area, score, "blob", texture=m,
+                        centre_offset_m=cfg.centre_offset_fire_m if fire else cfg.centre_offset_other_m)
+        return det, _RedBlob(cen, (x, y, w, h))
+
+    def _plate(self, cnt, area) -> Detection | None:
+        cfg = self.cfg
+        if len(cnt) < 5:
+            return None
+        (ex, ey), (ea, eb), eang = cv2.fitEllipse(cnt)
+        ell_area = math.pi * ea * eb / 4.0
+        (_, _), (rw, rh), _ = cv2.minAreaRect(cnt)
+        ell_fill = area / ell_area if ell_area > 0 else 0.0
+        rect_fill = area / (rw * rh) if rw * rh > 0 else 1.0
+        if ell_fill < cfg.plate_min_ellipse_fill or rect_fill > cfg.plate_max_rect_fill:
+            return None
+        x, y, w, h = cv2.boundingRect(cnt)
+        # A flat disc: its centre on the floor projects near the ellipse centre.
+        score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
+        return Detection("plate", (x, y, w, h), (float(ex), float(ey)), area, score, "ellipse",
+                         ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)))
+
+    def _bottle(self, cnt, area) -> Detection:
+        cfg = self.cfg
+        x, y, w, h = cv2.boundingRect(cnt)
+        (rx, ry), (rw, rh), ang = cv2.minAreaRect(cnt)
+        long_side, short_side = max(rw, rh), max(1e-6, min(rw, rh))
+        elong = long_side / short_side
+        # Angle of the long axis from the image x axis, folded to [0, 90].
+        axis_deg = ang if rw >= rh else ang + 90.0
+        tilt_from_vertical = abs(90.0 - (axis_deg % 180.0))
+        standing = elong >= cfg.bottle_min_elongation and tilt_from_vertical <= cfg.bottle_standing_max_tilt_deg
+        if standing:
+            contact = (x + w / 2.0, float(y + h))  # the base: bottom-centre
+        else:
+            # Lying: the silhouette's lowest pixel below the centre touches the floor on the
+            # near side of the bottle, one radius in front of its axis.
+            col = cnt[np.abs(cnt[:, 0, 0] - rx) <= 1.5]
+            v_low = float(col[:, 0, 1].max()) if len(col) else float(ry)
+            contact = (float(rx), v_low)
+        score = float(min(1.0, elong / cfg.bottle_min_elongation))
+        return Detection("bottle", (x, y, w, h), contact, area, score,
+                         "standing" if standing else "lying",
+                         centre_offset_m=cfg.centre_offset_bottle_m)
+
+
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:
+    """Intersection over the smaller box's area (containment counts fully)."""
+    ax, ay, aw, ah = a
+    bx, by, bw, bh = b
+    iw = max(0, min(ax + aw, bx + bw) - max(ax, bx))
+    ih = max(0, min(ay + ah, by + bh) - max(ay, by))
+    small = min(aw * ah, bw * bh)
+    return iw * ih / small if small > 0 else 0.0

@@ -1,0 +1,185 @@
+"""Tracking located detections over frames: one physical object -> one track -> one alert.
+
+Each observation (kind, world xy, 2x2 cov) is associated with the nearest track of its
+family (fire and red_object share the "red" family, so a flame that texture analysis
+misreads in a frame does not start a second object) inside a Mahalanobis gate and a hard
+distance gate; unmatched observations open tentative tracks. A track's position is the
+information-form fusion of its observations, with a covariance floor because successive
+frames share the same pose error and are not independent.
+
+A track is announced (``is_new``) once it has ``track_confirm_observations`` observations
+of its class within ``track_confirm_window_s``; that is when the paper's console lines are
+produced, once per object. Afterwards it is re-published (seq + 1) with growing confidence
+at most every ``track_republish_s`` while new evidence arrives. red_object and toy tracks
+never produce TrackEvents: red objects only print their console line, toys are kept for
+placement validation (:meth:`HazardTracker.tracks`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import PerceptionConfig
+
+HAZARD_KINDS = ("fire", "bottle", "plate")
+_FAMILY = {"fire": "red", "red_object": "red", "bottle": "bottle", "plate": "plate", "toy": "toy"}
+_WARN = {"fire": "WARNING: Fire detected - hazard!",
+         "bottle": "WARNING: Bottle detected on the floor - hazard!",
+         "plate": "WARNING: Plate detected on the floor - hazard!"}
+RED_OBJECT_LINE = "Red object detected, but not fire (based on texture analysis)"
+
+
+def console_level(line: str) -> str:
+    """Log level of a console line: the paper's warnings start with 'WARNING:'."""
+    return "WARNING" if line.startswith("WARNING:") else "INFO"
+
+
+@dataclass(frozen=True)
+class TrackEvent:
+    alert_id: str  # "<robot>-<n>", unique per robot and object
+    seq: int  # 0 when new, +1 at each re-publication
+    hazard_type: str  # "fire" | "bottle" | "plate"
+    xy: tuple[float, float]  # world frame, metres
+    cov: np.ndarray  # 2x2, m^2
+    confidence: float  # 0..1
+    observations: int
+    is_new: bool
+    console: tuple[str, ...]  # the paper's lines (only on the new event)
+    t_s: float
+
+
+@dataclass
+class Track:
+    track_id: int
+    family: str
+    xy: np.ndarray
+    cov: np.ndarray
+    first_t_s: float
+    last_t_s: float
+    counts: dict[str, int]
+    announced: str | None = None  # the class it was announced as
+    alert_id: str = ""
+    seq: int = -1
+    last_emit_t_s: float = -np.inf
+    last_emit_n: int = 0
+
+    @property
+    def observations(self) -> int:
+        return sum(self.counts.values())
+
+    @property
+    def kind(self) -> str:
+        """Majority class (fire wins ties against red_object: missing a fire costs more)."""
+        return max(self.counts, key=lambda k: (self.counts[k], k == "fire"))
+
+
+class HazardTracker:
+    def __init__(self, cfg: PerceptionConfig | None = None, robot_id: str = "robot"):
+        self.cfg = cfg or PerceptionConfig()
+        self.robot_id = robot_id
+        self._tracks: list[Track] = []
+        self._next_id = 1
+        self._next_alert = 1
+        self.console: list[str] = []  # every console line of the last update (red objects too)
+
+    def tracks(self, kind: str | None = None, confirmed_only: bool = False) -> list[Track]:
+        return [t for t in self._tracks if (kind is None or t.kind == kind)
+                and (not confirmed_only or t.observations >= self.cfg.track_confirm_observations)]
+
+    def _floor(self, cov: np.ndarray) -> np.ndarray:
+        w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+        w = np.maximum(w, self.cfg.track_min_sigma_m ** 2)
+        return (v * w) @ v.T
+
+    def _associate(self, observations) -> list[tuple[int, Track | None]]:
+        cfg = self.cfg
+        pairs = []
+        for i, (kind, xy, cov) in enumerate(observations):
+            for tr in self._tracks:
+                if tr.family != _FAMILY[kind]:
+                    continue
+                d = np.asarray(xy) - tr.xy
+                if float(np.hypot(*d)) > cfg.track_gate_max_m:
+                    continue
+                s = tr.cov + self._floor(np.asarray(cov))
+                d2 = float(d @ np.linalg.solve(s, d))
+                if d2 <= cfg.track_gate_chi2:
+                    pairs.append((d2, i, tr))
+        pairs.sort(key=lambda p: p[0])
+        used_obs, used_tr, out = set(), set(), []
+        for _, i, tr in pairs:
+            if i in used_obs or tr.track_id in used_tr:
+                continue
+            used_obs.add(i)
+            used_tr.add(tr.track_id)
+            out.append((i, tr))
+        out.extend((i, None) for i in range(len(observations)) if i not in used_obs)
+        return out
+
+    def update(self, t_s: float, observations) -> list[TrackEvent]:
+        """observations: iterable of (kind, xy (2,), cov (2, 2)). Returns the hazard events."""
+        cfg = self.cfg
+        observations = [(k, np.asarray(xy, float), np.asarray(c, float)) for k, xy, c in observations
+                        if k in _FAMILY]
+        # Tentative tracks that never gathered enough evidence are dropped (one-frame noise).
+        self._tracks = [tr for tr in self._tracks
+                        if tr.announced is not None or tr.observations >= cfg.track_confirm_observations
+                        or t_s - tr.first_t_s <= cfg.track_confirm_window_s]
+        self.console = []
+        touched: list[Track] = []
+        for i, tr in self._associate(observations):
+            kind, xy, cov = observations[i]
+            r = self._floor(cov)
+            if tr is None:
+                tr = Track(self._next_id, _FAMILY[kind], xy.copy(), r, t_s, t_s, {kind: 1})
+                self._next_id += 1
+                self._tracks.append(tr)
+            else:
+                info = np.linalg.inv(tr.cov) + np.linalg.inv(r)
+                new_cov = np.linalg.inv(info)
+                tr.xy = new_cov @ (np.linalg.solve(tr.cov, tr.xy) + np.linalg.solve(r, xy))
+                tr.cov = self._floor(new_cov)
+                tr.counts[kind] = tr.counts.get(kind, 0) + 1
+                tr.last_t_s = t_s
+            touched.append(tr)
+        events = []
+        for tr in touched:
+            ev = self._maybe_emit(tr, t_s)
+            if ev is not None:
+                events.append(ev)
+        return events
+
+    def _confidence(self, tr: Track) -> float:
+        n = tr.counts.get(tr.kind, 0)
+        frac = n / tr.observations
+        return float(frac * n / (n + self.cfg.track_confidence_half_obs))
+
+    def _maybe_emit(self, tr: Track, t_s: float) -> TrackEvent | None:
+        cfg = self.cfg
+        kind = tr.kind
+        n = tr.counts.get(kind, 0)
+        if tr.announced != kind and tr.announced not in HAZARD_KINDS and n >= cfg.track_confirm_observations:
+            tr.announced = kind
+            if kind == "red_object":
+                self.console.append(RED_OBJECT_LINE)
+                return None
+            if kind not in HAZARD_KINDS:
+                return None  # toys: tracked silently
+            tr.alert_id = f"{self.robot_id}-{self._next_alert}"
+            self._next_alert += 1
+            tr.seq = 0
+            lines = (f"Added {kind} hazard to map at ({tr.xy[0]:.2f}, {tr.xy[1]:.2f})", _WARN[kind])
+            self.console.extend(lines)
+            return self._event(tr, t_s, True, lines)
+        if (tr.announced in HAZARD_KINDS and tr.observations > tr.last_emit_n
+                and t_s - tr.last_emit_t_s >= cfg.track_republish_s):
+            tr.seq += 1
+            return self._event(tr, t_s, False, ())
+        return None
+
+    def _event(self, tr: Track, t_s: float, is_new: bool, lines: tuple[str, ...]) -> TrackEvent:
+        tr.last_emit_t_s, tr.last_emit_n = t_s, tr.observations
+        return TrackEvent(tr.alert_id, tr.seq, str(tr.announced), (float(tr.xy[0]), float(tr.xy[1])),
+                          tr.cov.copy(), self._confidence(tr), tr.observations, is_new, lines, t_s)

@@ -1,0 +1,147 @@
+"""Hazard detection, floor location and tracking on synthetic images with known content."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.robot_agent.perception import (
+    RED_OBJECT_LINE,
+    HazardDetector,
+    HazardTracker,
+    PerceptionConfig,
+    locate,
+)
+from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
+from shared.codec import DecodeError
+
+INTR = default_intrinsics()
+POSE = (1.0, 1.0, 0.0)
+PITCH = 0.35
+SCENE = [Thing("plate", (2.0, 1.3)), Thing("bottle", (2.2, 0.6)), Thing("fire", (3.0, 1.5)),
+         Thing("red_box", (2.8, 0.3), 0.3), Thing("toy", (1.8, 0.9)),
+         Thing("bottle_lying", (2.5, 1.0), 0.5)]
+
+
+def _frames(n: int, things=SCENE, pose=POSE, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return [paint(things, pose, 0.0, PITCH, INTR, rng, k) for k in range(n)]
+
+
+def _detect_all(frames):
+    det = HazardDetector(PerceptionConfig())
+    return [det.detect(f, 0.1 * k) for k, f in enumerate(frames)]
+
+
+def test_every_class_is_found_and_red_box_is_not_fire():
+    dets = _detect_all(_frames(3))
+    for ds in dets:  # the first frame (no flicker yet) as well as the later ones
+        kinds = sorted(d.kind for d in ds)
+        assert kinds == ["bottle", "bottle", "fire", "plate", "red_object", "toy"], kinds
+    last = {d.kind: d for d in dets[-1]}
+    assert last["fire"].texture["flicker_v"] > last["red_object"].texture["flicker_v"]
+    assert last["fire"].score > 0.8 and last["red_object"].score < 0.4
+    shapes = sorted(d.shape for d in dets[-1] if d.kind == "bottle")
+    assert shapes == ["lying", "standing"]
+
+
+def test_positions_match_the_projection_model():
+    ds = _detect_all(_frames(2))[-1]
+    truth = {"fire": [(3.0, 1.5)], "plate": [(2.0, 1.3)], "toy": [(1.8, 0.9)],
+             "bottle": [(2.2, 0.6), (2.5, 1.0)]}
+    for d in ds:
+        if d.kind == "red_object":
+            continue
+        xy, cov = locate(d, POSE, 0.0, PITCH, INTR, np.diag([1e-4, 1e-4, 1e-4]))
+        err = min(math.dist(xy, t) for t in truth[d.kind])
+        assert err < 0.12, (d.kind, xy, err)
+        # the error is within 3 sigma of the propagated covariance (range direction dominates)
+        assert err < 3 * math.sqrt(np.linalg.eigvalsh(cov).max()), (d.kind, err, cov)
+
+
+def test_uniform_red_vs_flame_noise_rectangles():
+    rng = np.random.default_rng(3)
+    img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
+    img[60:140, 30:110] = (200, 25, 30)  # uniform red with a soft gradient
+    img[60:140, 30:110, 0] = np.linspace(170, 210, 80, dtype=np.uint8)[:, None]
+    heat = rng.random((80, 80))
+    flame = np.stack([150 + 105 * heat, 30 + 200 * heat ** 2, 20 * heat], axis=-1)  # red..yellow
+    img[60:140, 200:280] = flame.astype(np.uint8)
+    ds = HazardDetector().detect(img, 0.0)
+    by_x = sorted(ds, key=lambda d: d.bbox[0])
+    assert [d.kind for d in by_x] == ["red_object", "fire"]
+
+
+def test_walls_and_tiles_are_not_plates():
+    img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
+    img[0:100, :] = (225, 220, 205)  # a bright plaster wall across the top
+    img[150:200, 40:120] = (230, 230, 225)  # one white floor tile (a rectangle)
+    assert [d.kind for d in HazardDetector().detect(img, 0.0)] == []
+
+
+def test_locate_above_horizon_and_pose_uncertainty():
+    det = _detect_all(_frames(1))[0][0]
+    sky = type(det)(det.kind, det.bbox, (160.0, 5.0), det.area_px, det.score)
+    assert locate(sky, POSE, 0.0, 0.0, INTR) is None  # row 5 with a level head: above horizon
+    small = locate(det, POSE, 0.0, PITCH, INTR, np.diag([1e-6, 1e-6, 1e-6]))[1]
+    big = locate(det, POSE, 0.0, PITCH, INTR, np.diag([0.04, 0.04, 0.01]))[1]
+    assert np.trace(big) > np.trace(small) + 0.07
+
+
+def test_tracker_one_object_one_alert_growing_confidence():
+    tr = HazardTracker(PerceptionConfig(), "nao1")
+    cov = np.diag([0.01, 0.01])
+    rng = np.random.default_rng(1)
+    events = []
+    for k in range(40):
+        obs = [("bottle", np.array([7.35, 0.0]) + rng.normal(0, 0.05, 2), cov),
+               ("plate", np.array([3.4, 0.9]) + rng.normal(0, 0.05, 2), cov)]
+        events += tr.update(0.1 * k, obs)
+    new = [e for e in events if e.is_new]
+    assert sorted(e.hazard_type for e in new) == ["bottle", "plate"]
+    bottle = [e for e in events if e.hazard_type == "bottle"]
+    assert len({e.alert_id for e in bottle}) == 1 and bottle[0].alert_id.startswith("nao1-")
+    assert [e.seq for e in bottle] == list(range(len(bottle))) and len(bottle) >= 3
+    assert bottle[-1].confidence > bottle[0].confidence
+    assert bottle[0].console[1] == "WARNING: Bottle detected on the floor - hazard!"
+    assert bottle[0].console[0].startswith("Added bottle hazard to map at (7.3")
+    assert all(e.console == () for e in bottle[1:])
+    assert math.dist(bottle[-1].xy, (7.35, 0.0)) < 0.05
+
+
+def test_tracker_red_object_prints_once_and_never_alerts():
+    tr = HazardTracker(PerceptionConfig(), "nao1")
+    lines, events = [], []
+    for k in range(10):
+        events += tr.update(0.1 * k, [("red_object", (4.6, 4.1), np.eye(2) * 0.01)])
+        lines += tr.console
+    assert events == [] and lines == [RED_OBJECT_LINE]
+
+
+def test_tracker_fire_misread_once_stays_one_fire():
+    tr = HazardTracker(PerceptionConfig(), "nao2")
+    events = []
+    for k, kind in enumerate(["fire", "red_object", "fire", "fire", "fire"]):
+        events += tr.update(0.1 * k, [(kind, (10.3, 3.6), np.eye(2) * 0.01)])
+    assert [e.hazard_type for e in events if e.is_new] == ["fire"]
+    assert events[0].console[1] == "WARNING: Fire detected - hazard!"
+
+
+def test_tracker_drops_single_frame_noise_and_separates_objects():
+    tr = HazardTracker(PerceptionConfig(), "nao1")
+    assert tr.update(0.0, [("bottle", (1.0, 1.0), np.eye(2) * 0.01)]) == []
+    assert tr.update(5.0, [("bottle", (1.0, 1.0), np.eye(2) * 0.01)]) == []  # old one expired
+    ev = tr.update(5.1, [("bottle", (1.0, 1.0), np.eye(2) * 0.01),
+                         ("bottle", (2.5, 1.0), np.eye(2) * 0.01)])
+    ev += tr.update(5.2, [("bottle", (2.5, 1.0), np.eye(2) * 0.01)])
+    assert sorted(round(e.xy[0], 1) for e in ev if e.is_new) == [1.0, 2.5]
+    assert len({e.alert_id for e in ev}) == 2
+
+
+def test_config_is_validated():
+    with pytest.raises(DecodeError):
+        PerceptionConfig(hsv_blue=(130, 95, 0, 255, 0, 255))
+    with pytest.raises(DecodeError):
+        PerceptionConfig(fire_weight_hue=0.9)
