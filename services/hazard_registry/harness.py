@@ -97,8 +97,23 @@ class RegistryProcess:
             self.kill()
             raise
 
-    def kill(self) -> None:
-        """SIGKILL (a crash): no chance to write anything at exit."""
-        if self.proc is not None:
-            self._signal(signal.SIGKILL)
-            self.proc.wait(10.0)
+    def kill(self, session: zenoh.Session | None = None, timeout_s: float = 10.0) -> None:
+        """SIGKILL (a crash): no chance to write anything at exit. With ``session``, also wait
+        until the router has dropped its liveliness token (so a restart is not mistaken for
+        the old process)."""
+        if self.proc is None:
+            return
+        gone = threading.Event()
+        sub = None
+        if session is not None:
+            sub = session.liveliness().declare_subscriber(
+                keys.service_alive(SERVICE),
+                lambda s: gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
+        self._signal(signal.SIGKILL)
+        self.proc.wait(timeout_s)
+        if sub is not None:
+            try:
+                if not gone.wait(timeout_s):
+                    raise RuntimeError("registry's liveliness token outlived its process")
+            finally:
+                sub.undeclare()
