@@ -76,6 +76,7 @@ class AgentService:
         self.out_dir = out_dir
         self._datalog = None
         self._tum = None
+        self._odom_tum = None
         self._clock: ClockTick | None = None
         self._clock_wall = 0.0
         self.ticks = 0
@@ -114,14 +115,16 @@ class AgentService:
             self._datalog = (f, csv.DictWriter(f, fieldnames=DATALOG_FIELDS))
             self._datalog[1].writeheader()
             self._tum = open(self.out_dir / f"{rid}_est.tum", "w")  # noqa: SIM115
+            self._odom_tum = open(self.out_dir / f"{rid}_odom.tum", "w")  # noqa: SIM115
         ctx.announce()
 
     def close(self) -> None:
         self.write_features()
         if self._datalog:
             self._datalog[0].close()
-        if self._tum:
-            self._tum.close()
+        for f in (self._tum, self._odom_tum):
+            if f:
+                f.close()
         stats = {
             "robot_id": self.rid,
             "ticks": self.ticks,
@@ -200,10 +203,8 @@ class AgentService:
             self.pub_pose.put(out.pose.encode())
             if self._tum:
                 p = out.pose
-                self._tum.write(
-                    f"{p.t_s:.3f} {p.x_m:.5f} {p.y_m:.5f} 0 0 0 "
-                    f"{math.sin(p.theta_rad / 2):.6f} {math.cos(p.theta_rad / 2):.6f}\n"
-                )
+                _tum_line(self._tum, p.t_s, p.x_m, p.y_m, p.theta_rad)
+                _tum_line(self._odom_tum, p.t_s, *self.core.dead_reckoning)
         for level, text in out.logs:
             self.console(clock.tick, clock.t_s, level, text)
         if self._datalog:
@@ -229,6 +230,10 @@ class AgentService:
             f.write("x_m,y_m\n")
             for p in self.core.map_points():
                 f.write(f"{p.x_m:.4f},{p.y_m:.4f}\n")
+
+
+def _tum_line(f, t_s: float, x: float, y: float, theta: float) -> None:
+    f.write(f"{t_s:.3f} {x:.5f} {y:.5f} 0 0 0 {math.sin(theta / 2):.6f} {math.cos(theta / 2):.6f}\n")
 
 
 def main(argv: list[str] | None = None) -> int:

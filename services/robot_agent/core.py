@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.robot_agent.config import AgentConfig
-from services.robot_agent.estimator import PoseEkf
+from services.robot_agent.estimator import PoseEkf, compose_odometry
 from services.robot_agent.motion import MotionController
 from services.robot_agent.perception import HazardDetector, HazardTracker, console_level, locate
 from shared.messages import (
@@ -23,6 +23,7 @@ from shared.messages import (
     ClockTick,
     Hazard,
     ImuBatch,
+    MapPoint,
     MotionCommand,
     OdometryIncrement,
     PoseEstimate,
@@ -78,6 +79,7 @@ class AgentCore:
         self.tracker = HazardTracker(cfg.perception, robot_id)
         self.sync = TickSync()
         self.start_yaw_rad = start_yaw_rad
+        self.dead_reckoning = (float(start_xy[0]), float(start_xy[1]), float(start_yaw_rad))
         self._imu_yaw_offset: float | None = None
         self.sonar: tuple[float | None, float | None] = (None, None)
         self.imu_rpy = (0.0, 0.0, 0.0)
@@ -94,6 +96,8 @@ class AgentCore:
     # --- sensors ------------------------------------------------------------------------------
     def on_odometry(self, msg: OdometryIncrement) -> None:
         self.ekf.predict_odometry(msg.dx_m, msg.dy_m, msg.dtheta_rad)
+        # Dead reckoning on the same increments: the baseline every metric is compared with.
+        self.dead_reckoning = compose_odometry(*self.dead_reckoning, msg.dx_m, msg.dy_m, msg.dtheta_rad)
         self.distance_m += math.hypot(msg.dx_m, msg.dy_m)
         self.sync.mark(msg.tick, "odometry")
 
@@ -123,10 +127,12 @@ class AgentCore:
             if loc is not None:
                 observations.append((det.kind, loc[0], loc[1]))
         alerts = []
-        for ev in self.tracker.update(frame.t_s, observations):
-            for line in ev.console:
-                self._pending_logs.append((console_level(line), line))
-                self._pending_info.append(line)
+        events = self.tracker.update(frame.t_s, observations)
+        # The tracker's console holds every line of this update, the red-object one included.
+        for line in self.tracker.console:
+            self._pending_logs.append((console_level(line), line))
+            self._pending_info.append(line)
+        for ev in events:
             if ev.hazard_type not in HAZARD_TYPES:
                 continue  # e.g. a red object that texture analysis says is not fire
             alerts.append(
@@ -241,6 +247,9 @@ class AgentCore:
                 round(self.distance_m, 4),
             )
         return TickOutput(self.last_cmd, pose, logs, datalog)
+
+    def map_points(self) -> list[MapPoint]:
+        return []
 
     def pose_array(self) -> np.ndarray:
         return np.asarray(self.ekf.pose, dtype=float)
