@@ -25,13 +25,16 @@ class PerceptionConfig:
     # Orange flame tongues (hue 22-44 degrees) belong to the fire blob; wood and oak have the
     # same hue, so only very saturated, bright orange counts.
     hsv_orange: HsvRange = (11, 21, 200, 255, 150, 255)
-    hsv_white: HsvRange = (0, 179, 0, 45, 185, 255)  # plates: unsaturated and bright
+    # Plates: unsaturated and brighter than anything else white. The sim's lit plate renders
+    # at V=255; kitchen tiles, plaster and marble stay below ~230.
+    hsv_white: HsvRange = (0, 179, 0, 30, 240, 255)
     hsv_blue: HsvRange = (95, 130, 90, 255, 50, 255)  # bottles: a saturated blue
     hsv_yellow: HsvRange = (22, 35, 110, 255, 110, 255)  # toys: saturated yellow
     # --- blobs --------------------------------------------------------------------------------
     min_area_px: int = 40  # smaller blobs are noise at 320x240 (a bottle at 3 m is ~60 px)
     max_area_frac: float = 0.35  # larger blobs are walls or floor, never a floor object
     morph_kernel_px: int = 3  # opening/closing kernel: removes speckle, fills texture holes
+    red_close_px: int = 9  # the red mask is closed harder: flame tongues and gaps are one fire
     # --- texture analysis (fire vs red object) ------------------------------------------------
     # A flame mixes red, orange and yellow (hue spread) and is rough in brightness at the
     # pixel scale; a red box is one hue with smooth shading. Scores are ratios to these
@@ -50,6 +53,10 @@ class PerceptionConfig:
     # --- shape analysis -----------------------------------------------------------------------
     plate_min_ellipse_fill: float = 0.80  # blob area / fitted ellipse area (a disc seen at any angle)
     plate_max_rect_fill: float = 0.90  # blob area / min-area rectangle (a rectangle is ~1.0)
+    # A disc on the floor seen from 0.53 m height at 0.4-4 m is a flat ellipse (minor/major
+    # <= ~0.8) with a near-horizontal major axis; a ball (a robot's head) is round.
+    plate_max_aspect: float = 0.85
+    plate_max_axis_tilt_deg: float = 30.0
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
     bottle_standing_max_tilt_deg: float = 30.0  # long axis within this of image vertical -> standing
     # --- locating on the floor ----------------------------------------------------------------

@@ -81,6 +81,8 @@ class HazardDetector:
         self.cfg = cfg or PerceptionConfig()
         k = self.cfg.morph_kernel_px
         self._kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+        rk = self.cfg.red_close_px
+        self._red_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (rk, rk))
         self._prev_v: np.ndarray | None = None
         self._prev_t: float = -math.inf
         self._prev_red: list[_RedBlob] = []
@@ -96,14 +98,14 @@ class HazardDetector:
         red_now: list[_RedBlob] = []
 
         red = _mask(hsv, cfg.hsv_red_low) | _mask(hsv, cfg.hsv_red_high) | _mask(hsv, cfg.hsv_orange)
-        for cnt, area in self._blobs(red, max_area, cfg.fire_min_area_px):
+        for cnt, area in self._blobs(red, max_area, cfg.fire_min_area_px, self._red_kernel):
             det, blob = self._red_blob(cnt, area, hsv, v, prev_ok)
             dets.append(det)
             red_now.append(blob)
         fires = [d.bbox for d in dets if d.kind == "fire"]
 
         for cnt, area in self._blobs(_mask(hsv, cfg.hsv_white), max_area, cfg.min_area_px):
-            d = self._plate(cnt, area)
+            d = self._plate(cnt, area, rgb.shape)
             if d is not None:
                 dets.append(d)
         for cnt, area in self._blobs(_mask(hsv, cfg.hsv_blue), max_area, cfg.min_area_px):
@@ -119,9 +121,9 @@ class HazardDetector:
         return dets
 
     # -- blobs -------------------------------------------------------------------------------
-    def _blobs(self, mask: np.ndarray, max_area: float, min_area: float):
+    def _blobs(self, mask: np.ndarray, max_area: float, min_area: float, close=None):
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, self._kernel if close is None else close)
         contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         for cnt in contours:
             area = cv2.contourArea(cnt)
@@ -190,18 +192,24 @@ class HazardDetector:
                         centre_offset_m=cfg.centre_offset_fire_m if fire else cfg.centre_offset_other_m)
         return det, _RedBlob(cen, (x, y, w, h))
 
-    def _plate(self, cnt, area) -> Detection | None:
+    def _plate(self, cnt, area, shape) -> Detection | None:
         cfg = self.cfg
-        if len(cnt) < 5:
-            return None
+        x, y, w, h = cv2.boundingRect(cnt)
+        if len(cnt) < 5 or x <= 0 or y <= 0 or x + w >= shape[1] or y + h >= shape[0]:
+            return None  # cut by the image border: the ellipse test cannot be trusted
         (ex, ey), (ea, eb), eang = cv2.fitEllipse(cnt)
+        # fitEllipse: axes (ea, eb) with ea along the direction eang (degrees from image x).
+        major_deg = eang if ea >= eb else eang + 90.0
+        tilt = abs(((major_deg + 90.0) % 180.0) - 90.0)
+        aspect = min(ea, eb) / max(ea, eb, 1e-6)
+        if aspect > cfg.plate_max_aspect or tilt > cfg.plate_max_axis_tilt_deg:
+            return None
         ell_area = math.pi * ea * eb / 4.0
         (_, _), (rw, rh), _ = cv2.minAreaRect(cnt)
         ell_fill = area / ell_area if ell_area > 0 else 0.0
         rect_fill = area / (rw * rh) if rw * rh > 0 else 1.0
         if ell_fill < cfg.plate_min_ellipse_fill or rect_fill > cfg.plate_max_rect_fill:
             return None
-        x, y, w, h = cv2.boundingRect(cnt)
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection("plate", (x, y, w, h), (float(ex), float(ey)), area, score, "ellipse",

@@ -95,6 +95,8 @@ def _texture(kind: str, sel: np.ndarray, rng: np.random.Generator, phase: int) -
     n = int(sel.sum())
     ys = np.nonzero(sel)[0].astype(np.float32)
     shade = 1.0 - 0.25 * (ys - ys.min()) / max(1.0, float(np.ptp(ys)))  # smooth top-lit shading
+    if kind == "plate":
+        shade[:] = 1.0  # a flat top facing the light: evenly lit (the sim renders it at V=255)
     if kind == "fire":
         r = np.random.default_rng(int(rng.integers(1 << 30)) + phase)
         heat = np.clip(r.random(n) ** 0.7, 0, 1)
@@ -103,6 +105,6 @@ def _texture(kind: str, sel: np.ndarray, rng: np.random.Generator, phase: int) -
         hsv = np.stack([hue_deg / 2, np.full(n, 230), val], axis=1).astype(np.uint8)
         return cv2.cvtColor(hsv[None], cv2.COLOR_HSV2RGB)[0]
     base = {"red_box": (200, 25, 30), "bottle": (30, 60, 200), "bottle_lying": (30, 60, 200),
-            "plate": (240, 240, 236), "toy": (235, 205, 30)}[kind]
+            "plate": (252, 252, 248), "toy": (235, 205, 30)}[kind]
     col = np.array(base, np.float32)[None] * shade[:, None] + rng.normal(0, 2.0, (n, 1))
     return np.clip(col, 0, 255).astype(np.uint8)
