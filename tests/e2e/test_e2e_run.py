@@ -1,0 +1,115 @@
+"""End to end: the supervisor runs the real services for 40 sim seconds on the default home."""
+
+from __future__ import annotations
+
+import csv
+import json
+import signal
+import subprocess
+import sys
+
+import pytest
+import rerun.chunk as rrc
+
+from services.viewer import entities as ent
+from tests.procs import REPO, child_env, free_port, processes_mentioning
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+DURATION_S = 40
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e") / "run"
+    port = free_port()
+    cmd = [
+        sys.executable,
+        "-m",
+        "deploy.supervisor",
+        "--duration",
+        str(DURATION_S),
+        "--robots",
+        "2",
+        "--out",
+        str(out),
+        "--router-endpoint",
+        f"tcp/127.0.0.1:{port}",
+        "--no-progress",
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=REPO,
+        env=child_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        output, _ = proc.communicate(timeout=900)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGTERM)
+        output, _ = proc.communicate(timeout=60)
+        pytest.fail(f"supervisor did not finish:\n{output[-3000:]}")
+    (out.parent / "supervisor.out").write_text(output)
+    assert proc.returncode == 0, output[-4000:]
+    return out
+
+
+def test_summary_and_run_folder(run_dir):
+    out = (run_dir.parent / "supervisor.out").read_text()
+    assert "run folder" in out and str(run_dir) in out
+    assert "ATE RMSE" in out
+    for name in (
+        "recording.rrd",
+        "metrics.json",
+        "datalog_nao1.csv",
+        "datalog_nao2.csv",
+        "nao1_est.tum",
+        "truth_nao1.tum",
+        "hazards.json",
+        "logs/sim.log",
+    ):
+        assert (run_dir / name).is_file(), name
+
+
+def test_both_robots_moved_and_no_service_died(run_dir):
+    m = json.loads((run_dir / "metrics.json").read_text())
+    assert m["run"]["complete"]
+    assert all(n == 0 for n in m["run"]["restarts"].values()), m["run"]["restarts"]
+    for rid in ("nao1", "nao2"):
+        r = m["robots"][rid]
+        assert r["distance_m"] > 1.0, r
+        assert r["ate_rmse_m"] < 1.0, r
+        assert "final_error_m" in r
+
+
+def test_registry_found_a_true_hazard(run_dir):
+    m = json.loads((run_dir / "metrics.json").read_text())
+    hz = m["hazards"]
+    assert hz["matched"] >= 1, hz
+    assert all(x["error_m"] <= 0.5 for x in hz["matches"])
+    assert m["hazards_registered"], "metrics.json lists the hazards registered"
+
+
+def test_recording_holds_both_trajectories(run_dir):
+    rows: dict[str, int] = {}
+    for ch in rrc.RrdReader(run_dir / "recording.rrd").stream().to_chunks():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    for rid in ("nao1", "nao2"):
+        assert rows.get(f"/{ent.est_path(rid)}", 0) > 10, sorted(rows)
+        assert rows.get(f"/{ent.truth_path(rid)}", 0) > 10
+        assert rows.get(f"/{ent.camera(rid)}", 0) > 10
+
+
+def test_data_logs_have_table1_rows(run_dir):
+    for rid in ("nao1", "nao2"):
+        with open(run_dir / f"datalog_{rid}.csv") as f:
+            rows = list(csv.DictReader(f))
+        assert len(rows) >= DURATION_S // 2
+        assert {"x_m", "y_m", "heading_deg", "imu_roll_deg", "sonar_left_m", "info"} <= set(rows[0])
+
+
+def test_no_process_left_running(run_dir):
+    assert processes_mentioning(str(run_dir)) == []
