@@ -111,11 +111,20 @@ class AgentService:
         )
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
-            f = open(self.out_dir / f"datalog_{rid}.csv", "w", newline="")  # noqa: SIM115
+            ckpt = self.checkpoint_path()
+            resumed = ckpt is not None and ckpt.is_file()
+            if resumed:
+                # A restart after a crash: resume from the last checkpoint, append to the logs.
+                state = json.loads(ckpt.read_text())
+                self.core.restore(state)
+                log.warning("%s: resumed from checkpoint at t=%.2f s", rid, state.get("t_s", 0.0))
+            mode = "a" if resumed else "w"
+            f = open(self.out_dir / f"datalog_{rid}.csv", mode, newline="")  # noqa: SIM115
             self._datalog = (f, csv.DictWriter(f, fieldnames=DATALOG_FIELDS))
-            self._datalog[1].writeheader()
-            self._tum = open(self.out_dir / f"{rid}_est.tum", "w")  # noqa: SIM115
-            self._odom_tum = open(self.out_dir / f"{rid}_odom.tum", "w")  # noqa: SIM115
+            if not resumed:
+                self._datalog[1].writeheader()
+            self._tum = open(self.out_dir / f"{rid}_est.tum", mode)  # noqa: SIM115
+            self._odom_tum = open(self.out_dir / f"{rid}_odom.tum", mode)  # noqa: SIM115
         ctx.announce()
 
     def close(self) -> None:
@@ -213,7 +222,21 @@ class AgentService:
         if clock.t_s - self._last_map_t >= self.core.cfg.map_period_s:
             self._last_map_t = clock.t_s
             self.publish_map(clock)
+            self.save_checkpoint(clock)
         self._resend()
+
+    def checkpoint_path(self) -> Path | None:
+        return None if self.out_dir is None else self.out_dir / f"agent_{self.rid}_state.json"
+
+    def save_checkpoint(self, clock: ClockTick) -> None:
+        """Atomically replace the checkpoint a restarted agent resumes from."""
+        path = self.checkpoint_path()
+        if path is None:
+            return
+        state = {"tick": clock.tick, "t_s": clock.t_s, **self.core.checkpoint()}
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(state))
+        tmp.replace(path)
 
     def publish_map(self, clock: ClockTick) -> None:
         points = self.core.map_points()

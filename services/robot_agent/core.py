@@ -248,6 +248,29 @@ class AgentCore:
             )
         return TickOutput(self.last_cmd, pose, logs, datalog)
 
+    # --- crash recovery --------------------------------------------------------------------
+    def checkpoint(self) -> dict:
+        """The agent's own state worth keeping across a crash (never ground truth)."""
+        return {
+            "pose": [float(v) for v in self.ekf.pose],
+            "cov": cov_list(self.ekf.cov),
+            "imu_yaw_offset": self._imu_yaw_offset,
+            "dead_reckoning": list(self.dead_reckoning),
+            "distance_m": self.distance_m,
+            "known_hazards": [h.to_json_dict() for h in self.known_hazards.values()],
+        }
+
+    def restore(self, state: dict) -> None:
+        x, y, th = state["pose"]
+        std = np.sqrt(np.maximum(np.diag(np.asarray(state["cov"], float).reshape(3, 3)), 1e-12))
+        self.ekf = PoseEkf(self.cfg.ekf, x, y, th, pose_std=tuple(std))
+        self._imu_yaw_offset = state.get("imu_yaw_offset")
+        self.dead_reckoning = tuple(state.get("dead_reckoning", (x, y, th)))
+        self.distance_m = float(state.get("distance_m", 0.0))
+        for h in state.get("known_hazards", []):
+            hz = Hazard.from_json_dict(h)
+            self.known_hazards[hz.hazard_id] = hz
+
     def map_points(self) -> list[MapPoint]:
         return []
 
