@@ -1,0 +1,153 @@
+"""The three estimators run on one MR.CLAM robot log: dead reckoning, EKF-SLAM, GTSAM.
+
+Time alignment: each odometry record is a *commanded* (v, w). The robot follows it
+``lag_s`` later, and holds it until the next record (never applied backwards over a gap).
+The lag is a fixed, documented property of the platform (0.18 s: MR.CLAM robots follow
+their commands 0.16-0.20 s late), not fitted to ground truth. Speed and turn-rate scale
+are estimated online by the EKF as two extra states (from odometry + landmark sightings).
+
+Every method starts from the ground-truth pose at the first odometry record (the MR.CLAM
+convention: the world frame is Vicon's), so errors are reported without any alignment.
+Only landmark sightings (subjects > 5) are used unless ``cooperative`` is set.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.codec import check
+
+from .geometry import wrap
+from .mrclam_data import RobotLog
+from .slam import EkfSlam, SlamConfig
+
+N_ROBOTS = 5  # subjects 1-5 are robots in every MR.CLAM data set
+
+
+@dataclass(frozen=True)
+class MrclamConfig:
+    """How the MR.CLAM logs are fed to the estimators."""
+
+    # Delay between a logged command and the robot's motion (platform property, see module doc).
+    lag_s: float = 0.18
+    # Range std of a sighting (documented robust sigma 0.07-0.18 m).
+    range_std_m: float = 0.12
+    # Extra range std per metre of range (far sightings are noisier).
+    range_std_per_m: float = 0.0
+    # Bearing std (documented robust sigma 0.004-0.018 rad, plus timing error while turning).
+    bearing_std_rad: float = 0.025
+    # Sightings closer than this are dropped (heavy short-range tail of the range error).
+    min_range_m: float = 0.3
+    # Sightings farther than this are dropped (beyond the arena, misreads).
+    max_range_m: float = 7.0
+    # Resampling period of trajectories before evaluation.
+    eval_dt_s: float = 0.1
+    # Max time offset when pairing an estimate with a ground-truth sample.
+    eval_max_dt_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name, v in self.__dict__.items():
+            check(math.isfinite(v) and v >= 0, name, "must be a finite number >= 0")
+
+
+@dataclass
+class Trajectory:
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    runtime_s: float
+    extra: dict
+
+
+def segments(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start times, v, w): command k acts on [t_k + lag, t_{k+1} + lag)."""
+    t = log.odom[:, 0] + lag_s
+    return t, log.odom[:, 1], log.odom[:, 2]
+
+
+def initial_pose(log: RobotLog, t0: float) -> np.ndarray:
+    gt = log.gt
+    th = np.unwrap(gt[:, 3])
+    return np.array([np.interp(t0, gt[:, 0], gt[:, 1]), np.interp(t0, gt[:, 0], gt[:, 2]),
+                     wrap(float(np.interp(t0, gt[:, 0], th)))])
+
+
+def measurement_cov(cfg: MrclamConfig, r: float) -> np.ndarray:
+    sr = cfg.range_std_m + cfg.range_std_per_m * r
+    return np.diag([sr * sr, cfg.bearing_std_rad ** 2])
+
+
+def usable_measurements(log: RobotLog, cfg: MrclamConfig, cooperative: bool) -> np.ndarray:
+    m = log.meas
+    keep = (m[:, 2] >= cfg.min_range_m) & (m[:, 2] <= cfg.max_range_m)
+    if not cooperative:
+        keep &= m[:, 1] > N_ROBOTS
+    return m[keep]
+
+
+def dead_reckoning(log: RobotLog, cfg: MrclamConfig) -> Trajectory:
+    t0 = time.perf_counter()
+    ts, v, w = segments(log, cfg.lag_s)
+    dt = np.diff(ts)
+    x, y, th = initial_pose(log, log.odom[0, 0])
+    out = np.empty((len(ts), 3))
+    out[0] = x, y, th
+    for k in range(len(dt)):
+        d, a = v[k] * dt[k], w[k] * dt[k]
+        x += d * math.cos(th + 0.5 * a)
+        y += d * math.sin(th + 0.5 * a)
+        th = wrap(th + a)
+        out[k + 1] = x, y, th
+    return Trajectory(ts, out[:, 0], out[:, 1], out[:, 2], time.perf_counter() - t0, {})
+
+
+def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
+             cooperative: bool = False) -> Trajectory:
+    """Range-bearing EKF-SLAM; landmarks are not given (known: barcode = landmark key)."""
+    t_start = time.perf_counter()
+    ts, v, w = segments(log, cfg.lag_s)
+    meas = usable_measurements(log, cfg, cooperative=False)
+    ekf = EkfSlam(scfg, *initial_pose(log, log.odom[0, 0]))
+    out = np.empty((len(ts) + len(meas), 4))
+    n_out = 0
+    mi = 0
+    t_now = ts[0]
+    # Sightings before motion starts: the robot stands still at its initial pose.
+    while mi < len(meas) and meas[mi, 0] < t_now:
+        _observe(ekf, cfg, meas[mi], known)
+        mi += 1
+    for k in range(len(ts)):
+        t_end = ts[k + 1] if k + 1 < len(ts) else ts[k] + 0.015
+        while mi < len(meas) and meas[mi, 0] < t_end:
+            tm = meas[mi, 0]
+            if tm > t_now:
+                ekf.predict_velocity(v[k], w[k], tm - t_now)
+                t_now = tm
+            _observe(ekf, cfg, meas[mi], known)
+            mi += 1
+            out[n_out] = t_now, *ekf.pose
+            n_out += 1
+        if t_end > t_now:
+            ekf.predict_velocity(v[k], w[k], t_end - t_now)
+            t_now = t_end
+        if k % 64 == 0 and not known:
+            ekf.prune(t_now)
+        out[n_out] = t_now, *ekf.pose
+        n_out += 1
+    out = out[:n_out]
+    extra = {"counts": dict(ekf.counts), "speed_scale": ekf.scales[0],
+             "turn_scale": ekf.scales[1], "landmarks": len(ekf.landmarks()),
+             "landmark_map": {int(k): [float(a) for a in xy] for k, xy in ekf.landmarks().items()}}
+    return Trajectory(out[:, 0], out[:, 1], out[:, 2], out[:, 3],
+                      time.perf_counter() - t_start, extra)
+
+
+def _observe(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray, known: bool) -> None:
+    _, subj, r, b = row
+    ekf.observe(float(r), float(b), measurement_cov(cfg, float(r)),
+                key=int(subj) if known else None, t_s=float(row[0]))

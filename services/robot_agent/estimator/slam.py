@@ -1,0 +1,412 @@
+"""EKF-SLAM with structured, block-sparse updates.
+
+State: robot pose (x, y, theta), two odometry calibration factors (forward speed scale k_v,
+turn-rate scale k_w, estimated online from the data itself), then two entries per
+landmark, added as landmarks are first seen. Storage is preallocated and grows by doubling.
+
+Cost: a prediction touches the 5x5 robot block and the robot rows of the cross terms
+(O(n)). A landmark update forms P H^T from the 5 relevant columns (O(n)) and applies the
+Joseph-form covariance update as one rank-4 product, P <- P - U W U^T with U = [K, P H^T]
+and W = [[-S, I], [I, 0]]; that is algebraically the Joseph form
+(I - K H) P (I - K H)^T + K R K^T for the sparse H, without forming an n x n (I - K H).
+The rank-4 product is O(n^2) in flops but a single BLAS call; at 200 landmarks it costs a
+fraction of a millisecond (benchmarks/ekf.py measures it).
+
+Landmarks are tentative until confirmed by ``confirm_hits`` accepted sightings; a tentative
+landmark not confirmed within ``tentative_timeout_s`` or that keeps refusing sightings is
+removed (its slot is refilled by the last landmark, O(n)), so the state stays bounded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.codec import check
+
+from .geometry import landmark_from_range_bearing, range_bearing, wrap
+
+NR = 5  # robot block: x, y, theta, k_v, k_w
+
+
+@dataclass(frozen=True)
+class SlamConfig:
+    """Noise and bookkeeping of :class:`EkfSlam`; standard deviations are 1 sigma."""
+
+    # Forward error per metre of (scaled) travel.
+    trans_noise_frac: float = 0.05
+    # Lateral error per metre of travel.
+    lateral_noise_frac: float = 0.03
+    # Heading error per radian turned.
+    rot_noise_frac: float = 0.05
+    # Heading error per metre travelled.
+    rot_per_m_rad: float = 0.03
+    # Translation noise growing with time (unmodelled acceleration, command response), m/sqrt(s).
+    trans_std_per_sqrt_s: float = 0.02
+    # Heading noise growing with time, rad/sqrt(s).
+    rot_std_per_sqrt_s: float = 0.02
+    # Initial std of the forward-speed scale k_v (starts at 1.0); 0 keeps it fixed at 1.
+    speed_scale_std: float = 0.15
+    # Initial std of the turn-rate scale k_w (starts at 1.0); 0 keeps it fixed at 1.
+    turn_scale_std: float = 0.2
+    # Random walk of both scales per sqrt(second) (lets them follow battery, floor, wear).
+    scale_rw_per_sqrt_s: float = 2e-4
+    # Default range std of a range-bearing sighting.
+    range_std_m: float = 0.1
+    # Default bearing std of a range-bearing sighting.
+    bearing_std_rad: float = 0.02
+    # Std of an absolute yaw measurement (inertial unit).
+    yaw_meas_std_rad: float = 0.02
+    # Mahalanobis gate (chi-square, 2 dof) to accept a sighting of a landmark (99.9 %).
+    gate_chi2: float = 13.8
+    # Unknown correspondences: a sighting farther than this from every landmark is new.
+    new_landmark_chi2: float = 40.0
+    # Accepted sightings that confirm a tentative landmark.
+    confirm_hits: int = 3
+    # A tentative landmark not confirmed within this time is removed.
+    tentative_timeout_s: float = 20.0
+    # Consecutive refused sightings after which a tentative landmark is re-initialised.
+    reinit_rejects: int = 3
+    # Hard cap on landmarks in the state (new ones are refused beyond it).
+    max_landmarks: int = 500
+    # Floor kept on the covariance diagonal after every step.
+    min_var: float = 1e-12
+
+    def __post_init__(self) -> None:
+        for name, v in self.__dict__.items():
+            check(math.isfinite(v) and v >= 0, name, "must be a finite number >= 0")
+        for name in ("range_std_m", "bearing_std_rad", "yaw_meas_std_rad", "gate_chi2"):
+            check(getattr(self, name) > 0, name, "must be > 0")
+        check(self.new_landmark_chi2 >= self.gate_chi2, "new_landmark_chi2", "must be >= gate_chi2")
+        check(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
+
+
+@dataclass
+class LandmarkInfo:
+    """Bookkeeping of one landmark in the state."""
+
+    key: int  # caller's id (known correspondences) or an allocated one
+    first_seen_s: float
+    last_seen_s: float
+    hits: int = 1
+    rejects: int = 0  # consecutive refused sightings
+    confirmed: bool = False
+
+
+@dataclass
+class ObserveResult:
+    """What :meth:`EkfSlam.observe` did with a sighting."""
+
+    status: str  # "updated", "new", "reinit", "rejected", "ambiguous", "full"
+    key: int | None = None
+    nis: float = float("nan")
+    extra: dict = field(default_factory=dict)
+
+
+class EkfSlam:
+    """EKF-SLAM over pose + odometry scales + point landmarks (range-bearing)."""
+
+    def __init__(self, cfg: SlamConfig, x_m: float, y_m: float, theta_rad: float,
+                 pose_std=(0.02, 0.02, 0.01), capacity: int = 32):
+        self.cfg = cfg
+        cap = NR + 2 * capacity
+        self._x = np.zeros(cap)
+        self._P = np.zeros((cap, cap))
+        self._x[:NR] = [x_m, y_m, wrap(theta_rad), 1.0, 1.0]
+        self._P[:3, :3] = np.diag(np.square(np.asarray(pose_std, float)))
+        self._P[3, 3] = cfg.speed_scale_std ** 2
+        self._P[4, 4] = cfg.turn_scale_std ** 2
+        self.n = NR
+        self.info: list[LandmarkInfo] = []
+        self.slot: dict[int, int] = {}
+        self._next_key = 1_000_000
+        self.t_s = 0.0
+        self.counts = {"updated": 0, "new": 0, "reinit": 0, "rejected": 0, "ambiguous": 0,
+                       "full": 0, "pruned": 0}
+
+    # -- read-out ---------------------------------------------------------------------------
+    @property
+    def x_m(self) -> float:
+        return float(self._x[0])
+
+    @property
+    def y_m(self) -> float:
+        return float(self._x[1])
+
+    @property
+    def theta_rad(self) -> float:
+        return float(self._x[2])
+
+    @property
+    def pose(self) -> np.ndarray:
+        return self._x[:3].copy()
+
+    @property
+    def cov(self) -> np.ndarray:
+        return self._P[:3, :3].copy()
+
+    @property
+    def scales(self) -> tuple[float, float]:
+        """Current (speed scale, turn-rate scale) estimates."""
+        return float(self._x[3]), float(self._x[4])
+
+    @property
+    def state(self) -> np.ndarray:
+        return self._x[: self.n].copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._P[: self.n, : self.n].copy()
+
+    def landmarks(self, confirmed_only: bool = True) -> dict[int, np.ndarray]:
+        out = {}
+        for j, inf in enumerate(self.info):
+            if inf.confirmed or not confirmed_only:
+                a = NR + 2 * j
+                out[inf.key] = self._x[a:a + 2].copy()
+        return out
+
+    # -- prediction -------------------------------------------------------------------------
+    def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
+                         dt_s: float = 0.0) -> None:
+        """Robot-frame increment at the step start, scaled by the estimated k_v, k_w."""
+        cfg, x, P, n = self.cfg, self._x, self._P, self.n
+        kv, kw = x[3], x[4]
+        ex, ey, et = kv * dx_m, kv * dy_m, kw * dtheta_rad
+        th = x[2]
+        c, s = math.cos(th), math.sin(th)
+        x[0] += c * ex - s * ey
+        x[1] += s * ex + c * ey
+        x[2] = wrap(th + et)
+        F = np.eye(NR)
+        F[0, 2] = -s * ex - c * ey
+        F[1, 2] = c * ex - s * ey
+        F[0, 3] = c * dx_m - s * dy_m
+        F[1, 3] = s * dx_m + c * dy_m
+        F[2, 4] = dtheta_rad
+        d = math.hypot(ex, ey)
+        sx = cfg.trans_noise_frac * d
+        sy = cfg.lateral_noise_frac * d
+        st = cfg.rot_noise_frac * abs(et) + cfg.rot_per_m_rad * d
+        qt = cfg.trans_std_per_sqrt_s ** 2 * dt_s + 1e-10
+        sx2, sy2 = sx * sx + qt, sy * sy + qt
+        Q = np.zeros((NR, NR))
+        Q[0, 0] = c * c * sx2 + s * s * sy2
+        Q[1, 1] = s * s * sx2 + c * c * sy2
+        Q[0, 1] = Q[1, 0] = c * s * (sx2 - sy2)
+        Q[2, 2] = st * st + cfg.rot_std_per_sqrt_s ** 2 * dt_s + 1e-10
+        if dt_s > 0.0:
+            q = cfg.scale_rw_per_sqrt_s ** 2 * dt_s
+            if P[3, 3] > 0:
+                Q[3, 3] = q
+            if P[4, 4] > 0:
+                Q[4, 4] = q
+        P[:NR, :NR] = F @ P[:NR, :NR] @ F.T + Q
+        if n > NR:
+            P[:NR, NR:n] = F @ P[:NR, NR:n]
+            P[NR:n, :NR] = P[:NR, NR:n].T
+
+    def predict_velocity(self, v_mps: float, w_radps: float, dt_s: float) -> None:
+        """Constant (v, w) for dt: exact arc chord as a robot-frame increment."""
+        dth = w_radps * dt_s
+        d = v_mps * dt_s
+        half = 0.5 * dth
+        # Chord of the arc: length d*sinc(half), direction half the turn.
+        k = math.sin(half) / half if abs(half) > 1e-9 else 1.0
+        self.predict_odometry(d * k * math.cos(half), d * k * math.sin(half), dth, dt_s)
+
+    # -- generic sparse update --------------------------------------------------------------
+    def _update(self, idx: np.ndarray, Hs: np.ndarray, y: np.ndarray, R: np.ndarray,
+                gate: float | None) -> float:
+        """EKF update with H nonzero only in columns ``idx``; returns NIS (before update)."""
+        n, P = self.n, self._P
+        C = P[:n, idx] @ Hs.T  # P H^T, n x m
+        S = Hs @ C[idx] + R
+        Si = np.linalg.inv(S)
+        nis = float(y @ Si @ y)
+        if gate is not None and nis > gate:
+            return nis
+        K = C @ Si
+        self._x[:n] += K @ y
+        self._x[2] = wrap(self._x[2])
+        m = len(y)
+        U = np.hstack([K, C])
+        W = np.zeros((2 * m, 2 * m))
+        W[:m, :m] = -S
+        W[:m, m:] = W[m:, :m] = np.eye(m)
+        Pv = P[:n, :n]
+        Pv -= (U @ W) @ U.T
+        # Keep P symmetric and its diagonal positive (round-off of the rank-4 product).
+        Pv += Pv.T
+        Pv *= 0.5
+        di = np.arange(n)
+        np.maximum(Pv[di, di], self.cfg.min_var, out=Pv[di, di])
+        return nis
+
+    def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:
+        """Absolute world yaw; returns NIS."""
+        std = self.cfg.yaw_meas_std_rad if std_rad is None else std_rad
+        y = np.array([wrap(yaw_rad - self._x[2])])
+        return self._update(np.array([2]), np.array([[1.0]]), y, np.array([[std * std]]), None)
+
+    def _meas_cov(self, R) -> np.ndarray:
+        if R is None:
+            return np.diag([self.cfg.range_std_m ** 2, self.cfg.bearing_std_rad ** 2])
+        return np.asarray(R, dtype=float)
+
+    def update_range_bearing(self, landmark_xy, r_m: float, bearing_rad: float, R=None) -> float:
+        """Sighting of a landmark at a known (map) position; pose-only update, gated."""
+        zhat, Hp, _ = range_bearing(self._x, np.asarray(landmark_xy, float))
+        y = np.array([r_m - zhat[0], wrap(bearing_rad - zhat[1])])
+        nis = self._update(np.array([0, 1, 2]), Hp, y, self._meas_cov(R), self.cfg.gate_chi2)
+        self.counts["updated" if nis <= self.cfg.gate_chi2 else "rejected"] += 1
+        return nis
+
+    # -- landmarks --------------------------------------------------------------------------
+    def _lm_innovation(self, j: int, r: float, b: float):
+        a = NR + 2 * j
+        zhat, Hp, Hl = range_bearing(self._x, self._x[a:a + 2])
+        y = np.array([r - zhat[0], wrap(b - zhat[1])])
+        return np.array([0, 1, 2, a, a + 1]), np.hstack([Hp, Hl]), y
+
+    def _grow(self) -> None:
+        cap = len(self._x)
+        x = np.zeros(2 * cap - NR)
+        P = np.zeros((len(x), len(x)))
+        x[:cap] = self._x
+        P[:cap, :cap] = self._P
+        self._x, self._P = x, P
+
+    def _add(self, key: int, r: float, b: float, R: np.ndarray, t_s: float) -> bool:
+        if len(self.info) >= self.cfg.max_landmarks:
+            self.counts["full"] += 1
+            return False
+        if self.n + 2 > len(self._x):
+            self._grow()
+        n, P = self.n, self._P
+        xy, Jp, Jz = landmark_from_range_bearing(self._x, r, b)
+        self._x[n:n + 2] = xy
+        cross = Jp @ P[:3, :n]  # 2 x n
+        P[n:n + 2, :n] = cross
+        P[:n, n:n + 2] = cross.T
+        P[n:n + 2, n:n + 2] = Jp @ P[:3, :3] @ Jp.T + Jz @ R @ Jz.T
+        self.n = n + 2
+        self.slot[key] = len(self.info)
+        self.info.append(LandmarkInfo(key, t_s, t_s))
+        return True
+
+    def remove_landmark(self, key: int) -> None:
+        """Drop a landmark; the last landmark moves into its slot (O(n))."""
+        j = self.slot.pop(key)
+        last = len(self.info) - 1
+        a, b = NR + 2 * j, NR + 2 * last
+        if j != last:
+            src = [b, b + 1]
+            dst = [a, a + 1]
+            self._x[dst] = self._x[src]
+            self._P[dst, :] = self._P[src, :]
+            self._P[:, dst] = self._P[:, src]
+            self._P[a:a + 2, a:a + 2] = self._P[b:b + 2, b:b + 2]
+            self.info[j] = self.info[last]
+            self.slot[self.info[j].key] = j
+        self.info.pop()
+        self._P[b:b + 2, :] = 0.0
+        self._P[:, b:b + 2] = 0.0
+        self.n -= 2
+        self.counts["pruned"] += 1
+
+    def prune(self, t_s: float) -> None:
+        """Remove tentative landmarks that were not confirmed in time."""
+        stale = [inf.key for inf in self.info
+                 if not inf.confirmed and t_s - inf.first_seen_s > self.cfg.tentative_timeout_s]
+        for k in stale:
+            self.remove_landmark(k)
+
+    def _accept(self, j: int, t_s: float) -> None:
+        inf = self.info[j]
+        inf.hits += 1
+        inf.rejects = 0
+        inf.last_seen_s = t_s
+        if inf.hits >= self.cfg.confirm_hits:
+            inf.confirmed = True
+
+    def observe(self, r_m: float, bearing_rad: float, R=None, key: int | None = None,
+                t_s: float | None = None) -> ObserveResult:
+        """Range-bearing sighting of a landmark whose position is estimated (SLAM).
+
+        ``key`` given: known correspondence (e.g. a barcode); the sighting is still gated.
+        ``key`` None: nearest landmark by Mahalanobis distance; a sighting beyond
+        ``new_landmark_chi2`` of every landmark starts a new one, one in between is ignored.
+        """
+        cfg = self.cfg
+        R = self._meas_cov(R)
+        t = self.t_s if t_s is None else t_s
+        self.t_s = t
+        if key is not None:
+            j = self.slot.get(key)
+            if j is None:
+                ok = self._add(key, r_m, bearing_rad, R, t)
+                return self._count(ObserveResult("new" if ok else "full", key))
+            idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
+            nis = self._update(idx, Hs, y, R, cfg.gate_chi2)
+            if nis <= cfg.gate_chi2:
+                self._accept(j, t)
+                return self._count(ObserveResult("updated", key, nis))
+            inf = self.info[j]
+            inf.rejects += 1
+            if not inf.confirmed and inf.rejects >= cfg.reinit_rejects:
+                # A bad first sighting: start the landmark again from this one.
+                self.remove_landmark(key)
+                self.counts["pruned"] -= 1
+                self._add(key, r_m, bearing_rad, R, t)
+                return self._count(ObserveResult("reinit", key, nis))
+            return self._count(ObserveResult("rejected", key, nis))
+        d2, j = self._nearest(r_m, bearing_rad, R)
+        if j is not None and d2 <= cfg.gate_chi2:
+            idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
+            nis = self._update(idx, Hs, y, R, None)
+            self._accept(j, t)
+            return self._count(ObserveResult("updated", self.info[j].key, nis))
+        if j is None or d2 > cfg.new_landmark_chi2:
+            k = self._next_key
+            self._next_key += 1
+            ok = self._add(k, r_m, bearing_rad, R, t)
+            return self._count(ObserveResult("new" if ok else "full", k if ok else None))
+        return self._count(ObserveResult("ambiguous", self.info[j].key, d2))
+
+    def _count(self, res: ObserveResult) -> ObserveResult:
+        self.counts[res.status] += 1
+        return res
+
+    def _nearest(self, r: float, b: float, R: np.ndarray) -> tuple[float, int | None]:
+        """Smallest Mahalanobis distance over all landmarks (vectorised, O(n))."""
+        m = len(self.info)
+        if m == 0:
+            return float("inf"), None
+        x, P, n = self._x, self._P, self.n
+        L = x[NR:n].reshape(m, 2)
+        d = L - x[:2]
+        q = np.maximum(np.sum(d * d, axis=1), 1e-12)
+        rr = np.sqrt(q)
+        Hl = np.empty((m, 2, 2))
+        Hl[:, 0, 0], Hl[:, 0, 1] = d[:, 0] / rr, d[:, 1] / rr
+        Hl[:, 1, 0], Hl[:, 1, 1] = -d[:, 1] / q, d[:, 0] / q
+        Hp = np.zeros((m, 2, 3))
+        Hp[:, :, :2] = -Hl
+        Hp[:, 1, 2] = -1.0
+        Prr = P[:3, :3]
+        Prl = P[:3, NR:n].reshape(3, m, 2).transpose(1, 0, 2)  # m x 3 x 2
+        rows = NR + 2 * np.arange(m)
+        Pll = np.empty((m, 2, 2))  # the landmarks' own 2x2 blocks, gathered without copying P
+        for u in range(2):
+            for v in range(2):
+                Pll[:, u, v] = P[rows + u, rows + v]
+        A = Hp @ Prr @ Hp.transpose(0, 2, 1)
+        B = Hp @ Prl @ Hl.transpose(0, 2, 1)
+        S = A + B + B.transpose(0, 2, 1) + Hl @ Pll @ Hl.transpose(0, 2, 1) + R
+        y = np.column_stack([r - rr, wrap(b - (np.arctan2(d[:, 1], d[:, 0]) - x[2]))])
+        d2 = np.einsum("mi,mi->m", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
+        j = int(np.argmin(d2))
+        return float(d2[j]), j
