@@ -1,0 +1,306 @@
+"""The simulation engine: physics, motion commands, gait, sensors and the fire's flicker,
+one control tick at a time. No Zenoh here: the service wires it to keys.
+
+Tick k: :meth:`Simulation.sense` returns the sensors of the state at t_k = k * dt (the IMU
+batch holds the samples taken while stepping from t_{k-1} to t_k; at tick 0 samples of the
+resting robot), :meth:`Simulation.apply` stores each robot's command and
+:meth:`Simulation.advance` steps the physics to t_{k+1}.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from services.sim.config import SimConfig
+from services.sim.sensors import (
+    ImuModel,
+    OdometryModel,
+    SonarModel,
+    increment_in_frame,
+    sonar_directions,
+    wrap_angle,
+)
+from services.sim.world import SONAR_GEOMGROUP, World, build_world
+from shared.messages import (
+    CameraFrame,
+    ImuBatch,
+    MotionCommand,
+    OdometryIncrement,
+    SonarReading,
+    TruthObject,
+    TruthObjects,
+    TruthPose,
+)
+from shared.robot_model import NAO, NaoGeometry, camera_in_base
+from shared.scenario import Scenario
+
+# Acceleration limits of the walking engine: commands ramp instead of jumping.
+ACCEL_LIMIT_MPS2 = 0.8
+TURN_ACCEL_LIMIT_RADPS2 = 4.0
+
+
+@dataclass
+class RobotSensors:
+    imu: ImuBatch
+    odometry: OdometryIncrement
+    truth: TruthPose
+    sonar: SonarReading | None = None
+    camera: CameraFrame | None = None
+
+
+@dataclass
+class TickSensors:
+    tick: int
+    t_s: float
+    kinds: list[str]  # sensor kinds published this tick (for ClockTick.sensors)
+    robots: dict[str, RobotSensors]
+
+
+@dataclass
+class _RobotState:
+    cmd_v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # commanded vx, vy, wz
+    cur_v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # ramped vx, vy, wz
+    head: tuple[float, float] = (0.0, 0.0)  # head yaw, pitch targets
+    phase: float = 0.0  # gait phase in steps
+    imu_t: list[float] = field(default_factory=list)
+    imu_gyro: list[tuple[float, float, float]] = field(default_factory=list)
+    imu_accel: list[tuple[float, float, float]] = field(default_factory=list)
+    prev_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    in_contact: bool = False
+    collisions: int = 0
+    contact_ticks: int = 0
+
+
+def _rpy(xmat: np.ndarray) -> tuple[float, float, float]:
+    """Roll, pitch (positive: nose down), yaw of a rotation matrix, ZYX convention."""
+    r = xmat.reshape(3, 3)
+    return (math.atan2(r[2, 1], r[2, 2]), math.asin(max(-1.0, min(1.0, -r[2, 0]))),
+            math.atan2(r[1, 0], r[0, 0]))
+
+
+class Simulation:
+    """The home with its robots; deterministic for a given scenario, robots, config and seed."""
+
+    def __init__(self, scenario: Scenario, robot_ids: list[str], cfg: SimConfig, seed: int,
+                 render: bool = True, geom: NaoGeometry = NAO):
+        self.sc, self.cfg, self.geom = scenario, cfg, geom
+        self.ids = list(robot_ids)
+        self.world: World = build_world(scenario, self.ids, cfg.width_px, cfg.height_px,
+                                        cfg.physics_timestep_s, cfg.fire_flicker_frames, geom)
+        self.model = self.world.model
+        self.data = mujoco.MjData(self.model)
+        self.tick = 0
+        self.state = {rid: _RobotState() for rid in self.ids}
+        self._sonar, self._imu, self._odo = {}, {}, {}
+        for i, rid in enumerate(self.ids):
+            ri = self.world.robots[rid]
+            mk = lambda k, i=i: np.random.default_rng(np.random.SeedSequence([seed, i, k]))  # noqa: E731
+            self._sonar[rid] = SonarModel(cfg.sonar, geom.sonar_min_range_m, geom.sonar_max_range_m, mk(0))
+            self._imu[rid] = ImuModel(cfg.imu, mk(1))
+            self._odo[rid] = OdometryModel(cfg.odometry, ri.start, mk(2))
+            self.data.qpos[ri.qpos["x"]], self.data.qpos[ri.qpos["y"]] = ri.start[0], ri.start[1]
+            self.data.qpos[ri.qpos["yaw"]] = ri.start[2]
+            self.state[rid].prev_pose = ri.start
+        self._geom_robot = np.full(self.model.ngeom, -1, dtype=int)
+        for i, rid in enumerate(self.ids):
+            self._geom_robot[list(self.world.robots[rid].geoms)] = i
+        self._cones = {side: sonar_directions(sgn * geom.sonar_yaw_deg, geom.sonar_cone_deg, cfg.sonar)
+                       for side, sgn in (("left", 1.0), ("right", -1.0))}
+        mujoco.mj_forward(self.model, self.data)
+        self._imu_period = cfg.substeps // cfg.imu_samples
+        for i in range(cfg.imu_samples):  # tick 0's batch: the robots standing still
+            self._sample_imu(-(cfg.imu_samples - 1 - i) * cfg.dt_s / cfg.imu_samples)
+        self.renderer = mujoco.Renderer(self.model, cfg.height_px, cfg.width_px) if render else None
+        self._vopt = mujoco.MjvOption()
+        self._vopt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
+        self.step_ms: list[float] = []
+        self.render_ms: list[float] = []
+
+    # --- time -----------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return self.tick * self.cfg.dt_s
+
+    def truth_pose(self, rid: str) -> tuple[float, float, float]:
+        q, ri = self.data.qpos, self.world.robots[rid]
+        return float(q[ri.qpos["x"]]), float(q[ri.qpos["y"]]), wrap_angle(float(q[ri.qpos["yaw"]]))
+
+    def collisions(self) -> dict[str, int]:
+        return {rid: st.collisions for rid, st in self.state.items()}
+
+    # --- commands ---------------------------------------------------------------------------
+    def apply(self, rid: str, cmd: MotionCommand) -> None:
+        """Store a command (clamped to the NAO's limits); it holds until the next one."""
+        c, g, st = self.cfg, self.geom, self.state[rid]
+        st.cmd_v = np.array([np.clip(cmd.vx_mps, -c.max_vx_mps, c.max_vx_mps),
+                             np.clip(cmd.vy_mps, -c.max_vy_mps, c.max_vy_mps),
+                             np.clip(cmd.wz_radps, -c.max_wz_radps, c.max_wz_radps)])
+        st.head = (float(np.clip(cmd.head_yaw_rad, -g.head_yaw_limit_rad, g.head_yaw_limit_rad)),
+                   float(np.clip(cmd.head_pitch_rad, g.head_pitch_min_rad, g.head_pitch_max_rad)))
+
+    # --- physics ----------------------------------------------------------------------------
+    def advance(self) -> None:
+        """Step the physics over one control tick with the stored commands."""
+        t0 = time.perf_counter()
+        m, d, cfg = self.model, self.data, self.cfg
+        ts = cfg.physics_timestep_s
+        dv = np.array([ACCEL_LIMIT_MPS2, ACCEL_LIMIT_MPS2, TURN_ACCEL_LIMIT_RADPS2]) * ts
+        touched = np.zeros(len(self.ids), dtype=bool)
+        for rid in self.ids:
+            st = self.state[rid]
+            st.imu_t, st.imu_gyro, st.imu_accel = [], [], []
+        for j in range(cfg.substeps):
+            for rid in self.ids:
+                self._control(rid, dv, ts)
+            mujoco.mj_step(m, d)
+            if d.ncon:
+                touched |= self._touching()
+            if (j + 1) % self._imu_period == 0:
+                self._sample_imu(self.t_s + (j + 1) * ts)
+        for i, rid in enumerate(self.ids):
+            st = self.state[rid]
+            if touched[i] and not st.in_contact:
+                st.collisions += 1
+            st.contact_ticks += int(touched[i])
+            st.in_contact = bool(touched[i])
+        self.tick += 1
+        self.step_ms.append((time.perf_counter() - t0) * 1e3)
+
+    def _control(self, rid: str, dv: np.ndarray, ts: float) -> None:
+        ri, st, d, cfg = self.world.robots[rid], self.state[rid], self.data, self.cfg
+        st.cur_v = st.cur_v + np.clip(st.cmd_v - st.cur_v, -dv, dv)
+        vx, vy, wz = st.cur_v
+        yaw = d.qpos[ri.qpos["yaw"]]
+        c, s = math.cos(yaw), math.sin(yaw)
+        d.ctrl[ri.act["x"]] = c * vx - s * vy
+        d.ctrl[ri.act["y"]] = s * vx + c * vy
+        d.ctrl[ri.act["yaw"]] = wz
+        amp = min(1.0, max(abs(vx) / cfg.max_vx_mps, abs(vy) / max(cfg.max_vy_mps, 1e-9),
+                           abs(wz) / cfg.max_wz_radps))
+        if amp > 0.02:
+            st.phase += cfg.gait.step_hz * ts
+        ph = 2 * math.pi * st.phase
+        d.ctrl[ri.act["bob"]] = cfg.gait.bob_m * amp * math.cos(ph)
+        d.ctrl[ri.act["sway"]] = cfg.gait.sway_rad * amp * math.sin(ph / 2)
+        d.ctrl[ri.act["pitch"]] = cfg.gait.pitch_rad * amp * math.sin(ph)
+        d.ctrl[ri.act["head_yaw"]], d.ctrl[ri.act["head_pitch"]] = st.head
+
+    def _touching(self) -> np.ndarray:
+        """Which robots have a contact with anything but themselves right now."""
+        out = np.zeros(len(self.ids), dtype=bool)
+        pairs = self.data.contact.geom[: self.data.ncon]
+        r = self._geom_robot[pairs]
+        for a, b in r:
+            if a >= 0 and a != b:
+                out[a] = True
+            if b >= 0 and a != b:
+                out[b] = True
+        return out
+
+    def _sample_imu(self, t: float) -> None:
+        sd = self.data.sensordata
+        for rid in self.ids:
+            ri, st = self.world.robots[rid], self.state[rid]
+            g, a = self._imu[rid].sample(sd[ri.gyro_adr:ri.gyro_adr + 3], sd[ri.accel_adr:ri.accel_adr + 3])
+            st.imu_t.append(round(t, 9))
+            st.imu_gyro.append((float(g[0]), float(g[1]), float(g[2])))
+            st.imu_accel.append((float(a[0]), float(a[1]), float(a[2])))
+
+    # --- sensors ----------------------------------------------------------------------------
+    def sense(self) -> TickSensors:
+        """Every sensor of this tick (camera and sonar only on their ticks)."""
+        m, d, cfg, k, t = self.model, self.data, self.cfg, self.tick, self.t_s
+        mujoco.mj_kinematics(m, d)  # positions consistent with qpos (mj_step leaves them stale)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_camlight(m, d)
+        self._flicker()
+        sonar_now = k % cfg.sonar_every_ticks == 0
+        camera_now = k % cfg.camera_every_ticks == 0 and self.renderer is not None
+        out: dict[str, RobotSensors] = {}
+        for rid in self.ids:
+            ri, st = self.world.robots[rid], self.state[rid]
+            x, y, th = self.truth_pose(rid)
+            roll, pitch, yaw = _rpy(d.site_xmat[ri.imu_site])
+            r, p, yw = self._imu[rid].angles(roll, pitch, yaw, cfg.dt_s)
+            imu = ImuBatch(rid, k, t, list(st.imu_t), list(st.imu_gyro), list(st.imu_accel), r, p, yw)
+            inc = increment_in_frame(*st.prev_pose, x, y, th)
+            st.prev_pose = (x, y, th)
+            odo = self._odo[rid]
+            ox, oy, oth = odo.step(*inc)
+            odom = OdometryIncrement(rid, k, t, ox, oy, oth, odo.x, odo.y, odo.theta)
+            truth = TruthPose(rid, k, t, x, y, float(d.qpos[ri.qpos["bob"]]), th, st.collisions)
+            rs = RobotSensors(imu, odom, truth)
+            if sonar_now:
+                rs.sonar = self._sonar_reading(rid, x, y, th)
+            if camera_now:
+                rs.camera = self._camera_frame(rid)
+            out[rid] = rs
+        kinds = ["imu", "odometry"] + (["sonar"] if sonar_now else []) + (["camera"] if camera_now else [])
+        return TickSensors(k, t, kinds, out)
+
+    def _flicker(self) -> None:
+        mats, n = self.world.fire_materials, len(self.world.fire_materials)
+        phase = self.tick // self.cfg.fire_flicker_period_ticks
+        for i, g in enumerate(self.world.fire_geoms):
+            self.model.geom_matid[g] = mats[(phase * 5 + i * 3) % n]  # 5: not a plain cycle
+
+    def sonar_ranges(self, rid: str, x: float, y: float, th: float) -> dict[str, np.ndarray]:
+        """True ray distances of both cones (-1: no hit) from the chest of a robot at (x, y, th)."""
+        ri, g = self.world.robots[rid], self.geom
+        c, s = math.cos(th), math.sin(th)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        origin = np.array([x + c * g.sonar_forward_m, y + s * g.sonar_forward_m, g.sonar_height_m])
+        out = {}
+        for side, dirs in self._cones.items():
+            vec = (dirs @ rot.T).ravel()
+            n = len(dirs)
+            dist = np.zeros(n)
+            gid = np.zeros(n, dtype=np.int32)
+            mujoco.mj_multiRay(self.model, self.data, origin, vec, SONAR_GEOMGROUP, 1, ri.body,
+                               gid, dist, None, n, g.sonar_max_range_m + 1.0)
+            out[side] = dist
+        return out
+
+    def _sonar_reading(self, rid: str, x: float, y: float, th: float) -> SonarReading:
+        rays = self.sonar_ranges(rid, x, y, th)
+        model = self._sonar[rid]
+        return SonarReading(rid, self.tick, self.t_s, model.measure(rays["left"]), model.measure(rays["right"]),
+                            self.geom.sonar_min_range_m, self.geom.sonar_max_range_m)
+
+    def head_angles(self, rid: str) -> tuple[float, float]:
+        """Head joint encoders (yaw, pitch)."""
+        ri, q = self.world.robots[rid], self.data.qpos
+        return float(q[ri.qpos["head_yaw"]]), float(q[ri.qpos["head_pitch"]])
+
+    def render(self, rid: str) -> np.ndarray:
+        """The head camera image (H, W, 3) uint8 of the current state."""
+        assert self.renderer is not None, "simulation built with render=False"
+        t0 = time.perf_counter()
+        self.renderer.update_scene(self.data, camera=self.world.robots[rid].camera, scene_option=self._vopt)
+        img = self.renderer.render()
+        self.render_ms.append((time.perf_counter() - t0) * 1e3)
+        return img
+
+    def _camera_frame(self, rid: str) -> CameraFrame:
+        img = self.render(rid)
+        hy, hp = self.head_angles(rid)
+        _, t_bc = camera_in_base(hy, hp, self.geom)  # nominal kinematics, not body truth
+        return CameraFrame(rid, self.tick, self.t_s, hy, hp, self.geom.fovy_deg(self.cfg.width_px, self.cfg.height_px),
+                           (float(t_bc[0]), float(t_bc[1]), float(t_bc[2])), img)
+
+    def truth_objects(self) -> TruthObjects:
+        objs = [TruthObject(o.name, o.kind, o.center_m[0], o.center_m[1], math.radians(o.yaw_deg))
+                for o in self.sc.objects]
+        objs += [TruthObject(f.name, f.kind, f.center_m[0], f.center_m[1], math.radians(f.yaw_deg))
+                 for f in self.sc.furniture]
+        return TruthObjects(self.tick, self.t_s, objs)
+
+    def close(self) -> None:
+        if self.renderer is not None:
+            self.renderer.close()
+            self.renderer = None

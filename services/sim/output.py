@@ -1,0 +1,33 @@
+"""Run outputs: ground-truth trajectories in TUM format and the sim's statistics JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def tum_line(t: float, x: float, y: float, z: float, yaw: float) -> str:
+    """``t x y z qx qy qz qw`` (a rotation about z only)."""
+    return f"{t:.6f} {x:.6f} {y:.6f} {z:.6f} 0 0 {math.sin(yaw / 2):.9f} {math.cos(yaw / 2):.9f}"
+
+
+def write_tum(path: Path, rows: list[tuple[float, float, float, float, float]]) -> None:
+    path.write_text("".join(tum_line(*r) + "\n" for r in rows))
+
+
+def summary_ms(values: list[float]) -> dict[str, float]:
+    if not values:
+        return {"n": 0, "mean": 0.0, "p50": 0.0, "p95": 0.0, "max": 0.0}
+    a = np.asarray(values)
+    return {"n": int(a.size), "mean": round(float(a.mean()), 4), "p50": round(float(np.percentile(a, 50)), 4),
+            "p95": round(float(np.percentile(a, 95)), 4), "max": round(float(a.max()), 4)}
+
+
+def write_outputs(out_dir: Path, trajectories: dict[str, list], stats: dict) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for rid, rows in trajectories.items():
+        write_tum(out_dir / f"truth_{rid}.tum", rows)
+    (out_dir / "sim_stats.json").write_text(json.dumps(stats, indent=1))

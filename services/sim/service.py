@@ -1,0 +1,223 @@
+"""``python -m services.sim``: the simulator service. Wires :class:`engine.Simulation` to
+Zenoh keys following the lockstep protocol:
+
+tick k: publish each robot's sensors (imu, odometry; sonar and camera on their ticks), its
+truth pose (and the truth objects once per ``truth_objects_period_s``), then ClockTick(k);
+wait (bounded) for the command of tick k from every live agent; apply; step; k+1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from services.sim.config import SimConfig
+from services.sim.engine import Simulation, TickSensors
+from services.sim.lockstep import CommandInbox
+from services.sim.output import summary_ms, write_outputs
+from shared import keys
+from shared.codec import DecodeError
+from shared.config import ConfigError, load, with_overrides
+from shared.messages import CAMERA_ENCODING, ClockTick, MotionCommand
+from shared.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
+from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
+
+log = logging.getLogger("nao_home.sim")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m services.sim", description="nao-home MuJoCo simulator")
+    p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
+    p.add_argument("--robots", type=int, default=None, help="use the first N robot starts (default: all)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    p.add_argument("--duration", type=float, default=60.0, help="sim seconds to run (0: until stopped)")
+    p.add_argument("--realtime", action="store_true", help="pace to the wall clock, apply the latest commands")
+    p.add_argument("--out-dir", default=None, help="write truth_<id>.tum and sim_stats.json here at the end")
+    p.add_argument("--resolution", default=None, help="camera WxH (default 320x240)")
+    p.add_argument("--no-wait", action="store_true", help="start at once, without waiting for agents")
+    add_zenoh_args(p)
+    return p.parse_args(argv)
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ConfigError(f"--resolution: {text!r} is not WxH like 320x240") from None
+    return w, h
+
+
+class SimService:
+    """The loop; ``ctx`` is an entered ServiceContext."""
+
+    def __init__(self, ctx: ServiceContext, sim: Simulation, cfg: SimConfig, n_ticks: int | None,
+                 realtime: bool, wait_agents: bool):
+        self.ctx, self.sim, self.cfg = ctx, sim, cfg
+        self.n_ticks, self.realtime, self.wait_agents = n_ticks, realtime, wait_agents
+        self.inbox = CommandInbox(sim.ids)
+        self.timeouts = 0
+        self.tick_ms: list[float] = []
+        self.trajectories: dict[str, list] = {rid: [] for rid in sim.ids}
+        self.final_published = False
+        s = ctx.session
+        assert s is not None
+        self.pub = {(rid, kind): ctx.publisher(keys.sensor(rid, kind), CAMERA_ENCODING if kind == "camera"
+                                               else "application/json")
+                    for rid in sim.ids for kind in keys.SENSOR_KINDS}
+        self.truth_pub = {rid: ctx.publisher(keys.truth_pose(rid)) for rid in sim.ids}
+        self.objects_pub = ctx.publisher(keys.truth_objects())
+        self.clock_pub = ctx.publisher(keys.clock())
+        self._subs = [ctx.subscribe(keys.cmd_all(), self._on_cmd),
+                      s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True)]
+
+    # --- callbacks --------------------------------------------------------------------------
+    def _on_cmd(self, key: str, payload: bytes) -> None:
+        cmd = MotionCommand.decode(payload)
+        if keys.robot_of(key) != cmd.robot_id:
+            raise DecodeError("robot_id", f"command for {cmd.robot_id!r} arrived on {key}")
+        self.inbox.put(cmd)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        rid = keys.robot_of(str(sample.key_expr))
+        if rid is not None:
+            self.inbox.set_alive(rid, sample.kind == zenoh.SampleKind.PUT)
+
+    # --- loop ------------------------------------------------------------------------------
+    def publish(self, ts: TickSensors, final: bool) -> None:
+        for rid, rs in ts.robots.items():
+            self.pub[(rid, "imu")].put(rs.imu.encode())
+            self.pub[(rid, "odometry")].put(rs.odometry.encode())
+            if rs.sonar is not None:
+                self.pub[(rid, "sonar")].put(rs.sonar.encode())
+            if rs.camera is not None:
+                self.pub[(rid, "camera")].put(rs.camera.encode())
+            self.truth_pub[rid].put(rs.truth.encode())
+            t = rs.truth
+            self.trajectories[rid].append((ts.t_s, t.x_m, t.y_m, t.z_m, t.theta_rad))
+        period = max(1, round(self.cfg.truth_objects_period_s / self.cfg.dt_s))
+        if ts.tick % period == 0:
+            self.objects_pub.put(self.sim.truth_objects().encode())
+        mode = "realtime" if self.realtime else "lockstep"
+        self.clock_pub.put(ClockTick(ts.tick, ts.t_s, self.cfg.dt_s, mode, list(self.sim.ids), ts.kinds,
+                                     final).encode())
+        self.final_published = final
+
+    def run(self) -> None:
+        stop, cfg, sim = self.ctx.stop_event, self.cfg, self.sim
+        self.ctx.announce()
+        if self.wait_agents:
+            if self.inbox.wait_alive(cfg.startup_wait_s, stop):
+                log.info("all agents alive: %s", ", ".join(sim.ids))
+            else:
+                log.warning("starting without %s (waited %.1f s)",
+                            sorted(set(sim.ids) - self.inbox.alive()), cfg.startup_wait_s)
+        progress_every = max(1, round(cfg.progress_period_s / cfg.dt_s))
+        self.wall_start = time.monotonic()
+        while True:
+            t0 = time.perf_counter()
+            k = sim.tick
+            final = stop.is_set() or (self.n_ticks is not None and k >= self.n_ticks)
+            self.publish(sim.sense(), final)
+            if final:
+                break
+            if k % progress_every == 0 and k > 0:
+                self._progress()
+            if self.realtime:
+                delay = self.wall_start + (k + 1) * cfg.dt_s - time.monotonic()
+                if delay > 0:
+                    stop.wait(delay)
+            else:
+                missing = self.inbox.wait_commands(k, cfg.command_timeout_s, stop)
+                if missing and not stop.is_set():
+                    self.timeouts += 1
+                    if self.timeouts <= 5 or self.timeouts % 100 == 0:
+                        log.warning("tick %d: lockstep timeout #%d waiting for %s", k, self.timeouts, missing)
+            for rid, cmd in self.inbox.latest().items():
+                sim.apply(rid, cmd)
+            sim.advance()
+            self.tick_ms.append((time.perf_counter() - t0) * 1e3)
+        self.wall_s = time.monotonic() - self.wall_start
+
+    def _progress(self) -> None:
+        sim = self.sim
+        poses = ", ".join(f"{rid} ({x:.2f}, {y:.2f})" for rid in sim.ids for x, y, _ in [sim.truth_pose(rid)])
+        rtf = sim.t_s / max(time.monotonic() - self.wall_start, 1e-9)
+        self.ctx.console(keys.service_log("sim"), sim.tick, sim.t_s, "INFO",
+                         f"[sim] t={sim.t_s:.0f} s tick={sim.tick} rtf={rtf:.1f} timeouts={self.timeouts} {poses}")
+
+    def stats(self) -> dict:
+        sim = self.sim
+        wall = getattr(self, "wall_s", 0.0)
+        return {
+            "ticks": sim.tick + 1, "sim_time_s": sim.t_s, "wall_time_s": round(wall, 4),
+            "real_time_factor": round(sim.t_s / wall, 3) if wall > 0 else 0.0,
+            "mode": "realtime" if self.realtime else "lockstep",
+            "robots": list(sim.ids), "lockstep_timeouts": self.timeouts,
+            "collisions": sim.collisions(),
+            "contact_ticks": {rid: st.contact_ticks for rid, st in sim.state.items()},
+            "bad_commands": self.ctx.bad_input.total, "ignored_commands": self.inbox.ignored,
+            "final_tick_published": self.final_published,
+            "resolution": [self.cfg.width_px, self.cfg.height_px],
+            "step_ms": summary_ms(sim.step_ms), "render_ms": summary_ms(sim.render_ms),
+            "tick_ms": summary_ms(self.tick_ms),
+            "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
+            "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],
+        }
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.undeclare()
+        self.inbox.wake()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        cfg = load(SimConfig, args.config, "sim")
+        if args.resolution:
+            w, h = _resolution(args.resolution)
+            cfg = with_overrides(cfg, width_px=w, height_px=h)
+        zcfg = zenoh_config_from_args(args)
+        sc = load_scenario(args.scenario)
+    except (ConfigError, ScenarioError, DecodeError) as exc:
+        print(f"sim: {exc}", file=sys.stderr)
+        return 2
+    n = len(sc.robots) if args.robots is None else args.robots
+    if not 1 <= n <= len(sc.robots):
+        print(f"sim: --robots {n}: the scenario {sc.name!r} has {len(sc.robots)} robot start(s)", file=sys.stderr)
+        return 2
+    if args.duration < 0:
+        print("sim: --duration must be >= 0", file=sys.stderr)
+        return 2
+    seed = sc.seed if args.seed is None else args.seed
+    ids = [r.id for r in sc.robots[:n]]
+    sim = Simulation(sc, ids, cfg, seed)
+    n_ticks = round(args.duration / cfg.dt_s) if args.duration > 0 else None
+    with ServiceContext("sim", zcfg) as ctx:
+        svc = SimService(ctx, sim, cfg, n_ticks, args.realtime, not args.no_wait)
+        # ServiceContext's handler sets the stop event; also wake the lockstep wait at once.
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(sig, lambda *_: (ctx.stop_event.set(), svc.inbox.wake()))
+        ctx.on_close(svc.close)
+        try:
+            svc.run()
+        finally:
+            stats = svc.stats()
+            if args.out_dir:
+                write_outputs(Path(args.out_dir), svc.trajectories, stats)
+            log.info("sim done: %d ticks, %.1f s sim, rtf %.2f, %d lockstep timeouts, collisions %s",
+                     stats["ticks"], stats["sim_time_s"], stats["real_time_factor"],
+                     stats["lockstep_timeouts"], stats["collisions"])
+    sim.close()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
