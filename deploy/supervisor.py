@@ -255,14 +255,20 @@ class Supervisor:
                 pass
 
     def start_all(self, live: Liveliness) -> None:
-        for child in self.children:
-            self._spawn(child)
-            if not live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc):
-                code = child.proc.poll() if child.proc else None
-                raise RuntimeError(
-                    f"{child.name} did not become ready (exit code {code}); see {child.log_path}"
-                )
-            self.note(f"{child.name} ready (pid {child.proc.pid})")
+        """Start registry, viewer and agents together (they only need the router), wait for
+        every token, then start the sim, which waits for the agents itself."""
+        first = [c for c in self.children if c.name != "sim"]
+        last = [c for c in self.children if c.name == "sim"]
+        for group in (first, last):
+            for child in group:
+                self._spawn(child)
+            for child in group:
+                if not live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc):
+                    code = child.proc.poll() if child.proc else None
+                    raise RuntimeError(
+                        f"{child.name} did not become ready (exit code {code}); see {child.log_path}"
+                    )
+                self.note(f"{child.name} ready (pid {child.proc.pid})")
 
     def note(self, text: str) -> None:
         self.events.append(text)
