@@ -1,0 +1,245 @@
+"""``python -m services.viewer``: subscribe to everything nao-home publishes and record it
+with Rerun to an .rrd file (``--out``), optionally streaming to a local viewer (``--live``).
+
+It only consumes. SIGTERM/SIGINT flush the recording and disconnect, so the file always
+gets its footer; after a SIGKILL the supervisor calls :func:`services.viewer.repair_rrd`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import rerun as rr
+import zenoh
+
+from services.viewer import entities as ent
+from services.viewer.blueprint import build_blueprint
+from services.viewer.config import ViewerConfig
+from services.viewer.recorder import Recorder
+from shared import keys
+from shared.codec import DecodeError
+from shared.config import ConfigError, load
+from shared.messages import (
+    Alert,
+    CameraFrame,
+    ClockTick,
+    FeatureMap,
+    Hazard,
+    ImuBatch,
+    LogLine,
+    OdometryIncrement,
+    PoseEstimate,
+    SonarReading,
+    TruthObjects,
+    TruthPose,
+)
+from shared.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
+from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
+
+NAME = "viewer"
+log = logging.getLogger("nao_home.viewer")
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m services.viewer", description=__doc__.split("\n")[0])
+    p.add_argument("--out", metavar="FILE", help="recording file (default recording.rrd)")
+    p.add_argument("--live", action="store_true",
+                   help="also stream to a local Rerun viewer bound to 127.0.0.1")
+    p.add_argument("--scenario", metavar="FILE", help="scenario whose walls and furniture are drawn")
+    add_zenoh_args(p)
+    return p.parse_args(argv)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _spawn_live_viewer(port: int, timeout_s: float = 15.0) -> str | None:
+    """Start a native viewer listening on loopback only (``rr.spawn`` would bind 0.0.0.0).
+    Returns its gRPC URL, or None when it could not start (e.g. no display)."""
+    cmd = [sys.executable, "-m", "rerun", "--bind", "127.0.0.1", "--port", str(port),
+           "--hide-welcome-screen", "--expect-data-soon"]
+    # Its own session: the person closes the window; stopping the service does not.
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            log.warning("live viewer exited with %s; recording to file only", proc.returncode)
+            return None
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+                return f"rerun+http://127.0.0.1:{port}/proxy"
+        except OSError:
+            time.sleep(0.1)
+    log.warning("live viewer did not listen on port %d; recording to file only", port)
+    return None
+
+
+def open_recording(cfg: ViewerConfig, robot_ids: list[str]) -> rr.RecordingStream:
+    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or None)
+    Path(cfg.out_path).parent.mkdir(parents=True, exist_ok=True)
+    sinks: list = [rr.FileSink(cfg.out_path)]
+    if cfg.live:
+        url = _spawn_live_viewer(cfg.live_port or _free_port())
+        if url is not None:
+            sinks.append(rr.GrpcSink(url))
+    rec.set_sinks(*sinks, default_blueprint=build_blueprint(robot_ids))
+    return rec
+
+
+def _same(field: str, from_key: str | None, in_msg: str) -> None:
+    if from_key != in_msg:
+        raise DecodeError(field, f"{in_msg!r} does not match the key's {from_key!r}")
+
+
+def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
+    """Key expression -> handler(key, payload); decoding errors propagate as DecodeError."""
+
+    def robot_msg(cls, method):
+        def h(key: str, payload: bytes) -> None:
+            msg = cls.decode(payload)
+            _same("robot_id", keys.robot_of(key), msg.robot_id)
+            method(msg)
+        return h
+
+    def robot_log(key: str, payload: bytes) -> None:
+        rid = keys.robot_of(key)
+        if rid is None:
+            raise DecodeError("key", f"{key} names no robot")
+        recorder.log_line(ent.robot_log(rid), LogLine.decode(payload))
+
+    def service_log(key: str, payload: bytes) -> None:
+        parts = key.split("/")  # home/service/<name>/log
+        recorder.log_line(ent.service_log(parts[2]), LogLine.decode(payload))
+
+    def hazard(key: str, payload: bytes) -> None:
+        msg = Hazard.decode(payload)
+        _same("hazard_id", keys.hazard_id_of(key), msg.hazard_id)
+        recorder.hazard(msg)
+
+    sensor_kinds = {
+        "camera": robot_msg(CameraFrame, recorder.camera),
+        "imu": robot_msg(ImuBatch, recorder.imu),
+        "sonar": robot_msg(SonarReading, recorder.sonar),
+        "odometry": robot_msg(OdometryIncrement, recorder.odometry),
+    }
+
+    def sensor(key: str, payload: bytes) -> None:
+        kind = key.rsplit("/", 1)[-1]
+        h = sensor_kinds.get(kind)
+        if h is None:
+            raise DecodeError("key", f"unknown sensor kind {kind!r}")
+        h(key, payload)
+
+    return {
+        keys.pose_all(): robot_msg(PoseEstimate, recorder.pose),
+        keys.feature_map_all(): robot_msg(FeatureMap, recorder.feature_map),
+        keys.log_all(): robot_log,
+        keys.service_log_all(): service_log,
+        keys.alert_all(): robot_msg(Alert, recorder.alert),
+        keys.hazards_all(): hazard,
+        keys.truth_pose_all(): robot_msg(TruthPose, recorder.truth_pose),
+        keys.truth_objects(): lambda _k, p: recorder.truth_objects(TruthObjects.decode(p)),
+        keys.clock(): lambda _k, p: recorder.clock(ClockTick.decode(p)),
+        keys.sensors_all(): sensor,
+    }
+
+
+def _subscribe_in_order(ctx: ServiceContext, key_expr: str,
+                        handler: Callable[[str, bytes], None]):
+    """``ctx.subscribe`` (bad input counted, no exception escapes), but run on Zenoh's own
+    receive thread: zenoh-python otherwise gives each subscriber its own thread, so samples of
+    different keys overtake each other and the final clock tick arrives before the data it
+    closes. In order, "seen the final tick" means "recorded everything before it"."""
+    assert ctx.session is not None
+
+    def cb(sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            handler(key, sample.payload.to_bytes())
+        except DecodeError as exc:
+            ctx.bad_input.record(key, exc)
+        except Exception:  # noqa: BLE001 - the viewer must outlive one bad callback
+            log.exception("viewer: handler for %s failed", key)
+
+    return ctx.session.declare_subscriber(key_expr, zenoh.handlers.Callback(cb, indirect=False))
+
+
+def _clock_handler(ctx: ServiceContext, recorder: Recorder) -> Callable[[str, bytes], None]:
+    """Record the clock; on the final tick say what was recorded (the supervisor and the
+    tests read this line to know the viewer has seen the whole run)."""
+
+    def h(_key: str, payload: bytes) -> None:
+        msg = ClockTick.decode(payload)
+        recorder.clock(msg)
+        if msg.final:
+            counts = ", ".join(f"{k}={v}" for k, v in sorted(recorder.counts.items()))
+            ctx.console(keys.service_log(NAME), msg.tick, msg.t_s, "INFO",
+                        f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
+                        f"bad input {ctx.bad_input.total}")
+    return h
+
+
+def _query_hazards(ctx: ServiceContext, handle: Callable[[str, bytes], None]) -> None:
+    """Ask the registry for the hazards it already holds (the viewer may start late)."""
+
+    def on_reply(reply) -> None:
+        try:
+            sample = reply.ok
+            if sample is not None:
+                handle(str(sample.key_expr), sample.payload.to_bytes())
+        except DecodeError as exc:
+            ctx.bad_input.record(keys.hazards_all(), exc)
+        except Exception:  # noqa: BLE001 - a reply must not kill the session's thread
+            log.exception("viewer: hazard reply failed")
+
+    assert ctx.session is not None
+    ctx.session.get(keys.hazards_all(), on_reply, timeout=5.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    setup_logging(args.log_level)
+    try:
+        cfg = load(ViewerConfig, args.config, "viewer")
+        cfg = replace(cfg, out_path=args.out or cfg.out_path, live=args.live or cfg.live,
+                      scenario_path=args.scenario or cfg.scenario_path)
+        zcfg = zenoh_config_from_args(args)
+        scenario = load_scenario(cfg.scenario_path or DEFAULT_SCENARIO)
+    except (ConfigError, ScenarioError, DecodeError) as exc:
+        print(f"viewer: {exc}", file=sys.stderr)
+        return 2
+    rec = open_recording(cfg, [r.id for r in scenario.robots])
+    recorder = Recorder(rec, cfg, scenario)
+    ctx = ServiceContext(NAME, zcfg)
+    try:
+        with ctx:
+            ctx.on_close(recorder.close)  # runs last: after every subscriber is gone
+            table = handlers(recorder)
+            table[keys.clock()] = _clock_handler(ctx, recorder)
+            for key_expr, handler in table.items():
+                sub = _subscribe_in_order(ctx, key_expr, handler)
+                ctx.on_close(sub.undeclare)
+            _query_hazards(ctx, table[keys.hazards_all()])
+            ctx.announce()
+            log.info("viewer: recording to %s (live=%s)", cfg.out_path, cfg.live)
+            ctx.wait()
+    finally:
+        recorder.close()  # also when the router never answered: the file still gets a footer
+    log.info("viewer: stopped; logged %s; bad input %d", recorder.counts, ctx.bad_input.total)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,42 @@
+"""The viewer's frozen config (TOML section ``[viewer]``), validated on construction."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from shared.codec import check
+
+
+@dataclass(frozen=True)
+class ViewerConfig:
+    # Where the recording goes; `--out` overrides it.
+    out_path: str = "recording.rrd"
+    # Also stream to a local native viewer bound to 127.0.0.1 (`--live`).
+    live: bool = False
+    # gRPC port of that local viewer; 0 picks a free one.
+    live_port: int = 0
+    # Scenario drawn as the home's walls and furniture; "" means the default home.
+    scenario_path: str = ""
+    # Rerun application id (viewers group recordings by it).
+    application_id: str = "nao-home"
+    # Recording id; "" lets Rerun pick a random one.
+    recording_id: str = ""
+    # JPEG quality of the logged camera images (raw RGB is ~10x larger).
+    jpeg_quality: int = 75
+    # Log every n-th camera frame of each robot (1: at the camera rate).
+    camera_every_n: int = 1
+    # Poses gathered into one trajectory segment row (20 Hz poses -> 4 rows/s at 5).
+    trajectory_batch_poses: int = 5
+    # IMU/sonar rows buffered per robot before one send_columns call (20 = 1 s of IMU).
+    series_flush_rows: int = 20
+    # Longest wait for the recording to reach the file when stopping.
+    flush_timeout_s: float = 10.0
+
+    def __post_init__(self) -> None:
+        check(bool(self.out_path), "out_path", "must not be empty")
+        check(0 <= self.live_port <= 65535, "live_port", "must be within [0, 65535]")
+        check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "must be within [1, 100]")
+        check(self.camera_every_n >= 1, "camera_every_n", "must be >= 1")
+        check(self.trajectory_batch_poses >= 1, "trajectory_batch_poses", "must be >= 1")
+        check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
+        check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")

@@ -1,0 +1,392 @@
+"""Turns decoded nao-home messages into Rerun log calls on one RecordingStream.
+
+No Zenoh here: the service's main module calls these methods from Zenoh's callback threads.
+Rerun's time context is thread-local, so every method sets ``tick``/``sim_time`` just before
+it logs; per-robot buffers (trajectory segments, IMU/sonar columns) sit under one lock each.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+import rerun as rr
+
+from services.viewer import entities as ent
+from services.viewer.blueprint import build_blueprint
+from services.viewer.config import ViewerConfig
+from services.viewer.home import home_geometry
+from shared.messages import (
+    Alert,
+    CameraFrame,
+    ClockTick,
+    FeatureMap,
+    Hazard,
+    ImuBatch,
+    LogLine,
+    OdometryIncrement,
+    PoseEstimate,
+    SonarReading,
+    TruthObjects,
+    TruthPose,
+    cov_matrix,
+)
+from shared.scenario import Scenario
+
+BLUE_SHADES = [(30, 90, 230), (0, 160, 210), (90, 60, 200), (20, 40, 140)]
+GREEN = (20, 170, 40)
+RED = (220, 30, 30)
+GREY = (140, 140, 140)
+HAZARD_COLOURS = {"fire": (255, 80, 0), "bottle": (0, 150, 150), "plate": (180, 120, 0),
+                  "misplaced_object": (200, 0, 200), "misaligned_furniture": (120, 70, 20)}
+LEVELS = {"DEBUG": rr.TextLogLevel.DEBUG, "INFO": rr.TextLogLevel.INFO,
+          "WARNING": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
+
+
+@dataclass
+class _Path:
+    """A trajectory logged in segments: each row holds the new points plus the previous
+    row's last point, so the rows join up without re-sending the whole strip."""
+
+    entity: str
+    colour: tuple[int, int, int]
+    radius_m: float
+    batch: int
+    pending: list[tuple[float, float]] = field(default_factory=list)
+    last: tuple[float, float] | None = None
+    rows: int = 0
+    when: tuple[int, float] = (0, 0.0)  # tick and sim time of the newest point
+
+    def add(self, x: float, y: float, tick: int, t_s: float) -> list[tuple[float, float]] | None:
+        self.pending.append((x, y))
+        self.when = (tick, t_s)
+        if len(self.pending) < self.batch:
+            return None
+        return self.take()
+
+    def take(self) -> list[tuple[float, float]] | None:
+        pts = ([self.last] if self.last is not None else []) + self.pending
+        self.pending = []
+        if len(pts) < 2:
+            self.last = pts[-1] if pts else self.last
+            return None
+        self.last = pts[-1]
+        self.rows += 1
+        return pts
+
+
+@dataclass
+class _Series:
+    """Scalar rows buffered for one ``send_columns`` call per entity."""
+
+    ticks: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    values: dict[str, list[float]] = field(default_factory=dict)
+
+    def add(self, tick: int, t_s: float, **vals: float | None) -> None:
+        self.ticks.append(tick)
+        self.times.append(t_s)
+        for k, v in vals.items():
+            self.values.setdefault(k, []).append(math.nan if v is None else float(v))
+
+    def __len__(self) -> int:
+        return len(self.ticks)
+
+
+@dataclass
+class _Robot:
+    index: int
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    paths: dict[str, _Path] = field(default_factory=dict)
+    imu: _Series = field(default_factory=_Series)
+    sonar: _Series = field(default_factory=_Series)
+    camera_frames: int = 0
+    alerts: dict[str, Alert] = field(default_factory=dict)
+
+
+def _triangle(x: float, y: float, theta: float, size_m: float = 0.25) -> np.ndarray:
+    """A closed triangle pointing along the heading (the paper's green current pose)."""
+    c, s = math.cos(theta), math.sin(theta)
+    local = np.array([[size_m, 0.0], [-0.5 * size_m, 0.45 * size_m],
+                      [-0.5 * size_m, -0.45 * size_m], [size_m, 0.0]])
+    return local @ np.array([[c, s], [-s, c]]) + (x, y)
+
+
+def _ellipse(x: float, y: float, cov2: np.ndarray, sigma: float = 2.0, n: int = 24) -> np.ndarray:
+    vals, vecs = np.linalg.eigh(0.5 * (cov2 + cov2.T))
+    radii = sigma * np.sqrt(np.clip(vals, 0.0, None))
+    a = np.linspace(0.0, 2 * math.pi, n + 1)
+    circle = np.stack([np.cos(a), np.sin(a)], axis=1) * radii
+    return circle @ vecs.T + (x, y)
+
+
+def _crosses(xy: np.ndarray, half_m: float = 0.05) -> list[np.ndarray]:
+    strips = []
+    for x, y in xy:
+        strips.append(np.array([[x - half_m, y - half_m], [x + half_m, y + half_m]]))
+        strips.append(np.array([[x - half_m, y + half_m], [x + half_m, y - half_m]]))
+    return strips
+
+
+class Recorder:
+    """Logs every nao-home message kind to ``rec``; thread-safe; ``close()`` flushes."""
+
+    def __init__(self, rec: rr.RecordingStream, cfg: ViewerConfig, scenario: Scenario | None):
+        self.rec = rec
+        self.cfg = cfg
+        self._lock = threading.Lock()
+        self._robots: dict[str, _Robot] = {}
+        self._hazards: dict[str, Hazard] = {}
+        self._last_objects: tuple | None = None
+        self._closed = False
+        self.counts: dict[str, int] = {}
+        self._blueprint_robots = sorted(r.id for r in scenario.robots) if scenario else []
+        if scenario is not None:
+            self.log_home(scenario)
+
+    # --- bookkeeping ----------------------------------------------------------------------
+    def _count(self, kind: str) -> None:
+        with self._lock:
+            self.counts[kind] = self.counts.get(kind, 0) + 1
+
+    def _robot(self, robot_id: str) -> _Robot:
+        with self._lock:
+            r = self._robots.get(robot_id)
+            if r is not None:
+                return r
+            r = _Robot(index=len(self._robots))
+            colour = BLUE_SHADES[r.index % len(BLUE_SHADES)]
+            b = self.cfg.trajectory_batch_poses
+            r.paths = {"est": _Path(ent.est_path(robot_id), colour, 0.03, b),
+                       "truth": _Path(ent.truth_path(robot_id), GREY, 0.02, b),
+                       "odom": _Path(ent.odom_path(robot_id), (170, 170, 230), 0.01, b)}
+            self._robots[robot_id] = r
+            new_robot = robot_id not in self._blueprint_robots
+            if new_robot:
+                self._blueprint_robots = sorted([*self._blueprint_robots, robot_id])
+            robots = list(self._blueprint_robots)
+        self._log_robot_static(robot_id)
+        if new_robot:  # a robot the scenario did not list: give it its views too
+            self.rec.send_blueprint(build_blueprint(robots), make_active=True, make_default=True)
+        return r
+
+    def _at(self, tick: int, t_s: float) -> None:
+        self.rec.set_time("tick", sequence=int(tick))
+        self.rec.set_time("sim_time", duration=float(t_s))
+
+    @property
+    def robot_ids(self) -> list[str]:
+        with self._lock:
+            return sorted(self._robots)
+
+    # --- static ---------------------------------------------------------------------------
+    def log_home(self, scenario: Scenario) -> None:
+        g = home_geometry(scenario)
+        rec = self.rec
+        rec.log(f"{ent.HOME}/walls", rr.LineStrips2D(g.walls, colors=(60, 60, 60),
+                                                   radii=[w / 2 for w in g.wall_widths_m]),
+                static=True)
+        if g.furniture:
+            rec.log(f"{ent.HOME}/furniture", rr.LineStrips2D(g.furniture, colors=(150, 100, 50),
+                                                           radii=0.015,
+                                                           labels=g.furniture_labels),
+                    static=True)
+        rec.log(f"{ent.HOME}/rooms", rr.Boxes2D(
+            mins=[b[:2] for _, b in g.rooms], sizes=[(b[2] - b[0], b[3] - b[1]) for _, b in g.rooms],
+            labels=[n for n, _ in g.rooms], colors=(200, 200, 200), radii=0.005), static=True)
+        if g.doors:
+            rec.log(f"{ent.HOME}/doors", rr.Points2D([c for _, c in g.doors], radii=0.06,
+                                                   colors=(90, 160, 90),
+                                                   labels=[n for n, _ in g.doors]), static=True)
+
+    def _log_robot_static(self, robot_id: str) -> None:
+        rec = self.rec
+        for axis, colour in (("roll", (220, 60, 60)), ("pitch", (60, 160, 60)),
+                             ("yaw", (60, 60, 220))):
+            rec.log(ent.imu(robot_id, axis), rr.SeriesLines(colors=colour, names=axis), static=True)
+        for side, colour in (("left", (30, 120, 220)), ("right", (230, 140, 20))):
+            rec.log(ent.sonar(robot_id, side), rr.SeriesLines(colors=colour, names=f"Sonar/{side}"),
+                    static=True)
+
+    # --- agent outputs --------------------------------------------------------------------
+    def pose(self, msg: PoseEstimate) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            seg = r.paths["est"].add(msg.x_m, msg.y_m, msg.tick, msg.t_s)
+            self._at(msg.tick, msg.t_s)
+            if seg is not None:
+                p = r.paths["est"]
+                self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour, radii=p.radius_m))
+        cov = cov_matrix(msg.cov)
+        self.rec.log(ent.pose(msg.robot_id), rr.LineStrips2D(
+            [_triangle(msg.x_m, msg.y_m, msg.theta_rad), _ellipse(msg.x_m, msg.y_m, cov[:2, :2])],
+            colors=[GREEN, (120, 200, 120)], radii=[0.02, 0.008], labels=[msg.robot_id, ""]))
+        self._count("pose")
+
+    def feature_map(self, msg: FeatureMap) -> None:
+        self._robot(msg.robot_id)
+        self._at(msg.tick, msg.t_s)
+        xy = np.array([(p.x_m, p.y_m) for p in msg.points], dtype=float).reshape(-1, 2)
+        path = ent.features(msg.robot_id)
+        self.rec.log(path, rr.Points2D(xy, colors=RED, radii=0.02))
+        self.rec.log(path, rr.LineStrips2D(_crosses(xy), colors=RED, radii=0.008))
+        self._count("map")
+
+    def alert(self, msg: Alert) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            if msg.status == "gone":
+                r.alerts.pop(msg.alert_id, None)
+            else:
+                r.alerts[msg.alert_id] = msg
+            alerts = sorted(r.alerts.values(), key=lambda a: a.alert_id)
+            self._at(msg.tick, msg.t_s)
+            self.rec.log(ent.alerts(msg.robot_id), rr.Points2D(
+                [(a.x_m, a.y_m) for a in alerts], radii=0.08,
+                colors=[HAZARD_COLOURS[a.hazard_type] for a in alerts],
+                labels=[a.hazard_type for a in alerts]))
+        self._count("alert")
+
+    def hazard(self, msg: Hazard) -> None:
+        """The registry's merged hazards as one batch (cleared ones drop out)."""
+        with self._lock:
+            old = self._hazards.get(msg.hazard_id)
+            if old is not None and old.revision > msg.revision:
+                return  # an older revision arriving late
+            if msg.state == "cleared":
+                self._hazards.pop(msg.hazard_id, None)
+            else:
+                self._hazards[msg.hazard_id] = msg
+            hs = sorted(self._hazards.values(), key=lambda h: h.hazard_id)
+            # The registry has no tick of its own: place the batch at its sim time only.
+            self.rec.reset_time()
+            self.rec.set_time("sim_time", duration=msg.last_seen_t_s)
+            self.rec.log(ent.HAZARDS, rr.Points2D(
+                [(h.x_m, h.y_m) for h in hs], radii=[0.12 if h.state == "confirmed" else 0.08
+                                                     for h in hs],
+                colors=[HAZARD_COLOURS[h.hazard_type] for h in hs],
+                labels=[f"{h.hazard_type} ({h.state})" for h in hs]))
+        self._count("hazard")
+
+    def log_line(self, entity: str, msg: LogLine) -> None:
+        self._at(msg.tick, msg.t_s)
+        self.rec.log(entity, rr.TextLog(f"[{msg.source}] {msg.text}", level=LEVELS[msg.level]))
+        self._count("log")
+
+    # --- ground truth -----------------------------------------------------------------------
+    def truth_pose(self, msg: TruthPose) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            seg = r.paths["truth"].add(msg.x_m, msg.y_m, msg.tick, msg.t_s)
+            if seg is not None:
+                p = r.paths["truth"]
+                self._at(msg.tick, msg.t_s)
+                self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour, radii=p.radius_m))
+        self._count("truth_pose")
+
+    def truth_objects(self, msg: TruthObjects) -> None:
+        key = tuple((o.name, round(o.x_m, 3), round(o.y_m, 3)) for o in msg.objects)
+        with self._lock:
+            if key == self._last_objects:
+                return  # objects rarely move: log changes only
+            self._last_objects = key
+        self._at(msg.tick, msg.t_s)
+        self.rec.log(ent.TRUTH_OBJECTS, rr.Points2D(
+            [(o.x_m, o.y_m) for o in msg.objects], radii=0.05, colors=GREY,
+            labels=[f"{o.name} ({o.kind})" for o in msg.objects]))
+        self._count("truth_objects")
+
+    def clock(self, msg: ClockTick) -> None:
+        self._at(msg.tick, msg.t_s)
+        if msg.final:
+            self.rec.log(f"{ent.LOGS}/sim", rr.TextLog(f"run finished at tick {msg.tick}",
+                                                      level=rr.TextLogLevel.INFO))
+        self._count("clock")
+
+    # --- sensors ----------------------------------------------------------------------------
+    def camera(self, msg: CameraFrame) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            r.camera_frames += 1
+            take = (r.camera_frames - 1) % self.cfg.camera_every_n == 0
+        if not take:
+            return
+        img = rr.Image(msg.image, color_model="RGB").compress(jpeg_quality=self.cfg.jpeg_quality)
+        self._at(msg.tick, msg.t_s)
+        self.rec.log(ent.camera(msg.robot_id), img)
+        self._count("camera")
+
+    def imu(self, msg: ImuBatch) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            r.imu.add(msg.tick, msg.t_s, roll=math.degrees(msg.roll_rad),
+                      pitch=math.degrees(msg.pitch_rad), yaw=math.degrees(msg.yaw_rad))
+            if len(r.imu) >= self.cfg.series_flush_rows:
+                self._send_series(r.imu, lambda axis: ent.imu(msg.robot_id, axis))
+                r.imu = _Series()
+        self._count("imu")
+
+    def sonar(self, msg: SonarReading) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            r.sonar.add(msg.tick, msg.t_s, left=msg.left_m, right=msg.right_m)
+            if len(r.sonar) >= self.cfg.series_flush_rows:
+                self._send_series(r.sonar, lambda side: ent.sonar(msg.robot_id, side))
+                r.sonar = _Series()
+        self._count("sonar")
+
+    def odometry(self, msg: OdometryIncrement) -> None:
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            seg = r.paths["odom"].add(msg.x_m, msg.y_m, msg.tick, msg.t_s)
+            if seg is not None:
+                p = r.paths["odom"]
+                self._at(msg.tick, msg.t_s)
+                self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour, radii=p.radius_m))
+        self._count("odometry")
+
+    def _send_series(self, s: _Series, entity_of) -> None:
+        ticks = np.asarray(s.ticks, dtype=np.int64)
+        times = np.asarray(s.times, dtype=np.float64)
+        for name, vals in s.values.items():
+            v = np.asarray(vals, dtype=np.float64)
+            ok = np.isfinite(v)  # a sonar without echo is a gap, not a zero
+            if not ok.any():
+                continue
+            self.rec.send_columns(
+                entity_of(name),
+                indexes=[rr.TimeColumn("tick", sequence=ticks[ok]),
+                         rr.TimeColumn("sim_time", duration=times[ok])],
+                columns=rr.Scalars.columns(scalars=v[ok]))
+
+    # --- shutdown ---------------------------------------------------------------------------
+    def flush_buffers(self) -> None:
+        """Send what the per-robot buffers still hold (partial segments and columns)."""
+        with self._lock:
+            robots = dict(self._robots)
+        for rid, r in robots.items():
+            with r.lock:
+                for p in r.paths.values():
+                    seg = p.take()
+                    if seg is not None:
+                        self._at(*p.when)
+                        self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour,
+                                                               radii=p.radius_m))
+                if len(r.imu):
+                    self._send_series(r.imu, lambda axis, rid=rid: ent.imu(rid, axis))
+                    r.imu = _Series()
+                if len(r.sonar):
+                    self._send_series(r.sonar, lambda side, rid=rid: ent.sonar(rid, side))
+                    r.sonar = _Series()
+
+    def close(self) -> None:
+        """Flush buffers and the stream, then disconnect so the file gets its footer."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+        self.flush_buffers()
+        self.rec.flush(timeout_sec=self.cfg.flush_timeout_s)
+        self.rec.disconnect()

@@ -1,0 +1,42 @@
+"""Repair an .rrd whose writer was killed (no footer, maybe a torn last message).
+
+``rerun rrd optimize --continue-on-error`` reads what can be read and writes a complete file;
+the rerun CLI ships inside rerun-sdk, so it is run as ``python -m rerun`` of this interpreter.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+
+class RepairError(RuntimeError):
+    """The recording could not be repaired (nothing readable, or the CLI failed)."""
+
+
+def repair_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
+    """Rewrite ``path`` in place from its readable part; the damaged original is kept
+    beside it as ``<name>.damaged``. Returns ``path``."""
+    src = Path(path)
+    if not src.is_file() or src.stat().st_size == 0:
+        raise RepairError(f"{src}: no recording to repair (missing or empty)")
+    tmp = src.with_name(src.name + ".repairing")
+    cmd = [sys.executable, "-m", "rerun", "rrd", "optimize", "--continue-on-error",
+           str(src), "-o", str(tmp)]
+    # No usage data leaves a supervisor's machine.
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env,
+                             stdin=subprocess.DEVNULL, check=False)
+    except subprocess.TimeoutExpired:
+        tmp.unlink(missing_ok=True)
+        raise RepairError(f"{src}: rerun rrd optimize took longer than {timeout_s} s") from None
+    if res.returncode != 0 or not tmp.is_file() or tmp.stat().st_size == 0:
+        tmp.unlink(missing_ok=True)
+        raise RepairError(f"{src}: rerun rrd optimize failed ({res.returncode}): "
+                          f"{res.stderr.strip()[-500:]}")
+    os.replace(src, src.with_name(src.name + ".damaged"))
+    os.replace(tmp, src)
+    return src

@@ -1,0 +1,256 @@
+"""The viewer as a real subprocess over Zenoh on loopback: it records what is published,
+writes a valid .rrd on SIGTERM (footer, blueprint, entities, row counts) and a SIGKILLed
+recording is made whole again by ``repair_rrd``."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun.chunk as rrc
+import zenoh
+
+from services.viewer import entities as ent
+from services.viewer import repair_rrd
+from shared import keys
+from shared.messages import (
+    Alert,
+    CameraFrame,
+    ClockTick,
+    FeatureMap,
+    Hazard,
+    ImuBatch,
+    LogLine,
+    MapPoint,
+    PoseEstimate,
+    SonarReading,
+    TruthPose,
+)
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parents[2]
+ROBOTS = ("nao1", "nao2")
+TICKS = 40  # 2 s of sim time at 20 Hz
+DT = 0.05
+COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _config(mode: str, endpoint: str) -> zenoh.Config:
+    c = zenoh.Config()
+    c.insert_json5("mode", json.dumps(mode))
+    c.insert_json5("listen/endpoints" if mode == "router" else "connect/endpoints",
+                   json.dumps([endpoint]))
+    if mode == "router":
+        c.insert_json5("connect/endpoints", "[]")
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+@pytest.fixture
+def router():
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    with zenoh.open(_config("router", endpoint)):
+        yield endpoint
+
+
+@pytest.fixture
+def client(router):
+    with zenoh.open(_config("client", router)) as s:
+        yield s
+
+
+class Viewer:
+    """The viewer subprocess in its own process group, with events for 'ready' and 'done'."""
+
+    def __init__(self, session: zenoh.Session, endpoint: str, out: Path):
+        self.ready, self.done = threading.Event(), threading.Event()
+        self.done_text = ""
+        self._live = session.liveliness().declare_subscriber(
+            keys.service_alive("viewer"), lambda s: self.ready.set(), history=True)
+        self._log = session.declare_subscriber(keys.service_log("viewer"), self._on_log)
+        env = {**os.environ, "PYTHONPATH": str(REPO), "RERUN_ANALYTICS": "0"}
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "services.viewer", "--out", str(out), "--connect", endpoint],
+            cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, start_new_session=True)
+
+    def _on_log(self, sample: zenoh.Sample) -> None:
+        line = LogLine.decode(sample.payload.to_bytes())
+        if "run finished" in line.text:
+            self.done_text = line.text
+            self.done.set()
+
+    def signal(self, sig: int) -> None:
+        os.killpg(self.proc.pid, sig)
+
+    def wait_exit(self, timeout_s: float = 30.0) -> tuple[int, str]:
+        out, _ = self.proc.communicate(timeout=timeout_s)
+        return self.proc.returncode, out.decode(errors="replace")
+
+    def cleanup(self) -> None:
+        self._live.undeclare()
+        self._log.undeclare()
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(timeout=10)
+
+
+def _publish_run(s: zenoh.Session, ticks: int = TICKS) -> dict[str, int]:
+    """Two robots driving circles: poses, truth, IMU, sonar, camera every 2nd tick, one map,
+    one alert, one hazard, console lines and one malformed pose; then the final clock."""
+    img = np.zeros((240, 320, 3), np.uint8)
+    img[:, :, 2] = np.linspace(0, 255, 320, dtype=np.uint8)[None, :]
+    pubs: dict[str, zenoh.Publisher] = {}
+
+    def put(key: str, payload: bytes) -> None:
+        if key not in pubs:
+            # BLOCK as the services' reliable publishers: DROP would lose camera bursts
+            pubs[key] = s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                            reliability=zenoh.Reliability.RELIABLE)
+        pubs[key].put(payload)
+
+    frames = 0
+    for k in range(ticks):
+        t = k * DT
+        for i, rid in enumerate(ROBOTS):
+            a = 0.2 * t + i
+            x, y = 2 + 4 * i + math.cos(a), 2.5 + math.sin(a)
+            put(keys.truth_pose(rid), TruthPose(rid, k, t, x, y, 0.3, a + 1.57).encode())
+            put(keys.sensor(rid, "imu"), ImuBatch(rid, k, t, [t], [(0, 0, 0.2)], [(0, 0, 9.8)],
+                                                  0.01, -0.02, a).encode())
+            if k % 2 == 0:
+                put(keys.sensor(rid, "sonar"),
+                    SonarReading(rid, k, t, 1.2, None if k % 4 else 0.8).encode())
+                put(keys.sensor(rid, "camera"), CameraFrame(rid, k, t, 0.0, -0.3, 47.6,
+                                                            (0.05, 0.0, 0.5), img).encode())
+                frames += 1
+            put(keys.pose(rid), PoseEstimate(rid, k, t, x + 0.05, y, a + 1.57, COV3,
+                                             0.01 * k).encode())
+        put(keys.clock(), ClockTick(k, t, DT, robots=list(ROBOTS)).encode())
+    t = ticks * DT
+    put(keys.feature_map("nao1"), FeatureMap("nao1", ticks, t, [MapPoint(1, 1.0, 1.0),
+                                                               MapPoint(2, 3.0, 4.0)]).encode())
+    put(keys.alert("nao1"), Alert("nao1", "nao1-1", 0, ticks, t, "fire", 4.0, 1.0,
+                                  [0.01, 0, 0, 0.01], 0.9, 3).encode())
+    put(keys.hazard("h1"), Hazard("h1", "fire", "confirmed", 4.0, 1.0, [0.01, 0, 0, 0.01],
+                                  0.9, 3, ["nao1"], 1.0, t).encode())
+    put(keys.log("nao1"), LogLine("nao1", ticks, t, "WARNING", "Fire detected").encode())
+    put(keys.service_log("sim"), LogLine("sim", ticks, t, "INFO", "sim: step").encode())
+    put(keys.pose("nao2"), b'{"schema":"nao-home/pose","v":1}')  # malformed: counted
+    put(keys.clock(), ClockTick(ticks, t, DT, robots=list(ROBOTS), final=True).encode())
+    return {"frames": frames}
+
+
+def _rows(path: Path) -> dict[str, int]:
+    rows: dict[str, int] = {}
+    for ch in rrc.RrdReader(path).stream().to_chunks():
+        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    return rows
+
+
+def _view_names(path: Path) -> set[str]:
+    reader = rrc.RrdReader(path)
+    names = set()
+    for store in reader.blueprints():
+        for ch in reader.stream(store=store).to_chunks():
+            batch = ch.to_record_batch()
+            if "ViewBlueprint:display_name" in batch.schema.names:
+                for row in batch.column("ViewBlueprint:display_name").to_pylist():
+                    names.update(row if isinstance(row, list) else [row])
+    return names
+
+
+def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
+    out = tmp_path / "run.rrd"
+    v = Viewer(client, router, out)
+    try:
+        assert v.ready.wait(30), "viewer never announced its liveliness"
+        sent = _publish_run(client)
+        assert v.done.wait(20), "viewer never saw the final tick"
+        assert "bad input 1" in v.done_text
+        v.signal(signal.SIGTERM)
+        rc, output = v.wait_exit()
+    finally:
+        v.cleanup()
+    assert rc == 0, output
+    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)],
+                            capture_output=True, text=True, env={**os.environ,
+                                                                 "RERUN_ANALYTICS": "0"})
+    assert verify.returncode == 0, verify.stderr
+
+    rows = _rows(out)
+    for rid in ROBOTS:
+        assert rows[f"/{ent.camera(rid)}"] == sent["frames"] // len(ROBOTS)
+        # 40 poses in segments of 5 (the first row starts the strip): every pose is drawn
+        assert rows[f"/{ent.est_path(rid)}"] == TICKS // 5
+        assert rows[f"/{ent.truth_path(rid)}"] == TICKS // 5
+        assert rows[f"/{ent.pose(rid)}"] == TICKS
+        for axis in ("roll", "pitch", "yaw"):
+            assert rows[f"/{ent.imu(rid, axis)}"] == TICKS + 1  # + static series style
+        assert rows[f"/{ent.sonar(rid, 'left')}"] == TICKS // 2 + 1
+        assert rows[f"/{ent.sonar(rid, 'right')}"] == TICKS // 4 + 1  # no-echo gaps dropped
+    assert rows[f"/{ent.features('nao1')}"] >= 1
+    assert rows[f"/{ent.alerts('nao1')}"] == 1
+    assert rows[f"/{ent.HAZARDS}"] == 1
+    assert rows[f"/{ent.HOME}/walls"] == 1
+    assert rows[f"/{ent.robot_log('nao1')}"] == 1
+    assert rows[f"/{ent.service_log('sim')}"] == 1
+
+    names = _view_names(out)
+    assert {"Merged map", "SLAM nao1", "SLAM nao2", "Camera nao1", "IMU nao2", "Sonar nao1",
+            "Console"} <= names
+
+
+def _readable_camera(path: Path) -> bool:
+    if not path.exists():
+        return False
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer": expected while it is being written
+        try:
+            return _rows(path).get(f"/{ent.camera('nao1')}", 0) >= 1
+        except Exception:  # noqa: BLE001 - a half-written first message is not readable yet
+            return False
+
+
+def test_killed_recording_is_repaired(router, client, tmp_path):
+    out = tmp_path / "killed.rrd"
+    v = Viewer(client, router, out)
+    try:
+        assert v.ready.wait(30), "viewer never announced its liveliness"
+        _publish_run(client, ticks=20)
+        assert v.done.wait(20), "viewer never saw the final tick"
+        # The file sink writes in the background: poll (with a deadline) until the torn file
+        # already holds camera frames, then kill without any chance to write the footer.
+        deadline = time.monotonic() + 15
+        while not _readable_camera(out) and time.monotonic() < deadline:
+            v.done.wait(0.1)
+        v.signal(signal.SIGKILL)
+        v.proc.wait(timeout=10)
+    finally:
+        v.cleanup()
+    assert _readable_camera(out), "no camera frame reached the file before the kill"
+    repaired = repair_rrd(out)
+    assert repaired == out and (tmp_path / "killed.rrd.damaged").exists()
+    rows = _rows(out)
+    assert rows.get(f"/{ent.HOME}/walls") == 1
+    assert rows.get(f"/{ent.camera('nao1')}", 0) >= 1
+    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)],
+                            capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr
