@@ -1,0 +1,69 @@
+"""Laplacian edge detection and the floor/obstacle evidence it gives the occupancy map.
+
+``laplacian_edges``: Gaussian blur (suppresses pixel noise and fine texture) then the
+absolute Laplacian, thresholded: 255 on edges, 0 elsewhere (the paper's edge images).
+
+``floor_boundary``: per image column, scanning up from the bottom row, the first edge pixel
+that starts a *dense* run (edge density >= ``min_density`` in the ``run_px`` rows above it)
+is taken as the base of an obstacle; thin isolated edges (tile grout, plank joints) are
+floor texture and are skipped. The pixels below it are free floor. Both are projected onto
+the floor in the robot frame with the camera geometry. Heuristic and documented as such:
+strongly textured floors can stop a column early (a false obstacle that the occupancy
+map's evidence accumulation has to outvote) and a plain obstacle with no inner edges is
+found only by its outline.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from shared.robot_model import Intrinsics
+
+from .features import pixels_to_robot_floor
+
+
+def laplacian_edges(gray: np.ndarray, threshold: int = 30, blur_px: int = 5) -> np.ndarray:
+    if gray.ndim == 3:
+        gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
+    g = cv2.GaussianBlur(gray, (blur_px, blur_px), 0) if blur_px > 1 else gray
+    lap = cv2.convertScaleAbs(cv2.Laplacian(g, cv2.CV_16S, ksize=3))
+    return np.where(lap >= threshold, 255, 0).astype(np.uint8)
+
+
+def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: Intrinsics,
+                   column_step_px: int = 4, run_px: int = 16, min_density: float = 0.5,
+                   max_range_m: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """(obstacle points (M, 2), free-ray ends (K, 2)) in the robot frame, metres.
+
+    Obstacle points: the first dense edge per sampled column, within ``max_range_m``. Free-ray
+    ends: where each sampled column's free floor ends (the obstacle, or the range limit /
+    horizon when nothing was found), so that the map can clear the cells in between."""
+    h, w = edges.shape
+    cols = np.arange(column_step_px // 2, w, column_step_px)
+    e = (edges[:, cols] > 0).astype(np.float32)
+    # density of edges in the run_px rows above each pixel (inclusive), via a cumulative sum
+    cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(e, axis=0)])
+    top = np.clip(np.arange(h) - run_px + 1, 0, None)
+    density = (cs[np.arange(h) + 1] - cs[top]) / run_px
+    hit = (e > 0) & (density >= min_density)
+    # scan up from the bottom: the last True index along rows is the lowest obstacle pixel
+    rev = hit[::-1]
+    any_hit = rev.any(axis=0)
+    v_obst = h - 1 - np.argmax(rev, axis=0)
+    uv = np.stack([cols + 0.5, v_obst + 0.5], axis=1).astype(float)
+    pts, ok = pixels_to_robot_floor(uv, head_yaw, head_pitch, intr)
+    rng = np.hypot(pts[:, 0], pts[:, 1])
+    obst = any_hit & ok & (rng <= max_range_m)
+    # free rays: to the obstacle, else to the farthest visible floor point within range
+    rows = np.arange(h - 1, -1, -run_px) + 0.5
+    grid = np.stack(np.meshgrid(cols + 0.5, rows, indexing="ij"), -1).reshape(-1, 2)
+    gp, gok = pixels_to_robot_floor(grid, head_yaw, head_pitch, intr)
+    gr = np.where(gok, np.hypot(gp[:, 0], gp[:, 1]), np.inf)
+    gr = np.where(gr <= max_range_m, gr, -1.0).reshape(len(cols), len(rows))
+    best = np.argmax(gr, axis=1)
+    far = gp.reshape(len(cols), len(rows), 2)[np.arange(len(cols)), best]
+    far[gr[np.arange(len(cols)), best] < 0] = np.nan
+    free = np.where(obst[:, None], pts, far)
+    free = free[~np.isnan(free[:, 0])]
+    return pts[obst], free

@@ -1,0 +1,180 @@
+"""Placement validation against the home's plan (what the agent is allowed to know).
+
+Objects (toys, books): a located, tracked object of a kind the plan places is *misplaced*
+when it is farther than ``misplaced_distance_m`` from every expected position of that kind.
+Each misplaced object is reported once (later sightings within ``dedup_radius_m`` of a
+reported one are the same object).
+
+Furniture: obstacle boundary points in the world frame (sonar echoes, edge-map floor
+boundaries) are accumulated per piece of furniture (points within ``furniture_margin_m``
+of its planned footprint, and not within ``wall_margin_m`` of a wall). Once a piece has
+``furniture_min_points``, its outline is fitted by a grid search over yaw (and a small
+centre shift) maximising the number of points within ``outline_tol_m`` of the rectangle's
+edges. If the best yaw differs from the plan by more than ``yaw_tol_deg`` (modulo the
+rectangle's 180 deg symmetry) or the centre by more than ``shift_tol_m``, and the best fit
+explains clearly more points than the plan pose (``min_gain``), a misaligned_furniture event
+is raised at the fitted centre.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.codec import check
+from shared.scenario import Plan, PlanFurniture
+
+
+@dataclass(frozen=True)
+class PlacementConfig:
+    misplaced_distance_m: float = 0.6  # farther than this from its place: misplaced
+    dedup_radius_m: float = 0.6  # one report per object
+    furniture_margin_m: float = 0.5  # points this close to a planned footprint belong to it
+    wall_margin_m: float = 0.15  # points this close to a wall are the wall's
+    furniture_min_points: int = 40  # evidence needed before judging a piece of furniture
+    outline_tol_m: float = 0.06  # a point within this of an edge is explained by the outline
+    yaw_tol_deg: float = 10.0  # misaligned beyond this rotation
+    shift_tol_m: float = 0.25  # ... or beyond this displacement
+    min_gain: float = 1.3  # best fit must explain this many times the plan's inliers
+    search_yaw_deg: float = 45.0  # yaw search range around the plan, step below
+    search_yaw_step_deg: float = 2.5
+    search_shift_m: float = 0.3  # centre search range, step below
+    search_shift_step_m: float = 0.1
+
+    def __post_init__(self) -> None:
+        check(self.furniture_min_points >= 3, "furniture_min_points", "must be >= 3")
+        check(self.outline_tol_m > 0 and self.search_yaw_step_deg > 0, "outline_tol_m", "must be > 0")
+
+
+@dataclass(frozen=True)
+class PlacementEvent:
+    hazard_type: str  # "misplaced_object" | "misaligned_furniture"
+    name: str  # the plan object kind or the furniture name
+    xy: tuple[float, float]
+    info: str
+    console: str
+
+
+def _rect_distance(pts: np.ndarray, centre, size_xy, yaw: float) -> np.ndarray:
+    """Distance of points (N, 2) to the outline of a rectangle (0 on its edges)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = pts - np.asarray(centre)
+    lx, ly = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    hx, hy = size_xy[0] / 2, size_xy[1] / 2
+    qx, qy = np.abs(lx) - hx, np.abs(ly) - hy
+    outside = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
+    inside = np.minimum(np.maximum(qx, qy), 0.0)
+    return np.abs(outside + inside)
+
+
+def _seg_distance(pts: np.ndarray, a, b) -> np.ndarray:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ab = b - a
+    t = np.clip(((pts - a) @ ab) / max(ab @ ab, 1e-12), 0, 1)
+    return np.hypot(*(pts - a - t[:, None] * ab).T)
+
+
+@dataclass
+class _FurnitureEvidence:
+    plan: PlanFurniture
+    points: list[np.ndarray] = field(default_factory=list)
+    reported: bool = False
+    judged_n: int = 0  # evidence size at the last fit (refit only when it grew by half)
+
+
+class PlacementValidator:
+    def __init__(self, plan: Plan, cfg: PlacementConfig | None = None):
+        self.cfg = cfg or PlacementConfig()
+        self.plan = plan
+        self._reported_objects: list[tuple[str, np.ndarray]] = []
+        self._furniture = {f.name: _FurnitureEvidence(f) for f in plan.furniture}
+
+    # --- objects ------------------------------------------------------------------------------
+    def check_object(self, kind: str, xy) -> PlacementEvent | None:
+        cfg = self.cfg
+        places = [o.center_m for o in self.plan.objects if o.kind == kind]
+        if not places:
+            return None  # the plan says nothing about where this kind belongs
+        xy = np.asarray(xy, float)
+        dist = min(math.dist(xy, p) for p in places)
+        if dist <= cfg.misplaced_distance_m:
+            return None
+        if any(k == kind and math.dist(xy, p) <= cfg.dedup_radius_m for k, p in self._reported_objects):
+            return None
+        self._reported_objects.append((kind, xy.copy()))
+        home = min(places, key=lambda p: math.dist(xy, p))
+        return PlacementEvent("misplaced_object", kind, (float(xy[0]), float(xy[1])),
+                              f"{kind} belongs at ({home[0]:.2f}, {home[1]:.2f}), {dist:.2f} m away",
+                              f"WARNING: Misplaced {kind} detected at ({xy[0]:.2f}, {xy[1]:.2f})")
+
+    # --- furniture ----------------------------------------------------------------------------
+    def add_obstacle_points(self, pts_world: np.ndarray) -> list[PlacementEvent]:
+        """Feed world-frame obstacle points; returns misaligned_furniture events (once each)."""
+        cfg = self.cfg
+        pts = np.asarray(pts_world, float).reshape(-1, 2)
+        if not len(pts):
+            return []
+        near_wall = np.zeros(len(pts), bool)
+        for w in self.plan.walls:
+            near_wall |= _seg_distance(pts, w.start_m, w.end_m) <= w.thickness_m / 2 + cfg.wall_margin_m
+        pts = pts[~near_wall]
+        events = []
+        for ev in self._furniture.values():
+            f = ev.plan
+            d = _rect_distance(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
+            inside = _inside_rect(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
+            mine = pts[(d <= cfg.furniture_margin_m) | inside]
+            if len(mine):
+                ev.points.append(mine)
+            if not ev.reported:
+                e = self._judge(ev)
+                if e is not None:
+                    events.append(e)
+        return events
+
+    def fit(self, name: str) -> tuple[tuple[float, float], float, int, int] | None:
+        """Best (centre, yaw_deg, inliers) and the plan pose's inliers for one furniture."""
+        ev = self._furniture[name]
+        if not ev.points:
+            return None
+        cfg, f = self.cfg, ev.plan
+        pts = np.vstack(ev.points)
+        plan_in = int((_rect_distance(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
+                       <= cfg.outline_tol_m).sum())
+        best = (f.center_m, f.yaw_deg, plan_in)
+        shifts = np.arange(-cfg.search_shift_m, cfg.search_shift_m + 1e-9, cfg.search_shift_step_m)
+        for dyaw in np.arange(-cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg):
+            yaw = math.radians(f.yaw_deg + dyaw)
+            for dx in shifts:
+                for dy in shifts:
+                    c = (f.center_m[0] + dx, f.center_m[1] + dy)
+                    n = int((_rect_distance(pts, c, f.size_m[:2], yaw) <= cfg.outline_tol_m).sum())
+                    if n > best[2]:
+                        best = (c, f.yaw_deg + float(dyaw), n)
+        return best[0], best[1], best[2], plan_in
+
+    def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
+        cfg, f = self.cfg, ev.plan
+        n = sum(len(p) for p in ev.points)
+        if n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
+            return None  # the grid search costs ~tens of ms: run it as evidence grows
+        ev.judged_n = n
+        centre, yaw, n_best, n_plan = self.fit(f.name)
+        dyaw = abs((yaw - f.yaw_deg + 90.0) % 180.0 - 90.0)
+        shift = math.dist(centre, f.center_m)
+        if (dyaw <= cfg.yaw_tol_deg and shift <= cfg.shift_tol_m) or n_best < cfg.min_gain * max(n_plan, 1):
+            return None
+        ev.reported = True
+        return PlacementEvent("misaligned_furniture", f.name, (float(centre[0]), float(centre[1])),
+                              f"{f.name}: yaw {yaw:.0f} deg (plan {f.yaw_deg:.0f}), shift {shift:.2f} m",
+                              f"WARNING: Misaligned furniture detected: {f.name} "
+                              f"at ({centre[0]:.2f}, {centre[1]:.2f})")
+
+
+def _inside_rect(pts, centre, size_xy, yaw) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    d = pts - np.asarray(centre)
+    lx, ly = d[:, 0] * c + d[:, 1] * s, -d[:, 0] * s + d[:, 1] * c
+    return (np.abs(lx) <= size_xy[0] / 2) & (np.abs(ly) <= size_xy[1] / 2)

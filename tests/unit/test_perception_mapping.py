@@ -1,0 +1,98 @@
+"""Feature mapping (Algorithm 1), Laplacian edges / floor boundary and placement validation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.robot_agent.perception import (
+    FeatureExtractor,
+    FeatureMap,
+    PlacementValidator,
+    floor_boundary,
+    laplacian_edges,
+)
+from services.robot_agent.perception.synthetic import default_intrinsics
+from shared.robot_model import project_world_point
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
+
+INTR = default_intrinsics()
+PITCH = 0.4
+
+
+def _floor_image(pose, marks, rng):
+    """A dark floor with bright square markers (strong corners) at known world points."""
+    img = np.full((240, 320, 3), 60, np.uint8)
+    img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
+    for mx, my in marks:
+        corners = [project_world_point(np.array([mx + dx, my + dy, 0.0]), pose, 0.0, PITCH, INTR)
+                   for dx, dy in ((0, 0), (0.06, 0), (0.06, 0.06), (0, 0.06))]
+        if min(c[2] for c in corners) <= 0:
+            continue
+        import cv2
+        cv2.fillPoly(img, [np.array([(c[0], c[1]) for c in corners], np.int32)], (230, 230, 230))
+    return img
+
+
+def test_feature_map_merges_repeated_sightings_in_world_coordinates():
+    rng = np.random.default_rng(0)
+    marks = [(2.0 + 0.4 * i, 0.6 + 0.5 * j) for i in range(3) for j in range(3)]
+    fx, fm = FeatureExtractor(), FeatureMap()
+    lines = []
+    for k in range(6):  # walk forward 5 cm per frame
+        pose = (0.5 + 0.05 * k, 1.1, 0.0)
+        uv, desc = fx.extract(_floor_image(pose, marks, rng))
+        assert len(uv) >= 9
+        obs = fm.update(0.1 * k, uv, desc, pose, 0.0, PITCH, INTR)
+        lines += fm.console
+        assert all(0.2 <= o.range_m <= 3.0 for o in obs)
+    conf = fm.confirmed()
+    assert 9 <= len(conf) <= 9 * 4 + 6  # each marker's corners, not one point per frame
+    assert len(fm.points) < 6 * 9 * 4  # sightings were merged
+    corners = [(mx + dx, my + dy) for mx, my in marks for dx in (0, 0.06) for dy in (0, 0.06)]
+    errs = [min(math.dist(p.xy, c) for c in corners) for p in conf]
+    assert np.median(errs) < 0.05
+    assert lines and all(line.startswith("New feature detected at (") for line in lines)
+
+
+def test_edges_and_floor_boundary_find_a_wall_base():
+    pose = (0.0, 0.0, 0.0)
+    rng = np.random.default_rng(1)
+    img = np.full((240, 320), 90, np.uint8)
+    # a textured obstacle whose base is 1.5 m ahead: everything above that image row
+    _, v_base, _ = project_world_point(np.array([1.5, 0.0, 0.0]), pose, 0.0, PITCH, INTR)
+    vb = int(round(v_base))
+    img[:vb] = rng.integers(0, 255, (vb, 320))
+    img[vb + 20] = 200  # a thin grout line on the floor: not an obstacle
+    edges = laplacian_edges(img)
+    assert edges.dtype == np.uint8 and set(np.unique(edges)) <= {0, 255}
+    obst, free = floor_boundary(edges, 0.0, PITCH, INTR)
+    assert len(obst) >= 60
+    assert abs(np.median(obst[:, 0]) - 1.5) < 0.08
+    assert len(free) >= len(obst)
+
+
+def test_placement_finds_the_misplaced_toy_and_the_rotated_table():
+    sc = load_scenario(DEFAULT_SCENARIO)
+    pv = PlacementValidator(sc.plan())
+    toy = next(o for o in sc.objects if o.kind == "toy")
+    ev = pv.check_object("toy", toy.center_m)
+    assert ev is not None and ev.hazard_type == "misplaced_object"
+    assert pv.check_object("toy", (toy.center_m[0] + 0.1, toy.center_m[1])) is None  # reported once
+    assert pv.check_object("toy", toy.expected_center_m) is None  # where it belongs
+    rng = np.random.default_rng(2)
+    events = []
+    for f in sc.furniture:  # points on the TRUE outlines (the coffee table is turned 25 deg)
+        cx, cy = f.center_m
+        yaw = math.radians(f.yaw_deg)
+        t = rng.uniform(-0.5, 0.5, 300)
+        side = rng.integers(0, 4, 300)
+        lx = np.where(side < 2, t * f.size_m[0], np.where(side == 2, 0.5, -0.5) * f.size_m[0])
+        ly = np.where(side < 2, np.where(side == 0, 0.5, -0.5) * f.size_m[1], t * f.size_m[1])
+        pts = np.stack([cx + lx * math.cos(yaw) - ly * math.sin(yaw),
+                        cy + lx * math.sin(yaw) + ly * math.cos(yaw)], 1) + rng.normal(0, 0.02, (300, 2))
+        events += pv.add_obstacle_points(pts)
+    assert [e.name for e in events] == ["coffee-table"]
+    assert events[0].hazard_type == "misaligned_furniture"
+    assert math.dist(events[0].xy, (2.6, 2.9)) < 0.2
