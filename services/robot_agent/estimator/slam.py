@@ -2,7 +2,7 @@
 
 State: robot pose (x, y, theta), two odometry calibration factors (forward speed scale k_v,
 turn-rate scale k_w, estimated online from the data itself), then two entries per
-landmark, added as landmarks are first seen. Storage is preallocated and grows by doubling.
+landmark, added as landmarks are first seen. Storage is exactly n x n and reallocated only when a landmark is added or removed.
 
 Cost: a prediction touches the 5x5 robot block and the robot rows of the cross terms
 (O(n)). A landmark update forms P H^T from the 5 relevant columns (O(n)) and applies the
@@ -14,7 +14,7 @@ fraction of a millisecond (benchmarks/ekf.py measures it).
 
 Landmarks are tentative until confirmed by ``confirm_hits`` accepted sightings; a tentative
 landmark not confirmed within ``tentative_timeout_s`` or that keeps refusing sightings is
-removed (its slot is refilled by the last landmark, O(n)), so the state stays bounded.
+removed, so the state stays bounded.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg import blas
 
 from shared.codec import check
 
@@ -71,8 +72,11 @@ class SlamConfig:
     reinit_rejects: int = 3
     # Hard cap on landmarks in the state (new ones are refused beyond it).
     max_landmarks: int = 500
-    # Floor kept on the covariance diagonal after every step.
+    # Floor kept on the covariance diagonal whenever P is symmetrised.
     min_var: float = 1e-12
+    # Full symmetrisation of P every this many updates (O(n^2); the rank-4 update itself
+    # is symmetric up to round-off, ~1e-12 relative). Read-outs symmetrise their block.
+    symmetrize_every: int = 8
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
@@ -109,11 +113,11 @@ class EkfSlam:
     """EKF-SLAM over pose + odometry scales + point landmarks (range-bearing)."""
 
     def __init__(self, cfg: SlamConfig, x_m: float, y_m: float, theta_rad: float,
-                 pose_std=(0.02, 0.02, 0.01), capacity: int = 32):
+                 pose_std=(0.02, 0.02, 0.01)):
         self.cfg = cfg
-        cap = NR + 2 * capacity
-        self._x = np.zeros(cap)
-        self._P = np.zeros((cap, cap))
+        self._x = np.zeros(NR)
+        self._P = np.zeros((NR, NR))  # C-contiguous, exactly n x n (BLAS updates it in place)
+        self._since_sym = 0
         self._x[:NR] = [x_m, y_m, wrap(theta_rad), 1.0, 1.0]
         self._P[:3, :3] = np.diag(np.square(np.asarray(pose_std, float)))
         self._P[3, 3] = cfg.speed_scale_std ** 2
@@ -145,7 +149,8 @@ class EkfSlam:
 
     @property
     def cov(self) -> np.ndarray:
-        return self._P[:3, :3].copy()
+        c = self._P[:3, :3]
+        return 0.5 * (c + c.T)
 
     @property
     def scales(self) -> tuple[float, float]:
@@ -158,7 +163,7 @@ class EkfSlam:
 
     @property
     def covariance(self) -> np.ndarray:
-        return self._P[: self.n, : self.n].copy()
+        return 0.5 * (self._P + self._P.T)
 
     def landmarks(self, confirmed_only: bool = True) -> dict[int, np.ndarray]:
         out = {}
@@ -236,14 +241,20 @@ class EkfSlam:
         W = np.zeros((2 * m, 2 * m))
         W[:m, :m] = -S
         W[:m, m:] = W[m:, :m] = np.eye(m)
-        Pv = P[:n, :n]
-        Pv -= (U @ W) @ U.T
-        # Keep P symmetric and its diagonal positive (round-off of the rank-4 product).
-        Pv += Pv.T
-        Pv *= 0.5
-        di = np.arange(n)
-        np.maximum(Pv[di, di], self.cfg.min_var, out=Pv[di, di])
+        # P <- P - U W U^T in place: BLAS dgemm on P^T (F-contiguous view; W is symmetric).
+        blas.dgemm(-1.0, U @ W, U, beta=1.0, c=P.T, trans_b=True, overwrite_c=True)
+        self._since_sym += 1
+        if self._since_sym >= self.cfg.symmetrize_every:
+            self.symmetrize()
         return nis
+
+    def symmetrize(self) -> None:
+        """P <- (P + P^T) / 2 with a positive diagonal (undo round-off of the updates)."""
+        P = self._P
+        P[...] = 0.5 * (P + P.T)
+        di = np.diag_indices(len(P))
+        P[di] = np.maximum(P[di], self.cfg.min_var)
+        self._since_sym = 0
 
     def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:
         """Absolute world yaw; returns NIS."""
@@ -271,21 +282,16 @@ class EkfSlam:
         y = np.array([r - zhat[0], wrap(b - zhat[1])])
         return np.array([0, 1, 2, a, a + 1]), np.hstack([Hp, Hl]), y
 
-    def _grow(self) -> None:
-        cap = len(self._x)
-        x = np.zeros(2 * cap - NR)
-        P = np.zeros((len(x), len(x)))
-        x[:cap] = self._x
-        P[:cap, :cap] = self._P
-        self._x, self._P = x, P
-
     def _add(self, key: int, r: float, b: float, R: np.ndarray, t_s: float) -> bool:
         if len(self.info) >= self.cfg.max_landmarks:
             self.counts["full"] += 1
             return False
-        if self.n + 2 > len(self._x):
-            self._grow()
-        n, P = self.n, self._P
+        n = self.n
+        x = np.zeros(n + 2)
+        x[:n] = self._x
+        P = np.zeros((n + 2, n + 2))
+        P[:n, :n] = self._P
+        self._x, self._P = x, P
         xy, Jp, Jz = landmark_from_range_bearing(self._x, r, b)
         self._x[n:n + 2] = xy
         cross = Jp @ P[:3, :n]  # 2 x n
@@ -298,22 +304,15 @@ class EkfSlam:
         return True
 
     def remove_landmark(self, key: int) -> None:
-        """Drop a landmark; the last landmark moves into its slot (O(n))."""
+        """Drop a landmark and its rows/columns (O(n^2) copy; rare)."""
         j = self.slot.pop(key)
-        last = len(self.info) - 1
-        a, b = NR + 2 * j, NR + 2 * last
-        if j != last:
-            src = [b, b + 1]
-            dst = [a, a + 1]
-            self._x[dst] = self._x[src]
-            self._P[dst, :] = self._P[src, :]
-            self._P[:, dst] = self._P[:, src]
-            self._P[a:a + 2, a:a + 2] = self._P[b:b + 2, b:b + 2]
-            self.info[j] = self.info[last]
-            self.slot[self.info[j].key] = j
-        self.info.pop()
-        self._P[b:b + 2, :] = 0.0
-        self._P[:, b:b + 2] = 0.0
+        a = NR + 2 * j
+        keep = np.r_[0:a, a + 2:self.n]
+        self._x = self._x[keep]
+        self._P = np.ascontiguousarray(self._P[np.ix_(keep, keep)])
+        self.info.pop(j)
+        for jj in range(j, len(self.info)):
+            self.slot[self.info[jj].key] = jj
         self.n -= 2
         self.counts["pruned"] += 1
 

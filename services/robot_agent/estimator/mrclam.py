@@ -1,0 +1,143 @@
+"""``nao-home mrclam DATASET_DIR --robot N ... --correspondences known|unknown --json OUT``.
+
+Runs dead reckoning, range-bearing EKF-SLAM (landmarks not given) and GTSAM batch smoothing
+on MR.CLAM robot logs and reports, per robot and method, ATE RMSE (no alignment: every
+method starts at the ground-truth pose of the first odometry record), max and final error,
+path length and runtime. Ground truth is used only for that start pose and for scoring.
+See mrclam_runs.py for the time-lag and calibration choices.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from shared import evaluation as ev
+
+from .mrclam_data import RobotLog, load_dataset
+from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam
+from .slam import SlamConfig
+
+METHODS = ("ekf", "dead_reckoning", "gtsam")
+
+
+def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
+    """The part of a log between start_s and end_s seconds after its first odometry record."""
+    t0 = log.odom[0, 0]
+    a, b = t0 + start_s, t0 + end_s
+
+    def cut(arr):
+        return arr[(arr[:, 0] >= a) & (arr[:, 0] <= b)]
+    return replace(log, odom=cut(log.odom), meas=cut(log.meas), gt=cut(log.gt))
+
+
+def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
+    """Metrics of one trajectory against ground truth (resampled to cfg.eval_dt_s)."""
+    te = np.arange(tr.t[0], tr.t[-1], cfg.eval_dt_s)
+    th = np.unwrap(tr.theta)
+    est = np.column_stack([np.interp(te, tr.t, tr.x), np.interp(te, tr.t, tr.y),
+                           np.interp(te, tr.t, th)])
+    i, j = ev.associate(te, log.gt[:, 0], cfg.eval_max_dt_s)
+    gt = log.gt[j, 1:4]
+    e = est[i]
+    stats = ev.ate(e, gt)
+    gt_len = ev.path_length(log.gt[:, 1:3], t=log.gt[:, 0], resample_dt=0.5)
+    duration = float(log.odom[-1, 0] - log.odom[0, 0])
+    return {
+        "ate_rmse_m": stats.rmse_m,
+        "max_error_m": stats.max_m,
+        "final_error_m": stats.final_m,
+        "ate_rmse_aligned_m": ev.ate(e, gt, align=True).rmse_m,
+        "path_length_m": ev.path_length(est[:, :2]),
+        "gt_path_length_m": gt_len,
+        "localization_precision": 1.0 - stats.rmse_m / gt_len if gt_len > 0 else float("nan"),
+        "runtime_s": tr.runtime_s,
+        "realtime_factor": duration / max(tr.runtime_s, 1e-9),
+        "evaluated_poses": int(len(i)),
+    }
+
+
+def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
+              methods=METHODS, cooperative: bool = False) -> tuple[dict, dict]:
+    trajs: dict[str, Trajectory] = {}
+    if "ekf" in methods:
+        trajs["ekf"] = ekf_slam(log, cfg, scfg, known=known, cooperative=cooperative)
+    if "dead_reckoning" in methods:
+        trajs["dead_reckoning"] = dead_reckoning(log, cfg)
+    if "gtsam" in methods:
+        from .gtsam_batch import gtsam_batch  # gtsam is optional for the agent itself
+        trajs["gtsam"] = gtsam_batch(log, cfg, scfg)
+    metrics = {m: evaluate(tr, log, cfg) for m, tr in trajs.items()}
+    if "ekf" in trajs:
+        x = trajs["ekf"].extra
+        metrics["ekf"].update({"speed_scale": x["speed_scale"], "turn_scale": x["turn_scale"],
+                               "landmarks": x["landmarks"], "counts": x["counts"]})
+    return metrics, trajs
+
+
+def format_table(results: dict) -> str:
+    cols = ("ate_rmse_m", "max_error_m", "final_error_m", "path_length_m", "runtime_s")
+    lines = [f"{'robot':>5} {'method':<15}" + "".join(f"{c:>15}" for c in cols)]
+    for robot, per in results.items():
+        for m, r in per.items():
+            lines.append(f"{robot:>5} {m:<15}" + "".join(f"{r[c]:>15.3f}" for c in cols))
+    for m in METHODS:
+        vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
+        if vals:
+            lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>15.3f}")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="nao-home mrclam", description=__doc__.splitlines()[0])
+    p.add_argument("dataset_dir", type=Path, help="MR.CLAM dataset folder (.dat or .dat.gz)")
+    p.add_argument("--robot", type=int, action="append", help="robot number (repeatable)")
+    p.add_argument("--correspondences", choices=("known", "unknown"), default="known")
+    p.add_argument("--json", type=Path, help="write results here")
+    p.add_argument("--cooperative", action="store_true",
+                   help="also use sightings of other robots (not implemented: refused)")
+    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
+    p.add_argument("--lag-s", type=float, default=MrclamConfig.lag_s,
+                   help="command-to-motion delay in seconds")
+    p.add_argument("--slice", type=float, nargs=2, metavar=("START_S", "END_S"),
+                   help="use only this time window (seconds after the first odometry)")
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.cooperative:
+        print("--cooperative: robot-to-robot sightings are not used yet", file=sys.stderr)
+        return 2
+    methods = tuple(m for m in args.methods.split(",") if m)
+    bad = [m for m in methods if m not in METHODS]
+    if bad:
+        print(f"unknown method(s) {bad}; choose from {METHODS}", file=sys.stderr)
+        return 2
+    try:
+        data = load_dataset(args.dataset_dir, args.robot)
+    except (FileNotFoundError, ValueError) as exc:
+        print(f"cannot load {args.dataset_dir}: {exc}", file=sys.stderr)
+        return 2
+    cfg = replace(MrclamConfig(), lag_s=args.lag_s)
+    scfg = SlamConfig()
+    results = {}
+    for n, log in data.robots.items():
+        if args.slice:
+            log = slice_log(log, *args.slice)
+        results[str(n)], _ = run_robot(log, cfg, scfg, args.correspondences == "known",
+                                       methods)
+    print(format_table(results))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
