@@ -139,6 +139,7 @@ class Recorder:
         self._lock = threading.Lock()
         self._robots: dict[str, _Robot] = {}
         self._hazards: dict[str, Hazard] = {}
+        self._hazard_rev: dict[str, int] = {}
         self._last_objects: tuple | None = None
         self._closed = False
         self.counts: dict[str, int] = {}
@@ -252,9 +253,9 @@ class Recorder:
     def hazard(self, msg: Hazard) -> None:
         """The registry's merged hazards as one batch (cleared ones drop out)."""
         with self._lock:
-            old = self._hazards.get(msg.hazard_id)
-            if old is not None and old.revision > msg.revision:
-                return  # an older revision arriving late
+            if self._hazard_rev.get(msg.hazard_id, -1) > msg.revision:
+                return  # an older revision arriving late (also after the hazard was cleared)
+            self._hazard_rev[msg.hazard_id] = msg.revision
             if msg.state == "cleared":
                 self._hazards.pop(msg.hazard_id, None)
             else:

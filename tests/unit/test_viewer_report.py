@@ -1,0 +1,103 @@
+"""The run report draws non-trivial SLAM plots (blue trajectory, not blank) and a metrics
+table from the files a run leaves, and survives missing or malformed inputs."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+
+from services.viewer.report import make_report, read_features, read_hazards, read_tum
+from shared.messages import Hazard
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario(DEFAULT_SCENARIO)
+
+
+def _tum(path, cx: float, drift: float, n: int = 200) -> None:
+    t = np.linspace(0.0, 40.0, n)
+    a = 0.15 * t
+    yaw = a + math.pi / 2
+    rows = np.c_[t, cx + 1.4 * np.cos(a) + drift * t, 2.5 + 1.4 * np.sin(a), np.zeros(n),
+                 np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)]
+    np.savetxt(path, rows, header="t x y z qx qy qz qw")
+
+
+def _run_dir(tmp_path):
+    for i, rid in enumerate(("nao1", "nao2")):
+        _tum(tmp_path / f"truth_{rid}.tum", 3.0 + 5 * i, 0.0)
+        _tum(tmp_path / f"{rid}_est.tum", 3.0 + 5 * i, 0.004)
+        pts = np.random.default_rng(i).uniform([1 + 5 * i, 0.5], [5 + 5 * i, 4.5], (25, 2))
+        np.savetxt(tmp_path / f"features_{rid}.csv", pts, delimiter=",", header="x_m,y_m",
+                   comments="")
+    hz = [Hazard("h1", "fire", "confirmed", 4.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 4, ["nao1"],
+                 3.0, 9.0).to_json_dict(),
+          Hazard("h2", "plate", "tentative", 8.5, 3.0, [0.02, 0, 0, 0.02], 0.5, 1, ["nao2"],
+                 5.0, 6.0).to_json_dict()]
+    (tmp_path / "hazards.json").write_text(json.dumps(hz))
+    return tmp_path
+
+
+def _blue_pixels(png) -> int:
+    img = mpimg.imread(png)[:, :, :3]
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    return int(np.sum((b > 0.7) & (r < 0.25) & (g < 0.45)))
+
+
+def test_report_writes_plots_and_table(tmp_path, scenario):
+    run = _run_dir(tmp_path)
+    metrics = {"robots": {"nao1": {"distance_m": 8.8, "ate_rmse_m": 0.0812},
+                          "nao2": {"distance_m": 8.7, "ate_rmse_m": 0.0905}},
+               "hazards": {"reported": 2, "truth": 5, "precision": 0.5},
+               "run": {"complete": True, "sim_time_s": 40.0}}
+    out = make_report(run, scenario, metrics)
+    names = [p.name for p in out]
+    assert names == ["slam_nao1.png", "slam_nao2.png", "slam_merged.png", "report.md"]
+    for png in out[:3]:
+        assert png.stat().st_size > 30_000
+        img = mpimg.imread(png)[:, :, :3]
+        assert img.shape[0] > 400 and img.shape[1] > 800
+        assert img.std() > 0.05, f"{png.name} is blank"
+        assert _blue_pixels(png) > 300, f"{png.name} has no blue trajectory"
+    md = (run / "report.md").read_text()
+    assert "| nao1 | 8.800 | 0.081 |" in md
+    assert "| precision | 0.500 |" in md
+    assert "![slam_merged](slam_merged.png)" in md
+
+
+def test_report_without_trajectories_has_no_blue(tmp_path, scenario):
+    out = make_report(tmp_path, scenario, {})
+    assert [p.name for p in out][-1] == "report.md"
+    for png in out[:-1]:
+        assert _blue_pixels(png) < 50  # walls and furniture only: the blue check can fail
+        assert mpimg.imread(png)[:, :, :3].std() > 0.02  # but the home is drawn
+
+
+def test_readers_tolerate_bad_files(tmp_path):
+    (tmp_path / "a.tum").write_text("not numbers\n")
+    assert read_tum(tmp_path / "a.tum") is None
+    assert read_tum(tmp_path / "missing.tum") is None
+    (tmp_path / "f.csv").write_text("x_m,y_m\n")
+    assert read_features(tmp_path / "f.csv").shape == (0, 2)
+    (tmp_path / "f1.csv").write_text("x_m,y_m\n1.5,2.5\n")
+    assert read_features(tmp_path / "f1.csv").tolist() == [[1.5, 2.5]]
+    good = Hazard("h1", "fire", "confirmed", 1.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 1, ["a"],
+                  0.0, 1.0).to_json_dict()
+    (tmp_path / "h.json").write_text(json.dumps([good, {"schema": "nao-home/hazard"}]))
+    assert [h.hazard_id for h in read_hazards(tmp_path / "h.json")] == ["h1"]
+    (tmp_path / "bad.json").write_text("{")
+    assert read_hazards(tmp_path / "bad.json") == []
+
+
+def test_tum_yaw_is_read_from_the_quaternion(tmp_path):
+    _tum(tmp_path / "t.tum", 3.0, 0.0, n=10)
+    tr = read_tum(tmp_path / "t.tum")
+    a = 0.15 * tr.t_s
+    err = np.angle(np.exp(1j * (tr.yaw_rad - (a + math.pi / 2))))
+    assert np.max(np.abs(err)) < 1e-6
