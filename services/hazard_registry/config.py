@@ -23,6 +23,8 @@ class RegistryConfig:
     confirm_robots: int = 2
     # Most alerts fused and committed in one SQLite transaction.
     max_batch: int = 512
+    # Payloads of recently stored alerts kept to ack byte-identical resends without decoding.
+    dedup_cache_alerts: int = 20000
     # SQLite synchronous mode: NORMAL survives a killed process (WAL), FULL also power loss.
     sqlite_synchronous: Literal["NORMAL", "FULL"] = "NORMAL"
     # Output folder (hazards.json at stop; the database unless db_file is set).
@@ -33,6 +35,7 @@ class RegistryConfig:
     def __post_init__(self) -> None:
         self.fusion_params()  # runs FusionParams' own checks
         check(self.max_batch >= 1, "max_batch", "must be >= 1")
+        check(self.dedup_cache_alerts >= 1, "dedup_cache_alerts", "must be >= 1")
         check(bool(self.out_dir), "out_dir", "must not be empty")
 
     def fusion_params(self) -> FusionParams:

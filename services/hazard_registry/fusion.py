@@ -20,15 +20,34 @@ A cleared hazard takes no new tracks; a track of it that reports "seen" again re
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, fields, replace
 from typing import Literal
 
-import numpy as np
-
 from shared.codec import check
-from shared.messages import Alert, Hazard, cov_list, cov_matrix
+from shared.messages import Alert, Hazard
 
 Outcome = Literal["new", "updated", "duplicate", "ignored"]
+Mat2 = tuple[float, float, float, float]  # row-major 2x2 (a, b, c, d)
+
+
+# 2x2 algebra in plain floats: ~20x faster than numpy on matrices this small, and the
+# registry does it for every alert.
+def _inv2(m: Mat2) -> Mat2:
+    a, b, c, d = m
+    det = a * d - b * c
+    if det <= 0.0:
+        raise ZeroDivisionError("covariance is not positive definite")
+    return (d / det, -b / det, -c / det, a / det)
+
+
+def _add2(m: Mat2, n: Mat2) -> Mat2:
+    return (m[0] + n[0], m[1] + n[1], m[2] + n[2], m[3] + n[3])
+
+
+def _mahalanobis2(rx: float, ry: float, s: Mat2) -> float:
+    """r^T s^-1 r for a residual (rx, ry) and a positive definite 2x2 ``s``."""
+    ia, ib, ic, id_ = _inv2(s)
+    return rx * (ia * rx + ib * ry) + ry * (ic * rx + id_ * ry)
 
 
 @dataclass(frozen=True)
@@ -59,12 +78,33 @@ class Track:
     hazard_id: str
 
 
-@dataclass
-class _Entry:
-    """A hazard's mutable state: the published record plus the tracks that feed it."""
+_HAZARD_FIELDS = tuple(f.name for f in fields(Hazard))
 
-    hazard: Hazard
-    tracks: set[tuple[str, str]] = field(default_factory=set)
+
+class _Entry:
+    """A hazard's mutable state (the fields of its record) plus the tracks that feed it.
+
+    The frozen :class:`Hazard` is built only when asked for (and cached): building one
+    validates it, which costs more than the fusion itself."""
+
+    __slots__ = ("f", "tracks", "_cache")
+
+    def __init__(self, hazard: Hazard | None = None, **values):
+        self.f = {n: getattr(hazard, n) for n in _HAZARD_FIELDS} if hazard else values
+        self._cache = hazard
+        self.tracks: set[tuple[str, str]] = set()
+
+    @property
+    def hazard(self) -> Hazard:
+        if self._cache is None:
+            self._cache = Hazard(**{k: list(v) if isinstance(v, list) else v
+                                    for k, v in self.f.items()})
+        return self._cache
+
+    def update(self, **changes) -> None:
+        self.f.update(changes)
+        self.f["revision"] += 1
+        self._cache = None
 
 
 @dataclass(frozen=True)
@@ -104,25 +144,38 @@ class HazardFusion:
         return t.alert.seq if t else None
 
     # --- updates --------------------------------------------------------------------------
+    def check(self, alert: Alert) -> None:
+        """Refuse an alert the fusion cannot use (its floored covariance is not positive
+        definite); raises DecodeError, so the service counts it as bad input."""
+        a, b, c, d = self._floor(alert.cov)
+        check(a * d - b * c > 0.0, "cov", "is not positive definite")
+
     def ingest(self, alert: Alert) -> IngestResult:
         """Apply one alert; idempotent for a (robot_id, alert_id, seq) already applied."""
+        outcome, ids = self.apply(alert)
+        return IngestResult(outcome, tuple(self._entries[i].hazard for i in ids))
+
+    def apply(self, alert: Alert) -> tuple[Outcome, tuple[str, ...]]:
+        """:meth:`ingest` returning the ids of the changed hazards (the service's fast path:
+        it builds each changed Hazard once per batch)."""
         key = (alert.robot_id, alert.alert_id)
         track = self._tracks.get(key)
         if track is not None and alert.seq <= track.alert.seq:
-            return IngestResult("duplicate")
+            return "duplicate", ()
         if alert.status == "gone":
             return self._gone(alert, track)
+        left: tuple[str, ...] = ()
         if track is not None:
             entry = self._entries[track.hazard_id]
-            if entry.hazard.hazard_type == alert.hazard_type:
+            if entry.f["hazard_type"] == alert.hazard_type:
                 track.alert = alert
-                return IngestResult("updated", (self._refresh(entry, alert, reopen=True),))
+                self._refresh(entry, alert, reopen=True)
+                return "updated", (track.hazard_id,)
             # The robot re-classified its track: it leaves its old hazard and is gated anew.
             entry.tracks.discard(key)
             del self._tracks[key]
-            left = (self._refresh(entry, None),)
-        else:
-            left = ()
+            self._refresh(entry, None)
+            left = (track.hazard_id,)
         hid = self._gate(alert)
         is_new = hid is None
         if is_new:
@@ -130,38 +183,39 @@ class HazardFusion:
         entry = self._entries[hid]
         entry.tracks.add(key)
         self._tracks[key] = Track(alert, hid)
-        return IngestResult("new" if is_new else "updated", left + (self._refresh(entry, alert),))
+        self._refresh(entry, alert)
+        return ("new" if is_new else "updated"), left + (hid,)
 
-    def _gone(self, alert: Alert, track: Track | None) -> IngestResult:
+    def _gone(self, alert: Alert, track: Track | None) -> tuple[Outcome, tuple[str, ...]]:
         if track is not None:
-            entry = self._entries[track.hazard_id]
+            hid = track.hazard_id
             # Keep the track's last position ("gone" carries no position evidence), new seq.
             track.alert = replace(track.alert, seq=alert.seq)
         else:
             hid = self._gate(alert)
-            entry = self._entries.get(hid) if hid else None
-            if entry is None or alert.robot_id not in entry.hazard.robots:
-                return IngestResult("ignored")  # only a robot that saw it may clear it
-        h = entry.hazard
-        entry.hazard = replace(h, state="cleared", revision=h.revision + 1,
-                               last_seen_t_s=max(h.last_seen_t_s, alert.t_s),
-                               info=alert.info or h.info)
-        return IngestResult("updated", (entry.hazard,))
+            if hid is None or alert.robot_id not in self._entries[hid].f["robots"]:
+                return "ignored", ()  # only a robot that saw it may clear it
+        entry = self._entries[hid]
+        entry.update(state="cleared", last_seen_t_s=max(entry.f["last_seen_t_s"], alert.t_s),
+                     info=alert.info or entry.f["info"])
+        return "updated", (hid,)
 
-    def _floor(self, cov: np.ndarray) -> np.ndarray:
-        return cov + self.params.cov_floor_m2 * np.eye(2)
+    def _floor(self, cov: list[float]) -> Mat2:
+        f = self.params.cov_floor_m2
+        return (cov[0] + f, cov[1], cov[2], cov[3] + f)
 
     def _gate(self, alert: Alert) -> str | None:
-        z = np.array([alert.x_m, alert.y_m])
-        ca = self._floor(cov_matrix(alert.cov))
+        ca = self._floor(alert.cov)
         best, best_d2 = None, self.params.gate_chi2
         for hid, e in self._entries.items():
-            h = e.hazard
-            if h.hazard_type != alert.hazard_type or h.state == "cleared" or not e.tracks:
+            h = e.f
+            if h["hazard_type"] != alert.hazard_type or h["state"] == "cleared" or not e.tracks:
                 continue
-            r = z - np.array([h.x_m, h.y_m])
-            s = ca + cov_matrix(h.cov)
-            d2 = float(r @ np.linalg.solve(s, r))
+            try:
+                d2 = _mahalanobis2(alert.x_m - h["x_m"], alert.y_m - h["y_m"],
+                                   _add2(ca, tuple(h["cov"])))
+            except ZeroDivisionError:
+                continue
             if d2 <= best_d2:
                 best, best_d2 = hid, d2
         return best
@@ -170,47 +224,48 @@ class HazardFusion:
         n = self._next_n.get(alert.hazard_type, 1)
         self._next_n[alert.hazard_type] = n + 1
         hid = f"{alert.hazard_type}-{n}"
-        self._entries[hid] = _Entry(Hazard(
+        self._entries[hid] = _Entry(
             hazard_id=hid, hazard_type=alert.hazard_type, state="tentative",
             x_m=alert.x_m, y_m=alert.y_m, cov=list(alert.cov), confidence=alert.confidence,
             observations=0, robots=[], first_seen_t_s=alert.t_s, last_seen_t_s=alert.t_s,
-            revision=-1))
+            revision=-1, info="")
         return hid
 
-    def _refresh(self, entry: _Entry, alert: Alert | None, reopen: bool = False) -> Hazard:
+    def _refresh(self, entry: _Entry, alert: Alert | None, reopen: bool = False) -> None:
         """Recompute the fused estimate of ``entry`` from its tracks; bump its revision."""
-        h = entry.hazard
+        h = entry.f
         alerts = [self._tracks[k].alert for k in sorted(entry.tracks)]
         if not alerts:  # its only track left: nothing supports it any more
-            entry.hazard = replace(h, state="cleared", revision=h.revision + 1,
-                                   info="retracted: its track changed type")
-            return entry.hazard
-        info = np.zeros((2, 2))
-        vec = np.zeros(2)
+            entry.update(state="cleared", info="retracted: its track changed type")
+            return
+        info: Mat2 = (0.0, 0.0, 0.0, 0.0)
+        vx = vy = 0.0
         miss = 1.0
         for a in alerts:
-            w = np.linalg.inv(self._floor(cov_matrix(a.cov)))
-            info += w
-            vec += w @ np.array([a.x_m, a.y_m])
+            w = _inv2(self._floor(a.cov))  # information matrix of this track
+            info = _add2(info, w)
+            vx += w[0] * a.x_m + w[1] * a.y_m
+            vy += w[2] * a.x_m + w[3] * a.y_m
             miss *= 1.0 - a.confidence
-        cov = np.linalg.inv(info)
-        x, y = cov @ vec
+        ca, cb, cc, cd = _inv2(info)
+        sym = 0.5 * (cb + cc)  # exactly symmetric on the wire
+        cov = [ca, sym, sym, cd]
+        x, y = ca * vx + cb * vy, cc * vx + cd * vy
         robots = sorted({a.robot_id for a in alerts})
         obs = sum(a.observations for a in alerts)
-        state = h.state
+        state = h["state"]
         if state == "cleared" and not reopen:
             pass
         elif obs >= self.params.confirm_observations or len(robots) >= self.params.confirm_robots:
             state = "confirmed"
         elif state == "cleared":
             state = "tentative"
-        t = alert.t_s if alert else h.last_seen_t_s
-        entry.hazard = replace(
-            h, state=state, x_m=float(x), y_m=float(y), cov=cov_list(cov),
-            confidence=float(1.0 - miss), observations=obs, robots=robots,
-            first_seen_t_s=min(h.first_seen_t_s, t), last_seen_t_s=max(h.last_seen_t_s, t),
-            revision=h.revision + 1, info=(alert.info if alert and alert.info else h.info))
-        return entry.hazard
+        t = alert.t_s if alert else h["last_seen_t_s"]
+        entry.update(
+            state=state, x_m=x, y_m=y, cov=cov, confidence=1.0 - miss, observations=obs,
+            robots=robots, first_seen_t_s=min(h["first_seen_t_s"], t),
+            last_seen_t_s=max(h["last_seen_t_s"], t),
+            info=(alert.info if alert and alert.info else h["info"]))
 
     # --- persistence ------------------------------------------------------------------------
     def restore(self, hazards: list[Hazard], tracks: list[Track]) -> None:

@@ -55,7 +55,13 @@ class Registry:
         # Last state of each hazard, to print a console line when it changes.
         self._states = {h.hazard_id: h.state for h in self.fusion.hazards()}
         self._lock = threading.Lock()
-        self._queue: queue.SimpleQueue[Alert | None] = queue.SimpleQueue()
+        # Items: (alert, payload), (None, payload) for a known resend, None to stop.
+        self._queue: queue.SimpleQueue[tuple[Alert | None, bytes] | None] = queue.SimpleQueue()
+        # Payload bytes of recently stored alerts -> (robot_id, alert_id, seq): a byte-identical
+        # resend is acknowledged without decoding it again (a resend is the common duplicate).
+        self._seen: dict[bytes, tuple[str, str, int]] = {}
+        # Payloads validated and queued but not yet committed -> sender robot id.
+        self._inflight: dict[bytes, str] = {}
         self._hazard_pubs: dict[str, zenoh.Publisher] = {}
         self._ack_pubs: dict[str, zenoh.Publisher] = {}
         self._worker = threading.Thread(target=self._run, name="registry-worker", daemon=True)
@@ -63,12 +69,18 @@ class Registry:
 
     # --- inputs (Zenoh threads) ----------------------------------------------------------------
     def on_alert(self, key: str, payload: bytes) -> None:
-        alert = Alert.decode(payload)
         sender = keys.robot_of(key)
+        known = self._seen.get(payload)
+        if (known is not None and known[0] == sender) or self._inflight.get(payload) == sender:
+            self._queue.put((None, payload))
+            return
+        alert = Alert.decode(payload)
         if sender != alert.robot_id:
             # A robot may only speak for itself (access control grants it only its own keys).
             raise DecodeError("robot_id", f"{alert.robot_id!r} does not match key robot {sender!r}")
-        self._queue.put(alert)
+        self.fusion.check(alert)
+        self._inflight[payload] = sender
+        self._queue.put((alert, payload))
 
     def on_query(self, query: zenoh.Query) -> None:
         try:
@@ -100,7 +112,7 @@ class Registry:
     def _run(self) -> None:
         while True:
             first = self._queue.get()
-            batch: list[Alert] = []
+            batch: list[tuple[Alert | None, bytes]] = []
             done = first is None
             if first is not None:
                 batch.append(first)
@@ -121,49 +133,70 @@ class Registry:
             if done:
                 return
 
-    def process(self, batch: list[Alert]) -> list[Hazard]:
+    def process(self, batch: list[tuple[Alert | None, bytes]]) -> list[Hazard]:
         """Fuse, commit, then publish and acknowledge one batch. Returns changed hazards."""
-        changed: dict[str, Hazard] = {}
-        tracks: dict[tuple[str, str], Track] = {}
+        changed: dict[str, Alert] = {}  # hazard id -> the last alert that changed it
+        tracks: dict[tuple[str, str], tuple[Track, Alert, bytes]] = {}
         acks: dict[str, list[tuple[str, int]]] = {}
-        events: list[tuple[Alert, Hazard, str]] = []
+        seen: dict[bytes, tuple[str, str, int]] = {}
         with self._lock:
-            for a in batch:
-                res = self.fusion.ingest(a)
+            for a, payload in batch:
                 self.stats.alerts += 1
+                if a is None:  # a byte-identical resend of an alert queued or stored before
+                    ident = seen.get(payload) or self._seen.get(payload)
+                    if ident is not None:
+                        acks.setdefault(ident[0], []).append(ident[1:])
+                        self.stats.duplicates += 1
+                        continue
+                    a = Alert.decode(payload)  # evicted from the cache: take the long way
+                outcome, ids = self.fusion.apply(a)
                 acks.setdefault(a.robot_id, []).append((a.alert_id, a.seq))
-                if res.outcome == "duplicate":
+                seen.setdefault(payload, (a.robot_id, a.alert_id, a.seq))
+                if outcome == "duplicate":
                     self.stats.duplicates += 1
                     continue
-                if res.outcome == "ignored":
+                if outcome == "ignored":
                     self.stats.ignored += 1
                     continue
                 self.stats.fused += 1
                 t = self.fusion.track(a.robot_id, a.alert_id)
                 if t is not None:
-                    tracks[(a.robot_id, a.alert_id)] = t
-                for h in res.changed:
-                    changed[h.hazard_id] = h
-                    if self._states.get(h.hazard_id) != h.state:
-                        events.append((a, h, "new" if h.hazard_id not in self._states else "state"))
-                        self._states[h.hazard_id] = h.state
-            # Copy the tracks' alerts now: the Track objects change with the next batch.
-            rows = [Track(t.alert, t.hazard_id) for t in tracks.values()]
-            self.store.write(rows, changed.values())
+                    tracks[(a.robot_id, a.alert_id)] = (t, a, payload)
+                for hid in ids:
+                    changed[hid] = a
+            hazards = {hid: self.fusion.hazard(hid) for hid in changed}
+            bodies = {hid: h.encode() for hid, h in hazards.items()}
+            # The stored body is the received payload when the track holds that very alert
+            # (no re-encoding); a "gone" alert changed the track, so that one is encoded.
+            rows = [(t.alert, t.hazard_id, payload if t.alert is a else None)
+                    for t, a, payload in tracks.values()]
+            self.store.write_rows(rows, bodies.items())
             self.stats.batches += 1
-        for h in changed.values():
-            self._publish(h)
+        for payload, ident in seen.items():
+            self._remember(payload, ident)
+        for hid, body in bodies.items():
+            self._publish(hid, body)
         for robot_id, acked in acks.items():
             self._ack(robot_id, acked)
-        for a, h, outcome in events:
-            self._announce(a, h, outcome)
-        return list(changed.values())
+        for hid, h in hazards.items():
+            if self._states.get(hid) != h.state:
+                self._announce(changed[hid], h, "new" if hid not in self._states else "state")
+                self._states[hid] = h.state
+        return list(hazards.values())
 
-    def _publish(self, h: Hazard) -> None:
-        pub = self._hazard_pubs.get(h.hazard_id)
+    def _remember(self, payload: bytes, ident: tuple[str, str, int]) -> None:
+        self._inflight.pop(payload, None)
+        if payload in self._seen:
+            return
+        if len(self._seen) >= self.cfg.dedup_cache_alerts:
+            del self._seen[next(iter(self._seen))]  # the oldest
+        self._seen[payload] = ident
+
+    def _publish(self, hazard_id: str, body: bytes) -> None:
+        pub = self._hazard_pubs.get(hazard_id)
         if pub is None:
-            pub = self._hazard_pubs[h.hazard_id] = self.ctx.publisher(keys.hazard(h.hazard_id))
-        pub.put(h.encode())
+            pub = self._hazard_pubs[hazard_id] = self.ctx.publisher(keys.hazard(hazard_id))
+        pub.put(body)
         self.stats.published += 1
 
     def _ack(self, robot_id: str, acked: list[tuple[str, int]]) -> None:

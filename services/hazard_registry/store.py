@@ -56,6 +56,13 @@ class RegistryStore:
 
     def write(self, tracks: Iterable[Track], hazards: Iterable[Hazard]) -> None:
         """Store changed tracks and hazards in one transaction (one commit per batch)."""
+        self.write_rows([(t.alert, t.hazard_id, None) for t in tracks],
+                        [(h.hazard_id, h.encode()) for h in hazards])
+
+    def write_rows(self, tracks: Iterable[tuple[Alert, str, bytes | None]],
+                   hazards: Iterable[tuple[str, bytes]]) -> None:
+        """Like :meth:`write` with bodies already encoded: tracks as (alert, hazard_id, its
+        JSON or None to encode it), hazards as (hazard_id, JSON)."""
         cur = self._db.cursor()
         cur.execute("BEGIN")
         try:
@@ -63,12 +70,12 @@ class RegistryStore:
                 "INSERT INTO tracks (robot_id, alert_id, seq, hazard_id, body) "
                 "VALUES (?, ?, ?, ?, ?) ON CONFLICT (robot_id, alert_id) DO UPDATE SET "
                 "seq=excluded.seq, hazard_id=excluded.hazard_id, body=excluded.body",
-                [(t.alert.robot_id, t.alert.alert_id, t.alert.seq, t.hazard_id,
-                  t.alert.encode().decode()) for t in tracks])
+                [(a.robot_id, a.alert_id, a.seq, hid, (body or a.encode()).decode())
+                 for a, hid, body in tracks])
             cur.executemany(
                 "INSERT INTO hazards (hazard_id, body) VALUES (?, ?) "
                 "ON CONFLICT (hazard_id) DO UPDATE SET body=excluded.body",
-                [(h.hazard_id, h.encode().decode()) for h in hazards])
+                [(hid, body.decode()) for hid, body in hazards])
             cur.execute("COMMIT")
         except BaseException:
             cur.execute("ROLLBACK")
