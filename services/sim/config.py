@@ -37,6 +37,7 @@ class SimConfig:
     startup_wait_s: float = 30.0  # before tick 0: longest wait for every expected agent
     truth_objects_period_s: float = 1.0  # truth objects are published this often (sim time)
     progress_period_s: float = 10.0  # a progress line on stdout every this many sim seconds
+    collision_gap_s: float = 1.0  # contacts closer than this after the last one are the same collision
     fire_flicker_frames: int = 6  # prebuilt flame materials the fire cycles through
     fire_flicker_period_ticks: int = 1  # switch flame material every this many ticks
     gait: GaitParams = field(default_factory=GaitParams)  # walking oscillation the IMU sees
@@ -59,7 +60,8 @@ class SimConfig:
         check(self.startup_wait_s >= 0, "startup_wait_s", "must be >= 0")
         check(self.truth_objects_period_s > 0, "truth_objects_period_s", "must be > 0")
         check(self.progress_period_s > 0, "progress_period_s", "must be > 0")
-        check(self.fire_flicker_frames >= 2, "fire_flicker_frames", "must be >= 2 to flicker")
+        check(self.collision_gap_s >= 0, "collision_gap_s", "must be >= 0")
+        check(self.fire_flicker_frames >= 3, "fire_flicker_frames", "must be >= 3 to flicker without repeating")
         check(self.fire_flicker_period_ticks >= 1, "fire_flicker_period_ticks", "must be >= 1")
 
     @property

@@ -72,8 +72,20 @@ class _RobotState:
     imu_accel: list[tuple[float, float, float]] = field(default_factory=list)
     prev_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     in_contact: bool = False
+    free_ticks: int = 10**9  # ticks since the last contact
     collisions: int = 0
     contact_ticks: int = 0
+
+
+def flame_sequence(n: int, length: int = 64) -> list[int]:
+    """A fixed, scrambled order of the n flame frames in which each frame differs from the two
+    before it, so consecutive images (also at half the tick rate) always change."""
+    rng = np.random.default_rng(12345)
+    seq: list[int] = []
+    for _ in range(length):
+        allowed = [k for k in range(n) if k not in seq[-2:]] or list(range(n))
+        seq.append(int(rng.choice(allowed)))
+    return seq
 
 
 def _rpy(xmat: np.ndarray) -> tuple[float, float, float]:
@@ -116,6 +128,7 @@ class Simulation:
         for i in range(cfg.imu_samples):  # tick 0's batch: the robots standing still
             self._sample_imu(-(cfg.imu_samples - 1 - i) * cfg.dt_s / cfg.imu_samples)
         self.renderer = mujoco.Renderer(self.model, cfg.height_px, cfg.width_px) if render else None
+        self._flame_seq = flame_sequence(cfg.fire_flicker_frames)
         self._vopt = mujoco.MjvOption()
         self._vopt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
         self.step_ms: list[float] = []
@@ -129,6 +142,20 @@ class Simulation:
     def truth_pose(self, rid: str) -> tuple[float, float, float]:
         q, ri = self.data.qpos, self.world.robots[rid]
         return float(q[ri.qpos["x"]]), float(q[ri.qpos["y"]]), wrap_angle(float(q[ri.qpos["yaw"]]))
+
+    def place(self, rid: str, x: float, y: float, yaw: float, head_yaw: float = 0.0,
+              head_pitch: float = 0.0) -> None:
+        """Put a robot at a pose with its head at given angles, at rest (tests, scenario checks).
+        Odometry and the previous-pose memory restart there."""
+        ri, st, q = self.world.robots[rid], self.state[rid], self.data.qpos
+        q[ri.qpos["x"]], q[ri.qpos["y"]], q[ri.qpos["yaw"]] = x, y, yaw
+        q[ri.qpos["head_yaw"]], q[ri.qpos["head_pitch"]] = head_yaw, head_pitch
+        self.data.qvel[:] = 0.0
+        st.head, st.prev_pose = (head_yaw, head_pitch), (x, y, yaw)
+        st.cmd_v, st.cur_v = np.zeros(3), np.zeros(3)
+        odo = self._odo[rid]
+        odo.x, odo.y, odo.theta = x, y, yaw
+        mujoco.mj_forward(self.model, self.data)
 
     def collisions(self) -> dict[str, int]:
         return {rid: st.collisions for rid, st in self.state.items()}
@@ -164,9 +191,12 @@ class Simulation:
                 self._sample_imu(self.t_s + (j + 1) * ts)
         for i, rid in enumerate(self.ids):
             st = self.state[rid]
-            if touched[i] and not st.in_contact:
+            # A collision is a contact after at least collision_gap_s without one (a bounce
+            # against the same wall is one collision, not many).
+            if touched[i] and not st.in_contact and st.free_ticks * cfg.dt_s >= cfg.collision_gap_s:
                 st.collisions += 1
             st.contact_ticks += int(touched[i])
+            st.free_ticks = 0 if touched[i] else st.free_ticks + 1
             st.in_contact = bool(touched[i])
         self.tick += 1
         self.step_ms.append((time.perf_counter() - t0) * 1e3)
@@ -244,10 +274,10 @@ class Simulation:
         return TickSensors(k, t, kinds, out)
 
     def _flicker(self) -> None:
-        mats, n = self.world.fire_materials, len(self.world.fire_materials)
+        mats = self.world.fire_materials
         phase = self.tick // self.cfg.fire_flicker_period_ticks
         for i, g in enumerate(self.world.fire_geoms):
-            self.model.geom_matid[g] = mats[(phase * 5 + i * 3) % n]  # 5: not a plain cycle
+            self.model.geom_matid[g] = mats[self._flame_seq[(phase + 17 * i) % len(self._flame_seq)]]
 
     def sonar_ranges(self, rid: str, x: float, y: float, th: float) -> dict[str, np.ndarray]:
         """True ray distances of both cones (-1: no hit) from the chest of a robot at (x, y, th)."""

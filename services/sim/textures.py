@@ -70,6 +70,9 @@ def tiles(name: str = "tiles", base=(215, 215, 205), size: int = SIZE, n: int = 
     grout = ((np.arange(size) % cell) < 4)
     shade[grout, :] = 0.45
     shade[:, grout] = 0.45
+    # small dark inserts at the crossings (decorative tiles): corners for FAST
+    ins = ((np.arange(size) + 8) % cell) < 18
+    shade[np.ix_(ins, ins)] = 0.3
     return _to_rgb(base, shade)
 
 
@@ -86,7 +89,7 @@ def plaster(name: str = "plaster", base=(225, 220, 200), size: int = SIZE) -> np
     rng = _rng(name)
     shade = 0.75 + 0.3 * _fbm(rng, size, (4, 16, 64))
     # framed pictures / panels: dark rectangles give the wall strong corners
-    for _ in range(3):
+    for _ in range(8):
         x0, y0 = rng.integers(10, size - 80, 2)
         w, h = rng.integers(30, 70, 2)
         shade[y0:y0 + h, x0:x0 + w] = 0.3 + 0.4 * rng.random()
@@ -117,8 +120,11 @@ def wallpaper(name: str = "wallpaper", base=(200, 190, 150), size: int = SIZE) -
     x = np.arange(size)
     stripes = ((x // 16) % 2)[None, :] * np.ones((size, 1))
     shade = 0.85 + 0.1 * stripes
-    motif = (np.abs((x[:, None] % 64) - 32) + np.abs((x[None, :] % 64) - 32)) < 12
-    shade = np.where(motif, 0.45, shade)
+    diamond = (np.abs((x[:, None] % 64) - 32) + np.abs((x[None, :] % 64) - 32)) < 12
+    square = (np.abs((x[:, None] % 64) - 0) < 6) & (np.abs((x[None, :] % 64) - 0) < 6)
+    square |= (np.abs((x[:, None] % 64) - 63) < 6) & (np.abs((x[None, :] % 64) - 63) < 6)
+    shade = np.where(diamond, 0.45, shade)
+    shade = np.where(square, 0.3, shade)  # small squares: corners for FAST
     shade *= 0.95 + 0.1 * _fbm(rng, size)
     return _to_rgb(base, shade)
 
@@ -145,8 +151,8 @@ def metal(name: str = "metal", base=(170, 175, 180), size: int = SIZE) -> np.nda
     rng = _rng(name)
     brushed = rng.random((size, 1)) * np.ones((1, size))
     shade = 0.8 + 0.15 * brushed + 0.1 * _fbm(rng, size)
-    rivets = ((np.arange(size) % 64)[:, None] - 32) ** 2 + ((np.arange(size) % 64)[None, :] - 32) ** 2 < 25
-    shade[rivets] = 0.4
+    bolt = np.abs((np.arange(size) % 64) - 32) < 5
+    shade[np.ix_(bolt, bolt)] = 0.4  # square bolt heads
     return _to_rgb(base, shade)
 
 

@@ -203,7 +203,7 @@ def _yaw_lie(yaw: float) -> np.ndarray:
     return np.stack([x, y, z], axis=1)
 
 
-def _add_robot(spec: mujoco.MjSpec, rid: str, geom: NaoGeometry, color) -> None:
+def _add_robot(spec: mujoco.MjSpec, rid: str, geom: NaoGeometry, color, fovy_deg: float) -> None:
     wb = spec.worldbody
     base = wb.add_body(name=f"{rid}/base")
     base.add_joint(name=f"{rid}/x", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[1, 0, 0])
@@ -249,7 +249,8 @@ def _add_robot(spec: mujoco.MjSpec, rid: str, geom: NaoGeometry, color) -> None:
     skull.group, skull.contype, skull.conaffinity = ROBOT_VISUAL_GROUP, 0, 0
     # MuJoCo cameras look along -z with y up; the optical frame looks along +z with y down.
     r_cam = R_HEAD_OPTICAL @ np.diag([1.0, -1.0, -1.0])
-    head_p.add_camera(name=f"{rid}/CameraTop", pos=list(geom.camera_offset_m), quat=_mat_quat(r_cam))
+    head_p.add_camera(name=f"{rid}/CameraTop", pos=list(geom.camera_offset_m), quat=_mat_quat(r_cam),
+                      fovy=fovy_deg)  # degrees whatever compiler.degree says
     for name, kv in (("x", 300.0), ("y", 300.0), ("yaw", 8.0)):
         a = spec.add_actuator(name=f"{rid}/{name}", target=f"{rid}/{name}",
                               trntype=mujoco.mjtTrn.mjTRN_JOINT)
@@ -294,7 +295,7 @@ def build_spec(sc: Scenario, robot_ids: list[str], width: int, height: int,
                                  pos=[(min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, 5.0],
                                  dir=[dx, dy, -1.0], diffuse=[0.4, 0.4, 0.4], specular=[0.05, 0.05, 0.05])
     for i, rid in enumerate(robot_ids):
-        _add_robot(spec, rid, geom, ROBOT_COLORS[i % len(ROBOT_COLORS)])
+        _add_robot(spec, rid, geom, ROBOT_COLORS[i % len(ROBOT_COLORS)], geom.fovy_deg(width, height))
     return spec, flames
 
 
