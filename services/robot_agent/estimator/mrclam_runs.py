@@ -34,12 +34,12 @@ class MrclamConfig:
 
     # Delay between a logged command and the robot's motion (platform property, see module doc).
     lag_s: float = 0.18
-    # Range std of a sighting (documented robust sigma 0.07-0.18 m).
-    range_std_m: float = 0.12
+    # Range std of a sighting (robust sigma 0.07-0.18 m, inflated for the heavy tail).
+    range_std_m: float = 0.2
     # Extra range std per metre of range (far sightings are noisier).
     range_std_per_m: float = 0.0
-    # Bearing std (documented robust sigma 0.004-0.018 rad, plus timing error while turning).
-    bearing_std_rad: float = 0.025
+    # Bearing std (robust sigma 0.004-0.018 rad, inflated: timing error while turning).
+    bearing_std_rad: float = 0.04
     # Sightings closer than this are dropped (heavy short-range tail of the range error).
     min_range_m: float = 0.3
     # Sightings farther than this are dropped (beyond the arena, misreads).

@@ -1,0 +1,63 @@
+"""MR.CLAM runner on real data: one robot's whole log (and a slice), all three methods.
+
+Needs the data set: $NAO_HOME_MRCLAM_DIR or ../shared/datasets/mrclam6 from the repo root.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+
+from services.robot_agent.estimator import mrclam
+from services.robot_agent.estimator.mrclam_data import load_dataset
+
+
+def _dataset() -> Path:
+    env = os.environ.get("NAO_HOME_MRCLAM_DIR")
+    p = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared/datasets/mrclam6"
+    if not p.is_dir():
+        pytest.skip(f"MR.CLAM data set not found at {p} (set NAO_HOME_MRCLAM_DIR)")
+    return p
+
+
+def test_loader_maps_barcodes_and_drops_spurious_rows():
+    d = load_dataset(_dataset(), [1, 3])
+    assert d.barcode_to_subject[5] == 1 and d.barcode_to_subject[14] == 2
+    assert len(d.landmarks) == 15
+    for log in d.robots.values():
+        assert set(log.meas[:, 1].astype(int)) <= set(range(1, 21))
+        assert (log.odom[1:, 0] > log.odom[:-1, 0]).all()  # duplicates removed
+    assert d.robots[3].dropped_barcodes > 0 and d.robots[3].duplicate_odom > 0
+
+
+def test_runner_whole_log_beats_dead_reckoning(tmp_path):
+    out = tmp_path / "r.json"
+    rc = mrclam.main([str(_dataset()), "--robot", "4",
+                      "--correspondences", "known", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())["4"]
+    assert set(res) == {"ekf", "dead_reckoning", "gtsam"}
+    for m in res.values():
+        assert m["evaluated_poses"] > 8000 and m["path_length_m"] > 30
+    assert res["ekf"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
+    assert res["gtsam"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
+    assert res["ekf"]["realtime_factor"] > 100
+    assert res["ekf"]["landmarks"] >= 10
+
+
+def test_slice_and_unknown_correspondences_run(tmp_path):
+    out = tmp_path / "s.json"
+    rc = mrclam.main([str(_dataset()), "--robot", "2", "--slice", "0", "120", "--methods",
+                      "ekf,dead_reckoning", "--correspondences", "unknown", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())["2"]
+    assert 1000 < res["ekf"]["evaluated_poses"] <= 1210
+    assert res["ekf"]["landmarks"] >= 1
+
+
+def test_runner_refuses_missing_folder(tmp_path, capsys):
+    assert mrclam.main([str(tmp_path / "nope"), "--robot", "1"]) == 2
+    assert "cannot load" in capsys.readouterr().err
