@@ -85,6 +85,8 @@ class FakeAgent:
         self.subs = [session.declare_subscriber(keys.sensors_of(robot_id), self._on_sensor),
                      session.declare_subscriber(keys.clock(), self._on_clock)]
         self._queue: list[ClockTick] = []
+        self.answering = threading.Event()  # clear it to play a frozen agent (alive, silent)
+        self.answering.set()
         self._thread = threading.Thread(target=self._answer, daemon=True)
         self._thread.start()
         self.token = session.liveliness().declare_token(keys.alive(robot_id))
@@ -122,6 +124,8 @@ class FakeAgent:
                 while not all((tick.tick, k) in self.sensors for k in tick.sensors):
                     if not self.cv.wait(max(0.0, deadline - time.monotonic())):
                         break
+            if not self.answering.is_set():
+                continue
             if self.malformed_at == tick.tick:
                 self.pub.put(b'{"schema": "nao-home/cmd", "v": 1, "robot_id": 5}')
             self.pub.put(self.command(tick.tick).encode())

@@ -1,0 +1,165 @@
+"""The sim service over Zenoh: a real subprocess against an in-process router (free port,
+scouting off) and scripted fake agents answering the lockstep clock."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+
+from services.sim.fake_agent import FakeAgent, free_port, open_client, open_router, start_sim, stop
+from shared import keys
+from shared.messages import CameraFrame, ClockTick, TruthObjects, TruthPose
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture
+def router():
+    port = free_port()
+    with open_router(port) as r:
+        yield port, r
+
+
+class Recorder:
+    """Records truth poses, truth objects and clock ticks seen by a passive client."""
+
+    def __init__(self, session):
+        self.lock = threading.Lock()
+        self.truth: list[TruthPose] = []
+        self.objects: list[TruthObjects] = []
+        self.clock: list[ClockTick] = []
+        self.subs = [session.declare_subscriber(keys.truth_pose_all(), self._truth),
+                     session.declare_subscriber(keys.truth_objects(), self._objects),
+                     session.declare_subscriber(keys.clock(), self._clock)]
+
+    def _truth(self, s):
+        with self.lock:
+            self.truth.append(TruthPose.decode(s.payload.to_bytes()))
+
+    def _objects(self, s):
+        with self.lock:
+            self.objects.append(TruthObjects.decode(s.payload.to_bytes()))
+
+    def _clock(self, s):
+        with self.lock:
+            self.clock.append(ClockTick.decode(s.payload.to_bytes()))
+
+
+def _run(port, tmp_path, name, *extra, malformed_at=None, duration="3"):
+    out = tmp_path / name
+    with open_client(port) as c:
+        agents = [FakeAgent(c, "nao1", malformed_at=malformed_at), FakeAgent(c, "nao2")]
+        rec = Recorder(c)
+        proc = start_sim(port, "--duration", duration, "--seed", "11", "--out-dir", str(out), *extra)
+        try:
+            assert agents[0].final.wait(90), "no final tick"
+            proc.wait(30)
+        finally:
+            stop(proc)
+            for a in agents:
+                a.close()
+    return proc, out, agents, rec
+
+
+def test_lockstep_run_sensors_truth_malformed_and_final_tick(router, tmp_path):
+    port, _ = router
+    proc, out, agents, rec = _run(port, tmp_path, "a", malformed_at=5)
+    assert proc.returncode == 0, proc.stderr.read()
+    n = 60  # 3 s at 20 Hz: ticks 0..60
+    a1 = agents[0]
+    assert [c.tick for c in a1.clocks] == list(range(n + 1))
+    assert a1.clocks[-1].final and not any(c.final for c in a1.clocks[:-1])
+    assert a1.clocks[0].robots == ["nao1", "nao2"]
+    for k in range(n + 1):
+        assert (k, "imu") in a1.sensors and (k, "odometry") in a1.sensors
+        assert ((k, "sonar") in a1.sensors) == (k % 2 == 0)
+        assert ((k, "camera") in a1.sensors) == (k % 2 == 0)
+        assert set(a1.clocks[k].sensors) == {kind for (t, kind) in a1.sensors if t == k}
+    cam = a1.sensors[(10, "camera")]
+    assert isinstance(cam, CameraFrame) and cam.image.shape == (240, 320, 3) and cam.robot_id == "nao1"
+    assert all(rid == "nao2" for (_, _), m in agents[1].sensors.items() for rid in [m.robot_id])
+    assert len(a1.sensors[(7, "imu")].sample_t_s) == 5
+    with rec.lock:
+        assert {t.robot_id for t in rec.truth} == {"nao1", "nao2"}
+        assert len(rec.truth) == 2 * (n + 1)
+        assert [o.tick for o in rec.objects] == [0, 20, 40, 60]
+        assert {o.name for o in rec.objects[0].objects} >= {"fire-1", "red-cushion", "coffee-table"}
+    stats = json.loads((out / "sim_stats.json").read_text())
+    assert stats["ticks"] == n + 1 and stats["sim_time_s"] == pytest.approx(3.0)
+    assert stats["bad_commands"] == 1 and stats["lockstep_timeouts"] == 0
+    assert stats["final_tick_published"] and set(stats["collisions"]) == {"nao1", "nao2"}
+    assert stats["real_time_factor"] > 0 and len(stats["per_tick_step_ms"]) == n
+    tum = (out / "truth_nao1.tum").read_text().splitlines()
+    assert len(tum) == n + 1 and len(tum[0].split()) == 8
+    # the agent's commands moved the robot (forward at 0.15 m/s from (1, 1))
+    x_end = float(tum[-1].split()[1])
+    assert 1.2 < x_end < 1.5
+
+
+def test_same_seed_same_truth(router, tmp_path):
+    port, _ = router
+    runs = [_run(port, tmp_path, name, "--resolution", "160x120") for name in ("r1", "r2")]
+    for proc, *_ in runs:
+        assert proc.returncode == 0
+    for rid in ("nao1", "nao2"):
+        a, b = ((out / f"truth_{rid}.tum").read_text() for _, out, _, _ in runs)
+        assert a == b and len(a.splitlines()) == 61
+
+
+def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router, tmp_path):
+    port, _ = router
+    cfg = tmp_path / "sim.toml"
+    cfg.write_text("[sim]\ncommand_timeout_s = 0.1\n")
+    out = tmp_path / "frozen"
+    with open_client(port) as c:
+        a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
+        a2.answering.clear()  # alive token, but never answers (like a SIGSTOPped process)
+        proc = start_sim(port, "--duration", "1", "--config", str(cfg), "--resolution", "160x120",
+                         "--out-dir", str(out))
+        try:
+            assert a1.final.wait(60)
+            proc.wait(30)
+        finally:
+            stop(proc)
+            a1.close()
+            a2.close()
+    assert proc.returncode == 0
+    stats = json.loads((out / "sim_stats.json").read_text())
+    assert stats["lockstep_timeouts"] == 20 and stats["ticks"] == 21
+
+
+def test_sigterm_stops_cleanly_and_writes_outputs(router, tmp_path):
+    port, _ = router
+    out = tmp_path / "term"
+    with open_client(port) as c:
+        a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
+        proc = start_sim(port, "--duration", "0", "--resolution", "160x120", "--out-dir", str(out))
+        try:
+            deadline = time.monotonic() + 60
+            while len(a1.clocks) < 10 and time.monotonic() < deadline:
+                a1.cv.acquire()
+                a1.cv.wait(0.5)
+                a1.cv.release()
+            assert len(a1.clocks) >= 10
+            stop(proc)
+            assert a1.final.wait(10)  # a final tick is published on SIGTERM too
+        finally:
+            stop(proc)
+            a1.close()
+            a2.close()
+    assert proc.returncode == 0
+    stats = json.loads((out / "sim_stats.json").read_text())
+    assert stats["ticks"] >= 10 and (out / "truth_nao2.tum").is_file()
+
+
+def test_too_many_robots_is_refused(router):
+    port, _ = router
+    proc = start_sim(port, "--robots", "3")
+    try:
+        assert proc.wait(60) == 2
+        assert "has 2 robot start" in proc.stderr.read()
+    finally:
+        stop(proc)
