@@ -10,12 +10,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import PoseEkf, compose_odometry
 from services.robot_agent.motion import MotionController
-from services.robot_agent.perception import HazardDetector, HazardTracker, console_level, locate
+from services.robot_agent.perception import (
+    FeatureExtractor,
+    FeatureMap,
+    HazardDetector,
+    HazardTracker,
+    PlacementEvent,
+    PlacementValidator,
+    console_level,
+    floor_boundary,
+    laplacian_edges,
+    locate,
+)
 from shared.messages import (
     HAZARD_TYPES,
     Alert,
@@ -77,6 +89,11 @@ class AgentCore:
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
         self.detector = HazardDetector(cfg.perception)
         self.tracker = HazardTracker(cfg.perception, robot_id)
+        self.features = FeatureExtractor()
+        self.feature_map = FeatureMap()
+        self.placement = PlacementValidator(plan) if plan is not None else None
+        self._placement_alerts = 0
+        self.last_edges: np.ndarray | None = None
         self.sync = TickSync()
         self.start_yaw_rad = start_yaw_rad
         self.dead_reckoning = (float(start_xy[0]), float(start_xy[1]), float(start_yaw_rad))
@@ -97,7 +114,9 @@ class AgentCore:
     def on_odometry(self, msg: OdometryIncrement) -> None:
         self.ekf.predict_odometry(msg.dx_m, msg.dy_m, msg.dtheta_rad)
         # Dead reckoning on the same increments: the baseline every metric is compared with.
-        self.dead_reckoning = compose_odometry(*self.dead_reckoning, msg.dx_m, msg.dy_m, msg.dtheta_rad)
+        self.dead_reckoning = compose_odometry(
+            *self.dead_reckoning, msg.dx_m, msg.dy_m, msg.dtheta_rad
+        )
         self.distance_m += math.hypot(msg.dx_m, msg.dy_m)
         self.sync.mark(msg.tick, "odometry")
 
@@ -114,16 +133,17 @@ class AgentCore:
         self.sync.mark(msg.tick, "sonar")
 
     def on_camera(self, frame: CameraFrame) -> list[Alert]:
-        """Hazard detection on one frame (Algorithm 2); returns the alerts to publish."""
+        """One frame: hazards (Algorithm 2), features (Algorithm 1), Laplacian edges and the
+        placement checks against the plan. Returns the alerts to publish."""
         self.sync.mark(frame.tick, "camera")
         self.frames += 1
         h, w = frame.image.shape[:2]
         intr = Intrinsics.from_fovy(w, h, frame.fovy_deg)
         pose = tuple(float(v) for v in self.ekf.pose)
-        cov = self.ekf.cov
+        yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
         observations = []
         for det in self.detector.detect(frame.image, frame.t_s):
-            loc = locate(det, pose, frame.head_yaw_rad, frame.head_pitch_rad, intr, cov)
+            loc = locate(det, pose, yaw, pitch, intr, self.ekf.cov)
             if loc is not None:
                 observations.append((det.kind, loc[0], loc[1]))
         alerts = []
@@ -136,21 +156,83 @@ class AgentCore:
             if ev.hazard_type not in HAZARD_TYPES:
                 continue  # e.g. a red object that texture analysis says is not fire
             alerts.append(
-                Alert(
-                    robot_id=self.robot_id,
-                    alert_id=ev.alert_id,
-                    seq=ev.seq,
-                    tick=frame.tick,
-                    t_s=frame.t_s,
-                    hazard_type=ev.hazard_type,
-                    x_m=float(ev.xy[0]),
-                    y_m=float(ev.xy[1]),
-                    cov=cov_list(ev.cov),
-                    confidence=float(ev.confidence),
-                    observations=int(ev.observations),
+                self._alert(
+                    frame,
+                    ev.alert_id,
+                    ev.seq,
+                    ev.hazard_type,
+                    ev.xy,
+                    ev.cov,
+                    ev.confidence,
+                    ev.observations,
+                )
+            )
+        gray = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
+        uv, desc = self.features.extract(gray)
+        if len(uv):
+            self.feature_map.update(frame.t_s, uv, desc, pose, yaw, pitch, intr)
+            self._pending_info.extend(self.feature_map.console)
+        self.last_edges = laplacian_edges(gray)
+        if self.placement is not None:
+            alerts += self._placement(frame, pose, intr)
+        return alerts
+
+    def _placement(self, frame: CameraFrame, pose, intr: Intrinsics) -> list[Alert]:
+        """Misplaced objects (tracked toys far from their planned place) and misaligned
+        furniture (obstacle outlines from the edge image fitted against the plan)."""
+        events: list[PlacementEvent] = []
+        for tr in self.tracker.tracks("toy", confirmed_only=True):
+            ev = self.placement.check_object("toy", tr.xy)
+            if ev is not None:
+                events.append(ev)
+        obst, _free = floor_boundary(
+            self.last_edges, frame.head_yaw_rad, frame.head_pitch_rad, intr
+        )
+        if len(obst):
+            x, y, th = pose
+            c, s = math.cos(th), math.sin(th)
+            world = np.column_stack(
+                [x + c * obst[:, 0] - s * obst[:, 1], y + s * obst[:, 0] + c * obst[:, 1]]
+            )
+            events += self.placement.add_obstacle_points(world)
+        alerts = []
+        for ev in events:
+            self._pending_logs.append((console_level(ev.console), ev.console))
+            self._pending_info.append(ev.info)
+            self._placement_alerts += 1
+            cov = np.diag([0.15**2, 0.15**2]) + self.ekf.cov[:2, :2]
+            alerts.append(
+                self._alert(
+                    frame,
+                    f"{self.robot_id}-p{self._placement_alerts}",
+                    0,
+                    ev.hazard_type,
+                    ev.xy,
+                    cov,
+                    0.7,
+                    1,
+                    info=ev.info,
                 )
             )
         return alerts
+
+    def _alert(
+        self, frame, alert_id, seq, hazard_type, xy, cov, confidence, observations, info=""
+    ) -> Alert:
+        return Alert(
+            robot_id=self.robot_id,
+            alert_id=alert_id,
+            seq=int(seq),
+            tick=frame.tick,
+            t_s=frame.t_s,
+            hazard_type=hazard_type,
+            x_m=float(xy[0]),
+            y_m=float(xy[1]),
+            cov=cov_list(cov),
+            confidence=float(confidence),
+            observations=int(observations),
+            info=info,
+        )
 
     def on_hazard(self, hz: Hazard) -> str | None:
         """A merged hazard from the registry (any robot's): keep it in the map, steer clear."""
@@ -272,7 +354,11 @@ class AgentCore:
             self.known_hazards[hz.hazard_id] = hz
 
     def map_points(self) -> list[MapPoint]:
-        return []
+        """The feature map's confirmed points (Algorithm 1), as published on the map key."""
+        return [
+            MapPoint(p.id, float(p.xy[0]), float(p.xy[1]), p.sightings)
+            for p in self.feature_map.confirmed()
+        ]
 
     def pose_array(self) -> np.ndarray:
         return np.asarray(self.ekf.pose, dtype=float)
