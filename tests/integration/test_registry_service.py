@@ -148,9 +148,12 @@ def test_malformed_alerts_are_counted_and_the_service_goes_on(net, registry):
     robot.send(good)
     watch.wait_for(lambda h: "plate-1" in h)
     robot.drain()
+    for _ in range(2):  # byte-identical resends: acknowledged again, counted as duplicates
+        robot.outbox.add(good)
+        robot.drain()
     assert registry.stop() == 0
     stats = json.loads((registry.out_dir / "registry_stats.json").read_text())
-    assert stats["rejected"] == 4 and stats["fused"] == 1
+    assert stats["rejected"] == 4 and stats["fused"] == 1 and stats["duplicates"] == 2
     assert "does not match key robot" in registry.log()
     listed = json.loads((registry.out_dir / "hazards.json").read_text())
     assert [h["hazard_id"] for h in listed] == ["plate-1"]
