@@ -168,7 +168,7 @@ class Recorder:
             if new_robot:
                 self._blueprint_robots = sorted([*self._blueprint_robots, robot_id])
             robots = list(self._blueprint_robots)
-        self._log_robot_static(robot_id)
+        self._log_robot_static(robot_id, r)
         if new_robot:  # a robot the scenario did not list: give it its views too
             self.rec.send_blueprint(build_blueprint(robots), make_active=True, make_default=True)
         return r
@@ -202,8 +202,16 @@ class Recorder:
                                                    colors=(90, 160, 90),
                                                    labels=[n for n, _ in g.doors]), static=True)
 
-    def _log_robot_static(self, robot_id: str) -> None:
+    def _log_robot_static(self, robot_id: str, r: _Robot) -> None:
+        """Styles logged once as static components: a pose or segment row then carries only
+        its points (Rerun's Python archetypes cost ~100 us per component per call)."""
         rec = self.rec
+        rec.log(ent.pose(robot_id), rr.LineStrips2D.from_fields(
+            colors=[GREEN, (120, 200, 120)], radii=[0.02, 0.008], labels=[robot_id, ""]),
+            static=True)
+        for p in r.paths.values():
+            rec.log(p.entity, rr.LineStrips2D.from_fields(colors=p.colour, radii=p.radius_m),
+                    static=True)
         for axis, colour in (("roll", (220, 60, 60)), ("pitch", (60, 160, 60)),
                              ("yaw", (60, 60, 220))):
             rec.log(ent.imu(robot_id, axis), rr.SeriesLines(colors=colour, names=axis), static=True)
@@ -219,11 +227,10 @@ class Recorder:
             self._at(msg.tick, msg.t_s)
             if seg is not None:
                 p = r.paths["est"]
-                self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour, radii=p.radius_m))
+                self.rec.log(p.entity, rr.LineStrips2D([seg]))
         cov = cov_matrix(msg.cov)
         self.rec.log(ent.pose(msg.robot_id), rr.LineStrips2D(
-            [_triangle(msg.x_m, msg.y_m, msg.theta_rad), _ellipse(msg.x_m, msg.y_m, cov[:2, :2])],
-            colors=[GREEN, (120, 200, 120)], radii=[0.02, 0.008], labels=[msg.robot_id, ""]))
+            [_triangle(msg.x_m, msg.y_m, msg.theta_rad), _ellipse(msg.x_m, msg.y_m, cov[:2, :2])]))
         self._count("pose")
 
     def feature_map(self, msg: FeatureMap) -> None:
@@ -284,7 +291,7 @@ class Recorder:
             if seg is not None:
                 p = r.paths["truth"]
                 self._at(msg.tick, msg.t_s)
-                self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour, radii=p.radius_m))
+                self.rec.log(p.entity, rr.LineStrips2D([seg]))
         self._count("truth_pose")
 
     def truth_objects(self, msg: TruthObjects) -> None:
@@ -345,7 +352,7 @@ class Recorder:
             if seg is not None:
                 p = r.paths["odom"]
                 self._at(msg.tick, msg.t_s)
-                self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour, radii=p.radius_m))
+                self.rec.log(p.entity, rr.LineStrips2D([seg]))
         self._count("odometry")
 
     def _send_series(self, s: _Series, entity_of) -> None:
@@ -373,8 +380,7 @@ class Recorder:
                     seg = p.take()
                     if seg is not None:
                         self._at(*p.when)
-                        self.rec.log(p.entity, rr.LineStrips2D([seg], colors=p.colour,
-                                                               radii=p.radius_m))
+                        self.rec.log(p.entity, rr.LineStrips2D([seg]))
                 if len(r.imu):
                     self._send_series(r.imu, lambda axis, rid=rid: ent.imu(rid, axis))
                     r.imu = _Series()

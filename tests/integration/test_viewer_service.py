@@ -198,10 +198,10 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     rows = _rows(out)
     for rid in ROBOTS:
         assert rows[f"/{ent.camera(rid)}"] == sent["frames"] // len(ROBOTS)
-        # 40 poses in segments of 5 (the first row starts the strip): every pose is drawn
-        assert rows[f"/{ent.est_path(rid)}"] == TICKS // 5
-        assert rows[f"/{ent.truth_path(rid)}"] == TICKS // 5
-        assert rows[f"/{ent.pose(rid)}"] == TICKS
+        # 40 poses in segments of 5, plus one static style row each
+        assert rows[f"/{ent.est_path(rid)}"] == TICKS // 5 + 1
+        assert rows[f"/{ent.truth_path(rid)}"] == TICKS // 5 + 1
+        assert rows[f"/{ent.pose(rid)}"] == TICKS + 1
         for axis in ("roll", "pitch", "yaw"):
             assert rows[f"/{ent.imu(rid, axis)}"] == TICKS + 1  # + static series style
         assert rows[f"/{ent.sonar(rid, 'left')}"] == TICKS // 2 + 1

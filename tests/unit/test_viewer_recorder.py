@@ -38,7 +38,10 @@ def _chunks(path, entity):
 def _strip_points(path, entity) -> list[np.ndarray]:
     out = []
     for c in _chunks(path, entity):
-        col = c.to_record_batch().column("LineStrips2D:strips").to_pylist()
+        batch = c.to_record_batch()
+        if "LineStrips2D:strips" not in batch.schema.names:
+            continue  # the static style row (colour, radius) has no points
+        col = batch.column("LineStrips2D:strips").to_pylist()
         out += [np.array(row[0]) for row in col]
     return out
 
