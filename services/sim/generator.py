@@ -1,0 +1,251 @@
+"""Seeded random homes: ``generate(seed) -> Scenario`` and ``python -m services.sim.generator
+--seed N --out FILE``.
+
+Two rooms side by side joined by a door; furniture against the walls and in the middle,
+one piece misaligned from its plan pose; a fire, a red cushion (not fire), bottles (one
+lying), plates, a misplaced toy and a book. Nothing overlaps (footprints rasterised on a
+5 cm grid with clearances), the door stays clear, and every hazard is reachable: a robot
+disc can drive from a start to within 0.6 m of it (breadth-first search on the grid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from shared.codec import to_dict
+from shared.robot_model import NAO
+from shared.scenario import (
+    Door,
+    Furniture,
+    HazardTruth,
+    RobotStart,
+    Room,
+    Scenario,
+    SceneObject,
+    Wall,
+    parse_scenario,
+)
+
+RES_M = 0.05  # grid cell
+REACH_M = 0.6  # a hazard counts as reachable when the robot's centre gets this close
+FURNITURE = [  # (room, name, kind, size range (l, w, h), texture, against a wall)
+    ("living", "sofa", "sofa", ((1.6, 2.2), (0.7, 0.9), (0.7, 0.9)), "fabric", True),
+    ("living", "coffee-table", "table", ((0.9, 1.3), (0.5, 0.7), (0.4, 0.5)), "oak", False),
+    ("living", "bookshelf", "shelf", ((0.9, 1.4), (0.3, 0.45), (1.0, 1.6)), "oak", True),
+    ("kitchen", "counter", "counter", ((2.0, 3.0), (0.55, 0.65), (0.85, 0.95)), "marble", True),
+    ("kitchen", "dining-table", "table", ((1.1, 1.5), (0.7, 0.9), (0.7, 0.8)), "wood", False),
+    ("kitchen", "cabinet", "cabinet", ((0.6, 1.0), (0.4, 0.5), (0.8, 1.2)), "metal", True),
+]
+OBJECTS = [("fire-1", "fire"), ("red-cushion", "red_box"), ("bottle-1", "bottle"), ("bottle-2", "bottle"),
+           ("plate-1", "plate"), ("plate-2", "plate"), ("toy-1", "toy"), ("book-1", "book")]
+
+
+class _Grid:
+    def __init__(self, x1: float, y1: float):
+        self.nx, self.ny = int(math.ceil(x1 / RES_M)), int(math.ceil(y1 / RES_M))
+        self.occ = np.zeros((self.nx, self.ny), dtype=bool)
+        xs = (np.arange(self.nx) + 0.5) * RES_M
+        ys = (np.arange(self.ny) + 0.5) * RES_M
+        self.X, self.Y = np.meshgrid(xs, ys, indexing="ij")
+
+    def rect(self, cx: float, cy: float, lx: float, ly: float, yaw: float, pad: float = 0.0) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        dx, dy = self.X - cx, self.Y - cy
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        return (np.abs(u) <= lx / 2 + pad) & (np.abs(v) <= ly / 2 + pad)
+
+    def disc(self, cx: float, cy: float, r: float) -> np.ndarray:
+        return (self.X - cx) ** 2 + (self.Y - cy) ** 2 <= r * r
+
+    def cell(self, x: float, y: float) -> tuple[int, int]:
+        return min(self.nx - 1, max(0, int(x / RES_M))), min(self.ny - 1, max(0, int(y / RES_M)))
+
+
+def _walls(width_l: float, width_k: float, depth: float, door_y: float, door_w: float) -> list[Wall]:
+    x1 = width_l + width_k
+    return [Wall((0.0, 0.0), (x1, 0.0), texture="wallpaper"), Wall((x1, 0.0), (x1, depth), texture="brick"),
+            Wall((x1, depth), (0.0, depth), texture="wallpaper"), Wall((0.0, depth), (0.0, 0.0), texture="brick"),
+            Wall((width_l, 0.0), (width_l, door_y - door_w / 2), texture="plaster"),
+            Wall((width_l, door_y + door_w / 2), (width_l, depth), texture="plaster")]
+
+
+def _wall_mask(grid: _Grid, walls: list[Wall]) -> np.ndarray:
+    m = np.zeros_like(grid.occ)
+    for w in walls:
+        (ax, ay), (bx, by) = w.start_m, w.end_m
+        m |= grid.rect((ax + bx) / 2, (ay + by) / 2, math.hypot(bx - ax, by - ay) + w.thickness_m,
+                       w.thickness_m, math.atan2(by - ay, bx - ax))
+    return m
+
+
+def _reachable(free: np.ndarray, start: tuple[int, int]) -> np.ndarray:
+    seen = np.zeros_like(free)
+    if not free[start]:
+        return seen
+    q = deque([start])
+    seen[start] = True
+    while q:
+        i, j = q.popleft()
+        for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            a, b = i + di, j + dj
+            if 0 <= a < free.shape[0] and 0 <= b < free.shape[1] and free[a, b] and not seen[a, b]:
+                seen[a, b] = True
+                q.append((a, b))
+    return seen
+
+
+def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
+    wl, wk, depth = rng.uniform(4.5, 6.5), rng.uniform(4.0, 5.5), rng.uniform(4.0, 5.5)
+    door_w = 1.0
+    door_y = round(float(rng.uniform(1.0 + door_w / 2, depth - 1.0 - door_w / 2)), 3)
+    rooms = [Room("living", (0.0, 0.0, round(wl, 2), round(depth, 2)), str(rng.choice(["wood", "carpet"]))),
+             Room("kitchen", (round(wl, 2), 0.0, round(wl + wk, 2), round(depth, 2)), "tiles")]
+    wl, depth = rooms[0].bounds_m[2], rooms[0].bounds_m[3]
+    x1 = rooms[1].bounds_m[2]
+    walls = _walls(wl, x1 - wl, depth, door_y, door_w)
+    grid = _Grid(x1, depth)
+    wall_mask = _wall_mask(grid, walls)
+    keep_clear = grid.disc(wl, door_y, 1.0)  # the door and its approach
+    occupied = wall_mask.copy()
+    furniture: list[Furniture] = []
+    for room_name, name, kind, sizes, tex, against_wall in FURNITURE:
+        room = rooms[0] if room_name == "living" else rooms[1]
+        rx0, ry0, rx1, ry1 = room.bounds_m
+        for _ in range(60):
+            lx, ly, lz = (round(float(rng.uniform(*r)), 2) for r in sizes)
+            if against_wall:  # back to one of the room's walls, facing into the room
+                side = int(rng.integers(4))
+                yaw = (0.0, 90.0, 180.0, 270.0)[side]
+                inset = 0.05 + ly / 2 + 0.02
+                if side == 0:
+                    cx, cy = rng.uniform(rx0 + lx / 2 + 0.1, rx1 - lx / 2 - 0.1), ry0 + inset
+                elif side == 1:
+                    cx, cy = rx1 - inset, rng.uniform(ry0 + lx / 2 + 0.1, ry1 - lx / 2 - 0.1)
+                elif side == 2:
+                    cx, cy = rng.uniform(rx0 + lx / 2 + 0.1, rx1 - lx / 2 - 0.1), ry1 - inset
+                else:
+                    cx, cy = rx0 + inset, rng.uniform(ry0 + lx / 2 + 0.1, ry1 - lx / 2 - 0.1)
+            else:
+                yaw = float(rng.choice([0.0, 90.0]))
+                cx, cy = rng.uniform(rx0 + 1.2, rx1 - 1.2), rng.uniform(ry0 + 1.2, ry1 - 1.2)
+            fp = grid.rect(cx, cy, lx, ly, math.radians(yaw))
+            clear = grid.rect(cx, cy, lx, ly, math.radians(yaw), pad=0.6)  # a NAO passes between
+            if (clear & (occupied & ~wall_mask)).any() or (fp & (wall_mask | keep_clear)).any():
+                continue
+            cx, cy = round(float(cx), 3), round(float(cy), 3)
+            f = Furniture(name, kind, (cx, cy), (lx, ly, lz), yaw, tex)
+            if all(room.contains(*c) for c in f.footprint()):
+                furniture.append(f)
+                occupied |= fp
+                break
+    if len(furniture) < len(FURNITURE) - 1:
+        return None
+    # One free-standing piece is misaligned: rotated and/or shifted from its plan pose.
+    movable = [i for i, f in enumerate(furniture) if f.kind == "table"]
+    i = int(rng.choice(movable))
+    f = furniture[i]
+    turn = round(float(rng.choice([-1, 1]) * rng.uniform(15, 30)), 1)
+    moved = Furniture(f.name, f.kind, f.center_m, f.size_m, f.yaw_deg + turn, f.texture,
+                      expected_center_m=f.center_m, expected_yaw_deg=f.yaw_deg)
+    occupied |= grid.rect(*moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg))
+    furniture[i] = moved
+    objects: list[SceneObject] = []
+    obj_mask = np.zeros_like(occupied)
+    for name, kind in OBJECTS:
+        for _ in range(100):
+            room = rooms[int(rng.integers(2))] if kind != "fire" else rooms[1]
+            rx0, ry0, rx1, ry1 = room.bounds_m
+            x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
+            lying = kind == "bottle" and name == "bottle-1"
+            o = SceneObject(name, kind, (round(float(x), 3), round(float(y), 3)),
+                            round(float(rng.uniform(0, 180)), 1), lying)
+            if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | obj_mask | keep_clear)).any():
+                continue
+            if kind == "toy":  # misplaced: it belongs somewhere else (a shelf corner, a box)
+                ex, ey = rng.uniform(0.6, rooms[0].bounds_m[2] - 0.6), rng.uniform(0.6, depth - 0.6)
+                if math.hypot(ex - x, ey - y) < 1.5:
+                    continue
+                o = SceneObject(name, kind, o.center_m, o.yaw_deg, expected_center_m=(round(float(ex), 3),
+                                                                                     round(float(ey), 3)))
+            objects.append(o)
+            obj_mask |= grid.disc(x, y, o.radius_m)
+            break
+        else:
+            return None
+    # Robots: one start per room, clear of everything.
+    robots: list[RobotStart] = []
+    inflate = NAO.body_radius_m + 0.1
+    for rid, room in (("nao1", rooms[0]), ("nao2", rooms[1])):
+        rx0, ry0, rx1, ry1 = room.bounds_m
+        for _ in range(200):
+            x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
+            near = grid.disc(x, y, inflate + 0.4)
+            if not (near & (occupied | obj_mask)).any() and all(math.dist((x, y), r.start_m) > 1.0 for r in robots):
+                robots.append(RobotStart(rid, room.name, (round(float(x), 3), round(float(y), 3)),
+                                         round(float(rng.uniform(-180, 180)), 1)))
+                break
+        else:
+            return None
+    hazards = [HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
+               for o in objects if o.kind in ("fire", "bottle", "plate")]
+    hazards += [HazardTruth(f"h-{o.name}", "misplaced_object", o.center_m, o.name)
+                for o in objects if o.expected_center_m is not None]
+    hazards.append(HazardTruth(f"h-{moved.name}", "misaligned_furniture", moved.center_m, moved.name))
+    # Reachability: the robot disc (inflated obstacles) reaches within REACH_M of each hazard.
+    blocked = occupied | obj_mask
+    radius_cells = int(math.ceil(inflate / RES_M))
+    free = ~_dilate(blocked, radius_cells)
+    reach = _reachable(free, grid.cell(*robots[0].start_m))
+    if not reach[grid.cell(*robots[1].start_m)]:
+        return None
+    for h in hazards:
+        if not (reach & grid.disc(*h.position_m, REACH_M)).any():
+            return None
+    sc = Scenario(1, f"generated-{seed}", rooms, walls, robots,
+                  [Door("hall-door", (wl, door_y), door_w, ("living", "kitchen"))],
+                  furniture, objects, hazards, f"Generated home (seed {seed}).", seed)
+    return parse_scenario(to_dict(sc), f"generated-{seed}")  # the loader's own validation
+
+
+def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
+    """Binary dilation by a disc of ``r`` cells (numpy only)."""
+    out = mask.copy()
+    padded = np.pad(mask, r)
+    for di in range(-r, r + 1):
+        for dj in range(-r, r + 1):
+            if di * di + dj * dj <= r * r:
+                out |= padded[r + di:r + di + mask.shape[0], r + dj:r + dj + mask.shape[1]]
+    return out
+
+
+def generate(seed: int) -> Scenario:
+    """A valid random home for ``seed`` (the same seed gives the same home)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(200):
+        sc = _try_generate(rng, seed)
+        if sc is not None:
+            return sc
+    raise RuntimeError(f"no valid home found for seed {seed}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.sim.generator", description="write a random home")
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--out", type=Path, required=True, help="scenario TOML to write")
+    args = p.parse_args(argv)
+    sc = generate(args.seed)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(f"# Generated by services.sim.generator --seed {args.seed}\nschema_version = 1\n"
+                        + sc.to_toml().replace("schema_version = 1\n", "", 1))
+    print(f"wrote {args.out}: {len(sc.furniture)} furniture, {len(sc.objects)} objects, {len(sc.hazards)} hazards")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
