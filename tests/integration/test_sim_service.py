@@ -163,3 +163,14 @@ def test_too_many_robots_is_refused(router):
         assert "has 2 robot start" in proc.stderr.read()
     finally:
         stop(proc)
+
+
+def test_realtime_paces_to_the_wall_clock(router, tmp_path):
+    port, _ = router
+    proc, out, agents, _ = _run(port, tmp_path, "rt", "--realtime", "--resolution", "160x120", duration="1.5")
+    assert proc.returncode == 0
+    stats = json.loads((out / "sim_stats.json").read_text())
+    assert stats["mode"] == "realtime" and agents[0].clocks[0].mode == "realtime"
+    assert 1.4 <= stats["wall_time_s"] and 0.8 <= stats["real_time_factor"] <= 1.08
+    tum = (out / "truth_nao1.tum").read_text().splitlines()
+    assert float(tum[-1].split()[1]) > 1.05  # the latest commands were applied
