@@ -182,22 +182,25 @@ def surface(texture: str) -> np.ndarray:
 
 
 def flame(frame: int, size: int = 128) -> np.ndarray:
-    """One flame image: yellow-white core at the bottom, orange tongues, red tips, dark gaps.
+    """One flame image, RGBA: yellow-white core at the bottom, orange tongues, red tips, and
+    transparent (alpha 0) around the flame. Row 0 is the top of the flame sheet.
 
     Each ``frame`` index gives different tongues, so switching among frames flickers."""
     rng = np.random.default_rng(1000 + frame)
-    y = np.linspace(1.0, 0.0, size)[:, None]  # 1 at the bottom row, 0 at the top
+    y = np.linspace(1.0, 0.0, size)[:, None]  # height in the flame: 1 at row 0 (top), 0 at the bottom
     x = np.linspace(-1.0, 1.0, size)[None, :]
     turb = _fbm(rng, size, (4, 8, 16, 32))
-    # tongue envelope: narrower towards the top, wobbling with noise
-    width = 0.15 + 0.85 * y ** 0.8
-    heat = np.clip(1.0 - np.abs(x + 0.35 * (turb - 0.5)) / width, 0, 1) * (0.25 + 0.9 * y)
-    heat = np.clip(heat + 0.45 * (turb - 0.5) * (1 - y), 0, 1)
-    r = np.clip(120 + 170 * heat * 2.0, 0, 255)
+    tongues = 0.5 + 0.5 * np.sin(2 * np.pi * (3 * x + rng.random()) + 4 * turb)  # flickering tongues
+    # envelope: wide at the bottom, narrowing upwards, wobbling with noise
+    width = 0.95 - 0.8 * y ** 0.9
+    heat = np.clip(1.0 - np.abs(x + 0.35 * (turb - 0.5)) / np.maximum(width, 0.05), 0, 1)
+    heat = heat * (1.05 - 0.7 * y) * (0.7 + 0.3 * tongues) + 0.4 * (turb - 0.5) * y
+    heat = np.clip(heat, 0, 1)
+    r = np.clip(150 + 200 * heat, 0, 255)
     g = np.clip(255 * (heat ** 1.3) * 1.15, 0, 255)
     b = np.clip(255 * np.clip(heat - 0.75, 0, 1) * 2.5, 0, 255)
-    img = np.stack([r * (heat > 0.05) + 60 * (heat <= 0.05), g, b], axis=-1)
-    return img.astype(np.uint8)
+    alpha = np.where(heat > 0.12, 255, 0)
+    return np.stack([r, g, b, alpha], axis=-1).astype(np.uint8)
 
 
 def red_cloth(size: int = SIZE) -> np.ndarray:

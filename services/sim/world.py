@@ -86,15 +86,16 @@ class _Materials:
 
     def texture(self, name: str, img: np.ndarray) -> str:
         if name not in self.textures:
-            h, w, _ = img.shape
+            h, w, c = img.shape
             tex = self.spec.add_texture(name=f"tex_{name}", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                                        width=w, height=h, nchannel=3)
+                                        width=w, height=h, nchannel=c)
             tex.data = np.ascontiguousarray(img).tobytes()
             self.textures.add(name)
         return f"tex_{name}"
 
     def material(self, tex: str, img: np.ndarray | None = None, repeat=(1.0, 1.0), uniform: bool = False,
-                 emission: float = 0.0, specular: float = 0.1, name: str | None = None) -> str:
+                 emission: float = 0.0, specular: float = 0.1, name: str | None = None,
+                 alpha: float = 1.0) -> str:
         rep = (round(max(repeat[0], 0.05), 2), round(max(repeat[1], 0.05), 2))
         key = (tex, rep, uniform, emission, specular)
         if name is None and key in self.materials:
@@ -107,6 +108,7 @@ class _Materials:
         mat.texuniform = uniform
         mat.emission = emission
         mat.specular = specular
+        mat.rgba = [1.0, 1.0, 1.0, alpha]  # alpha < 1: drawn blended, so RGBA texels can be clear
         self.materials[key] = mname
         return mname
 
@@ -153,7 +155,7 @@ def _add_objects(spec: mujoco.MjSpec, sc: Scenario, flicker_frames: int, mats: _
     wb = spec.worldbody
     flames: list[str] = []
     fire_mats = [mats.material(f"flame{k}", textures.flame(k), emission=0.8, specular=0.0,
-                               name=f"mat_flame{k}") for k in range(flicker_frames)]
+                               name=f"mat_flame{k}", alpha=0.99) for k in range(flicker_frames)]
     cloth = mats.material("red_cloth", textures.red_cloth(), repeat=(1, 1), specular=0.05)
     for o in sc.objects:
         x, y = o.center_m
