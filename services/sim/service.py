@@ -73,8 +73,11 @@ class SimService:
         self.truth_pub = {rid: ctx.publisher(keys.truth_pose(rid)) for rid in sim.ids}
         self.objects_pub = ctx.publisher(keys.truth_objects())
         self.clock_pub = ctx.publisher(keys.clock())
-        self._subs = [ctx.subscribe(keys.cmd_all(), self._on_cmd),
-                      s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True)]
+        # One subscription per robot on its exact key, not keys.cmd_all(): under the router's
+        # access control an agent's publisher only learns of subscriptions within its own
+        # keys, and Zenoh publishers drop samples nobody (they know of) subscribes to.
+        self._subs = [ctx.subscribe(keys.cmd(rid), self._on_cmd) for rid in sim.ids]
+        self._subs.append(s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True))
 
     # --- callbacks --------------------------------------------------------------------------
     def _on_cmd(self, key: str, payload: bytes) -> None:
