@@ -1,0 +1,50 @@
+"""The sim in lockstep under the run's access control (deploy.security): the supervisor's
+router denies by default, so this checks that the sim's keys and the ACL fit together.
+
+Zenoh 1.10 publishers drop samples when they know of no matching subscriber, and they learn
+of subscribers from ``declare_subscriber`` messages the router sends them (egress). The ACL
+must therefore allow ``declare_subscriber`` in egress on each role's publish keys, and a
+subscriber's key expression must lie within the publisher's allowed keys (the sim subscribes
+to each robot's exact ``cmd`` key for that reason)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import zenoh
+
+from services.sim.fake_agent import FakeAgent, free_port, start_sim, stop
+
+security = pytest.importorskip("deploy.security", reason="deploy.security is not available")
+router_mod = pytest.importorskip("deploy.router", reason="deploy.router is not available")
+
+pytestmark = pytest.mark.integration
+
+
+def test_lockstep_under_the_run_acl(tmp_path):
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    sec = security.make_run_security(tmp_path / "secrets", tmp_path, ["nao1", "nao2"], ep)
+    out = tmp_path / "out"
+    with router_mod.open_router([ep], str(sec.router_config)):
+        sessions = [zenoh.open(zenoh.Config.from_file(str(sec.client_configs[f"agent-{r}"])))
+                    for r in ("nao1", "nao2")]
+        agents = [FakeAgent(s, r) for s, r in zip(sessions, ("nao1", "nao2"), strict=True)]
+        cfg = tmp_path / "sim.toml"
+        cfg.write_text("[sim]\ncommand_timeout_s = 0.5\n")
+        proc = start_sim(port, "--duration", "1", "--config", str(cfg), "--resolution", "160x120",
+                         "--zenoh-config", str(sec.client_configs["sim"]), "--out-dir", str(out))
+        try:
+            proc.wait(60)  # at worst 20 timeouts of 0.5 s
+            final = agents[0].final.wait(5)
+        finally:
+            stop(proc)
+            for a in agents:
+                a.close()
+            for s in sessions:
+                s.close()
+    assert len(agents[0].clocks) == 21, "the agents do not receive the sim's clock under the ACL"
+    assert final and proc.returncode == 0
+    stats = json.loads((out / "sim_stats.json").read_text())
+    assert stats["lockstep_timeouts"] == 0, "the sim does not receive the agents' commands under the ACL"
