@@ -112,3 +112,13 @@ def test_imu_sees_gravity_at_rest_and_the_gait_when_walking(scenario):
     assert acc_rest[:, 2].mean() == pytest.approx(9.81, abs=0.2)
     assert acc_walk[:, 2].std() > 3 * acc_rest[:, 2].std()  # vertical bob
     assert gyro_walk[:, 0].std() > 3 * gyro_rest[:, 0].std()  # lateral sway (roll rate)
+
+
+def test_sonar_sees_the_other_robot(scenario):
+    sim = Simulation(scenario, ["nao1", "nao2"], SimConfig(), seed=1, render=False)
+    sim.place("nao1", 3.0, 1.9, 0.0)
+    sim.place("nao2", 4.0, 1.9, math.pi)
+    rays = sim.sonar_ranges("nao1", 3.0, 1.9, 0.0)
+    # centre 1.0 m ahead, body radius 0.16 m, sonar 0.05 m forward of the centre
+    assert min(rays["left"][rays["left"] >= 0].min(), rays["right"][rays["right"] >= 0].min()) == \
+        pytest.approx(1.0 - 0.16 - 0.05, abs=0.01)
