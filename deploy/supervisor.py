@@ -23,6 +23,7 @@ from pathlib import Path
 import zenoh
 
 from deploy.router import open_router
+from deploy.security import make_run_security
 from shared import keys
 from shared.codec import DecodeError, check
 from shared.config import DEFAULT_ROUTER_ENDPOINT
@@ -55,6 +56,8 @@ class SupervisorConfig:
     stop_timeout_s: float = 15.0
     viewer: bool = True
     live: bool = False
+    # Per-run credentials and default-deny access control on the router (off: --insecure).
+    secure: bool = True
     progress: bool = True
 
     def __post_init__(self) -> None:
@@ -146,13 +149,24 @@ class Supervisor:
         for rid in self.robot_ids:
             (self.run_dir / f"plan_{rid}.toml").write_text(scenario.plan(rid).to_toml())
         seed = self.cfg.seed if self.cfg.seed is not None else scenario.seed
-        zargs = ["--connect", self.cfg.router_endpoint]
+        self.security = None
+        if self.cfg.secure:
+            self.security = make_run_security(
+                self.run_dir / "secrets", self.run_dir, self.robot_ids, self.cfg.router_endpoint
+            )
+
+        def zargs_for(user: str) -> list[str]:
+            z = ["--connect", self.cfg.router_endpoint]
+            if self.security is not None:
+                z += ["--zenoh-config", str(self.security.client_configs[user])]
+            return z
+
         py = [sys.executable, "-m"]
         d = str(self.run_dir)
         self.children.append(
             Child(
                 "hazard_registry",
-                py + ["services.hazard_registry", "--out-dir", d] + zargs,
+                py + ["services.hazard_registry", "--out-dir", d] + zargs_for("hazard_registry"),
                 keys.service_alive("hazard_registry"),
                 self.run_dir / "logs" / "hazard_registry.log",
             )
@@ -167,7 +181,7 @@ class Supervisor:
                     "--scenario",
                     str(self.run_dir / "scenario.toml"),
                 ]
-                + zargs
+                + zargs_for("viewer")
             )
             if self.cfg.live:
                 viewer_argv.append("--live")
@@ -193,7 +207,7 @@ class Supervisor:
                         "--out-dir",
                         d,
                     ]
-                    + zargs,
+                    + zargs_for(f"agent-{rid}"),
                     keys.alive(rid),
                     self.run_dir / "logs" / f"agent_{rid}.log",
                 )
@@ -215,7 +229,7 @@ class Supervisor:
                 "--resolution",
                 self.cfg.resolution,
             ]
-            + zargs
+            + zargs_for("sim")
         )
         if self.cfg.realtime:
             sim_argv.append("--realtime")
@@ -340,7 +354,9 @@ def run(cfg: SupervisorConfig) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop_event.set())
     wall_start = time.monotonic()
-    router = open_router([cfg.router_endpoint])
+    router = open_router(
+        [cfg.router_endpoint], str(sup.security.router_config) if sup.security is not None else None
+    )
     progress = RunProgress(cfg.duration_s, enabled=cfg.progress)
     ok = False
     try:
@@ -395,6 +411,11 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         "--live", action="store_true", help="also stream to a local Rerun viewer (127.0.0.1)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="no authentication or access control on the router (not recommended)",
+    )
 
 
 def config_from_args(a: argparse.Namespace) -> SupervisorConfig:

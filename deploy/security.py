@@ -1,0 +1,215 @@
+"""Authentication and access control for a run: per-run credentials and the router's ACL.
+
+Every service authenticates to the router with its own user and a password made for this
+run (files readable by the owner only). The router's access control denies by default and
+allows each user exactly its own keys, built from :mod:`shared.keys`:
+
+- the sim alone publishes sensors, the clock and ground truth; it reads the commands;
+- an agent publishes only ``home/robot/<id>/{cmd,pose,map,log,alert}``, reads only its own
+  sensors, the clock, the merged hazards and its acknowledgements, never ``home/truth/**``;
+- the registry alone publishes ``home/hazards/**`` and the acknowledgements;
+- the viewer and the operator only read.
+
+The supervisor's own session is the router's local one, which the ACL does not filter.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from shared import keys
+
+
+@dataclass(frozen=True)
+class Role:
+    """What one user may do, as key expressions."""
+
+    user: str
+    publish: list[str] = field(default_factory=list)
+    subscribe: list[str] = field(default_factory=list)
+    tokens: list[str] = field(default_factory=list)  # liveliness tokens it declares
+    watch: list[str] = field(default_factory=list)  # liveliness it subscribes to or queries
+    queryables: list[str] = field(default_factory=list)
+    queries: list[str] = field(default_factory=list)
+
+
+VIEWER_READS = [
+    keys.pose_all(),
+    keys.feature_map_all(),
+    keys.log_all(),
+    keys.service_log_all(),
+    keys.alert_all(),
+    keys.hazards_all(),
+    keys.truth_all(),
+    keys.clock(),
+    keys.sensors_all(),
+    keys.cmd_all(),
+]
+
+
+def roles(robot_ids: list[str]) -> list[Role]:
+    sim = Role(
+        "sim",
+        publish=[keys.clock(), keys.sensors_all(), keys.truth_all(), keys.service_log("sim")],
+        subscribe=[keys.cmd_all()],
+        tokens=[keys.service_alive("sim")],
+        watch=[keys.alive_all()],
+    )
+    agents = [
+        Role(
+            f"agent-{rid}",
+            publish=[
+                keys.cmd(rid),
+                keys.pose(rid),
+                keys.feature_map(rid),
+                keys.log(rid),
+                keys.alert(rid),
+            ],
+            subscribe=[
+                keys.sensors_of(rid),
+                keys.clock(),
+                keys.hazards_all(),
+                keys.hazard_ack(rid),
+            ],
+            tokens=[keys.alive(rid)],
+            queries=[keys.hazards_all()],
+        )
+        for rid in robot_ids
+    ]
+    registry = Role(
+        "hazard_registry",
+        publish=[keys.hazards_all(), keys.hazard_ack_all(), keys.service_log("hazard_registry")],
+        subscribe=[keys.alert_all()],
+        tokens=[keys.service_alive("hazard_registry")],
+        queryables=[keys.hazards_all()],
+    )
+    viewer = Role(
+        "viewer",
+        subscribe=VIEWER_READS,
+        tokens=[keys.service_alive("viewer")],
+        watch=[keys.alive_all(), keys.service_alive_all()],
+        queries=[keys.hazards_all()],
+    )
+    operator = Role(
+        "operator",
+        subscribe=[f"{keys.ROOT}/**"],
+        watch=[f"{keys.ROOT}/**"],
+        queries=[f"{keys.ROOT}/**"],
+    )
+    return [sim, *agents, registry, viewer, operator]
+
+
+def _rule(rid: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:
+    return {
+        "id": rid,
+        "permission": "allow",
+        "flows": flows,
+        "messages": messages,
+        "key_exprs": key_exprs,
+    }
+
+
+def acl(all_roles: list[Role]) -> dict:
+    """The router's ``access_control`` table: default deny, one policy per user."""
+    rules, subjects, policies = [], [], []
+    for r in all_roles:
+        mine = []
+
+        def add(
+            name: str, flows: list[str], messages: list[str], exprs: list[str], r=r, mine=mine
+        ) -> None:
+            if exprs:
+                rid = f"{r.user}:{name}"
+                rules.append(_rule(rid, flows, messages, exprs))
+                mine.append(rid)
+
+        add("publish", ["ingress"], ["put", "delete"], r.publish)
+        add("subscribe", ["ingress"], ["declare_subscriber"], r.subscribe)
+        add("receive", ["egress"], ["put", "delete"], r.subscribe)
+        add("token", ["ingress"], ["liveliness_token"], r.tokens)
+        add("watch", ["ingress"], ["declare_liveliness_subscriber", "liveliness_query"], r.watch)
+        add("watch-in", ["egress"], ["liveliness_token", "reply"], r.watch)
+        add("queryable", ["ingress"], ["declare_queryable", "reply"], r.queryables)
+        add("queryable-in", ["egress"], ["query"], r.queryables)
+        add("query", ["ingress"], ["query"], r.queries)
+        add("query-in", ["egress"], ["reply"], r.queries)
+        # Declared publishers send nothing until they hear of a matching subscriber, so every
+        # user must receive subscriber and queryable declarations; they carry no data.
+        add(
+            "declarations",
+            ["egress"],
+            ["declare_subscriber", "declare_queryable"],
+            [f"{keys.ROOT}/**"],
+        )
+        subjects.append({"id": r.user, "usernames": [r.user]})
+        policies.append({"id": f"{r.user}-policy", "rules": mine, "subjects": [r.user]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }
+
+
+def _private_write(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+    os.chmod(path, 0o600)
+
+
+@dataclass(frozen=True)
+class RunSecurity:
+    """Files of a secured run: the router's config and one client config per user."""
+
+    router_config: Path
+    client_configs: dict[str, Path]  # user -> json5 file (credentials inside, mode 0600)
+    operator_config: Path
+
+
+def make_run_security(
+    secrets_dir: Path, run_dir: Path, robot_ids: list[str], endpoint: str
+) -> RunSecurity:
+    """Fresh passwords for every user, the router config with its dictionary and ACL, the
+    client configs, and ``zenoh-operator.json5`` (read-only) in the run folder."""
+    secrets_dir.mkdir(parents=True, exist_ok=True)
+    os.chmod(secrets_dir, 0o700)
+    all_roles = roles(robot_ids)
+    passwords = {r.user: secrets.token_urlsafe(24) for r in all_roles}
+    dictionary = secrets_dir / "credentials.txt"
+    _private_write(dictionary, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    router_pw = secrets.token_urlsafe(24)
+    router = {
+        "mode": "router",
+        "transport": {
+            "auth": {
+                "usrpwd": {
+                    "user": "router",
+                    "password": router_pw,
+                    "dictionary_file": str(dictionary),
+                }
+            }
+        },
+        "access_control": acl(all_roles),
+    }
+    router_path = secrets_dir / "router.json5"
+    _private_write(router_path, json.dumps(router, indent=2))
+    clients = {}
+    for user, pw in passwords.items():
+        cfg = {
+            "mode": "client",
+            "connect": {"endpoints": [endpoint]},
+            "scouting": {"multicast": {"enabled": False}},
+            "transport": {"auth": {"usrpwd": {"user": user, "password": pw}}},
+        }
+        path = (run_dir if user == "operator" else secrets_dir) / (
+            "zenoh-operator.json5" if user == "operator" else f"{user}.json5"
+        )
+        _private_write(path, json.dumps(cfg, indent=2))
+        clients[user] = path
+    return RunSecurity(router_path, clients, clients["operator"])
