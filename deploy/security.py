@@ -39,6 +39,7 @@ class Role:
 
 VIEWER_READS = [
     keys.pose_all(),
+    keys.detections_all(),
     keys.feature_map_all(),
     keys.log_all(),
     keys.service_log_all(),

@@ -8,7 +8,7 @@ Layout::
     home/sim/clock                              tick and sim time (sim)
     home/robot/<id>/sensor/{imu,sonar,camera,odometry}   sensors (sim)
     home/robot/<id>/cmd                         motion command for a tick (agent)
-    home/robot/<id>/{pose,map,log}              agent outputs
+    home/robot/<id>/{pose,map,log,detections}   agent outputs
     home/robot/<id>/alert                       hazard observations (agent)
     home/robot/<id>/alive                       liveliness token (agent)
     home/hazards/<hazard_id>                    merged hazards (registry; queryable on home/hazards/**)
@@ -84,6 +84,15 @@ def feature_map(robot_id: str) -> str:
 
 def feature_map_all() -> str:
     return f"{ROOT}/robot/*/map"
+
+
+def detections(robot_id: str) -> str:
+    """Per-frame detections (boxes in pixels) for the viewer's camera overlay."""
+    return f"{robot_root(robot_id)}/detections"
+
+
+def detections_all() -> str:
+    return f"{ROOT}/robot/*/detections"
 
 
 def log(robot_id: str) -> str:

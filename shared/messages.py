@@ -284,6 +284,30 @@ class FeatureMap(JsonMessage):
 
 
 @dataclass(frozen=True)
+class DetectionBox:
+    kind: str  # fire | red_object | bottle | plate | toy
+    x_px: float
+    y_px: float
+    w_px: float
+    h_px: float
+    score: float
+
+
+@dataclass(frozen=True)
+class FrameDetections(JsonMessage):
+    """Agent → viewer: what perception found in one camera frame (pixels, row 0 at the top)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/detections"
+    robot_id: str
+    tick: int
+    t_s: float
+    boxes: list[DetectionBox]
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+
+
+@dataclass(frozen=True)
 class LogLine(JsonMessage):
     """A console line, in the reference paper's words where it has them."""
 

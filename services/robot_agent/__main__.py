@@ -26,7 +26,9 @@ from shared.messages import (
     AlertAck,
     CameraFrame,
     ClockTick,
+    DetectionBox,
     FeatureMap,
+    FrameDetections,
     Hazard,
     ImuBatch,
     LogLine,
@@ -91,6 +93,7 @@ class AgentService:
         self.pub_map = ctx.publisher(keys.feature_map(rid))
         self.pub_alert = ctx.publisher(keys.alert(rid))
         self.pub_log = ctx.publisher(keys.log(rid))
+        self.pub_det = ctx.publisher(keys.detections(rid), reliable=False)
 
         def on_sensor(key: str, payload: bytes) -> None:
             kind = key.rsplit("/", 1)[-1]
@@ -180,6 +183,11 @@ class AgentService:
             for alert in core.on_camera(msg):
                 self.outbox.add(alert, time.monotonic())
                 self.pub_alert.put(alert.encode())
+            boxes = [
+                DetectionBox(d.kind, *(float(v) for v in d.bbox), float(d.score))
+                for d in core.last_detections
+            ]
+            self.pub_det.put(FrameDetections(self.rid, msg.tick, msg.t_s, boxes).encode())
         elif kind == "hazard":
             line = core.on_hazard(msg)
             if line and self._clock is not None:
@@ -256,7 +264,9 @@ class AgentService:
 
 
 def _tum_line(f, t_s: float, x: float, y: float, theta: float) -> None:
-    f.write(f"{t_s:.3f} {x:.5f} {y:.5f} 0 0 0 {math.sin(theta / 2):.6f} {math.cos(theta / 2):.6f}\n")
+    f.write(
+        f"{t_s:.3f} {x:.5f} {y:.5f} 0 0 0 {math.sin(theta / 2):.6f} {math.cos(theta / 2):.6f}\n"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -94,6 +94,7 @@ class AgentCore:
         self.placement = PlacementValidator(plan) if plan is not None else None
         self._placement_alerts = 0
         self.last_edges: np.ndarray | None = None
+        self.last_detections: list = []
         self.sync = TickSync()
         self.start_yaw_rad = start_yaw_rad
         self.dead_reckoning = (float(start_xy[0]), float(start_xy[1]), float(start_yaw_rad))
@@ -142,7 +143,8 @@ class AgentCore:
         pose = tuple(float(v) for v in self.ekf.pose)
         yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
         observations = []
-        for det in self.detector.detect(frame.image, frame.t_s):
+        self.last_detections = self.detector.detect(frame.image, frame.t_s)
+        for det in self.last_detections:
             loc = locate(det, pose, yaw, pitch, intr, self.ekf.cov)
             if loc is not None:
                 observations.append((det.kind, loc[0], loc[1]))
