@@ -5,7 +5,13 @@ import tomllib
 
 import pytest
 
-from shared.scenario import DEFAULT_SCENARIO, ScenarioError, load_plan, load_scenario, parse_scenario
+from shared.scenario import (
+    DEFAULT_SCENARIO,
+    ScenarioError,
+    load_plan,
+    load_scenario,
+    parse_scenario,
+)
 
 
 @pytest.fixture(scope="module")
