@@ -20,8 +20,9 @@ fi
 stamp="$venv/.nao-home-installed"
 want="$(sha256sum "$repo/pyproject.toml" | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-  "$venv/bin/python" -m pip install -q --upgrade pip >/dev/null
-  "$venv/bin/python" -m pip install -q -e "$repo[test]"
+  "$venv/bin/python" -m pip install -q --upgrade pip 2>/dev/null || true
+  # pip warns about every index location this machine lists but lacks: keep the log readable.
+  "$venv/bin/python" -m pip install -q -e "$repo[test]" 2> >(grep -v "^WARNING: Location" >&2)
   echo "$want" > "$stamp"
 fi
 export PATH="$venv/bin:$PATH"
