@@ -77,6 +77,7 @@ class Child:
     restarts: int = 0
     log_file: object = None
     exit_codes: list[int] = field(default_factory=list)
+    finished: bool = False  # exited 0 on its own: done, not to be restarted
 
 
 class Liveliness:
@@ -299,11 +300,17 @@ class Supervisor:
                 return False
             for child in self.children:
                 code = child.proc.poll() if child.proc else None
-                if code is None:
+                if code is None or child.finished:
                     continue
                 if child.critical_exit_ok and code == 0:
                     self.sim_done = True
                     return True
+                if code == 0:
+                    # A clean exit is a finished service (agents end on the sim's final tick),
+                    # not a crash: it is not restarted.
+                    child.finished = True
+                    self.note(f"{child.name} finished")
+                    continue
                 child.exit_codes.append(code)
                 if child.restarts >= self.cfg.max_restarts:
                     self.note(
