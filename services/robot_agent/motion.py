@@ -3,6 +3,12 @@
 Sonar obstacle → stop, turn away (towards the side with more room) until the cones are
 clear, resume ``Forwards``; every ``scan_every_steps`` forward steps stop and scan by
 sweeping the head's yaw. Pure: sonar ranges and time in, a velocity command out.
+
+It is the reactive safety layer: a planner above it (:mod:`exploration`) may pass a
+``drive`` (its wanted forward speed, turn rate and head yaw) that replaces the straight
+``Forwards`` walk. A planned path keeps its own clearance from walls, so while driven the
+obstacle and clear distances are the shorter ``guarded_*`` ones (a wall 0.35 m to the side
+reads ~0.45 m in the outer edge of a cone and must not stop every walk along it).
 """
 
 from __future__ import annotations
@@ -35,6 +41,12 @@ class MotionConfig:
     walk_head_pitch_rad: float = 0.38
     # Longest single turn before trying the other way (avoids spinning in a corner forever).
     max_turn_s: float = 6.0
+    # Obstacle / clear distances while a planner drives (its paths keep their own clearance).
+    guarded_obstacle_distance_m: float = 0.32
+    guarded_clear_distance_m: float = 0.5
+    # Upper limits of a planner's drive (NAO: walk <= 0.2 m/s, turn <= 1 rad/s).
+    max_drive_speed_mps: float = 0.2
+    max_drive_turn_radps: float = 1.0
 
     def __post_init__(self) -> None:
         check(0.0 < self.forward_speed_mps <= 0.25, "forward_speed_mps", "must be in (0, 0.25] m/s")
@@ -45,6 +57,11 @@ class MotionConfig:
             "must be >= obstacle_distance_m",
         )
         check(self.scan_every_steps >= 1, "scan_every_steps", "must be >= 1")
+        check(
+            self.guarded_clear_distance_m >= self.guarded_obstacle_distance_m,
+            "guarded_clear_distance_m",
+            "must be >= guarded_obstacle_distance_m",
+        )
 
 
 class Mode(Enum):
@@ -79,6 +96,7 @@ class MotionController:
         self._mode_t0 = 0.0
         self._turn_sign = 1.0
         self.events: list[str] = []  # console lines produced by the last step
+        self.obstacle_stops = 0
 
     def _enter(self, mode: Mode, t_s: float) -> None:
         self.mode = mode
@@ -90,16 +108,22 @@ class MotionController:
         sonar_left_m: float | None,
         sonar_right_m: float | None,
         steer_bias_radps: float = 0.0,
+        drive: tuple[float, float, float] | None = None,
     ) -> Command:
-        """``steer_bias_radps``: a gentle turn added while walking (e.g. away from a known hazard)."""
+        """``steer_bias_radps``: a gentle turn added while walking (e.g. away from a known hazard).
+        ``drive``: (vx m/s, wz rad/s, head yaw rad) from a planner, used instead of the straight
+        walk while no obstacle or scan intervenes."""
         cfg = self.cfg
         self.events = []
         left, right = _r(sonar_left_m, self.max_range_m), _r(sonar_right_m, self.max_range_m)
         nearest = min(left, right)
         elapsed = t_s - self._mode_t0
         pitch = cfg.walk_head_pitch_rad
+        obstacle_m = cfg.obstacle_distance_m if drive is None else cfg.guarded_obstacle_distance_m
+        clear_m = cfg.clear_distance_m if drive is None else cfg.guarded_clear_distance_m
 
-        if self.mode in (Mode.FORWARD, Mode.SCAN) and nearest < cfg.obstacle_distance_m:
+        if self.mode in (Mode.FORWARD, Mode.SCAN) and nearest < obstacle_m:
+            self.obstacle_stops += 1
             # Obstacle: Stop, then Turn towards the side with more room.
             self._turn_sign = 1.0 if left >= right else -1.0
             self.turn_after_obstacle = True
@@ -112,7 +136,7 @@ class MotionController:
             self._enter(Mode.TURN, t_s)
             elapsed = 0.0
         if self.mode is Mode.TURN:
-            if nearest >= cfg.clear_distance_m and elapsed > 0.2:
+            if nearest >= clear_m and elapsed > 0.2:
                 # Resume Forwards and clear the flag (Algorithm 3, lines 6-8).
                 self.turn_after_obstacle = False
                 self._enter(Mode.FORWARD, t_s)
@@ -136,4 +160,14 @@ class MotionController:
             self._enter(Mode.SCAN, t_s)
             return Command("Stop", 0.0, 0.0, 0.0, pitch)
         self.step_count += 1
+        if drive is not None:
+            vx = max(0.0, min(cfg.max_drive_speed_mps, drive[0]))
+            wz = max(-cfg.max_drive_turn_radps, min(cfg.max_drive_turn_radps, drive[1]))
+            if vx > 0.0:
+                action = "Forwards"
+            elif wz != 0.0:
+                action = "TurnLeft" if wz > 0 else "TurnRight"
+            else:
+                action = "Stop"
+            return Command(action, vx, wz, drive[2], pitch)
         return Command("Forwards", cfg.forward_speed_mps, steer_bias_radps, 0.0, pitch)

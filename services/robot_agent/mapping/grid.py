@@ -1,0 +1,304 @@
+"""A 2-D log-odds occupancy grid over the home's plan (x east, y north, metres).
+
+Cell (iy, ix) covers ``[ox + ix*res, ox + (ix+1)*res) x [oy + iy*res, oy + (iy+1)*res)``;
+arrays are indexed ``[iy, ix]`` (row = y). Log-odds l > 0 means occupied.
+
+Evidence:
+
+- **sonar** (inverse sensor model of one 60-degree cone): cells of the cone nearer than the
+  echo minus a tolerance get free evidence, cells on the arc at the echo range get occupied
+  evidence spread over the arc (the echo comes from *somewhere* on it: a long arc is weak
+  evidence for each of its cells). No echo clears the cone to the maximum range, weakly.
+  The sonar sits 0.3 m up: it does not see low floor objects, so its free weight is small.
+- **camera** (:func:`perception.floor_boundary`): free rays from where the camera starts to
+  see the floor to each free-ray end, occupied evidence at each obstacle point.
+- **footprint**: the floor under the robot's body is free (the robot stands on it).
+- **plan prior**: walls strongly occupied, planned furniture weakly occupied (it may be
+  misaligned); prior cells do not count as observed.
+
+``observed`` counts sensor updates per cell and ``free_since_s`` the first time a cell
+became observed free: evaluation derives coverage over time from them.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.codec import check
+from shared.robot_model import NAO
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    # Cell side.
+    resolution_m: float = 0.05
+    # The grid extends this far beyond the plan's rooms (walls have a thickness).
+    margin_m: float = 0.3
+    # Log-odds clamp: keeps the grid able to change its mind.
+    l_min: float = -3.0
+    l_max: float = 3.5
+    # |log-odds| above this and at least one sensor update: the cell is known.
+    known_logodds: float = 0.4
+    # Sonar: free evidence inside the cone, occupied evidence on the echo arc.
+    sonar_free: float = -0.12
+    sonar_occ: float = 0.7
+    # The arc evidence is sonar_occ * min(1, sonar_arc_ref_m / arc length).
+    sonar_arc_ref_m: float = 0.35
+    # Half thickness of the echo arc.
+    sonar_hit_tol_m: float = 0.07
+    # No echo: the cone is free to this range, with this weight.
+    sonar_noecho_range_m: float = 2.0
+    sonar_noecho_free: float = -0.06
+    # Camera: free along each floor ray, occupied at each obstacle point.
+    camera_free: float = -0.35
+    camera_occ: float = 0.9
+    # Camera rays start this far from the robot (the floor nearer is out of view).
+    camera_near_m: float = 0.45
+    # The robot's own footprint is free floor.
+    footprint_radius_m: float = 0.16
+    footprint_free: float = -0.8
+    # Plan prior.
+    prior_wall: float = 2.5
+    prior_furniture: float = 0.6
+
+    def __post_init__(self) -> None:
+        check(0.01 <= self.resolution_m <= 0.5, "resolution_m", "must be within [0.01, 0.5] m")
+        check(self.l_min < 0 < self.l_max, "l_min", "must be < 0 < l_max")
+        check(self.known_logodds > 0, "known_logodds", "must be > 0")
+        check(self.sonar_free <= 0 and self.camera_free <= 0, "sonar_free", "free must be <= 0")
+        check(self.sonar_occ >= 0 and self.camera_occ >= 0, "sonar_occ", "occ must be >= 0")
+
+
+def grid_bounds_for_plan(plan, margin_m: float) -> tuple[float, float, float, float]:
+    xs0, ys0, xs1, ys1 = zip(*(r.bounds_m for r in plan.rooms), strict=True)
+    return min(xs0) - margin_m, min(ys0) - margin_m, max(xs1) + margin_m, max(ys1) + margin_m
+
+
+def _polygon_mask(xx: np.ndarray, yy: np.ndarray, poly) -> np.ndarray:
+    """Cells whose centre is inside a convex/simple polygon (even-odd rule)."""
+    inside = np.zeros(xx.shape, bool)
+    pts = list(poly)
+    for (x1, y1), (x2, y2) in zip(pts, pts[1:] + pts[:1], strict=True):
+        if y1 == y2:
+            continue
+        cross = ((y1 > yy) != (y2 > yy)) & (xx < x1 + (yy - y1) * (x2 - x1) / (y2 - y1))
+        inside ^= cross
+    return inside
+
+
+def segment_distance(xx: np.ndarray, yy: np.ndarray, a, b) -> np.ndarray:
+    ax, ay = a
+    bx, by = b
+    dx, dy = bx - ax, by - ay
+    t = np.clip(((xx - ax) * dx + (yy - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
+    return np.hypot(xx - ax - t * dx, yy - ay - t * dy)
+
+
+class OccupancyGrid:
+    def __init__(self, bounds: tuple[float, float, float, float], cfg: GridConfig | None = None):
+        self.cfg = cfg or GridConfig()
+        res = self.cfg.resolution_m
+        x0, y0, x1, y1 = bounds
+        self.origin = (float(x0), float(y0))
+        self.width = int(math.ceil((x1 - x0) / res))
+        self.height = int(math.ceil((y1 - y0) / res))
+        self.res = res
+        self.logodds = np.zeros((self.height, self.width), np.float32)
+        self.observed = np.zeros((self.height, self.width), np.uint16)
+        self.free_since_s = np.full((self.height, self.width), np.inf, np.float32)
+        self.t_s = 0.0
+        xs = self.origin[0] + (np.arange(self.width) + 0.5) * res
+        ys = self.origin[1] + (np.arange(self.height) + 0.5) * res
+        self.xx, self.yy = np.meshgrid(xs, ys)
+        # Cell offsets of a disc that holds a whole sonar cone (relative to the sensor cell).
+        r = int(math.ceil((NAO.sonar_max_range_m + 2 * self.cfg.sonar_hit_tol_m) / res)) + 1
+        oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
+        self._off = np.stack([ox.ravel(), oy.ravel()], 1)
+        fr = int(math.ceil(self.cfg.footprint_radius_m / res))
+        fy, fx = np.mgrid[-fr : fr + 1, -fr : fr + 1]
+        keep = np.hypot(fx, fy) * res <= self.cfg.footprint_radius_m
+        self._foot = np.stack([fx[keep], fy[keep]], 1)
+
+    @classmethod
+    def for_plan(cls, plan, cfg: GridConfig | None = None) -> OccupancyGrid:
+        cfg = cfg or GridConfig()
+        g = cls(grid_bounds_for_plan(plan, cfg.margin_m), cfg)
+        g.seed_plan(plan)
+        return g
+
+    # --- geometry -------------------------------------------------------------------------
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """(ix, iy) of a world point (may be outside the grid)."""
+        return (int(math.floor((x - self.origin[0]) / self.res)),
+                int(math.floor((y - self.origin[1]) / self.res)))
+
+    def inside(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+        return (ix >= 0) & (ix < self.width) & (iy >= 0) & (iy < self.height)
+
+    def _apply(self, ix: np.ndarray, iy: np.ndarray, delta, count: bool = True) -> None:
+        """Add log-odds once per distinct cell (a cell hit by many rays of one reading is one
+        observation, not many)."""
+        ok = self.inside(ix, iy)
+        ix, iy = ix[ok], iy[ok]
+        delta = np.broadcast_to(np.asarray(delta, np.float32), ok.shape)[ok]
+        if ix.size == 0:
+            return
+        lin, first = np.unique(iy * self.width + ix, return_index=True)
+        cy, cx = np.divmod(lin, self.width)
+        lo = self.logodds
+        lo[cy, cx] = np.clip(lo[cy, cx] + delta[first], self.cfg.l_min, self.cfg.l_max)
+        if count:
+            self.observed[cy, cx] = np.minimum(self.observed[cy, cx] + 1, 65000)
+            newly = (lo[cy, cx] < -self.cfg.known_logodds) & ~np.isfinite(self.free_since_s[cy, cx])
+            self.free_since_s[cy[newly], cx[newly]] = self.t_s
+
+    # --- evidence -------------------------------------------------------------------------
+    def seed_plan(self, plan) -> None:
+        """The plan's walls (strong) and furniture (weak, it may have moved) as a prior."""
+        c = self.cfg
+        prior = np.zeros_like(self.logodds)
+        for w in plan.walls:
+            d = segment_distance(self.xx, self.yy, w.start_m, w.end_m)
+            prior[d <= w.thickness_m / 2 + 1e-6] = c.prior_wall
+        for f in plan.furniture:
+            yaw = math.radians(f.yaw_deg)
+            cs, sn = math.cos(yaw), math.sin(yaw)
+            hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
+            poly = [(f.center_m[0] + cs * dx - sn * dy, f.center_m[1] + sn * dx + cs * dy)
+                    for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+            m = _polygon_mask(self.xx, self.yy, poly) & (prior == 0)
+            prior[m] = c.prior_furniture
+        # Outside every room (behind the outer walls) is not floor.
+        in_room = np.zeros(self.logodds.shape, bool)
+        for r in plan.rooms:
+            x0, y0, x1, y1 = r.bounds_m
+            in_room |= (self.xx >= x0) & (self.xx <= x1) & (self.yy >= y0) & (self.yy <= y1)
+        prior[~in_room] = c.prior_wall
+        self.logodds += prior
+
+    def update_footprint(self, x: float, y: float, t_s: float) -> None:
+        self.t_s = t_s
+        cx, cy = self.cell_of(x, y)
+        self._apply(cx + self._foot[:, 0], cy + self._foot[:, 1], self.cfg.footprint_free)
+
+    def update_sonar(self, pose, left_m: float | None, right_m: float | None, t_s: float,
+                     max_range_m: float = NAO.sonar_max_range_m) -> None:
+        self.t_s = t_s
+        x, y, th = pose
+        sx = x + NAO.sonar_forward_m * math.cos(th)
+        sy = y + NAO.sonar_forward_m * math.sin(th)
+        cx, cy = self.cell_of(sx, sy)
+        ix, iy = cx + self._off[:, 0], cy + self._off[:, 1]
+        dx = self.origin[0] + (ix + 0.5) * self.res - sx
+        dy = self.origin[1] + (iy + 0.5) * self.res - sy
+        rng = np.hypot(dx, dy)
+        bearing = np.arctan2(dy, dx) - th
+        half = math.radians(NAO.sonar_cone_deg) / 2
+        c = self.cfg
+        for side, reading in ((1.0, left_m), (-1.0, right_m)):
+            rel = (bearing - side * math.radians(NAO.sonar_yaw_deg) + math.pi) % (2 * math.pi)
+            in_cone = np.abs(rel - math.pi) <= half
+            if reading is None:
+                free = in_cone & (rng <= c.sonar_noecho_range_m)
+                self._apply(ix[free], iy[free], c.sonar_noecho_free)
+                continue
+            r = float(reading)
+            free = in_cone & (rng < r - c.sonar_hit_tol_m)
+            arc = in_cone & (np.abs(rng - r) <= c.sonar_hit_tol_m)
+            if r >= max_range_m - 1e-3:
+                arc[:] = False  # a reading at the limit is no echo
+            arc_len = max(2 * half * r, c.resolution_m)
+            occ = c.sonar_occ * min(1.0, c.sonar_arc_ref_m / arc_len)
+            self._apply(ix[free], iy[free], c.sonar_free)
+            self._apply(ix[arc], iy[arc], occ)
+
+    def update_camera(self, pose, obstacles_robot: np.ndarray, free_ends_robot: np.ndarray,
+                      t_s: float) -> None:
+        """``obstacles_robot`` (M, 2) and ``free_ends_robot`` (K, 2): robot-frame floor points
+        from :func:`perception.floor_boundary`."""
+        self.t_s = t_s
+        x, y, th = pose
+        cs, sn = math.cos(th), math.sin(th)
+
+        def world(p: np.ndarray) -> np.ndarray:
+            p = np.asarray(p, float).reshape(-1, 2)
+            return np.column_stack([x + cs * p[:, 0] - sn * p[:, 1], y + sn * p[:, 0] + cs * p[:, 1]])
+
+        c = self.cfg
+        ends = world(free_ends_robot)
+        if len(ends):
+            d = np.hypot(ends[:, 0] - x, ends[:, 1] - y)
+            ok = d > c.camera_near_m
+            ends, d = ends[ok], d[ok]
+        if len(ends):
+            step = 0.5 * self.res
+            n = np.maximum(np.ceil((d - c.camera_near_m) / step).astype(int), 1)
+            ray = np.repeat(np.arange(len(ends)), n)
+            k = np.arange(n.sum()) - np.repeat(np.cumsum(n) - n, n)
+            # Stop one cell short of the end: the end itself may be the obstacle's base.
+            s = (c.camera_near_m + k * step) / d[ray]
+            keep = s * d[ray] < d[ray] - self.res
+            ray, s = ray[keep], s[keep]
+            px = x + s * (ends[ray, 0] - x)
+            py = y + s * (ends[ray, 1] - y)
+            ix = np.floor((px - self.origin[0]) / self.res).astype(int)
+            iy = np.floor((py - self.origin[1]) / self.res).astype(int)
+            self._apply(ix, iy, c.camera_free)
+        obs = world(obstacles_robot)
+        if len(obs):
+            ix = np.floor((obs[:, 0] - self.origin[0]) / self.res).astype(int)
+            iy = np.floor((obs[:, 1] - self.origin[1]) / self.res).astype(int)
+            self._apply(ix, iy, c.camera_occ)
+
+    def mark_disc(self, x: float, y: float, radius_m: float, delta: float, t_s: float) -> None:
+        """Evidence on a disc (e.g. a tracked object on the floor the sonar cannot see)."""
+        self.t_s = t_s
+        r = int(math.ceil(radius_m / self.res))
+        oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
+        keep = np.hypot(ox, oy) * self.res <= radius_m
+        cx, cy = self.cell_of(x, y)
+        self._apply(cx + ox[keep], cy + oy[keep], delta)
+
+    # --- views ----------------------------------------------------------------------------
+    def probabilities(self) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-self.logodds))
+
+    def known(self) -> np.ndarray:
+        """Cells with a confident value (sensor-observed, or a strong plan prior)."""
+        return np.abs(self.logodds) >= self.cfg.known_logodds
+
+    def observed_known(self) -> np.ndarray:
+        return self.known() & (self.observed > 0)
+
+    def free(self) -> np.ndarray:
+        return self.logodds <= -self.cfg.known_logodds
+
+    def occupied(self) -> np.ndarray:
+        return self.logodds >= self.cfg.known_logodds
+
+    def cells_uint8(self) -> np.ndarray:
+        """P(occupied) scaled to 0..254 and 255 for never observed (no sensor evidence)."""
+        p = np.round(self.probabilities() * 254).astype(np.uint8)
+        p[(self.observed == 0) & ~self.known()] = 255
+        return p
+
+    def room_mask(self, bounds) -> np.ndarray:
+        x0, y0, x1, y1 = bounds
+        return (self.xx >= x0) & (self.xx <= x1) & (self.yy >= y0) & (self.yy <= y1)
+
+    def to_npz_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez_compressed(
+            buf,
+            logodds=self.logodds,
+            observed=self.observed,
+            free_since_s=self.free_since_s,
+            origin=np.asarray(self.origin, float),
+            resolution=np.asarray(self.res, float),
+            known_logodds=np.asarray(self.cfg.known_logodds, float),
+        )
+        return buf.getvalue()
