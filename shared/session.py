@@ -135,9 +135,14 @@ class ServiceContext:
     def on_close(self, fn: Callable[[], None]) -> None:
         self._closers.append(fn)
 
-    def subscribe(self, key_expr: str, handler: Callable[[str, bytes], None]):
+    def subscribe(self, key_expr: str, handler: Callable[[str, bytes], None],
+                  indirect: bool = True):
         """Subscribe with a callback that never lets an exception escape: DecodeError is
-        counted as bad input; anything else is logged with its traceback."""
+        counted as bad input; anything else is logged with its traceback.
+
+        ``indirect=False`` runs the callback on Zenoh's receive thread instead of one thread
+        per subscriber: samples of different keys then keep their arrival order (the handler
+        must be quick, or it holds up the session)."""
         assert self.session is not None
 
         def _cb(sample: zenoh.Sample) -> None:
@@ -149,7 +154,11 @@ class ServiceContext:
             except Exception:  # noqa: BLE001 - a service must outlive one bad callback
                 log.exception("%s: handler for %s failed", self.name, key)
 
-        return self.session.declare_subscriber(key_expr, _cb)
+        if indirect:
+            return self.session.declare_subscriber(key_expr, _cb)
+        return self.session.declare_subscriber(
+            key_expr, zenoh.handlers.Callback(_cb, indirect=False)
+        )
 
     def publisher(self, key_expr: str, encoding: str = JSON_ENCODING, reliable: bool = True):
         assert self.session is not None

@@ -1,7 +1,9 @@
 """``python -m services.viewer``: subscribe to everything nao-home publishes and record it
 with Rerun to an .rrd file (``--out``), optionally streaming to a local viewer (``--live``).
 
-It only consumes. SIGTERM/SIGINT flush the recording and disconnect, so the file always
+It only consumes. Zenoh's receive thread hands every sample to one worker thread
+(:class:`services.viewer.pump.OrderedPump`), which logs in arrival order without ever holding
+up the session. SIGTERM/SIGINT flush the recording and disconnect, so the file always
 gets its footer; after a SIGKILL the supervisor calls :func:`services.viewer.repair_rrd`.
 """
 
@@ -18,11 +20,12 @@ from dataclasses import replace
 from pathlib import Path
 
 import rerun as rr
-import zenoh
 
 from services.viewer import entities as ent
 from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
+from services.viewer.home import home_geometry
+from services.viewer.pump import OrderedPump
 from services.viewer.recorder import Recorder
 from shared import keys
 from shared.codec import DecodeError
@@ -32,6 +35,7 @@ from shared.messages import (
     CameraFrame,
     ClockTick,
     FeatureMap,
+    FrameDetections,
     Hazard,
     ImuBatch,
     LogLine,
@@ -86,7 +90,9 @@ def _spawn_live_viewer(port: int, timeout_s: float = 15.0) -> str | None:
     return None
 
 
-def open_recording(cfg: ViewerConfig, robot_ids: list[str]) -> rr.RecordingStream:
+def open_recording(cfg: ViewerConfig, robot_ids: list[str],
+                   bounds_m: tuple[float, float, float, float] | None = None
+                   ) -> rr.RecordingStream:
     rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or None)
     Path(cfg.out_path).parent.mkdir(parents=True, exist_ok=True)
     sinks: list = [rr.FileSink(cfg.out_path)]
@@ -94,7 +100,7 @@ def open_recording(cfg: ViewerConfig, robot_ids: list[str]) -> rr.RecordingStrea
         url = _spawn_live_viewer(cfg.live_port or _free_port())
         if url is not None:
             sinks.append(rr.GrpcSink(url))
-    rec.set_sinks(*sinks, default_blueprint=build_blueprint(robot_ids))
+    rec.set_sinks(*sinks, default_blueprint=build_blueprint(robot_ids, bounds_m))
     return rec
 
 
@@ -145,6 +151,7 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     return {
         keys.pose_all(): robot_msg(PoseEstimate, recorder.pose),
         keys.feature_map_all(): robot_msg(FeatureMap, recorder.feature_map),
+        keys.detections_all(): robot_msg(FrameDetections, recorder.detections),
         keys.log_all(): robot_log,
         keys.service_log_all(): service_log,
         keys.alert_all(): robot_msg(Alert, recorder.alert),
@@ -156,27 +163,8 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     }
 
 
-def _subscribe_in_order(ctx: ServiceContext, key_expr: str,
-                        handler: Callable[[str, bytes], None]):
-    """``ctx.subscribe`` (bad input counted, no exception escapes), but run on Zenoh's own
-    receive thread: zenoh-python otherwise gives each subscriber its own thread, so samples of
-    different keys overtake each other and the final clock tick arrives before the data it
-    closes. In order, "seen the final tick" means "recorded everything before it"."""
-    assert ctx.session is not None
-
-    def cb(sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        try:
-            handler(key, sample.payload.to_bytes())
-        except DecodeError as exc:
-            ctx.bad_input.record(key, exc)
-        except Exception:  # noqa: BLE001 - the viewer must outlive one bad callback
-            log.exception("viewer: handler for %s failed", key)
-
-    return ctx.session.declare_subscriber(key_expr, zenoh.handlers.Callback(cb, indirect=False))
-
-
-def _clock_handler(ctx: ServiceContext, recorder: Recorder) -> Callable[[str, bytes], None]:
+def _clock_handler(ctx: ServiceContext, recorder: Recorder,
+                   pump: OrderedPump) -> Callable[[str, bytes], None]:
     """Record the clock; on the final tick say what was recorded (the supervisor and the
     tests read this line to know the viewer has seen the whole run)."""
 
@@ -187,7 +175,7 @@ def _clock_handler(ctx: ServiceContext, recorder: Recorder) -> Callable[[str, by
             counts = ", ".join(f"{k}={v}" for k, v in sorted(recorder.counts.items()))
             ctx.console(keys.service_log(NAME), msg.tick, msg.t_s, "INFO",
                         f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
-                        f"bad input {ctx.bad_input.total}")
+                        f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}")
     return h
 
 
@@ -220,18 +208,22 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ScenarioError, DecodeError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
-    rec = open_recording(cfg, [r.id for r in scenario.robots])
+    rec = open_recording(cfg, [r.id for r in scenario.robots], home_geometry(scenario).bounds())
     recorder = Recorder(rec, cfg, scenario)
     ctx = ServiceContext(NAME, zcfg)
     try:
         with ctx:
             ctx.on_close(recorder.close)  # runs last: after every subscriber is gone
+            pump = OrderedPump(ctx.bad_input.record)
+            ctx.on_close(pump.close)  # then the queue is drained
             table = handlers(recorder)
-            table[keys.clock()] = _clock_handler(ctx, recorder)
+            table[keys.clock()] = _clock_handler(ctx, recorder, pump)
             for key_expr, handler in table.items():
-                sub = _subscribe_in_order(ctx, key_expr, handler)
+                # on Zenoh's receive thread (arrival order), only a copy into the queue
+                sub = ctx.subscribe(key_expr, lambda k, p, h=handler: pump.put(h, k, p),
+                                    indirect=False)
                 ctx.on_close(sub.undeclare)
-            _query_hazards(ctx, table[keys.hazards_all()])
+            _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
             ctx.announce()
             log.info("viewer: recording to %s (live=%s)", cfg.out_path, cfg.live)
             ctx.wait()

@@ -1,5 +1,15 @@
-"""The recording's Rerun blueprint, built in code: merged map, one map per robot, the
-cameras, IMU and sonar time series, and the console text log."""
+"""The recording's Rerun blueprint, built in code.
+
+Left: the merged map of all robots on top (every trajectory, pose and feature map, the
+registry's hazards, the true objects) and one SLAM map per robot below it (its trajectory in
+blue, features as red crosses, its pose as a green triangle, its occupancy grid underneath,
+the registry's hazards and the alerts of the *other* robots: what collaboration gives it).
+Right: each camera with its detection boxes, the Laplacian edge images, IMU roll/pitch/yaw
+and sonar left/right time series, and the console with levels.
+
+Maps are views of ``/`` restricted to ``world/**``: ``world`` carries the y-flip that makes
+the plan y-up (a view never applies its origin's own transform).
+"""
 
 from __future__ import annotations
 
@@ -21,37 +31,62 @@ def _history() -> rrb.VisibleTimeRanges:
     return rrb.VisibleTimeRanges(ranges)
 
 
-def _map_view(name: str, robot_ids: list[str], with_robot_subtree: bool) -> rrb.Spatial2DView:
-    contents = [f"+ {ent.HOME}/**", f"+ {ent.HAZARDS}/**"]
+def _bounds(bounds_m: tuple[float, float, float, float] | None) -> rrb.VisualBounds2D | None:
+    if bounds_m is None:
+        return None
+    x0, y0, x1, y1 = bounds_m
+    return rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])  # drawn y-flipped
+
+
+def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
+    contents = [f"+ /{ent.HOME}/**", f"+ /{ent.HAZARDS}/**", f"+ /{ent.robot_world(rid)}/**",
+                f"- /{ent.odom_path(rid)}"]
+    contents += [f"+ /{ent.alerts(o)}" for o in robot_ids if o != rid]  # collaboration
+    return rrb.Spatial2DView(name=f"SLAM {rid}", origin="/", contents=contents,
+                             overrides={p: _history() for p in ent.paths(rid)},
+                             visual_bounds=_bounds(bounds_m))
+
+
+def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
+    contents = [f"+ /{ent.HOME}/**", f"+ /{ent.HAZARDS}/**", f"+ /{ent.TRUTH_OBJECTS}"]
     overrides = {}
     for rid in robot_ids:
-        if with_robot_subtree:
-            contents.append(f"+ {ent.robot_world(rid)}/**")
-        else:
-            contents += [f"+ {ent.est_path(rid)}", f"+ {ent.truth_path(rid)}", f"+ {ent.pose(rid)}"]
-        for p in ent.paths(rid):
-            overrides[p] = _history()
-    if not with_robot_subtree:
-        contents.append(f"+ {ent.TRUTH_OBJECTS}")
-    return rrb.Spatial2DView(name=name, origin=f"/{ent.WORLD}", contents=contents,
-                             overrides=overrides)
+        contents += [f"+ /{ent.est_path(rid)}", f"+ /{ent.truth_path(rid)}",
+                     f"+ /{ent.pose(rid)}", f"+ /{ent.features(rid)}"]
+        overrides.update({p: _history() for p in ent.paths(rid)})
+    return rrb.Spatial2DView(name="Merged map", origin="/", contents=contents,
+                             overrides=overrides, visual_bounds=_bounds(bounds_m))
 
 
-def build_blueprint(robot_ids: list[str]) -> rrb.Blueprint:
+def build_blueprint(robot_ids: list[str],
+                    bounds_m: tuple[float, float, float, float] | None = None) -> rrb.Blueprint:
+    """``bounds_m``: (x0, y0, x1, y1) of the home, the maps' initial extent."""
     robot_ids = sorted(robot_ids)
-    maps = [_map_view("Merged map", robot_ids, with_robot_subtree=False)]
-    maps += [_map_view(f"SLAM {rid}", [rid], with_robot_subtree=True) for rid in robot_ids]
-    cameras = [rrb.Spatial2DView(name=f"Camera {rid}", origin=f"/{ent.camera(rid)}")
-               for rid in robot_ids]
-    imu = [rrb.TimeSeriesView(name=f"IMU {rid}", origin=f"/robots/{rid}/imu") for rid in robot_ids]
-    sonar = [rrb.TimeSeriesView(name=f"Sonar {rid}", origin=f"/robots/{rid}/sonar")
-             for rid in robot_ids]
-    right = [rrb.Horizontal(*cameras, name="Cameras")] if cameras else []
-    right += [rrb.Tabs(*imu, *sonar, name="Time series")] if robot_ids else []
+    maps: list = [_merged_map(robot_ids, bounds_m)]
+    if robot_ids:
+        maps.append(rrb.Horizontal(*[_robot_map(r, robot_ids, bounds_m) for r in robot_ids],
+                                   name="SLAM maps"))
+    right: list = []
+    if robot_ids:
+        right.append(rrb.Horizontal(
+            *[rrb.Spatial2DView(name=f"Camera {r}", origin=f"/{ent.camera(r)}") for r in robot_ids],
+            name="Cameras"))
+        right.append(rrb.Horizontal(
+            *[rrb.Spatial2DView(name=f"Edges {r}", origin=f"/{ent.edges(r)}") for r in robot_ids],
+            name="Laplacian edges"))
+        imu = [rrb.TimeSeriesView(name=f"IMU {r}", origin=f"/robots/{r}/imu") for r in robot_ids]
+        sonar = [rrb.TimeSeriesView(name=f"Sonar {r}", origin=f"/robots/{r}/sonar")
+                 for r in robot_ids]
+        right.append(rrb.Horizontal(rrb.Tabs(*imu, name="IMU"), rrb.Tabs(*sonar, name="Sonar"),
+                                    name="Time series"))
     right.append(rrb.TextLogView(name="Console", origin=f"/{ent.LOGS}"))
     layout = rrb.Horizontal(
-        rrb.Tabs(*maps, name="Maps"),
-        rrb.Vertical(*right, row_shares=[2, 2, 1][-len(right):]),
+        rrb.Vertical(*maps, row_shares=[1, 1][: len(maps)], name="Maps"),
+        rrb.Vertical(*right, row_shares=[3, 3, 3, 2][-len(right):]),
         column_shares=[3, 2],
     )
-    return rrb.Blueprint(layout, rrb.TimePanel(timeline="sim_time"), collapse_panels=False)
+    return rrb.Blueprint(layout,
+                         rrb.BlueprintPanel(state="collapsed"),
+                         rrb.SelectionPanel(state="collapsed"),
+                         rrb.TimePanel(timeline="sim_time", state="collapsed"),
+                         collapse_panels=False)

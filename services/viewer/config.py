@@ -21,10 +21,13 @@ class ViewerConfig:
     application_id: str = "nao-home"
     # Recording id; "" lets Rerun pick a random one.
     recording_id: str = ""
-    # JPEG quality of the logged camera images (raw RGB is ~10x larger).
-    jpeg_quality: int = 75
-    # Log every n-th camera frame of each robot (1: at the camera rate).
-    camera_every_n: int = 1
+    # JPEG quality of the logged camera images (raw RGB is ~25x larger; 70: ~9.6 KB a frame).
+    jpeg_quality: int = 70
+    # Log every n-th camera frame of each robot (2: 5 Hz of the 10 Hz camera, which keeps a
+    # 10-minute two-robot run under 100 MB); detection boxes follow the logged frames.
+    camera_every_n: int = 2
+    # Laplacian edge image of every n-th *logged* frame (0: none); ~1 ms each plus PNG.
+    edges_every_n: int = 2
     # Poses gathered into one trajectory segment row (20 Hz poses -> 4 rows/s at 5).
     trajectory_batch_poses: int = 5
     # IMU/sonar rows buffered per robot before one send_columns call (20 = 1 s of IMU).
@@ -37,6 +40,7 @@ class ViewerConfig:
         check(0 <= self.live_port <= 65535, "live_port", "must be within [0, 65535]")
         check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "must be within [1, 100]")
         check(self.camera_every_n >= 1, "camera_every_n", "must be >= 1")
+        check(self.edges_every_n >= 0, "edges_every_n", "must be >= 0")
         check(self.trajectory_batch_poses >= 1, "trajectory_batch_poses", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")

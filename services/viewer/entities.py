@@ -1,5 +1,6 @@
 """Rerun entity paths of the recording: one place, used by the recorder, the blueprint and
-the tests. ``world/**`` is the 2D plan (metres), ``robots/<id>/**`` the per-robot streams."""
+the tests. ``world/**`` is the 2D plan (metres, y up: ``world`` carries a y-flip, since Rerun's 2D views
+draw y down), ``robots/<id>/**`` the per-robot streams (camera pixels, series)."""
 
 from __future__ import annotations
 
@@ -44,8 +45,23 @@ def paths(robot_id: str) -> tuple[str, str, str]:
     return est_path(robot_id), truth_path(robot_id), odom_path(robot_id)
 
 
+def grid(robot_id: str) -> str:
+    """The robot's occupancy grid, an image placed under its map (metres via a transform)."""
+    return f"{robot_world(robot_id)}/grid"
+
+
 def camera(robot_id: str) -> str:
     return f"robots/{robot_id}/camera"
+
+
+def detections(robot_id: str) -> str:
+    """Detection boxes (pixels) under the camera entity, so the camera view draws them on it."""
+    return f"{camera(robot_id)}/detections"
+
+
+def edges(robot_id: str) -> str:
+    """Laplacian edge image of the robot's camera frame."""
+    return f"robots/{robot_id}/edges"
 
 
 def imu(robot_id: str, axis: str) -> str:

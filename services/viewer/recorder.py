@@ -3,17 +3,27 @@
 No Zenoh here: the service's main module calls these methods from Zenoh's callback threads.
 Rerun's time context is thread-local, so every method sets ``tick``/``sim_time`` just before
 it logs; per-robot buffers (trajectory segments, IMU/sonar columns) sit under one lock each.
+Wall time is Rerun's own ``log_time`` timeline (when the viewer logged a row); the columns
+sent with ``send_columns`` carry it explicitly.
+
+Camera frames are JPEG-encoded with OpenCV (~1.5 ms; Rerun's ``Image.compress`` took ~20 ms
+here), Laplacian edge images are computed from the frame with the agent's own pure function
+and stored as PNG (binary images compress ~20x).
 """
 
 from __future__ import annotations
 
 import math
 import threading
+import time
+from collections import deque
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import rerun as rr
 
+from services.robot_agent.perception.edges import laplacian_edges
 from services.viewer import entities as ent
 from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
@@ -23,6 +33,7 @@ from shared.messages import (
     CameraFrame,
     ClockTick,
     FeatureMap,
+    FrameDetections,
     Hazard,
     ImuBatch,
     LogLine,
@@ -41,6 +52,8 @@ RED = (220, 30, 30)
 GREY = (140, 140, 140)
 HAZARD_COLOURS = {"fire": (255, 80, 0), "bottle": (0, 150, 150), "plate": (180, 120, 0),
                   "misplaced_object": (200, 0, 200), "misaligned_furniture": (120, 70, 20)}
+DETECTION_COLOURS = {"fire": (255, 60, 0), "red_object": (255, 120, 200), "bottle": (0, 200, 200),
+                     "plate": (240, 170, 0), "toy": (180, 80, 255)}
 LEVELS = {"DEBUG": rr.TextLogLevel.DEBUG, "INFO": rr.TextLogLevel.INFO,
           "WARNING": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
 
@@ -83,11 +96,13 @@ class _Series:
 
     ticks: list[int] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
+    walls: list[float] = field(default_factory=list)
     values: dict[str, list[float]] = field(default_factory=dict)
 
     def add(self, tick: int, t_s: float, **vals: float | None) -> None:
         self.ticks.append(tick)
         self.times.append(t_s)
+        self.walls.append(time.time())
         for k, v in vals.items():
             self.values.setdefault(k, []).append(math.nan if v is None else float(v))
 
@@ -103,6 +118,11 @@ class _Robot:
     imu: _Series = field(default_factory=_Series)
     sonar: _Series = field(default_factory=_Series)
     camera_frames: int = 0
+    logged_frames: int = 0
+    # ticks whose frame was logged: detection boxes are drawn only on those (boxes arrive
+    # after their frame, on another key)
+    logged_ticks: deque = field(default_factory=lambda: deque(maxlen=64))
+    boxes_shown: bool = False
     alerts: dict[str, Alert] = field(default_factory=dict)
 
 
@@ -144,6 +164,7 @@ class Recorder:
         self._closed = False
         self.counts: dict[str, int] = {}
         self._blueprint_robots = sorted(r.id for r in scenario.robots) if scenario else []
+        self._bounds = home_geometry(scenario).bounds() if scenario else None
         if scenario is not None:
             self.log_home(scenario)
 
@@ -170,7 +191,8 @@ class Recorder:
             robots = list(self._blueprint_robots)
         self._log_robot_static(robot_id, r)
         if new_robot:  # a robot the scenario did not list: give it its views too
-            self.rec.send_blueprint(build_blueprint(robots), make_active=True, make_default=True)
+            self.rec.send_blueprint(build_blueprint(robots, self._bounds), make_active=True,
+                                   make_default=True)
         return r
 
     def _at(self, tick: int, t_s: float) -> None:
@@ -186,6 +208,9 @@ class Recorder:
     def log_home(self, scenario: Scenario) -> None:
         g = home_geometry(scenario)
         rec = self.rec
+        # Rerun's 2D views draw y down; the plan is y up (x right, y left of it, as the paper's
+        # plots). Maps are views of "/" showing world/**, so this flip applies to them.
+        rec.log(ent.WORLD, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
         rec.log(f"{ent.HOME}/walls", rr.LineStrips2D(g.walls, colors=(60, 60, 60),
                                                    radii=[w / 2 for w in g.wall_widths_m]),
                 static=True)
@@ -254,7 +279,7 @@ class Recorder:
             self.rec.log(ent.alerts(msg.robot_id), rr.Points2D(
                 [(a.x_m, a.y_m) for a in alerts], radii=0.08,
                 colors=[HAZARD_COLOURS[a.hazard_type] for a in alerts],
-                labels=[a.hazard_type for a in alerts]))
+                labels=[f"{a.hazard_type} ({msg.robot_id})" for a in alerts]))
         self._count("alert")
 
     def hazard(self, msg: Hazard) -> None:
@@ -319,12 +344,71 @@ class Recorder:
         with r.lock:
             r.camera_frames += 1
             take = (r.camera_frames - 1) % self.cfg.camera_every_n == 0
+            if take:
+                r.logged_frames += 1
+                r.logged_ticks.append(msg.tick)
+                n = self.cfg.edges_every_n
+                with_edges = n > 0 and (r.logged_frames - 1) % n == 0
         if not take:
             return
-        img = rr.Image(msg.image, color_model="RGB").compress(jpeg_quality=self.cfg.jpeg_quality)
+        ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(msg.image[:, :, ::-1]),
+                                [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
+        if not ok:
+            return
         self._at(msg.tick, msg.t_s)
-        self.rec.log(ent.camera(msg.robot_id), img)
+        self.rec.log(ent.camera(msg.robot_id),
+                     rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"))
         self._count("camera")
+        if with_edges:
+            self.edges(msg.robot_id, msg.tick, msg.t_s, laplacian_edges(msg.image))
+
+    def edges(self, robot_id: str, tick: int, t_s: float, edges: np.ndarray) -> None:
+        """A binary (0/255) edge image, stored as PNG."""
+        ok, png = cv2.imencode(".png", edges, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        if not ok:
+            return
+        self._at(tick, t_s)
+        self.rec.log(ent.edges(robot_id), rr.EncodedImage(contents=png.tobytes(),
+                                                          media_type="image/png"))
+        self._count("edges")
+
+    def detections(self, msg: FrameDetections) -> None:
+        """Boxes (pixels) on the camera image of the same tick, labelled with kind and score;
+        frames that were not logged get none, an empty frame clears the previous boxes."""
+        r = self._robot(msg.robot_id)
+        with r.lock:
+            if msg.tick not in r.logged_ticks:
+                return
+            if not msg.boxes and not r.boxes_shown:
+                return  # nothing to clear: no row
+            r.boxes_shown = bool(msg.boxes)
+            self._at(msg.tick, msg.t_s)
+            b = msg.boxes
+            self.rec.log(ent.detections(msg.robot_id), rr.Boxes2D(
+                mins=[(d.x_px, d.y_px) for d in b], sizes=[(d.w_px, d.h_px) for d in b],
+                labels=[f"{d.kind} {d.score:.2f}" for d in b],
+                colors=[DETECTION_COLOURS.get(d.kind, (255, 255, 255)) for d in b],
+                radii=1.0))
+        self._count("detections")
+
+    def occupancy_grid(self, robot_id: str, tick: int, t_s: float, p_occ: np.ndarray,
+                       origin_xy_m: tuple[float, float], resolution_m: float) -> None:
+        """An occupancy grid under the robot's map: ``p_occ`` (H, W) in [0, 1] (NaN: unknown),
+        row 0 at ``origin_xy_m[1]``, column 0 at ``origin_xy_m[0]``, square cells."""
+        p = np.asarray(p_occ, dtype=float)
+        grey = np.where(np.isfinite(p), 255.0 * (1.0 - np.clip(p, 0.0, 1.0)), 200.0)
+        ok, png = cv2.imencode(".png", grey.astype(np.uint8))
+        if not ok:
+            return
+        self._robot(robot_id)
+        self._at(tick, t_s)
+        path = ent.grid(robot_id)
+        # pixel (col, row) -> world (x0 + res*col, y0 + res*row): y up after the world flip
+        self.rec.log(path, rr.Transform3D(translation=[origin_xy_m[0], origin_xy_m[1], 0.0],
+                                          scale=float(resolution_m)))
+        self.rec.log(path, rr.EncodedImage(contents=png.tobytes(), media_type="image/png",
+                                           opacity=0.6, draw_order=-20.0))
+        self._count("grid")
 
     def imu(self, msg: ImuBatch) -> None:
         r = self._robot(msg.robot_id)
@@ -358,6 +442,7 @@ class Recorder:
     def _send_series(self, s: _Series, entity_of) -> None:
         ticks = np.asarray(s.ticks, dtype=np.int64)
         times = np.asarray(s.times, dtype=np.float64)
+        walls = np.asarray(s.walls, dtype=np.float64)
         for name, vals in s.values.items():
             v = np.asarray(vals, dtype=np.float64)
             ok = np.isfinite(v)  # a sonar without echo is a gap, not a zero
@@ -366,7 +451,8 @@ class Recorder:
             self.rec.send_columns(
                 entity_of(name),
                 indexes=[rr.TimeColumn("tick", sequence=ticks[ok]),
-                         rr.TimeColumn("sim_time", duration=times[ok])],
+                         rr.TimeColumn("sim_time", duration=times[ok]),
+                         rr.TimeColumn("log_time", timestamp=walls[ok])],
                 columns=rr.Scalars.columns(scalars=v[ok]))
 
     # --- shutdown ---------------------------------------------------------------------------

@@ -1,6 +1,7 @@
 """The viewer as a real subprocess over Zenoh on loopback: it records what is published,
-writes a valid .rrd on SIGTERM (footer, blueprint, entities, row counts) and a SIGKILLed
-recording is made whole again by ``repair_rrd``."""
+writes a valid .rrd on SIGTERM (footer, blueprint views, entities, row counts, detection boxes
+on the logged camera frames only, Laplacian edge images) and a SIGKILLed recording is made
+whole again by ``repair_rrd``."""
 
 from __future__ import annotations
 
@@ -28,7 +29,9 @@ from shared.messages import (
     Alert,
     CameraFrame,
     ClockTick,
+    DetectionBox,
     FeatureMap,
+    FrameDetections,
     Hazard,
     ImuBatch,
     LogLine,
@@ -141,6 +144,11 @@ def _publish_run(s: zenoh.Session, ticks: int = TICKS) -> dict[str, int]:
                 put(keys.sensor(rid, "camera"), CameraFrame(rid, k, t, 0.0, -0.3, 47.6,
                                                             (0.05, 0.0, 0.5), img).encode())
                 frames += 1
+                # nao1 sees a fire on the frames k % 8 == 0 (logged: every 2nd frame = k % 4
+                # == 0) and on unlogged ones (k % 4 == 2, dropped); nao2 never sees anything
+                seen = rid == "nao1" and (k % 8 == 0 or k % 4 == 2)
+                boxes = [DetectionBox("fire", 10.0 + k, 20.0, 30.0, 40.0, 0.9)] if seen else []
+                put(keys.detections(rid), FrameDetections(rid, k, t, boxes).encode())
             put(keys.pose(rid), PoseEstimate(rid, k, t, x + 0.05, y, a + 1.57, COV3,
                                              0.01 * k).encode())
         put(keys.clock(), ClockTick(k, t, DT, robots=list(ROBOTS)).encode())
@@ -165,6 +173,16 @@ def _rows(path: Path) -> dict[str, int]:
     return rows
 
 
+def _column(path: Path, entity: str, column: str) -> list:
+    out = []
+    for ch in rrc.RrdReader(path).stream().to_chunks():
+        if ch.entity_path == entity:
+            batch = ch.to_record_batch()
+            if column in batch.schema.names:
+                out += batch.column(column).to_pylist()
+    return out
+
+
 def _view_names(path: Path) -> set[str]:
     reader = rrc.RrdReader(path)
     names = set()
@@ -185,6 +203,7 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
         sent = _publish_run(client)
         assert v.done.wait(20), "viewer never saw the final tick"
         assert "bad input 1" in v.done_text
+        assert "detections=" in v.done_text and "edges=" in v.done_text
         v.signal(signal.SIGTERM)
         rc, output = v.wait_exit()
     finally:
@@ -196,8 +215,11 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     assert verify.returncode == 0, verify.stderr
 
     rows = _rows(out)
+    frames_per_robot = sent["frames"] // len(ROBOTS)  # 20: one every 2nd tick
     for rid in ROBOTS:
-        assert rows[f"/{ent.camera(rid)}"] == sent["frames"] // len(ROBOTS)
+        # every 2nd frame logged (camera_every_n=2), edges of every 2nd logged frame
+        assert rows[f"/{ent.camera(rid)}"] == frames_per_robot // 2
+        assert rows[f"/{ent.edges(rid)}"] == frames_per_robot // 4
         # 40 poses in segments of 5, plus one static style row each
         assert rows[f"/{ent.est_path(rid)}"] == TICKS // 5 + 1
         assert rows[f"/{ent.truth_path(rid)}"] == TICKS // 5 + 1
@@ -206,6 +228,18 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
             assert rows[f"/{ent.imu(rid, axis)}"] == TICKS + 1  # + static series style
         assert rows[f"/{ent.sonar(rid, 'left')}"] == TICKS // 2 + 1
         assert rows[f"/{ent.sonar(rid, 'right')}"] == TICKS // 4 + 1  # no-echo gaps dropped
+    # nao1: boxes on 5 logged frames, each followed by a logged empty frame that clears them
+    assert rows[f"/{ent.detections('nao1')}"] == 10
+    assert f"/{ent.detections('nao2')}" not in rows  # nothing seen: no rows at all
+    det = f"/{ent.detections('nao1')}"
+    labels = _column(out, det, "Boxes2D:labels")
+    assert [row for row in labels if row] == [["fire 0.90"]] * 5
+    half = [row[0] for row in _column(out, det, "Boxes2D:half_sizes") if row]
+    assert half == [[15.0, 20.0]] * 5  # 30 x 40 px boxes
+    centres = [row[0][0] for row in _column(out, det, "Boxes2D:centers") if row]
+    assert centres == [10.0 + k + 15.0 for k in range(0, TICKS, 8)]  # only k % 8 == 0
+    edge_types = _column(out, f"/{ent.edges('nao1')}", "EncodedImage:media_type")
+    assert edge_types == [["image/png"]] * (frames_per_robot // 4)
     assert rows[f"/{ent.features('nao1')}"] >= 1
     assert rows[f"/{ent.alerts('nao1')}"] == 1
     assert rows[f"/{ent.HAZARDS}"] == 1
@@ -214,8 +248,8 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     assert rows[f"/{ent.service_log('sim')}"] == 1
 
     names = _view_names(out)
-    assert {"Merged map", "SLAM nao1", "SLAM nao2", "Camera nao1", "IMU nao2", "Sonar nao1",
-            "Console"} <= names
+    assert {"Merged map", "SLAM nao1", "SLAM nao2", "Camera nao1", "Camera nao2", "Edges nao1",
+            "Edges nao2", "IMU nao1", "IMU nao2", "Sonar nao1", "Sonar nao2", "Console"} <= names
 
 
 def _readable_camera(path: Path) -> bool:
