@@ -48,7 +48,7 @@ def main(argv=None) -> int:
         t2 = time.perf_counter()
         fm.update(0.1 * k, uv, desc, pose, 0.0, 0.35, intr)
         t3 = time.perf_counter()
-        floor_boundary(laplacian_edges(gray), 0.0, 0.35, intr)
+        floor_boundary(laplacian_edges(gray), 0.0, 0.35, intr, image=img)
         t4 = time.perf_counter()
         for name, dt in (("detect", t1 - t0), ("features", t2 - t1), ("feature_map", t3 - t2),
                          ("edges", t4 - t3), ("total", t4 - t0)):

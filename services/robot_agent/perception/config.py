@@ -28,12 +28,17 @@ class PerceptionConfig:
     # Plates: unsaturated and brighter than anything else white. The sim's lit plate renders
     # at V=255; kitchen tiles, plaster and marble stay below ~230.
     hsv_white: HsvRange = (0, 179, 0, 30, 240, 255)
-    hsv_blue: HsvRange = (95, 130, 90, 255, 50, 255)  # bottles: a saturated blue
+    # Bottles: a strongly saturated blue (S ~227 in the sim); the blue-grey sofa fabric has
+    # S ~118 and produced false bottles at S >= 90.
+    hsv_blue: HsvRange = (95, 130, 170, 255, 40, 255)
     hsv_yellow: HsvRange = (22, 35, 110, 255, 110, 255)  # toys: saturated yellow
     # --- blobs --------------------------------------------------------------------------------
     min_area_px: int = 40  # smaller blobs are noise at 320x240 (a bottle at 3 m is ~60 px)
     max_area_frac: float = 0.35  # larger blobs are walls or floor, never a floor object
     morph_kernel_px: int = 3  # opening/closing kernel: removes speckle, fills texture holes
+    # Red blobs thinner than this and 3x longer than wide are lines, not objects: a 0.4 m fire
+    # at 4.5 m is ~24 px wide. (The sim's flame sheets show such lines along their edges.)
+    red_min_width_px: int = 10
     red_close_px: int = 9  # the red mask is closed harder: flame tongues and gaps are one fire
     # --- texture analysis (fire vs red object) ------------------------------------------------
     # A flame mixes red, orange and yellow (hue spread) and is rough in brightness at the
@@ -66,9 +71,15 @@ class PerceptionConfig:
     max_locate_range_m: float = 4.5  # farther floor points are too uncertain to map
     # Contact point -> object centre along the viewing direction (the object's radius):
     # bottom-centre of a standing object is its front edge, not its centre.
-    centre_offset_fire_m: float = 0.12
+    # The flame sheets' nearest lower corner is 0.14-0.2 m in front of the fire's centre.
+    centre_offset_fire_m: float = 0.17
     centre_offset_bottle_m: float = 0.035  # bottle radius (standing or lying)
     centre_offset_other_m: float = 0.05
+    # Height of the plane the contact pixel lies on. A flame's lowest bright pixels are where it
+    # leaves its fuel (the sim's embers are 6 cm high and dark); a plate's ellipse is its top
+    # face. Projecting them onto z = 0 instead pushes them ~h/(camera height - h) too far.
+    contact_height_fire_m: float = 0.06
+    contact_height_plate_m: float = 0.016
     # --- tracking -----------------------------------------------------------------------------
     track_gate_chi2: float = 13.8  # Mahalanobis gate, chi-square 2 dof at 99.9 %
     track_gate_max_m: float = 0.8  # never associate farther than this, whatever the covariance

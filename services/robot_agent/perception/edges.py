@@ -31,22 +31,68 @@ def laplacian_edges(gray: np.ndarray, threshold: int = 30, blur_px: int = 5) -> 
     return np.where(lap >= threshold, 255, 0).astype(np.uint8)
 
 
+def floor_colours(rgb: np.ndarray, rows_px: int = 24, min_frac: float = 0.004) -> np.ndarray:
+    """Lookup table (4096,) bool: the coarse colours (4 bits per channel) of the floor, learnt
+    from the image's bottom ``rows_px`` rows (the floor just in front of the feet), widened
+    by one level per channel so that a lighting gradient across the floor stays "floor"."""
+    band = _colour_keys(rgb[-rows_px:])
+    hist = np.bincount(band.ravel(), minlength=4096)
+    seen = (hist >= max(1, min_frac * band.size)).reshape(16, 16, 16)
+    wide = seen.copy()
+    for axis in range(3):
+        for shift in (-1, 1):
+            wide |= np.roll(seen, shift, axis=axis) & _no_wrap(shift, axis)
+    return wide.ravel()
+
+
+def _colour_keys(rgb: np.ndarray) -> np.ndarray:
+    q = (rgb >> 4).astype(np.int32)
+    return (q[..., 0] << 8) | (q[..., 1] << 4) | q[..., 2]
+
+
+def _no_wrap(shift: int, axis: int) -> np.ndarray:
+    """Mask that drops the row np.roll wrapped around (level 15 is not next to level 0)."""
+    m = np.ones((16, 16, 16), bool)
+    idx = [slice(None)] * 3
+    idx[axis] = 0 if shift > 0 else 15
+    m[tuple(idx)] = False
+    return m
+
+
 def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: Intrinsics,
                    column_step_px: int = 4, run_px: int = 16, min_density: float = 0.5,
-                   max_range_m: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+                   max_range_m: float = 3.0, image: np.ndarray | None = None,
+                   min_not_floor: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
     """(obstacle points (M, 2), free-ray ends (K, 2)) in the robot frame, metres.
 
-    Obstacle points: the first dense edge per sampled column, within ``max_range_m``. Free-ray
-    ends: where each sampled column's free floor ends (the obstacle, or the range limit /
-    horizon when nothing was found), so that the map can clear the cells in between."""
+    Obstacle points: the first obstacle base per sampled column, within ``max_range_m``.
+    Free-ray ends: where each sampled column's free floor ends (the obstacle, or the range
+    limit / horizon when nothing was found), so that the map can clear the cells in between.
+
+    Without ``image``: an obstacle base is an edge pixel starting a dense run of edges (see the
+    module docstring). With the RGB ``image``: it is an edge pixel (+-1 row) with at least
+    ``min_not_floor`` of the ``run_px`` pixels above it *not* floor-coloured
+    (:func:`floor_colours`). That rejects floor texture however dense its edges (tile grout,
+    inset squares, plank joints: they are floor-coloured above and below) and accepts plain
+    obstacles whose faces have no inner edges. An obstacle of the floor's colours is missed."""
     h, w = edges.shape
     cols = np.arange(column_step_px // 2, w, column_step_px)
     e = (edges[:, cols] > 0).astype(np.float32)
-    # density of edges in the run_px rows above each pixel (inclusive), via a cumulative sum
-    cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(e, axis=0)])
     top = np.clip(np.arange(h) - run_px + 1, 0, None)
-    density = (cs[np.arange(h) + 1] - cs[top]) / run_px
-    hit = (e > 0) & (density >= min_density)
+    if image is None:
+        # density of edges in the run_px rows above each pixel (inclusive), via a cumulative sum
+        cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(e, axis=0)])
+        density = (cs[np.arange(h) + 1] - cs[top]) / run_px
+        hit = (e > 0) & (density >= min_density)
+    else:
+        sub = np.ascontiguousarray(image[:, cols])
+        other = (~floor_colours(image)[_colour_keys(sub)]).astype(np.float32)
+        cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(other, axis=0)])
+        above = (cs[np.arange(h) + 1] - cs[top]) / np.maximum(1, np.arange(h) + 1 - top)[:, None]
+        near_edge = e.copy()
+        near_edge[1:] = np.maximum(near_edge[1:], e[:-1])
+        near_edge[:-1] = np.maximum(near_edge[:-1], e[1:])
+        hit = (near_edge > 0) & (above >= min_not_floor) & (np.arange(h) >= run_px)[:, None]
     # scan up from the bottom: the last True index along rows is the lowest obstacle pixel
     rev = hit[::-1]
     any_hit = rev.any(axis=0)

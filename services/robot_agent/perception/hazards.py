@@ -43,6 +43,7 @@ class Detection:
     ellipse: tuple[tuple[float, float], tuple[float, float], float] | None = None  # cv2.fitEllipse
     texture: dict[str, float] = field(default_factory=dict)  # red blobs: the four measurements
     centre_offset_m: float = 0.0  # contact point -> object centre along the view direction
+    contact_height_m: float = 0.0  # the contact pixel lies on the plane z = this (metres)
 
 
 def _mask(hsv: np.ndarray, r: HsvRange) -> np.ndarray:
@@ -99,6 +100,9 @@ class HazardDetector:
 
         red = _mask(hsv, cfg.hsv_red_low) | _mask(hsv, cfg.hsv_red_high) | _mask(hsv, cfg.hsv_orange)
         for cnt, area in self._blobs(red, max_area, cfg.fire_min_area_px, self._red_kernel):
+            (_, _), (rw, rh), _ = cv2.minAreaRect(cnt)
+            if min(rw, rh) < cfg.red_min_width_px and max(rw, rh) > 3 * min(rw, rh):
+                continue  # a thin red line (a lit edge, a stripe): neither a flame nor an object
             det, blob = self._red_blob(cnt, area, hsv, v, prev_ok)
             dets.append(det)
             red_now.append(blob)
@@ -189,7 +193,8 @@ class HazardDetector:
         fire = score >= cfg.fire_min_score
         det = Detection("fire" if fire else "red_object", (x, y, w, h), (x + w / 2.0, float(y + h)),
                         area, score, "blob", texture=m,
-                        centre_offset_m=cfg.centre_offset_fire_m if fire else cfg.centre_offset_other_m)
+                        centre_offset_m=cfg.centre_offset_fire_m if fire else cfg.centre_offset_other_m,
+                        contact_height_m=cfg.contact_height_fire_m if fire else 0.0)
         return det, _RedBlob(cen, (x, y, w, h))
 
     def _plate(self, cnt, area, shape) -> Detection | None:
@@ -213,7 +218,8 @@ class HazardDetector:
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection("plate", (x, y, w, h), (float(ex), float(ey)), area, score, "ellipse",
-                         ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)))
+                         ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)),
+                         contact_height_m=cfg.contact_height_plate_m)
 
     def _bottle(self, cnt, area) -> Detection:
         cfg = self.cfg
@@ -230,8 +236,12 @@ class HazardDetector:
         else:
             # Lying: the silhouette's lowest pixel below the centre touches the floor on the
             # near side of the bottle, one radius in front of its axis.
-            col = cnt[np.abs(cnt[:, 0, 0] - rx) <= 1.5]
-            v_low = float(col[:, 0, 1].max()) if len(col) else float(ry)
+            # (The filled silhouette, not the contour's vertices: CHAIN_APPROX_SIMPLE keeps
+            # only the ends of straight runs, so a vertex at column rx often does not exist.)
+            filled = np.zeros((h, w), np.uint8)
+            cv2.drawContours(filled, [cnt - np.array([x, y])], -1, 255, thickness=cv2.FILLED)
+            col = np.nonzero(filled[:, min(w - 1, max(0, int(rx) - x))])[0]
+            v_low = float(y + col.max() + 1) if len(col) else float(ry)
             contact = (float(rx), v_low)
         score = float(min(1.0, elong / cfg.bottle_min_elongation))
         return Detection("bottle", (x, y, w, h), contact, area, score,

@@ -11,9 +11,12 @@ of its planned footprint, and not within ``wall_margin_m`` of a wall). Once a pi
 ``furniture_min_points``, its outline is fitted by a grid search over yaw (and a small
 centre shift) maximising the number of points within ``outline_tol_m`` of the rectangle's
 edges. If the best yaw differs from the plan by more than ``yaw_tol_deg`` (modulo the
-rectangle's 180 deg symmetry) or the centre by more than ``shift_tol_m``, and the best fit
-explains clearly more points than the plan pose (``min_gain``), a misaligned_furniture event
-is raised at the fitted centre.
+rectangle's 180 deg symmetry), the best fit explains clearly more points than the plan pose
+(``min_gain``, ``min_gain_points``) and a good part of all the evidence
+(``min_explained_frac``), a misaligned_furniture event is raised at the fitted centre.
+Pieces standing against a wall are not judged (they cannot turn), and a pure shift is not
+reported (the centre search is only wide enough to absorb pose error): with edge and
+floor-colour evidence from a walking robot, both gave more false alarms than detections.
 """
 
 from __future__ import annotations
@@ -33,19 +36,29 @@ class PlacementConfig:
     dedup_radius_m: float = 0.6  # one report per object
     furniture_margin_m: float = 0.5  # points this close to a planned footprint belong to it
     wall_margin_m: float = 0.15  # points this close to a wall are the wall's
-    furniture_min_points: int = 40  # evidence needed before judging a piece of furniture
+    # A piece whose planned footprint is this close to a wall stands against it: it cannot
+    # turn by more than a few degrees without going through the wall, so it is not judged.
+    wall_contact_m: float = 0.2
+    furniture_min_points: int = 60  # evidence needed before judging a piece of furniture
     outline_tol_m: float = 0.06  # a point within this of an edge is explained by the outline
     yaw_tol_deg: float = 10.0  # misaligned beyond this rotation
-    shift_tol_m: float = 0.25  # ... or beyond this displacement
-    min_gain: float = 1.3  # best fit must explain this many times the plan's inliers
+    min_gain: float = 1.2  # best fit must explain this many times the plan's inliers ...
+    min_gain_points: int = 12  # ... and this many more points
+    # ... and at least this fraction of all the piece's points: floor texture and clutter
+    # near a piece are spread out, an outline seen from the floor is not.
+    min_explained_frac: float = 0.3
     search_yaw_deg: float = 45.0  # yaw search range around the plan, step below
     search_yaw_step_deg: float = 2.5
-    search_shift_m: float = 0.3  # centre search range, step below
-    search_shift_step_m: float = 0.1
+    # Centre search range (absorbs pose and projection bias); a pure shift is not reported:
+    # with these points a 0.3 m shift is within the noise of floor-texture alignments.
+    search_shift_m: float = 0.1
+    search_shift_step_m: float = 0.05
 
     def __post_init__(self) -> None:
         check(self.furniture_min_points >= 3, "furniture_min_points", "must be >= 3")
         check(self.outline_tol_m > 0 and self.search_yaw_step_deg > 0, "outline_tol_m", "must be > 0")
+        check(self.search_shift_step_m > 0, "search_shift_step_m", "must be > 0")
+        check(0.0 <= self.min_explained_frac <= 1.0, "min_explained_frac", "must be within [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -82,6 +95,7 @@ class _FurnitureEvidence:
     points: list[np.ndarray] = field(default_factory=list)
     reported: bool = False
     judged_n: int = 0  # evidence size at the last fit (refit only when it grew by half)
+    against_wall: bool = False  # see PlacementConfig.wall_contact_m
 
 
 class PlacementValidator:
@@ -89,7 +103,13 @@ class PlacementValidator:
         self.cfg = cfg or PlacementConfig()
         self.plan = plan
         self._reported_objects: list[tuple[str, np.ndarray]] = []
-        self._furniture = {f.name: _FurnitureEvidence(f) for f in plan.furniture}
+        self._furniture = {f.name: _FurnitureEvidence(f, against_wall=self._against_wall(f))
+                           for f in plan.furniture}
+
+    def _against_wall(self, f: PlanFurniture) -> bool:
+        corners = _rect_corners(f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
+        return any(float(_seg_distance(corners, w.start_m, w.end_m).min()) - w.thickness_m / 2
+                   <= self.cfg.wall_contact_m for w in self.plan.walls)
 
     # --- objects ------------------------------------------------------------------------------
     def check_object(self, kind: str, xy) -> PlacementEvent | None:
@@ -158,19 +178,27 @@ class PlacementValidator:
     def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
         cfg, f = self.cfg, ev.plan
         n = sum(len(p) for p in ev.points)
-        if n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
+        if ev.against_wall or n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
             return None  # the grid search costs ~tens of ms: run it as evidence grows
         ev.judged_n = n
         centre, yaw, n_best, n_plan = self.fit(f.name)
         dyaw = abs((yaw - f.yaw_deg + 90.0) % 180.0 - 90.0)
-        shift = math.dist(centre, f.center_m)
-        if (dyaw <= cfg.yaw_tol_deg and shift <= cfg.shift_tol_m) or n_best < cfg.min_gain * max(n_plan, 1):
+        if (dyaw <= cfg.yaw_tol_deg or n_best < cfg.min_gain * n_plan
+                or n_best - n_plan < cfg.min_gain_points or n_best < cfg.min_explained_frac * n):
             return None
         ev.reported = True
+        shift = math.dist(centre, f.center_m)
         return PlacementEvent("misaligned_furniture", f.name, (float(centre[0]), float(centre[1])),
                               f"{f.name}: yaw {yaw:.0f} deg (plan {f.yaw_deg:.0f}), shift {shift:.2f} m",
                               f"WARNING: Misaligned furniture detected: {f.name} "
                               f"at ({centre[0]:.2f}, {centre[1]:.2f})")
+
+
+def _rect_corners(centre, size_xy, yaw) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    hx, hy = size_xy[0] / 2, size_xy[1] / 2
+    loc = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    return np.asarray(centre) + loc @ np.array([[c, s], [-s, c]])
 
 
 def _inside_rect(pts, centre, size_xy, yaw) -> np.ndarray:

@@ -49,7 +49,8 @@ def outline_points(t: Thing) -> np.ndarray:
                             r + r * math.sin(a)))
         return np.array(pts)
     if t.kind == "fire":
-        return np.vstack([_circle(x, y, 0.15, 0.0), [[x, y, 0.45]]])
+        # as the sim draws it: flame sheets 0.4 m wide rising from 6 cm high embers
+        return np.vstack([_circle(x, y, 0.18, 0.06), [[x, y, 0.56]]])
     if t.kind in ("red_box", "toy"):
         h = 0.2 if t.kind == "red_box" else 0.12
         r = 0.18 if t.kind == "red_box" else 0.08
