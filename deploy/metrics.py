@@ -123,6 +123,34 @@ def hazard_metrics(
     }
 
 
+def coverage_metrics(grid_path: Path, scenario: Scenario, robot_id: str,
+                     duration_s: float | None = None) -> dict:
+    """Coverage and occupancy accuracy of one agent's grid_<id>.npz against the scenario's
+    true floor plan (definitions in services.robot_agent.mapping.truth): ``coverage`` is the
+    fraction of the robot's room's free floor (room minus actual furniture, objects and walls)
+    that its grid holds as observed free (camera, sonar and the body's own footprint);
+    ``time_to_90_coverage_s`` and ``coverage_over_time`` use the first time each cell became
+    free; ``occupancy_accuracy`` is the cell accuracy over the grid's observed cells."""
+    from services.robot_agent.mapping import grid_scores
+
+    try:
+        room = scenario.robot(robot_id).room
+        with np.load(grid_path) as z:
+            return grid_scores(
+                scenario,
+                room,
+                z["logodds"],
+                z["observed"],
+                z["free_since_s"],
+                tuple(z["origin"]),
+                float(z["resolution"]),
+                float(z["known_logodds"]),
+                duration_s,
+            )
+    except (OSError, KeyError, ValueError) as exc:
+        return {"error": f"grid: {exc}"}
+
+
 def compute(run_dir: Path, scenario: Scenario, robot_ids: list[str]) -> dict:
     metrics: dict = {"robots": {}}
     sim_stats = _json(run_dir / "sim_stats.json")
@@ -138,6 +166,10 @@ def compute(run_dir: Path, scenario: Scenario, robot_ids: list[str]) -> dict:
             r["agent"] = agent
         if sim_stats and "collisions" in sim_stats:
             r["collisions"] = sim_stats["collisions"].get(rid)
+        grid = run_dir / f"grid_{rid}.npz"
+        if grid.is_file():
+            dur = sim_stats.get("sim_time_s") if sim_stats else None
+            r.update(coverage_metrics(grid, scenario, rid, dur))
         metrics["robots"][rid] = r
     hazards = _json(run_dir / "hazards.json") or []
     metrics["hazards"] = hazard_metrics(hazards, scenario)

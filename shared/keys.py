@@ -9,6 +9,7 @@ Layout::
     home/robot/<id>/sensor/{imu,sonar,camera,odometry}   sensors (sim)
     home/robot/<id>/cmd                         motion command for a tick (agent)
     home/robot/<id>/{pose,map,log,detections}   agent outputs
+    home/robot/<id>/grid                        occupancy grid (agent)
     home/robot/<id>/alert                       hazard observations (agent)
     home/robot/<id>/alive                       liveliness token (agent)
     home/hazards/<hazard_id>                    merged hazards (registry; queryable on home/hazards/**)
@@ -84,6 +85,15 @@ def feature_map(robot_id: str) -> str:
 
 def feature_map_all() -> str:
     return f"{ROOT}/robot/*/map"
+
+
+def grid(robot_id: str) -> str:
+    """The agent's occupancy grid (shared.messages.OccupancyGrid), every few seconds."""
+    return f"{robot_root(robot_id)}/grid"
+
+
+def grid_all() -> str:
+    return f"{ROOT}/robot/*/grid"
 
 
 def detections(robot_id: str) -> str:

@@ -15,6 +15,8 @@ from +x in radians). Robot frame: x forward, y left.
 
 from __future__ import annotations
 
+import base64
+import binascii
 import json
 import math
 import struct
@@ -305,6 +307,59 @@ class FrameDetections(JsonMessage):
 
     def __post_init__(self) -> None:
         _robot(self.robot_id)
+
+
+GRID_UNKNOWN = 255  # OccupancyGrid cell value of a never observed cell
+
+
+@dataclass(frozen=True)
+class OccupancyGrid(JsonMessage):
+    """Agent → viewer: its occupancy grid over the plan (published every few seconds).
+
+    ``cells_b64``: base64 of ``width*height`` uint8, row-major, row 0 at ``origin_y_m``
+    (south), column 0 at ``origin_x_m`` (west); cell (row, col) covers
+    [origin_x + col*res, +res) x [origin_y + row*res, +res). Value = round(254 * P(occupied))
+    (0 free, 127 unsure, 254 occupied), 255 = never observed (``GRID_UNKNOWN``).
+    ``mode``: the explorer's mode (explore, patrol, idle); ``room``: the room it covers."""
+
+    SCHEMA: ClassVar[str] = "nao-home/grid"
+    robot_id: str
+    tick: int
+    t_s: float
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+    width: int
+    height: int
+    cells_b64: str = field(repr=False)
+    mode: str = ""
+    room: str = ""
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        _finite(self.origin_x_m, "origin_x_m")
+        _finite(self.origin_y_m, "origin_y_m")
+        check(self.resolution_m > 0 and math.isfinite(self.resolution_m), "resolution_m", "must be > 0")
+        check(0 < self.width <= 4096 and 0 < self.height <= 4096, "width", "must be in 1..4096")
+        try:
+            n = len(base64.b64decode(self.cells_b64, validate=True))
+        except (binascii.Error, ValueError):
+            raise DecodeError("cells_b64", "not valid base64") from None
+        check(n == self.width * self.height, "cells_b64", f"holds {n} cells, expected width*height")
+
+    @classmethod
+    def from_cells(cls, robot_id: str, tick: int, t_s: float, origin: tuple[float, float],
+                   resolution_m: float, cells: np.ndarray, mode: str = "", room: str = "",
+                   ) -> OccupancyGrid:
+        cells = np.ascontiguousarray(cells, dtype=np.uint8)
+        h, w = cells.shape
+        return cls(robot_id, tick, t_s, float(origin[0]), float(origin[1]), float(resolution_m),
+                   w, h, base64.b64encode(cells.tobytes()).decode(), mode, room)
+
+    def cells(self) -> np.ndarray:
+        """(height, width) uint8, row 0 = south."""
+        raw = base64.b64decode(self.cells_b64)
+        return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width)
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ from shared.messages import (
     Hazard,
     ImuBatch,
     LogLine,
+    OccupancyGrid,
     OdometryIncrement,
     SonarReading,
 )
@@ -94,6 +95,7 @@ class AgentService:
         self.pub_alert = ctx.publisher(keys.alert(rid))
         self.pub_log = ctx.publisher(keys.log(rid))
         self.pub_det = ctx.publisher(keys.detections(rid), reliable=False)
+        self.pub_grid = ctx.publisher(keys.grid(rid))
 
         def on_sensor(key: str, payload: bytes) -> None:
             kind = key.rsplit("/", 1)[-1]
@@ -132,6 +134,7 @@ class AgentService:
 
     def close(self) -> None:
         self.write_features()
+        self.write_grid()
         if self._datalog:
             self._datalog[0].close()
         for f in (self._tum, self._odom_tum):
@@ -145,6 +148,15 @@ class AgentService:
             "bad_input": self.ctx.bad_input.counts,
             "alerts_unacked": len(self.outbox),
         }
+        ex = self.core.explorer
+        if ex is not None:
+            stats["explorer"] = {
+                "mode": ex.mode,
+                "room_covered_at_s": ex.covered_at_s,
+                "patrol_laps": ex.patrol_laps,
+                "plans": ex.plans,
+                "obstacle_stops": self.core.motion.obstacle_stops,
+            }
         if self.out_dir is not None:
             (self.out_dir / f"agent_{self.rid}_stats.json").write_text(json.dumps(stats, indent=2))
 
@@ -230,6 +242,7 @@ class AgentService:
         if clock.t_s - self._last_map_t >= self.core.cfg.map_period_s:
             self._last_map_t = clock.t_s
             self.publish_map(clock)
+            self.publish_grid(clock)
             self.save_checkpoint(clock)
         self._resend()
 
@@ -253,6 +266,28 @@ class AgentService:
                 self.rid, clock.tick, clock.t_s, points, sorted(self.core.known_hazards)
             ).encode()
         )
+
+    def publish_grid(self, clock: ClockTick) -> None:
+        grid, ex = self.core.grid, self.core.explorer
+        if grid is None:
+            return
+        msg = OccupancyGrid.from_cells(
+            self.rid,
+            clock.tick,
+            clock.t_s,
+            grid.origin,
+            grid.res,
+            grid.cells_uint8(),
+            mode="" if ex is None else ex.mode,
+            room=self.core.room_name or "",
+        )
+        self.pub_grid.put(msg.encode())
+
+    def write_grid(self) -> None:
+        """grid_<id>.npz in the run folder: log-odds, observation counts, first-free times."""
+        if self.out_dir is None or self.core.grid is None:
+            return
+        (self.out_dir / f"grid_{self.rid}.npz").write_bytes(self.core.grid.to_npz_bytes())
 
     def write_features(self) -> None:
         if self.out_dir is None:

@@ -15,6 +15,8 @@ import numpy as np
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import PoseEkf, compose_odometry
+from services.robot_agent.exploration import Explorer, ExplorerConfig
+from services.robot_agent.mapping import OccupancyGrid
 from services.robot_agent.motion import MotionController
 from services.robot_agent.perception import (
     FeatureExtractor,
@@ -87,6 +89,18 @@ class AgentCore:
         self.cfg = cfg
         self.ekf = PoseEkf(cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad)
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
+        # Occupancy grid over the plan (seeded with its layout) and the frontier explorer of
+        # this robot's own room above Algorithm 3; without a plan the agent only wanders.
+        self.grid = OccupancyGrid.for_plan(plan) if plan is not None else None
+        self.explorer = None
+        self.room_name: str | None = None
+        mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
+        if mine:
+            self.room_name = mine[0].room
+            room = next(r for r in plan.rooms if r.name == mine[0].room)
+            self.explorer = Explorer(ExplorerConfig(), room.bounds_m)
+        self.last_boundary: tuple[np.ndarray, np.ndarray] | None = None
+        self._obstacle_stops = 0
         self.detector = HazardDetector(cfg.perception)
         self.tracker = HazardTracker(cfg.perception, robot_id)
         self.features = FeatureExtractor()
@@ -131,6 +145,9 @@ class AgentCore:
 
     def on_sonar(self, msg: SonarReading) -> None:
         self.sonar = (msg.left_m, msg.right_m)
+        if self.grid is not None:
+            pose = tuple(float(v) for v in self.ekf.pose)
+            self.grid.update_sonar(pose, msg.left_m, msg.right_m, msg.t_s)
         self.sync.mark(msg.tick, "sonar")
 
     def on_camera(self, frame: CameraFrame) -> list[Alert]:
@@ -175,6 +192,9 @@ class AgentCore:
             self.feature_map.update(frame.t_s, uv, desc, pose, yaw, pitch, intr)
             self._pending_info.extend(self.feature_map.console)
         self.last_edges = laplacian_edges(gray)
+        self.last_boundary = floor_boundary(self.last_edges, yaw, pitch, intr, image=frame.image)
+        if self.grid is not None:
+            self.grid.update_camera(pose, *self.last_boundary, frame.t_s)
         if self.placement is not None:
             alerts += self._placement(frame, pose, intr)
         return alerts
@@ -187,9 +207,7 @@ class AgentCore:
             ev = self.placement.check_object("toy", tr.xy)
             if ev is not None:
                 events.append(ev)
-        obst, _free = floor_boundary(
-            self.last_edges, frame.head_yaw_rad, frame.head_pitch_rad, intr
-        )
+        obst, _free = self.last_boundary
         if len(obst):
             x, y, th = pose
             c, s = math.cos(th), math.sin(th)
@@ -274,10 +292,40 @@ class AgentCore:
                 right = virtual if right is None else min(right, virtual)
         return left, right
 
+    def keep_out_discs(self) -> list[tuple[float, float, float]]:
+        """(x, y, radius) zones the planner keeps the robot's centre out of: known hazards
+        (fire with the fire margin) and this robot's own tracked floor objects, which the
+        sonar (0.3 m up) cannot see."""
+        ecfg = self.explorer.cfg
+        discs = []
+        for hz in self.known_hazards.values():
+            if hz.hazard_type == "misaligned_furniture":
+                continue  # its position is the furniture's centre: the grid has the furniture
+            margin = self.cfg.fire_margin_m if hz.hazard_type == "fire" else ecfg.hazard_margin_m
+            discs.append((hz.x_m, hz.y_m, margin))
+        for tr in self.tracker.tracks(confirmed_only=True):
+            margin = self.cfg.fire_margin_m if tr.kind == "fire" else ecfg.object_margin_m
+            discs.append((float(tr.xy[0]), float(tr.xy[1]), margin))
+        return discs
+
+    def _plan_drive(self, t: float) -> tuple[float, float, float] | None:
+        """The explorer's wanted (vx, wz, head yaw); the motion layer may override it."""
+        if self.explorer is None or self.grid is None:
+            return None
+        pose = tuple(float(v) for v in self.ekf.pose)
+        self.grid.update_footprint(pose[0], pose[1], t)
+        if self.motion.obstacle_stops != self._obstacle_stops:
+            self._obstacle_stops = self.motion.obstacle_stops
+            self.explorer.request_replan()  # the sonar saw something the plan did not know
+        d = self.explorer.step(t, pose, self.grid, self.keep_out_discs())
+        self._pending_logs.extend(("INFO", e) for e in self.explorer.events)
+        return (d.vx_mps, d.wz_radps, d.head_yaw_rad)
+
     def tick(self, clock: ClockTick) -> TickOutput:
         t = clock.t_s
         left, right = self._hazard_virtual_sonar()
-        cmd = self.motion.step(t, left, right)
+        drive = self._plan_drive(t)
+        cmd = self.motion.step(t, left, right, drive=drive)
         logs = list(self._pending_logs)
         self._pending_logs.clear()
         logs.extend(("INFO", e) for e in self.motion.events)
