@@ -17,6 +17,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import replace
+from datetime import timedelta
 from pathlib import Path
 
 import rerun as rr
@@ -39,6 +40,7 @@ from shared.messages import (
     Hazard,
     ImuBatch,
     LogLine,
+    OccupancyGrid,
     OdometryIncrement,
     PoseEstimate,
     SonarReading,
@@ -93,7 +95,10 @@ def _spawn_live_viewer(port: int, timeout_s: float = 15.0) -> str | None:
 def open_recording(cfg: ViewerConfig, robot_ids: list[str],
                    bounds_m: tuple[float, float, float, float] | None = None
                    ) -> rr.RecordingStream:
-    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or None)
+    batcher = None if cfg.live else rr.ChunkBatcherConfig(
+        flush_tick=timedelta(seconds=cfg.batch_flush_s), flush_num_bytes=8 << 20)
+    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or None,
+                             batcher_config=batcher)
     Path(cfg.out_path).parent.mkdir(parents=True, exist_ok=True)
     sinks: list = [rr.FileSink(cfg.out_path)]
     if cfg.live:
@@ -152,6 +157,7 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
         keys.pose_all(): robot_msg(PoseEstimate, recorder.pose),
         keys.feature_map_all(): robot_msg(FeatureMap, recorder.feature_map),
         keys.detections_all(): robot_msg(FrameDetections, recorder.detections),
+        keys.grid_all(): robot_msg(OccupancyGrid, recorder.grid),
         keys.log_all(): robot_log,
         keys.service_log_all(): service_log,
         keys.alert_all(): robot_msg(Alert, recorder.alert),

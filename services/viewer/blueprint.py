@@ -18,6 +18,7 @@ import rerun.blueprint as rrb
 from services.viewer import entities as ent
 
 _TIMELINES = ("sim_time", "tick")
+MAP_BACKGROUND = (250, 250, 250)  # paper-like white under the plan, as the report's plots
 
 
 def _history() -> rrb.VisibleTimeRanges:
@@ -44,7 +45,7 @@ def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
     contents += [f"+ /{ent.alerts(o)}" for o in robot_ids if o != rid]  # collaboration
     return rrb.Spatial2DView(name=f"SLAM {rid}", origin="/", contents=contents,
                              overrides={p: _history() for p in ent.paths(rid)},
-                             visual_bounds=_bounds(bounds_m))
+                             visual_bounds=_bounds(bounds_m), background=MAP_BACKGROUND)
 
 
 def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
@@ -52,10 +53,11 @@ def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
     overrides = {}
     for rid in robot_ids:
         contents += [f"+ /{ent.est_path(rid)}", f"+ /{ent.truth_path(rid)}",
-                     f"+ /{ent.pose(rid)}", f"+ /{ent.features(rid)}"]
+                     f"+ /{ent.pose(rid)}", f"+ /{ent.features(rid)}", f"+ /{ent.grid(rid)}"]
         overrides.update({p: _history() for p in ent.paths(rid)})
     return rrb.Spatial2DView(name="Merged map", origin="/", contents=contents,
-                             overrides=overrides, visual_bounds=_bounds(bounds_m))
+                             overrides=overrides, visual_bounds=_bounds(bounds_m),
+                             background=MAP_BACKGROUND)
 
 
 def build_blueprint(robot_ids: list[str],

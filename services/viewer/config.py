@@ -32,6 +32,13 @@ class ViewerConfig:
     trajectory_batch_poses: int = 5
     # IMU/sonar rows buffered per robot before one send_columns call (20 = 1 s of IMU).
     series_flush_rows: int = 20
+    # Feature maps and occupancy grids (published every ~1 s, each the whole map) are logged
+    # at most this often in sim time (the newest one is always logged at the end).
+    map_every_s: float = 5.0
+    # Rerun batches rows into one chunk per entity for this long when recording to a file
+    # (each chunk costs ~2 KB of headers: 0.2 s made 40 % of a run's file); --live uses
+    # Rerun's own 0.2 s so the live view does not lag.
+    batch_flush_s: float = 5.0
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0
 
@@ -44,3 +51,5 @@ class ViewerConfig:
         check(self.trajectory_batch_poses >= 1, "trajectory_batch_poses", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
+        check(self.map_every_s >= 0, "map_every_s", "must be >= 0")
+        check(self.batch_flush_s > 0, "batch_flush_s", "must be > 0")

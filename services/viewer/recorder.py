@@ -29,6 +29,7 @@ from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
 from shared.messages import (
+    GRID_UNKNOWN,
     Alert,
     CameraFrame,
     ClockTick,
@@ -37,6 +38,7 @@ from shared.messages import (
     Hazard,
     ImuBatch,
     LogLine,
+    OccupancyGrid,
     OdometryIncrement,
     PoseEstimate,
     SonarReading,
@@ -123,6 +125,11 @@ class _Robot:
     # after their frame, on another key)
     logged_ticks: deque = field(default_factory=lambda: deque(maxlen=64))
     boxes_shown: bool = False
+    # newest feature map / grid not logged yet (rate limit), and when each was last logged
+    pending_map: FeatureMap | None = None
+    pending_grid: OccupancyGrid | None = None
+    map_logged_t_s: float = -math.inf
+    grid_logged_t_s: float = -math.inf
     alerts: dict[str, Alert] = field(default_factory=dict)
 
 
@@ -259,13 +266,22 @@ class Recorder:
         self._count("pose")
 
     def feature_map(self, msg: FeatureMap) -> None:
-        self._robot(msg.robot_id)
+        """The whole map each time: logged at most every ``map_every_s`` of sim time."""
+        r = self._robot(msg.robot_id)
+        self._count("map")
+        with r.lock:
+            if msg.t_s - r.map_logged_t_s < self.cfg.map_every_s:
+                r.pending_map = msg
+                return
+            r.pending_map, r.map_logged_t_s = None, msg.t_s
+            self._log_feature_map(msg)
+
+    def _log_feature_map(self, msg: FeatureMap) -> None:
         self._at(msg.tick, msg.t_s)
         xy = np.array([(p.x_m, p.y_m) for p in msg.points], dtype=float).reshape(-1, 2)
-        path = ent.features(msg.robot_id)
-        self.rec.log(path, rr.Points2D(xy, colors=RED, radii=0.02))
-        self.rec.log(path, rr.LineStrips2D(_crosses(xy), colors=RED, radii=0.008))
-        self._count("map")
+        self.rec.log(ent.features(msg.robot_id),
+                     rr.LineStrips2D(_crosses(xy), colors=RED, radii=0.008))
+        self._count("map_rows")
 
     def alert(self, msg: Alert) -> None:
         r = self._robot(msg.robot_id)
@@ -364,7 +380,8 @@ class Recorder:
 
     def edges(self, robot_id: str, tick: int, t_s: float, edges: np.ndarray) -> None:
         """A binary (0/255) edge image, stored as PNG."""
-        ok, png = cv2.imencode(".png", edges, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+        ok, png = cv2.imencode(".png", edges, [cv2.IMWRITE_PNG_COMPRESSION, 3,
+                                               cv2.IMWRITE_PNG_BILEVEL, 1])  # 1 bit: ~3 KB
         if not ok:
             return
         self._at(tick, t_s)
@@ -376,6 +393,7 @@ class Recorder:
         """Boxes (pixels) on the camera image of the same tick, labelled with kind and score;
         frames that were not logged get none, an empty frame clears the previous boxes."""
         r = self._robot(msg.robot_id)
+        self._count("detections")
         with r.lock:
             if msg.tick not in r.logged_ticks:
                 return
@@ -389,26 +407,38 @@ class Recorder:
                 labels=[f"{d.kind} {d.score:.2f}" for d in b],
                 colors=[DETECTION_COLOURS.get(d.kind, (255, 255, 255)) for d in b],
                 radii=1.0))
-        self._count("detections")
+        self._count("box_rows")
 
-    def occupancy_grid(self, robot_id: str, tick: int, t_s: float, p_occ: np.ndarray,
-                       origin_xy_m: tuple[float, float], resolution_m: float) -> None:
-        """An occupancy grid under the robot's map: ``p_occ`` (H, W) in [0, 1] (NaN: unknown),
-        row 0 at ``origin_xy_m[1]``, column 0 at ``origin_xy_m[0]``, square cells."""
-        p = np.asarray(p_occ, dtype=float)
-        grey = np.where(np.isfinite(p), 255.0 * (1.0 - np.clip(p, 0.0, 1.0)), 200.0)
-        ok, png = cv2.imencode(".png", grey.astype(np.uint8))
+    def grid(self, msg: OccupancyGrid) -> None:
+        """The agent's occupancy grid under its map, as an RGBA PNG placed in metres:
+        free cells light, occupied dark, never observed transparent. Rate-limited as maps."""
+        r = self._robot(msg.robot_id)
+        self._count("grid")
+        with r.lock:
+            if msg.t_s - r.grid_logged_t_s < self.cfg.map_every_s:
+                r.pending_grid = msg
+                return
+            r.pending_grid, r.grid_logged_t_s = None, msg.t_s
+            self._log_grid(msg)
+
+    def _log_grid(self, msg: OccupancyGrid) -> None:
+        cells = msg.cells()
+        p = cells.astype(np.float32) / 254.0
+        grey = (235.0 - 200.0 * np.clip(p, 0.0, 1.0)).astype(np.uint8)
+        alpha = np.where(cells == GRID_UNKNOWN, 0, 110 + 120 * np.clip(p, 0.0, 1.0))
+        rgba = np.dstack([grey, grey, grey, alpha.astype(np.uint8)])
+        ok, png = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
         if not ok:
             return
-        self._robot(robot_id)
-        self._at(tick, t_s)
-        path = ent.grid(robot_id)
-        # pixel (col, row) -> world (x0 + res*col, y0 + res*row): y up after the world flip
-        self.rec.log(path, rr.Transform3D(translation=[origin_xy_m[0], origin_xy_m[1], 0.0],
-                                          scale=float(resolution_m)))
+        self._at(msg.tick, msg.t_s)
+        path = ent.grid(msg.robot_id)
+        # pixel (col, row) -> world (x0 + res*col, y0 + res*row); row 0 is south: y up after
+        # the world's flip
+        self.rec.log(path, rr.Transform3D(translation=[msg.origin_x_m, msg.origin_y_m, 0.0],
+                                          scale=msg.resolution_m))
         self.rec.log(path, rr.EncodedImage(contents=png.tobytes(), media_type="image/png",
-                                           opacity=0.6, draw_order=-20.0))
-        self._count("grid")
+                                           draw_order=-20.0))
+        self._count("grid_rows")
 
     def imu(self, msg: ImuBatch) -> None:
         r = self._robot(msg.robot_id)
@@ -462,6 +492,12 @@ class Recorder:
             robots = dict(self._robots)
         for rid, r in robots.items():
             with r.lock:
+                if r.pending_map is not None:
+                    self._log_feature_map(r.pending_map)
+                    r.pending_map = None
+                if r.pending_grid is not None:
+                    self._log_grid(r.pending_grid)
+                    r.pending_grid = None
                 for p in r.paths.values():
                     seg = p.take()
                     if seg is not None:

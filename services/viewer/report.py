@@ -3,13 +3,22 @@
 
 Pure: matplotlib (Agg) and numpy, no Zenoh, no Rerun. Inputs read from ``run_dir``:
 ``<id>_est.tum`` and ``truth_<id>.tum`` (TUM: ``t x y z qx qy qz qw``), ``features_<id>.csv``
-(header ``x_m,y_m``) and ``hazards.json`` (a list of ``Hazard.to_json_dict()`` objects).
+(header ``x_m,y_m``), ``grid_<id>.npz`` (the agent's occupancy grid: ``logodds``, ``observed``,
+``origin``, ``resolution``; drawn underneath) and ``hazards.json`` (a list of
+``Hazard.to_json_dict()`` objects).
+
+Each robot's plot shows the hazards it reported itself (solid circles) and those only other
+robots reported (dashed circles, "via <robot>"): what the registry's collaboration gave it.
+The optional ``screenshot.png`` is the recording as Rerun's own viewer draws it
+(:mod:`services.viewer.screenshot`); it is skipped, never fatal, when no renderer is there.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +28,7 @@ import matplotlib
 matplotlib.use("Agg")  # headless: no display on a supervisor's machine
 import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
 
 from services.viewer.home import home_geometry  # noqa: E402
 from shared.codec import DecodeError  # noqa: E402
@@ -32,6 +42,40 @@ POSE_COLOUR = "#10a020"      # current pose: green triangle
 HAZARD_COLOURS = {"fire": "#ff5000", "bottle": "#009696", "plate": "#b47800",
                   "misplaced_object": "#c800c8", "misaligned_furniture": "#784614"}
 MERGED_COLOURS = [EST_COLOUR, "#00a0d2", "#5a3cc8", "#142c8c"]
+SCREENSHOT_ENV = "NAO_HOME_SCREENSHOT"  # "0" turns the Rerun screenshot off
+log = logging.getLogger("nao_home.report")
+
+
+@dataclass(frozen=True)
+class Grid:
+    p_occ: np.ndarray       # (H, W) P(occupied), NaN where never observed; row 0 = south
+    origin_m: tuple[float, float]
+    resolution_m: float
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        h, w = self.p_occ.shape
+        x0, y0 = self.origin_m
+        return x0, x0 + w * self.resolution_m, y0, y0 + h * self.resolution_m
+
+
+def read_grid(path: Path) -> Grid | None:
+    """The agent's saved occupancy grid, or None when missing or malformed."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            lo = np.asarray(z["logodds"], dtype=float)
+            observed = np.asarray(z["observed"])
+            origin = np.asarray(z["origin"], dtype=float).reshape(2)
+            res = float(np.asarray(z["resolution"]))
+    except (OSError, KeyError, ValueError):
+        return None
+    if lo.ndim != 2 or observed.shape != lo.shape or not res > 0:
+        return None
+    p = 1.0 / (1.0 + np.exp(-lo))
+    p[(observed == 0) & (lo == 0)] = np.nan  # no evidence and no prior: unknown
+    return Grid(p, (float(origin[0]), float(origin[1])), res)
 
 
 @dataclass(frozen=True)
@@ -118,13 +162,29 @@ def _draw_home(ax, scenario: Scenario) -> None:
     ax.set_ylabel("y (m)")
 
 
-def _draw_hazards(ax, hazards: list[Hazard]) -> None:
-    for h in hazards:
+def _draw_grid(ax, grid: Grid | None) -> None:
+    if grid is None:
+        return
+    masked = np.ma.masked_invalid(grid.p_occ)
+    ax.imshow(masked, origin="lower", extent=grid.extent, cmap="Greys", vmin=0.0, vmax=1.0,
+              alpha=0.55, interpolation="nearest", zorder=1)
+
+
+def _draw_hazards(ax, hazards: list[Hazard], robot_id: str | None = None) -> None:
+    """``robot_id``: whose map this is; hazards it did not report itself are drawn dashed."""
+    for i, h in enumerate(sorted(hazards, key=lambda h: (h.x_m, h.y_m))):
         colour = "#b0b0b0" if h.state == "cleared" else HAZARD_COLOURS[h.hazard_type]
+        shared = robot_id is not None and robot_id not in h.robots
         ax.scatter([h.x_m], [h.y_m], s=90, marker="o", facecolors="none", edgecolors=colour,
-                   linewidths=2, zorder=6)
-        ax.annotate(f"{h.hazard_type} ({h.state})", (h.x_m, h.y_m), xytext=(6, 6),
-                    textcoords="offset points", fontsize=7, color=colour, zorder=7)
+                   linewidths=1.5 if shared else 2, linestyles="--" if shared else "-",
+                   zorder=6)
+        text = f"{h.hazard_type} ({h.state})"
+        if shared:
+            text += f" via {', '.join(h.robots)}"
+        # alternate above/below so that neighbouring hazards' labels do not overprint
+        dy = 6 if i % 2 == 0 else -12
+        ax.annotate(text, (h.x_m, h.y_m), xytext=(6, dy), textcoords="offset points",
+                    fontsize=7, color=colour, zorder=7)
 
 
 def _draw_robot(ax, rid: str, est: Trajectory | None, truth: Trajectory | None,
@@ -147,23 +207,38 @@ def _draw_robot(ax, rid: str, est: Trajectory | None, truth: Trajectory | None,
 
 
 def _plot(path: Path, title: str, scenario: Scenario, robots: list[tuple], hazards: list[Hazard],
-          truth_hazards: bool) -> Path:
+          truth_hazards: bool, owner: str | None = None) -> Path:
     fig, ax = plt.subplots(figsize=(12.5, 6), dpi=110)
     try:
         _draw_home(ax, scenario)
-        for i, (rid, est, truth, feats) in enumerate(robots):
+        for *_, grid in robots:
+            _draw_grid(ax, grid)
+        for i, (rid, est, truth, feats, _grid) in enumerate(robots):
             colour = MERGED_COLOURS[i % len(MERGED_COLOURS)] if len(robots) > 1 else EST_COLOUR
             _draw_robot(ax, rid, est, truth, feats, colour,
                         label_prefix=f"{rid} " if len(robots) > 1 else "")
-        _draw_hazards(ax, hazards)
+        _draw_hazards(ax, hazards, owner)
         if truth_hazards and scenario.hazards:
             xy = np.array([h.position_m for h in scenario.hazards])
             ax.scatter(xy[:, 0], xy[:, 1], marker="s", s=50, facecolors="none",
                        edgecolors="black", linewidths=0.8, label="true hazards", zorder=5)
         ax.set_title(title)
         handles, _ = ax.get_legend_handles_labels()
+        handles += [Line2D([], [], marker=(3, 0, 0), color=POSE_COLOUR, linestyle="none",
+                           markersize=9, label="current pose")]
+        if hazards:
+            handles.append(Line2D([], [], marker="o", markerfacecolor="none", color="#555555",
+                                  linestyle="none", markersize=8, label="registry hazard"))
+        if owner is not None and any(owner not in h.robots for h in hazards):
+            handles.append(Line2D([], [], marker="o", markerfacecolor="none", color="#555555",
+                                  linestyle="none", markersize=8, markeredgewidth=0.8,
+                                  label="hazard from another robot (dashed)"))
+        if any(g is not None for *_, g in robots):
+            handles.append(plt.Rectangle((0, 0), 1, 1, facecolor="#404040", alpha=0.55,
+                                         label="occupancy grid (dark: occupied)"))
         if handles:
-            ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.9)
+            ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
+                      framealpha=0.9)
         fig.tight_layout()
         fig.savefig(path)
     finally:
@@ -193,7 +268,8 @@ RUN_ROWS = [("complete", "complete"), ("sim_time_s", "sim time (s)"),
             ("wall_time_s", "wall time (s)"), ("real_time_factor", "real-time factor")]
 
 
-def _markdown(scenario: Scenario, metrics: dict, robot_ids: list[str], pngs: list[Path]) -> str:
+def _markdown(scenario: Scenario, metrics: dict, robot_ids: list[str], pngs: list[Path],
+              screenshot: Path | None = None) -> str:
     lines = [f"# nao-home run report: {scenario.name}", ""]
     robots = metrics.get("robots", {})
     lines += ["## Localization", "",
@@ -211,30 +287,58 @@ def _markdown(scenario: Scenario, metrics: dict, robot_ids: list[str], pngs: lis
         lines += [f"| {h} | {_fmt(run.get(k))} |" for k, h in RUN_ROWS]
     lines += ["", "## SLAM plots", "",
               "Blue: estimated trajectory; dashed grey: ground truth; red crosses: feature map; "
-              "green triangle: current pose; circles: registry hazards (squares: true hazards).",
+              "green triangle: current pose; circles: registry hazards (dashed: reported only "
+              "by another robot; squares: true hazards); grey cells: the robot's occupancy grid.",
               ""]
     lines += [f"![{p.stem}]({p.name})" for p in pngs]
+    if screenshot is not None:
+        lines += ["", "## Recording", "",
+                  "`recording.rrd` at the end of the run, drawn by Rerun's own viewer "
+                  "(open it with `rerun recording.rrd`):", "", f"![recording]({screenshot.name})"]
     lines += ["", "All numbers: `metrics.json` beside this file.", ""]
     return "\n".join(lines)
 
 
-def make_report(run_dir: Path, scenario: Scenario, metrics: dict) -> list[Path]:
-    """Write ``slam_<id>.png`` per robot, ``slam_merged.png`` and ``report.md`` into
-    ``run_dir``; returns their paths (PNGs first, report.md last)."""
+def _screenshot(run_dir: Path, wanted: bool | None) -> Path | None:
+    """``screenshot.png`` of ``recording.rrd``, or None (off, no recording, no renderer)."""
+    if wanted is None:
+        wanted = os.environ.get(SCREENSHOT_ENV, "1") != "0"
+    rrd = run_dir / "recording.rrd"
+    if not wanted or not rrd.is_file():
+        return None
+    from services.viewer.screenshot import ScreenshotError, take_screenshot
+
+    try:
+        return take_screenshot(rrd, run_dir / "screenshot.png",
+                               log_file=run_dir / "logs" / "screenshot.log"
+                               if (run_dir / "logs").is_dir() else None)
+    except ScreenshotError as exc:
+        log.warning("report: no screenshot of the recording: %s", exc)
+        return None
+
+
+def make_report(run_dir: Path, scenario: Scenario, metrics: dict,
+                screenshot: bool | None = None) -> list[Path]:
+    """Write ``slam_<id>.png`` per robot, ``slam_merged.png``, optionally ``screenshot.png``
+    (``screenshot``: None follows ``$NAO_HOME_SCREENSHOT``, default on) and ``report.md``
+    into ``run_dir``; returns their paths (PNGs first, report.md last)."""
     run_dir = Path(run_dir)
     hazards = read_hazards(run_dir / "hazards.json")
     ids = robot_ids_in(run_dir, scenario, metrics)
     data = [(rid, read_tum(run_dir / f"{rid}_est.tum"), read_tum(run_dir / f"truth_{rid}.tum"),
-             read_features(run_dir / f"features_{rid}.csv")) for rid in ids]
+             read_features(run_dir / f"features_{rid}.csv"), read_grid(run_dir / f"grid_{rid}.npz"))
+            for rid in ids]
     pngs = []
-    for rid, est, truth, feats in data:
-        mine = [h for h in hazards if rid in h.robots]
+    for row in data:
+        rid = row[0]
         ate = metrics.get("robots", {}).get(rid, {}).get("ate_rmse_m")
         title = f"SLAM {rid}" + (f" (ATE RMSE {ate:.3f} m)" if isinstance(ate, float) else "")
-        pngs.append(_plot(run_dir / f"slam_{rid}.png", title, scenario,
-                          [(rid, est, truth, feats)], mine, truth_hazards=False))
+        # every live hazard: its own, and the others' it learnt through the registry
+        pngs.append(_plot(run_dir / f"slam_{rid}.png", title, scenario, [row], hazards,
+                          truth_hazards=False, owner=rid))
     pngs.append(_plot(run_dir / "slam_merged.png", f"Merged map ({len(ids)} robots)", scenario,
                       data, hazards, truth_hazards=True))
+    shot = _screenshot(run_dir, screenshot)
     md = run_dir / "report.md"
-    md.write_text(_markdown(scenario, metrics, ids, pngs))
-    return [*pngs, md]
+    md.write_text(_markdown(scenario, metrics, ids, pngs, shot))
+    return [*pngs, *([shot] if shot else []), md]

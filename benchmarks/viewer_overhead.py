@@ -1,0 +1,135 @@
+"""How much the viewer (Rerun recorder) slows the lockstep sim.
+
+Runs the supervisor on the same scenario, seed and duration with the viewer and without it
+(``--no-viewer``), interleaved A B A B ... so that load from other processes on the machine
+hits both configurations alike, and compares the sim's own real-time factor
+(``sim_stats.json``: sim time / wall time of the stepping loop, startup excluded). Prints a
+table and writes JSON (per run: real-time factor, lockstep timeouts, recording size and
+MB per sim-minute; per configuration: median, min, max; overhead = 1 - median_with /
+median_without).
+
+``python -m benchmarks.viewer_overhead --duration 20 --pairs 2 --out /tmp/vo``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_once(out: Path, viewer: bool, duration_s: float, seed: int | None,
+             scenario: str | None) -> dict:
+    cmd = [sys.executable, "-m", "deploy.supervisor", "--duration", str(duration_s),
+           "--out", str(out), "--router-endpoint", f"tcp/127.0.0.1:{_free_port()}",
+           "--no-progress"]
+    if not viewer:
+        cmd.append("--no-viewer")
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    if scenario:
+        cmd += ["--scenario", scenario]
+    env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+           "RERUN_ANALYTICS": "0", "NAO_HOME_SCREENSHOT": "0"}
+    t0 = time.monotonic()
+    res = subprocess.run(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
+                         capture_output=True, text=True, check=False)
+    wall = time.monotonic() - t0
+    stats_path = out / "sim_stats.json"
+    if not stats_path.is_file():
+        raise RuntimeError(f"{out}: no sim_stats.json (exit {res.returncode}): "
+                           f"{res.stderr.strip()[-400:]}")
+    stats = json.loads(stats_path.read_text())
+    rrd = out / "recording.rrd"
+    size_mb = rrd.stat().st_size / 1e6 if rrd.is_file() else None
+    sim_s = float(stats["sim_time_s"])
+    return {
+        "viewer": viewer,
+        "out": str(out),
+        "exit_code": res.returncode,
+        "real_time_factor": float(stats["real_time_factor"]),
+        "sim_time_s": sim_s,
+        "sim_wall_s": float(stats["wall_time_s"]),
+        "supervisor_wall_s": round(wall, 2),
+        "lockstep_timeouts": stats.get("lockstep_timeouts"),
+        "rrd_mb": None if size_mb is None else round(size_mb, 3),
+        "rrd_mb_per_sim_min": None if size_mb is None else round(size_mb / sim_s * 60.0, 3),
+    }
+
+
+def summarize(runs: list[dict]) -> dict:
+    out = {}
+    for name, flag in (("with_viewer", True), ("without_viewer", False)):
+        rtf = [r["real_time_factor"] for r in runs if r["viewer"] is flag]
+        if rtf:
+            out[name] = {"n": len(rtf), "median_rtf": statistics.median(rtf),
+                         "min_rtf": min(rtf), "max_rtf": max(rtf)}
+    if "with_viewer" in out and "without_viewer" in out:
+        w, wo = out["with_viewer"]["median_rtf"], out["without_viewer"]["median_rtf"]
+        out["overhead"] = round(1.0 - w / wo, 4) if wo > 0 else None
+        # the spread the load of the machine gives one configuration, for scale
+        out["spread_without"] = round((out["without_viewer"]["max_rtf"]
+                                       - out["without_viewer"]["min_rtf"]) / wo, 4)
+    sizes = [r["rrd_mb_per_sim_min"] for r in runs if r["rrd_mb_per_sim_min"] is not None]
+    if sizes:
+        out["rrd_mb_per_sim_min"] = statistics.median(sizes)
+        out["rrd_mb_10_min_extrapolated"] = round(10 * statistics.median(sizes), 1)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks.viewer_overhead",
+                                description=__doc__.split("\n")[0])
+    p.add_argument("--duration", type=float, default=20.0, help="sim seconds per run")
+    p.add_argument("--pairs", type=int, default=2, help="A B pairs (viewer, no viewer)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--scenario", default=None)
+    p.add_argument("--out", default="viewer_overhead", help="folder for runs and the JSON")
+    a = p.parse_args(argv)
+    root = Path(a.out)
+    root.mkdir(parents=True, exist_ok=True)
+    runs = []
+    for i in range(a.pairs):
+        for viewer in (True, False):
+            tag = "viewer" if viewer else "noviewer"
+            r = run_once(root / f"{i}_{tag}", viewer, a.duration, a.seed, a.scenario)
+            runs.append(r)
+            print(f"pair {i} {tag:9s} rtf {r['real_time_factor']:.3f} "
+                  f"timeouts {r['lockstep_timeouts']} rrd {r['rrd_mb']} MB", flush=True)
+    summary = summarize(runs)
+    print()
+    print(f"{'configuration':16s} {'n':>2s} {'median RTF':>10s} {'min':>7s} {'max':>7s}")
+    for name in ("with_viewer", "without_viewer"):
+        s = summary.get(name)
+        if s:
+            print(f"{name:16s} {s['n']:2d} {s['median_rtf']:10.3f} {s['min_rtf']:7.3f} "
+                  f"{s['max_rtf']:7.3f}")
+    if "overhead" in summary:
+        print(f"overhead (1 - with/without, medians): {100 * summary['overhead']:.1f} % "
+              f"(spread without the viewer: {100 * summary['spread_without']:.1f} %)")
+    if "rrd_mb_per_sim_min" in summary:
+        print(f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
+              f"{summary['rrd_mb_10_min_extrapolated']} MB for 10 minutes")
+    result = {"duration_s": a.duration, "pairs": a.pairs, "seed": a.seed,
+              "scenario": a.scenario, "runs": runs, "summary": summary}
+    (root / "viewer_overhead.json").write_text(json.dumps(result, indent=2))
+    print(f"json: {root / 'viewer_overhead.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
