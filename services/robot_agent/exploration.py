@@ -138,8 +138,7 @@ def pool_grid(logodds: np.ndarray, origin, res: float, known: float, room_bounds
     cost = np.where(unknown, cost * 1.3, cost)
     cost = np.where(clear < cfg.robot_radius_m + 0.02, np.inf, cost)
     for hx, hy, r in discs:
-        inside = np.hypot(xx - hx, yy - hy) < r
-        cost = np.where(inside & np.isfinite(cost), cost * 40.0, cost)
+        cost = np.where(np.hypot(xx - hx, yy - hy) < r, np.inf, cost)  # hard keep-out
     return PlanGrid(org, pres, occ, free, unknown, cost.astype(float), clear)
 
 
@@ -268,13 +267,19 @@ class Explorer:
     def plan(self, t_s: float, pose, grid, discs) -> None:
         cfg = self.cfg
         self.plans += 1
+        # A robot already inside a keep-out zone (a hazard found close by) may walk out of it:
+        # the zone shrinks to just short of where it stands.
+        discs = [(hx, hy, min(r, max(math.dist(pose[:2], (hx, hy)) - 0.1, 0.2)))
+                 for hx, hy, r in discs]
         pg = pool_grid(grid.logodds, grid.origin, grid.res, grid.cfg.known_logodds,
                        self.room_bounds, cfg.plan_resolution_m, cfg, discs)
         start = pg.cell(pose[0], pose[1])
         dist, parent = wavefront(pg.cost, start)
         reachable = np.isfinite(dist)
         goal_cell = None
-        clusters = frontier_clusters(pg, reachable, cfg.frontier_min_cells)
+        # Hysteresis: a patrolling robot goes back to exploring only for a real frontier.
+        min_cells = cfg.frontier_min_cells * (2 if self.mode == "patrol" else 1)
+        clusters = frontier_clusters(pg, reachable, min_cells)
         best = None
         for cells in clusters:
             d = dist[cells[:, 0], cells[:, 1]]

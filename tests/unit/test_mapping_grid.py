@@ -45,7 +45,7 @@ def test_sonar_no_echo_clears_weakly_and_reading_at_limit_marks_nothing():
 def test_camera_rays_free_the_floor_and_mark_the_obstacle():
     g = _grid()
     ends = np.column_stack([np.full(20, 2.0), np.linspace(-0.5, 0.5, 20)])
-    for k in range(3):
+    for k in range(4):
         g.update_camera((1.0, 1.5, math.pi / 2), ends, ends, 0.1 * k)  # facing +y
     # Robot x forward = world +y: the obstacle line is at y = 3.5, x in [0.5, 1.5].
     assert _lo(g, 1.0, 2.5) < -0.4
@@ -94,3 +94,13 @@ def test_grid_message_roundtrip_and_rejects_bad_cells():
         GridMessage.from_json_dict(bad)
     with pytest.raises(DecodeError):
         GridMessage.from_json_dict(msg.to_json_dict() | {"cells_b64": "!!"})
+
+
+def test_camera_ray_stops_at_a_known_wall():
+    g = _grid()
+    wall = (g.yy > 2.5) & (g.yy < 2.6)
+    g.logodds[wall] = 3.0
+    ends = np.array([[2.5, 0.0]])  # the edge image missed the wall's base: the ray goes on
+    g.update_camera((1.0, 1.5, math.pi / 2), np.zeros((0, 2)), ends, 0.0)
+    assert _lo(g, 1.0, 2.3) < 0.0
+    assert _lo(g, 1.0, 3.2) == 0.0  # behind the wall: not seen

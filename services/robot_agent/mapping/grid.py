@@ -44,7 +44,7 @@ class GridConfig:
     # |log-odds| above this and at least one sensor update: the cell is known.
     known_logodds: float = 0.4
     # Sonar: free evidence inside the cone, occupied evidence on the echo arc.
-    sonar_free: float = -0.12
+    sonar_free: float = -0.2
     sonar_occ: float = 0.7
     # The arc evidence is sonar_occ * min(1, sonar_arc_ref_m / arc length).
     sonar_arc_ref_m: float = 0.35
@@ -55,7 +55,9 @@ class GridConfig:
     sonar_noecho_free: float = -0.06
     # Camera: free along each floor ray, occupied at each obstacle point.
     camera_free: float = -0.35
-    camera_occ: float = 0.9
+    # Weak: the edge image's obstacle bases are often floor texture (tile grout), which sits
+    # at fixed places and would accumulate; true bases outvote free rays only when repeated.
+    camera_occ: float = 0.15
     # Camera rays start this far from the robot (the floor nearer is out of view).
     camera_near_m: float = 0.45
     # The robot's own footprint is free floor.
@@ -247,7 +249,17 @@ class OccupancyGrid:
             py = y + s * (ends[ray, 1] - y)
             ix = np.floor((px - self.origin[0]) / self.res).astype(int)
             iy = np.floor((py - self.origin[1]) / self.res).astype(int)
-            self._apply(ix, iy, c.camera_free)
+            # A ray ends at the first cell the grid already holds occupied (a wall or furniture
+            # whose base the edge image missed would otherwise be seen through).
+            ok = self.inside(ix, iy)
+            blocked = np.ones(ix.shape, bool)
+            blocked[ok] = self.logodds[iy[ok], ix[ok]] >= c.known_logodds
+            nb = np.cumsum(blocked)
+            kept = np.bincount(ray, minlength=len(ends))  # samples per ray after `keep`
+            first = np.cumsum(kept) - kept
+            before = np.where(first > 0, nb[np.maximum(first - 1, 0)], 0)
+            visible = (nb - np.repeat(before, kept)) == 0
+            self._apply(ix[visible], iy[visible], c.camera_free)
         obs = world(obstacles_robot)
         if len(obs):
             ix = np.floor((obs[:, 0] - self.origin[0]) / self.res).astype(int)

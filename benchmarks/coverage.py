@@ -1,0 +1,129 @@
+"""Room coverage, occupancy-grid accuracy and collisions: the supervisor on the default home
+and on generated homes (services.sim.generator), one full run each, metrics from metrics.json.
+
+    PYTHONPATH=. python benchmarks/coverage.py [--default-duration 600] [--seeds 0-9]
+        [--generated-duration 300] [--skip-default] [--out /tmp/coverage] [--json out.json]
+
+Runs are sequential (each is a whole system: router, registry, agents, sim) and expensive on
+a small machine; ``--no-viewer`` unless ``--viewer``. Prints a table and writes JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from services.sim.generator import generate
+from shared.scenario import DEFAULT_SCENARIO
+
+FIELDS = ("coverage", "time_to_90_coverage_s", "occupancy_accuracy", "collisions", "distance_m")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def parse_seeds(text: str) -> list[int]:
+    out: list[int] = []
+    for part in text.split(","):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    return out
+
+
+def run_one(name: str, scenario: Path, duration_s: float, out: Path, viewer: bool) -> dict:
+    run_dir = out / name
+    argv = [sys.executable, "-m", "deploy.supervisor", "--scenario", str(scenario),
+            "--duration", str(duration_s), "--out", str(run_dir), "--no-progress",
+            "--router-endpoint", f"tcp/127.0.0.1:{free_port()}"]
+    if not viewer:
+        argv.append("--no-viewer")
+    env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True)
+    wall = time.monotonic() - t0
+    metrics_path = run_dir / "metrics.json"
+    if proc.returncode != 0 or not metrics_path.is_file():
+        return {"name": name, "error": f"exit {proc.returncode}", "stderr": proc.stderr[-2000:],
+                "wall_s": round(wall, 1)}
+    m = json.loads(metrics_path.read_text())
+    robots = {rid: {k: r.get(k) for k in (*FIELDS, "coverage_over_time")}
+              for rid, r in m.get("robots", {}).items()}
+    return {"name": name, "run_dir": str(run_dir), "duration_s": duration_s,
+            "wall_s": round(wall, 1), "robots": robots}
+
+
+def summarize(results: list[dict], prefix: str) -> dict:
+    rows = [r for res in results if res["name"].startswith(prefix) and "robots" in res
+            for r in res["robots"].values()]
+
+    def mean(k):
+        vals = [r[k] for r in rows if r.get(k) is not None]
+        return round(sum(vals) / len(vals), 4) if vals else None
+
+    return {"robots": len(rows), "mean_coverage": mean("coverage"),
+            "mean_occupancy_accuracy": mean("occupancy_accuracy"),
+            "total_collisions": sum(r.get("collisions") or 0 for r in rows),
+            "reached_90": sum(1 for r in rows if r.get("time_to_90_coverage_s") is not None)}
+
+
+def print_table(results: list[dict]) -> None:
+    print(f"{'run':<14}{'robot':<8}{'coverage':>9}{'t90 [s]':>9}{'accuracy':>9}{'coll':>6}"
+          f"{'dist [m]':>9}{'wall [s]':>9}")
+    for res in results:
+        if "robots" not in res:
+            print(f"{res['name']:<14}{'-':<8} {res['error']}")
+            continue
+        for rid, r in res["robots"].items():
+            def f(v, fmt):
+                return format(v, fmt) if v is not None else "-"
+            print(f"{res['name']:<14}{rid:<8}{f(r['coverage'], '.3f'):>9}"
+                  f"{f(r['time_to_90_coverage_s'], '.0f'):>9}{f(r['occupancy_accuracy'], '.3f'):>9}"
+                  f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{res['wall_s']:>9.0f}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--default-duration", type=float, default=600.0, help="sim s, default home")
+    p.add_argument("--generated-duration", type=float, default=300.0, help="sim s, each seed")
+    p.add_argument("--seeds", default="0-9", help="generated homes, e.g. 0-9 or 1,4 ('' none)")
+    p.add_argument("--skip-default", action="store_true")
+    p.add_argument("--viewer", action="store_true", help="also record (slower)")
+    p.add_argument("--out", type=Path, default=None, help="runs go here (default: a temp dir)")
+    p.add_argument("--json", type=Path, default=None, help="write the results here")
+    a = p.parse_args(argv)
+    out = a.out or Path(tempfile.mkdtemp(prefix="nao-coverage-"))
+    out.mkdir(parents=True, exist_ok=True)
+    results = []
+    if not a.skip_default:
+        results.append(run_one("default", DEFAULT_SCENARIO, a.default_duration, out, a.viewer))
+        print_table(results[-1:])
+    for seed in parse_seeds(a.seeds):
+        path = out / f"gen_{seed}.toml"
+        path.write_text(generate(seed).to_toml())
+        results.append(run_one(f"seed{seed}", path, a.generated_duration, out, a.viewer))
+        print_table(results[-1:])
+    report = {"results": results, "default": summarize(results, "default"),
+              "generated": summarize(results, "seed")}
+    print()
+    print_table(results)
+    print(json.dumps({"default": report["default"], "generated": report["generated"]}, indent=2))
+    if a.json:
+        a.json.write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
