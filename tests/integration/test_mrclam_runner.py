@@ -38,8 +38,8 @@ def test_runner_whole_log_beats_dead_reckoning(tmp_path):
     rc = mrclam.main([str(_dataset()), "--robot", "4",
                       "--correspondences", "known", "--json", str(out)])
     assert rc == 0
-    res = json.loads(out.read_text())["4"]
-    assert set(res) == {"ekf", "dead_reckoning", "gtsam"}
+    res = json.loads(out.read_text())["robots"]["4"]
+    assert set(res) == {"ekf", "ekf_calibrated", "dead_reckoning", "gtsam"}
     for m in res.values():
         assert m["evaluated_poses"] > 8000 and m["path_length_m"] > 30
     assert res["ekf"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
@@ -53,7 +53,7 @@ def test_slice_and_unknown_correspondences_run(tmp_path):
     rc = mrclam.main([str(_dataset()), "--robot", "2", "--slice", "0", "120", "--methods",
                       "ekf,dead_reckoning", "--correspondences", "unknown", "--json", str(out)])
     assert rc == 0
-    res = json.loads(out.read_text())["2"]
+    res = json.loads(out.read_text())["robots"]["2"]
     assert 1000 < res["ekf"]["evaluated_poses"] <= 1210
     assert res["ekf"]["landmarks"] >= 1
 
@@ -61,3 +61,15 @@ def test_slice_and_unknown_correspondences_run(tmp_path):
 def test_runner_refuses_missing_folder(tmp_path, capsys):
     assert mrclam.main([str(tmp_path / "nope"), "--robot", "1"]) == 2
     assert "cannot load" in capsys.readouterr().err
+
+
+def test_cooperative_mode_uses_robot_sightings(tmp_path):
+    out = tmp_path / "c.json"
+    rc = mrclam.main([str(_dataset()), "--robot", "3", "--slice", "0", "150", "--methods",
+                      "ekf", "--cooperative", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())["robots"]
+    assert set(res) == {"3"}
+    coop = res["3"]["ekf_cooperative"]["robot_sightings"]
+    assert coop["used"] > 20  # sightings of robots 1, 2, 4, 5 at their estimates
+    assert res["3"]["ekf"]["robot_sightings"] == {"used": 0, "rejected": 0}

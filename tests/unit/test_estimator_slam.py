@@ -101,3 +101,58 @@ def test_sparse_update_equals_dense_joseph_form():
     ekf._update(idx, Hs, y, R, None)
     assert np.allclose(ekf.covariance, P_dense, atol=1e-12)
     assert np.allclose(ekf.state[3:], (x0 + K @ y)[3:])
+
+
+def test_left_right_turn_asymmetry_is_learned_under_a_wiggling_command():
+    """Commands alternate left/right with zero mean: a symmetric scale sees no drift to fit,
+    the asymmetry state must explain the steady heading drift."""
+    rng = np.random.default_rng(3)
+    truth = np.array([1.0, 0.0, 0.0])
+    cfg = SlamConfig(turn_asym_std=0.1)
+    ekf = EkfSlam(cfg, *truth, pose_std=(1e-3, 1e-3, 1e-3))
+    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    for k in range(3000):
+        w = 0.4 if (k // 5) % 2 == 0 else -0.4
+        dt = 0.05
+        kw_true = 0.95 if w > 0 else 0.85
+        truth = np.array(compose_odometry(*truth, 0.1 * dt, 0.0, kw_true * w * dt))
+        ekf.predict_velocity(0.1, w, dt)
+        if k % 4 == 0:
+            for i, lm in enumerate(LMS):
+                r, b = _sight(truth, lm, rng)
+                if r < 6.0:
+                    ekf.observe(r, b, R, key=i, t_s=k * dt)
+    left, right = ekf.turn_scales
+    assert abs(left - 0.95) < 0.03 and abs(right - 0.85) < 0.03
+    assert abs(wrap(ekf.theta_rad - truth[2])) < 0.04
+
+
+def test_huber_weight_limits_the_pull_of_a_gross_sighting():
+    plain = EkfSlam(SlamConfig(gate_chi2=1e6, new_landmark_chi2=1e6), 0.0, 0.0, 0.0,
+                    pose_std=(0.3, 0.3, 0.1))
+    robust = EkfSlam(SlamConfig(gate_chi2=1e6, new_landmark_chi2=1e6, huber_chi2=4.0),
+                     0.0, 0.0, 0.0, pose_std=(0.3, 0.3, 0.1))
+    for ekf in (plain, robust):
+        # A 2 m outlier on x, as uncertain as the pose itself (0.3 m).
+        ekf._update(np.array([0, 1, 2]), np.eye(3)[:2], np.array([2.0, 0.0]),
+                    np.diag([0.3 ** 2, 0.3 ** 2]), None, ekf.cfg.huber_chi2)
+    assert abs(plain.x_m) > 0.8
+    assert abs(robust.x_m) < 0.7 * abs(plain.x_m)
+
+
+def test_lost_robot_recovers_after_a_streak_of_refused_sightings():
+    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    cfg = SlamConfig(lost_after_rejects=3, lost_inflate_rad=0.6, lost_inflate_m=0.5)
+    ekf = EkfSlam(cfg, 0.0, 0.0, 0.0, pose_std=(1e-3, 1e-3, 1e-3))
+    for _ in range(4):
+        for i, lm in enumerate(LMS[:4]):
+            d = lm
+            ekf.observe(float(np.hypot(*d)), math.atan2(d[1], d[0]), R, key=i)
+    # The robot is actually turned by 0.5 rad but the filter is (over)confident it is not.
+    statuses = []
+    for _ in range(3):
+        for i, lm in enumerate(LMS[:4]):
+            statuses.append(ekf.observe(float(np.hypot(*lm)),
+                                        wrap(math.atan2(lm[1], lm[0]) - 0.5), R, key=i).status)
+    assert statuses[:2] == ["rejected", "rejected"] and ekf.counts["lost"] >= 1
+    assert abs(ekf.theta_rad - 0.5) < 0.05

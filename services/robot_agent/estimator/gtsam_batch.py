@@ -2,7 +2,7 @@
 
 Keyframes are every landmark-sighting time plus at least every ``max_keyframe_gap_s``.
 Odometry between keyframes is the same lagged, held-command integration as dead
-reckoning; its covariance follows the EKF's time-based motion noise. Sightings use a Huber
+reckoning (optionally scaled by a given calibration, e.g. the EKF's online estimate); its covariance follows the EKF's time-based motion noise. Sightings use a Huber
 robust kernel (the logs have a heavy outlier tail). Landmarks start at their first
 sighting from dead reckoning; Levenberg-Marquardt solves the whole log at once.
 """
@@ -28,9 +28,16 @@ from .slam import SlamConfig
 
 
 def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
-                max_keyframe_gap_s: float = 0.5, huber_k: float = 1.5) -> Trajectory:
+                max_keyframe_gap_s: float = 0.5, huber_k: float = 1.5,
+                calibration: tuple[float, float, float] | None = None) -> Trajectory:
+    """``calibration``: (k_v, k_w, a) applied to the commands (e.g. the EKF's estimate, so
+    both methods see the same calibrated odometry); None uses the raw commands."""
     t_start = time.perf_counter()
     ts, v, w = segments(log, cfg.lag_s)
+    if calibration is not None:
+        kv, kw, a = calibration
+        v = v * kv
+        w = w * np.where(w >= 0.0, kw + a, kw - a)
     meas = usable_measurements(log, cfg, cooperative=False)
     meas = meas[meas[:, 0] >= ts[0]]
     t_end = ts[-1]
@@ -98,4 +105,5 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
     lms = {int(gtsam.Symbol(key).index()): result.atPoint2(key).tolist() for key in seen}
     return Trajectory(kf, out[:, 0], out[:, 1], out[:, 2], time.perf_counter() - t_start,
                       {"keyframes": len(kf), "factors": graph.size(), "landmark_map": lms,
-                       "final_error": graph.error(result)})
+                       "final_error": graph.error(result),
+                       "calibration": None if calibration is None else list(calibration)})

@@ -23,7 +23,20 @@ from .mrclam_data import RobotLog, load_dataset
 from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam
 from .slam import SlamConfig
 
-METHODS = ("ekf", "dead_reckoning", "gtsam")
+METHODS = ("ekf", "ekf_calibrated", "dead_reckoning", "gtsam")
+# How each method is described in reports.
+METHOD_NOTES = {
+    "ekf": "EKF-SLAM, one causal pass",
+    "ekf_calibrated": "EKF-SLAM started from the odometry calibration of a first EKF pass (offline)",
+    "ekf_cooperative": "EKF-SLAM + sightings of other robots at their EKF estimates (--cooperative)",
+    "dead_reckoning": "lagged held commands, uncalibrated",
+    "gtsam": "GTSAM batch (LM, Huber), odometry calibrated with the EKF's estimate when it ran",
+}
+
+
+def slam_config() -> SlamConfig:
+    """The EKF-SLAM settings used on MR.CLAM (robust sightings instead of a hard gate)."""
+    return SlamConfig(huber_chi2=4.0, gate_chi2=100.0, new_landmark_chi2=100.0)
 
 
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
@@ -63,20 +76,32 @@ def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
 
 
 def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
-              methods=METHODS, cooperative: bool = False) -> tuple[dict, dict]:
+              methods=METHODS, others: dict[int, Trajectory] | None = None,
+              ekf: Trajectory | None = None) -> tuple[dict, dict]:
+    """``others``: other robots' EKF trajectories (adds "ekf_cooperative"); ``ekf``: this
+    robot's EKF run if already done."""
     trajs: dict[str, Trajectory] = {}
-    if "ekf" in methods:
-        trajs["ekf"] = ekf_slam(log, cfg, scfg, known=known, cooperative=cooperative)
+    if "ekf" in methods or "gtsam" in methods:
+        trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
+    if "ekf_calibrated" in methods:
+        trajs["ekf_calibrated"] = ekf_slam(log, cfg, scfg, known=known, calibration_pass=True)
+    if others is not None:
+        trajs["ekf_cooperative"] = ekf_slam(log, cfg, scfg, known=known, others=others)
     if "dead_reckoning" in methods:
         trajs["dead_reckoning"] = dead_reckoning(log, cfg)
     if "gtsam" in methods:
         from .gtsam_batch import gtsam_batch  # gtsam is optional for the agent itself
-        trajs["gtsam"] = gtsam_batch(log, cfg, scfg)
+        trajs["gtsam"] = gtsam_batch(log, cfg, scfg, calibration=trajs["ekf"].extra["calibration"])
+    if "ekf" not in methods:
+        trajs.pop("ekf", None)
     metrics = {m: evaluate(tr, log, cfg) for m, tr in trajs.items()}
-    if "ekf" in trajs:
-        x = trajs["ekf"].extra
-        metrics["ekf"].update({"speed_scale": x["speed_scale"], "turn_scale": x["turn_scale"],
-                               "landmarks": x["landmarks"], "counts": x["counts"]})
+    for m, tr in trajs.items():
+        x = tr.extra
+        if m.startswith("ekf"):
+            metrics[m].update({"speed_scale": x["speed_scale"], "turn_scale": x["turn_scale"],
+                               "calibration": list(x["calibration"]),
+                               "landmarks": x["landmarks"], "counts": x["counts"],
+                               "robot_sightings": x["robot_sightings"]})
     return metrics, trajs
 
 
@@ -86,7 +111,7 @@ def format_table(results: dict) -> str:
     for robot, per in results.items():
         for m, r in per.items():
             lines.append(f"{robot:>5} {m:<15}" + "".join(f"{r[c]:>15.3f}" for c in cols))
-    for m in METHODS:
+    for m in (*METHODS, "ekf_cooperative"):
         vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
         if vals:
             lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>15.3f}")
@@ -100,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--correspondences", choices=("known", "unknown"), default="known")
     p.add_argument("--json", type=Path, help="write results here")
     p.add_argument("--cooperative", action="store_true",
-                   help="also use sightings of other robots (not implemented: refused)")
+                   help="also run EKF-SLAM that uses sightings of the other robots, placed at "
+                        "their own (non-cooperative) EKF estimates: needs every robot's logs")
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
     p.add_argument("--lag-s", type=float, default=MrclamConfig.lag_s,
                    help="command-to-motion delay in seconds")
@@ -111,31 +137,36 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.cooperative:
-        print("--cooperative: robot-to-robot sightings are not used yet", file=sys.stderr)
-        return 2
     methods = tuple(m for m in args.methods.split(",") if m)
     bad = [m for m in methods if m not in METHODS]
     if bad:
         print(f"unknown method(s) {bad}; choose from {METHODS}", file=sys.stderr)
         return 2
     try:
-        data = load_dataset(args.dataset_dir, args.robot)
+        # Cooperative mode needs the other robots' estimates, hence all logs.
+        data = load_dataset(args.dataset_dir, None if args.cooperative else args.robot)
     except (FileNotFoundError, ValueError) as exc:
         print(f"cannot load {args.dataset_dir}: {exc}", file=sys.stderr)
         return 2
     cfg = replace(MrclamConfig(), lag_s=args.lag_s)
-    scfg = SlamConfig()
+    scfg = slam_config()
+    known = args.correspondences == "known"
+    logs = {n: slice_log(log, *args.slice) if args.slice else log
+            for n, log in data.robots.items()}
+    wanted = args.robot or sorted(logs)
+    first: dict[int, Trajectory] = {}
+    if args.cooperative:
+        first = {n: ekf_slam(log, cfg, scfg, known=known) for n, log in logs.items()}
     results = {}
-    for n, log in data.robots.items():
-        if args.slice:
-            log = slice_log(log, *args.slice)
-        results[str(n)], _ = run_robot(log, cfg, scfg, args.correspondences == "known",
-                                       methods)
+    for n in wanted:
+        others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None
+        results[str(n)], _ = run_robot(logs[n], cfg, scfg, known, methods, others,
+                                       first.get(n))
     print(format_table(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2))
+        args.json.write_text(json.dumps({"methods": METHOD_NOTES, "correspondences":
+                                         args.correspondences, "robots": results}, indent=2))
     return 0
 
 

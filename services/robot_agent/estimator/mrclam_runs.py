@@ -8,7 +8,7 @@ are estimated online by the EKF as two extra states (from odometry + landmark si
 
 Every method starts from the ground-truth pose at the first odometry record (the MR.CLAM
 convention: the world frame is Vicon's), so errors are reported without any alignment.
-Only landmark sightings (subjects > 5) are used unless ``cooperative`` is set.
+Only landmark sightings (subjects > 5) are used unless ``others`` is given (cooperative).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 
 from shared.codec import check
 
-from .geometry import wrap
+from .geometry import range_bearing, wrap
 from .mrclam_data import RobotLog
 from .slam import EkfSlam, SlamConfig
 
@@ -39,11 +39,14 @@ class MrclamConfig:
     # Extra range std per metre of range (far sightings are noisier).
     range_std_per_m: float = 0.0
     # Bearing std (robust sigma 0.004-0.018 rad, inflated: timing error while turning).
-    bearing_std_rad: float = 0.04
+    bearing_std_rad: float = 0.025
     # Sightings closer than this are dropped (heavy short-range tail of the range error).
     min_range_m: float = 0.3
     # Sightings farther than this are dropped (beyond the arena, misreads).
     max_range_m: float = 7.0
+    # Cooperative mode: factor on another robot's position covariance when it is used as a
+    # moving landmark (its estimate is correlated with ours through the shared landmarks).
+    coop_cov_inflation: float = 2.0
     # Resampling period of trajectories before evaluation.
     eval_dt_s: float = 0.1
     # Max time offset when pairing an estimate with a ground-truth sample.
@@ -62,6 +65,7 @@ class Trajectory:
     theta: np.ndarray
     runtime_s: float
     extra: dict
+    cov_xy: np.ndarray | None = None  # (N, 3) position covariance xx, xy, yy per pose
 
 
 def segments(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,19 +111,53 @@ def dead_reckoning(log: RobotLog, cfg: MrclamConfig) -> Trajectory:
 
 
 def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
-             cooperative: bool = False) -> Trajectory:
-    """Range-bearing EKF-SLAM; landmarks are not given (known: barcode = landmark key)."""
+             others: dict[int, Trajectory] | None = None,
+             calibration_pass: bool = False) -> Trajectory:
+    """Range-bearing EKF-SLAM; landmarks are not given (known: barcode = landmark key).
+
+    ``others`` (cooperative mode): estimated trajectories of the other robots (subject ->
+    Trajectory with ``cov_xy``). A sighting of robot j is then a range-bearing update
+    against j's estimated position at that time, its covariance inflated by j's position
+    covariance (times ``cfg.coop_cov_inflation``, for the correlation it ignores).
+
+    ``calibration_pass``: run the filter over the log once, keep only its estimated odometry
+    calibration (k_v, k_w, a; from odometry + sightings, never ground truth), and run again
+    starting from it (prior stds quartered). It targets the heading drift of the first,
+    uncalibrated minute, which a filter cannot undo later: the map is built in that frame.
+    It is offline (it reads the log twice), so it is reported as its own method.
+    """
     t_start = time.perf_counter()
+    scales, factor = (1.0, 1.0, 0.0), 1.0
+    if calibration_pass:
+        first = ekf_slam(log, cfg, scfg, known, others)
+        scales, factor = first.extra["calibration"], 0.25
     ts, v, w = segments(log, cfg.lag_s)
-    meas = usable_measurements(log, cfg, cooperative=False)
-    ekf = EkfSlam(scfg, *initial_pose(log, log.odom[0, 0]))
-    out = np.empty((len(ts) + len(meas), 4))
+    meas = usable_measurements(log, cfg, cooperative=others is not None)
+    ekf = EkfSlam(scfg, *initial_pose(log, log.odom[0, 0]), scales=scales,
+                  scale_std_factor=factor)
+    out = np.empty((len(ts) + len(meas), 7))
     n_out = 0
     mi = 0
     t_now = ts[0]
+    coop = {"used": 0, "rejected": 0}
+
+    def observe(row):
+        if row[1] > N_ROBOTS:
+            _observe(ekf, cfg, row, known)
+        elif others is not None and int(row[1]) in others:
+            ok = _observe_robot(ekf, cfg, row, others[int(row[1])])
+            if ok is not None:
+                coop["used" if ok else "rejected"] += 1
+
+    def record():
+        nonlocal n_out
+        c = ekf.cov
+        out[n_out] = t_now, *ekf.pose, c[0, 0], c[0, 1], c[1, 1]
+        n_out += 1
+
     # Sightings before motion starts: the robot stands still at its initial pose.
     while mi < len(meas) and meas[mi, 0] < t_now:
-        _observe(ekf, cfg, meas[mi], known)
+        observe(meas[mi])
         mi += 1
     for k in range(len(ts)):
         t_end = ts[k + 1] if k + 1 < len(ts) else ts[k] + 0.015
@@ -128,26 +166,41 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
             if tm > t_now:
                 ekf.predict_velocity(v[k], w[k], tm - t_now)
                 t_now = tm
-            _observe(ekf, cfg, meas[mi], known)
+            observe(meas[mi])
             mi += 1
-            out[n_out] = t_now, *ekf.pose
-            n_out += 1
+            record()
         if t_end > t_now:
             ekf.predict_velocity(v[k], w[k], t_end - t_now)
             t_now = t_end
         if k % 64 == 0 and not known:
             ekf.prune(t_now)
-        out[n_out] = t_now, *ekf.pose
-        n_out += 1
+        record()
     out = out[:n_out]
     extra = {"counts": dict(ekf.counts), "speed_scale": ekf.scales[0],
              "turn_scale": ekf.scales[1], "landmarks": len(ekf.landmarks()),
+             "calibration": ekf.calibration, "robot_sightings": coop,
              "landmark_map": {int(k): [float(a) for a in xy] for k, xy in ekf.landmarks().items()}}
     return Trajectory(out[:, 0], out[:, 1], out[:, 2], out[:, 3],
-                      time.perf_counter() - t_start, extra)
+                      time.perf_counter() - t_start, extra, cov_xy=out[:, 4:7])
 
 
 def _observe(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray, known: bool) -> None:
     _, subj, r, b = row
     ekf.observe(float(r), float(b), measurement_cov(cfg, float(r)),
                 key=int(subj) if known else None, t_s=float(row[0]))
+
+
+def _observe_robot(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray,
+                   other: Trajectory) -> bool | None:
+    """Sighting of another robot at its estimated position; None when it has no estimate then."""
+    t, _, r, b = (float(a) for a in row)
+    if t < other.t[0] or t > other.t[-1]:
+        return None
+    k = min(int(np.searchsorted(other.t, t)), len(other.t) - 1)
+    xy = np.array([other.x[k], other.y[k]])
+    cxx, cxy, cyy = other.cov_xy[k] * cfg.coop_cov_inflation
+    _, _, Hl = range_bearing(ekf.pose, xy)
+    R = measurement_cov(cfg, r) + Hl @ np.array([[cxx, cxy], [cxy, cyy]]) @ Hl.T
+    before = ekf.counts["updated"]
+    ekf.update_range_bearing(xy, r, b, R)
+    return ekf.counts["updated"] > before

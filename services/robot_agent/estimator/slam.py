@@ -1,8 +1,10 @@
 """EKF-SLAM with structured, block-sparse updates.
 
-State: robot pose (x, y, theta), two odometry calibration factors (forward speed scale k_v,
-turn-rate scale k_w, estimated online from the data itself), then two entries per
-landmark, added as landmarks are first seen. Storage is exactly n x n and reallocated only when a landmark is added or removed.
+State: robot pose (x, y, theta), three odometry calibration factors (forward speed scale
+k_v, turn-rate scale k_w and its left/right asymmetry a: left turns scale by k_w + a, right
+turns by k_w - a; wheeled and legged platforms alike turn asymmetrically, and under a
+wiggling command the asymmetry is a steady heading drift), estimated online from the data itself, then two
+entries per landmark, added as landmarks are first seen. Storage is exactly n x n and reallocated only when a landmark is added or removed.
 
 Cost: a prediction touches the 5x5 robot block and the robot rows of the cross terms
 (O(n)). A landmark update forms P H^T from the 5 relevant columns (O(n)) and applies the
@@ -29,7 +31,7 @@ from shared.codec import check
 
 from .geometry import landmark_from_range_bearing, range_bearing, wrap
 
-NR = 5  # robot block: x, y, theta, k_v, k_w
+NR = 6  # robot block: x, y, theta, k_v, k_w, a (turn scale k_w + a left, k_w - a right)
 
 
 @dataclass(frozen=True)
@@ -48,11 +50,18 @@ class SlamConfig:
     trans_std_per_sqrt_s: float = 0.02
     # Heading noise growing with time, rad/sqrt(s).
     rot_std_per_sqrt_s: float = 0.02
+    # Heading random walk per sqrt(radian turned): unlike the per-step fractions above it does
+    # not shrink when the same motion arrives in more, smaller increments (rate invariant).
+    rot_std_per_sqrt_rad: float = 0.0
+    # Translation random walk per sqrt(metre travelled), rate invariant.
+    trans_std_per_sqrt_m: float = 0.0
     # Initial std of the forward-speed scale k_v (starts at 1.0); 0 keeps it fixed at 1.
     speed_scale_std: float = 0.15
     # Initial std of the turn-rate scale k_w (starts at 1.0); 0 keeps it fixed at 1.
     turn_scale_std: float = 0.2
-    # Random walk of both scales per sqrt(second) (lets them follow battery, floor, wear).
+    # Initial std of the left/right turn-scale asymmetry a (starts at 0); 0 keeps it at 0.
+    turn_asym_std: float = 0.05
+    # Random walk of the scales per sqrt(second) (lets them follow battery, floor, wear).
     scale_rw_per_sqrt_s: float = 2e-4
     # Default range std of a range-bearing sighting.
     range_std_m: float = 0.1
@@ -62,6 +71,11 @@ class SlamConfig:
     yaw_meas_std_rad: float = 0.02
     # Mahalanobis gate (chi-square, 2 dof) to accept a sighting of a landmark (99.9 %).
     gate_chi2: float = 13.8
+    # Huber threshold on the Mahalanobis distance squared of a landmark sighting: beyond it
+    # the sighting's covariance is inflated by sqrt(NIS / huber_chi2) (an M-estimator weight)
+    # instead of taking it at face value; 0 disables. A robust update degrades gracefully
+    # where a hard gate has a cliff (one refused sighting changes the whole run).
+    huber_chi2: float = 0.0
     # Unknown correspondences: a sighting farther than this from every landmark is new.
     new_landmark_chi2: float = 40.0
     # Accepted sightings that confirm a tentative landmark.
@@ -70,6 +84,12 @@ class SlamConfig:
     tentative_timeout_s: float = 20.0
     # Consecutive refused sightings after which a tentative landmark is re-initialised.
     reinit_rejects: int = 3
+    # Sightings of confirmed landmarks refused in a row (gate) after which the robot is taken
+    # to be lost rather than the sightings wrong: the pose covariance is inflated.
+    lost_after_rejects: int = 0
+    # Heading and position std added to the pose when the robot is taken to be lost.
+    lost_inflate_rad: float = 0.3
+    lost_inflate_m: float = 0.3
     # Hard cap on landmarks in the state (new ones are refused beyond it).
     max_landmarks: int = 500
     # Floor kept on the covariance diagonal whenever P is symmetrised.
@@ -113,22 +133,27 @@ class EkfSlam:
     """EKF-SLAM over pose + odometry scales + point landmarks (range-bearing)."""
 
     def __init__(self, cfg: SlamConfig, x_m: float, y_m: float, theta_rad: float,
-                 pose_std=(0.02, 0.02, 0.01)):
+                 pose_std=(0.02, 0.02, 0.01), scales=(1.0, 1.0, 0.0), scale_std_factor=1.0):
+        """``scales``: initial (k_v, k_w, a), e.g. from an earlier calibration; their prior
+        stds are the config's times ``scale_std_factor``."""
         self.cfg = cfg
         self._x = np.zeros(NR)
         self._P = np.zeros((NR, NR))  # C-contiguous, exactly n x n (BLAS updates it in place)
         self._since_sym = 0
-        self._x[:NR] = [x_m, y_m, wrap(theta_rad), 1.0, 1.0]
+        self._x[:NR] = [x_m, y_m, wrap(theta_rad), *scales]
         self._P[:3, :3] = np.diag(np.square(np.asarray(pose_std, float)))
-        self._P[3, 3] = cfg.speed_scale_std ** 2
-        self._P[4, 4] = cfg.turn_scale_std ** 2
+        f2 = scale_std_factor ** 2
+        self._P[3, 3] = cfg.speed_scale_std ** 2 * f2
+        self._P[4, 4] = cfg.turn_scale_std ** 2 * f2
+        self._P[5, 5] = cfg.turn_asym_std ** 2 * f2
+        self._reject_streak = 0
         self.n = NR
         self.info: list[LandmarkInfo] = []
         self.slot: dict[int, int] = {}
         self._next_key = 1_000_000
         self.t_s = 0.0
         self.counts = {"updated": 0, "new": 0, "reinit": 0, "rejected": 0, "ambiguous": 0,
-                       "full": 0, "pruned": 0}
+                       "full": 0, "pruned": 0, "lost": 0}
 
     # -- read-out ---------------------------------------------------------------------------
     @property
@@ -154,8 +179,18 @@ class EkfSlam:
 
     @property
     def scales(self) -> tuple[float, float]:
-        """Current (speed scale, turn-rate scale) estimates."""
+        """Current (speed scale, mean turn-rate scale) estimates."""
         return float(self._x[3]), float(self._x[4])
+
+    @property
+    def calibration(self) -> tuple[float, float, float]:
+        """(k_v, k_w, a): the odometry calibration states."""
+        return float(self._x[3]), float(self._x[4]), float(self._x[5])
+
+    @property
+    def turn_scales(self) -> tuple[float, float]:
+        """Turn-rate scale of left (positive) and right (negative) turns."""
+        return float(self._x[4] + self._x[5]), float(self._x[4] - self._x[5])
 
     @property
     def state(self) -> np.ndarray:
@@ -176,9 +211,10 @@ class EkfSlam:
     # -- prediction -------------------------------------------------------------------------
     def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
                          dt_s: float = 0.0) -> None:
-        """Robot-frame increment at the step start, scaled by the estimated k_v, k_w."""
+        """Robot-frame increment at the step start, scaled by the estimated k_v, k_w +/- a."""
         cfg, x, P, n = self.cfg, self._x, self._P, self.n
-        kv, kw = x[3], x[4]
+        sgn = 1.0 if dtheta_rad >= 0.0 else -1.0
+        kv, kw = x[3], x[4] + sgn * x[5]
         ex, ey, et = kv * dx_m, kv * dy_m, kw * dtheta_rad
         th = x[2]
         c, s = math.cos(th), math.sin(th)
@@ -191,23 +227,26 @@ class EkfSlam:
         F[0, 3] = c * dx_m - s * dy_m
         F[1, 3] = s * dx_m + c * dy_m
         F[2, 4] = dtheta_rad
+        F[2, 5] = sgn * dtheta_rad
         d = math.hypot(ex, ey)
         sx = cfg.trans_noise_frac * d
         sy = cfg.lateral_noise_frac * d
         st = cfg.rot_noise_frac * abs(et) + cfg.rot_per_m_rad * d
-        qt = cfg.trans_std_per_sqrt_s ** 2 * dt_s + 1e-10
+        qt = cfg.trans_std_per_sqrt_s ** 2 * dt_s + cfg.trans_std_per_sqrt_m ** 2 * d + 1e-10
         sx2, sy2 = sx * sx + qt, sy * sy + qt
         Q = np.zeros((NR, NR))
         Q[0, 0] = c * c * sx2 + s * s * sy2
         Q[1, 1] = s * s * sx2 + c * c * sy2
         Q[0, 1] = Q[1, 0] = c * s * (sx2 - sy2)
-        Q[2, 2] = st * st + cfg.rot_std_per_sqrt_s ** 2 * dt_s + 1e-10
+        Q[2, 2] = (st * st + cfg.rot_std_per_sqrt_s ** 2 * dt_s
+                   + cfg.rot_std_per_sqrt_rad ** 2 * abs(et) + 1e-10)
         if dt_s > 0.0:
             q = cfg.scale_rw_per_sqrt_s ** 2 * dt_s
             if P[3, 3] > 0:
                 Q[3, 3] = q
-            if P[4, 4] > 0:
-                Q[4, 4] = q
+            for i in (4, 5):
+                if P[i, i] > 0:
+                    Q[i, i] = q
         P[:NR, :NR] = F @ P[:NR, :NR] @ F.T + Q
         if n > NR:
             P[:NR, NR:n] = F @ P[:NR, NR:n]
@@ -224,15 +263,19 @@ class EkfSlam:
 
     # -- generic sparse update --------------------------------------------------------------
     def _update(self, idx: np.ndarray, Hs: np.ndarray, y: np.ndarray, R: np.ndarray,
-                gate: float | None) -> float:
+                gate: float | None, huber: float = 0.0) -> float:
         """EKF update with H nonzero only in columns ``idx``; returns NIS (before update)."""
         n, P = self.n, self._P
         C = P[:n, idx] @ Hs.T  # P H^T, n x m
-        S = Hs @ C[idx] + R
+        HPH = Hs @ C[idx]
+        S = HPH + R
         Si = np.linalg.inv(S)
         nis = float(y @ Si @ y)
         if gate is not None and nis > gate:
             return nis
+        if huber > 0.0 and nis > huber:
+            S = HPH + R * math.sqrt(nis / huber)
+            Si = np.linalg.inv(S)
         K = C @ Si
         self._x[:n] += K @ y
         self._x[2] = wrap(self._x[2])
@@ -323,7 +366,27 @@ class EkfSlam:
         for k in stale:
             self.remove_landmark(k)
 
+    def _lost(self, j: int) -> bool:
+        """Count a refused sighting of a confirmed landmark; after ``lost_after_rejects`` in a
+        row the pose (not the sightings) is taken to be wrong: inflate its covariance so the
+        next sightings can pull it back (returns True when it did)."""
+        cfg = self.cfg
+        if not self.info[j].confirmed or cfg.lost_after_rejects <= 0:
+            return False
+        self._reject_streak += 1
+        if self._reject_streak < cfg.lost_after_rejects:
+            return False
+        self._reject_streak = 0
+        P = self._P
+        P[0, 0] += cfg.lost_inflate_m ** 2
+        P[1, 1] += cfg.lost_inflate_m ** 2
+        P[2, 2] += cfg.lost_inflate_rad ** 2
+        self.counts["lost"] += 1
+        return True
+
     def _accept(self, j: int, t_s: float) -> None:
+        if self.info[j].confirmed:
+            self._reject_streak = 0
         inf = self.info[j]
         inf.hits += 1
         inf.rejects = 0
@@ -349,7 +412,10 @@ class EkfSlam:
                 ok = self._add(key, r_m, bearing_rad, R, t)
                 return self._count(ObserveResult("new" if ok else "full", key))
             idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
-            nis = self._update(idx, Hs, y, R, cfg.gate_chi2)
+            nis = self._update(idx, Hs, y, R, cfg.gate_chi2, cfg.huber_chi2)
+            if nis > cfg.gate_chi2 and self._lost(j):
+                idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
+                nis = self._update(idx, Hs, y, R, cfg.gate_chi2, cfg.huber_chi2)
             if nis <= cfg.gate_chi2:
                 self._accept(j, t)
                 return self._count(ObserveResult("updated", key, nis))
