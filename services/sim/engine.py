@@ -25,7 +25,7 @@ from services.sim.sensors import (
     sonar_directions,
     wrap_angle,
 )
-from services.sim.world import SONAR_GEOMGROUP, World, build_world
+from services.sim.world import ROBOT_JOINTS, SONAR_GEOMGROUP, World, build_world
 from shared.messages import (
     CameraFrame,
     ImuBatch,
@@ -63,13 +63,11 @@ class TickSensors:
 
 @dataclass
 class _RobotState:
+    # Views into the Simulation's per-robot arrays (one row each), so that the control loop
+    # works on all robots at once with a few numpy operations per physics step.
     cmd_v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # commanded vx, vy, wz
     cur_v: np.ndarray = field(default_factory=lambda: np.zeros(3))  # ramped vx, vy, wz
     head: tuple[float, float] = (0.0, 0.0)  # head yaw, pitch targets
-    phase: float = 0.0  # gait phase in steps
-    imu_t: list[float] = field(default_factory=list)
-    imu_gyro: list[tuple[float, float, float]] = field(default_factory=list)
-    imu_accel: list[tuple[float, float, float]] = field(default_factory=list)
     prev_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)
     in_contact: bool = False
     free_ticks: int = 10**9  # ticks since the last contact
@@ -86,6 +84,10 @@ def flame_sequence(n: int, length: int = 64) -> list[int]:
         allowed = [k for k in range(n) if k not in seq[-2:]] or list(range(n))
         seq.append(int(rng.choice(allowed)))
     return seq
+
+
+def _clip(v: float, limit: float) -> float:
+    return min(max(float(v), -limit), limit)
 
 
 def _rpy(xmat: np.ndarray) -> tuple[float, float, float]:
@@ -107,7 +109,21 @@ class Simulation:
         self.model = self.world.model
         self.data = mujoco.MjData(self.model)
         self.tick = 0
-        self.state = {rid: _RobotState() for rid in self.ids}
+        n = len(self.ids)
+        self._cmd = np.zeros((n, 3))  # commanded vx, vy, wz per robot
+        self._cur = np.zeros((n, 3))  # ramped vx, vy, wz per robot
+        self._phase = np.zeros(n)  # gait phase in steps
+        self.state = {rid: _RobotState(self._cmd[i], self._cur[i]) for i, rid in enumerate(self.ids)}
+        robots = [self.world.robots[rid] for rid in self.ids]
+        self._act = {j: np.array([ri.act[j] for ri in robots], dtype=int) for j in ROBOT_JOINTS}
+        self._yaw_q = np.array([ri.qpos["yaw"] for ri in robots], dtype=int)
+        self._vmax = np.array([cfg.max_vx_mps, max(cfg.max_vy_mps, 1e-9), cfg.max_wz_radps])
+        # Raw (noise-free) IMU samples of the current tick: (robots, samples, gyro xyz + accel xyz);
+        # noise is added per robot in sense(), in one draw per tick.
+        self._imu_idx = np.array([list(range(ri.gyro_adr, ri.gyro_adr + 3)) +
+                                  list(range(ri.accel_adr, ri.accel_adr + 3)) for ri in robots], dtype=int)
+        self._imu_raw = np.zeros((n, cfg.imu_samples, 6))
+        self._imu_t: list[float] = []
         self._sonar, self._imu, self._odo = {}, {}, {}
         for i, rid in enumerate(self.ids):
             ri = self.world.robots[rid]
@@ -126,7 +142,7 @@ class Simulation:
         mujoco.mj_forward(self.model, self.data)
         self._imu_period = cfg.substeps // cfg.imu_samples
         for i in range(cfg.imu_samples):  # tick 0's batch: the robots standing still
-            self._sample_imu(-(cfg.imu_samples - 1 - i) * cfg.dt_s / cfg.imu_samples)
+            self._sample_imu(i, -(cfg.imu_samples - 1 - i) * cfg.dt_s / cfg.imu_samples)
         self.renderer = mujoco.Renderer(self.model, cfg.height_px, cfg.width_px) if render else None
         self._flame_seq = flame_sequence(cfg.fire_flicker_frames)
         self._vopt = mujoco.MjvOption()
@@ -151,8 +167,9 @@ class Simulation:
         q[ri.qpos["x"]], q[ri.qpos["y"]], q[ri.qpos["yaw"]] = x, y, yaw
         q[ri.qpos["head_yaw"]], q[ri.qpos["head_pitch"]] = head_yaw, head_pitch
         self.data.qvel[:] = 0.0
-        st.head, st.prev_pose = (head_yaw, head_pitch), (x, y, yaw)
-        st.cmd_v, st.cur_v = np.zeros(3), np.zeros(3)
+        st.prev_pose = (x, y, yaw)
+        st.cmd_v[:], st.cur_v[:] = 0.0, 0.0
+        self._set_head(rid, head_yaw, head_pitch)
         odo = self._odo[rid]
         odo.x, odo.y, odo.theta = x, y, yaw
         mujoco.mj_forward(self.model, self.data)
@@ -164,11 +181,16 @@ class Simulation:
     def apply(self, rid: str, cmd: MotionCommand) -> None:
         """Store a command (clamped to the NAO's limits); it holds until the next one."""
         c, g, st = self.cfg, self.geom, self.state[rid]
-        st.cmd_v = np.array([np.clip(cmd.vx_mps, -c.max_vx_mps, c.max_vx_mps),
-                             np.clip(cmd.vy_mps, -c.max_vy_mps, c.max_vy_mps),
-                             np.clip(cmd.wz_radps, -c.max_wz_radps, c.max_wz_radps)])
-        st.head = (float(np.clip(cmd.head_yaw_rad, -g.head_yaw_limit_rad, g.head_yaw_limit_rad)),
-                   float(np.clip(cmd.head_pitch_rad, g.head_pitch_min_rad, g.head_pitch_max_rad)))
+        st.cmd_v[:] = (_clip(cmd.vx_mps, c.max_vx_mps), _clip(cmd.vy_mps, c.max_vy_mps),
+                       _clip(cmd.wz_radps, c.max_wz_radps))
+        self._set_head(rid, _clip(cmd.head_yaw_rad, g.head_yaw_limit_rad),
+                       min(max(float(cmd.head_pitch_rad), g.head_pitch_min_rad), g.head_pitch_max_rad))
+
+    def _set_head(self, rid: str, head_yaw: float, head_pitch: float) -> None:
+        """Head servo targets hold until the next command (MuJoCo keeps ctrl between steps)."""
+        ri = self.world.robots[rid]
+        self.state[rid].head = (head_yaw, head_pitch)
+        self.data.ctrl[ri.act["head_yaw"]], self.data.ctrl[ri.act["head_pitch"]] = head_yaw, head_pitch
 
     # --- physics ----------------------------------------------------------------------------
     def advance(self) -> None:
@@ -178,17 +200,14 @@ class Simulation:
         ts = cfg.physics_timestep_s
         dv = np.array([ACCEL_LIMIT_MPS2, ACCEL_LIMIT_MPS2, TURN_ACCEL_LIMIT_RADPS2]) * ts
         touched = np.zeros(len(self.ids), dtype=bool)
-        for rid in self.ids:
-            st = self.state[rid]
-            st.imu_t, st.imu_gyro, st.imu_accel = [], [], []
+        self._imu_t = []
         for j in range(cfg.substeps):
-            for rid in self.ids:
-                self._control(rid, dv, ts)
+            self._control(dv, ts)
             mujoco.mj_step(m, d)
             if d.ncon:
                 touched |= self._touching()
             if (j + 1) % self._imu_period == 0:
-                self._sample_imu(self.t_s + (j + 1) * ts)
+                self._sample_imu((j + 1) // self._imu_period - 1, self.t_s + (j + 1) * ts)
         for i, rid in enumerate(self.ids):
             st = self.state[rid]
             # A collision is a contact after at least collision_gap_s without one (a bounce
@@ -201,24 +220,24 @@ class Simulation:
         self.tick += 1
         self.step_ms.append((time.perf_counter() - t0) * 1e3)
 
-    def _control(self, rid: str, dv: np.ndarray, ts: float) -> None:
-        ri, st, d, cfg = self.world.robots[rid], self.state[rid], self.data, self.cfg
-        st.cur_v = st.cur_v + np.clip(st.cmd_v - st.cur_v, -dv, dv)
-        vx, vy, wz = st.cur_v
-        yaw = d.qpos[ri.qpos["yaw"]]
-        c, s = math.cos(yaw), math.sin(yaw)
-        d.ctrl[ri.act["x"]] = c * vx - s * vy
-        d.ctrl[ri.act["y"]] = s * vx + c * vy
-        d.ctrl[ri.act["yaw"]] = wz
-        amp = min(1.0, max(abs(vx) / cfg.max_vx_mps, abs(vy) / max(cfg.max_vy_mps, 1e-9),
-                           abs(wz) / cfg.max_wz_radps))
-        if amp > 0.02:
-            st.phase += cfg.gait.step_hz * ts
-        ph = 2 * math.pi * st.phase
-        d.ctrl[ri.act["bob"]] = cfg.gait.bob_m * amp * math.cos(ph)
-        d.ctrl[ri.act["sway"]] = cfg.gait.sway_rad * amp * math.sin(ph / 2)
-        d.ctrl[ri.act["pitch"]] = cfg.gait.pitch_rad * amp * math.sin(ph)
-        d.ctrl[ri.act["head_yaw"]], d.ctrl[ri.act["head_pitch"]] = st.head
+    def _control(self, dv: np.ndarray, ts: float) -> None:
+        """One physics step's actuator targets for every robot at once: velocities ramped
+        toward the commands within the acceleration limits, turned into the world frame, and
+        the gait oscillation scaled by how fast the robot walks."""
+        d, gait, a, cur = self.data, self.cfg.gait, self._act, self._cur
+        cur += np.minimum(np.maximum(self._cmd - cur, -dv), dv)
+        vx, vy, wz = cur[:, 0], cur[:, 1], cur[:, 2]
+        yaw = d.qpos[self._yaw_q]
+        c, s = np.cos(yaw), np.sin(yaw)
+        d.ctrl[a["x"]] = c * vx - s * vy
+        d.ctrl[a["y"]] = s * vx + c * vy
+        d.ctrl[a["yaw"]] = wz
+        amp = np.minimum(1.0, (np.abs(cur) / self._vmax).max(axis=1))
+        self._phase += np.where(amp > 0.02, gait.step_hz * ts, 0.0)
+        ph = 2 * math.pi * self._phase
+        d.ctrl[a["bob"]] = gait.bob_m * amp * np.cos(ph)
+        d.ctrl[a["sway"]] = gait.sway_rad * amp * np.sin(ph / 2)
+        d.ctrl[a["pitch"]] = gait.pitch_rad * amp * np.sin(ph)
 
     def _touching(self) -> np.ndarray:
         """Which robots have a contact with anything but themselves right now."""
@@ -232,46 +251,55 @@ class Simulation:
                 out[b] = True
         return out
 
-    def _sample_imu(self, t: float) -> None:
-        sd = self.data.sensordata
-        for rid in self.ids:
-            ri, st = self.world.robots[rid], self.state[rid]
-            g, a = self._imu[rid].sample(sd[ri.gyro_adr:ri.gyro_adr + 3], sd[ri.accel_adr:ri.accel_adr + 3])
-            st.imu_t.append(round(t, 9))
-            st.imu_gyro.append((float(g[0]), float(g[1]), float(g[2])))
-            st.imu_accel.append((float(a[0]), float(a[1]), float(a[2])))
+    def _sample_imu(self, i: int, t: float) -> None:
+        """Store the true gyro and accelerometer of every robot as this tick's sample i."""
+        self._imu_raw[:, i, :] = self.data.sensordata[self._imu_idx]
+        self._imu_t.append(round(t, 9))
 
     # --- sensors ----------------------------------------------------------------------------
     def sense(self) -> TickSensors:
         """Every sensor of this tick (camera and sonar only on their ticks)."""
-        m, d, cfg, k, t = self.model, self.data, self.cfg, self.tick, self.t_s
+        kinds = self.begin_sense()
+        return TickSensors(self.tick, self.t_s, kinds, {rid: self.sense_robot(rid) for rid in self.ids})
+
+    def begin_sense(self) -> list[str]:
+        """Bring positions up to date for this tick's sensors and return the kinds due; then
+        call :meth:`sense_robot` once per robot, in ``ids`` order. (The service publishes each
+        robot's sensors as soon as they exist, so that agent starts on its camera frame while
+        the sim renders the next robot's.)"""
+        m, d, cfg, k = self.model, self.data, self.cfg, self.tick
         mujoco.mj_kinematics(m, d)  # positions consistent with qpos (mj_step leaves them stale)
         mujoco.mj_comPos(m, d)
         mujoco.mj_camlight(m, d)
         self._flicker()
-        sonar_now = k % cfg.sonar_every_ticks == 0
-        camera_now = k % cfg.camera_every_ticks == 0 and self.renderer is not None
-        out: dict[str, RobotSensors] = {}
-        for rid in self.ids:
-            ri, st = self.world.robots[rid], self.state[rid]
-            x, y, th = self.truth_pose(rid)
-            roll, pitch, yaw = _rpy(d.site_xmat[ri.imu_site])
-            r, p, yw = self._imu[rid].angles(roll, pitch, yaw, cfg.dt_s)
-            imu = ImuBatch(rid, k, t, list(st.imu_t), list(st.imu_gyro), list(st.imu_accel), r, p, yw)
-            inc = increment_in_frame(*st.prev_pose, x, y, th)
-            st.prev_pose = (x, y, th)
-            odo = self._odo[rid]
-            ox, oy, oth = odo.step(*inc)
-            odom = OdometryIncrement(rid, k, t, ox, oy, oth, odo.x, odo.y, odo.theta)
-            truth = TruthPose(rid, k, t, x, y, float(d.qpos[ri.qpos["bob"]]), th, st.collisions)
-            rs = RobotSensors(imu, odom, truth)
-            if sonar_now:
-                rs.sonar = self._sonar_reading(rid, x, y, th)
-            if camera_now:
-                rs.camera = self._camera_frame(rid)
-            out[rid] = rs
-        kinds = ["imu", "odometry"] + (["sonar"] if sonar_now else []) + (["camera"] if camera_now else [])
-        return TickSensors(k, t, kinds, out)
+        self._sonar_now = k % cfg.sonar_every_ticks == 0
+        self._camera_now = k % cfg.camera_every_ticks == 0 and self.renderer is not None
+        return ["imu", "odometry"] + (["sonar"] if self._sonar_now else []) + (["camera"] if self._camera_now else [])
+
+    def sense_robot(self, rid: str) -> RobotSensors:
+        """One robot's sensors of this tick (after :meth:`begin_sense`)."""
+        d, cfg, k, t = self.data, self.cfg, self.tick, self.t_s
+        ri, st = self.world.robots[rid], self.state[rid]
+        x, y, th = self.truth_pose(rid)
+        roll, pitch, yaw = _rpy(d.site_xmat[ri.imu_site])
+        imu_model = self._imu[rid]
+        raw = self._imu_raw[self.ids.index(rid)]
+        gyro, accel = imu_model.sample_batch(raw[:, :3], raw[:, 3:])
+        r, p, yw = imu_model.angles(roll, pitch, yaw, cfg.dt_s)
+        imu = ImuBatch(rid, k, t, list(self._imu_t), [tuple(v) for v in gyro.tolist()],
+                       [tuple(v) for v in accel.tolist()], r, p, yw)
+        inc = increment_in_frame(*st.prev_pose, x, y, th)
+        st.prev_pose = (x, y, th)
+        odo = self._odo[rid]
+        ox, oy, oth = odo.step(*inc)
+        odom = OdometryIncrement(rid, k, t, ox, oy, oth, odo.x, odo.y, odo.theta)
+        truth = TruthPose(rid, k, t, x, y, float(d.qpos[ri.qpos["bob"]]), th, st.collisions)
+        rs = RobotSensors(imu, odom, truth)
+        if self._sonar_now:
+            rs.sonar = self._sonar_reading(rid, x, y, th)
+        if self._camera_now:
+            rs.camera = self._camera_frame(rid)
+        return rs
 
     def _flicker(self) -> None:
         mats = self.world.fire_materials

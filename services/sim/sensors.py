@@ -115,8 +115,17 @@ class ImuModel:
         self.yaw_error = 0.0
 
     def sample(self, gyro_true: np.ndarray, accel_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        g = np.asarray(gyro_true, float) + self.gyro_bias + self.rng.normal(0, self.p.gyro_sigma_radps, 3)
-        a = np.asarray(accel_true, float) + self.accel_bias + self.rng.normal(0, self.p.accel_sigma_mps2, 3)
+        """One sample: true (3,) vectors -> measured (3,) vectors."""
+        g, a = self.sample_batch(np.reshape(gyro_true, (1, 3)), np.reshape(accel_true, (1, 3)))
+        return g[0], a[0]
+
+    def sample_batch(self, gyro_true: np.ndarray, accel_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """k samples at once: true (k, 3) arrays -> measured (k, 3) arrays (one noise draw
+        per tick instead of one per sample: the sim calls this once per robot and tick)."""
+        g = np.asarray(gyro_true, float)
+        a = np.asarray(accel_true, float)
+        g = g + self.gyro_bias + self.rng.normal(0, self.p.gyro_sigma_radps, g.shape)
+        a = a + self.accel_bias + self.rng.normal(0, self.p.accel_sigma_mps2, a.shape)
         return g, a
 
     def angles(self, roll: float, pitch: float, yaw: float, dt_s: float) -> tuple[float, float, float]:

@@ -4,6 +4,11 @@ Zenoh keys following the lockstep protocol:
 tick k: publish each robot's sensors (imu, odometry; sonar and camera on their ticks), its
 truth pose (and the truth objects once per ``truth_objects_period_s``), then ClockTick(k);
 wait (bounded) for the command of tick k from every live agent; apply; step; k+1.
+
+Each robot's sensors go out as soon as they exist (robot by robot), so an agent starts on its
+camera frame while the sim renders the next robot's: on a small machine that overlap is a
+large part of the lockstep speed. In realtime mode the tick start error against the wall
+clock is recorded (``tick_start_error_ms`` in sim_stats.json).
 """
 
 from __future__ import annotations
@@ -17,10 +22,11 @@ from pathlib import Path
 
 import zenoh
 
+from services.sim import wire
 from services.sim.config import SimConfig
-from services.sim.engine import Simulation, TickSensors
+from services.sim.engine import RobotSensors, Simulation
 from services.sim.lockstep import CommandInbox
-from services.sim.output import summary_ms, write_outputs
+from services.sim.output import jitter_ms, summary_ms, write_outputs
 from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load, with_overrides
@@ -63,6 +69,9 @@ class SimService:
         self.inbox = CommandInbox(sim.ids)
         self.timeouts = 0
         self.tick_ms: list[float] = []
+        self.publish_ms: list[float] = []  # sense (render included) + publish, per tick
+        self.wait_ms: list[float] = []  # lockstep wait for the commands, or realtime sleep
+        self.start_err_ms: list[float] = []  # realtime: tick start minus its wall-clock slot
         self.trajectories: dict[str, list] = {rid: [] for rid in sim.ids}
         self.final_published = False
         s = ctx.session
@@ -92,23 +101,30 @@ class SimService:
             self.inbox.set_alive(rid, sample.kind == zenoh.SampleKind.PUT)
 
     # --- loop ------------------------------------------------------------------------------
-    def publish(self, ts: TickSensors, final: bool) -> None:
-        for rid, rs in ts.robots.items():
-            self.pub[(rid, "imu")].put(rs.imu.encode())
-            self.pub[(rid, "odometry")].put(rs.odometry.encode())
-            if rs.sonar is not None:
-                self.pub[(rid, "sonar")].put(rs.sonar.encode())
-            if rs.camera is not None:
-                self.pub[(rid, "camera")].put(rs.camera.encode())
-            self.truth_pub[rid].put(rs.truth.encode())
-            t = rs.truth
-            self.trajectories[rid].append((ts.t_s, t.x_m, t.y_m, t.z_m, t.theta_rad))
+    def publish_robot(self, rid: str, rs: RobotSensors, t_s: float) -> None:
+        pub = self.pub
+        pub[(rid, "imu")].put(wire.encode(rs.imu))
+        pub[(rid, "odometry")].put(wire.encode(rs.odometry))
+        if rs.sonar is not None:
+            pub[(rid, "sonar")].put(wire.encode(rs.sonar))
+        if rs.camera is not None:
+            pub[(rid, "camera")].put(rs.camera.encode())
+        self.truth_pub[rid].put(wire.encode(rs.truth))
+        t = rs.truth
+        self.trajectories[rid].append((t_s, t.x_m, t.y_m, t.z_m, t.theta_rad))
+
+    def publish(self, final: bool) -> None:
+        """Sense and publish tick k: robot by robot, then the truth objects, then the clock."""
+        sim = self.sim
+        k, t_s = sim.tick, sim.t_s
+        kinds = sim.begin_sense()
+        for rid in sim.ids:
+            self.publish_robot(rid, sim.sense_robot(rid), t_s)
         period = max(1, round(self.cfg.truth_objects_period_s / self.cfg.dt_s))
-        if ts.tick % period == 0:
-            self.objects_pub.put(self.sim.truth_objects().encode())
+        if k % period == 0:
+            self.objects_pub.put(sim.truth_objects().encode())
         mode = "realtime" if self.realtime else "lockstep"
-        self.clock_pub.put(ClockTick(ts.tick, ts.t_s, self.cfg.dt_s, mode, list(self.sim.ids), ts.kinds,
-                                     final).encode())
+        self.clock_pub.put(wire.encode(ClockTick(k, t_s, self.cfg.dt_s, mode, list(sim.ids), kinds, final)))
         self.final_published = final
 
     def run(self) -> None:
@@ -125,8 +141,12 @@ class SimService:
         while True:
             t0 = time.perf_counter()
             k = sim.tick
+            if self.realtime:
+                self.start_err_ms.append((time.monotonic() - (self.wall_start + k * cfg.dt_s)) * 1e3)
             final = stop.is_set() or (self.n_ticks is not None and k >= self.n_ticks)
-            self.publish(sim.sense(), final)
+            self.publish(final)
+            t1 = time.perf_counter()
+            self.publish_ms.append((t1 - t0) * 1e3)
             if final:
                 break
             if k % progress_every == 0 and k > 0:
@@ -135,8 +155,10 @@ class SimService:
                 delay = self.wall_start + (k + 1) * cfg.dt_s - time.monotonic()
                 if delay > 0:
                     stop.wait(delay)
+                self.wait_ms.append((time.perf_counter() - t1) * 1e3)
             else:
                 missing = self.inbox.wait_commands(k, cfg.command_timeout_s, stop)
+                self.wait_ms.append((time.perf_counter() - t1) * 1e3)
                 if missing and not stop.is_set():
                     self.timeouts += 1
                     if self.timeouts <= 5 or self.timeouts % 100 == 0:
@@ -169,6 +191,9 @@ class SimService:
             "resolution": [self.cfg.width_px, self.cfg.height_px],
             "step_ms": summary_ms(sim.step_ms), "render_ms": summary_ms(sim.render_ms),
             "tick_ms": summary_ms(self.tick_ms),
+            "publish_ms": summary_ms(self.publish_ms), "wait_ms": summary_ms(self.wait_ms),
+            # Realtime only: when each tick started, minus k * dt after the first (ms; > 0 late).
+            "tick_start_error_ms": jitter_ms(self.start_err_ms) if self.realtime else None,
             "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
             "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],
         }

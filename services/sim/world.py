@@ -283,6 +283,12 @@ def build_spec(sc: Scenario, robot_ids: list[str], width: int, height: int,
     spec.visual.global_.fovy = geom.fovy_deg(width, height)
     spec.visual.quality.offsamples = 0  # no MSAA: it dominates render time on llvmpipe
     spec.visual.quality.shadowsize = 0
+    # Coarser tessellation of spheres, capsules and cylinders, one quad per box face: llvmpipe's
+    # cost is about linear in triangles, and the robots' round limbs dominated it (8 robots at
+    # 160x120: 6.5 -> 2.7 ms per frame); images differ in < 0.1 % of pixels.
+    spec.visual.quality.numslices = 16
+    spec.visual.quality.numstacks = 8
+    spec.visual.quality.numquads = 1
     spec.visual.map.znear = 0.001  # relative to the model extent: keeps near objects visible
     spec.visual.headlight.ambient = [0.35, 0.35, 0.35]
     spec.visual.headlight.diffuse = [0.35, 0.35, 0.35]
