@@ -8,7 +8,8 @@ allows each user exactly its own keys, built from :mod:`shared.keys`:
 - an agent publishes only ``home/robot/<id>/{cmd,pose,map,log,alert}``, reads only its own
   sensors, the clock, the merged hazards and its acknowledgements, never ``home/truth/**``;
 - the registry alone publishes ``home/hazards/**`` and the acknowledgements;
-- the viewer and the operator only read.
+- the viewer and the operator only read; the supervisor (when the router is a process of
+  its own) reads the clock and the liveliness tokens.
 
 The supervisor's own session is the router's local one, which the ACL does not filter.
 """
@@ -69,6 +70,7 @@ def roles(robot_ids: list[str]) -> list[Role]:
                 keys.pose(rid),
                 keys.feature_map(rid),
                 keys.grid(rid),
+                keys.detections(rid),
                 keys.log(rid),
                 keys.alert(rid),
             ],
@@ -103,7 +105,13 @@ def roles(robot_ids: list[str]) -> list[Role]:
         watch=[f"{keys.ROOT}/**"],
         queries=[f"{keys.ROOT}/**"],
     )
-    return [sim, *agents, registry, viewer, operator]
+    # The supervisor's own client session when the router runs as a process of its own.
+    supervisor = Role(
+        "supervisor",
+        subscribe=[keys.clock()],
+        watch=[keys.alive_all(), keys.service_alive_all()],
+    )
+    return [sim, *agents, registry, viewer, operator, supervisor]
 
 
 def _rule(rid: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:

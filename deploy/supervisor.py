@@ -5,6 +5,11 @@ the services as real subprocesses in their own process groups in order — regis
 agents, sim — waiting for each one's liveliness token (never a sleep), restarts a service
 that crashes (with backoff, up to a limit), shows progress from the sim clock, and on the
 sim's end, Ctrl-C or SIGTERM stops everything in order and writes metrics and the report.
+
+Every second it writes ``status.json`` (see :mod:`deploy.status`): a service whose process
+lives but whose liveliness token is gone is reported as frozen. After the stop it removes the
+Zenoh shared-memory files its children left behind. With ``--router-process`` the router is a
+child process too (restarted like any other service) and the supervisor is one of its clients.
 """
 
 from __future__ import annotations
@@ -22,13 +27,15 @@ from pathlib import Path
 
 import zenoh
 
-from deploy.router import open_router
+from deploy import status as health
+from deploy.router import ROUTER_SERVICE, open_router
 from deploy.security import make_run_security
 from shared import keys
 from shared.codec import DecodeError, check
-from shared.config import DEFAULT_ROUTER_ENDPOINT
+from shared.config import DEFAULT_ROUTER_ENDPOINT, ZenohConfig
 from shared.messages import ClockTick
 from shared.scenario import DEFAULT_SCENARIO, REPO_ROOT, ScenarioError, load_scenario
+from shared.session import open_session
 
 
 @dataclass(frozen=True)
@@ -59,11 +66,17 @@ class SupervisorConfig:
     # Per-run credentials and default-deny access control on the router (off: --insecure).
     secure: bool = True
     progress: bool = True
+    # Run the router as a child process (restarted on a crash) instead of in this process.
+    router_process: bool = False
+    # status.json is rewritten this often (wall seconds).
+    status_period_s: float = 1.0
 
     def __post_init__(self) -> None:
         check(self.duration_s > 0, "duration_s", "must be > 0")
         check(self.robots >= 1, "robots", "must be >= 1")
         check(self.max_restarts >= 0, "max_restarts", "must be >= 0")
+        check(self.restart_backoff_s >= 0, "restart_backoff_s", "must be >= 0")
+        check(self.status_period_s > 0, "status_period_s", "must be > 0")
 
 
 @dataclass
@@ -78,6 +91,10 @@ class Child:
     log_file: object = None
     exit_codes: list[int] = field(default_factory=list)
     finished: bool = False  # exited 0 on its own: done, not to be restarted
+    ever_ready: bool = False  # its token has been seen since the last (re)start
+    restarting: bool = False  # crashed, waiting for its backoff or its token
+    state: str = "starting"  # last state written to status.json
+    stopped: bool = False  # stopped by the supervisor at the end of the run
 
 
 class Liveliness:
@@ -132,6 +149,9 @@ class Supervisor:
         self.sim_t_s = 0.0
         self.sim_done = False
         self.events: list[str] = []
+        self.stopping = False
+        self.final_seen = False  # the sim's final tick was seen: services end on their own
+        self.shm_files: set[str] = set()  # /dev/shm files the run's processes mapped
 
     # --- setup ---------------------------------------------------------------------------
     def prepare(self):
@@ -164,6 +184,18 @@ class Supervisor:
 
         py = [sys.executable, "-m"]
         d = str(self.run_dir)
+        if self.cfg.router_process:
+            router_argv = py + ["deploy.router", "--listen", self.cfg.router_endpoint]
+            if self.security is not None:
+                router_argv += ["--config", str(self.security.router_config)]
+            self.children.append(
+                Child(
+                    ROUTER_SERVICE,
+                    router_argv,
+                    keys.service_alive(ROUTER_SERVICE),
+                    self.run_dir / "logs" / "router.log",
+                )
+            )
         self.children.append(
             Child(
                 "hazard_registry",
@@ -269,10 +301,33 @@ class Supervisor:
             except ProcessLookupError:
                 pass
 
+    def open_session(self) -> zenoh.Session:
+        """The supervisor's session: the router itself, or a client of the router process."""
+        if not self.cfg.router_process:
+            return open_router(
+                [self.cfg.router_endpoint],
+                str(self.security.router_config) if self.security is not None else None,
+            )
+        router = self.children[0]
+        self._spawn(router)
+        zfile = (
+            str(self.security.client_configs["supervisor"]) if self.security is not None else None
+        )
+        return open_session(
+            ZenohConfig(connect=[self.cfg.router_endpoint], config_file=zfile),
+            timeout_s=self.cfg.ready_timeout_s,
+        )
+
     def start_all(self, live: Liveliness) -> None:
         """Start registry, viewer and agents together (they only need the router), wait for
         every token, then start the sim, which waits for the agents itself."""
-        first = [c for c in self.children if c.name != "sim"]
+        first = [c for c in self.children if c.name not in ("sim", ROUTER_SERVICE)]
+        if self.cfg.router_process:
+            router = self.children[0]
+            if not live.wait(router.ready_key, self.cfg.ready_timeout_s, router.proc):
+                raise RuntimeError(f"the router did not start; see {router.log_path}")
+            router.ever_ready = True
+            self.note(f"router ready (pid {router.proc.pid})")
         last = [c for c in self.children if c.name == "sim"]
         for group in (first, last):
             for child in group:
@@ -283,6 +338,7 @@ class Supervisor:
                     raise RuntimeError(
                         f"{child.name} did not become ready (exit code {code}); see {child.log_path}"
                     )
+                child.ever_ready = True
                 self.note(f"{child.name} ready (pid {child.proc.pid})")
 
     def note(self, text: str) -> None:
@@ -322,19 +378,85 @@ class Supervisor:
                 self.note(
                     f"{child.name} exited with {code}; restart {child.restarts} in {delay:.1f} s"
                 )
+                child.restarting, child.ever_ready = True, False
                 if self.stop_event.wait(delay):
                     return False
                 child.log_file.close()
                 self._spawn(child)
-                live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc)
+                if live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc):
+                    child.ever_ready = True
+                    self.note(f"{child.name} ready again (pid {child.proc.pid})")
+                child.restarting = False
         return False
 
+    # --- health -----------------------------------------------------------------------------
+    def status(self, live: Liveliness | None, phase: str) -> dict:
+        """One status.json snapshot; notes each service's change of state in the log."""
+        alive = live.snapshot() if live is not None else set()
+        services = {}
+        for c in self.children:
+            running = c.proc is not None and c.proc.poll() is None
+            state = health.service_state(
+                running, c.ready_key in alive, c.ever_ready, c.restarting, c.finished
+            )
+            ending = self.stopping or self.sim_done or self.final_seen
+            if c.stopped or (ending and state == "frozen"):
+                # Services drop their token before they exit at the end: not a freeze.
+                state = "stopped" if c.stopped else "stopping"
+            if state != c.state:
+                if state == "frozen":
+                    self.note(
+                        f"{c.name} frozen: process {c.proc.pid} lives but its liveliness "
+                        "token is gone"
+                    )
+                elif c.state == "frozen" and state == "ok":
+                    self.note(f"{c.name} responsive again")
+                c.state = state
+            if running:
+                self.shm_files |= health.shm_files_of(c.proc.pid)
+            services[c.name] = {
+                "pid": c.proc.pid if c.proc is not None else None,
+                "running": running,
+                "alive": c.ready_key in alive,
+                "state": state,
+                "restarts": c.restarts,
+                "exit_codes": list(c.exit_codes),
+            }
+        self.shm_files |= health.shm_files_of(os.getpid())
+        return {
+            "updated_unix_s": time.time(),
+            "phase": phase,
+            "sim_t_s": self.sim_t_s,
+            "router_endpoint": self.cfg.router_endpoint,
+            "router_process": self.cfg.router_process,
+            "secure": self.cfg.secure,
+            "services": services,
+        }
+
+    def write_status(self, live: Liveliness | None, phase: str) -> None:
+        health.write_json_atomic(self.run_dir / "status.json", self.status(live, phase))
+
+    def status_loop(self, live: Liveliness, done: threading.Event) -> None:
+        while not done.wait(self.cfg.status_period_s):
+            try:
+                self.write_status(live, "stopping" if self.stopping else "running")
+            except Exception as exc:  # noqa: BLE001 - health reporting must not end a run
+                self.note(f"status.json not written: {exc}")
+
+    def remove_stale_shm(self) -> None:
+        removed = health.remove_stale_shm(self.shm_files)
+        if removed:
+            self.note(f"removed {len(removed)} stale shared-memory files: {' '.join(removed)}")
+
     def stop_all(self) -> None:
-        """Stop in order: the sim first (no more ticks), then agents, registry, viewer last."""
+        """Stop in order: the sim first (no more ticks), then agents, registry, viewer, and
+        the router (when it is a process) last."""
+        self.stopping = True
         order = [c for c in self.children if c.name == "sim"]
         order += [c for c in self.children if c.name.startswith("agent-")]
         order += [c for c in self.children if c.name == "hazard_registry"]
         order += [c for c in self.children if c.name == "viewer"]
+        order += [c for c in self.children if c.name == ROUTER_SERVICE]
         for child in order:
             self._signal(child, signal.SIGTERM)
             try:
@@ -344,6 +466,7 @@ class Supervisor:
                 self.note(f"{child.name} ignored SIGTERM; killing it")
                 self._signal(child, signal.SIGKILL)
                 child.proc.wait(5)
+            child.stopped = True
             if child.log_file:
                 child.log_file.close()
 
@@ -361,13 +484,22 @@ def run(cfg: SupervisorConfig) -> int:
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop_event.set())
     wall_start = time.monotonic()
-    router = open_router(
-        [cfg.router_endpoint], str(sup.security.router_config) if sup.security is not None else None
-    )
+    try:
+        router = sup.open_session()
+    except (zenoh.ZError, ConnectionError) as exc:
+        print(f"nao-home: cannot open the router on {cfg.router_endpoint}: {exc}", file=sys.stderr)
+        sup.stop_all()
+        return 1
     progress = RunProgress(cfg.duration_s, enabled=cfg.progress)
     ok = False
+    status_done = threading.Event()
+    live = None
     try:
         live = Liveliness(router)
+        status_thread = threading.Thread(
+            target=sup.status_loop, args=(live, status_done), name="status", daemon=True
+        )
+        status_thread.start()
 
         def on_clock(sample: zenoh.Sample) -> None:
             try:
@@ -375,6 +507,7 @@ def run(cfg: SupervisorConfig) -> int:
             except DecodeError:
                 return
             sup.sim_t_s = tick.t_s
+            sup.final_seen = sup.final_seen or tick.final
             progress.update(tick.t_s)
 
         clock_sub = router.declare_subscriber(keys.clock(), on_clock)
@@ -388,10 +521,17 @@ def run(cfg: SupervisorConfig) -> int:
         finally:
             progress.stop()
             sup.stop_all()
+            status_done.set()
+            status_thread.join()
             clock_sub.undeclare()
-            del live
     finally:
+        if live is not None:
+            for sub in live._subs:
+                sub.undeclare()
         router.close()
+    sup.stop_all()  # the router process, when opening the session failed half-way
+    sup.remove_stale_shm()
+    sup.write_status(None, "done")
     wall_s = time.monotonic() - wall_start
     finish_run(sup, scenario, ok, wall_s)
     return 0 if ok else 1
@@ -423,6 +563,14 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="no authentication or access control on the router (not recommended)",
     )
+    p.add_argument(
+        "--router-process",
+        action="store_true",
+        help="run the router as a child process (restarted if it crashes)",
+    )
+    p.add_argument(
+        "--max-restarts", type=int, default=d.max_restarts, help="restarts per service"
+    )
 
 
 def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
@@ -438,6 +586,9 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         viewer=not a.no_viewer,
         live=a.live,
         progress=not a.no_progress,
+        secure=not a.insecure,
+        router_process=a.router_process,
+        max_restarts=a.max_restarts,
     )
 
 

@@ -1,0 +1,198 @@
+"""Soak test: a long two-robot run under the supervisor, sampling every process's memory.
+
+``python benchmarks/soak.py --sim-minutes 30 --out /tmp/soak`` starts ``deploy.supervisor``,
+and every ``--sample-s`` wall seconds reads the resident set size (``VmRSS`` in
+``/proc/<pid>/status``) of the supervisor and of each service process, and the sim time from
+the run's ``status.json``. At the end it fits, per process, a least-squares line of RSS
+against sim time over the second half of the run (after warm-up: caches, maps and the
+recorder's buffers fill first) and reports the slope in MB per sim-minute, the error lines in
+the logs, and whether anything was lost (run complete, no restart, lockstep timeouts,
+unacknowledged alerts, the registry's rejected alerts). Writes ``soak.json`` in ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+ERROR_RE = re.compile(r"\b(ERROR|CRITICAL|Traceback)\b")
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def process_name(pid: int) -> str | None:
+    """A stable name for a run process from its command line (agent-<id>, sim, ...)."""
+    try:
+        argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+    except OSError:
+        return None
+    args = [a.decode(errors="replace") for a in argv if a]
+    if "-m" not in args:
+        return None
+    mod = args[args.index("-m") + 1]
+    if mod == "services.robot_agent" and "--robot-id" in args:
+        return f"agent-{args[args.index('--robot-id') + 1]}"
+    if mod.startswith("services.") or mod.startswith("deploy."):
+        return mod.split(".", 1)[1]
+    return None
+
+
+def children_of(root: int) -> list[int]:
+    """Every descendant of ``root`` (services run in their own sessions, not its group)."""
+    parent: dict[int, int] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+                parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+    out, frontier = [], [root]
+    while frontier:
+        p = frontier.pop()
+        kids = [c for c, pp in parent.items() if pp == p]
+        out += kids
+        frontier += kids
+    return out
+
+
+def slope_mb_per_min(samples: list[tuple[float, float]]) -> float | None:
+    """Least-squares slope (MB per sim-minute) over the second half of the samples."""
+    pts = [(t, m) for t, m in samples if t is not None]
+    if len(pts) < 4:
+        return None
+    t0 = pts[-1][0] / 2.0
+    half = [(t, m) for t, m in pts if t >= t0]
+    if len(half) < 3 or half[-1][0] - half[0][0] <= 0:
+        return None
+    t = np.array([p[0] for p in half]) / 60.0
+    m = np.array([p[1] for p in half])
+    return float(np.polyfit(t, m, 1)[0])
+
+
+def error_lines(logs: Path) -> dict[str, list[str]]:
+    out = {}
+    for f in sorted(logs.glob("*.log")):
+        lines = [ln.strip() for ln in f.read_text(errors="replace").splitlines()
+                 if ERROR_RE.search(ln)]
+        if lines:
+            out[f.name] = lines[:20] + ([f"... {len(lines) - 20} more"] if len(lines) > 20 else [])
+    return out
+
+
+def lost(run: Path) -> dict:
+    """What the run's own outputs say about losses."""
+    def load(name: str) -> dict:
+        p = run / name
+        return json.loads(p.read_text()) if p.is_file() else {}
+
+    m, sim, reg = load("metrics.json"), load("sim_stats.json"), load("registry_stats.json")
+    agents = {p.stem: json.loads(p.read_text()) for p in run.glob("agent_*_stats.json")}
+    return {
+        "run_complete": m.get("run", {}).get("complete"),
+        "restarts": m.get("run", {}).get("restarts"),
+        "lockstep_timeouts": sim.get("lockstep_timeouts"),
+        "sim_time_s": sim.get("sim_time_s"),
+        "real_time_factor": sim.get("real_time_factor"),
+        "bad_commands": sim.get("bad_commands"),
+        "registry_rejected": reg.get("rejected"),
+        "alerts_unacked": {k: a.get("alerts_unacked") for k, a in agents.items()},
+        "agent_sensor_wait_timeouts": {k: a.get("sensor_wait_timeouts") for k, a in agents.items()},
+        "hazards_registered": len(load("hazards.json") or []),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sim-minutes", type=float, default=30.0, help="run length in sim minutes")
+    p.add_argument("--robots", type=int, default=2)
+    p.add_argument("--out", required=True, help="run folder (soak.json is written there)")
+    p.add_argument("--port", type=int, default=17480, help="router port on 127.0.0.1")
+    p.add_argument("--sample-s", type=float, default=5.0, help="wall seconds between samples")
+    p.add_argument("--no-viewer", action="store_true", help="run without the recorder")
+    a = p.parse_args(argv)
+    out = Path(a.out)
+    cmd = [sys.executable, "-m", "deploy.supervisor", "--duration", str(a.sim_minutes * 60),
+           "--robots", str(a.robots), "--out", str(out), "--no-progress",
+           "--router-endpoint", f"tcp/127.0.0.1:{a.port}"]
+    if a.no_viewer:
+        cmd.append("--no-viewer")
+    env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out.parent / f"{out.name}.supervisor.out", "w") as log:
+        sup = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
+                               start_new_session=True)
+    samples: dict[str, list[tuple[float, float]]] = {}
+    wall0 = time.monotonic()
+    try:
+        while sup.poll() is None:
+            try:
+                st = json.loads((out / "status.json").read_text())
+                t_sim, phase = float(st.get("sim_t_s", 0.0)), st.get("phase")
+            except (OSError, ValueError):
+                t_sim, phase = 0.0, None
+            # Only while the sim runs: the report at the end (plots) is not a leak.
+            running = phase == "running" and t_sim < a.sim_minutes * 60 - 1e-6
+            procs = [(pid, process_name(pid)) for pid in [sup.pid, *children_of(sup.pid)]]
+            for pid, name in procs if running else []:
+                mb = rss_mb(pid)
+                if name is not None and mb is not None:
+                    samples.setdefault(name, []).append((t_sim, mb))
+            try:
+                sup.wait(a.sample_s)
+            except subprocess.TimeoutExpired:
+                pass
+    except KeyboardInterrupt:
+        os.killpg(sup.pid, signal.SIGINT)
+        sup.wait(120)
+    wall_s = time.monotonic() - wall0
+    report = {
+        "command": " ".join(cmd[1:]),
+        "supervisor_exit": sup.returncode,
+        "wall_s": round(wall_s, 1),
+        "processes": {
+            name: {
+                "samples": len(s),
+                "rss_first_mb": round(s[0][1], 1),
+                "rss_max_mb": round(max(m for _, m in s), 1),
+                "rss_last_mb": round(s[-1][1], 1),
+                "slope_mb_per_sim_min": (None if (k := slope_mb_per_min(s)) is None
+                                         else round(k, 3)),
+            }
+            for name, s in sorted(samples.items())
+        },
+        "error_lines": error_lines(out / "logs") if (out / "logs").is_dir() else {},
+        "lost": lost(out),
+        "series": {name: [[round(t, 1), round(m, 1)] for t, m in s]
+                   for name, s in samples.items()},
+    }
+    (out / "soak.json").write_text(json.dumps(report, indent=2))
+    print(f"soak: {a.sim_minutes} sim-min, {wall_s / 60:.1f} wall-min, exit {sup.returncode}")
+    for name, r in report["processes"].items():
+        print(f"  {name:<16} RSS {r['rss_first_mb']:7.1f} -> {r['rss_last_mb']:7.1f} MB "
+              f"(max {r['rss_max_mb']:.1f}); slope {r['slope_mb_per_sim_min']} MB/sim-min")
+    print(f"  error lines: {sum(len(v) for v in report['error_lines'].values())}")
+    print(f"  lost: {json.dumps(report['lost'])}")
+    return 0 if sup.returncode == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
