@@ -13,6 +13,7 @@ the plan y-up (a view never applies its origin's own transform).
 
 from __future__ import annotations
 
+import rerun as rr
 import rerun.blueprint as rrb
 
 from services.viewer import entities as ent
@@ -39,18 +40,26 @@ def _bounds(bounds_m: tuple[float, float, float, float] | None) -> rrb.VisualBou
     return rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-y1, -y0])  # drawn y-flipped
 
 
+def _no_labels() -> rr.Points2D:
+    """A per-view override: the points stay, their labels show on hover only (labels of the
+    same hazard from the registry and from the robots would overprint each other)."""
+    return rr.Points2D.from_fields(show_labels=False)
+
+
 def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
     contents = [f"+ /{ent.HOME}/**", f"+ /{ent.HAZARDS}/**", f"+ /{ent.robot_world(rid)}/**",
                 f"- /{ent.odom_path(rid)}"]
     contents += [f"+ /{ent.alerts(o)}" for o in robot_ids if o != rid]  # collaboration
+    overrides = {p: _history() for p in ent.paths(rid)}
+    overrides[ent.HAZARDS] = _no_labels()  # the robots' own alert labels say it here
     return rrb.Spatial2DView(name=f"SLAM {rid}", origin="/", contents=contents,
-                             overrides={p: _history() for p in ent.paths(rid)},
+                             overrides=overrides,
                              visual_bounds=_bounds(bounds_m), background=MAP_BACKGROUND)
 
 
 def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
     contents = [f"+ /{ent.HOME}/**", f"+ /{ent.HAZARDS}/**", f"+ /{ent.TRUTH_OBJECTS}"]
-    overrides = {}
+    overrides = {ent.TRUTH_OBJECTS: _no_labels()}  # the registry's hazard labels say it here
     for rid in robot_ids:
         contents += [f"+ /{ent.est_path(rid)}", f"+ /{ent.truth_path(rid)}",
                      f"+ /{ent.pose(rid)}", f"+ /{ent.features(rid)}", f"+ /{ent.grid(rid)}"]
@@ -76,7 +85,13 @@ def build_blueprint(robot_ids: list[str],
         right.append(rrb.Horizontal(
             *[rrb.Spatial2DView(name=f"Edges {r}", origin=f"/{ent.edges(r)}") for r in robot_ids],
             name="Laplacian edges"))
-        imu = [rrb.TimeSeriesView(name=f"IMU {r}", origin=f"/robots/{r}/imu") for r in robot_ids]
+        # roll/pitch (a few degrees of gait sway) apart from yaw (+-180): one axis would
+        # flatten them
+        imu = [rrb.TimeSeriesView(name=f"IMU {r}", origin=f"/robots/{r}/imu",
+                                  contents=["+ $origin/**", f"- /{ent.imu(r, 'yaw')}"])
+               for r in robot_ids]
+        imu += [rrb.TimeSeriesView(name=f"Yaw {r}", origin=f"/robots/{r}/imu",
+                                   contents=[f"+ /{ent.imu(r, 'yaw')}"]) for r in robot_ids]
         sonar = [rrb.TimeSeriesView(name=f"Sonar {r}", origin=f"/robots/{r}/sonar")
                  for r in robot_ids]
         right.append(rrb.Horizontal(rrb.Tabs(*imu, name="IMU"), rrb.Tabs(*sonar, name="Sonar"),

@@ -424,7 +424,8 @@ class Recorder:
     def _log_grid(self, msg: OccupancyGrid) -> None:
         cells = msg.cells()
         p = cells.astype(np.float32) / 254.0
-        grey = (235.0 - 200.0 * np.clip(p, 0.0, 1.0)).astype(np.uint8)
+        grey = np.where(cells == GRID_UNKNOWN, 250.0,  # the maps' background, if alpha is lost
+                        235.0 - 200.0 * np.clip(p, 0.0, 1.0)).astype(np.uint8)
         alpha = np.where(cells == GRID_UNKNOWN, 0, 110 + 120 * np.clip(p, 0.0, 1.0))
         rgba = np.dstack([grey, grey, grey, alpha.astype(np.uint8)])
         ok, png = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
@@ -436,8 +437,9 @@ class Recorder:
         # the world's flip
         self.rec.log(path, rr.Transform3D(translation=[msg.origin_x_m, msg.origin_y_m, 0.0],
                                           scale=msg.resolution_m))
+        # an explicit opacity: with one image in a view Rerun draws it opaque (alpha ignored)
         self.rec.log(path, rr.EncodedImage(contents=png.tobytes(), media_type="image/png",
-                                           draw_order=-20.0))
+                                           opacity=0.9, draw_order=-20.0))
         self._count("grid_rows")
 
     def imu(self, msg: ImuBatch) -> None:
