@@ -3,7 +3,7 @@ location with covariance, hazard tracking, feature mapping (Algorithm 1), Laplac
 and placement validation. Pure numpy/OpenCV: no zenoh, rerun or mujoco here."""
 
 from .config import PerceptionConfig
-from .edges import floor_boundary, laplacian_edges
+from .edges import FloorColours, floor_boundary, laplacian_edges
 from .features import FeatureConfig, FeatureExtractor, FeatureMap, FeatureObservation
 from .hazards import Detection, HazardDetector
 from .locate import floor_point, locate
@@ -11,7 +11,7 @@ from .placement import PlacementConfig, PlacementEvent, PlacementValidator
 from .tracker import HAZARD_KINDS, RED_OBJECT_LINE, HazardTracker, Track, TrackEvent, console_level
 
 __all__ = ["HAZARD_KINDS", "RED_OBJECT_LINE", "Detection", "FeatureConfig", "FeatureExtractor",
-           "FeatureMap", "FeatureObservation", "HazardDetector", "HazardTracker",
+           "FeatureMap", "FeatureObservation", "FloorColours", "HazardDetector", "HazardTracker",
            "PerceptionConfig", "PlacementConfig", "PlacementEvent", "PlacementValidator", "Track",
            "TrackEvent", "console_level", "floor_boundary", "floor_point", "laplacian_edges",
            "locate"]

@@ -36,8 +36,29 @@ def floor_colours(rgb: np.ndarray, rows_px: int = 24, min_frac: float = 0.004) -
     from the image's bottom ``rows_px`` rows (the floor just in front of the feet), widened
     by one level per channel so that a lighting gradient across the floor stays "floor"."""
     band = _colour_keys(rgb[-rows_px:])
-    hist = np.bincount(band.ravel(), minlength=4096)
-    seen = (hist >= max(1, min_frac * band.size)).reshape(16, 16, 16)
+    return _widen(np.bincount(band.ravel(), minlength=4096) >= max(1, min_frac * band.size))
+
+
+class FloorColours:
+    """The floor's colours over the last frames (a decaying histogram of the bottom band):
+    one frame's band rarely holds every colour of a patterned floor (a tile's inset, the
+    shadow of the table ahead), the walk of the last ~``1 / (1 - decay)`` frames does."""
+
+    def __init__(self, rows_px: int = 24, decay: float = 0.98, min_frac: float = 0.002):
+        self.rows_px, self.decay, self.min_frac = rows_px, decay, min_frac
+        self._hist = np.zeros(4096)
+        self.lut = np.zeros(4096, bool)
+
+    def update(self, rgb: np.ndarray) -> np.ndarray:
+        band = _colour_keys(rgb[-self.rows_px:])
+        self._hist *= self.decay
+        self._hist += np.bincount(band.ravel(), minlength=4096)
+        self.lut = _widen(self._hist >= self.min_frac * self._hist.sum())
+        return self.lut
+
+
+def _widen(seen: np.ndarray) -> np.ndarray:
+    seen = seen.reshape(16, 16, 16)
     wide = seen.copy()
     for axis in range(3):
         for shift in (-1, 1):
@@ -62,7 +83,8 @@ def _no_wrap(shift: int, axis: int) -> np.ndarray:
 def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: Intrinsics,
                    column_step_px: int = 4, run_px: int = 16, min_density: float = 0.5,
                    max_range_m: float = 3.0, image: np.ndarray | None = None,
-                   min_not_floor: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+                   min_not_floor: float = 0.7, floor: FloorColours | None = None,
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """(obstacle points (M, 2), free-ray ends (K, 2)) in the robot frame, metres.
 
     Obstacle points: the first obstacle base per sampled column, within ``max_range_m``.
@@ -72,7 +94,8 @@ def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: 
     Without ``image``: an obstacle base is an edge pixel starting a dense run of edges (see the
     module docstring). With the RGB ``image``: it is an edge pixel (+-1 row) with at least
     ``min_not_floor`` of the ``run_px`` pixels above it *not* floor-coloured
-    (:func:`floor_colours`). That rejects floor texture however dense its edges (tile grout,
+    (``floor``'s colours, updated with this image, else :func:`floor_colours` of this image
+    alone). That rejects floor texture however dense its edges (tile grout,
     inset squares, plank joints: they are floor-coloured above and below) and accepts plain
     obstacles whose faces have no inner edges. An obstacle of the floor's colours is missed."""
     h, w = edges.shape
@@ -86,7 +109,8 @@ def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: 
         hit = (e > 0) & (density >= min_density)
     else:
         sub = np.ascontiguousarray(image[:, cols])
-        other = (~floor_colours(image)[_colour_keys(sub)]).astype(np.float32)
+        lut = floor.update(image) if floor is not None else floor_colours(image)
+        other = (~lut[_colour_keys(sub)]).astype(np.float32)
         cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(other, axis=0)])
         above = (cs[np.arange(h) + 1] - cs[top]) / np.maximum(1, np.arange(h) + 1 - top)[:, None]
         near_edge = e.copy()

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 
 from .config import HsvRange, PerceptionConfig
+from .edges import FloorColours
 
 DetectionKind = Literal["fire", "red_object", "bottle", "plate", "toy"]
 
@@ -87,6 +88,9 @@ class HazardDetector:
         self._prev_v: np.ndarray | None = None
         self._prev_t: float = -math.inf
         self._prev_red: list[_RedBlob] = []
+        # The floor's colours over the last frames, for floor_boundary(floor=...): kept here
+        # because this is the agent's per-camera image state (the detector sees every frame).
+        self.floor = FloorColours()
 
     # -- public ------------------------------------------------------------------------------
     def detect(self, rgb: np.ndarray, t_s: float) -> list[Detection]:
