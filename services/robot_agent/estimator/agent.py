@@ -1,0 +1,196 @@
+"""The agent's estimator: EkfSlam fed with odometry, inertial yaw and camera floor features.
+
+:class:`AgentEstimator` is a drop-in for :class:`PoseEkf` in the agent (same constructor
+arguments, ``pose``, ``cov`` 3x3, ``theta_rad``, ``predict_odometry``, ``update_yaw``) that
+also maps feature points. The perception FeatureMap gives per frame, for each matched
+keypoint, its map point id and its range/bearing in the robot frame from the camera geometry
+alone (floor-plane projection, independent of the pose estimate). The id is the data
+association (a known correspondence); the EKF still gates each sighting (Mahalanobis).
+
+Bounded cost: at most ``max_per_frame`` sightings per frame (points already in the state
+first, the most-sighted ones next, spread over the image by bearing), at most
+``max_landmarks`` in the state; when full, the landmark unseen for longest is dropped to
+make room for a new one, tentative landmarks time out. Range noise grows with the square of
+the range (a floor point's range error from a small camera pitch error is ~ r^2 / h).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared.codec import check
+
+from .pose_ekf import EkfConfig
+from .slam import EkfSlam, SlamConfig
+
+
+@dataclass(frozen=True)
+class FeatureSlamConfig:
+    """How camera features enter the EKF."""
+
+    # Sightings fed to the EKF per camera frame (bounds the per-frame cost).
+    max_per_frame: int = 12
+    # Landmarks kept in the state (bounds the O(n^2) update).
+    max_landmarks: int = 80
+    # Feature-map sightings a point needs before the EKF uses it (perception's confirmation).
+    min_point_sightings: int = 2
+    # Range std: constant part and the part growing with range^2 (camera pitch error).
+    range_std_m: float = 0.03
+    range_std_per_m2: float = 0.03
+    # Bearing std of a floor point (pixel noise, head yaw error).
+    bearing_std_rad: float = 0.02
+    # Sightings farther than this are not used (their range is too pitch-sensitive).
+    max_range_m: float = 2.5
+    # Accepted sightings that confirm a new landmark; unconfirmed ones time out.
+    confirm_hits: int = 3
+    tentative_timeout_s: float = 10.0
+    # Huber threshold on a sighting's NIS (robust update), and the hard gate.
+    huber_chi2: float = 4.0
+    gate_chi2: float = 13.8
+    # Odometry scale states: initial stds (the sim's odometry has a few % scale error).
+    speed_scale_std: float = 0.08
+    turn_scale_std: float = 0.08
+
+    def __post_init__(self) -> None:
+        check(self.max_per_frame >= 0, "max_per_frame", "must be >= 0")
+        check(self.max_landmarks >= 1, "max_landmarks", "must be >= 1")
+        for name in ("range_std_m", "bearing_std_rad", "max_range_m", "gate_chi2"):
+            check(getattr(self, name) > 0, name, "must be > 0")
+
+
+def slam_config(ekf: EkfConfig, fc: FeatureSlamConfig) -> SlamConfig:
+    """EkfSlam settings from the agent's pose-EKF noise model and the feature settings."""
+    return SlamConfig(
+        trans_noise_frac=ekf.trans_noise_frac, lateral_noise_frac=ekf.lateral_noise_frac,
+        rot_noise_frac=ekf.rot_noise_frac, rot_per_m_rad=ekf.rot_per_m_rad,
+        trans_std_per_sqrt_s=0.0, rot_std_per_sqrt_s=0.0,
+        # Per-step fractions shrink with the step size: keep a rate-invariant part too.
+        trans_std_per_sqrt_m=0.01, rot_std_per_sqrt_rad=0.01,
+        speed_scale_std=fc.speed_scale_std, turn_scale_std=fc.turn_scale_std, turn_asym_std=0.0,
+        yaw_meas_std_rad=ekf.yaw_meas_std_rad, gate_chi2=fc.gate_chi2,
+        new_landmark_chi2=max(fc.gate_chi2, 40.0), huber_chi2=fc.huber_chi2,
+        confirm_hits=fc.confirm_hits, tentative_timeout_s=fc.tentative_timeout_s,
+        max_landmarks=fc.max_landmarks + 1)
+
+
+class AgentEstimator(EkfSlam):
+    """EkfSlam with the agent's feature policy; constructed like PoseEkf."""
+
+    def __init__(self, cfg: EkfConfig, x_m: float, y_m: float, theta_rad: float,
+                 pose_std=(0.02, 0.02, 0.01), features: FeatureSlamConfig | None = None):
+        self.ekf_cfg = cfg
+        self.fcfg = features or FeatureSlamConfig()
+        super().__init__(slam_config(cfg, self.fcfg), x_m, y_m, theta_rad, pose_std)
+        self.frame_stats = {"frames": 0, "used": 0, "accepted": 0, "evicted": 0}
+        self._cost_s: list[float] = []  # per-frame estimator cost (observe_features)
+        # (t, x, y, theta, Pxx, Pxy, Pyy, Pxt, Pyt, Ptt) about once per second: lets an
+        # evaluation compute NEES against ground truth afterwards (the agent never reads it).
+        self.history: list[list[float]] = []
+        self._next_hist_t = -1.0
+
+    def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
+                         dt_s: float = 0.0) -> None:
+        # Floor the per-step noise as PoseEkf does (a standing robot stays slightly uncertain).
+        super().predict_odometry(dx_m, dy_m, dtheta_rad, dt_s)
+        P = self._P
+        P[0, 0] += self.ekf_cfg.trans_floor_m ** 2
+        P[1, 1] += self.ekf_cfg.trans_floor_m ** 2
+        P[2, 2] += self.ekf_cfg.rot_floor_rad ** 2
+
+    def measurement_cov(self, r_m: float) -> np.ndarray:
+        fc = self.fcfg
+        sr = fc.range_std_m + fc.range_std_per_m2 * r_m * r_m
+        return np.diag([sr * sr, fc.bearing_std_rad ** 2])
+
+    def observe_features(self, t_s: float, observations) -> int:
+        """Feed one frame's FeatureObservations; returns how many updated the state."""
+        t0 = time.perf_counter()
+        try:
+            return self._observe_features(t_s, observations)
+        finally:
+            if len(self._cost_s) < 100_000:
+                self._cost_s.append(time.perf_counter() - t0)
+            if t_s >= self._next_hist_t and len(self.history) < 20_000:
+                self._next_hist_t = t_s + 1.0
+                P = self.cov
+                self.history.append([round(t_s, 3), *(float(v) for v in self.pose),
+                                     *(float(P[i, j]) for i, j in
+                                       ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)))])
+
+    def report(self) -> dict:
+        """Counters, per-frame cost and the pose/covariance history (JSON-ready)."""
+        c = np.asarray(self._cost_s) * 1e3
+        return {
+            "frames": dict(self.frame_stats), "counts": dict(self.counts),
+            "landmarks": len(self.info), "confirmed": len(self.landmarks()),
+            "calibration": list(self.calibration),
+            "frame_cost_ms": {"mean": float(c.mean()) if len(c) else 0.0,
+                              "p95": float(np.percentile(c, 95)) if len(c) else 0.0,
+                              "max": float(c.max()) if len(c) else 0.0},
+            "history": self.history,
+        }
+
+    def _observe_features(self, t_s: float, observations) -> int:
+        fc = self.fcfg
+        self.frame_stats["frames"] += 1
+        cand = [o for o in observations
+                if o.confirmed and o.range_m <= fc.max_range_m]
+        if not cand or fc.max_per_frame == 0:
+            return 0
+        chosen = self._choose(cand)
+        accepted = 0
+        for o in chosen:
+            if o.point_id not in self.slot and len(self.info) >= fc.max_landmarks:
+                if not self._evict(t_s):
+                    continue
+            res = self.observe(o.range_m, o.bearing_rad, self.measurement_cov(o.range_m),
+                               key=int(o.point_id), t_s=t_s)
+            accepted += res.status == "updated"
+        self.prune(t_s)
+        self.frame_stats["used"] += len(chosen)
+        self.frame_stats["accepted"] += accepted
+        return accepted
+
+    def _choose(self, cand):
+        """Points already in the state first, then new ones, at most max_per_frame, spread
+        over bearing (one per bearing bin before a second from any bin)."""
+        n = self.fcfg.max_per_frame
+        in_state = [o for o in cand if o.point_id in self.slot]
+        new = [o for o in cand if o.point_id not in self.slot]
+        out = _spread(in_state, n)
+        if len(out) < n:
+            out += _spread(new, min(n - len(out), 3))  # a few new ones per frame at most
+        return out
+
+    def _evict(self, t_s: float) -> bool:
+        """Drop the landmark unseen for longest (not one seen in the last second)."""
+        if not self.info:
+            return False
+        j = min(range(len(self.info)), key=lambda i: self.info[i].last_seen_s)
+        if t_s - self.info[j].last_seen_s < 1.0:
+            return False
+        self.remove_landmark(self.info[j].key)
+        self.counts["pruned"] -= 1
+        self.frame_stats["evicted"] += 1
+        return True
+
+
+def _spread(obs, n: int):
+    if n <= 0 or not obs:
+        return []
+    bins: dict[int, list] = {}
+    for o in sorted(obs, key=lambda o: o.range_m):
+        bins.setdefault(int(math.floor(o.bearing_rad / 0.1)), []).append(o)
+    out = []
+    while len(out) < n and any(bins.values()):
+        for k in sorted(bins):
+            if bins[k] and len(out) < n:
+                out.append(bins[k].pop(0))
+    return out
+
+
+__all__ = ["AgentEstimator", "FeatureSlamConfig", "slam_config"]
