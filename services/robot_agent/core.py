@@ -14,7 +14,8 @@ import cv2
 import numpy as np
 
 from services.robot_agent.config import AgentConfig
-from services.robot_agent.estimator import PoseEkf, compose_odometry
+from services.robot_agent.estimator import compose_odometry
+from services.robot_agent.estimator.agent import AgentEstimator
 from services.robot_agent.exploration import Explorer, ExplorerConfig
 from services.robot_agent.mapping import OccupancyGrid
 from services.robot_agent.motion import MotionController
@@ -87,7 +88,8 @@ class AgentCore:
         self.robot_id = robot_id
         self.plan = plan
         self.cfg = cfg
-        self.ekf = PoseEkf(cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad)
+        # EKF-SLAM: odometry + inertial yaw + camera floor features as landmarks.
+        self.ekf = AgentEstimator(cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad)
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
         # Occupancy grid over the plan (seeded with its layout) and the frontier explorer of
         # this robot's own room above Algorithm 3; without a plan the agent only wanders.
@@ -189,8 +191,9 @@ class AgentCore:
         gray = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
         uv, desc = self.features.extract(gray)
         if len(uv):
-            self.feature_map.update(frame.t_s, uv, desc, pose, yaw, pitch, intr)
+            feats = self.feature_map.update(frame.t_s, uv, desc, pose, yaw, pitch, intr)
             self._pending_info.extend(self.feature_map.console)
+            self.ekf.observe_features(frame.t_s, feats)
         self.last_edges = laplacian_edges(gray)
         self.last_boundary = floor_boundary(self.last_edges, yaw, pitch, intr, image=frame.image)
         if self.grid is not None:
@@ -390,12 +393,13 @@ class AgentCore:
             "dead_reckoning": list(self.dead_reckoning),
             "distance_m": self.distance_m,
             "known_hazards": [h.to_json_dict() for h in self.known_hazards.values()],
+            "estimator": self.ekf.report(),  # counters, cost, pose/cov history (evaluation)
         }
 
     def restore(self, state: dict) -> None:
         x, y, th = state["pose"]
         std = np.sqrt(np.maximum(np.diag(np.asarray(state["cov"], float).reshape(3, 3)), 1e-12))
-        self.ekf = PoseEkf(self.cfg.ekf, x, y, th, pose_std=tuple(std))
+        self.ekf = AgentEstimator(self.cfg.ekf, x, y, th, pose_std=tuple(std))
         self._imu_yaw_offset = state.get("imu_yaw_offset")
         self.dead_reckoning = tuple(state.get("dead_reckoning", (x, y, th)))
         self.distance_m = float(state.get("distance_m", 0.0))
