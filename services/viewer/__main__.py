@@ -28,6 +28,7 @@ from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
 from services.viewer.pump import OrderedPump
 from services.viewer.recorder import Recorder
+from services.viewer.repair import RepairError, optimize_rrd
 from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
@@ -235,6 +236,11 @@ def main(argv: list[str] | None = None) -> int:
             ctx.wait()
     finally:
         recorder.close()  # also when the router never answered: the file still gets a footer
+    if cfg.optimize_on_close:
+        try:
+            optimize_rrd(cfg.out_path, cfg.optimize_timeout_s)
+        except RepairError as exc:
+            log.warning("viewer: recording kept uncompacted: %s", exc)
     log.info("viewer: stopped; logged %s; bad input %d", recorder.counts, ctx.bad_input.total)
     return 0
 

@@ -39,6 +39,11 @@ class ViewerConfig:
     # (each chunk costs ~2 KB of headers: 0.2 s made 40 % of a run's file); --live uses
     # Rerun's own 0.2 s so the live view does not lag.
     batch_flush_s: float = 5.0
+    # Compact the file after closing it (`rerun rrd optimize`: ~15-40 % smaller); a failure or
+    # a kill keeps the uncompacted file.
+    optimize_on_close: bool = True
+    # Longest time the compaction may take.
+    optimize_timeout_s: float = 60.0
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0
 
@@ -53,3 +58,4 @@ class ViewerConfig:
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")
         check(self.batch_flush_s > 0, "batch_flush_s", "must be > 0")
+        check(self.optimize_timeout_s > 0, "optimize_timeout_s", "must be > 0")

@@ -1,7 +1,10 @@
-"""Repair an .rrd whose writer was killed (no footer, maybe a torn last message).
+"""Repair an .rrd whose writer was killed (no footer, maybe a torn last message), and compact
+a complete one.
 
 ``rerun rrd optimize --continue-on-error`` reads what can be read and writes a complete file;
 the rerun CLI ships inside rerun-sdk, so it is run as ``python -m rerun`` of this interpreter.
+``optimize_rrd`` merges the many small chunks a live recording writes (each ~2 KB of
+headers) into few large ones: ~15-40 % smaller, and faster to open.
 """
 
 from __future__ import annotations
@@ -16,6 +19,36 @@ class RepairError(RuntimeError):
     """The recording could not be repaired (nothing readable, or the CLI failed)."""
 
 
+def _optimize(src: Path, dst: Path, timeout_s: float, continue_on_error: bool):
+    cmd = [sys.executable, "-m", "rerun", "rrd", "optimize", str(src), "-o", str(dst)]
+    if continue_on_error:
+        cmd.insert(5, "--continue-on-error")
+    # No usage data leaves a supervisor's machine.
+    env = {**os.environ, "RERUN_ANALYTICS": "0"}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env,
+                          stdin=subprocess.DEVNULL, check=False)
+
+
+def optimize_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
+    """Compact a complete recording in place (written beside it, then renamed over it: a
+    failure or a kill leaves the original untouched). Returns ``path``."""
+    src = Path(path)
+    if not src.is_file() or src.stat().st_size == 0:
+        raise RepairError(f"{src}: no recording to optimize (missing or empty)")
+    tmp = src.with_name(src.name + ".optimizing")
+    try:
+        res = _optimize(src, tmp, timeout_s, continue_on_error=False)
+    except subprocess.TimeoutExpired:
+        tmp.unlink(missing_ok=True)
+        raise RepairError(f"{src}: rerun rrd optimize took longer than {timeout_s} s") from None
+    if res.returncode != 0 or not tmp.is_file() or tmp.stat().st_size == 0:
+        tmp.unlink(missing_ok=True)
+        raise RepairError(f"{src}: rerun rrd optimize failed ({res.returncode}): "
+                          f"{res.stderr.strip()[-500:]}")
+    os.replace(tmp, src)
+    return src
+
+
 def repair_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
     """Rewrite ``path`` in place from its readable part; the damaged original is kept
     beside it as ``<name>.damaged``. Returns ``path``."""
@@ -23,13 +56,8 @@ def repair_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
     if not src.is_file() or src.stat().st_size == 0:
         raise RepairError(f"{src}: no recording to repair (missing or empty)")
     tmp = src.with_name(src.name + ".repairing")
-    cmd = [sys.executable, "-m", "rerun", "rrd", "optimize", "--continue-on-error",
-           str(src), "-o", str(tmp)]
-    # No usage data leaves a supervisor's machine.
-    env = {**os.environ, "RERUN_ANALYTICS": "0"}
     try:
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env,
-                             stdin=subprocess.DEVNULL, check=False)
+        res = _optimize(src, tmp, timeout_s, continue_on_error=True)
     except subprocess.TimeoutExpired:
         tmp.unlink(missing_ok=True)
         raise RepairError(f"{src}: rerun rrd optimize took longer than {timeout_s} s") from None

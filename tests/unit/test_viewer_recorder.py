@@ -13,7 +13,7 @@ import rerun.chunk as rrc
 from services.viewer import entities as ent
 from services.viewer.config import ViewerConfig
 from services.viewer.recorder import Recorder
-from services.viewer.repair import RepairError, repair_rrd
+from services.viewer.repair import RepairError, optimize_rrd, repair_rrd
 from shared.codec import DecodeError
 from shared.messages import CameraFrame, Hazard, PoseEstimate, SonarReading
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
@@ -133,3 +133,29 @@ def test_repair_refuses_an_empty_file(tmp_path):
         repair_rrd(tmp_path / "e.rrd")
     with pytest.raises(RepairError):
         repair_rrd(tmp_path / "missing.rrd")
+
+
+def test_optimize_compacts_and_keeps_every_row(tmp_path):
+    path = tmp_path / "o.rrd"
+
+    def run(r):
+        for k in range(40):
+            r.pose(PoseEstimate("nao1", k, 0.05 * k, 0.1 * k, 1.0, 0.0, COV3))
+            r.sonar(SonarReading("nao1", k, 0.05 * k, 1.0, 0.5))
+
+    _record(path, run, series_flush_rows=4, trajectory_batch_poses=2)
+
+    def summary(p):
+        chunks = list(rrc.RrdReader(p).stream().to_chunks())
+        rows: dict[str, int] = {}
+        for c in chunks:
+            rows[c.entity_path] = rows.get(c.entity_path, 0) + c.num_rows
+        return len(chunks), rows
+
+    n_before, rows_before = summary(path)
+    optimize_rrd(path)
+    n_after, rows_after = summary(path)
+    assert rows_after == rows_before
+    assert n_after < n_before
+    with pytest.raises(RepairError):
+        optimize_rrd(tmp_path / "missing.rrd")

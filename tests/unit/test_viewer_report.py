@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from services.viewer.report import make_report, read_features, read_hazards, read_tum
+from services.viewer import report
+from services.viewer.report import make_report, read_features, read_grid, read_hazards, read_tum
 from shared.messages import Hazard
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
@@ -101,3 +102,56 @@ def test_tum_yaw_is_read_from_the_quaternion(tmp_path):
     a = 0.15 * tr.t_s
     err = np.angle(np.exp(1j * (tr.yaw_rad - (a + math.pi / 2))))
     assert np.max(np.abs(err)) < 1e-6
+
+
+def _grid_npz(path, occupied_xy) -> None:
+    """An agent-like grid_<id>.npz: 10 cm cells over the home, free where observed, one
+    occupied cell at ``occupied_xy``, the rest never observed."""
+    res, origin = 0.1, (0.0, 0.0)
+    lo = np.zeros((50, 110), np.float32)
+    observed = np.zeros_like(lo, dtype=np.uint16)
+    lo[5:25, 10:40], observed[5:25, 10:40] = -3.0, 4  # a free patch around (2.5, 1.5)
+    ix, iy = int(occupied_xy[0] / res), int(occupied_xy[1] / res)
+    lo[iy, ix], observed[iy, ix] = 4.0, 9
+    np.savez_compressed(path, logodds=lo, observed=observed, origin=np.asarray(origin),
+                        resolution=np.asarray(res))
+
+
+def test_grid_is_drawn_under_the_map_and_shared_hazards_are_shown(tmp_path, scenario):
+    run = _run_dir(tmp_path)
+    _grid_npz(run / "grid_nao1.npz", (3.05, 2.05))
+    grid = read_grid(run / "grid_nao1.npz")
+    assert grid is not None and grid.extent == (0.0, 11.0, 0.0, 5.0)
+    assert np.isnan(grid.p_occ[40, 100]) and grid.p_occ[10, 20] < 0.1
+    assert grid.p_occ[20, 30] > 0.9
+    out = make_report(run, scenario, {}, screenshot=False)
+    assert "screenshot.png" not in [p.name for p in out]
+    img = mpimg.imread(run / "slam_nao1.png")[:, :, :3]
+    img2 = mpimg.imread(run / "slam_nao2.png")[:, :, :3]
+    # nao1 has a grid (grey cells), nao2 none: the plots differ by more than the trajectory
+    grey = lambda a: int(np.sum((np.ptp(a, axis=2) < 0.03) & (a[..., 0] > 0.2)  # noqa: E731
+                                & (a[..., 0] < 0.8)))
+    assert grey(img) > grey(img2) + 200
+
+
+def test_each_robot_plot_shows_the_other_robots_hazards(tmp_path, scenario, monkeypatch):
+    run = _run_dir(tmp_path)  # h1 reported by nao1, h2 by nao2
+    texts: dict[str, list[str]] = {}
+    orig = report._draw_hazards
+
+    def spy(ax, hazards, owner=None):
+        orig(ax, hazards, owner)
+        texts[owner] = sorted(t.get_text() for t in ax.texts if "(" in t.get_text())
+
+    monkeypatch.setattr(report, "_draw_hazards", spy)
+    make_report(run, scenario, {}, screenshot=False)
+    assert texts["nao1"] == ["fire (confirmed)", "plate (tentative) via nao2"]
+    assert texts["nao2"] == ["fire (confirmed) via nao1", "plate (tentative)"]
+    assert texts[None] == ["fire (confirmed)", "plate (tentative)"]  # merged: no "via"
+
+
+def test_bad_grid_file_is_no_grid(tmp_path):
+    (tmp_path / "g.npz").write_bytes(b"not a zip")
+    assert read_grid(tmp_path / "g.npz") is None
+    np.savez(tmp_path / "h.npz", logodds=np.zeros((3, 3)))  # no origin/resolution
+    assert read_grid(tmp_path / "h.npz") is None
