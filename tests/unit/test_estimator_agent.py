@@ -1,0 +1,62 @@
+"""AgentEstimator on a synthetic home: floor features seen by point id correct biased
+odometry; the state stays capped; the pose/cov history and report are JSON-ready."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from services.robot_agent.estimator import EkfConfig
+from services.robot_agent.estimator.agent import AgentEstimator, FeatureSlamConfig
+from services.robot_agent.estimator.geometry import compose_odometry, wrap
+from services.robot_agent.perception.features import FeatureObservation
+
+
+def _drive(cap: int, steps: int = 2400, seed: int = 1):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-4, 4, size=(300, 2))
+    truth = np.array([0.0, -2.0, 0.0])
+    dr = tuple(truth)
+    est = AgentEstimator(EkfConfig(), *truth, features=FeatureSlamConfig(max_landmarks=cap))
+    errs, dr_errs = [], []
+    for k in range(steps):
+        v, w, dt = 0.15, 0.08 * math.sin(k / 200.0) + 0.05, 0.05
+        step = (v * dt, 0.0, w * dt)
+        truth = np.array(compose_odometry(*truth, *step))
+        odo = (1.05 * step[0], 0.0, 0.95 * step[2] + 0.02 * step[0])  # scale + drift per m
+        est.predict_odometry(*odo, dt_s=dt)
+        dr = compose_odometry(*dr, *odo)
+        if k % 2 == 0:  # 10 Hz camera
+            d = pts - truth[:2]
+            r = np.hypot(d[:, 0], d[:, 1])
+            b = wrap(np.arctan2(d[:, 1], d[:, 0]) - truth[2])
+            vis = np.nonzero((r > 0.3) & (r < 2.5) & (np.abs(b) < 0.5))[0]
+            obs = [FeatureObservation(int(i), float(r[i] + rng.normal(0, 0.02 + 0.02 * r[i] ** 2)),
+                                      float(b[i] + rng.normal(0, 0.01)), np.zeros(32, np.uint8),
+                                      True) for i in vis]
+            est.observe_features(k * dt, obs)
+        errs.append(np.hypot(*(est.pose[:2] - truth[:2])))
+        dr_errs.append(np.hypot(dr[0] - truth[0], dr[1] - truth[1]))
+    return est, np.array(errs), np.array(dr_errs)
+
+
+def test_features_beat_dead_reckoning_and_state_stays_capped():
+    est, errs, dr = _drive(cap=40)
+    # First minute, before the driven loop brings dead reckoning's error back by symmetry.
+    rmse, dr_rmse = np.sqrt(np.mean(errs[:1200] ** 2)), np.sqrt(np.mean(dr[:1200] ** 2))
+    assert dr_rmse > 0.15
+    assert rmse < dr_rmse / 3
+    kv, kw, _ = est.calibration
+    assert abs(kv - 1 / 1.05) < 0.03  # the speed scale error is learned
+    assert len(est.info) <= 40 and est.frame_stats["evicted"] > 0
+    assert est.frame_stats["accepted"] > 0.5 * est.frame_stats["used"]
+    assert est.cov.shape == (3, 3) and np.linalg.eigvalsh(est.cov).min() > 0
+
+
+def test_report_is_json_and_has_history():
+    est, _, _ = _drive(cap=30, steps=400)
+    rep = json.loads(json.dumps(est.report()))
+    assert len(rep["history"]) >= 15 and len(rep["history"][0]) == 10
+    assert rep["frame_cost_ms"]["mean"] > 0 and rep["landmarks"] <= 30
