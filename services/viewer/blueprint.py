@@ -17,8 +17,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from services.viewer import entities as ent
+from services.viewer.config import FEATURE_DELTA_WINDOW_S
 
 _TIMELINES = ("sim_time", "tick")
+TICK_S = 0.05  # the lockstep control tick
 MAP_BACKGROUND = (250, 250, 250)  # paper-like white under the plan, as the report's plots
 
 
@@ -31,6 +33,17 @@ def _history() -> rrb.VisibleTimeRanges:
                else rrb.TimeRangeBoundary.cursor_relative(seq=0))
         ranges.append(rrb.VisibleTimeRange(tl, start=rrb.TimeRangeBoundary.infinite(), end=end))
     return rrb.VisibleTimeRanges(ranges)
+
+
+def _recent(seconds: float) -> rrb.VisibleTimeRanges:
+    """The last ``seconds`` up to the cursor (feature-map deltas since the last full map)."""
+    ticks = int(round(seconds / TICK_S))
+    return rrb.VisibleTimeRanges([
+        rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.cursor_relative(
+            seconds=-seconds), end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0)),
+        rrb.VisibleTimeRange("tick", start=rrb.TimeRangeBoundary.cursor_relative(seq=-ticks),
+                             end=rrb.TimeRangeBoundary.cursor_relative(seq=0)),
+    ])
 
 
 def _bounds(bounds_m: tuple[float, float, float, float] | None) -> rrb.VisualBounds2D | None:
@@ -51,6 +64,7 @@ def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
                 f"- /{ent.odom_path(rid)}"]
     contents += [f"+ /{ent.alerts(o)}" for o in robot_ids if o != rid]  # collaboration
     overrides = {p: _history() for p in ent.paths(rid)}
+    overrides[ent.features_new(rid)] = _recent(FEATURE_DELTA_WINDOW_S)
     overrides[ent.HAZARDS] = _no_labels()  # the robots' own alert labels say it here
     return rrb.Spatial2DView(name=f"SLAM {rid}", origin="/", contents=contents,
                              overrides=overrides,
@@ -62,8 +76,10 @@ def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
     overrides = {ent.TRUTH_OBJECTS: _no_labels()}  # the registry's hazard labels say it here
     for rid in robot_ids:
         contents += [f"+ /{ent.est_path(rid)}", f"+ /{ent.truth_path(rid)}",
-                     f"+ /{ent.pose(rid)}", f"+ /{ent.features(rid)}", f"+ /{ent.grid(rid)}"]
+                     f"+ /{ent.pose(rid)}", f"+ /{ent.features(rid)}",
+                     f"+ /{ent.features_new(rid)}", f"+ /{ent.grid(rid)}"]
         overrides.update({p: _history() for p in ent.paths(rid)})
+        overrides[ent.features_new(rid)] = _recent(FEATURE_DELTA_WINDOW_S)
     return rrb.Spatial2DView(name="Merged map", origin="/", contents=contents,
                              overrides=overrides, visual_bounds=_bounds(bounds_m),
                              background=MAP_BACKGROUND)

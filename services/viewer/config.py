@@ -6,6 +6,10 @@ from dataclasses import dataclass
 
 from shared.codec import check
 
+# How long the maps show feature-map deltas (the blueprint's window): a full map must come
+# more often than this, so the last full map plus the deltas since is the whole map.
+FEATURE_DELTA_WINDOW_S = 75.0
+
 
 @dataclass(frozen=True)
 class ViewerConfig:
@@ -21,8 +25,8 @@ class ViewerConfig:
     application_id: str = "nao-home"
     # Recording id; "" lets Rerun pick a random one.
     recording_id: str = ""
-    # JPEG quality of the logged camera images (raw RGB is ~25x larger; 70: ~9.6 KB a frame).
-    jpeg_quality: int = 70
+    # JPEG quality of the logged camera images (raw RGB is ~30x larger; 60: ~7.5 KB a frame).
+    jpeg_quality: int = 60
     # Log every n-th camera frame of each robot (2: 5 Hz of the 10 Hz camera, which keeps a
     # 10-minute two-robot run under 100 MB); detection boxes follow the logged frames.
     camera_every_n: int = 2
@@ -30,11 +34,17 @@ class ViewerConfig:
     edges_every_n: int = 2
     # Poses gathered into one trajectory segment row (20 Hz poses -> 4 rows/s at 5).
     trajectory_batch_poses: int = 5
-    # IMU/sonar rows buffered per robot before one send_columns call (20 = 1 s of IMU).
-    series_flush_rows: int = 20
+    # IMU/sonar rows buffered per robot before one send_columns call (100 = 5 s of IMU; every
+    # call is a chunk of its own, ~2 KB of headers).
+    series_flush_rows: int = 100
     # Feature maps and occupancy grids (published every ~1 s, each the whole map) are logged
     # at most this often in sim time (the newest one is always logged at the end).
     map_every_s: float = 5.0
+    # A full feature map this often; in between only new or moved points (a 10-minute run's
+    # maps hold thousands of points: full maps every 5 s were most of the file).
+    map_full_every_s: float = 60.0
+    # A feature that moved more than this since it was drawn is drawn again.
+    map_moved_m: float = 0.05
     # Rerun batches rows into one chunk per entity for this long when recording to a file
     # (each chunk costs ~2 KB of headers: 0.2 s made 40 % of a run's file); --live uses
     # Rerun's own 0.2 s so the live view does not lag.
@@ -57,5 +67,8 @@ class ViewerConfig:
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")
+        check(self.map_every_s <= self.map_full_every_s < FEATURE_DELTA_WINDOW_S,
+              "map_full_every_s", f"must be within [map_every_s, {FEATURE_DELTA_WINDOW_S})")
+        check(self.map_moved_m >= 0, "map_moved_m", "must be >= 0")
         check(self.batch_flush_s > 0, "batch_flush_s", "must be > 0")
         check(self.optimize_timeout_s > 0, "optimize_timeout_s", "must be > 0")

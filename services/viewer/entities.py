@@ -36,6 +36,11 @@ def features(robot_id: str) -> str:
     return f"{robot_world(robot_id)}/features"
 
 
+def features_new(robot_id: str) -> str:
+    """Feature-map points new or moved since the last full map on :func:`features`."""
+    return f"{robot_world(robot_id)}/features_new"
+
+
 def alerts(robot_id: str) -> str:
     return f"{robot_world(robot_id)}/alerts"
 

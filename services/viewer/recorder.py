@@ -129,6 +129,9 @@ class _Robot:
     pending_map: FeatureMap | None = None
     pending_grid: OccupancyGrid | None = None
     map_logged_t_s: float = -math.inf
+    map_full_t_s: float = -math.inf
+    # feature id -> position as drawn (last full map plus the deltas since)
+    map_drawn: dict[int, tuple[float, float]] = field(default_factory=dict)
     grid_logged_t_s: float = -math.inf
     alerts: dict[str, Alert] = field(default_factory=dict)
 
@@ -266,7 +269,10 @@ class Recorder:
         self._count("pose")
 
     def feature_map(self, msg: FeatureMap) -> None:
-        """The whole map each time: logged at most every ``map_every_s`` of sim time."""
+        """The agent sends its whole map each time (thousands of points after a few minutes).
+        Logged at most every ``map_every_s``: a full map every ``map_full_every_s`` on
+        ``features``, in between only the points that are new or moved on ``features_new``
+        (the maps show that entity's last ``map_full_every_s`` of rows, see the blueprint)."""
         r = self._robot(msg.robot_id)
         self._count("map")
         with r.lock:
@@ -274,13 +280,28 @@ class Recorder:
                 r.pending_map = msg
                 return
             r.pending_map, r.map_logged_t_s = None, msg.t_s
-            self._log_feature_map(msg)
+            full = msg.t_s - r.map_full_t_s >= self.cfg.map_full_every_s
+            self._log_feature_map(r, msg, full)
 
-    def _log_feature_map(self, msg: FeatureMap) -> None:
+    def _log_feature_map(self, r: _Robot, msg: FeatureMap, full: bool) -> None:
+        """Under ``r.lock``."""
         self._at(msg.tick, msg.t_s)
-        xy = np.array([(p.x_m, p.y_m) for p in msg.points], dtype=float).reshape(-1, 2)
-        self.rec.log(ent.features(msg.robot_id),
-                     rr.LineStrips2D(_crosses(xy), colors=RED, radii=0.008))
+        if full:
+            r.map_full_t_s = msg.t_s
+            r.map_drawn = {p.id: (p.x_m, p.y_m) for p in msg.points}
+            pts = list(r.map_drawn.values())
+            entity = ent.features(msg.robot_id)
+        else:
+            tol2 = self.cfg.map_moved_m ** 2
+            pts = []
+            for p in msg.points:
+                old = r.map_drawn.get(p.id)
+                if old is None or (old[0] - p.x_m) ** 2 + (old[1] - p.y_m) ** 2 > tol2:
+                    r.map_drawn[p.id] = (p.x_m, p.y_m)
+                    pts.append((p.x_m, p.y_m))
+            entity = ent.features_new(msg.robot_id)
+        xy = np.array(pts, dtype=float).reshape(-1, 2)
+        self.rec.log(entity, rr.LineStrips2D(_crosses(xy), colors=RED, radii=0.008))
         self._count("map_rows")
 
     def alert(self, msg: Alert) -> None:
@@ -494,8 +515,8 @@ class Recorder:
             robots = dict(self._robots)
         for rid, r in robots.items():
             with r.lock:
-                if r.pending_map is not None:
-                    self._log_feature_map(r.pending_map)
+                if r.pending_map is not None:  # the newest map, exactly: a full one
+                    self._log_feature_map(r, r.pending_map, full=True)
                     r.pending_map = None
                 if r.pending_grid is not None:
                     self._log_grid(r.pending_grid)

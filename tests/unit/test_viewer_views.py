@@ -94,14 +94,21 @@ def test_grid_is_placed_in_metres_and_maps_are_rate_limited(tmp_path):
     def run(r):
         for k in range(7):  # one map and one grid per sim second, 0..6 s
             t = float(k)
-            r.feature_map(FeatureMap("nao1", 20 * k, t, [MapPoint(i, 0.1 * i, 1.0)
-                                                        for i in range(k + 1)]))
+            # point i appears at t = i; point 0 moves by 0.2 m at t = 4
+            pts = [MapPoint(i, 0.1 * i + (0.2 if i == 0 and k >= 4 else 0.0), 1.0)
+                   for i in range(k + 1)]
+            r.feature_map(FeatureMap("nao1", 20 * k, t, pts))
             r.grid(OccupancyGrid.from_cells("nao1", 20 * k, t, (0.5, -0.25), 0.05, cells))
 
     r = _record(path, run, map_every_s=5.0)
-    # logged at t=0 and t=5, and the pending newest (t=6) at close
+    # logged at t=0 (full), t=5 (delta: points 1..5 are new, point 0 moved) and the pending
+    # newest (t=6) at close, as a full map
     strips = _column(path, f"/{ent.features('nao1')}", "LineStrips2D:strips")
-    assert [len(s) for s in strips] == [2 * 1, 2 * 6, 2 * 7]  # two strokes per cross
+    assert [len(s) for s in strips] == [2 * 1, 2 * 7]  # two strokes per cross
+    delta = _column(path, f"/{ent.features_new('nao1')}", "LineStrips2D:strips")
+    assert [len(s) for s in delta] == [2 * 6]
+    centres = sorted(round(float(np.mean(stroke, axis=0)[0]), 3) for stroke in delta[0][::2])
+    assert centres == [0.1, 0.2, 0.2, 0.3, 0.4, 0.5]  # 0 moved to 0.2, and 1..5
     assert r.counts["map"] == 7 and r.counts["map_rows"] == 3
     grid = f"/{ent.grid('nao1')}"
     assert _column(path, grid, "Transform3D:translation")[0] == [[0.5, -0.25, 0.0]]
