@@ -195,7 +195,9 @@ class AgentCore:
             self._pending_info.extend(self.feature_map.console)
             self.ekf.observe_features(frame.t_s, feats)
         self.last_edges = laplacian_edges(gray)
-        self.last_boundary = floor_boundary(self.last_edges, yaw, pitch, intr, image=frame.image)
+        self.last_boundary = floor_boundary(
+            self.last_edges, yaw, pitch, intr, image=frame.image, floor=self.detector.floor
+        )
         if self.grid is not None:
             self.grid.update_camera(pose, *self.last_boundary, frame.t_s)
         if self.placement is not None:
