@@ -147,6 +147,12 @@ class Simulation:
         self._flame_seq = flame_sequence(cfg.fire_flicker_frames)
         self._vopt = mujoco.MjvOption()
         self._vopt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
+        if self.renderer is not None:
+            # The first frame of a GL context costs ~10x a normal one (shader set-up): pay it
+            # here, not in tick 0 (it would show as realtime jitter and in render_ms).
+            self.renderer.update_scene(self.data, camera=self.world.robots[self.ids[0]].camera,
+                                         scene_option=self._vopt)
+            self.renderer.render()
         self.step_ms: list[float] = []
         self.render_ms: list[float] = []
 

@@ -72,6 +72,8 @@ class SimService:
         self.publish_ms: list[float] = []  # sense (render included) + publish, per tick
         self.wait_ms: list[float] = []  # lockstep wait for the commands, or realtime sleep
         self.start_err_ms: list[float] = []  # realtime: tick start minus its wall-clock slot
+        self.overruns = 0  # realtime: ticks that started over a tick late (schedule restarted)
+        self.slip_s = 0.0  # realtime: wall time given up by those restarts
         self.trajectories: dict[str, list] = {rid: [] for rid in sim.ids}
         self.final_published = False
         s = ctx.session
@@ -137,12 +139,19 @@ class SimService:
                 log.warning("starting without %s (waited %.1f s)",
                             sorted(set(sim.ids) - self.inbox.alive()), cfg.startup_wait_s)
         progress_every = max(1, round(cfg.progress_period_s / cfg.dt_s))
-        self.wall_start = time.monotonic()
+        self.wall_start = anchor = time.monotonic()  # realtime: tick k's slot is anchor + k * dt
         while True:
             t0 = time.perf_counter()
             k = sim.tick
             if self.realtime:
-                self.start_err_ms.append((time.monotonic() - (self.wall_start + k * cfg.dt_s)) * 1e3)
+                err = time.monotonic() - (anchor + k * cfg.dt_s)
+                self.start_err_ms.append(err * 1e3)
+                if err > cfg.dt_s:
+                    # Over a tick behind: restart the schedule here instead of bursting ticks
+                    # back to back to catch up (agents would get a flood of stale sensors).
+                    anchor += err
+                    self.overruns += 1
+                    self.slip_s += err
             final = stop.is_set() or (self.n_ticks is not None and k >= self.n_ticks)
             self.publish(final)
             t1 = time.perf_counter()
@@ -152,7 +161,7 @@ class SimService:
             if k % progress_every == 0 and k > 0:
                 self._progress()
             if self.realtime:
-                delay = self.wall_start + (k + 1) * cfg.dt_s - time.monotonic()
+                delay = anchor + (k + 1) * cfg.dt_s - time.monotonic()
                 if delay > 0:
                     stop.wait(delay)
                 self.wait_ms.append((time.perf_counter() - t1) * 1e3)
@@ -194,8 +203,10 @@ class SimService:
             "publish_ms": summary_ms(self.publish_ms), "wait_ms": summary_ms(self.wait_ms),
             # Realtime only: when each tick started, minus k * dt after the first (ms; > 0 late).
             "tick_start_error_ms": jitter_ms(self.start_err_ms) if self.realtime else None,
+            "realtime_overruns": self.overruns, "realtime_slip_s": round(self.slip_s, 4),
             "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
             "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],
+            "per_tick_start_error_ms": [round(v, 3) for v in self.start_err_ms] if self.realtime else None,
         }
 
     def close(self) -> None:

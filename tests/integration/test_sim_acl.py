@@ -15,6 +15,7 @@ import pytest
 import zenoh
 
 from services.sim.fake_agent import FakeAgent, free_port, start_sim, stop
+from shared.scenario import REPO_ROOT, load_scenario
 
 security = pytest.importorskip("deploy.security", reason="deploy.security is not available")
 router_mod = pytest.importorskip("deploy.router", reason="deploy.router is not available")
@@ -22,18 +23,25 @@ router_mod = pytest.importorskip("deploy.router", reason="deploy.router is not a
 pytestmark = pytest.mark.integration
 
 
-def test_lockstep_under_the_run_acl(tmp_path):
+BIG_HOME = REPO_ROOT / "scenarios" / "big_home.toml"
+
+
+@pytest.mark.parametrize("n_robots", [2, 8])
+def test_lockstep_under_the_run_acl(tmp_path, n_robots):
+    """The ACL's roles are made per robot id: 8 robots (from the 8-start scenario) work too."""
     port = free_port()
     ep = f"tcp/127.0.0.1:{port}"
-    sec = security.make_run_security(tmp_path / "secrets", tmp_path, ["nao1", "nao2"], ep)
+    ids = [r.id for r in load_scenario(BIG_HOME).robots[:n_robots]]
+    sec = security.make_run_security(tmp_path / "secrets", tmp_path, ids, ep)
     out = tmp_path / "out"
     with router_mod.open_router([ep], str(sec.router_config)):
         sessions = [zenoh.open(zenoh.Config.from_file(str(sec.client_configs[f"agent-{r}"])))
-                    for r in ("nao1", "nao2")]
-        agents = [FakeAgent(s, r) for s, r in zip(sessions, ("nao1", "nao2"), strict=True)]
+                    for r in ids]
+        agents = [FakeAgent(s, r) for s, r in zip(sessions, ids, strict=True)]
         cfg = tmp_path / "sim.toml"
         cfg.write_text("[sim]\ncommand_timeout_s = 0.5\n")
         proc = start_sim(port, "--duration", "1", "--config", str(cfg), "--resolution", "160x120",
+                         "--scenario", str(BIG_HOME), "--robots", str(n_robots),
                          "--zenoh-config", str(sec.client_configs["sim"]), "--out-dir", str(out))
         try:
             proc.wait(60)  # at worst 20 timeouts of 0.5 s
@@ -44,7 +52,9 @@ def test_lockstep_under_the_run_acl(tmp_path):
                 a.close()
             for s in sessions:
                 s.close()
-    assert len(agents[0].clocks) == 21, "the agents do not receive the sim's clock under the ACL"
+    assert all(len(a.clocks) == 21 for a in agents), "the agents do not receive the sim's clock under the ACL"
+    assert all((4, "camera") in a.sensors for a in agents), "an agent got no camera"
     assert final and proc.returncode == 0
     stats = json.loads((out / "sim_stats.json").read_text())
     assert stats["lockstep_timeouts"] == 0, "the sim does not receive the agents' commands under the ACL"
+    assert stats["robots"] == ids and all((out / f"truth_{r}.tum").is_file() for r in ids)

@@ -92,6 +92,7 @@ def test_lockstep_run_sensors_truth_malformed_and_final_tick(router, tmp_path):
     assert stats["bad_commands"] == 1 and stats["lockstep_timeouts"] == 0
     assert stats["final_tick_published"] and set(stats["collisions"]) == {"nao1", "nao2"}
     assert stats["real_time_factor"] > 0 and len(stats["per_tick_step_ms"]) == n
+    assert stats["tick_start_error_ms"] is None and stats["publish_ms"]["n"] == n + 1
     tum = (out / "truth_nao1.tum").read_text().splitlines()
     assert len(tum) == n + 1 and len(tum[0].split()) == 8
     # the agent's commands moved the robot (forward at 0.15 m/s from (1, 1))
@@ -172,5 +173,10 @@ def test_realtime_paces_to_the_wall_clock(router, tmp_path):
     stats = json.loads((out / "sim_stats.json").read_text())
     assert stats["mode"] == "realtime" and agents[0].clocks[0].mode == "realtime"
     assert 1.4 <= stats["wall_time_s"] and 0.8 <= stats["real_time_factor"] <= 1.08
+    j = stats["tick_start_error_ms"]  # tick start vs its wall-clock slot
+    assert j["n"] == stats["ticks"] and j["p50"] <= j["p99"] <= j["max"]
+    late = [e for e in stats["per_tick_start_error_ms"] if e > 50.0]  # over a tick behind
+    assert stats["realtime_overruns"] == len(late)
+    assert j["p50"] < 50.0  # pacing works at all (a loose bound: the test machine is shared)
     tum = (out / "truth_nao1.tum").read_text().splitlines()
     assert float(tum[-1].split()[1]) > 1.05  # the latest commands were applied
