@@ -48,6 +48,8 @@ class GridConfig:
     sonar_occ: float = 0.7
     # The arc evidence is sonar_occ * min(1, sonar_arc_ref_m / arc length).
     sonar_arc_ref_m: float = 0.35
+    # Sonar evidence alone stops at this log-odds.
+    sonar_occ_cap: float = 1.5
     # Half thickness of the echo arc.
     sonar_hit_tol_m: float = 0.07
     # No echo: the cone is free to this range, with this weight.
@@ -213,10 +215,20 @@ class OccupancyGrid:
             arc = in_cone & (np.abs(rng - r) <= c.sonar_hit_tol_m)
             if r >= max_range_m - 1e-3:
                 arc[:] = False  # a reading at the limit is no echo
-            arc_len = max(2 * half * r, c.resolution_m)
-            occ = c.sonar_occ * min(1.0, c.sonar_arc_ref_m / arc_len)
             self._apply(ix[free], iy[free], c.sonar_free)
-            self._apply(ix[arc], iy[arc], occ)
+            # The echo comes from somewhere on the arc, most likely not from a cell already
+            # known free: the evidence goes to the arc's other cells, and sonar alone never
+            # pushes a cell beyond sonar_occ_cap (a cone is too wide to be sure of one cell).
+            ok = arc & self.inside(ix, iy)
+            aix, aiy = ix[ok], iy[ok]
+            cand = self.logodds[aiy, aix] > -c.known_logodds
+            if not cand.any():
+                continue
+            aix, aiy = aix[cand], aiy[cand]
+            arc_len = max(len(aix) * c.resolution_m**2 / (2 * c.sonar_hit_tol_m), c.resolution_m)
+            occ = c.sonar_occ * min(1.0, c.sonar_arc_ref_m / arc_len)
+            room = np.clip(c.sonar_occ_cap - self.logodds[aiy, aix], 0.0, occ)
+            self._apply(aix, aiy, room)
 
     def update_camera(self, pose, obstacles_robot: np.ndarray, free_ends_robot: np.ndarray,
                       t_s: float) -> None:
