@@ -183,8 +183,11 @@ def _draw_hazards(ax, hazards: list[Hazard], robot_id: str | None = None) -> Non
             text += f" via {', '.join(h.robots)}"
         # alternate above/below so that neighbouring hazards' labels do not overprint
         dy = 6 if i % 2 == 0 else -12
+        # on a light box: the label stays readable over a dense feature map
         ax.annotate(text, (h.x_m, h.y_m), xytext=(6, dy), textcoords="offset points",
-                    fontsize=7, color=colour, zorder=7)
+                    fontsize=7, color=colour, zorder=9,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                          "alpha": 0.8})
 
 
 def _draw_robot(ax, rid: str, est: Trajectory | None, truth: Trajectory | None,
@@ -193,8 +196,9 @@ def _draw_robot(ax, rid: str, est: Trajectory | None, truth: Trajectory | None,
         ax.plot(truth.xy_m[:, 0], truth.xy_m[:, 1], linestyle="--", color=TRUTH_COLOUR,
                 linewidth=1.2, label=f"{label_prefix}ground truth", zorder=4)
     if len(feats):
-        ax.scatter(feats[:, 0], feats[:, 1], marker="x", color=FEATURE_COLOUR, s=18,
-                   linewidths=1, label=f"{label_prefix}features ({len(feats)})", zorder=5)
+        dense = len(feats) > 300  # thousands of crosses would hide everything else
+        ax.scatter(feats[:, 0], feats[:, 1], marker="x", color=FEATURE_COLOUR,
+                   s=8 if dense else 18, linewidths=0.6 if dense else 1, label=f"{label_prefix}features ({len(feats)})", zorder=5)
     if est is not None:
         ax.plot(est.xy_m[:, 0], est.xy_m[:, 1], color=colour, linewidth=2.0,
                 label=f"{label_prefix}estimated", zorder=5)
