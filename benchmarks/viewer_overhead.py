@@ -5,8 +5,8 @@ Runs the supervisor on the same scenario, seed and duration with the viewer and 
 hits both configurations alike, and compares the sim's own real-time factor
 (``sim_stats.json``: sim time / wall time of the stepping loop, startup excluded). Prints a
 table and writes JSON (per run: real-time factor, lockstep timeouts, recording size and
-MB per sim-minute; per configuration: median, min, max; overhead = 1 - median_with /
-median_without).
+MB per sim-minute, the viewer's own CPU seconds from its last log line; per configuration:
+median, min, max; overhead = 1 - median_with / median_without).
 
 ``python -m benchmarks.viewer_overhead --duration 20 --pairs 2 --out /tmp/vo``
 """
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import socket
 import statistics
 import subprocess
@@ -57,6 +58,11 @@ def run_once(out: Path, viewer: bool, duration_s: float, seed: int | None,
     rrd = out / "recording.rrd"
     size_mb = rrd.stat().st_size / 1e6 if rrd.is_file() else None
     sim_s = float(stats["sim_time_s"])
+    viewer_cpu = None
+    log = out / "logs" / "viewer.log"
+    if viewer and log.is_file():  # the viewer's final line: "... cpu <s> s"
+        m = re.search(r"run finished.*; cpu ([0-9.]+) s", log.read_text(errors="replace"))
+        viewer_cpu = float(m.group(1)) if m else None
     return {
         "viewer": viewer,
         "out": str(out),
@@ -66,6 +72,8 @@ def run_once(out: Path, viewer: bool, duration_s: float, seed: int | None,
         "sim_wall_s": float(stats["wall_time_s"]),
         "supervisor_wall_s": round(wall, 2),
         "lockstep_timeouts": stats.get("lockstep_timeouts"),
+        "viewer_cpu_s": viewer_cpu,
+        "viewer_cpu_s_per_sim_s": None if viewer_cpu is None else round(viewer_cpu / sim_s, 3),
         "rrd_mb": None if size_mb is None else round(size_mb, 3),
         "rrd_mb_per_sim_min": None if size_mb is None else round(size_mb / sim_s * 60.0, 3),
     }
@@ -109,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
             r = run_once(root / f"{i}_{tag}", viewer, a.duration, a.seed, a.scenario)
             runs.append(r)
             print(f"pair {i} {tag:9s} rtf {r['real_time_factor']:.3f} "
-                  f"timeouts {r['lockstep_timeouts']} rrd {r['rrd_mb']} MB", flush=True)
+                  f"timeouts {r['lockstep_timeouts']} rrd {r['rrd_mb']} MB "
+                  f"viewer cpu {r['viewer_cpu_s']} s", flush=True)
     summary = summarize(runs)
     print()
     print(f"{'configuration':16s} {'n':>2s} {'median RTF':>10s} {'min':>7s} {'max':>7s}")
@@ -124,6 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     if "rrd_mb_per_sim_min" in summary:
         print(f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
               f"{summary['rrd_mb_10_min_extrapolated']} MB for 10 minutes")
+    cpu = [r["viewer_cpu_s_per_sim_s"] for r in runs if r["viewer_cpu_s_per_sim_s"] is not None]
+    if cpu:
+        summary["viewer_cpu_s_per_sim_s"] = statistics.median(cpu)
+        print(f"viewer CPU: {summary['viewer_cpu_s_per_sim_s']:.3f} s per sim second (median)")
     result = {"duration_s": a.duration, "pairs": a.pairs, "seed": a.seed,
               "scenario": a.scenario, "runs": runs, "summary": summary}
     (root / "viewer_overhead.json").write_text(json.dumps(result, indent=2))

@@ -182,7 +182,8 @@ def _clock_handler(ctx: ServiceContext, recorder: Recorder,
             counts = ", ".join(f"{k}={v}" for k, v in sorted(recorder.counts.items()))
             ctx.console(keys.service_log(NAME), msg.tick, msg.t_s, "INFO",
                         f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
-                        f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}")
+                        f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
+                        f"cpu {time.process_time():.1f} s")
     return h
 
 
