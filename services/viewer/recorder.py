@@ -152,7 +152,7 @@ def _ellipse(x: float, y: float, cov2: np.ndarray, sigma: float = 2.0, n: int = 
     return circle @ vecs.T + (x, y)
 
 
-def _crosses(xy: np.ndarray, half_m: float = 0.05) -> list[np.ndarray]:
+def _crosses(xy: np.ndarray, half_m: float = 0.035) -> list[np.ndarray]:
     strips = []
     for x, y in xy:
         strips.append(np.array([[x - half_m, y - half_m], [x + half_m, y + half_m]]))

@@ -128,16 +128,22 @@ def test_world_is_y_up_and_blueprint_has_every_view(tmp_path):
     reader = rrc.RrdReader(path)
     views: dict[str, str] = {}
     queries: dict[str, list[str]] = {}
+    windows: list[str] = []  # entities with a time-range override
     for store in reader.blueprints():
         for ch in reader.stream(store=store).to_chunks():
             batch = ch.to_record_batch()
             if "ViewBlueprint:display_name" in batch.schema.names:
                 name = batch.column("ViewBlueprint:display_name").to_pylist()[-1][0]
                 views[ch.entity_path] = name
+            if "VisibleTimeRanges:ranges" in batch.schema.names:
+                windows.append(ch.entity_path.split("/ViewContents/overrides/")[-1])
             if "ViewContents:query" in batch.schema.names:
                 queries[ch.entity_path.removesuffix("/ViewContents")] = \
                     batch.column("ViewContents:query").to_pylist()[-1]
     by_name = {name: queries.get(p, []) for p, name in views.items()}
+    # deltas are shown over a window in the merged map and in each robot's own map
+    delta = f"{ent.features_new('nao1')}/visualizers"
+    assert windows.count(delta) == 2 and windows.count(f"{ent.est_path('nao1')}/visualizers") == 2
     expected = {"Merged map", "SLAM nao1", "SLAM nao2", "Camera nao1", "Camera nao2",
                 "Edges nao1", "Edges nao2", "IMU nao1", "IMU nao2", "Yaw nao1", "Yaw nao2",
                 "Sonar nao1", "Sonar nao2", "Console"}
@@ -152,4 +158,5 @@ def test_world_is_y_up_and_blueprint_has_every_view(tmp_path):
     assert by_name["Yaw nao1"] == [f"+ /{ent.imu('nao1', 'yaw')}"]
     merged = by_name["Merged map"]
     assert {f"+ /{ent.est_path('nao1')}", f"+ /{ent.est_path('nao2')}",
-            f"+ /{ent.grid('nao1')}", f"+ /{ent.features('nao2')}"} <= set(merged)
+            f"+ /{ent.grid('nao1')}", f"+ /{ent.features('nao2')}",
+            f"+ /{ent.features_new('nao2')}"} <= set(merged)
