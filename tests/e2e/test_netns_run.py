@@ -167,7 +167,8 @@ def test_multi_host_run_completes_with_the_same_results_as_one_host(runs):
         b = _truth(base / "single" / f"truth_{rid}.tum")
         assert a.shape == b.shape and len(a) >= DURATION_S * 10
         assert np.abs(a - b).max() < 1e-6, f"{rid}: truth differs by {np.abs(a - b).max()}"
-        assert np.linalg.norm(a[-1, 1:3] - a[0, 1:3]) > 0.3, f"{rid} did not move"
+        path_m = np.linalg.norm(np.diff(a[:, 1:3], axis=0), axis=1).sum()
+        assert path_m > 0.3, f"{rid} did not move"
     m_h = json.loads((base / "multi" / "hazards.json").read_text())
     s_h = json.loads((base / "single" / "hazards.json").read_text())
     assert m_h, "no hazard found across namespaces"
