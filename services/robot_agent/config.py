@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from services.robot_agent.estimator import EkfConfig
+from services.robot_agent.exploration import ExplorerConfig
+from services.robot_agent.mapping import GridConfig
 from services.robot_agent.motion import MotionConfig
 from services.robot_agent.perception import PerceptionConfig
 from shared.codec import check
@@ -31,6 +33,9 @@ class AgentConfig:
     motion: MotionConfig = field(default_factory=MotionConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    # Occupancy grid (sonar cones, camera floor rays) and the frontier/patrol planner above it.
+    grid: GridConfig = field(default_factory=GridConfig)
+    explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
 
     def __post_init__(self) -> None:
         check(self.sensor_wait_timeout_s > 0, "sensor_wait_timeout_s", "must be > 0")

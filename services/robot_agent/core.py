@@ -16,7 +16,7 @@ import numpy as np
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import compose_odometry
 from services.robot_agent.estimator.agent import AgentEstimator
-from services.robot_agent.exploration import Explorer, ExplorerConfig
+from services.robot_agent.exploration import Explorer
 from services.robot_agent.mapping import OccupancyGrid
 from services.robot_agent.motion import MotionController
 from services.robot_agent.perception import (
@@ -93,14 +93,14 @@ class AgentCore:
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
         # Occupancy grid over the plan (seeded with its layout) and the frontier explorer of
         # this robot's own room above Algorithm 3; without a plan the agent only wanders.
-        self.grid = OccupancyGrid.for_plan(plan) if plan is not None else None
+        self.grid = OccupancyGrid.for_plan(plan, cfg.grid) if plan is not None else None
         self.explorer = None
         self.room_name: str | None = None
         mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
         if mine:
             self.room_name = mine[0].room
             room = next(r for r in plan.rooms if r.name == mine[0].room)
-            self.explorer = Explorer(ExplorerConfig(), room.bounds_m)
+            self.explorer = Explorer(cfg.explorer, room.bounds_m)
         self.last_boundary: tuple[np.ndarray, np.ndarray] | None = None
         self._obstacle_stops = 0
         self.detector = HazardDetector(cfg.perception)
