@@ -29,7 +29,8 @@ class ZenohConfig:
     """How a service joins the Zenoh network. Defaults: a client of the local router."""
 
     # client: talk only through the router (peers behind a router do not reach each other).
-    mode: Literal["client", "peer", "router"] = "client"
+    # Services are never routers: only deploy/router.py opens one.
+    mode: Literal["client", "peer"] = "client"
     # Endpoints to connect to; the supervisor's router listens on loopback by default.
     connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER_ENDPOINT])
     # Endpoints to listen on; empty for clients (nothing listens unless configured to).
