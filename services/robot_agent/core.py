@@ -17,7 +17,7 @@ from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import compose_odometry
 from services.robot_agent.estimator.agent import AgentEstimator
 from services.robot_agent.exploration import Explorer
-from services.robot_agent.mapping import OccupancyGrid
+from services.robot_agent.mapping import FloorObjects, OccupancyGrid
 from services.robot_agent.motion import MotionController
 from services.robot_agent.perception import (
     FeatureExtractor,
@@ -101,6 +101,10 @@ class AgentCore:
             self.room_name = mine[0].room
             room = next(r for r in plan.rooms if r.name == mine[0].room)
             self.explorer = Explorer(cfg.explorer, room.bounds_m)
+        # Low floor objects located by the camera (the sonar cannot see them): keep-out discs
+        # for the planner and virtual sonar echoes for the safety layer.
+        self.floor_objects = FloorObjects(cfg.explorer.floor_objects)
+        self._confirmed_objects = 0
         self.last_boundary: tuple[np.ndarray, np.ndarray] | None = None
         self._obstacle_stops = 0
         self.detector = HazardDetector(cfg.perception)
@@ -167,6 +171,7 @@ class AgentCore:
             loc = locate(det, pose, yaw, pitch, intr, self.ekf.cov)
             if loc is not None:
                 observations.append((det.kind, loc[0], loc[1]))
+        self.floor_objects.observe(frame.t_s, [(k, xy) for k, xy, _cov in observations])
         alerts = []
         events = self.tracker.update(frame.t_s, observations)
         # The tracker's console holds every line of this update, the red-object one included.
@@ -307,11 +312,34 @@ class AgentCore:
             if hz.hazard_type == "misaligned_furniture":
                 continue  # its position is the furniture's centre: the grid has the furniture
             margin = self.cfg.fire_margin_m if hz.hazard_type == "fire" else ecfg.hazard_margin_m
+            if self.robot_id in hz.robots and hz.hazard_type != "fire" and any(
+                math.hypot(o.x_m - hz.x_m, o.y_m - hz.y_m) < 0.5
+                for o in self.floor_objects.objects(confirmed_only=True)
+            ):
+                continue  # its own sighting below is newer (the fused one lags pose drift)
             discs.append((hz.x_m, hz.y_m, margin))
-        for tr in self.tracker.tracks(confirmed_only=True):
-            margin = self.cfg.fire_margin_m if tr.kind == "fire" else ecfg.object_margin_m
-            discs.append((float(tr.xy[0]), float(tr.xy[1]), margin))
+        objs = self.floor_objects.objects(confirmed_only=True)
+        if len(objs) != self._confirmed_objects:
+            self._confirmed_objects = len(objs)
+            self.explorer.request_replan()  # a new object may be on the planned path
+        for o in objs:
+            margin = self.cfg.fire_margin_m if o.kind == "fire" else ecfg.object_margin_m
+            margin = max(margin, self.floor_objects.contact_radius_m(o) + 0.03)
+            discs.append((o.x_m, o.y_m, margin))
         return discs
+
+    def _object_virtual_sonar(self, left, right, driven: bool):
+        """Every located floor object (tentative ones too) as a virtual echo in the corridor
+        the body sweeps walking on, merged with the (real or hazard-virtual) readings."""
+        objs = [(o.x_m, o.y_m, self.floor_objects.contact_radius_m(o))
+                for o in self.floor_objects.objects()]
+        if not objs:
+            return left, right
+        pose = tuple(float(v) for v in self.ekf.pose)
+        vl, vr = self.motion.object_ranges(pose, objs, driven)
+        left = vl if left is None else (left if vl is None else min(left, vl))
+        right = vr if right is None else (right if vr is None else min(right, vr))
+        return left, right
 
     def _plan_drive(self, t: float) -> tuple[float, float, float] | None:
         """The explorer's wanted (vx, wz, head yaw); the motion layer may override it."""
@@ -330,6 +358,7 @@ class AgentCore:
         t = clock.t_s
         left, right = self._hazard_virtual_sonar()
         drive = self._plan_drive(t)
+        left, right = self._object_virtual_sonar(left, right, drive is not None)
         cmd = self.motion.step(t, left, right, drive=drive)
         logs = list(self._pending_logs)
         self._pending_logs.clear()

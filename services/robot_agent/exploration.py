@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import ndimage
 
+from services.robot_agent.mapping.objects import FloorObjectsConfig
 from shared.codec import check
 
 
@@ -65,6 +66,11 @@ class ExplorerConfig:
     # Head yaw sway while walking (widens the camera's sweep), amplitude and period.
     head_sway_rad: float = 0.35
     head_sway_period_s: float = 6.0
+    # Inside a keep-out disc (an object found already close): disc cells cost this much more
+    # at the rim, rising towards the centre, so the cheapest path leaves it outwards.
+    escape_cost: float = 40.0
+    # Floor objects the camera located (the agent keeps them; sizes and the safety margin).
+    floor_objects: FloorObjectsConfig = field(default_factory=FloorObjectsConfig)
 
     def __post_init__(self) -> None:
         check(0.02 <= self.plan_resolution_m <= 0.5, "plan_resolution_m", "must be in [0.02, 0.5]")
@@ -95,6 +101,7 @@ class PlanGrid:
     unknown: np.ndarray
     cost: np.ndarray  # step cost multiplier, inf = blocked
     clearance_m: np.ndarray
+    keepout: np.ndarray | None = None  # cells inside a keep-out disc (never a goal)
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         h, w = self.occ.shape
@@ -108,10 +115,13 @@ class PlanGrid:
 
 def pool_grid(logodds: np.ndarray, origin, res: float, known: float, room_bounds,
               plan_res: float, cfg: ExplorerConfig,
-              discs: list[tuple[float, float, float]] = ()) -> PlanGrid:
+              discs: list[tuple[float, float, float]] = (),
+              soft_discs: list[tuple[float, float, float]] = ()) -> PlanGrid:
     """Pool the occupancy grid's cells inside ``room_bounds`` into planning cells.
 
-    ``discs``: (x, y, radius) keep-out zones (hazards, tracked objects)."""
+    ``discs``: (x, y, radius) keep-out zones (hazards, tracked objects). ``soft_discs``: the
+    zones the robot is already inside: passable at a cost rising towards their centre (the
+    way out is the cheapest path), but never a goal."""
     f = max(1, int(round(plan_res / res)))
     x0, y0, x1, y1 = room_bounds
     ix0 = max(int(math.floor((x0 - origin[0]) / res)), 0)
@@ -137,9 +147,20 @@ def pool_grid(logodds: np.ndarray, origin, res: float, known: float, room_bounds
     cost = np.where(clear < cfg.clearance_m, cost * 15.0, cost)
     cost = np.where(unknown, cost * 1.3, cost)
     cost = np.where(clear < cfg.robot_radius_m + 0.02, np.inf, cost)
+    keepout = np.zeros(occ.shape, bool)
     for hx, hy, r in discs:
-        cost = np.where(np.hypot(xx - hx, yy - hy) < r, np.inf, cost)  # hard keep-out
-    return PlanGrid(org, pres, occ, free, unknown, cost.astype(float), clear)
+        inside = np.hypot(xx - hx, yy - hy) < r
+        keepout |= inside
+        cost = np.where(inside, np.inf, cost)  # hard keep-out
+    for hx, hy, r in soft_discs:
+        d = np.hypot(xx - hx, yy - hy)
+        inside = d < r
+        keepout |= inside
+        escape = cfg.escape_cost * (1.0 + 4.0 * (1.0 - d / r))
+        # A cell blocked only by clearance stays passable inside the zone: the way out of it
+        # may lead past a wall the robot is already near.
+        cost = np.where(inside & np.isfinite(cost), cost * escape, cost)
+    return PlanGrid(org, pres, occ, free, unknown, cost.astype(float), clear, keepout)
 
 
 _NEIGH = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
@@ -195,6 +216,8 @@ def frontier_clusters(pg: PlanGrid, reachable: np.ndarray, min_cells: int) -> li
     unk = np.pad(pg.unknown, 1, constant_values=False)
     near_unknown = unk[:-2, 1:-1] | unk[2:, 1:-1] | unk[1:-1, :-2] | unk[1:-1, 2:]
     front = pg.free & near_unknown & reachable
+    if pg.keepout is not None:
+        front &= ~pg.keepout
     labels, n = ndimage.label(front, structure=np.ones((3, 3)))
     out = []
     for k in range(1, n + 1):
@@ -209,6 +232,8 @@ def patrol_waypoints(pg: PlanGrid, reachable: np.ndarray, spacing_m: float, clea
     """One waypoint per lattice block (the known-free reachable cell of most clearance, if it
     has ``clearance_m``), ordered as a nearest-neighbour loop from ``start_xy``."""
     ok = pg.free & reachable & (pg.clearance_m >= clearance_m)
+    if pg.keepout is not None:
+        ok &= ~pg.keepout
     k = max(1, int(round(spacing_m / pg.res)))
     pts = []
     h, w = ok.shape
@@ -267,12 +292,13 @@ class Explorer:
     def plan(self, t_s: float, pose, grid, discs) -> None:
         cfg = self.cfg
         self.plans += 1
-        # A robot already inside a keep-out zone (a hazard found close by) may walk out of it:
-        # the zone shrinks to just short of where it stands.
-        discs = [(hx, hy, min(r, max(math.dist(pose[:2], (hx, hy)) - 0.1, 0.2)))
-                 for hx, hy, r in discs]
+        # A robot already inside a keep-out zone (an object found close by) walks out of it:
+        # that zone is passable at a rising cost, never a goal (it does not shrink: a zone
+        # that shrank to where the robot stands let it creep in further at every re-plan).
+        inside = [d for d in discs if math.dist(pose[:2], d[:2]) < d[2]]
+        hard = [d for d in discs if math.dist(pose[:2], d[:2]) >= d[2]]
         pg = pool_grid(grid.logodds, grid.origin, grid.res, grid.cfg.known_logodds,
-                       self.room_bounds, cfg.plan_resolution_m, cfg, discs)
+                       self.room_bounds, cfg.plan_resolution_m, cfg, hard, inside)
         start = pg.cell(pose[0], pose[1])
         dist, parent = wavefront(pg.cost, start)
         reachable = np.isfinite(dist)

@@ -9,6 +9,12 @@ It is the reactive safety layer: a planner above it (:mod:`exploration`) may pas
 ``Forwards`` walk. A planned path keeps its own clearance from walls, so while driven the
 obstacle and clear distances are the shorter ``guarded_*`` ones (a wall 0.35 m to the side
 reads ~0.45 m in the outer edge of a cone and must not stop every walk along it).
+
+Low floor objects the sonar cannot see enter as *virtual* sonar readings
+(:func:`corridor_ranges`): an object whose contact disc crosses the corridor the body sweeps
+walking straight on reads as an echo at the obstacle distance plus the walk left before
+contact, in the cone of its side; already inside the contact disc it reads below the
+obstacle distance, so the robot stops and turns until the object is out of its corridor.
 """
 
 from __future__ import annotations
@@ -80,6 +86,37 @@ class Command:
     head_pitch_rad: float
 
 
+def corridor_ranges(
+    pose: tuple[float, float, float],
+    objects: list[tuple[float, float, float]],
+    obstacle_m: float,
+    max_range_m: float = 2.55,
+    stop_walk_m: float = 0.05,
+) -> tuple[float | None, float | None]:
+    """Virtual (left, right) sonar readings of objects (x, y, contact radius) in the corridor
+    ahead: ``obstacle_m`` + the forward walk before the body reaches the object's contact
+    disc - ``stop_walk_m`` (the robot stops that far before it; inside the disc the reading
+    is below ``obstacle_m``). An object beside or behind the centre is not in the way of a walk
+    forwards (turning on the spot cannot touch it: the body is a cylinder). None: no object."""
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    left = right = None
+    for ox, oy, r in objects:
+        dx, dy = ox - x, oy - y
+        xr, yr = c * dx + s * dy, -s * dx + c * dy
+        if xr <= 0.0 or abs(yr) >= r:
+            continue
+        walk = max(0.0, xr - math.sqrt(r * r - yr * yr))
+        v = max(0.0, obstacle_m + walk - stop_walk_m)
+        if v >= max_range_m:
+            continue
+        if yr >= 0:
+            left = v if left is None else min(left, v)
+        else:
+            right = v if right is None else min(right, v)
+    return left, right
+
+
 def _r(v: float | None, max_range: float) -> float:
     return max_range if v is None else v
 
@@ -97,6 +134,13 @@ class MotionController:
         self._turn_sign = 1.0
         self.events: list[str] = []  # console lines produced by the last step
         self.obstacle_stops = 0
+
+    def object_ranges(self, pose, objects, driven: bool) -> tuple[float | None, float | None]:
+        """:func:`corridor_ranges` at this controller's obstacle distance (the guarded one
+        while a planner drives)."""
+        cfg = self.cfg
+        obstacle = cfg.guarded_obstacle_distance_m if driven else cfg.obstacle_distance_m
+        return corridor_ranges(pose, objects, obstacle, self.max_range_m)
 
     def _enter(self, mode: Mode, t_s: float) -> None:
         self.mode = mode

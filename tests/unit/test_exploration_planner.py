@@ -97,3 +97,20 @@ def test_keep_out_disc_is_avoided():
     # Straight through would pass the fire at 0 m; the path goes round it (the room is 3 m
     # deep, so it cannot keep the full 1 m but must stay well off the centre).
     assert min(math.dist(p, (2.0, 1.5)) for p in path) > 0.8
+
+
+def test_robot_inside_a_keep_out_disc_walks_out_without_creeping_in():
+    g = _room_grid()
+    ex = Explorer(ExplorerConfig(), ROOM)
+    disc = (2.0, 1.5, 0.4)
+    # The robot finds itself 0.25 m from an object (inside its disc), facing the goal.
+    pose = (1.75, 1.5, 0.0)
+    ex.plan(0.0, pose, g, [disc])
+    assert ex.goal is not None and len(ex.goal.path) >= 2
+    # Its way out leaves the disc at once, never nearer the centre than it already is.
+    ds = [math.dist(p, disc[:2]) for p in ex.goal.path]
+    assert min(ds) >= 0.25 - 0.075  # (the start cell centre may be up to a half cell in)
+    first_out = next(i for i, d in enumerate(ds) if d >= disc[2])
+    assert first_out <= 3
+    assert all(d >= disc[2] for d in ds[first_out:])
+    assert math.dist(ex.goal.xy, disc[:2]) >= disc[2]

@@ -54,3 +54,45 @@ def test_obstacle_during_scan_interrupts_it():
     run(ctrl, 0.0, 3, 2.0, 2.0)
     assert ctrl.mode.name == "SCAN"
     assert ctrl.step(1.0, 2.0, 0.3).action == "Stop"
+
+
+def test_object_in_the_corridor_reads_as_an_echo_and_stops_the_walk():
+    from services.robot_agent.motion import corridor_ranges
+
+    pose = (0.0, 0.0, 0.0)
+    # A plate 0.8 m ahead, 0.1 m to the left: contact disc 0.36 m -> about 0.45 m of walk.
+    left, right = corridor_ranges(pose, [(0.8, 0.1, 0.36)], 0.32)
+    assert right is None and 0.32 + 0.35 < left < 0.32 + 0.5
+    # Beside the body (not in the corridor) or behind it: no echo (turning cannot touch it).
+    assert corridor_ranges(pose, [(0.3, 0.5, 0.36), (-0.2, 0.0, 0.36)], 0.32) == (None, None)
+    # Walking towards it, the controller stops before the body reaches the contact disc.
+    ctrl = MotionController(MotionConfig(scan_every_steps=1000))
+    x, stopped_at = 0.0, None
+    for i in range(200):
+        vl, vr = ctrl.object_ranges((x, 0.0, 0.0), [(0.8, 0.1, 0.36)], driven=True)
+        cmd = ctrl.step(i * DT, vl, vr, drive=(0.15, 0.0, 0.0))
+        if cmd.action == "Stop":
+            stopped_at = x
+            break
+        x += cmd.vx_mps * DT
+    assert stopped_at is not None and 0.8 - stopped_at > 0.33
+
+
+def test_object_found_inside_the_contact_disc_turns_the_robot_away():
+    import math
+
+    ctrl = MotionController(MotionConfig(scan_every_steps=1000))
+    obj = (0.2, 0.05, 0.36)
+    x, y, th, acts, dists = 0.0, 0.0, 0.0, [], []
+    for i in range(300):
+        vl, vr = ctrl.object_ranges((x, y, th), [obj], driven=True)
+        cmd = ctrl.step(i * DT, vl, vr, drive=(0.15, 0.0, 0.0))
+        acts.append(cmd.action)
+        th += cmd.wz_radps * DT
+        x += cmd.vx_mps * DT * math.cos(th)
+        y += cmd.vx_mps * DT * math.sin(th)
+        dists.append(math.dist((x, y), obj[:2]))
+    assert acts[0] == "Stop" and "TurnRight" in acts  # the object is on the left
+    assert acts[-1] == "Forwards"  # walks on once the object is out of its corridor
+    assert min(dists) >= math.dist((0, 0), obj[:2]) - 1e-3  # never nearer than found
+    assert dists[-1] > obj[2]  # and out of the disc
