@@ -9,6 +9,16 @@ history that the agent's estimator keeps (about 1 Hz, in agent_<id>_state.json) 
 truth_<id>.tum: NEES_k = e_k^T P_k^-1 e_k over (x, y, theta); the average over N samples of
 a consistent filter lies within chi2(3N) quantiles / N (two-sided 95 %). ``--analyse DIR``
 re-reads an existing run folder without running anything.
+
+Offline replay (seconds instead of a whole-system run): with ``NAO_ESTIMATOR_TRACE=DIR`` in
+the environment every agent estimator writes its inputs to DIR; then
+
+    python benchmarks/slam_sim.py --analyse RUN --replay DIR [--set max_per_frame=6 ...]
+
+feeds them to a fresh AgentEstimator (FeatureSlamConfig fields overridden by ``--set``) and
+reports ATE of its 1 Hz history, NEES and ms/frame; ``--noise`` also prints the feature
+sightings' range/bearing error against range (world points from truth, by point id), the
+data behind the range-noise model.
 """
 
 from __future__ import annotations
@@ -19,7 +29,9 @@ import math
 import socket
 import subprocess
 import sys
+from dataclasses import fields, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.stats import chi2
@@ -83,13 +95,139 @@ def analyse(run: Path) -> dict:
     return out
 
 
+def _load_trace(path: Path) -> list:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _truth_for(init: list, run: Path) -> tuple[str, np.ndarray] | None:
+    """The robot whose truth starts at the trace's initial pose."""
+    for tp in sorted(run.glob("truth_*.tum")):
+        tr = read_tum(tp)
+        if math.hypot(tr[0, 1] - init[1], tr[0, 2] - init[2]) < 0.05:
+            return tp.stem[len("truth_"):], tr
+    return None
+
+
+def replay(trace: list, overrides: dict):
+    """Run a fresh AgentEstimator over a recorded input trace; returns it."""
+    from services.robot_agent.estimator.agent import AgentEstimator, FeatureSlamConfig
+    from services.robot_agent.estimator.pose_ekf import EkfConfig
+
+    kinds = {f.name: f.type for f in fields(FeatureSlamConfig)}
+    fc = replace(FeatureSlamConfig(), **{k: (int(v) if kinds[k] in ("int", int) else float(v))
+                                          for k, v in overrides.items()})
+    _, x, y, th, std = trace[0]
+    est = AgentEstimator(EkfConfig(), x, y, th, pose_std=tuple(std), features=fc)
+    for rec in trace[1:]:
+        if rec[0] == "odom":
+            est.predict_odometry(*rec[1:])
+        elif rec[0] == "yaw":
+            est.update_yaw(rec[1], rec[2])
+        elif rec[0] == "feat":
+            obs = [SimpleNamespace(point_id=i, confirmed=c, range_m=r, bearing_rad=b)
+                   for i, c, r, b in rec[2]]
+            est.observe_features(rec[1], obs)
+    return est
+
+
+def feature_noise(trace: list, truth: np.ndarray) -> list[tuple[float, float, float, int]]:
+    """(range bin centre, range error std, bearing error std, count): each sighting against
+    its point's mean world position (all sightings of the point, placed with true poses)."""
+    rows = []
+    for rec in trace:
+        if rec[0] != "feat":
+            continue
+        k = int(np.argmin(np.abs(truth[:, 0] - rec[1])))
+        if abs(truth[k, 0] - rec[1]) > 0.06:
+            continue
+        _, x, y, th = truth[k]
+        for i, _c, r, b in rec[2]:
+            rows.append((i, x, y, th, r, b))
+    if not rows:
+        return []
+    a = np.asarray(rows)
+    wx = a[:, 1] + a[:, 4] * np.cos(a[:, 3] + a[:, 5])
+    wy = a[:, 2] + a[:, 4] * np.sin(a[:, 3] + a[:, 5])
+    ids = a[:, 0].astype(int)
+    uniq, inv, cnt = np.unique(ids, return_inverse=True, return_counts=True)
+    mx = np.bincount(inv, wx) / cnt
+    my = np.bincount(inv, wy) / cnt
+    dx, dy = mx[inv] - a[:, 1], my[inv] - a[:, 2]
+    er = a[:, 4] - np.hypot(dx, dy)
+    eb = (a[:, 5] - (np.arctan2(dy, dx) - a[:, 3]) + math.pi) % (2 * math.pi) - math.pi
+    keep = cnt[inv] >= 5
+    out = []
+    for lo in np.arange(0.25, 3.0, 0.25):
+        m = keep & (a[:, 4] >= lo) & (a[:, 4] < lo + 0.25)
+        if m.sum() >= 20:
+            # Robust std (1.4826 MAD): a few wrong matches must not dominate.
+            sr = 1.4826 * np.median(np.abs(er[m] - np.median(er[m])))
+            sb = 1.4826 * np.median(np.abs(eb[m] - np.median(eb[m])))
+            out.append((float(lo + 0.125), float(sr), float(sb), int(m.sum())))
+    return out
+
+
+def replay_all(run: Path, tdir: Path, overrides: dict, noise: bool) -> dict:
+    out = {}
+    for tp in sorted(tdir.glob("trace_*.jsonl")):
+        trace = _load_trace(tp)
+        if not trace or trace[0][0] != "init":
+            continue
+        hit = _truth_for(trace[0], run)
+        if hit is None:
+            continue
+        rid, truth = hit
+        est = replay(trace, overrides)
+        rep = est.report()
+        hist = np.asarray(rep["history"], float)
+        avg, n, (lo, hi) = nees(hist, truth)
+        err = []
+        for h in hist:
+            k = int(np.argmin(np.abs(truth[:, 0] - h[0])))
+            err.append(math.hypot(h[1] - truth[k, 1], h[2] - truth[k, 2]))
+        row = {"ate_rmse_m": float(np.sqrt(np.mean(np.square(err)))) if err else float("nan"),
+               "nees_avg": avg, "nees_samples": n, "nees_95_bounds": [lo, hi],
+               "frame_cost_ms": rep["frame_cost_ms"], "frame_cpu_ms": rep["frame_cpu_ms"],
+               "landmarks": rep["landmarks"],
+               "frames": rep["frames"], "calibration": rep["calibration"]}
+        if noise:
+            row["feature_noise"] = feature_noise(trace, truth)
+        out[rid] = row
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=120.0, help="sim seconds")
     p.add_argument("--out", type=Path, default=Path("out/slam_sim"), help="run folder")
     p.add_argument("--analyse", type=Path, help="only analyse this existing run folder")
     p.add_argument("--json", type=Path, help="write the table here (default: OUT/slam_sim.json)")
+    p.add_argument("--replay", type=Path, help="replay the estimator traces in this folder "
+                   "(needs --analyse RUN for the truth)")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                   help="FeatureSlamConfig override for --replay (repeatable)")
+    p.add_argument("--noise", action="store_true", help="with --replay: feature error vs range")
     args, extra = p.parse_known_args(argv)
+    if args.replay is not None:
+        if args.analyse is None:
+            p.error("--replay needs --analyse RUN")
+        ov = dict(kv.split("=", 1) for kv in args.set)
+        res = replay_all(args.analyse, args.replay, ov, args.noise)
+        print(f"replay {ov}")
+        print(f"{'robot':>6} {'ATE 1Hz':>8} {'NEES':>6} {'95% bounds':>13} {'ms/frame':>9} "
+              f"{'p95':>6} {'cpu ms':>6} {'lms':>4}  calibration")
+        for rid, r in res.items():
+            c, b = r["frame_cost_ms"], r["nees_95_bounds"]
+            print(f"{rid:>6} {r['ate_rmse_m']:8.3f} {r['nees_avg']:6.2f} {b[0]:6.2f}-{b[1]:<6.2f} "
+                  f"{c['mean']:9.3f} {c['p95']:6.3f} {r['frame_cpu_ms']['mean']:6.3f} "
+                  f"{r['landmarks']:4d}  "
+                  + " ".join(f"{v:.4f}" for v in r["calibration"]))
+            for rng, sr, sb, n in r.get("feature_noise", []):
+                print(f"        r {rng:4.2f} m: range std {sr:.3f} m, bearing std {sb:.4f} rad"
+                      f" (n={n})")
+        if args.json:
+            args.json.write_text(json.dumps(res, indent=2))
+        return 0
     run = args.analyse
     if run is None:
         run = args.out

@@ -60,3 +60,36 @@ def test_report_is_json_and_has_history():
     rep = json.loads(json.dumps(est.report()))
     assert len(rep["history"]) >= 15 and len(rep["history"][0]) == 10
     assert rep["frame_cost_ms"]["mean"] > 0 and rep["landmarks"] <= 30
+
+
+def _spin(yaw_first: bool, drift_radps: float = 0.0, steps: int = 200):
+    """Spin in place at 0.7 rad/s with odometry over-reporting the turn by 9 %; the inertial
+    yaw is exact (plus ``drift_radps``). Returns (heading error, estimator)."""
+    est = AgentEstimator(EkfConfig(), 0.0, 0.0, 0.0)
+    th = 0.0
+    for k in range(1, steps + 1):
+        th = wrap(th + 0.035)
+        yaw = wrap(th + drift_radps * k * 0.05)
+        if yaw_first:  # the agent's callbacks may deliver the tick's yaw before its odometry
+            est.update_yaw(yaw)
+            est.predict_odometry(0.0, 0.0, 1.09 * 0.035)
+        else:
+            est.predict_odometry(0.0, 0.0, 1.09 * 0.035)
+            est.update_yaw(yaw)
+    return abs(wrap(est.theta_rad - th)), est
+
+
+def test_inertial_yaw_is_paired_with_its_tick_increment():
+    # Fused before its increment, the yaw would lag a tick's turn (0.035 rad) behind.
+    for yaw_first in (True, False):
+        err, _ = _spin(yaw_first)
+        assert err < 0.01
+
+
+def test_inertial_yaw_offset_follows_a_drift_and_heading_stays_uncertain():
+    # A drifting inertial yaw is not truth: the heading std must not collapse to the
+    # inertial unit's white noise, and the offset state takes up part of the drift.
+    err, est = _spin(False, drift_radps=3e-4, steps=1200)
+    sd = math.sqrt(est.cov[2, 2])
+    assert sd > 0.005
+    assert err < 3 * sd

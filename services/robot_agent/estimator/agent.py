@@ -16,7 +16,9 @@ the range (a floor point's range error from a small camera pitch error is ~ r^2 
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import time
 from dataclasses import dataclass
 
@@ -25,17 +27,18 @@ import numpy as np
 from shared.codec import check
 
 from .pose_ekf import EkfConfig
-from .slam import EkfSlam, SlamConfig
+from .slam import IB, EkfSlam, SlamConfig
 
 
 @dataclass(frozen=True)
 class FeatureSlamConfig:
     """How camera features enter the EKF."""
 
-    # Sightings fed to the EKF per camera frame (bounds the per-frame cost).
-    max_per_frame: int = 12
+    # Sightings fed to the EKF per camera frame (bounds the per-frame cost; 6 of 12 kept the
+    # accuracy in replayed sim runs at a quarter of the cost).
+    max_per_frame: int = 6
     # Landmarks kept in the state (bounds the O(n^2) update).
-    max_landmarks: int = 80
+    max_landmarks: int = 40
     # Feature-map sightings a point needs before the EKF uses it (perception's confirmation).
     min_point_sightings: int = 2
     # Range std: constant part and the part growing with range^2 (camera pitch error).
@@ -54,6 +57,22 @@ class FeatureSlamConfig:
     # Odometry scale states: initial stds (the sim's odometry has a few % scale error).
     speed_scale_std: float = 0.08
     turn_scale_std: float = 0.08
+    # Odometry noise calibrated to the sim's walking model (services/sim/sensors.py
+    # OdometryParams: 5 % per-step slip on both axes, a per-robot heading drift of 0.02 rad/m
+    # estimated as a state instead of white noise, which under-covers a correlated error).
+    lateral_noise_frac: float = 0.05
+    rot_per_m_rad: float = 0.005
+    heading_drift_std_rad_per_m: float = 0.025
+    # Inertial unit yaw: white noise (sim: 0.002 rad) around theta + b, with the offset b
+    # drifting (sim: ~3e-4 rad/s, random walk 5e-4 rad/sqrt(s)); a drifting offset fused as an
+    # absolute yaw at 20 Hz made the filter overconfident in heading.
+    imu_yaw_white_std_rad: float = 0.003
+    imu_yaw_drift_std_radps: float = 5e-4
+    imu_yaw_walk_rad_per_sqrt_s: float = 7e-4
+    # Initial std of the offset beyond the start heading's own uncertainty (anchoring noise).
+    imu_yaw_offset_std_rad: float = 0.004
+    # Time between inertial readings (lockstep: one per 20 Hz tick).
+    imu_period_s: float = 0.05
 
     def __post_init__(self) -> None:
         check(self.max_per_frame >= 0, "max_per_frame", "must be >= 0")
@@ -65,13 +84,16 @@ class FeatureSlamConfig:
 def slam_config(ekf: EkfConfig, fc: FeatureSlamConfig) -> SlamConfig:
     """EkfSlam settings from the agent's pose-EKF noise model and the feature settings."""
     return SlamConfig(
-        trans_noise_frac=ekf.trans_noise_frac, lateral_noise_frac=ekf.lateral_noise_frac,
-        rot_noise_frac=ekf.rot_noise_frac, rot_per_m_rad=ekf.rot_per_m_rad,
+        trans_noise_frac=ekf.trans_noise_frac, lateral_noise_frac=fc.lateral_noise_frac,
+        rot_noise_frac=ekf.rot_noise_frac, rot_per_m_rad=fc.rot_per_m_rad,
         trans_std_per_sqrt_s=0.0, rot_std_per_sqrt_s=0.0,
         # Per-step fractions shrink with the step size: keep a rate-invariant part too.
         trans_std_per_sqrt_m=0.01, rot_std_per_sqrt_rad=0.01,
         speed_scale_std=fc.speed_scale_std, turn_scale_std=fc.turn_scale_std, turn_asym_std=0.0,
-        yaw_meas_std_rad=ekf.yaw_meas_std_rad, gate_chi2=fc.gate_chi2,
+        yaw_meas_std_rad=fc.imu_yaw_white_std_rad, gate_chi2=fc.gate_chi2,
+        yaw_bias_std_rad=fc.imu_yaw_offset_std_rad, yaw_drift_std_radps=fc.imu_yaw_drift_std_radps,
+        yaw_bias_rw_rad_per_sqrt_s=fc.imu_yaw_walk_rad_per_sqrt_s,
+        heading_drift_std_rad_per_m=fc.heading_drift_std_rad_per_m,
         new_landmark_chi2=max(fc.gate_chi2, 40.0), huber_chi2=fc.huber_chi2,
         confirm_hits=fc.confirm_hits, tentative_timeout_s=fc.tentative_timeout_s,
         max_landmarks=fc.max_landmarks + 1)
@@ -85,21 +107,66 @@ class AgentEstimator(EkfSlam):
         self.ekf_cfg = cfg
         self.fcfg = features or FeatureSlamConfig()
         super().__init__(slam_config(cfg, self.fcfg), x_m, y_m, theta_rad, pose_std)
+        # The agent anchors the inertial yaw to the start heading estimate, so the offset's
+        # error is the start heading's error (correlation -1) plus the anchoring noise.
+        P = self._P
+        if P[IB, IB] > 0.0:
+            P[IB, IB] += P[2, 2]
+            P[2, IB] = P[IB, 2] = -P[2, 2]
+        self._n_odom = self._n_yaw = 0  # increments / yaws received (paired by order)
+        self._pending_yaw: float | None = None
         self.frame_stats = {"frames": 0, "used": 0, "accepted": 0, "evicted": 0}
         self._cost_s: list[float] = []  # per-frame estimator cost (observe_features)
+        self._cpu_s: list[float] = []  # the same in thread CPU time
         # (t, x, y, theta, Pxx, Pxy, Pyy, Pxt, Pyt, Ptt) about once per second: lets an
         # evaluation compute NEES against ground truth afterwards (the agent never reads it).
         self.history: list[list[float]] = []
         self._next_hist_t = -1.0
+        # Input trace for offline replay (benchmarks/slam_sim.py --replay): JSON lines of every
+        # call, written only when the environment names a directory (never in normal runs).
+        self._trace = None
+        tdir = os.environ.get("NAO_ESTIMATOR_TRACE")
+        if tdir:
+            self._trace = open(os.path.join(tdir, f"trace_{os.getpid()}_{id(self)}.jsonl"), "w",
+                               buffering=1)
+            self._log("init", x_m, y_m, theta_rad, list(pose_std))
+
+    def _log(self, kind: str, *args) -> None:
+        if self._trace is not None:
+            self._trace.write(json.dumps([kind, *args]) + "\n")
 
     def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
                          dt_s: float = 0.0) -> None:
         # Floor the per-step noise as PoseEkf does (a standing robot stays slightly uncertain).
+        self._log("odom", dx_m, dy_m, dtheta_rad, dt_s)
         super().predict_odometry(dx_m, dy_m, dtheta_rad, dt_s)
         P = self._P
         P[0, 0] += self.ekf_cfg.trans_floor_m ** 2
         P[1, 1] += self.ekf_cfg.trans_floor_m ** 2
         P[2, 2] += self.ekf_cfg.rot_floor_rad ** 2
+        self._n_odom += 1
+        if self._pending_yaw is not None and self._n_odom >= self._n_yaw:
+            yaw, self._pending_yaw = self._pending_yaw, None
+            self._fuse_yaw(yaw)
+
+    def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:
+        """The inertial unit's anchored yaw, through the offset model (its own white std;
+        the caller's ``std_rad`` is recorded but not used: it was meant for an absolute yaw)."""
+        self._log("yaw", yaw_rad, std_rad)
+        # The k-th yaw is the heading at the end of the k-th odometry increment (one of each
+        # per tick). Arriving first it would be fused a tick early (a heading lag of a
+        # tick's turn, 0.035 rad at 0.7 rad/s): hold it until that increment is in.
+        self._n_yaw += 1
+        if self._pending_yaw is not None:  # two yaws without an increment: fuse the older
+            self._fuse_yaw(self._pending_yaw)
+            self._pending_yaw = None
+        if self._n_odom >= self._n_yaw:
+            return self._fuse_yaw(yaw_rad)
+        self._pending_yaw = yaw_rad
+        return float("nan")
+
+    def _fuse_yaw(self, yaw_rad: float) -> float:
+        return super().update_yaw(yaw_rad, None, self.fcfg.imu_period_s)
 
     def measurement_cov(self, r_m: float) -> np.ndarray:
         fc = self.fcfg
@@ -108,12 +175,17 @@ class AgentEstimator(EkfSlam):
 
     def observe_features(self, t_s: float, observations) -> int:
         """Feed one frame's FeatureObservations; returns how many updated the state."""
-        t0 = time.perf_counter()
+        if self._trace is not None:
+            self._log("feat", t_s, [[int(o.point_id), bool(o.confirmed), float(o.range_m),
+                                     float(o.bearing_rad)] for o in observations])
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return self._observe_features(t_s, observations)
         finally:
             if len(self._cost_s) < 100_000:
                 self._cost_s.append(time.perf_counter() - t0)
+                # Thread CPU time too: on a loaded machine wall time counts preemption.
+                self._cpu_s.append(time.thread_time() - c0)
             if t_s >= self._next_hist_t and len(self.history) < 20_000:
                 self._next_hist_t = t_s + 1.0
                 P = self.cov
@@ -124,6 +196,7 @@ class AgentEstimator(EkfSlam):
     def report(self) -> dict:
         """Counters, per-frame cost and the pose/covariance history (JSON-ready)."""
         c = np.asarray(self._cost_s) * 1e3
+        u = np.asarray(self._cpu_s) * 1e3
         return {
             "frames": dict(self.frame_stats), "counts": dict(self.counts),
             "landmarks": len(self.info), "confirmed": len(self.landmarks()),
@@ -131,6 +204,8 @@ class AgentEstimator(EkfSlam):
             "frame_cost_ms": {"mean": float(c.mean()) if len(c) else 0.0,
                               "p95": float(np.percentile(c, 95)) if len(c) else 0.0,
                               "max": float(c.max()) if len(c) else 0.0},
+            "frame_cpu_ms": {"mean": float(u.mean()) if len(u) else 0.0,
+                             "p95": float(np.percentile(u, 95)) if len(u) else 0.0},
             "history": self.history,
         }
 
@@ -142,11 +217,13 @@ class AgentEstimator(EkfSlam):
         if not cand or fc.max_per_frame == 0:
             return 0
         chosen = self._choose(cand)
-        accepted = 0
+        known = [o for o in chosen if o.point_id in self.slot]
+        accepted = self._joint_update(known, t_s) if known else 0
         for o in chosen:
-            if o.point_id not in self.slot and len(self.info) >= fc.max_landmarks:
-                if not self._evict(t_s):
-                    continue
+            if o.point_id in self.slot:
+                continue
+            if len(self.info) >= fc.max_landmarks and not self._evict(t_s):
+                continue
             res = self.observe(o.range_m, o.bearing_rad, self.measurement_cov(o.range_m),
                                key=int(o.point_id), t_s=t_s)
             accepted += res.status == "updated"
@@ -154,6 +231,55 @@ class AgentEstimator(EkfSlam):
         self.frame_stats["used"] += len(chosen)
         self.frame_stats["accepted"] += accepted
         return accepted
+
+    def _joint_update(self, obs, t_s: float) -> int:
+        """All sightings of landmarks already in the state in one stacked EKF update (one
+        BLAS product instead of one per sighting): each is gated and Huber-weighted on its
+        own NIS against the prior first, as the sequential updates would."""
+        cfg, P = self.cfg, self._P
+        rows, ys, Hs, Rs, js, redo = [], [], [], [], [], []
+        for o in obs:
+            j = self.slot[o.point_id]
+            idx, H, y = self._lm_innovation(j, o.range_m, o.bearing_rad)
+            R = self.measurement_cov(o.range_m)
+            S = H @ P[np.ix_(idx, idx)] @ H.T + R
+            nis = float(y @ np.linalg.solve(S, y))
+            if nis > cfg.gate_chi2:
+                self.counts["rejected"] += 1
+                self.info[j].rejects += 1
+                if not self.info[j].confirmed and self.info[j].rejects >= cfg.reinit_rejects:
+                    redo.append(o)  # a bad first sighting: start again from this one
+                continue
+            if cfg.huber_chi2 > 0.0 and nis > cfg.huber_chi2:
+                R = R * math.sqrt(nis / cfg.huber_chi2)
+            rows.append(idx[3:])
+            ys.append(y)
+            Hs.append(H)
+            Rs.append(R)
+            js.append(j)
+        k = len(js)
+        if k:
+            self._joint(k, rows, ys, Hs, Rs, js, t_s)
+        for o in redo:
+            self.remove_landmark(o.point_id)
+            self.counts["pruned"] -= 1
+            self._add(int(o.point_id), o.range_m, o.bearing_rad,
+                      self.measurement_cov(o.range_m), t_s)
+            self.counts["reinit"] += 1
+        return k
+
+    def _joint(self, k, rows, ys, Hs, Rs, js, t_s) -> None:
+        idx = np.concatenate([np.arange(3), *rows])
+        H = np.zeros((2 * k, 3 + 2 * k))
+        R = np.zeros((2 * k, 2 * k))
+        for i in range(k):
+            H[2 * i:2 * i + 2, :3] = Hs[i][:, :3]
+            H[2 * i:2 * i + 2, 3 + 2 * i:5 + 2 * i] = Hs[i][:, 3:]
+            R[2 * i:2 * i + 2, 2 * i:2 * i + 2] = Rs[i]
+        self._update(idx, H, np.concatenate(ys), R, None)
+        for j in js:
+            self._accept(j, t_s)
+        self.counts["updated"] += k
 
     def _choose(self, cand):
         """Points already in the state first, then new ones, at most max_per_frame, spread

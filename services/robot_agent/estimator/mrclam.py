@@ -34,9 +34,14 @@ METHOD_NOTES = {
 }
 
 
-def slam_config() -> SlamConfig:
-    """The EKF-SLAM settings used on MR.CLAM (robust sightings instead of a hard gate)."""
-    return SlamConfig(huber_chi2=4.0, gate_chi2=100.0, new_landmark_chi2=100.0)
+def slam_config(known: bool = True) -> SlamConfig:
+    """The EKF-SLAM settings used on MR.CLAM. Known correspondences: robust sightings instead
+    of a hard gate (a wide gate, Huber weights). Unknown ones: the strict gates (99.9 % to
+    associate, 40 to start a landmark), since a wide association gate merges the landmarks
+    of a tight cluster into one."""
+    if known:
+        return SlamConfig(huber_chi2=4.0, gate_chi2=100.0, new_landmark_chi2=100.0)
+    return SlamConfig(huber_chi2=4.0, gate_chi2=13.8, new_landmark_chi2=40.0)
 
 
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
@@ -149,8 +154,8 @@ def main(argv=None) -> int:
         print(f"cannot load {args.dataset_dir}: {exc}", file=sys.stderr)
         return 2
     cfg = replace(MrclamConfig(), lag_s=args.lag_s)
-    scfg = slam_config()
     known = args.correspondences == "known"
+    scfg = slam_config(known)
     logs = {n: slice_log(log, *args.slice) if args.slice else log
             for n, log in data.robots.items()}
     wanted = args.robot or sorted(logs)

@@ -3,7 +3,10 @@
 State: robot pose (x, y, theta), three odometry calibration factors (forward speed scale
 k_v, turn-rate scale k_w and its left/right asymmetry a: left turns scale by k_w + a, right
 turns by k_w - a; wheeled and legged platforms alike turn asymmetrically, and under a
-wiggling command the asymmetry is a steady heading drift), estimated online from the data itself, then two
+wiggling command the asymmetry is a steady heading drift), estimated online from the data itself,
+then three inertial-heading states: the inertial unit's yaw offset b (its yaw reads theta + b),
+the offset's drift rate b' and the odometry's heading drift per metre walked c (all optional:
+a zero prior std keeps them fixed at 0, and the filter then behaves as without them), then two
 entries per landmark, added as landmarks are first seen. Storage is exactly n x n and reallocated only when a landmark is added or removed.
 
 Cost: a prediction touches the 5x5 robot block and the robot rows of the cross terms
@@ -31,7 +34,9 @@ from shared.codec import check
 
 from .geometry import landmark_from_range_bearing, range_bearing, wrap
 
-NR = 6  # robot block: x, y, theta, k_v, k_w, a (turn scale k_w + a left, k_w - a right)
+NR = 9  # robot block: x, y, theta, k_v, k_w, a (turn scale k_w + a left, k_w - a right),
+#        b (inertial yaw offset), b' (its drift rate, rad/s), c (odometry heading drift, rad/m)
+IB, IBD, IC = 6, 7, 8
 
 
 @dataclass(frozen=True)
@@ -61,6 +66,14 @@ class SlamConfig:
     turn_scale_std: float = 0.2
     # Initial std of the left/right turn-scale asymmetry a (starts at 0); 0 keeps it at 0.
     turn_asym_std: float = 0.05
+    # Initial std of the inertial unit's yaw offset b; 0 treats its yaw as absolute (b = 0).
+    yaw_bias_std_rad: float = 0.0
+    # Initial std of the offset's drift rate b' (rad/s); 0 keeps it at 0.
+    yaw_drift_std_radps: float = 0.0
+    # Random walk of the offset, rad/sqrt(s) (applied with the time between yaw measurements).
+    yaw_bias_rw_rad_per_sqrt_s: float = 0.0
+    # Initial std of the odometry's heading drift per metre walked c (rad/m); 0 keeps it at 0.
+    heading_drift_std_rad_per_m: float = 0.0
     # Random walk of the scales per sqrt(second) (lets them follow battery, floor, wear).
     scale_rw_per_sqrt_s: float = 2e-4
     # Default range std of a range-bearing sighting.
@@ -140,12 +153,15 @@ class EkfSlam:
         self._x = np.zeros(NR)
         self._P = np.zeros((NR, NR))  # C-contiguous, exactly n x n (BLAS updates it in place)
         self._since_sym = 0
-        self._x[:NR] = [x_m, y_m, wrap(theta_rad), *scales]
+        self._x[:6] = [x_m, y_m, wrap(theta_rad), *scales]
         self._P[:3, :3] = np.diag(np.square(np.asarray(pose_std, float)))
         f2 = scale_std_factor ** 2
         self._P[3, 3] = cfg.speed_scale_std ** 2 * f2
         self._P[4, 4] = cfg.turn_scale_std ** 2 * f2
         self._P[5, 5] = cfg.turn_asym_std ** 2 * f2
+        self._P[IB, IB] = cfg.yaw_bias_std_rad ** 2
+        self._P[IBD, IBD] = cfg.yaw_drift_std_radps ** 2
+        self._P[IC, IC] = cfg.heading_drift_std_rad_per_m ** 2
         self._reject_streak = 0
         self.n = NR
         self.info: list[LandmarkInfo] = []
@@ -215,7 +231,8 @@ class EkfSlam:
         cfg, x, P, n = self.cfg, self._x, self._P, self.n
         sgn = 1.0 if dtheta_rad >= 0.0 else -1.0
         kv, kw = x[3], x[4] + sgn * x[5]
-        ex, ey, et = kv * dx_m, kv * dy_m, kw * dtheta_rad
+        d0 = math.hypot(dx_m, dy_m)
+        ex, ey, et = kv * dx_m, kv * dy_m, kw * dtheta_rad + x[IC] * d0
         th = x[2]
         c, s = math.cos(th), math.sin(th)
         x[0] += c * ex - s * ey
@@ -228,6 +245,7 @@ class EkfSlam:
         F[1, 3] = s * dx_m + c * dy_m
         F[2, 4] = dtheta_rad
         F[2, 5] = sgn * dtheta_rad
+        F[2, IC] = d0
         d = math.hypot(ex, ey)
         sx = cfg.trans_noise_frac * d
         sy = cfg.lateral_noise_frac * d
@@ -299,11 +317,25 @@ class EkfSlam:
         P[di] = np.maximum(P[di], self.cfg.min_var)
         self._since_sym = 0
 
-    def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:
-        """Absolute world yaw; returns NIS."""
-        std = self.cfg.yaw_meas_std_rad if std_rad is None else std_rad
-        y = np.array([wrap(yaw_rad - self._x[2])])
-        return self._update(np.array([2]), np.array([[1.0]]), y, np.array([[std * std]]), None)
+    def update_yaw(self, yaw_rad: float, std_rad: float | None = None,
+                   dt_s: float = 0.0) -> float:
+        """Inertial world yaw (= theta + b); ``dt_s`` since the last one moves the offset b
+        by its drift rate and random walk. Returns NIS."""
+        cfg, x, P = self.cfg, self._x, self._P
+        std = cfg.yaw_meas_std_rad if std_rad is None else std_rad
+        if P[IB, IB] <= 0.0:  # no offset state: an absolute yaw
+            y = np.array([wrap(yaw_rad - x[2])])
+            return self._update(np.array([2]), np.array([[1.0]]), y, np.array([[std * std]]), None)
+        if dt_s > 0.0:
+            # b <- b + b' dt: rows/columns IB += dt * IBD (exact for this sparse F).
+            n = self.n
+            x[IB] += dt_s * x[IBD]
+            P[IB, :n] += dt_s * P[IBD, :n]
+            P[:n, IB] += dt_s * P[:n, IBD]
+            P[IB, IB] += cfg.yaw_bias_rw_rad_per_sqrt_s ** 2 * dt_s
+        y = np.array([wrap(yaw_rad - x[2] - x[IB])])
+        return self._update(np.array([2, IB]), np.array([[1.0, 1.0]]), y,
+                            np.array([[std * std]]), None)
 
     def _meas_cov(self, R) -> np.ndarray:
         if R is None:
