@@ -32,6 +32,9 @@ class ViewerConfig:
     camera_every_n: int = 2
     # Laplacian edge image of every n-th *logged* frame (0: none); ~1 ms each plus PNG.
     edges_every_n: int = 2
+    # Draw the pose triangle and covariance ellipse of every n-th pose (2: 10 Hz); the
+    # trajectory keeps every pose, and the last pose is always drawn.
+    pose_every_n: int = 2
     # Poses gathered into one trajectory segment row (20 Hz poses -> 4 rows/s at 5).
     trajectory_batch_poses: int = 5
     # IMU/sonar rows buffered per robot before one send_columns call (100 = 5 s of IMU; every
@@ -63,6 +66,7 @@ class ViewerConfig:
         check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "must be within [1, 100]")
         check(self.camera_every_n >= 1, "camera_every_n", "must be >= 1")
         check(self.edges_every_n >= 0, "edges_every_n", "must be >= 0")
+        check(self.pose_every_n >= 1, "pose_every_n", "must be >= 1")
         check(self.trajectory_batch_poses >= 1, "trajectory_batch_poses", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")

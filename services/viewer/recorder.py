@@ -120,6 +120,8 @@ class _Robot:
     imu: _Series = field(default_factory=_Series)
     sonar: _Series = field(default_factory=_Series)
     camera_frames: int = 0
+    poses: int = 0
+    unlogged_pose: PoseEstimate | None = None  # the newest pose, if its triangle was skipped
     logged_frames: int = 0
     # ticks whose frame was logged: detection boxes are drawn only on those (boxes arrive
     # after their frame, on another key)
@@ -263,10 +265,21 @@ class Recorder:
             if seg is not None:
                 p = r.paths["est"]
                 self.rec.log(p.entity, rr.LineStrips2D([seg]))
+            r.poses += 1
+            # the trajectory has every pose; the triangle and ellipse every n-th (a third of
+            # the viewer's CPU went into drawing them at 20 Hz)
+            if (r.poses - 1) % self.cfg.pose_every_n == 0:
+                self._log_pose(msg)
+                r.unlogged_pose = None
+            else:
+                r.unlogged_pose = msg
+        self._count("pose")
+
+    def _log_pose(self, msg: PoseEstimate) -> None:
         cov = cov_matrix(msg.cov)
+        self._at(msg.tick, msg.t_s)
         self.rec.log(ent.pose(msg.robot_id), rr.LineStrips2D(
             [_triangle(msg.x_m, msg.y_m, msg.theta_rad), _ellipse(msg.x_m, msg.y_m, cov[:2, :2])]))
-        self._count("pose")
 
     def feature_map(self, msg: FeatureMap) -> None:
         """The agent sends its whole map each time (thousands of points after a few minutes).
@@ -515,6 +528,9 @@ class Recorder:
             robots = dict(self._robots)
         for rid, r in robots.items():
             with r.lock:
+                if r.unlogged_pose is not None:  # the run's last pose is drawn
+                    self._log_pose(r.unlogged_pose)
+                    r.unlogged_pose = None
                 if r.pending_map is not None:  # the newest map, exactly: a full one
                     self._log_feature_map(r, r.pending_map, full=True)
                     r.pending_map = None

@@ -223,7 +223,8 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
         # 40 poses in segments of 5, plus one static style row each
         assert rows[f"/{ent.est_path(rid)}"] == TICKS // 5 + 1
         assert rows[f"/{ent.truth_path(rid)}"] == TICKS // 5 + 1
-        assert rows[f"/{ent.pose(rid)}"] == TICKS + 1
+        # every 2nd pose drawn (pose_every_n=2), the last one at close, + the style row
+        assert rows[f"/{ent.pose(rid)}"] == TICKS // 2 + 1 + 1
         for axis in ("roll", "pitch", "yaw"):
             assert rows[f"/{ent.imu(rid, axis)}"] == TICKS + 1  # + static series style
         assert rows[f"/{ent.sonar(rid, 'left')}"] == TICKS // 2 + 1
