@@ -55,8 +55,9 @@ class ViewerConfig:
     # Compact the file after closing it (`rerun rrd optimize`: ~15-40 % smaller); a failure or
     # a kill keeps the uncompacted file.
     optimize_on_close: bool = True
-    # Longest time the compaction may take.
-    optimize_timeout_s: float = 60.0
+    # Longest time the compaction may take: below the supervisor's 15 s stop timeout, so a
+    # slow compaction is given up (file kept as is) before the viewer would be killed.
+    optimize_timeout_s: float = 10.0
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0
 
