@@ -104,3 +104,17 @@ def test_camera_ray_stops_at_a_known_wall():
     g.update_camera((1.0, 1.5, math.pi / 2), np.zeros((0, 2)), ends, 0.0)
     assert _lo(g, 1.0, 2.3) < 0.0
     assert _lo(g, 1.0, 3.2) == 0.0  # behind the wall: not seen
+
+
+def test_camera_obstacle_points_wear_known_free_floor_down_slowly():
+    g = OccupancyGrid((0.0, 0.0, 4.0, 4.0), GridConfig())
+    pt = np.array([[1.0, 0.0]])
+    ix, iy = g.cell_of(2.0, 2.0)
+    g.logodds[iy, ix] = -0.5  # known free
+    jx, jy = g.cell_of(2.0, 2.5)  # an unknown cell gets the full weight
+    for _ in range(2):
+        g.update_camera((1.0, 2.0, 0.0), pt, np.zeros((0, 2)), 0.0)
+        g.update_camera((1.0, 2.5, 0.0), pt, np.zeros((0, 2)), 0.0)
+    c = g.cfg
+    assert g.logodds[jy, jx] == pytest.approx(2 * c.camera_occ)
+    assert g.logodds[iy, ix] == pytest.approx(-0.5 + 2 * c.camera_occ * c.camera_occ_on_free)

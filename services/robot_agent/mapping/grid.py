@@ -60,6 +60,8 @@ class GridConfig:
     # Weak: the edge image's obstacle bases are often floor texture (tile grout), which sits
     # at fixed places and would accumulate; true bases outvote free rays only when repeated.
     camera_occ: float = 0.15
+    # ...scaled by this on a cell already known free.
+    camera_occ_on_free: float = 0.25
     # Camera rays start this far from the robot (the floor nearer is out of view).
     camera_near_m: float = 0.45
     # The robot's own footprint is free floor.
@@ -276,7 +278,13 @@ class OccupancyGrid:
         if len(obs):
             ix = np.floor((obs[:, 0] - self.origin[0]) / self.res).astype(int)
             iy = np.floor((obs[:, 1] - self.origin[1]) / self.res).astype(int)
-            self._apply(ix, iy, c.camera_occ)
+            # A cell already known free takes only a fraction of it: most of these points are
+            # floor texture or an edge a few cm off (pose error), and over a long patrol they
+            # would wear the free floor near furniture down to unknown.
+            ok = self.inside(ix, iy)
+            ix, iy = ix[ok], iy[ok]
+            known_free = self.logodds[iy, ix] <= -c.known_logodds
+            self._apply(ix, iy, np.where(known_free, c.camera_occ * c.camera_occ_on_free, c.camera_occ))
 
     def mark_disc(self, x: float, y: float, radius_m: float, delta: float, t_s: float) -> None:
         """Evidence on a disc (e.g. a tracked object on the floor the sonar cannot see)."""
