@@ -114,7 +114,10 @@ class CpuSampler:
                 if ready and "sim" in snap:
                     self.start, self.t_start = snap, time.monotonic()
             elif "sim" in snap:
-                self.end, self.t_end = snap, time.monotonic()
+                # CPU times only grow: keep a service whose /proc read failed this time.
+                self.end = {k: max(v, snap.get(k, 0.0)) for k, v in self.end.items()} | {
+                    k: v for k, v in snap.items() if v > self.end.get(k, -1.0)}
+                self.t_end = time.monotonic()
 
     def cores(self) -> dict[str, float]:
         """Cores used per service over the window (CPU seconds / wall seconds)."""
@@ -168,6 +171,7 @@ def system_run(robots: int, res: tuple[int, int], duration_s: float, scenario: P
         "step_ms": st["step_ms"], "render_ms": st["render_ms"], "tick_ms": st["tick_ms"],
         "publish_ms": st.get("publish_ms"), "wait_ms": st.get("wait_ms"),
         "tick_start_error_ms": st.get("tick_start_error_ms"),
+        "realtime_overruns": st.get("realtime_overruns"), "realtime_slip_s": st.get("realtime_slip_s"),
         "cores": cores, "cores_total": round(sum(cores.values()), 3) if cores else None,
     }
     if cores and rec["rtf"] > 0:

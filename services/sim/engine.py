@@ -39,6 +39,7 @@ from shared.messages import (
 from shared.robot_model import NAO, NaoGeometry, camera_in_base
 from shared.scenario import Scenario
 
+CULL_GROUP = 5  # geom group that no camera shows: geoms outside a view go there while it renders
 # Acceleration limits of the walking engine: commands ramp instead of jumping.
 ACCEL_LIMIT_MPS2 = 0.8
 TURN_ACCEL_LIMIT_RADPS2 = 4.0
@@ -147,6 +148,15 @@ class Simulation:
         self._flame_seq = flame_sequence(cfg.fire_flicker_frames)
         self._vopt = mujoco.MjvOption()
         self._vopt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
+        self._vopt.geomgroup[CULL_GROUP] = 0
+        # View-frustum culling: every rendered geom with a finite bounding sphere (not planes).
+        m = self.model
+        self._cull_geoms = np.array([g for g in range(m.ngeom) if m.geom_rbound[g] > 0
+                                     and m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
+                                     and self._vopt.geomgroup[m.geom_group[g]]], dtype=int)
+        half_v = math.radians(float(m.cam_fovy[self.world.robots[self.ids[0]].camera])) / 2
+        half_h = math.atan(math.tan(half_v) * cfg.width_px / cfg.height_px)
+        self._frustum = (math.cos(half_h), math.sin(half_h), math.cos(half_v), math.sin(half_v))
         if self.renderer is not None:
             # The first frame of a GL context costs ~10x a normal one (shader set-up): pay it
             # here, not in tick 0 (it would show as realtime jitter and in render_ms).
@@ -341,11 +351,32 @@ class Simulation:
         ri, q = self.world.robots[rid], self.data.qpos
         return float(q[ri.qpos["head_yaw"]]), float(q[ri.qpos["head_pitch"]])
 
+    def outside_view(self, camera: int) -> np.ndarray:
+        """Ids of the geoms whose bounding sphere lies wholly outside a camera's view frustum
+        (behind it or beyond a side plane). Leaving them out of the scene cannot change the
+        image (no shadows, no reflections here) and llvmpipe's cost is about linear in what
+        it draws: the robots in the other half of the house, the furniture behind."""
+        d, m, cand = self.data, self.model, self._cull_geoms
+        v = (d.geom_xpos[cand] - d.cam_xpos[camera]) @ d.cam_xmat[camera].reshape(3, 3)  # camera frame
+        x, y, z = v[:, 0], v[:, 1], v[:, 2]  # the camera looks along -z, y up
+        r = m.geom_rbound[cand]
+        ch, sh, cv, sv = self._frustum
+        out = ((z > r) | (-z * sh - x * ch < -r) | (-z * sh + x * ch < -r)
+               | (-z * sv - y * cv < -r) | (-z * sv + y * cv < -r))
+        return cand[out]
+
     def render(self, rid: str) -> np.ndarray:
         """The head camera image (H, W, 3) uint8 of the current state."""
         assert self.renderer is not None, "simulation built with render=False"
         t0 = time.perf_counter()
-        self.renderer.update_scene(self.data, camera=self.world.robots[rid].camera, scene_option=self._vopt)
+        cam = self.world.robots[rid].camera
+        hidden = self.outside_view(cam)
+        groups = self.model.geom_group[hidden].copy()
+        self.model.geom_group[hidden] = CULL_GROUP  # hidden from this one scene update only
+        try:
+            self.renderer.update_scene(self.data, camera=cam, scene_option=self._vopt)
+        finally:
+            self.model.geom_group[hidden] = groups
         img = self.renderer.render()
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
         return img

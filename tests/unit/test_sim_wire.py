@@ -93,3 +93,24 @@ def test_jitter_statistics():
     assert j["n"] == 100 and j["p50"] == pytest.approx(0.1) and j["max"] == 30.0
     assert 2.0 < j["p99"] < 30.0 and j["late"] == 2
     assert jitter_ms([])["n"] == 0
+
+
+def test_view_culling_leaves_images_unchanged():
+    sc = load_scenario(BIG_HOME)
+    sim = Simulation(sc, [r.id for r in sc.robots], SimConfig(width_px=160, height_px=120), seed=1)
+    rng = np.random.default_rng(5)
+    culled = []
+    try:
+        for r in sc.robots:
+            sim.place(r.id, *r.start_m, rng.uniform(-np.pi, np.pi), rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.5))
+            sim.begin_sense()
+            culled.append(len(sim.outside_view(sim.world.robots[r.id].camera)))
+            img = sim.render(r.id)
+            sim.outside_view = lambda cam: np.zeros(0, dtype=int)  # draw everything
+            full = sim.render(r.id)
+            del sim.outside_view
+            assert np.array_equal(img, full), f"culling changed {r.id}'s image"
+    finally:
+        sim.close()
+    assert np.mean(culled) > 10  # it does leave geoms out
+    assert sim.model.geom_group.max() < 5  # every geom got its group back
