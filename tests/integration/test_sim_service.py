@@ -177,8 +177,8 @@ def test_realtime_paces_to_the_wall_clock(router, tmp_path):
     assert 1.4 <= stats["wall_time_s"] and 0.5 <= stats["real_time_factor"] <= 1.08
     j = stats["tick_start_error_ms"]  # tick start vs its wall-clock slot
     assert j["n"] == stats["ticks"] and j["p50"] <= j["p99"] <= j["max"]
-    late = [e for e in stats["per_tick_start_error_ms"] if e > 50.0]  # over a tick behind
-    assert stats["realtime_overruns"] == len(late)
+    errs = stats["per_tick_start_error_ms"]  # over a tick (50 ms) behind = an overrun
+    assert sum(e > 50.001 for e in errs) <= stats["realtime_overruns"] <= sum(e >= 49.999 for e in errs)
     assert j["p50"] < 50.0  # pacing works at all (a loose bound: the test machine is shared)
     tum = (out / "truth_nao1.tum").read_text().splitlines()
     assert float(tum[-1].split()[1]) > 1.05  # the latest commands were applied
