@@ -118,3 +118,19 @@ def test_camera_obstacle_points_wear_known_free_floor_down_slowly():
     c = g.cfg
     assert g.logodds[jy, jx] == pytest.approx(2 * c.camera_occ)
     assert g.logodds[iy, ix] == pytest.approx(-0.5 + 2 * c.camera_occ * c.camera_occ_on_free)
+
+
+def test_sonar_echo_explained_by_a_known_wall_builds_no_band_in_front_of_it():
+    g = _grid()
+    wall = (g.xx > 2.6) & (g.xx < 2.7)
+    g.logodds[wall] = 2.5
+    g.prior_occ[wall] = True
+    for k in range(10):
+        g.update_sonar((1.0, 2.0, 0.0), 1.58, 1.58, 0.1 * k)  # the wall's face, 1.6 m ahead
+    band = (g.xx > 2.5) & (g.xx < 2.6) & (np.abs(g.yy - 2.0) < 0.3)
+    assert g.logodds[band].max() <= 0.0  # no false occupied band
+    # Without the wall, the same echoes still mark the arc (an unmapped obstacle).
+    h = _grid()
+    for k in range(10):
+        h.update_sonar((1.0, 2.0, 0.0), 1.58, 1.58, 0.1 * k)
+    assert h.logodds[band].max() > 0.4

@@ -50,6 +50,9 @@ class GridConfig:
     sonar_arc_ref_m: float = 0.35
     # Sonar evidence alone stops at this log-odds.
     sonar_occ_cap: float = 1.5
+    # An echo whose arc holds a cell already known occupied (a wall, furniture) is explained
+    # by it: no evidence for the arc's other cells (it built a false band in front of walls).
+    sonar_explained: bool = True
     # Half thickness of the echo arc.
     sonar_hit_tol_m: float = 0.07
     # No echo: the cone is free to this range, with this weight.
@@ -116,6 +119,7 @@ class OccupancyGrid:
         self.logodds = np.zeros((self.height, self.width), np.float32)
         self.observed = np.zeros((self.height, self.width), np.uint16)
         self.free_since_s = np.full((self.height, self.width), np.inf, np.float32)
+        self.prior_occ = np.zeros((self.height, self.width), bool)  # planned walls/furniture
         self.t_s = 0.0
         xs = self.origin[0] + (np.arange(self.width) + 0.5) * res
         ys = self.origin[1] + (np.arange(self.height) + 0.5) * res
@@ -185,6 +189,7 @@ class OccupancyGrid:
             in_room |= (self.xx >= x0) & (self.xx <= x1) & (self.yy >= y0) & (self.yy <= y1)
         prior[~in_room] = c.prior_wall
         self.logodds += prior
+        self.prior_occ |= prior > 0
 
     def update_footprint(self, x: float, y: float, t_s: float) -> None:
         self.t_s = t_s
@@ -223,6 +228,14 @@ class OccupancyGrid:
             # pushes a cell beyond sonar_occ_cap (a cone is too wide to be sure of one cell).
             ok = arc & self.inside(ix, iy)
             aix, aiy = ix[ok], iy[ok]
+            if c.sonar_explained:
+                lo_arc = self.logodds[aiy, aix]
+                # Explained: a planned wall/furniture cell still held occupied, or a cell
+                # beyond what sonar alone can reach (camera-confirmed). Sonar-only cells do
+                # not explain (an unmapped obstacle must still build up).
+                if ((lo_arc > c.sonar_occ_cap)
+                        | (self.prior_occ[aiy, aix] & (lo_arc >= c.known_logodds))).any():
+                    continue
             cand = self.logodds[aiy, aix] > -c.known_logodds
             if not cand.any():
                 continue
