@@ -61,8 +61,31 @@ def run_one(name: str, scenario: Path, duration_s: float, out: Path, viewer: boo
     m = json.loads(metrics_path.read_text())
     robots = {rid: {k: r.get(k) for k in (*FIELDS, "coverage_over_time")}
               for rid, r in m.get("robots", {}).items()}
+    stats = run_dir / "sim_stats.json"
+    sim = json.loads(stats.read_text()) if stats.is_file() else {}
+    for rid, r in robots.items():
+        r["contact_ticks"] = sim.get("contact_ticks", {}).get(rid)
+        r["object_clearance"] = object_clearance(run_dir, rid)
     return {"name": name, "run_dir": str(run_dir), "duration_s": duration_s,
             "wall_s": round(wall, 1), "robots": robots}
+
+
+def object_clearance(run_dir: Path, rid: str) -> dict | None:
+    """Ground-truth evaluation only: per scene object, the smallest gap between the robot's
+    body and the object's radius over the run (negative = contact), nearest first."""
+    truth = run_dir / f"truth_{rid}.tum"
+    if not truth.is_file() or not (run_dir / "scenario.toml").is_file():
+        return None
+    import numpy as np
+
+    from shared.robot_model import NAO
+    from shared.scenario import load_scenario
+
+    sc = load_scenario(run_dir / "scenario.toml")
+    t = np.loadtxt(truth, ndmin=2)
+    gaps = {o.name: round(float(np.hypot(t[:, 1] - o.center_m[0], t[:, 2] - o.center_m[1]).min()
+                                - NAO.body_radius_m - o.radius_m), 3) for o in sc.objects}
+    return dict(sorted(gaps.items(), key=lambda kv: kv[1])[:3])
 
 
 def summarize(results: list[dict], prefix: str) -> dict:
@@ -91,7 +114,8 @@ def print_table(results: list[dict]) -> None:
                 return format(v, fmt) if v is not None else "-"
             print(f"{res['name']:<14}{rid:<8}{f(r['coverage'], '.3f'):>9}"
                   f"{f(r['time_to_90_coverage_s'], '.0f'):>9}{f(r['occupancy_accuracy'], '.3f'):>9}"
-                  f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{res['wall_s']:>9.0f}")
+                  f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{res['wall_s']:>9.0f}"
+                  f"  {r.get('object_clearance')}")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,7 +35,7 @@ class FloorObjectsConfig:
     # Red objects (cushion boxes up to 0.24 m half-diagonal) and fires are larger.
     red_radius_m: float = 0.26
     # Extra distance the body keeps from an object's edge (pose and location errors).
-    safety_margin_m: float = 0.07
+    safety_margin_m: float = 0.09
 
     def __post_init__(self) -> None:
         check(self.merge_m > 0, "merge_m", "must be > 0")
