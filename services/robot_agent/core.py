@@ -312,11 +312,6 @@ class AgentCore:
             if hz.hazard_type == "misaligned_furniture":
                 continue  # its position is the furniture's centre: the grid has the furniture
             margin = self.cfg.fire_margin_m if hz.hazard_type == "fire" else ecfg.hazard_margin_m
-            if self.robot_id in hz.robots and hz.hazard_type != "fire" and any(
-                math.hypot(o.x_m - hz.x_m, o.y_m - hz.y_m) < 0.5
-                for o in self.floor_objects.objects(confirmed_only=True)
-            ):
-                continue  # its own sighting below is newer (the fused one lags pose drift)
             discs.append((hz.x_m, hz.y_m, margin))
         objs = self.floor_objects.objects(confirmed_only=True)
         if len(objs) != self._confirmed_objects:
@@ -333,6 +328,11 @@ class AgentCore:
         the body sweeps walking on, merged with the (real or hazard-virtual) readings."""
         objs = [(o.x_m, o.y_m, self.floor_objects.contact_radius_m(o))
                 for o in self.floor_objects.objects()]
+        # The tracker's fused positions too: either position being right must stop the walk.
+        fo = self.floor_objects.cfg
+        for tr in self.tracker.tracks(confirmed_only=True):
+            r = fo.red_radius_m if tr.kind in ("fire", "red_object") else fo.object_radius_m
+            objs.append((float(tr.xy[0]), float(tr.xy[1]), NAO.body_radius_m + r + fo.safety_margin_m))
         if not objs:
             return left, right
         pose = tuple(float(v) for v in self.ekf.pose)

@@ -47,3 +47,20 @@ def test_known_fire_is_a_keep_out_zone():
     _tick(core, 0, None, None)
     path = core.explorer.goal.path
     assert path and min(math.dist(p, (2.0, 1.0)) for p in path) >= core.cfg.fire_margin_m - 0.1
+
+
+def test_floor_object_found_close_ahead_stops_the_walk_and_is_a_keep_out_zone():
+    core = _core()
+    x, y, _th = core.pose_array()
+    # The camera located a plate 0.45 m straight ahead twice (the sonar cannot see it).
+    core.floor_objects.observe(0.0, [("plate", (x + 0.45, y))])
+    core.floor_objects.observe(0.1, [("plate", (x + 0.45, y))])
+    out = _tick(core, 0, None, None)
+    assert out.command.vx_mps == 0.0  # stopped: the plate is in the body's corridor
+    (disc,) = core.keep_out_discs()
+    assert math.dist(disc[:2], (x + 0.45, y)) < 1e-6
+    assert disc[2] >= core.floor_objects.contact_radius_m(core.floor_objects.objects()[0])
+    # Its heading does not change here (zero odometry): it keeps turning, never walks on.
+    cmds = [_tick(core, k, None, None).command for k in range(1, 60)]
+    assert all(c.vx_mps == 0.0 for c in cmds)
+    assert any(c.action.startswith("Turn") and c.wz_radps != 0.0 for c in cmds)

@@ -6,13 +6,14 @@ from services.robot_agent.mapping import FloorObjects, FloorObjectsConfig
 from shared.codec import DecodeError
 
 
-def test_sightings_merge_and_follow_the_newest_position():
+def test_sightings_merge_and_follow_recent_positions():
     fo = FloorObjects()
     fo.observe(0.0, [("plate", (2.0, 1.0))])
     assert len(fo.objects()) == 1 and fo.objects(confirmed_only=True) == []
     fo.observe(0.1, [("plate", (2.2, 1.1))])  # within merge_m: the same plate, newer place
     (o,) = fo.objects(confirmed_only=True)
-    assert (o.x_m, o.y_m, o.observations) == (2.2, 1.1, 2)
+    a = fo.cfg.newest_weight  # an average that weighs the newest sighting most
+    assert (o.x_m, o.y_m, o.observations) == pytest.approx((2.0 + 0.2 * a, 1.0 + 0.1 * a, 2))
     fo.observe(0.2, [("bottle", (2.2, 1.1))])  # another family at the same place: new entry
     assert len(fo.objects()) == 2
 

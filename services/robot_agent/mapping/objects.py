@@ -1,10 +1,11 @@
 """Low floor objects the camera located (plates, bottles, toys, red objects, fire).
 
 The sonar sits 0.3 m up and does not see them, so the camera's per-frame detections are the
-only warning. :class:`FloorObjects` keeps one entry per object: its position is the *newest*
-located sighting rather than a fused mean, because the newest sighting was made from the
-current pose estimate (odometry drift between then and now is small), while an average over
-a minute of sightings lags the drifting estimate by tens of centimetres. An entry seen once
+only warning. :class:`FloorObjects` keeps one entry per object: its position is an
+exponential average that weighs recent sightings most, because they were made from the
+current pose estimate, while an average over a minute of sightings lags the drifting
+estimate by tens of centimetres (the tracker's fused position is used as well, by the
+agent's safety layer: one position that is off must not let the body through). An entry seen once
 is tentative and is dropped when not seen again soon (one-frame noise); the safety layer uses
 tentative entries too (better a needless stop than a contact), the planner only confirmed
 ones. Pure numpy-free Python.
@@ -30,6 +31,8 @@ class FloorObjectsConfig:
     confirm_observations: int = 2
     # A tentative entry not confirmed within this long is dropped.
     tentative_s: float = 3.0
+    # Weight of a new sighting in the position's exponential average (1 = newest only).
+    newest_weight: float = 0.35
     # Object radius assumed per family (plates 0.12 m, bottles lying 0.11 m, toys 0.11 m).
     object_radius_m: float = 0.13
     # Red objects (cushion boxes up to 0.24 m half-diagonal) and fires are larger.
@@ -39,6 +42,7 @@ class FloorObjectsConfig:
 
     def __post_init__(self) -> None:
         check(self.merge_m > 0, "merge_m", "must be > 0")
+        check(0.0 < self.newest_weight <= 1.0, "newest_weight", "must be in (0, 1]")
         check(self.confirm_observations >= 1, "confirm_observations", "must be >= 1")
         check(self.object_radius_m > 0 and self.red_radius_m > 0, "object_radius_m", "must be > 0")
         check(self.safety_margin_m >= 0, "safety_margin_m", "must be >= 0")
@@ -78,7 +82,9 @@ class FloorObjects:
                     and math.hypot(o.x_m - x, o.y_m - y) < cfg.merge_m]
             if near:
                 o = min(near, key=lambda o: math.hypot(o.x_m - x, o.y_m - y))
-                o.x_m, o.y_m, o.last_t_s = x, y, t_s
+                a = cfg.newest_weight
+                o.x_m, o.y_m = (1 - a) * o.x_m + a * x, (1 - a) * o.y_m + a * y
+                o.last_t_s = t_s
                 o.observations += 1
                 o.counts[kind] = o.counts.get(kind, 0) + 1
                 # Majority class; fire wins ties (its margin is the larger one).
