@@ -26,6 +26,8 @@ def child_env() -> dict[str, str]:
     env.setdefault("MUJOCO_GL", "egl")
     env["PYTHONUNBUFFERED"] = "1"
     env["RERUN_ANALYTICS"] = "0"
+    # The report's Rerun screenshot costs 15-40 s a run; its own test covers it.
+    env.setdefault("NAO_HOME_SCREENSHOT", "0")
     return env
 
 
