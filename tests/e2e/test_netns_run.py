@@ -168,7 +168,9 @@ def test_multi_host_run_completes_with_the_same_results_as_one_host(runs):
         assert a.shape == b.shape and len(a) >= DURATION_S * 10
         assert np.abs(a - b).max() < 1e-6, f"{rid}: truth differs by {np.abs(a - b).max()}"
         path_m = np.linalg.norm(np.diff(a[:, 1:3], axis=0), axis=1).sum()
-        assert path_m > 0.3, f"{rid} did not move"
+        turned_rad = np.abs(np.diff(np.unwrap(2 * np.arctan2(a[:, 6], a[:, 7])))).sum()
+        # 12 s is short: a robot may spend it turning towards its first frontier.
+        assert path_m > 0.3 or turned_rad > 1.0, f"{rid} did not move ({path_m:.2f} m, {turned_rad:.2f} rad)"
     m_h = json.loads((base / "multi" / "hazards.json").read_text())
     s_h = json.loads((base / "single" / "hazards.json").read_text())
     assert m_h, "no hazard found across namespaces"
