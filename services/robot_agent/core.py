@@ -49,6 +49,15 @@ from shared.robot_model import NAO, Intrinsics
 from shared.scenario import Plan
 
 
+def relative_pose(
+    a: tuple[float, float, float], b: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """The motion from pose ``a`` to pose ``b`` in ``a``'s frame (an odometry increment)."""
+    c, s = math.cos(a[2]), math.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2])
+
+
 def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -118,6 +127,8 @@ class AgentCore:
         self.sync = TickSync()
         self.start_yaw_rad = start_yaw_rad
         self.dead_reckoning = (float(start_xy[0]), float(start_xy[1]), float(start_yaw_rad))
+        self.last_odometry: tuple[float, float, float] | None = None  # walking engine's own pose
+        self._resume_odometry: tuple[float, float, float] | None = None
         self._imu_yaw_offset: float | None = None
         self.sonar: tuple[float | None, float | None] = (None, None)
         self.imu_rpy = (0.0, 0.0, 0.0)
@@ -133,12 +144,17 @@ class AgentCore:
 
     # --- sensors ------------------------------------------------------------------------------
     def on_odometry(self, msg: OdometryIncrement) -> None:
-        self.ekf.predict_odometry(msg.dx_m, msg.dy_m, msg.dtheta_rad)
+        dx, dy, dth = msg.dx_m, msg.dy_m, msg.dtheta_rad
+        if self._resume_odometry is not None:
+            # First increment after a restart: bridge the gap since the checkpoint with the
+            # walking engine's own integrated odometry (the increments in between were lost).
+            dx, dy, dth = relative_pose(self._resume_odometry, (msg.x_m, msg.y_m, msg.theta_rad))
+            self._resume_odometry = None
+        self.ekf.predict_odometry(dx, dy, dth)
         # Dead reckoning on the same increments: the baseline every metric is compared with.
-        self.dead_reckoning = compose_odometry(
-            *self.dead_reckoning, msg.dx_m, msg.dy_m, msg.dtheta_rad
-        )
-        self.distance_m += math.hypot(msg.dx_m, msg.dy_m)
+        self.dead_reckoning = compose_odometry(*self.dead_reckoning, dx, dy, dth)
+        self.distance_m += math.hypot(dx, dy)
+        self.last_odometry = (msg.x_m, msg.y_m, msg.theta_rad)
         self.sync.mark(msg.tick, "odometry")
 
     def on_imu(self, msg: ImuBatch) -> None:
@@ -326,13 +342,17 @@ class AgentCore:
     def _object_virtual_sonar(self, left, right, driven: bool):
         """Every located floor object (tentative ones too) as a virtual echo in the corridor
         the body sweeps walking on, merged with the (real or hazard-virtual) readings."""
-        objs = [(o.x_m, o.y_m, self.floor_objects.contact_radius_m(o))
-                for o in self.floor_objects.objects()]
+        objs = [
+            (o.x_m, o.y_m, self.floor_objects.contact_radius_m(o))
+            for o in self.floor_objects.objects()
+        ]
         # The tracker's fused positions too: either position being right must stop the walk.
         fo = self.floor_objects.cfg
         for tr in self.tracker.tracks(confirmed_only=True):
             r = fo.red_radius_m if tr.kind in ("fire", "red_object") else fo.object_radius_m
-            objs.append((float(tr.xy[0]), float(tr.xy[1]), NAO.body_radius_m + r + fo.safety_margin_m))
+            objs.append(
+                (float(tr.xy[0]), float(tr.xy[1]), NAO.body_radius_m + r + fo.safety_margin_m)
+            )
         if not objs:
             return left, right
         pose = tuple(float(v) for v in self.ekf.pose)
@@ -423,6 +443,7 @@ class AgentCore:
             "imu_yaw_offset": self._imu_yaw_offset,
             "dead_reckoning": list(self.dead_reckoning),
             "distance_m": self.distance_m,
+            "odometry": list(self.last_odometry) if self.last_odometry is not None else None,
             "known_hazards": [h.to_json_dict() for h in self.known_hazards.values()],
             "estimator": self.ekf.report(),  # counters, cost, pose/cov history (evaluation)
         }
@@ -434,6 +455,8 @@ class AgentCore:
         self._imu_yaw_offset = state.get("imu_yaw_offset")
         self.dead_reckoning = tuple(state.get("dead_reckoning", (x, y, th)))
         self.distance_m = float(state.get("distance_m", 0.0))
+        odo = state.get("odometry")
+        self._resume_odometry = tuple(odo) if odo is not None else None
         for h in state.get("known_hazards", []):
             hz = Hazard.from_json_dict(h)
             self.known_hazards[hz.hazard_id] = hz

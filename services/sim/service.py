@@ -38,15 +38,27 @@ log = logging.getLogger("nao_home.sim")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m services.sim", description="nao-home MuJoCo simulator")
+    p = argparse.ArgumentParser(
+        prog="python -m services.sim", description="nao-home MuJoCo simulator"
+    )
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML file")
-    p.add_argument("--robots", type=int, default=None, help="use the first N robot starts (default: all)")
+    p.add_argument(
+        "--robots", type=int, default=None, help="use the first N robot starts (default: all)"
+    )
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
-    p.add_argument("--duration", type=float, default=60.0, help="sim seconds to run (0: until stopped)")
-    p.add_argument("--realtime", action="store_true", help="pace to the wall clock, apply the latest commands")
-    p.add_argument("--out-dir", default=None, help="write truth_<id>.tum and sim_stats.json here at the end")
+    p.add_argument(
+        "--duration", type=float, default=60.0, help="sim seconds to run (0: until stopped)"
+    )
+    p.add_argument(
+        "--realtime", action="store_true", help="pace to the wall clock, apply the latest commands"
+    )
+    p.add_argument(
+        "--out-dir", default=None, help="write truth_<id>.tum and sim_stats.json here at the end"
+    )
     p.add_argument("--resolution", default=None, help="camera WxH (default 320x240)")
-    p.add_argument("--no-wait", action="store_true", help="start at once, without waiting for agents")
+    p.add_argument(
+        "--no-wait", action="store_true", help="start at once, without waiting for agents"
+    )
     add_zenoh_args(p)
     return p.parse_args(argv)
 
@@ -62,8 +74,15 @@ def _resolution(text: str) -> tuple[int, int]:
 class SimService:
     """The loop; ``ctx`` is an entered ServiceContext."""
 
-    def __init__(self, ctx: ServiceContext, sim: Simulation, cfg: SimConfig, n_ticks: int | None,
-                 realtime: bool, wait_agents: bool):
+    def __init__(
+        self,
+        ctx: ServiceContext,
+        sim: Simulation,
+        cfg: SimConfig,
+        n_ticks: int | None,
+        realtime: bool,
+        wait_agents: bool,
+    ):
         self.ctx, self.sim, self.cfg = ctx, sim, cfg
         self.n_ticks, self.realtime, self.wait_agents = n_ticks, realtime, wait_agents
         self.inbox = CommandInbox(sim.ids)
@@ -78,9 +97,13 @@ class SimService:
         self.final_published = False
         s = ctx.session
         assert s is not None
-        self.pub = {(rid, kind): ctx.publisher(keys.sensor(rid, kind), CAMERA_ENCODING if kind == "camera"
-                                               else "application/json")
-                    for rid in sim.ids for kind in keys.SENSOR_KINDS}
+        self.pub = {
+            (rid, kind): ctx.publisher(
+                keys.sensor(rid, kind), CAMERA_ENCODING if kind == "camera" else "application/json"
+            )
+            for rid in sim.ids
+            for kind in keys.SENSOR_KINDS
+        }
         self.truth_pub = {rid: ctx.publisher(keys.truth_pose(rid)) for rid in sim.ids}
         self.objects_pub = ctx.publisher(keys.truth_objects())
         self.clock_pub = ctx.publisher(keys.clock())
@@ -88,7 +111,9 @@ class SimService:
         # access control an agent's publisher only learns of subscriptions within its own
         # keys, and Zenoh publishers drop samples nobody (they know of) subscribes to.
         self._subs = [ctx.subscribe(keys.cmd(rid), self._on_cmd) for rid in sim.ids]
-        self._subs.append(s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True))
+        self._subs.append(
+            s.liveliness().declare_subscriber(keys.alive_all(), self._on_alive, history=True)
+        )
 
     # --- callbacks --------------------------------------------------------------------------
     def _on_cmd(self, key: str, payload: bytes) -> None:
@@ -126,7 +151,9 @@ class SimService:
         if k % period == 0:
             self.objects_pub.put(sim.truth_objects().encode())
         mode = "realtime" if self.realtime else "lockstep"
-        self.clock_pub.put(wire.encode(ClockTick(k, t_s, self.cfg.dt_s, mode, list(sim.ids), kinds, final)))
+        self.clock_pub.put(
+            wire.encode(ClockTick(k, t_s, self.cfg.dt_s, mode, list(sim.ids), kinds, final))
+        )
         self.final_published = final
 
     def run(self) -> None:
@@ -136,8 +163,11 @@ class SimService:
             if self.inbox.wait_alive(cfg.startup_wait_s, stop):
                 log.info("all agents alive: %s", ", ".join(sim.ids))
             else:
-                log.warning("starting without %s (waited %.1f s)",
-                            sorted(set(sim.ids) - self.inbox.alive()), cfg.startup_wait_s)
+                log.warning(
+                    "starting without %s (waited %.1f s)",
+                    sorted(set(sim.ids) - self.inbox.alive()),
+                    cfg.startup_wait_s,
+                )
         progress_every = max(1, round(cfg.progress_period_s / cfg.dt_s))
         self.wall_start = anchor = time.monotonic()  # realtime: tick k's slot is anchor + k * dt
         while True:
@@ -171,42 +201,70 @@ class SimService:
                 if missing and not stop.is_set():
                     self.timeouts += 1
                     if self.timeouts <= 5 or self.timeouts % 100 == 0:
-                        log.warning("tick %d: lockstep timeout #%d waiting for %s", k, self.timeouts, missing)
-            for rid, cmd in self.inbox.latest().items():
-                sim.apply(rid, cmd)
+                        log.warning(
+                            "tick %d: lockstep timeout #%d waiting for %s",
+                            k,
+                            self.timeouts,
+                            missing,
+                        )
+            latest, alive = self.inbox.latest(), self.inbox.alive()
+            for rid in sim.ids:
+                cmd = latest.get(rid)
+                if rid not in alive:
+                    # No live controller (crashed, or the router is gone): the walk stops, as
+                    # NAO's motion does when its caller dies, instead of walking on blind.
+                    cmd = MotionCommand(rid, k, "Stop") if cmd is not None else None
+                if cmd is not None:
+                    sim.apply(rid, cmd)
             sim.advance()
             self.tick_ms.append((time.perf_counter() - t0) * 1e3)
         self.wall_s = time.monotonic() - self.wall_start
 
     def _progress(self) -> None:
         sim = self.sim
-        poses = ", ".join(f"{rid} ({x:.2f}, {y:.2f})" for rid in sim.ids for x, y, _ in [sim.truth_pose(rid)])
+        poses = ", ".join(
+            f"{rid} ({x:.2f}, {y:.2f})" for rid in sim.ids for x, y, _ in [sim.truth_pose(rid)]
+        )
         rtf = sim.t_s / max(time.monotonic() - self.wall_start, 1e-9)
-        self.ctx.console(keys.service_log("sim"), sim.tick, sim.t_s, "INFO",
-                         f"[sim] t={sim.t_s:.0f} s tick={sim.tick} rtf={rtf:.1f} timeouts={self.timeouts} {poses}")
+        self.ctx.console(
+            keys.service_log("sim"),
+            sim.tick,
+            sim.t_s,
+            "INFO",
+            f"[sim] t={sim.t_s:.0f} s tick={sim.tick} rtf={rtf:.1f} timeouts={self.timeouts} {poses}",
+        )
 
     def stats(self) -> dict:
         sim = self.sim
         wall = getattr(self, "wall_s", 0.0)
         return {
-            "ticks": sim.tick + 1, "sim_time_s": sim.t_s, "wall_time_s": round(wall, 4),
+            "ticks": sim.tick + 1,
+            "sim_time_s": sim.t_s,
+            "wall_time_s": round(wall, 4),
             "real_time_factor": round(sim.t_s / wall, 3) if wall > 0 else 0.0,
             "mode": "realtime" if self.realtime else "lockstep",
-            "robots": list(sim.ids), "lockstep_timeouts": self.timeouts,
+            "robots": list(sim.ids),
+            "lockstep_timeouts": self.timeouts,
             "collisions": sim.collisions(),
             "contact_ticks": {rid: st.contact_ticks for rid, st in sim.state.items()},
-            "bad_commands": self.ctx.bad_input.total, "ignored_commands": self.inbox.ignored,
+            "bad_commands": self.ctx.bad_input.total,
+            "ignored_commands": self.inbox.ignored,
             "final_tick_published": self.final_published,
             "resolution": [self.cfg.width_px, self.cfg.height_px],
-            "step_ms": summary_ms(sim.step_ms), "render_ms": summary_ms(sim.render_ms),
+            "step_ms": summary_ms(sim.step_ms),
+            "render_ms": summary_ms(sim.render_ms),
             "tick_ms": summary_ms(self.tick_ms),
-            "publish_ms": summary_ms(self.publish_ms), "wait_ms": summary_ms(self.wait_ms),
+            "publish_ms": summary_ms(self.publish_ms),
+            "wait_ms": summary_ms(self.wait_ms),
             # Realtime only: when each tick started, minus k * dt after the first (ms; > 0 late).
             "tick_start_error_ms": jitter_ms(self.start_err_ms) if self.realtime else None,
-            "realtime_overruns": self.overruns, "realtime_slip_s": round(self.slip_s, 4),
+            "realtime_overruns": self.overruns,
+            "realtime_slip_s": round(self.slip_s, 4),
             "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
             "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],
-            "per_tick_start_error_ms": [round(v, 3) for v in self.start_err_ms] if self.realtime else None,
+            "per_tick_start_error_ms": [round(v, 3) for v in self.start_err_ms]
+            if self.realtime
+            else None,
         }
 
     def close(self) -> None:
@@ -230,7 +288,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     n = len(sc.robots) if args.robots is None else args.robots
     if not 1 <= n <= len(sc.robots):
-        print(f"sim: --robots {n}: the scenario {sc.name!r} has {len(sc.robots)} robot start(s)", file=sys.stderr)
+        print(
+            f"sim: --robots {n}: the scenario {sc.name!r} has {len(sc.robots)} robot start(s)",
+            file=sys.stderr,
+        )
         return 2
     if args.duration < 0:
         print("sim: --duration must be >= 0", file=sys.stderr)
@@ -251,9 +312,14 @@ def main(argv: list[str] | None = None) -> int:
             stats = svc.stats()
             if args.out_dir:
                 write_outputs(Path(args.out_dir), svc.trajectories, stats)
-            log.info("sim done: %d ticks, %.1f s sim, rtf %.2f, %d lockstep timeouts, collisions %s",
-                     stats["ticks"], stats["sim_time_s"], stats["real_time_factor"],
-                     stats["lockstep_timeouts"], stats["collisions"])
+            log.info(
+                "sim done: %d ticks, %.1f s sim, rtf %.2f, %d lockstep timeouts, collisions %s",
+                stats["ticks"],
+                stats["sim_time_s"],
+                stats["real_time_factor"],
+                stats["lockstep_timeouts"],
+                stats["collisions"],
+            )
     sim.close()
     return 0
 

@@ -100,3 +100,18 @@ def test_known_fire_from_another_robot_is_kept_at_a_margin():
     assert actions[0] == "Stop" and "Forwards" not in actions
     core.on_hazard(Hazard("fire-1", "fire", "cleared", 2.2, 1.05, [0.01, 0, 0, 0.01], 0.9, 5, ["nao2"], 0.0, 2.0))
     assert "fire-1" not in core.known_hazards
+
+
+def test_restart_bridges_the_odometry_gap_since_the_checkpoint():
+    core = AgentCore("nao1", AgentConfig(), (1.0, 1.0), 0.0)
+    for k in range(10):
+        core.on_odometry(OdometryIncrement("nao1", k, k * DT, 0.01, 0.0, 0.0, 0.01 * (k + 1), 0.0, 0.0))
+    state = core.checkpoint()
+    assert state["odometry"] == pytest.approx([0.1, 0.0, 0.0])
+    restarted = AgentCore("nao1", AgentConfig(), (1.0, 1.0), 0.0)
+    restarted.restore(state)
+    # The robot walked 0.5 m more (odometry frame) while the agent was down.
+    restarted.on_odometry(OdometryIncrement("nao1", 60, 3.0, 0.01, 0.0, 0.0, 0.6, 0.0, 0.0))
+    assert restarted.pose_array()[0] == pytest.approx(1.6, abs=0.02)
+    restarted.on_odometry(OdometryIncrement("nao1", 61, 3.05, 0.01, 0.0, 0.0, 0.61, 0.0, 0.0))
+    assert restarted.pose_array()[0] == pytest.approx(1.61, abs=0.02)
