@@ -2,7 +2,7 @@
 and on generated homes (services.sim.generator), one full run each, metrics from metrics.json.
 
     PYTHONPATH=. python benchmarks/coverage.py [--default-duration 600] [--seeds 0-9]
-        [--generated-duration 300] [--skip-default] [--out /tmp/coverage] [--json out.json]
+        [--generated-duration 300] [--skip-default] [--out runs/coverage] [--json out.json]
 
 Runs are sequential (each is a whole system: router, registry, agents, sim) and expensive on
 a small machine; ``--no-viewer`` unless ``--viewer``. Prints a table and writes JSON.

@@ -1,6 +1,6 @@
 """Soak test: a long two-robot run under the supervisor, sampling every process's memory.
 
-``python benchmarks/soak.py --sim-minutes 30 --out /tmp/soak`` starts ``deploy.supervisor``,
+``python benchmarks/soak.py --sim-minutes 30 --out runs/soak`` starts ``deploy.supervisor``,
 and every ``--sample-s`` wall seconds reads the resident set size (``VmRSS`` in
 ``/proc/<pid>/status``) of the supervisor and of each service process, and the sim time from
 the run's ``status.json``. At the end it fits, per process, a least-squares line of RSS

@@ -8,7 +8,7 @@ table and writes JSON (per run: real-time factor, lockstep timeouts, recording s
 MB per sim-minute, the viewer's own CPU seconds from its last log line; per configuration:
 median, min, max; overhead = 1 - median_with / median_without).
 
-``python -m benchmarks.viewer_overhead --duration 20 --pairs 2 --out /tmp/vo``
+``python -m benchmarks.viewer_overhead --duration 20 --pairs 2 --out runs/viewer-overhead``
 """
 
 from __future__ import annotations
