@@ -29,15 +29,13 @@ def _optimize(src: Path, dst: Path, timeout_s: float, continue_on_error: bool):
                           stdin=subprocess.DEVNULL, check=False)
 
 
-def optimize_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
-    """Compact a complete recording in place (written beside it, then renamed over it: a
-    failure or a kill leaves the original untouched). Returns ``path``."""
-    src = Path(path)
+def _rewrite(src: Path, what: str, suffix: str, timeout_s: float, continue_on_error: bool) -> Path:
+    """Run ``rerun rrd optimize`` from ``src`` into a sibling file; returns that file."""
     if not src.is_file() or src.stat().st_size == 0:
-        raise RepairError(f"{src}: no recording to optimize (missing or empty)")
-    tmp = src.with_name(src.name + ".optimizing")
+        raise RepairError(f"{src}: no recording to {what} (missing or empty)")
+    tmp = src.with_name(src.name + suffix)
     try:
-        res = _optimize(src, tmp, timeout_s, continue_on_error=False)
+        res = _optimize(src, tmp, timeout_s, continue_on_error=continue_on_error)
     except subprocess.TimeoutExpired:
         tmp.unlink(missing_ok=True)
         raise RepairError(f"{src}: rerun rrd optimize took longer than {timeout_s} s") from None
@@ -45,7 +43,14 @@ def optimize_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
         tmp.unlink(missing_ok=True)
         raise RepairError(f"{src}: rerun rrd optimize failed ({res.returncode}): "
                           f"{res.stderr.strip()[-500:]}")
-    os.replace(tmp, src)
+    return tmp
+
+
+def optimize_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
+    """Compact a complete recording in place (written beside it, then renamed over it: a
+    failure or a kill leaves the original untouched). Returns ``path``."""
+    src = Path(path)
+    os.replace(_rewrite(src, "optimize", ".optimizing", timeout_s, continue_on_error=False), src)
     return src
 
 
@@ -53,18 +58,7 @@ def repair_rrd(path: str | Path, timeout_s: float = 120.0) -> Path:
     """Rewrite ``path`` in place from its readable part; the damaged original is kept
     beside it as ``<name>.damaged``. Returns ``path``."""
     src = Path(path)
-    if not src.is_file() or src.stat().st_size == 0:
-        raise RepairError(f"{src}: no recording to repair (missing or empty)")
-    tmp = src.with_name(src.name + ".repairing")
-    try:
-        res = _optimize(src, tmp, timeout_s, continue_on_error=True)
-    except subprocess.TimeoutExpired:
-        tmp.unlink(missing_ok=True)
-        raise RepairError(f"{src}: rerun rrd optimize took longer than {timeout_s} s") from None
-    if res.returncode != 0 or not tmp.is_file() or tmp.stat().st_size == 0:
-        tmp.unlink(missing_ok=True)
-        raise RepairError(f"{src}: rerun rrd optimize failed ({res.returncode}): "
-                          f"{res.stderr.strip()[-500:]}")
+    tmp = _rewrite(src, "repair", ".repairing", timeout_s, continue_on_error=True)
     os.replace(src, src.with_name(src.name + ".damaged"))
     os.replace(tmp, src)
     return src
