@@ -3,6 +3,8 @@ and on generated homes (services.sim.generator), one full run each, metrics from
 
     PYTHONPATH=. python benchmarks/coverage.py [--default-duration 600] [--seeds 0-9]
         [--generated-duration 300] [--skip-default] [--out runs/coverage] [--json out.json]
+    PYTHONPATH=. python benchmarks/coverage.py --from-runs WORK --seeds 1-10 --json out.json
+        (score the runs benchmarks/hazards.py left in its --work folder)
 
 Runs are sequential (each is a whole system: router, registry, agents, sim) and expensive on
 a small machine; ``--no-viewer`` unless ``--viewer``. Prints a table and writes JSON.
@@ -54,10 +56,17 @@ def run_one(name: str, scenario: Path, duration_s: float, out: Path, viewer: boo
     t0 = time.monotonic()
     proc = subprocess.run(argv, env=env, capture_output=True, text=True)
     wall = time.monotonic() - t0
-    metrics_path = run_dir / "metrics.json"
-    if proc.returncode != 0 or not metrics_path.is_file():
+    if proc.returncode != 0:
         return {"name": name, "error": f"exit {proc.returncode}", "stderr": proc.stderr[-2000:],
                 "wall_s": round(wall, 1)}
+    return collect(name, run_dir, duration_s, wall)
+
+
+def collect(name: str, run_dir: Path, duration_s: float | None, wall: float | None) -> dict:
+    """The coverage fields of one finished run folder (its metrics.json and sim_stats.json)."""
+    metrics_path = run_dir / "metrics.json"
+    if not metrics_path.is_file():
+        return {"name": name, "error": "no metrics.json", "wall_s": wall}
     m = json.loads(metrics_path.read_text())
     robots = {rid: {k: r.get(k) for k in (*FIELDS, "coverage_over_time")}
               for rid, r in m.get("robots", {}).items()}
@@ -67,7 +76,7 @@ def run_one(name: str, scenario: Path, duration_s: float, out: Path, viewer: boo
         r["contact_ticks"] = sim.get("contact_ticks", {}).get(rid)
         r["object_clearance"] = object_clearance(run_dir, rid)
     return {"name": name, "run_dir": str(run_dir), "duration_s": duration_s,
-            "wall_s": round(wall, 1), "robots": robots}
+            "wall_s": None if wall is None else round(wall, 1), "robots": robots}
 
 
 def object_clearance(run_dir: Path, rid: str) -> dict | None:
@@ -114,7 +123,7 @@ def print_table(results: list[dict]) -> None:
                 return format(v, fmt) if v is not None else "-"
             print(f"{res['name']:<14}{rid:<8}{f(r['coverage'], '.3f'):>9}"
                   f"{f(r['time_to_90_coverage_s'], '.0f'):>9}{f(r['occupancy_accuracy'], '.3f'):>9}"
-                  f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{res['wall_s']:>9.0f}"
+                  f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{f(res['wall_s'], '.0f'):>9}"
                   f"  {r.get('object_clearance')}")
 
 
@@ -127,7 +136,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--viewer", action="store_true", help="also record (slower)")
     p.add_argument("--out", type=Path, default=None, help="runs go here (default: a temp dir)")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
+    p.add_argument("--from-runs", type=Path, default=None,
+                   help="do not run: score the run folders run_seed<N> already in this folder "
+                        "(e.g. the --work folder of benchmarks/hazards.py, which runs the same "
+                        "supervisor on the same generated homes)")
     a = p.parse_args(argv)
+    if a.from_runs:
+        results = [collect(f"seed{seed}", a.from_runs / f"run_seed{seed}", None, None)
+                   for seed in parse_seeds(a.seeds)]
+        report = {"results": results, "generated": summarize(results, "seed")}
+        print_table(results)
+        print(json.dumps({"generated": report["generated"]}, indent=2))
+        if a.json:
+            a.json.write_text(json.dumps(report, indent=2))
+        return 0
     out = a.out or Path(tempfile.mkdtemp(prefix="nao-coverage-"))
     out.mkdir(parents=True, exist_ok=True)
     results = []
