@@ -58,6 +58,38 @@ def trajectory_metrics(est_path: Path, truth_path: Path, odom_path: Path | None 
     }
 
 
+NEES_SAMPLE_DT_S = 1.0  # NEES sampled once per sim second: neighbouring poses are not independent
+
+
+def nees_metrics(est_path: Path, cov_path: Path, truth_path: Path) -> dict:
+    """Average NEES of the pose (x, y, theta) and of the position alone against truth, sampled
+    every NEES_SAMPLE_DT_S, with the 95 % chi-square interval for that many samples. A
+    consistent filter lands inside the interval; below it is over-cautious, above over-confident.
+    """
+    t_e, est = _load(est_path)
+    t_g, gt = _load(truth_path)
+    cov = np.loadtxt(cov_path, delimiter=",", skiprows=1, ndmin=2)
+    if len(cov) != len(t_e) or not np.allclose(cov[:, 0], t_e, atol=1e-3):
+        return {"error": "covariance log does not match the estimate"}
+    keep = np.unique(np.floor(t_e / NEES_SAMPLE_DT_S), return_index=True)[1]
+    i_e, i_g = ev.associate(t_e[keep], t_g, max_dt=0.03)
+    if len(i_e) < 2:
+        return {"error": "too few associated poses"}
+    rows = keep[i_e]
+    xx, xy, xt, yy, yt, tt = (cov[rows, c] for c in range(1, 7))
+    P = np.stack([np.stack([xx, xy, xt], -1), np.stack([xy, yy, yt], -1),
+                  np.stack([xt, yt, tt], -1)], 1)
+    err = est[rows] - gt[i_g]
+    n = len(rows)
+    out = {"nees_samples": n, "nees_pose": ev.average_nees(err, P),
+           "nees_position": ev.average_nees(err[:, :2], P[:, :2, :2])}
+    out["nees_pose_bounds_95"] = [round(b, 3) for b in ev.nees_bounds(3, n)]
+    out["nees_position_bounds_95"] = [round(b, 3) for b in ev.nees_bounds(2, n)]
+    lo, hi = out["nees_pose_bounds_95"]
+    out["nees_consistent"] = bool(lo <= out["nees_pose"] <= hi)
+    return out
+
+
 def hazard_metrics(
     hazards: list[dict], scenario: Scenario, radius_m: float = HAZARD_MATCH_RADIUS_M
 ) -> dict:
@@ -159,6 +191,9 @@ def compute(run_dir: Path, scenario: Scenario, robot_ids: list[str]) -> dict:
         r: dict = {}
         if est.is_file() and truth.is_file() and est.stat().st_size and truth.stat().st_size:
             r.update(trajectory_metrics(est, truth, run_dir / f"{rid}_odom.tum"))
+            cov = run_dir / f"{rid}_est_cov.csv"
+            if cov.is_file():
+                r.update(nees_metrics(est, cov, truth))
         else:
             r["error"] = "missing trajectory files"
         agent = _json(run_dir / f"agent_{rid}_stats.json")

@@ -160,6 +160,15 @@ def average_nees(errors, covs) -> float:
     return float(np.mean(np.sum(e * sol, axis=1)))
 
 
+def nees_bounds(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided chi-square interval of the average NEES of ``n`` independent samples of a
+    ``k``-dimensional consistent estimate: chi2(k n) quantiles divided by ``n``."""
+    from scipy.stats import chi2
+
+    a = (1.0 - confidence) / 2.0
+    return float(chi2.ppf(a, k * n) / n), float(chi2.ppf(1.0 - a, k * n) / n)
+
+
 def write_tum(path, t, x, y, theta, z=0.0) -> None:
     """Write a TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` (yaw-only quaternion)."""
     t = np.asarray(t, float)
@@ -181,6 +190,6 @@ def read_tum(path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return d[:, 0], d[:, 1], d[:, 2], yaw
 
 
-__all__ = ["AteStats", "align_se2", "associate", "ate", "ate_rmse", "average_nees",
+__all__ = ["AteStats", "align_se2", "associate", "ate", "ate_rmse", "average_nees", "nees_bounds",
            "drift_percent", "localization_precision", "path_length", "read_tum", "rpe_per_m",
            "write_tum"]

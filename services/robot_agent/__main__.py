@@ -80,6 +80,7 @@ class AgentService:
         self._datalog = None
         self._tum = None
         self._odom_tum = None
+        self._cov_log = None
         self._clock: ClockTick | None = None
         self._clock_wall = 0.0
         self.ticks = 0
@@ -130,6 +131,10 @@ class AgentService:
                 self._datalog[1].writeheader()
             self._tum = open(self.out_dir / f"{rid}_est.tum", mode)  # noqa: SIM115
             self._odom_tum = open(self.out_dir / f"{rid}_odom.tum", mode)  # noqa: SIM115
+            # The pose covariance beside the TUM file, so evaluation can compute the NEES.
+            self._cov_log = open(self.out_dir / f"{rid}_est_cov.csv", mode)  # noqa: SIM115
+            if not resumed:
+                self._cov_log.write(COV_LOG_HEADER + "\n")
         ctx.announce()
 
     def close(self) -> None:
@@ -137,7 +142,7 @@ class AgentService:
         self.write_grid()
         if self._datalog:
             self._datalog[0].close()
-        for f in (self._tum, self._odom_tum):
+        for f in (self._tum, self._odom_tum, self._cov_log):
             if f:
                 f.close()
         stats = {
@@ -234,6 +239,10 @@ class AgentService:
                 p = out.pose
                 _tum_line(self._tum, p.t_s, p.x_m, p.y_m, p.theta_rad)
                 _tum_line(self._odom_tum, p.t_s, *self.core.dead_reckoning)
+                c = p.cov
+                self._cov_log.write(
+                    f"{p.t_s:.3f},{c[0]:.6e},{c[1]:.6e},{c[2]:.6e},{c[4]:.6e},{c[5]:.6e},{c[8]:.6e}\n"
+                )
         for level, text in out.logs:
             self.console(clock.tick, clock.t_s, level, text)
         if self._datalog:
@@ -296,6 +305,10 @@ class AgentService:
             f.write("x_m,y_m\n")
             for p in self.core.map_points():
                 f.write(f"{p.x_m:.4f},{p.y_m:.4f}\n")
+
+
+# Columns of <robot>_est_cov.csv: the upper triangle of the (x, y, theta) covariance.
+COV_LOG_HEADER = "t_s,xx,xy,xt,yy,yt,tt"
 
 
 def _tum_line(f, t_s: float, x: float, y: float, theta: float) -> None:

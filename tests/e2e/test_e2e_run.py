@@ -83,6 +83,8 @@ def test_both_robots_moved_and_no_service_died(run_dir):
         assert r["distance_m"] > 1.0, r
         assert r["ate_rmse_m"] < 1.0, r
         assert "final_error_m" in r
+        # The pose covariance is logged beside the estimate, so the NEES is in metrics.json.
+        assert r["nees_samples"] >= 30 and r["nees_pose"] > 0, r
 
 
 def test_registry_found_a_true_hazard(run_dir):
