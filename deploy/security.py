@@ -12,6 +12,8 @@ allows each user exactly its own keys, built from :mod:`shared.keys`:
   its own) reads the clock and the liveliness tokens.
 
 The supervisor's own session is the router's local one, which the ACL does not filter.
+With TLS (:mod:`deploy.tls`) the same logins and ACL run over ``tls/`` links: the router
+presents its certificate and every client config, the operator's too, trusts the run's CA.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from deploy.tls import TlsFiles
 from shared import keys
 
 
@@ -181,13 +184,23 @@ class RunSecurity:
     router_config: Path
     client_configs: dict[str, Path]  # user -> json5 file (credentials inside, mode 0600)
     operator_config: Path
+    ca_cert: Path | None = None  # the CA every client trusts, when the run uses TLS
 
 
 def make_run_security(
-    secrets_dir: Path, run_dir: Path, robot_ids: list[str], endpoint: str
+    secrets_dir: Path,
+    run_dir: Path,
+    robot_ids: list[str],
+    endpoint: str,
+    tls: TlsFiles | None = None,
 ) -> RunSecurity:
     """Fresh passwords for every user, the router config with its dictionary and ACL, the
-    client configs, and ``zenoh-operator.json5`` (read-only) in the run folder."""
+    client configs, and ``zenoh-operator.json5`` (read-only) in the run folder.
+
+    With ``tls`` the endpoint must be a ``tls/`` one: the router config gets its certificate
+    and key, every client config the CA to trust."""
+    if (tls is not None) != endpoint.startswith("tls/"):
+        raise ValueError(f"{endpoint!r}: a tls/ endpoint goes with TLS files, and only with them")
     secrets_dir.mkdir(parents=True, exist_ok=True)
     os.chmod(secrets_dir, 0o700)
     all_roles = roles(robot_ids)
@@ -208,6 +221,8 @@ def make_run_security(
         },
         "access_control": acl(all_roles),
     }
+    if tls is not None:
+        router["transport"]["link"] = {"tls": tls.router_link()}
     router_path = secrets_dir / "router.json5"
     _private_write(router_path, json.dumps(router, indent=2))
     clients = {}
@@ -218,9 +233,13 @@ def make_run_security(
             "scouting": {"multicast": {"enabled": False}},
             "transport": {"auth": {"usrpwd": {"user": user, "password": pw}}},
         }
+        if tls is not None:
+            cfg["transport"]["link"] = {"tls": tls.client_link()}
         path = (run_dir if user == "operator" else secrets_dir) / (
             "zenoh-operator.json5" if user == "operator" else f"{user}.json5"
         )
         _private_write(path, json.dumps(cfg, indent=2))
         clients[user] = path
-    return RunSecurity(router_path, clients, clients["operator"])
+    return RunSecurity(
+        router_path, clients, clients["operator"], tls.ca_cert if tls is not None else None
+    )

@@ -10,6 +10,8 @@ Every second it writes ``status.json`` (see :mod:`deploy.status`): a service who
 lives but whose liveliness token is gone is reported as frozen. After the stop it removes the
 Zenoh shared-memory files its children left behind. With ``--router-process`` the router is a
 child process too (restarted like any other service) and the supervisor is one of its clients.
+With ``--tls`` the router listens on ``tls/`` only and every client trusts the run's local CA
+(made per run under ``<run>/secrets/tls``, or reused from ``--tls-dir``; see :mod:`deploy.tls`).
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ import zenoh
 from deploy import status as health
 from deploy.router import ROUTER_SERVICE, open_router
 from deploy.security import make_run_security
+from deploy.tls import TlsError, TlsFiles, hosts_for, make_ca, tls_endpoint
 from shared import keys
 from shared.codec import DecodeError, check
 from shared.config import DEFAULT_ROUTER_ENDPOINT, ZenohConfig
@@ -70,6 +73,10 @@ class SupervisorConfig:
     router_process: bool = False
     # status.json is rewritten this often (wall seconds).
     status_period_s: float = 1.0
+    # TLS links (router on tls/ only, clients trust a local CA); needs secure.
+    tls: bool = False
+    # Folder with ca.pem, router.pem, router.key to reuse; None makes them per run.
+    tls_dir: str | None = None
 
     def __post_init__(self) -> None:
         check(self.duration_s > 0, "duration_s", "must be > 0")
@@ -77,6 +84,14 @@ class SupervisorConfig:
         check(self.max_restarts >= 0, "max_restarts", "must be >= 0")
         check(self.restart_backoff_s >= 0, "restart_backoff_s", "must be >= 0")
         check(self.status_period_s > 0, "status_period_s", "must be > 0")
+        check(not self.tls or self.secure, "tls", "TLS runs keep authentication on (no --insecure)")
+        check(self.tls_dir is None or self.tls, "tls_dir", "only with tls")
+        scheme = self.router_endpoint.partition("/")[0]
+        check(
+            scheme in ("tcp", "tls") if self.tls else scheme != "tls",
+            "router_endpoint",
+            "--tls takes a tcp/ or tls/ endpoint" if self.tls else "a tls/ endpoint needs --tls",
+        )
 
 
 @dataclass
@@ -152,6 +167,8 @@ class Supervisor:
         self.stopping = False
         self.final_seen = False  # the sim's final tick was seen: services end on their own
         self.shm_files: set[str] = set()  # /dev/shm files the run's processes mapped
+        # The router's endpoint as clients dial it: tcp/H:P becomes tls/H:P in a TLS run.
+        self.endpoint = tls_endpoint(cfg.router_endpoint) if cfg.tls else cfg.router_endpoint
 
     # --- setup ---------------------------------------------------------------------------
     def prepare(self):
@@ -171,13 +188,23 @@ class Supervisor:
             (self.run_dir / f"plan_{rid}.toml").write_text(scenario.plan(rid).to_toml())
         seed = self.cfg.seed if self.cfg.seed is not None else scenario.seed
         self.security = None
+        self.tls = None
+        if self.cfg.tls:
+            self.tls = (
+                TlsFiles.in_dir(self.cfg.tls_dir)
+                if self.cfg.tls_dir
+                else make_ca(
+                    self.run_dir / "secrets" / "tls", hosts_for(self.endpoint), keep_ca_key=False
+                )
+            )
+            self.tls.check_serves(self.endpoint)
         if self.cfg.secure:
             self.security = make_run_security(
-                self.run_dir / "secrets", self.run_dir, self.robot_ids, self.cfg.router_endpoint
+                self.run_dir / "secrets", self.run_dir, self.robot_ids, self.endpoint, self.tls
             )
 
         def zargs_for(user: str) -> list[str]:
-            z = ["--connect", self.cfg.router_endpoint]
+            z = ["--connect", self.endpoint]
             if self.security is not None:
                 z += ["--zenoh-config", str(self.security.client_configs[user])]
             return z
@@ -185,7 +212,7 @@ class Supervisor:
         py = [sys.executable, "-m"]
         d = str(self.run_dir)
         if self.cfg.router_process:
-            router_argv = py + ["deploy.router", "--listen", self.cfg.router_endpoint]
+            router_argv = py + ["deploy.router", "--listen", self.endpoint]
             if self.security is not None:
                 router_argv += ["--config", str(self.security.router_config)]
             self.children.append(
@@ -305,7 +332,7 @@ class Supervisor:
         """The supervisor's session: the router itself, or a client of the router process."""
         if not self.cfg.router_process:
             return open_router(
-                [self.cfg.router_endpoint],
+                [self.endpoint],
                 str(self.security.router_config) if self.security is not None else None,
             )
         router = self.children[0]
@@ -314,7 +341,7 @@ class Supervisor:
             str(self.security.client_configs["supervisor"]) if self.security is not None else None
         )
         return open_session(
-            ZenohConfig(connect=[self.cfg.router_endpoint], config_file=zfile),
+            ZenohConfig(connect=[self.endpoint], config_file=zfile),
             timeout_s=self.cfg.ready_timeout_s,
         )
 
@@ -427,7 +454,8 @@ class Supervisor:
             "updated_unix_s": time.time(),
             "phase": phase,
             "sim_t_s": self.sim_t_s,
-            "router_endpoint": self.cfg.router_endpoint,
+            "router_endpoint": self.endpoint,
+            "tls": self.cfg.tls,
             "router_process": self.cfg.router_process,
             "secure": self.cfg.secure,
             "services": services,
@@ -481,13 +509,16 @@ def run(cfg: SupervisorConfig) -> int:
     except ScenarioError as exc:
         print(f"nao-home: refused scenario: {exc}", file=sys.stderr)
         return 2
+    except TlsError as exc:
+        print(f"nao-home: TLS: {exc}", file=sys.stderr)
+        return 2
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop_event.set())
     wall_start = time.monotonic()
     try:
         router = sup.open_session()
     except (zenoh.ZError, ConnectionError) as exc:
-        print(f"nao-home: cannot open the router on {cfg.router_endpoint}: {exc}", file=sys.stderr)
+        print(f"nao-home: cannot open the router on {sup.endpoint}: {exc}", file=sys.stderr)
         sup.stop_all()
         return 1
     progress = RunProgress(cfg.duration_s, enabled=cfg.progress)
@@ -568,8 +599,16 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="run the router as a child process (restarted if it crashes)",
     )
+    p.add_argument("--max-restarts", type=int, default=d.max_restarts, help="restarts per service")
     p.add_argument(
-        "--max-restarts", type=int, default=d.max_restarts, help="restarts per service"
+        "--tls",
+        action="store_true",
+        help="TLS links: the router listens on tls/ only, clients trust a local CA made per run",
+    )
+    p.add_argument(
+        "--tls-dir",
+        metavar="DIR",
+        help="reuse ca.pem, router.pem, router.key from DIR (deploy/tls_make_ca.sh); implies --tls",
     )
 
 
@@ -589,6 +628,8 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         secure=not a.insecure,
         router_process=a.router_process,
         max_restarts=a.max_restarts,
+        tls=a.tls or a.tls_dir is not None,
+        tls_dir=a.tls_dir,
     )
 
 
