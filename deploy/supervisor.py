@@ -545,6 +545,11 @@ def run(cfg: SupervisorConfig) -> int:
         try:
             print(f"nao-home: run folder {sup.run_dir}", flush=True)
             sup.start_all(live)
+            if cfg.live and cfg.viewer:  # the viewer wrote its URL before announcing itself
+                from services.viewer.live import read_hint
+
+                hint = read_hint(sup.run_dir / "recording.rrd")
+                print(f"nao-home: {hint or 'no live stream (see logs/viewer.log)'}", flush=True)
             progress.start()
             ok = sup.watch(live, wall_timeout_s=max(600.0, 60.0 * cfg.duration_s))
         except RuntimeError as exc:
@@ -586,7 +591,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resolution", default=d.resolution, help="camera WxH (default %(default)s)")
     p.add_argument("--no-viewer", action="store_true", help="run without the Rerun recorder")
     p.add_argument(
-        "--live", action="store_true", help="also stream to a local Rerun viewer (127.0.0.1)"
+        "--live", action="store_true", help="also serve the recording to Rerun viewers on 127.0.0.1"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument(

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import socket
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -23,6 +21,7 @@ from pathlib import Path
 import rerun as rr
 
 from services.viewer import entities as ent
+from services.viewer import live
 from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
@@ -59,55 +58,41 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m services.viewer", description=__doc__.split("\n")[0])
     p.add_argument("--out", metavar="FILE", help="recording file (default recording.rrd)")
     p.add_argument("--live", action="store_true",
-                   help="also stream to a local Rerun viewer bound to 127.0.0.1")
+                   help="also serve the recording on 127.0.0.1 for a Rerun viewer to connect")
+    p.add_argument("--live-port", type=int, metavar="PORT",
+                   help="gRPC port of the live stream (default: a free one)")
     p.add_argument("--scenario", metavar="FILE", help="scenario whose walls and furniture are drawn")
     add_zenoh_args(p)
     return p.parse_args(argv)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _spawn_live_viewer(port: int, timeout_s: float = 15.0) -> str | None:
-    """Start a native viewer listening on loopback only (``rr.spawn`` would bind 0.0.0.0).
-    Returns its gRPC URL, or None when it could not start (e.g. no display)."""
-    cmd = [sys.executable, "-m", "rerun", "--bind", "127.0.0.1", "--port", str(port),
-           "--hide-welcome-screen", "--expect-data-soon"]
-    # Its own session: the person closes the window; stopping the service does not.
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            log.warning("live viewer exited with %s; recording to file only", proc.returncode)
-            return None
-        try:
-            with socket.create_connection(("127.0.0.1", port), timeout=0.5):
-                return f"rerun+http://127.0.0.1:{port}/proxy"
-        except OSError:
-            time.sleep(0.1)
-    log.warning("live viewer did not listen on port %d; recording to file only", port)
-    return None
-
-
 def open_recording(cfg: ViewerConfig, robot_ids: list[str],
                    bounds_m: tuple[float, float, float, float] | None = None
-                   ) -> rr.RecordingStream:
-    batcher = None if cfg.live else rr.ChunkBatcherConfig(
-        flush_tick=timedelta(seconds=cfg.batch_flush_s), flush_num_bytes=8 << 20)
+                   ) -> tuple[rr.RecordingStream, str | None]:
+    """The recording stream on its file (and, with ``cfg.live``, a loopback gRPC server);
+    returns it and the live URL (None without ``--live`` or if the server did not start:
+    the file is recorded either way)."""
+    flush_s = cfg.live_batch_flush_s if cfg.live else cfg.batch_flush_s
+    batcher = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=flush_s),
+                                    flush_num_bytes=8 << 20)
     rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or None,
                              batcher_config=batcher)
     Path(cfg.out_path).parent.mkdir(parents=True, exist_ok=True)
-    sinks: list = [rr.FileSink(cfg.out_path)]
-    if cfg.live:
-        url = _spawn_live_viewer(cfg.live_port or _free_port())
-        if url is not None:
-            sinks.append(rr.GrpcSink(url))
-    rec.set_sinks(*sinks, default_blueprint=build_blueprint(robot_ids, bounds_m))
-    return rec
+    blueprint = build_blueprint(robot_ids, bounds_m)
+    file_sink = rr.FileSink(cfg.out_path)
+    if not cfg.live:
+        rec.set_sinks(file_sink, default_blueprint=blueprint)
+        return rec, None
+    try:
+        server = live.live_sink(cfg.live_port, cfg.live_memory_limit)
+        rec.set_sinks(file_sink, server, default_blueprint=blueprint)
+        live.check_serving(server.uri)
+    except live.LiveError as exc:
+        log.warning("viewer: no live stream (%s); recording to the file only", exc)
+        rec.set_sinks(rr.FileSink(cfg.out_path), default_blueprint=blueprint)
+        return rec, None
+    live.write_url(cfg.out_path, server.uri)
+    return rec, server.uri
 
 
 def _same(field: str, from_key: str | None, in_msg: str) -> None:
@@ -210,13 +195,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg = load(ViewerConfig, args.config, "viewer")
         cfg = replace(cfg, out_path=args.out or cfg.out_path, live=args.live or cfg.live,
+                      live_port=cfg.live_port if args.live_port is None else args.live_port,
                       scenario_path=args.scenario or cfg.scenario_path)
         zcfg = zenoh_config_from_args(args)
         scenario = load_scenario(cfg.scenario_path or DEFAULT_SCENARIO)
     except (ConfigError, ScenarioError, DecodeError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
-    rec = open_recording(cfg, [r.id for r in scenario.robots], home_geometry(scenario).bounds())
+    rec, live_url = open_recording(cfg, [r.id for r in scenario.robots],
+                                   home_geometry(scenario).bounds())
     recorder = Recorder(rec, cfg, scenario)
     ctx = ServiceContext(NAME, zcfg)
     try:
@@ -233,10 +220,15 @@ def main(argv: list[str] | None = None) -> int:
                 ctx.on_close(sub.undeclare)
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
             ctx.announce()
-            log.info("viewer: recording to %s (live=%s)", cfg.out_path, cfg.live)
+            log.info("viewer: recording to %s", cfg.out_path)
+            if live_url is not None:
+                ctx.console(keys.service_log(NAME), 0, 0.0, "INFO",
+                            f"viewer: {live.how_to_open(live_url)}")
             ctx.wait()
     finally:
         recorder.close()  # also when the router never answered: the file still gets a footer
+        if live_url is not None:  # the server is gone with the stream: no stale URL
+            live.url_file(cfg.out_path).unlink(missing_ok=True)
     if cfg.optimize_on_close:
         try:
             optimize_rrd(cfg.out_path, cfg.optimize_timeout_s)

@@ -15,10 +15,16 @@ FEATURE_DELTA_WINDOW_S = 75.0
 class ViewerConfig:
     # Where the recording goes; `--out` overrides it.
     out_path: str = "recording.rrd"
-    # Also stream to a local native viewer bound to 127.0.0.1 (`--live`).
+    # Also serve the recording over gRPC on 127.0.0.1 for a Rerun viewer to open (`--live`).
     live: bool = False
-    # gRPC port of that local viewer; 0 picks a free one.
+    # gRPC port of that server; 0 picks a free one.
     live_port: int = 0
+    # What the live server keeps for viewers that connect late (oldest data dropped beyond;
+    # a 10-minute two-robot run is ~70 MB compressed on file, a few times that in memory).
+    live_memory_limit: str = "1GiB"
+    # With --live, Rerun sends a chunk at least this often (the file's 5 s would make the
+    # live view lag by up to 5 s); the file is compacted on close anyway.
+    live_batch_flush_s: float = 0.2
     # Scenario drawn as the home's walls and furniture; "" means the default home.
     scenario_path: str = ""
     # Rerun application id (viewers group recordings by it).
@@ -49,8 +55,7 @@ class ViewerConfig:
     # A feature that moved more than this since it was drawn is drawn again.
     map_moved_m: float = 0.05
     # Rerun batches rows into one chunk per entity for this long when recording to a file
-    # (each chunk costs ~2 KB of headers: 0.2 s made 40 % of a run's file); --live uses
-    # Rerun's own 0.2 s so the live view does not lag.
+    # (each chunk costs ~2 KB of headers: 0.2 s made 40 % of a run's file).
     batch_flush_s: float = 5.0
     # Compact the file after closing it (`rerun rrd optimize`: ~15-40 % smaller); a failure or
     # a kill keeps the uncompacted file.
@@ -76,4 +81,6 @@ class ViewerConfig:
               "map_full_every_s", f"must be within [map_every_s, {FEATURE_DELTA_WINDOW_S})")
         check(self.map_moved_m >= 0, "map_moved_m", "must be >= 0")
         check(self.batch_flush_s > 0, "batch_flush_s", "must be > 0")
+        check(self.live_batch_flush_s > 0, "live_batch_flush_s", "must be > 0")
+        check(bool(self.live_memory_limit), "live_memory_limit", "must not be empty")
         check(self.optimize_timeout_s > 0, "optimize_timeout_s", "must be > 0")

@@ -1,7 +1,8 @@
 """The viewer as a real subprocess over Zenoh on loopback: it records what is published,
 writes a valid .rrd on SIGTERM (footer, blueprint views, entities, row counts, detection boxes
-on the logged camera frames only, Laplacian edge images) and a SIGKILLed recording is made
-whole again by ``repair_rrd``."""
+on the logged camera frames only, Laplacian edge images), a SIGKILLed recording is made
+whole again by ``repair_rrd``, and ``--live`` serves the same stream on 127.0.0.1 only to a
+Rerun client (the ``rerun`` CLI connecting to it and saving what it receives)."""
 
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import rerun.chunk as rrc
 import zenoh
 
 from services.viewer import entities as ent
-from services.viewer import repair_rrd
+from services.viewer import live, repair_rrd
 from shared import keys
 from shared.messages import (
     Alert,
@@ -82,7 +83,8 @@ def client(router):
 class Viewer:
     """The viewer subprocess in its own process group, with events for 'ready' and 'done'."""
 
-    def __init__(self, session: zenoh.Session, endpoint: str, out: Path):
+    def __init__(self, session: zenoh.Session, endpoint: str, out: Path,
+                 extra: tuple[str, ...] = ()):
         self.ready, self.done = threading.Event(), threading.Event()
         self.done_text = ""
         self._live = session.liveliness().declare_subscriber(
@@ -90,7 +92,8 @@ class Viewer:
         self._log = session.declare_subscriber(keys.service_log("viewer"), self._on_log)
         env = {**os.environ, "PYTHONPATH": str(REPO), "RERUN_ANALYTICS": "0"}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.viewer", "--out", str(out), "--connect", endpoint],
+            [sys.executable, "-m", "services.viewer", "--out", str(out), "--connect", endpoint,
+             *extra],
             cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, start_new_session=True)
 
@@ -289,3 +292,67 @@ def test_killed_recording_is_repaired(router, client, tmp_path):
     verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)],
                             capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr
+
+
+def _connected_to(port: int) -> bool:
+    """An ESTABLISHED TCP connection whose local end is ``port`` (the server's side)."""
+    for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+        f = line.split()
+        if f[3] == "01" and int(f[1].rsplit(":", 1)[1], 16) == port:
+            return True
+    return False
+
+
+def test_live_stream_on_loopback_reaches_a_connected_rerun_client(router, client, tmp_path):
+    out, got = tmp_path / "live.rrd", tmp_path / "received.rrd"
+    port = _free_port()
+    v = Viewer(client, router, out, ("--live", "--live-port", str(port)))
+    reader = None
+    try:
+        assert v.ready.wait(30), "viewer never announced its liveliness"
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        # written before the liveliness token: the supervisor prints it once the viewer is up
+        assert live.url_file(out).read_text().strip() == url
+        # the gRPC server listens on 127.0.0.1 only (no 0.0.0.0 or IPv6 socket on the port)
+        assert live.listening_addresses(port) == [live.LOOPBACK_HEX]
+        # a Rerun client (what `rerun --connect` does, minus the window): it saves what it
+        # receives and quits when the stream ends; its own server on loopback as well
+        env = {**os.environ, "RERUN_ANALYTICS": "0"}
+        reader = subprocess.Popen(
+            [sys.executable, "-m", "rerun", url, "--save", str(got), "--bind", "127.0.0.1",
+             "--port", str(_free_port())], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        deadline = time.monotonic() + 30
+        while not _connected_to(port):  # publish once it is there: it sees the run live
+            assert reader.poll() is None and time.monotonic() < deadline, "no client connected"
+            v.done.wait(0.05)
+        _publish_run(client)
+        assert v.done.wait(20), "viewer never saw the final tick"
+        v.signal(signal.SIGTERM)
+        rc, output = v.wait_exit()
+        assert rc == 0, output
+        # the viewer closing ends the stream: the client stops by itself
+        reader_out, _ = reader.communicate(timeout=30)
+        assert reader.returncode == 0, reader_out.decode(errors="replace")
+    finally:
+        v.cleanup()
+        if reader is not None and reader.poll() is None:
+            os.killpg(reader.pid, signal.SIGKILL)
+            reader.wait(timeout=10)
+    assert not live.url_file(out).exists(), "a stale live URL was left behind"
+    on_file, streamed = _rows(out), _rows(got)
+    # the file is recorded as without --live, and the client received every row of it
+    assert streamed == on_file
+    assert streamed[f"/{ent.camera('nao1')}"] == 10 and streamed[f"/{ent.HAZARDS}"] == 1
+    assert {"Merged map", "SLAM nao1", "Camera nao2", "Console"} <= _view_names(got)
+
+
+def test_listening_addresses_tells_loopback_from_all_interfaces():
+    with socket.socket() as wide, socket.socket() as lo:
+        wide.bind(("0.0.0.0", 0))
+        lo.bind(("127.0.0.1", 0))
+        wide.listen()
+        lo.listen()
+        assert live.listening_addresses(wide.getsockname()[1]) == ["00000000"]
+        assert live.listening_addresses(lo.getsockname()[1]) == [live.LOOPBACK_HEX]
+    assert live.how_to_open("rerun+http://127.0.0.1:5/proxy").count("127.0.0.1:5/proxy") == 3
