@@ -33,27 +33,50 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_once(out: Path, viewer: bool, duration_s: float, seed: int | None,
-             scenario: str | None) -> dict:
-    cmd = [sys.executable, "-m", "deploy.supervisor", "--duration", str(duration_s),
-           "--out", str(out), "--router-endpoint", f"tcp/127.0.0.1:{_free_port()}",
-           "--no-progress"]
+def run_once(
+    out: Path, viewer: bool, duration_s: float, seed: int | None, scenario: str | None
+) -> dict:
+    cmd = [
+        sys.executable,
+        "-m",
+        "deploy.supervisor",
+        "--duration",
+        str(duration_s),
+        "--out",
+        str(out),
+        "--router-endpoint",
+        f"tcp/127.0.0.1:{_free_port()}",
+        "--no-progress",
+    ]
     if not viewer:
         cmd.append("--no-viewer")
     if seed is not None:
         cmd += ["--seed", str(seed)]
     if scenario:
         cmd += ["--scenario", scenario]
-    env = {**os.environ, "PYTHONPATH": str(REPO), "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-           "RERUN_ANALYTICS": "0", "NAO_HOME_SCREENSHOT": "0"}
+    env = {
+        **os.environ,
+        "PYTHONPATH": str(REPO),
+        "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
+        "RERUN_ANALYTICS": "0",
+        "NAO_HOME_SCREENSHOT": "0",
+    }
     t0 = time.monotonic()
-    res = subprocess.run(cmd, cwd=REPO, env=env, stdin=subprocess.DEVNULL,
-                         capture_output=True, text=True, check=False)
+    res = subprocess.run(
+        cmd,
+        cwd=REPO,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     wall = time.monotonic() - t0
     stats_path = out / "sim_stats.json"
     if not stats_path.is_file():
-        raise RuntimeError(f"{out}: no sim_stats.json (exit {res.returncode}): "
-                           f"{res.stderr.strip()[-400:]}")
+        raise RuntimeError(
+            f"{out}: no sim_stats.json (exit {res.returncode}): {res.stderr.strip()[-400:]}"
+        )
     stats = json.loads(stats_path.read_text())
     rrd = out / "recording.rrd"
     size_mb = rrd.stat().st_size / 1e6 if rrd.is_file() else None
@@ -84,14 +107,19 @@ def summarize(runs: list[dict]) -> dict:
     for name, flag in (("with_viewer", True), ("without_viewer", False)):
         rtf = [r["real_time_factor"] for r in runs if r["viewer"] is flag]
         if rtf:
-            out[name] = {"n": len(rtf), "median_rtf": statistics.median(rtf),
-                         "min_rtf": min(rtf), "max_rtf": max(rtf)}
+            out[name] = {
+                "n": len(rtf),
+                "median_rtf": statistics.median(rtf),
+                "min_rtf": min(rtf),
+                "max_rtf": max(rtf),
+            }
     if "with_viewer" in out and "without_viewer" in out:
         w, wo = out["with_viewer"]["median_rtf"], out["without_viewer"]["median_rtf"]
         out["overhead"] = round(1.0 - w / wo, 4) if wo > 0 else None
         # the spread the load of the machine gives one configuration, for scale
-        out["spread_without"] = round((out["without_viewer"]["max_rtf"]
-                                       - out["without_viewer"]["min_rtf"]) / wo, 4)
+        out["spread_without"] = round(
+            (out["without_viewer"]["max_rtf"] - out["without_viewer"]["min_rtf"]) / wo, 4
+        )
     sizes = [r["rrd_mb_per_sim_min"] for r in runs if r["rrd_mb_per_sim_min"] is not None]
     if sizes:
         out["rrd_mb_per_sim_min"] = statistics.median(sizes)
@@ -100,8 +128,9 @@ def summarize(runs: list[dict]) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m benchmarks.viewer_overhead",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m benchmarks.viewer_overhead", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--duration", type=float, default=20.0, help="sim seconds per run")
     p.add_argument("--pairs", type=int, default=2, help="A B pairs (viewer, no viewer)")
     p.add_argument("--seed", type=int, default=None)
@@ -116,29 +145,44 @@ def main(argv: list[str] | None = None) -> int:
             tag = "viewer" if viewer else "noviewer"
             r = run_once(root / f"{i}_{tag}", viewer, a.duration, a.seed, a.scenario)
             runs.append(r)
-            print(f"pair {i} {tag:9s} rtf {r['real_time_factor']:.3f} "
-                  f"timeouts {r['lockstep_timeouts']} rrd {r['rrd_mb']} MB "
-                  f"viewer cpu {r['viewer_cpu_s']} s", flush=True)
+            print(
+                f"pair {i} {tag:9s} rtf {r['real_time_factor']:.3f} "
+                f"timeouts {r['lockstep_timeouts']} rrd {r['rrd_mb']} MB "
+                f"viewer cpu {r['viewer_cpu_s']} s",
+                flush=True,
+            )
     summary = summarize(runs)
     print()
     print(f"{'configuration':16s} {'n':>2s} {'median RTF':>10s} {'min':>7s} {'max':>7s}")
     for name in ("with_viewer", "without_viewer"):
         s = summary.get(name)
         if s:
-            print(f"{name:16s} {s['n']:2d} {s['median_rtf']:10.3f} {s['min_rtf']:7.3f} "
-                  f"{s['max_rtf']:7.3f}")
+            print(
+                f"{name:16s} {s['n']:2d} {s['median_rtf']:10.3f} {s['min_rtf']:7.3f} "
+                f"{s['max_rtf']:7.3f}"
+            )
     if "overhead" in summary:
-        print(f"overhead (1 - with/without, medians): {100 * summary['overhead']:.1f} % "
-              f"(spread without the viewer: {100 * summary['spread_without']:.1f} %)")
+        print(
+            f"overhead (1 - with/without, medians): {100 * summary['overhead']:.1f} % "
+            f"(spread without the viewer: {100 * summary['spread_without']:.1f} %)"
+        )
     if "rrd_mb_per_sim_min" in summary:
-        print(f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
-              f"{summary['rrd_mb_10_min_extrapolated']} MB for 10 minutes")
+        print(
+            f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
+            f"{summary['rrd_mb_10_min_extrapolated']} MB for 10 minutes"
+        )
     cpu = [r["viewer_cpu_s_per_sim_s"] for r in runs if r["viewer_cpu_s_per_sim_s"] is not None]
     if cpu:
         summary["viewer_cpu_s_per_sim_s"] = statistics.median(cpu)
         print(f"viewer CPU: {summary['viewer_cpu_s_per_sim_s']:.3f} s per sim second (median)")
-    result = {"duration_s": a.duration, "pairs": a.pairs, "seed": a.seed,
-              "scenario": a.scenario, "runs": runs, "summary": summary}
+    result = {
+        "duration_s": a.duration,
+        "pairs": a.pairs,
+        "seed": a.seed,
+        "scenario": a.scenario,
+        "runs": runs,
+        "summary": summary,
+    }
     (root / "viewer_overhead.json").write_text(json.dumps(result, indent=2))
     print(f"json: {root / 'viewer_overhead.json'}")
     return 0

@@ -55,28 +55,41 @@ log = logging.getLogger("nao_home.viewer")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m services.viewer", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m services.viewer", description=__doc__.split("\n")[0]
+    )
     p.add_argument("--out", metavar="FILE", help="recording file (default recording.rrd)")
-    p.add_argument("--live", action="store_true",
-                   help="also serve the recording on 127.0.0.1 for a Rerun viewer to connect")
-    p.add_argument("--live-port", type=int, metavar="PORT",
-                   help="gRPC port of the live stream (default: a free one)")
-    p.add_argument("--scenario", metavar="FILE", help="scenario whose walls and furniture are drawn")
+    p.add_argument(
+        "--live",
+        action="store_true",
+        help="also serve the recording on 127.0.0.1 for a Rerun viewer to connect",
+    )
+    p.add_argument(
+        "--live-port",
+        type=int,
+        metavar="PORT",
+        help="gRPC port of the live stream (default: a free one)",
+    )
+    p.add_argument(
+        "--scenario", metavar="FILE", help="scenario whose walls and furniture are drawn"
+    )
     add_zenoh_args(p)
     return p.parse_args(argv)
 
 
-def open_recording(cfg: ViewerConfig, robot_ids: list[str],
-                   bounds_m: tuple[float, float, float, float] | None = None
-                   ) -> tuple[rr.RecordingStream, str | None]:
+def open_recording(
+    cfg: ViewerConfig,
+    robot_ids: list[str],
+    bounds_m: tuple[float, float, float, float] | None = None,
+) -> tuple[rr.RecordingStream, str | None]:
     """The recording stream on its file (and, with ``cfg.live``, a loopback gRPC server);
     returns it and the live URL (None without ``--live`` or if the server did not start:
     the file is recorded either way)."""
     flush_s = cfg.live_batch_flush_s if cfg.live else cfg.batch_flush_s
-    batcher = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=flush_s),
-                                    flush_num_bytes=8 << 20)
-    rec = rr.RecordingStream(cfg.application_id, recording_id=cfg.recording_id or None,
-                             batcher_config=batcher)
+    batcher = rr.ChunkBatcherConfig(flush_tick=timedelta(seconds=flush_s), flush_num_bytes=8 << 20)
+    rec = rr.RecordingStream(
+        cfg.application_id, recording_id=cfg.recording_id or None, batcher_config=batcher
+    )
     Path(cfg.out_path).parent.mkdir(parents=True, exist_ok=True)
     blueprint = build_blueprint(robot_ids, bounds_m)
     file_sink = rr.FileSink(cfg.out_path)
@@ -108,6 +121,7 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
             msg = cls.decode(payload)
             _same("robot_id", keys.robot_of(key), msg.robot_id)
             method(msg)
+
         return h
 
     def robot_log(key: str, payload: bytes) -> None:
@@ -155,8 +169,9 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     }
 
 
-def _clock_handler(ctx: ServiceContext, recorder: Recorder,
-                   pump: OrderedPump) -> Callable[[str, bytes], None]:
+def _clock_handler(
+    ctx: ServiceContext, recorder: Recorder, pump: OrderedPump
+) -> Callable[[str, bytes], None]:
     """Record the clock; on the final tick say what was recorded (the supervisor and the
     tests read this line to know the viewer has seen the whole run)."""
 
@@ -165,10 +180,16 @@ def _clock_handler(ctx: ServiceContext, recorder: Recorder,
         recorder.clock(msg)
         if msg.final:
             counts = ", ".join(f"{k}={v}" for k, v in sorted(recorder.counts.items()))
-            ctx.console(keys.service_log(NAME), msg.tick, msg.t_s, "INFO",
-                        f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
-                        f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
-                        f"cpu {time.process_time():.1f} s")
+            ctx.console(
+                keys.service_log(NAME),
+                msg.tick,
+                msg.t_s,
+                "INFO",
+                f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
+                f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
+                f"cpu {time.process_time():.1f} s",
+            )
+
     return h
 
 
@@ -194,16 +215,21 @@ def main(argv: list[str] | None = None) -> int:
     setup_logging(args.log_level)
     try:
         cfg = load(ViewerConfig, args.config, "viewer")
-        cfg = replace(cfg, out_path=args.out or cfg.out_path, live=args.live or cfg.live,
-                      live_port=cfg.live_port if args.live_port is None else args.live_port,
-                      scenario_path=args.scenario or cfg.scenario_path)
+        cfg = replace(
+            cfg,
+            out_path=args.out or cfg.out_path,
+            live=args.live or cfg.live,
+            live_port=cfg.live_port if args.live_port is None else args.live_port,
+            scenario_path=args.scenario or cfg.scenario_path,
+        )
         zcfg = zenoh_config_from_args(args)
         scenario = load_scenario(cfg.scenario_path or DEFAULT_SCENARIO)
     except (ConfigError, ScenarioError, DecodeError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
-    rec, live_url = open_recording(cfg, [r.id for r in scenario.robots],
-                                   home_geometry(scenario).bounds())
+    rec, live_url = open_recording(
+        cfg, [r.id for r in scenario.robots], home_geometry(scenario).bounds()
+    )
     recorder = Recorder(rec, cfg, scenario)
     ctx = ServiceContext(NAME, zcfg)
     try:
@@ -215,15 +241,17 @@ def main(argv: list[str] | None = None) -> int:
             table[keys.clock()] = _clock_handler(ctx, recorder, pump)
             for key_expr, handler in table.items():
                 # on Zenoh's receive thread (arrival order), only a copy into the queue
-                sub = ctx.subscribe(key_expr, lambda k, p, h=handler: pump.put(h, k, p),
-                                    indirect=False)
+                sub = ctx.subscribe(
+                    key_expr, lambda k, p, h=handler: pump.put(h, k, p), indirect=False
+                )
                 ctx.on_close(sub.undeclare)
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
             ctx.announce()
             log.info("viewer: recording to %s", cfg.out_path)
             if live_url is not None:
-                ctx.console(keys.service_log(NAME), 0, 0.0, "INFO",
-                            f"viewer: {live.how_to_open(live_url)}")
+                ctx.console(
+                    keys.service_log(NAME), 0, 0.0, "INFO", f"viewer: {live.how_to_open(live_url)}"
+                )
             ctx.wait()
     finally:
         recorder.close()  # also when the router never answered: the file still gets a footer

@@ -77,8 +77,11 @@ class ViewerConfig:
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")
-        check(self.map_every_s <= self.map_full_every_s < FEATURE_DELTA_WINDOW_S,
-              "map_full_every_s", f"must be within [map_every_s, {FEATURE_DELTA_WINDOW_S})")
+        check(
+            self.map_every_s <= self.map_full_every_s < FEATURE_DELTA_WINDOW_S,
+            "map_full_every_s",
+            f"must be within [map_every_s, {FEATURE_DELTA_WINDOW_S})",
+        )
         check(self.map_moved_m >= 0, "map_moved_m", "must be >= 0")
         check(self.batch_flush_s > 0, "batch_flush_s", "must be > 0")
         check(self.live_batch_flush_s > 0, "live_batch_flush_s", "must be > 0")

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 WORLD = "world"
 HOME = "world/home"
-HAZARDS = "world/hazards"          # the registry's merged hazards
+HAZARDS = "world/hazards"  # the registry's merged hazards
 TRUTH_OBJECTS = "world/truth/objects"
 LOGS = "logs"
 SIM = "sim"

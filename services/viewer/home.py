@@ -12,16 +12,19 @@ from shared.scenario import Scenario
 
 @dataclass(frozen=True)
 class HomeGeometry:
-    walls: list[np.ndarray]        # (2, 2) start/end per wall, metres
+    walls: list[np.ndarray]  # (2, 2) start/end per wall, metres
     wall_widths_m: list[float]
-    furniture: list[np.ndarray]    # (5, 2) closed footprint per piece
+    furniture: list[np.ndarray]  # (5, 2) closed footprint per piece
     furniture_labels: list[str]
     rooms: list[tuple[str, tuple[float, float, float, float]]]
     doors: list[tuple[str, tuple[float, float]]]
 
     def bounds(self, margin_m: float = 0.3) -> tuple[float, float, float, float]:
-        pts = np.concatenate(self.walls + self.furniture) if self.walls or self.furniture \
+        pts = (
+            np.concatenate(self.walls + self.furniture)
+            if self.walls or self.furniture
             else np.zeros((1, 2))
+        )
         for _, (x0, y0, x1, y1) in self.rooms:
             pts = np.vstack([pts, [[x0, y0], [x1, y1]]])
         lo, hi = pts.min(axis=0) - margin_m, pts.max(axis=0) + margin_m

@@ -100,8 +100,10 @@ def write_url(out_path: str | Path, url: str) -> Path:
 
 def how_to_open(url: str) -> str:
     """What to tell a person: the URL and the two ways to look at it."""
-    return (f"live recording at {url} (127.0.0.1 only) -- open it with `rerun --connect {url}`"
-            f" or in a browser: `rerun --web-viewer --bind 127.0.0.1 {url}`")
+    return (
+        f"live recording at {url} (127.0.0.1 only) -- open it with `rerun --connect {url}`"
+        f" or in a browser: `rerun --web-viewer --bind 127.0.0.1 {url}`"
+    )
 
 
 def read_hint(out_path: str | Path) -> str | None:

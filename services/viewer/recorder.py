@@ -52,12 +52,26 @@ BLUE_SHADES = [(30, 90, 230), (0, 160, 210), (90, 60, 200), (20, 40, 140)]
 GREEN = (20, 170, 40)
 RED = (220, 30, 30)
 GREY = (140, 140, 140)
-HAZARD_COLOURS = {"fire": (255, 80, 0), "bottle": (0, 150, 150), "plate": (180, 120, 0),
-                  "misplaced_object": (200, 0, 200), "misaligned_furniture": (120, 70, 20)}
-DETECTION_COLOURS = {"fire": (255, 60, 0), "red_object": (255, 120, 200), "bottle": (0, 200, 200),
-                     "plate": (240, 170, 0), "toy": (180, 80, 255)}
-LEVELS = {"DEBUG": rr.TextLogLevel.DEBUG, "INFO": rr.TextLogLevel.INFO,
-          "WARNING": rr.TextLogLevel.WARN, "ERROR": rr.TextLogLevel.ERROR}
+HAZARD_COLOURS = {
+    "fire": (255, 80, 0),
+    "bottle": (0, 150, 150),
+    "plate": (180, 120, 0),
+    "misplaced_object": (200, 0, 200),
+    "misaligned_furniture": (120, 70, 20),
+}
+DETECTION_COLOURS = {
+    "fire": (255, 60, 0),
+    "red_object": (255, 120, 200),
+    "bottle": (0, 200, 200),
+    "plate": (240, 170, 0),
+    "toy": (180, 80, 255),
+}
+LEVELS = {
+    "DEBUG": rr.TextLogLevel.DEBUG,
+    "INFO": rr.TextLogLevel.INFO,
+    "WARNING": rr.TextLogLevel.WARN,
+    "ERROR": rr.TextLogLevel.ERROR,
+}
 
 
 @dataclass
@@ -141,8 +155,14 @@ class _Robot:
 def _triangle(x: float, y: float, theta: float, size_m: float = 0.25) -> np.ndarray:
     """A closed triangle pointing along the heading (the paper's green current pose)."""
     c, s = math.cos(theta), math.sin(theta)
-    local = np.array([[size_m, 0.0], [-0.5 * size_m, 0.45 * size_m],
-                      [-0.5 * size_m, -0.45 * size_m], [size_m, 0.0]])
+    local = np.array(
+        [
+            [size_m, 0.0],
+            [-0.5 * size_m, 0.45 * size_m],
+            [-0.5 * size_m, -0.45 * size_m],
+            [size_m, 0.0],
+        ]
+    )
     return local @ np.array([[c, s], [-s, c]]) + (x, y)
 
 
@@ -193,9 +213,11 @@ class Recorder:
             r = _Robot(index=len(self._robots))
             colour = BLUE_SHADES[r.index % len(BLUE_SHADES)]
             b = self.cfg.trajectory_batch_poses
-            r.paths = {"est": _Path(ent.est_path(robot_id), colour, 0.03, b),
-                       "truth": _Path(ent.truth_path(robot_id), GREY, 0.02, b),
-                       "odom": _Path(ent.odom_path(robot_id), (170, 170, 230), 0.01, b)}
+            r.paths = {
+                "est": _Path(ent.est_path(robot_id), colour, 0.03, b),
+                "truth": _Path(ent.truth_path(robot_id), GREY, 0.02, b),
+                "odom": _Path(ent.odom_path(robot_id), (170, 170, 230), 0.01, b),
+            }
             self._robots[robot_id] = r
             new_robot = robot_id not in self._blueprint_robots
             if new_robot:
@@ -203,8 +225,9 @@ class Recorder:
             robots = list(self._blueprint_robots)
         self._log_robot_static(robot_id, r)
         if new_robot:  # a robot the scenario did not list: give it its views too
-            self.rec.send_blueprint(build_blueprint(robots, self._bounds), make_active=True,
-                                   make_default=True)
+            self.rec.send_blueprint(
+                build_blueprint(robots, self._bounds), make_active=True, make_default=True
+            )
         return r
 
     def _at(self, tick: int, t_s: float) -> None:
@@ -223,38 +246,71 @@ class Recorder:
         # Rerun's 2D views draw y down; the plan is y up (x right, y left of it, as the paper's
         # plots). Maps are views of "/" showing world/**, so this flip applies to them.
         rec.log(ent.WORLD, rr.Transform3D(scale=[1.0, -1.0, 1.0]), static=True)
-        rec.log(f"{ent.HOME}/walls", rr.LineStrips2D(g.walls, colors=(60, 60, 60),
-                                                   radii=[w / 2 for w in g.wall_widths_m]),
-                static=True)
+        rec.log(
+            f"{ent.HOME}/walls",
+            rr.LineStrips2D(g.walls, colors=(60, 60, 60), radii=[w / 2 for w in g.wall_widths_m]),
+            static=True,
+        )
         if g.furniture:
-            rec.log(f"{ent.HOME}/furniture", rr.LineStrips2D(g.furniture, colors=(150, 100, 50),
-                                                           radii=0.015,
-                                                           labels=g.furniture_labels),
-                    static=True)
-        rec.log(f"{ent.HOME}/rooms", rr.Boxes2D(
-            mins=[b[:2] for _, b in g.rooms], sizes=[(b[2] - b[0], b[3] - b[1]) for _, b in g.rooms],
-            labels=[n for n, _ in g.rooms], colors=(200, 200, 200), radii=0.005), static=True)
+            rec.log(
+                f"{ent.HOME}/furniture",
+                rr.LineStrips2D(
+                    g.furniture, colors=(150, 100, 50), radii=0.015, labels=g.furniture_labels
+                ),
+                static=True,
+            )
+        rec.log(
+            f"{ent.HOME}/rooms",
+            rr.Boxes2D(
+                mins=[b[:2] for _, b in g.rooms],
+                sizes=[(b[2] - b[0], b[3] - b[1]) for _, b in g.rooms],
+                labels=[n for n, _ in g.rooms],
+                colors=(200, 200, 200),
+                radii=0.005,
+            ),
+            static=True,
+        )
         if g.doors:
-            rec.log(f"{ent.HOME}/doors", rr.Points2D([c for _, c in g.doors], radii=0.06,
-                                                   colors=(90, 160, 90),
-                                                   labels=[n for n, _ in g.doors]), static=True)
+            rec.log(
+                f"{ent.HOME}/doors",
+                rr.Points2D(
+                    [c for _, c in g.doors],
+                    radii=0.06,
+                    colors=(90, 160, 90),
+                    labels=[n for n, _ in g.doors],
+                ),
+                static=True,
+            )
 
     def _log_robot_static(self, robot_id: str, r: _Robot) -> None:
         """Styles logged once as static components: a pose or segment row then carries only
         its points (Rerun's Python archetypes cost ~100 us per component per call)."""
         rec = self.rec
-        rec.log(ent.pose(robot_id), rr.LineStrips2D.from_fields(
-            colors=[GREEN, (120, 200, 120)], radii=[0.02, 0.008], labels=[robot_id, ""]),
-            static=True)
+        rec.log(
+            ent.pose(robot_id),
+            rr.LineStrips2D.from_fields(
+                colors=[GREEN, (120, 200, 120)], radii=[0.02, 0.008], labels=[robot_id, ""]
+            ),
+            static=True,
+        )
         for p in r.paths.values():
-            rec.log(p.entity, rr.LineStrips2D.from_fields(colors=p.colour, radii=p.radius_m),
-                    static=True)
-        for axis, colour in (("roll", (220, 60, 60)), ("pitch", (60, 160, 60)),
-                             ("yaw", (60, 60, 220))):
+            rec.log(
+                p.entity,
+                rr.LineStrips2D.from_fields(colors=p.colour, radii=p.radius_m),
+                static=True,
+            )
+        for axis, colour in (
+            ("roll", (220, 60, 60)),
+            ("pitch", (60, 160, 60)),
+            ("yaw", (60, 60, 220)),
+        ):
             rec.log(ent.imu(robot_id, axis), rr.SeriesLines(colors=colour, names=axis), static=True)
         for side, colour in (("left", (30, 120, 220)), ("right", (230, 140, 20))):
-            rec.log(ent.sonar(robot_id, side), rr.SeriesLines(colors=colour, names=f"Sonar/{side}"),
-                    static=True)
+            rec.log(
+                ent.sonar(robot_id, side),
+                rr.SeriesLines(colors=colour, names=f"Sonar/{side}"),
+                static=True,
+            )
 
     # --- agent outputs --------------------------------------------------------------------
     def pose(self, msg: PoseEstimate) -> None:
@@ -278,8 +334,15 @@ class Recorder:
     def _log_pose(self, msg: PoseEstimate) -> None:
         cov = cov_matrix(msg.cov)
         self._at(msg.tick, msg.t_s)
-        self.rec.log(ent.pose(msg.robot_id), rr.LineStrips2D(
-            [_triangle(msg.x_m, msg.y_m, msg.theta_rad), _ellipse(msg.x_m, msg.y_m, cov[:2, :2])]))
+        self.rec.log(
+            ent.pose(msg.robot_id),
+            rr.LineStrips2D(
+                [
+                    _triangle(msg.x_m, msg.y_m, msg.theta_rad),
+                    _ellipse(msg.x_m, msg.y_m, cov[:2, :2]),
+                ]
+            ),
+        )
 
     def feature_map(self, msg: FeatureMap) -> None:
         """The agent sends its whole map each time (thousands of points after a few minutes).
@@ -305,7 +368,7 @@ class Recorder:
             pts = list(r.map_drawn.values())
             entity = ent.features(msg.robot_id)
         else:
-            tol2 = self.cfg.map_moved_m ** 2
+            tol2 = self.cfg.map_moved_m**2
             pts = []
             for p in msg.points:
                 old = r.map_drawn.get(p.id)
@@ -326,10 +389,15 @@ class Recorder:
                 r.alerts[msg.alert_id] = msg
             alerts = sorted(r.alerts.values(), key=lambda a: a.alert_id)
             self._at(msg.tick, msg.t_s)
-            self.rec.log(ent.alerts(msg.robot_id), rr.Points2D(
-                [(a.x_m, a.y_m) for a in alerts], radii=0.08,
-                colors=[HAZARD_COLOURS[a.hazard_type] for a in alerts],
-                labels=[f"{a.hazard_type} ({msg.robot_id})" for a in alerts]))
+            self.rec.log(
+                ent.alerts(msg.robot_id),
+                rr.Points2D(
+                    [(a.x_m, a.y_m) for a in alerts],
+                    radii=0.08,
+                    colors=[HAZARD_COLOURS[a.hazard_type] for a in alerts],
+                    labels=[f"{a.hazard_type} ({msg.robot_id})" for a in alerts],
+                ),
+            )
         self._count("alert")
 
     def hazard(self, msg: Hazard) -> None:
@@ -346,11 +414,15 @@ class Recorder:
             # The registry has no tick of its own: place the batch at its sim time only.
             self.rec.reset_time()
             self.rec.set_time("sim_time", duration=msg.last_seen_t_s)
-            self.rec.log(ent.HAZARDS, rr.Points2D(
-                [(h.x_m, h.y_m) for h in hs], radii=[0.12 if h.state == "confirmed" else 0.08
-                                                     for h in hs],
-                colors=[HAZARD_COLOURS[h.hazard_type] for h in hs],
-                labels=[f"{h.hazard_type} ({h.state})" for h in hs]))
+            self.rec.log(
+                ent.HAZARDS,
+                rr.Points2D(
+                    [(h.x_m, h.y_m) for h in hs],
+                    radii=[0.12 if h.state == "confirmed" else 0.08 for h in hs],
+                    colors=[HAZARD_COLOURS[h.hazard_type] for h in hs],
+                    labels=[f"{h.hazard_type} ({h.state})" for h in hs],
+                ),
+            )
         self._count("hazard")
 
     def log_line(self, entity: str, msg: LogLine) -> None:
@@ -376,16 +448,24 @@ class Recorder:
                 return  # objects rarely move: log changes only
             self._last_objects = key
         self._at(msg.tick, msg.t_s)
-        self.rec.log(ent.TRUTH_OBJECTS, rr.Points2D(
-            [(o.x_m, o.y_m) for o in msg.objects], radii=0.05, colors=GREY,
-            labels=[f"{o.name} ({o.kind})" for o in msg.objects]))
+        self.rec.log(
+            ent.TRUTH_OBJECTS,
+            rr.Points2D(
+                [(o.x_m, o.y_m) for o in msg.objects],
+                radii=0.05,
+                colors=GREY,
+                labels=[f"{o.name} ({o.kind})" for o in msg.objects],
+            ),
+        )
         self._count("truth_objects")
 
     def clock(self, msg: ClockTick) -> None:
         self._at(msg.tick, msg.t_s)
         if msg.final:
-            self.rec.log(f"{ent.LOGS}/sim", rr.TextLog(f"run finished at tick {msg.tick}",
-                                                      level=rr.TextLogLevel.INFO))
+            self.rec.log(
+                f"{ent.LOGS}/sim",
+                rr.TextLog(f"run finished at tick {msg.tick}", level=rr.TextLogLevel.INFO),
+            )
         self._count("clock")
 
     # --- sensors ----------------------------------------------------------------------------
@@ -401,26 +481,33 @@ class Recorder:
                 with_edges = n > 0 and (r.logged_frames - 1) % n == 0
         if not take:
             return
-        ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(msg.image[:, :, ::-1]),
-                                [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality])
+        ok, jpeg = cv2.imencode(
+            ".jpg",
+            np.ascontiguousarray(msg.image[:, :, ::-1]),
+            [cv2.IMWRITE_JPEG_QUALITY, self.cfg.jpeg_quality],
+        )
         if not ok:
             return
         self._at(msg.tick, msg.t_s)
-        self.rec.log(ent.camera(msg.robot_id),
-                     rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"))
+        self.rec.log(
+            ent.camera(msg.robot_id),
+            rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"),
+        )
         self._count("camera")
         if with_edges:
             self.edges(msg.robot_id, msg.tick, msg.t_s, laplacian_edges(msg.image))
 
     def edges(self, robot_id: str, tick: int, t_s: float, edges: np.ndarray) -> None:
         """A binary (0/255) edge image, stored as PNG."""
-        ok, png = cv2.imencode(".png", edges, [cv2.IMWRITE_PNG_COMPRESSION, 3,
-                                               cv2.IMWRITE_PNG_BILEVEL, 1])  # 1 bit: ~3 KB
+        ok, png = cv2.imencode(
+            ".png", edges, [cv2.IMWRITE_PNG_COMPRESSION, 3, cv2.IMWRITE_PNG_BILEVEL, 1]
+        )  # 1 bit: ~3 KB
         if not ok:
             return
         self._at(tick, t_s)
-        self.rec.log(ent.edges(robot_id), rr.EncodedImage(contents=png.tobytes(),
-                                                          media_type="image/png"))
+        self.rec.log(
+            ent.edges(robot_id), rr.EncodedImage(contents=png.tobytes(), media_type="image/png")
+        )
         self._count("edges")
 
     def detections(self, msg: FrameDetections) -> None:
@@ -436,11 +523,16 @@ class Recorder:
             r.boxes_shown = bool(msg.boxes)
             self._at(msg.tick, msg.t_s)
             b = msg.boxes
-            self.rec.log(ent.detections(msg.robot_id), rr.Boxes2D(
-                mins=[(d.x_px, d.y_px) for d in b], sizes=[(d.w_px, d.h_px) for d in b],
-                labels=[f"{d.kind} {d.score:.2f}" for d in b],
-                colors=[DETECTION_COLOURS.get(d.kind, (255, 255, 255)) for d in b],
-                radii=1.0))
+            self.rec.log(
+                ent.detections(msg.robot_id),
+                rr.Boxes2D(
+                    mins=[(d.x_px, d.y_px) for d in b],
+                    sizes=[(d.w_px, d.h_px) for d in b],
+                    labels=[f"{d.kind} {d.score:.2f}" for d in b],
+                    colors=[DETECTION_COLOURS.get(d.kind, (255, 255, 255)) for d in b],
+                    radii=1.0,
+                ),
+            )
         self._count("box_rows")
 
     def grid(self, msg: OccupancyGrid) -> None:
@@ -458,8 +550,11 @@ class Recorder:
     def _log_grid(self, msg: OccupancyGrid) -> None:
         cells = msg.cells()
         p = cells.astype(np.float32) / 254.0
-        grey = np.where(cells == GRID_UNKNOWN, 250.0,  # the maps' background, if alpha is lost
-                        235.0 - 200.0 * np.clip(p, 0.0, 1.0)).astype(np.uint8)
+        grey = np.where(
+            cells == GRID_UNKNOWN,
+            250.0,  # the maps' background, if alpha is lost
+            235.0 - 200.0 * np.clip(p, 0.0, 1.0),
+        ).astype(np.uint8)
         alpha = np.where(cells == GRID_UNKNOWN, 0, 110 + 120 * np.clip(p, 0.0, 1.0))
         rgba = np.dstack([grey, grey, grey, alpha.astype(np.uint8)])
         ok, png = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
@@ -469,18 +564,31 @@ class Recorder:
         path = ent.grid(msg.robot_id)
         # pixel (col, row) -> world (x0 + res*col, y0 + res*row); row 0 is south: y up after
         # the world's flip
-        self.rec.log(path, rr.Transform3D(translation=[msg.origin_x_m, msg.origin_y_m, 0.0],
-                                          scale=msg.resolution_m))
+        self.rec.log(
+            path,
+            rr.Transform3D(
+                translation=[msg.origin_x_m, msg.origin_y_m, 0.0], scale=msg.resolution_m
+            ),
+        )
         # an explicit opacity: with one image in a view Rerun draws it opaque (alpha ignored)
-        self.rec.log(path, rr.EncodedImage(contents=png.tobytes(), media_type="image/png",
-                                           opacity=0.9, draw_order=-20.0))
+        self.rec.log(
+            path,
+            rr.EncodedImage(
+                contents=png.tobytes(), media_type="image/png", opacity=0.9, draw_order=-20.0
+            ),
+        )
         self._count("grid_rows")
 
     def imu(self, msg: ImuBatch) -> None:
         r = self._robot(msg.robot_id)
         with r.lock:
-            r.imu.add(msg.tick, msg.t_s, roll=math.degrees(msg.roll_rad),
-                      pitch=math.degrees(msg.pitch_rad), yaw=math.degrees(msg.yaw_rad))
+            r.imu.add(
+                msg.tick,
+                msg.t_s,
+                roll=math.degrees(msg.roll_rad),
+                pitch=math.degrees(msg.pitch_rad),
+                yaw=math.degrees(msg.yaw_rad),
+            )
             if len(r.imu) >= self.cfg.series_flush_rows:
                 self._send_series(r.imu, lambda axis: ent.imu(msg.robot_id, axis))
                 r.imu = _Series()
@@ -516,10 +624,13 @@ class Recorder:
                 continue
             self.rec.send_columns(
                 entity_of(name),
-                indexes=[rr.TimeColumn("tick", sequence=ticks[ok]),
-                         rr.TimeColumn("sim_time", duration=times[ok]),
-                         rr.TimeColumn("log_time", timestamp=walls[ok])],
-                columns=rr.Scalars.columns(scalars=v[ok]))
+                indexes=[
+                    rr.TimeColumn("tick", sequence=ticks[ok]),
+                    rr.TimeColumn("sim_time", duration=times[ok]),
+                    rr.TimeColumn("log_time", timestamp=walls[ok]),
+                ],
+                columns=rr.Scalars.columns(scalars=v[ok]),
+            )
 
     # --- shutdown ---------------------------------------------------------------------------
     def flush_buffers(self) -> None:

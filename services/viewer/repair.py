@@ -25,8 +25,15 @@ def _optimize(src: Path, dst: Path, timeout_s: float, continue_on_error: bool):
         cmd.insert(5, "--continue-on-error")
     # No usage data leaves a supervisor's machine.
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s, env=env,
-                          stdin=subprocess.DEVNULL, check=False)
+    return subprocess.run(
+        cmd,
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        check=False,
+    )
 
 
 def _rewrite(src: Path, what: str, suffix: str, timeout_s: float, continue_on_error: bool) -> Path:
@@ -41,8 +48,9 @@ def _rewrite(src: Path, what: str, suffix: str, timeout_s: float, continue_on_er
         raise RepairError(f"{src}: rerun rrd optimize took longer than {timeout_s} s") from None
     if res.returncode != 0 or not tmp.is_file() or tmp.stat().st_size == 0:
         tmp.unlink(missing_ok=True)
-        raise RepairError(f"{src}: rerun rrd optimize failed ({res.returncode}): "
-                          f"{res.stderr.strip()[-500:]}")
+        raise RepairError(
+            f"{src}: rerun rrd optimize failed ({res.returncode}): {res.stderr.strip()[-500:]}"
+        )
     return tmp
 
 

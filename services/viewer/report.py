@@ -35,12 +35,17 @@ from shared.codec import DecodeError  # noqa: E402
 from shared.messages import Hazard  # noqa: E402
 from shared.scenario import Scenario  # noqa: E402
 
-EST_COLOUR = "#1050e0"       # estimated trajectory: blue, as in the paper
-TRUTH_COLOUR = "#808080"     # ground truth: dashed grey
-FEATURE_COLOUR = "#e01010"   # feature map: red crosses
-POSE_COLOUR = "#10a020"      # current pose: green triangle
-HAZARD_COLOURS = {"fire": "#ff5000", "bottle": "#009696", "plate": "#b47800",
-                  "misplaced_object": "#c800c8", "misaligned_furniture": "#784614"}
+EST_COLOUR = "#1050e0"  # estimated trajectory: blue, as in the paper
+TRUTH_COLOUR = "#808080"  # ground truth: dashed grey
+FEATURE_COLOUR = "#e01010"  # feature map: red crosses
+POSE_COLOUR = "#10a020"  # current pose: green triangle
+HAZARD_COLOURS = {
+    "fire": "#ff5000",
+    "bottle": "#009696",
+    "plate": "#b47800",
+    "misplaced_object": "#c800c8",
+    "misaligned_furniture": "#784614",
+}
 MERGED_COLOURS = [EST_COLOUR, "#00a0d2", "#5a3cc8", "#142c8c"]
 SCREENSHOT_ENV = "NAO_HOME_SCREENSHOT"  # "0" turns the Rerun screenshot off
 log = logging.getLogger("nao_home.report")
@@ -48,7 +53,7 @@ log = logging.getLogger("nao_home.report")
 
 @dataclass(frozen=True)
 class Grid:
-    p_occ: np.ndarray       # (H, W) P(occupied), NaN where never observed; row 0 = south
+    p_occ: np.ndarray  # (H, W) P(occupied), NaN where never observed; row 0 = south
     origin_m: tuple[float, float]
     resolution_m: float
 
@@ -81,7 +86,7 @@ def read_grid(path: Path) -> Grid | None:
 @dataclass(frozen=True)
 class Trajectory:
     t_s: np.ndarray
-    xy_m: np.ndarray   # (N, 2)
+    xy_m: np.ndarray  # (N, 2)
     yaw_rad: np.ndarray
 
 
@@ -135,25 +140,32 @@ def read_hazards(path: Path) -> list[Hazard]:
 def robot_ids_in(run_dir: Path, scenario: Scenario, metrics: dict) -> list[str]:
     ids = {r.id for r in scenario.robots} | set(metrics.get("robots", {}))
     ids |= {p.name[: -len("_est.tum")] for p in run_dir.glob("*_est.tum")}
-    ids |= {p.name[len("truth_"): -len(".tum")] for p in run_dir.glob("truth_*.tum")}
+    ids |= {p.name[len("truth_") : -len(".tum")] for p in run_dir.glob("truth_*.tum")}
     return sorted(ids)
 
 
 def _draw_home(ax, scenario: Scenario) -> None:
     g = home_geometry(scenario)
     for name, (x0, y0, x1, y1) in g.rooms:
-        ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, facecolor="#f4f4f4",
-                                   edgecolor="none", zorder=0))
+        ax.add_patch(
+            plt.Rectangle(
+                (x0, y0), x1 - x0, y1 - y0, facecolor="#f4f4f4", edgecolor="none", zorder=0
+            )
+        )
         ax.text(x0 + 0.1, y1 - 0.1, name, fontsize=8, color="#909090", va="top", zorder=1)
     for w, width in zip(g.walls, g.wall_widths_m, strict=True):
-        ax.plot(w[:, 0], w[:, 1], color="#303030", linewidth=max(1.5, 30 * width),
-                solid_capstyle="butt", zorder=2)
+        ax.plot(
+            w[:, 0],
+            w[:, 1],
+            color="#303030",
+            linewidth=max(1.5, 30 * width),
+            solid_capstyle="butt",
+            zorder=2,
+        )
     for fp, label in zip(g.furniture, g.furniture_labels, strict=True):
-        ax.fill(fp[:, 0], fp[:, 1], facecolor="#e8d8c0", edgecolor="#96643a", linewidth=1,
-                zorder=2)
+        ax.fill(fp[:, 0], fp[:, 1], facecolor="#e8d8c0", edgecolor="#96643a", linewidth=1, zorder=2)
         c = fp[:-1].mean(axis=0)
-        ax.text(c[0], c[1], label, fontsize=6, color="#6a4420", ha="center", va="center",
-                zorder=3)
+        ax.text(c[0], c[1], label, fontsize=6, color="#6a4420", ha="center", va="center", zorder=3)
     x0, y0, x1, y1 = g.bounds()
     ax.set_xlim(x0, x1)
     ax.set_ylim(y0, y1)
@@ -166,8 +178,17 @@ def _draw_grid(ax, grid: Grid | None) -> None:
     if grid is None:
         return
     masked = np.ma.masked_invalid(grid.p_occ)
-    ax.imshow(masked, origin="lower", extent=grid.extent, cmap="Greys", vmin=0.0, vmax=1.0,
-              alpha=0.55, interpolation="nearest", zorder=1)
+    ax.imshow(
+        masked,
+        origin="lower",
+        extent=grid.extent,
+        cmap="Greys",
+        vmin=0.0,
+        vmax=1.0,
+        alpha=0.55,
+        interpolation="nearest",
+        zorder=1,
+    )
 
 
 def _draw_hazards(ax, hazards: list[Hazard], robot_id: str | None = None) -> None:
@@ -175,43 +196,106 @@ def _draw_hazards(ax, hazards: list[Hazard], robot_id: str | None = None) -> Non
     for i, h in enumerate(sorted(hazards, key=lambda h: (h.x_m, h.y_m))):
         colour = "#b0b0b0" if h.state == "cleared" else HAZARD_COLOURS[h.hazard_type]
         shared = robot_id is not None and robot_id not in h.robots
-        ax.scatter([h.x_m], [h.y_m], s=90, marker="o", facecolors="none", edgecolors=colour,
-                   linewidths=1.5 if shared else 2, linestyles="--" if shared else "-",
-                   zorder=6)
+        ax.scatter(
+            [h.x_m],
+            [h.y_m],
+            s=90,
+            marker="o",
+            facecolors="none",
+            edgecolors=colour,
+            linewidths=1.5 if shared else 2,
+            linestyles="--" if shared else "-",
+            zorder=6,
+        )
         text = f"{h.hazard_type} ({h.state})"
         if shared:
             text += f" via {', '.join(h.robots)}"
         # alternate above/below so that neighbouring hazards' labels do not overprint
         dy = 6 if i % 2 == 0 else -12
         # on a light box: the label stays readable over a dense feature map
-        ax.annotate(text, (h.x_m, h.y_m), xytext=(6, dy), textcoords="offset points",
-                    fontsize=7, color=colour, zorder=9,
-                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
-                          "alpha": 0.8})
+        ax.annotate(
+            text,
+            (h.x_m, h.y_m),
+            xytext=(6, dy),
+            textcoords="offset points",
+            fontsize=7,
+            color=colour,
+            zorder=9,
+            bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8},
+        )
 
 
-def _draw_robot(ax, rid: str, est: Trajectory | None, truth: Trajectory | None,
-                feats: np.ndarray, colour: str, label_prefix: str = "") -> None:
+def _draw_robot(
+    ax,
+    rid: str,
+    est: Trajectory | None,
+    truth: Trajectory | None,
+    feats: np.ndarray,
+    colour: str,
+    label_prefix: str = "",
+) -> None:
     if truth is not None:
-        ax.plot(truth.xy_m[:, 0], truth.xy_m[:, 1], linestyle="--", color=TRUTH_COLOUR,
-                linewidth=1.2, label=f"{label_prefix}ground truth", zorder=4)
+        ax.plot(
+            truth.xy_m[:, 0],
+            truth.xy_m[:, 1],
+            linestyle="--",
+            color=TRUTH_COLOUR,
+            linewidth=1.2,
+            label=f"{label_prefix}ground truth",
+            zorder=4,
+        )
     if len(feats):
         dense = len(feats) > 300  # thousands of crosses would hide everything else
-        ax.scatter(feats[:, 0], feats[:, 1], marker="x", color=FEATURE_COLOUR,
-                   s=8 if dense else 18, linewidths=0.6 if dense else 1, label=f"{label_prefix}features ({len(feats)})", zorder=5)
+        ax.scatter(
+            feats[:, 0],
+            feats[:, 1],
+            marker="x",
+            color=FEATURE_COLOUR,
+            s=8 if dense else 18,
+            linewidths=0.6 if dense else 1,
+            label=f"{label_prefix}features ({len(feats)})",
+            zorder=5,
+        )
     if est is not None:
-        ax.plot(est.xy_m[:, 0], est.xy_m[:, 1], color=colour, linewidth=2.0,
-                label=f"{label_prefix}estimated", zorder=5)
+        ax.plot(
+            est.xy_m[:, 0],
+            est.xy_m[:, 1],
+            color=colour,
+            linewidth=2.0,
+            label=f"{label_prefix}estimated",
+            zorder=5,
+        )
         x, y = est.xy_m[-1]
         # a regular triangle's vertex points up (90 deg): turn it to the heading
-        ax.scatter([x], [y], marker=(3, 0, math.degrees(est.yaw_rad[-1]) - 90), s=160,
-                   color=POSE_COLOUR, edgecolors="#0a5010", zorder=8)
-        ax.annotate(rid, (x, y), xytext=(8, -10), textcoords="offset points", fontsize=8,
-                    color="#0a5010", zorder=8)
+        ax.scatter(
+            [x],
+            [y],
+            marker=(3, 0, math.degrees(est.yaw_rad[-1]) - 90),
+            s=160,
+            color=POSE_COLOUR,
+            edgecolors="#0a5010",
+            zorder=8,
+        )
+        ax.annotate(
+            rid,
+            (x, y),
+            xytext=(8, -10),
+            textcoords="offset points",
+            fontsize=8,
+            color="#0a5010",
+            zorder=8,
+        )
 
 
-def _plot(path: Path, title: str, scenario: Scenario, robots: list[tuple], hazards: list[Hazard],
-          truth_hazards: bool, owner: str | None = None) -> Path:
+def _plot(
+    path: Path,
+    title: str,
+    scenario: Scenario,
+    robots: list[tuple],
+    hazards: list[Hazard],
+    truth_hazards: bool,
+    owner: str | None = None,
+) -> Path:
     fig, ax = plt.subplots(figsize=(12.5, 6), dpi=110)
     try:
         _draw_home(ax, scenario)
@@ -219,30 +303,88 @@ def _plot(path: Path, title: str, scenario: Scenario, robots: list[tuple], hazar
             _draw_grid(ax, grid)
         for i, (rid, est, truth, feats, _grid) in enumerate(robots):
             colour = MERGED_COLOURS[i % len(MERGED_COLOURS)] if len(robots) > 1 else EST_COLOUR
-            _draw_robot(ax, rid, est, truth, feats, colour,
-                        label_prefix=f"{rid} " if len(robots) > 1 else "")
+            _draw_robot(
+                ax,
+                rid,
+                est,
+                truth,
+                feats,
+                colour,
+                label_prefix=f"{rid} " if len(robots) > 1 else "",
+            )
         _draw_hazards(ax, hazards, owner)
         if truth_hazards and scenario.hazards:
             xy = np.array([h.position_m for h in scenario.hazards])
-            ax.scatter(xy[:, 0], xy[:, 1], marker="s", s=50, facecolors="none",
-                       edgecolors="black", linewidths=0.8, label="true hazards", zorder=5)
+            ax.scatter(
+                xy[:, 0],
+                xy[:, 1],
+                marker="s",
+                s=50,
+                facecolors="none",
+                edgecolors="black",
+                linewidths=0.8,
+                label="true hazards",
+                zorder=5,
+            )
         ax.set_title(title)
         handles, _ = ax.get_legend_handles_labels()
-        handles += [Line2D([], [], marker=(3, 0, 0), color=POSE_COLOUR, linestyle="none",
-                           markersize=9, label="current pose")]
+        handles += [
+            Line2D(
+                [],
+                [],
+                marker=(3, 0, 0),
+                color=POSE_COLOUR,
+                linestyle="none",
+                markersize=9,
+                label="current pose",
+            )
+        ]
         if hazards:
-            handles.append(Line2D([], [], marker="o", markerfacecolor="none", color="#555555",
-                                  linestyle="none", markersize=8, label="registry hazard"))
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    marker="o",
+                    markerfacecolor="none",
+                    color="#555555",
+                    linestyle="none",
+                    markersize=8,
+                    label="registry hazard",
+                )
+            )
         if owner is not None and any(owner not in h.robots for h in hazards):
-            handles.append(Line2D([], [], marker="o", markerfacecolor="none", color="#555555",
-                                  linestyle="none", markersize=8, markeredgewidth=0.8,
-                                  label="hazard from another robot (dashed)"))
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    marker="o",
+                    markerfacecolor="none",
+                    color="#555555",
+                    linestyle="none",
+                    markersize=8,
+                    markeredgewidth=0.8,
+                    label="hazard from another robot (dashed)",
+                )
+            )
         if any(g is not None for *_, g in robots):
-            handles.append(plt.Rectangle((0, 0), 1, 1, facecolor="#404040", alpha=0.55,
-                                         label="occupancy grid (dark: occupied)"))
+            handles.append(
+                plt.Rectangle(
+                    (0, 0),
+                    1,
+                    1,
+                    facecolor="#404040",
+                    alpha=0.55,
+                    label="occupancy grid (dark: occupied)",
+                )
+            )
         if handles:
-            ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7,
-                      framealpha=0.9)
+            ax.legend(
+                handles=handles,
+                loc="upper left",
+                bbox_to_anchor=(1.01, 1.0),
+                fontsize=7,
+                framealpha=0.9,
+            )
         fig.tight_layout()
         fig.savefig(path)
     finally:
@@ -260,25 +402,48 @@ def _fmt(v) -> str:
     return str(v)
 
 
-ROBOT_COLUMNS = [("distance_m", "distance (m)"), ("ate_rmse_m", "ATE RMSE (m)"),
-                 ("ate_aligned_rmse_m", "ATE aligned (m)"), ("final_error_m", "final error (m)"),
-                 ("rpe_per_m", "RPE per m"), ("dead_reckoning_ate_rmse_m", "dead reckoning (m)"),
-                 ("collisions", "collisions")]
-HAZARD_ROWS = [("reported", "reported"), ("truth", "in scenario"), ("matched", "matched"),
-               ("false_positives", "false positives"), ("precision", "precision"),
-               ("recall", "recall"), ("median_position_error_m", "median position error (m)"),
-               ("registry_duplicates", "registry duplicates")]
-RUN_ROWS = [("complete", "complete"), ("sim_time_s", "sim time (s)"),
-            ("wall_time_s", "wall time (s)"), ("real_time_factor", "real-time factor")]
+ROBOT_COLUMNS = [
+    ("distance_m", "distance (m)"),
+    ("ate_rmse_m", "ATE RMSE (m)"),
+    ("ate_aligned_rmse_m", "ATE aligned (m)"),
+    ("final_error_m", "final error (m)"),
+    ("rpe_per_m", "RPE per m"),
+    ("dead_reckoning_ate_rmse_m", "dead reckoning (m)"),
+    ("collisions", "collisions"),
+]
+HAZARD_ROWS = [
+    ("reported", "reported"),
+    ("truth", "in scenario"),
+    ("matched", "matched"),
+    ("false_positives", "false positives"),
+    ("precision", "precision"),
+    ("recall", "recall"),
+    ("median_position_error_m", "median position error (m)"),
+    ("registry_duplicates", "registry duplicates"),
+]
+RUN_ROWS = [
+    ("complete", "complete"),
+    ("sim_time_s", "sim time (s)"),
+    ("wall_time_s", "wall time (s)"),
+    ("real_time_factor", "real-time factor"),
+]
 
 
-def _markdown(scenario: Scenario, metrics: dict, robot_ids: list[str], pngs: list[Path],
-              screenshot: Path | None = None) -> str:
+def _markdown(
+    scenario: Scenario,
+    metrics: dict,
+    robot_ids: list[str],
+    pngs: list[Path],
+    screenshot: Path | None = None,
+) -> str:
     lines = [f"# nao-home run report: {scenario.name}", ""]
     robots = metrics.get("robots", {})
-    lines += ["## Localization", "",
-              "| robot | " + " | ".join(h for _, h in ROBOT_COLUMNS) + " |",
-              "|---" * (len(ROBOT_COLUMNS) + 1) + "|"]
+    lines += [
+        "## Localization",
+        "",
+        "| robot | " + " | ".join(h for _, h in ROBOT_COLUMNS) + " |",
+        "|---" * (len(ROBOT_COLUMNS) + 1) + "|",
+    ]
     for rid in robot_ids:
         r = robots.get(rid, {})
         lines.append(f"| {rid} | " + " | ".join(_fmt(r.get(k)) for k, _ in ROBOT_COLUMNS) + " |")
@@ -289,16 +454,26 @@ def _markdown(scenario: Scenario, metrics: dict, robot_ids: list[str], pngs: lis
     if run:
         lines += ["", "## Run", "", "| metric | value |", "|---|---|"]
         lines += [f"| {h} | {_fmt(run.get(k))} |" for k, h in RUN_ROWS]
-    lines += ["", "## SLAM plots", "",
-              "Blue: estimated trajectory; dashed grey: ground truth; red crosses: feature map; "
-              "green triangle: current pose; circles: registry hazards (dashed: reported only "
-              "by another robot; squares: true hazards); grey cells: the robot's occupancy grid.",
-              ""]
+    lines += [
+        "",
+        "## SLAM plots",
+        "",
+        "Blue: estimated trajectory; dashed grey: ground truth; red crosses: feature map; "
+        "green triangle: current pose; circles: registry hazards (dashed: reported only "
+        "by another robot; squares: true hazards); grey cells: the robot's occupancy grid.",
+        "",
+    ]
     lines += [f"![{p.stem}]({p.name})" for p in pngs]
     if screenshot is not None:
-        lines += ["", "## Recording", "",
-                  "`recording.rrd` at the end of the run, drawn by Rerun's own viewer "
-                  "(open it with `rerun recording.rrd`):", "", f"![recording]({screenshot.name})"]
+        lines += [
+            "",
+            "## Recording",
+            "",
+            "`recording.rrd` at the end of the run, drawn by Rerun's own viewer "
+            "(open it with `rerun recording.rrd`):",
+            "",
+            f"![recording]({screenshot.name})",
+        ]
     lines += ["", "All numbers: `metrics.json` beside this file.", ""]
     return "\n".join(lines)
 
@@ -313,35 +488,62 @@ def _screenshot(run_dir: Path, wanted: bool | None) -> Path | None:
     from services.viewer.screenshot import ScreenshotError, take_screenshot
 
     try:
-        return take_screenshot(rrd, run_dir / "screenshot.png",
-                               log_file=run_dir / "logs" / "screenshot.log"
-                               if (run_dir / "logs").is_dir() else None)
+        return take_screenshot(
+            rrd,
+            run_dir / "screenshot.png",
+            log_file=run_dir / "logs" / "screenshot.log" if (run_dir / "logs").is_dir() else None,
+        )
     except ScreenshotError as exc:
         log.warning("report: no screenshot of the recording: %s", exc)
         return None
 
 
-def make_report(run_dir: Path, scenario: Scenario, metrics: dict,
-                screenshot: bool | None = None) -> list[Path]:
+def make_report(
+    run_dir: Path, scenario: Scenario, metrics: dict, screenshot: bool | None = None
+) -> list[Path]:
     """Write ``slam_<id>.png`` per robot, ``slam_merged.png``, optionally ``screenshot.png``
     (``screenshot``: None follows ``$NAO_HOME_SCREENSHOT``, default on) and ``report.md``
     into ``run_dir``; returns their paths (PNGs first, report.md last)."""
     run_dir = Path(run_dir)
     hazards = read_hazards(run_dir / "hazards.json")
     ids = robot_ids_in(run_dir, scenario, metrics)
-    data = [(rid, read_tum(run_dir / f"{rid}_est.tum"), read_tum(run_dir / f"truth_{rid}.tum"),
-             read_features(run_dir / f"features_{rid}.csv"), read_grid(run_dir / f"grid_{rid}.npz"))
-            for rid in ids]
+    data = [
+        (
+            rid,
+            read_tum(run_dir / f"{rid}_est.tum"),
+            read_tum(run_dir / f"truth_{rid}.tum"),
+            read_features(run_dir / f"features_{rid}.csv"),
+            read_grid(run_dir / f"grid_{rid}.npz"),
+        )
+        for rid in ids
+    ]
     pngs = []
     for row in data:
         rid = row[0]
         ate = metrics.get("robots", {}).get(rid, {}).get("ate_rmse_m")
         title = f"SLAM {rid}" + (f" (ATE RMSE {ate:.3f} m)" if isinstance(ate, float) else "")
         # every live hazard: its own, and the others' it learnt through the registry
-        pngs.append(_plot(run_dir / f"slam_{rid}.png", title, scenario, [row], hazards,
-                          truth_hazards=False, owner=rid))
-    pngs.append(_plot(run_dir / "slam_merged.png", f"Merged map ({len(ids)} robots)", scenario,
-                      data, hazards, truth_hazards=True))
+        pngs.append(
+            _plot(
+                run_dir / f"slam_{rid}.png",
+                title,
+                scenario,
+                [row],
+                hazards,
+                truth_hazards=False,
+                owner=rid,
+            )
+        )
+    pngs.append(
+        _plot(
+            run_dir / "slam_merged.png",
+            f"Merged map ({len(ids)} robots)",
+            scenario,
+            data,
+            hazards,
+            truth_hazards=True,
+        )
+    )
     shot = _screenshot(run_dir, screenshot)
     md = run_dir / "report.md"
     md.write_text(_markdown(scenario, metrics, ids, pngs, shot))

@@ -65,9 +65,14 @@ def _wait_loaded(client, deadline: float):
         time.sleep(0.2)
 
 
-def take_screenshot(rrd: str | Path, png: str | Path, size: tuple[int, int] = DEFAULT_SIZE,
-                    timeout_s: float = 90.0, settle_s: float = 3.0,
-                    log_file: str | Path | None = None) -> Path:
+def take_screenshot(
+    rrd: str | Path,
+    png: str | Path,
+    size: tuple[int, int] = DEFAULT_SIZE,
+    timeout_s: float = 90.0,
+    settle_s: float = 3.0,
+    log_file: str | Path | None = None,
+) -> Path:
     """Render ``rrd`` at the end of its ``sim_time`` timeline into ``png``; returns ``png``.
 
     ``settle_s``: the viewer fetches chunks on demand after the index; a first screenshot
@@ -76,14 +81,31 @@ def take_screenshot(rrd: str | Path, png: str | Path, size: tuple[int, int] = DE
     if not rrd.is_file():
         raise ScreenshotError(f"{rrd}: no recording")
     port = _free_port()
-    cmd = [sys.executable, "-m", "rerun", "--headless", "--bind", "127.0.0.1", "--port",
-           str(port), "--hide-welcome-screen", "--window-size", f"{size[0]}x{size[1]}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "rerun",
+        "--headless",
+        "--bind",
+        "127.0.0.1",
+        "--port",
+        str(port),
+        "--hide-welcome-screen",
+        "--window-size",
+        f"{size[0]}x{size[1]}",
+    ]
     env = {**os.environ, "RERUN_ANALYTICS": "0"}  # no usage data leaves the machine
     out = open(log_file, "w") if log_file else subprocess.DEVNULL  # noqa: SIM115
     deadline = time.monotonic() + timeout_s
     try:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out,
-                                stderr=subprocess.STDOUT, env=env, start_new_session=True)
+        proc = subprocess.Popen(
+            cmd,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
     except OSError as exc:
         raise ScreenshotError(f"cannot start the viewer: {exc}") from None
     try:
@@ -122,8 +144,9 @@ def take_screenshot(rrd: str | Path, png: str | Path, size: tuple[int, int] = DE
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.viewer.screenshot",
-                                description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m services.viewer.screenshot", description=__doc__.split("\n")[0]
+    )
     p.add_argument("rrd")
     p.add_argument("png")
     p.add_argument("--size", default=f"{DEFAULT_SIZE[0]}x{DEFAULT_SIZE[1]}", help="WxH points")

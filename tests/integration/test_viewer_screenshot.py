@@ -33,8 +33,11 @@ def test_headless_screenshot_shows_the_recording(tmp_path):
     img = np.zeros((240, 320, 3), np.uint8)
     img[:, :, 0] = 255  # a pure red camera frame: easy to find in the picture
     for k in range(20):
-        r.pose(PoseEstimate("nao1", k, 0.05 * k, 1 + 0.1 * k, 1.0, 0.0,
-                            [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]))
+        r.pose(
+            PoseEstimate(
+                "nao1", k, 0.05 * k, 1 + 0.1 * k, 1.0, 0.0, [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
+            )
+        )
         r.camera(CameraFrame("nao1", k, 0.05 * k, 0.0, -0.3, 47.6, (0.05, 0, 0.5), img))
     r.close()
     png = tmp_path / "shot.png"

@@ -59,8 +59,9 @@ def _free_port() -> int:
 def _config(mode: str, endpoint: str) -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5("listen/endpoints" if mode == "router" else "connect/endpoints",
-                   json.dumps([endpoint]))
+    c.insert_json5(
+        "listen/endpoints" if mode == "router" else "connect/endpoints", json.dumps([endpoint])
+    )
     if mode == "router":
         c.insert_json5("connect/endpoints", "[]")
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -83,19 +84,34 @@ def client(router):
 class Viewer:
     """The viewer subprocess in its own process group, with events for 'ready' and 'done'."""
 
-    def __init__(self, session: zenoh.Session, endpoint: str, out: Path,
-                 extra: tuple[str, ...] = ()):
+    def __init__(
+        self, session: zenoh.Session, endpoint: str, out: Path, extra: tuple[str, ...] = ()
+    ):
         self.ready, self.done = threading.Event(), threading.Event()
         self.done_text = ""
         self._live = session.liveliness().declare_subscriber(
-            keys.service_alive("viewer"), lambda s: self.ready.set(), history=True)
+            keys.service_alive("viewer"), lambda s: self.ready.set(), history=True
+        )
         self._log = session.declare_subscriber(keys.service_log("viewer"), self._on_log)
         env = {**os.environ, "PYTHONPATH": str(REPO), "RERUN_ANALYTICS": "0"}
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "services.viewer", "--out", str(out), "--connect", endpoint,
-             *extra],
-            cwd=REPO, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "services.viewer",
+                "--out",
+                str(out),
+                "--connect",
+                endpoint,
+                *extra,
+            ],
+            cwd=REPO,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     def _on_log(self, sample: zenoh.Sample) -> None:
         line = LogLine.decode(sample.payload.to_bytes())
@@ -128,8 +144,11 @@ def _publish_run(s: zenoh.Session, ticks: int = TICKS) -> dict[str, int]:
     def put(key: str, payload: bytes) -> None:
         if key not in pubs:
             # BLOCK as the services' reliable publishers: DROP would lose camera bursts
-            pubs[key] = s.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
-                                            reliability=zenoh.Reliability.RELIABLE)
+            pubs[key] = s.declare_publisher(
+                key,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
         pubs[key].put(payload)
 
     frames = 0
@@ -139,29 +158,45 @@ def _publish_run(s: zenoh.Session, ticks: int = TICKS) -> dict[str, int]:
             a = 0.2 * t + i
             x, y = 2 + 4 * i + math.cos(a), 2.5 + math.sin(a)
             put(keys.truth_pose(rid), TruthPose(rid, k, t, x, y, 0.3, a + 1.57).encode())
-            put(keys.sensor(rid, "imu"), ImuBatch(rid, k, t, [t], [(0, 0, 0.2)], [(0, 0, 9.8)],
-                                                  0.01, -0.02, a).encode())
+            put(
+                keys.sensor(rid, "imu"),
+                ImuBatch(rid, k, t, [t], [(0, 0, 0.2)], [(0, 0, 9.8)], 0.01, -0.02, a).encode(),
+            )
             if k % 2 == 0:
-                put(keys.sensor(rid, "sonar"),
-                    SonarReading(rid, k, t, 1.2, None if k % 4 else 0.8).encode())
-                put(keys.sensor(rid, "camera"), CameraFrame(rid, k, t, 0.0, -0.3, 47.6,
-                                                            (0.05, 0.0, 0.5), img).encode())
+                put(
+                    keys.sensor(rid, "sonar"),
+                    SonarReading(rid, k, t, 1.2, None if k % 4 else 0.8).encode(),
+                )
+                put(
+                    keys.sensor(rid, "camera"),
+                    CameraFrame(rid, k, t, 0.0, -0.3, 47.6, (0.05, 0.0, 0.5), img).encode(),
+                )
                 frames += 1
                 # nao1 sees a fire on the frames k % 8 == 0 (logged: every 2nd frame = k % 4
                 # == 0) and on unlogged ones (k % 4 == 2, dropped); nao2 never sees anything
                 seen = rid == "nao1" and (k % 8 == 0 or k % 4 == 2)
                 boxes = [DetectionBox("fire", 10.0 + k, 20.0, 30.0, 40.0, 0.9)] if seen else []
                 put(keys.detections(rid), FrameDetections(rid, k, t, boxes).encode())
-            put(keys.pose(rid), PoseEstimate(rid, k, t, x + 0.05, y, a + 1.57, COV3,
-                                             0.01 * k).encode())
+            put(
+                keys.pose(rid),
+                PoseEstimate(rid, k, t, x + 0.05, y, a + 1.57, COV3, 0.01 * k).encode(),
+            )
         put(keys.clock(), ClockTick(k, t, DT, robots=list(ROBOTS)).encode())
     t = ticks * DT
-    put(keys.feature_map("nao1"), FeatureMap("nao1", ticks, t, [MapPoint(1, 1.0, 1.0),
-                                                               MapPoint(2, 3.0, 4.0)]).encode())
-    put(keys.alert("nao1"), Alert("nao1", "nao1-1", 0, ticks, t, "fire", 4.0, 1.0,
-                                  [0.01, 0, 0, 0.01], 0.9, 3).encode())
-    put(keys.hazard("h1"), Hazard("h1", "fire", "confirmed", 4.0, 1.0, [0.01, 0, 0, 0.01],
-                                  0.9, 3, ["nao1"], 1.0, t).encode())
+    put(
+        keys.feature_map("nao1"),
+        FeatureMap("nao1", ticks, t, [MapPoint(1, 1.0, 1.0), MapPoint(2, 3.0, 4.0)]).encode(),
+    )
+    put(
+        keys.alert("nao1"),
+        Alert("nao1", "nao1-1", 0, ticks, t, "fire", 4.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 3).encode(),
+    )
+    put(
+        keys.hazard("h1"),
+        Hazard(
+            "h1", "fire", "confirmed", 4.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 3, ["nao1"], 1.0, t
+        ).encode(),
+    )
     put(keys.log("nao1"), LogLine("nao1", ticks, t, "WARNING", "Fire detected").encode())
     put(keys.service_log("sim"), LogLine("sim", ticks, t, "INFO", "sim: step").encode())
     put(keys.pose("nao2"), b'{"schema":"nao-home/pose","v":1}')  # malformed: counted
@@ -212,9 +247,12 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     finally:
         v.cleanup()
     assert rc == 0, output
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)],
-                            capture_output=True, text=True, env={**os.environ,
-                                                                 "RERUN_ANALYTICS": "0"})
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(out)],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "RERUN_ANALYTICS": "0"},
+    )
     assert verify.returncode == 0, verify.stderr
 
     rows = _rows(out)
@@ -252,8 +290,20 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     assert rows[f"/{ent.service_log('sim')}"] == 1
 
     names = _view_names(out)
-    assert {"Merged map", "SLAM nao1", "SLAM nao2", "Camera nao1", "Camera nao2", "Edges nao1",
-            "Edges nao2", "IMU nao1", "IMU nao2", "Sonar nao1", "Sonar nao2", "Console"} <= names
+    assert {
+        "Merged map",
+        "SLAM nao1",
+        "SLAM nao2",
+        "Camera nao1",
+        "Camera nao2",
+        "Edges nao1",
+        "Edges nao2",
+        "IMU nao1",
+        "IMU nao2",
+        "Sonar nao1",
+        "Sonar nao2",
+        "Console",
+    } <= names
 
 
 def _readable_camera(path: Path) -> bool:
@@ -289,8 +339,9 @@ def test_killed_recording_is_repaired(router, client, tmp_path):
     rows = _rows(out)
     assert rows.get(f"/{ent.HOME}/walls") == 1
     assert rows.get(f"/{ent.camera('nao1')}", 0) >= 1
-    verify = subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(out)],
-                            capture_output=True, text=True)
+    verify = subprocess.run(
+        [sys.executable, "-m", "rerun", "rrd", "verify", str(out)], capture_output=True, text=True
+    )
     assert verify.returncode == 0, verify.stderr
 
 
@@ -319,9 +370,24 @@ def test_live_stream_on_loopback_reaches_a_connected_rerun_client(router, client
         # receives and quits when the stream ends; its own server on loopback as well
         env = {**os.environ, "RERUN_ANALYTICS": "0"}
         reader = subprocess.Popen(
-            [sys.executable, "-m", "rerun", url, "--save", str(got), "--bind", "127.0.0.1",
-             "--port", str(_free_port())], stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, env=env, start_new_session=True)
+            [
+                sys.executable,
+                "-m",
+                "rerun",
+                url,
+                "--save",
+                str(got),
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                str(_free_port()),
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            env=env,
+            start_new_session=True,
+        )
         deadline = time.monotonic() + 30
         while not _connected_to(port):  # publish once it is there: it sees the run live
             assert reader.poll() is None and time.monotonic() < deadline, "no client connected"

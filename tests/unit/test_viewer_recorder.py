@@ -77,12 +77,13 @@ def test_sonar_gaps_are_dropped_and_hazards_cleared(tmp_path):
         r.hazard(Hazard("h1", "fire", "confirmed", 1, 1, COV2, 0.9, 2, ["nao1"], 0, 1))  # stale
 
     _record(path, run, series_flush_rows=4)
-    rows = {e: sum(c.num_rows for c in _chunks(path, f"/{e}"))
-            for e in (ent.sonar("nao1", "left"), ent.sonar("nao1", "right"))}
+    rows = {
+        e: sum(c.num_rows for c in _chunks(path, f"/{e}"))
+        for e in (ent.sonar("nao1", "left"), ent.sonar("nao1", "right"))
+    }
     assert rows == {ent.sonar("nao1", "left"): 6 + 1, ent.sonar("nao1", "right"): 3 + 1}
     hz = _chunks(path, f"/{ent.HAZARDS}")
-    labels = [row for c in hz for row in
-              c.to_record_batch().column("Points2D:labels").to_pylist()]
+    labels = [row for c in hz for row in c.to_record_batch().column("Points2D:labels").to_pylist()]
     assert labels[-1] == ["plate (tentative)"]  # h1 cleared, its stale revision ignored
     assert len(labels) == 3
 

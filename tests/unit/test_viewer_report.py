@@ -25,8 +25,16 @@ def _tum(path, cx: float, drift: float, n: int = 200) -> None:
     t = np.linspace(0.0, 40.0, n)
     a = 0.15 * t
     yaw = a + math.pi / 2
-    rows = np.c_[t, cx + 1.4 * np.cos(a) + drift * t, 2.5 + 1.4 * np.sin(a), np.zeros(n),
-                 np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)]
+    rows = np.c_[
+        t,
+        cx + 1.4 * np.cos(a) + drift * t,
+        2.5 + 1.4 * np.sin(a),
+        np.zeros(n),
+        np.zeros(n),
+        np.zeros(n),
+        np.sin(yaw / 2),
+        np.cos(yaw / 2),
+    ]
     np.savetxt(path, rows, header="t x y z qx qy qz qw")
 
 
@@ -35,12 +43,17 @@ def _run_dir(tmp_path):
         _tum(tmp_path / f"truth_{rid}.tum", 3.0 + 5 * i, 0.0)
         _tum(tmp_path / f"{rid}_est.tum", 3.0 + 5 * i, 0.004)
         pts = np.random.default_rng(i).uniform([1 + 5 * i, 0.5], [5 + 5 * i, 4.5], (25, 2))
-        np.savetxt(tmp_path / f"features_{rid}.csv", pts, delimiter=",", header="x_m,y_m",
-                   comments="")
-    hz = [Hazard("h1", "fire", "confirmed", 4.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 4, ["nao1"],
-                 3.0, 9.0).to_json_dict(),
-          Hazard("h2", "plate", "tentative", 8.5, 3.0, [0.02, 0, 0, 0.02], 0.5, 1, ["nao2"],
-                 5.0, 6.0).to_json_dict()]
+        np.savetxt(
+            tmp_path / f"features_{rid}.csv", pts, delimiter=",", header="x_m,y_m", comments=""
+        )
+    hz = [
+        Hazard(
+            "h1", "fire", "confirmed", 4.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 4, ["nao1"], 3.0, 9.0
+        ).to_json_dict(),
+        Hazard(
+            "h2", "plate", "tentative", 8.5, 3.0, [0.02, 0, 0, 0.02], 0.5, 1, ["nao2"], 5.0, 6.0
+        ).to_json_dict(),
+    ]
     (tmp_path / "hazards.json").write_text(json.dumps(hz))
     return tmp_path
 
@@ -53,10 +66,14 @@ def _blue_pixels(png) -> int:
 
 def test_report_writes_plots_and_table(tmp_path, scenario):
     run = _run_dir(tmp_path)
-    metrics = {"robots": {"nao1": {"distance_m": 8.8, "ate_rmse_m": 0.0812},
-                          "nao2": {"distance_m": 8.7, "ate_rmse_m": 0.0905}},
-               "hazards": {"reported": 2, "truth": 5, "precision": 0.5},
-               "run": {"complete": True, "sim_time_s": 40.0}}
+    metrics = {
+        "robots": {
+            "nao1": {"distance_m": 8.8, "ate_rmse_m": 0.0812},
+            "nao2": {"distance_m": 8.7, "ate_rmse_m": 0.0905},
+        },
+        "hazards": {"reported": 2, "truth": 5, "precision": 0.5},
+        "run": {"complete": True, "sim_time_s": 40.0},
+    }
     out = make_report(run, scenario, metrics)
     names = [p.name for p in out]
     assert names == ["slam_nao1.png", "slam_nao2.png", "slam_merged.png", "report.md"]
@@ -88,8 +105,9 @@ def test_readers_tolerate_bad_files(tmp_path):
     assert read_features(tmp_path / "f.csv").shape == (0, 2)
     (tmp_path / "f1.csv").write_text("x_m,y_m\n1.5,2.5\n")
     assert read_features(tmp_path / "f1.csv").tolist() == [[1.5, 2.5]]
-    good = Hazard("h1", "fire", "confirmed", 1.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 1, ["a"],
-                  0.0, 1.0).to_json_dict()
+    good = Hazard(
+        "h1", "fire", "confirmed", 1.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 1, ["a"], 0.0, 1.0
+    ).to_json_dict()
     (tmp_path / "h.json").write_text(json.dumps([good, {"schema": "nao-home/hazard"}]))
     assert [h.hazard_id for h in read_hazards(tmp_path / "h.json")] == ["h1"]
     (tmp_path / "bad.json").write_text("{")
@@ -113,8 +131,9 @@ def _grid_npz(path, occupied_xy) -> None:
     lo[5:25, 10:40], observed[5:25, 10:40] = -3.0, 4  # a free patch around (2.5, 1.5)
     ix, iy = int(occupied_xy[0] / res), int(occupied_xy[1] / res)
     lo[iy, ix], observed[iy, ix] = 4.0, 9
-    np.savez_compressed(path, logodds=lo, observed=observed, origin=np.asarray(origin),
-                        resolution=np.asarray(res))
+    np.savez_compressed(
+        path, logodds=lo, observed=observed, origin=np.asarray(origin), resolution=np.asarray(res)
+    )
 
 
 def test_grid_is_drawn_under_the_map_and_shared_hazards_are_shown(tmp_path, scenario):
@@ -128,9 +147,11 @@ def test_grid_is_drawn_under_the_map_and_shared_hazards_are_shown(tmp_path, scen
     assert "screenshot.png" not in [p.name for p in out]
     img = mpimg.imread(run / "slam_nao1.png")[:, :, :3]
     img2 = mpimg.imread(run / "slam_nao2.png")[:, :, :3]
+
     # nao1 has a grid (grey cells), nao2 none: the plots differ by more than the trajectory
-    grey = lambda a: int(np.sum((np.ptp(a, axis=2) < 0.03) & (a[..., 0] > 0.2)  # noqa: E731
-                                & (a[..., 0] < 0.8)))
+    def grey(a: np.ndarray) -> int:
+        return int(np.sum((np.ptp(a, axis=2) < 0.03) & (a[..., 0] > 0.2) & (a[..., 0] < 0.8)))
+
     assert grey(img) > grey(img2) + 200
 
 

@@ -30,8 +30,10 @@ from shared.scenario import DEFAULT_SCENARIO, load_scenario
 def _record(path, fn, **cfg):
     scenario = load_scenario(DEFAULT_SCENARIO)
     rec = rr.RecordingStream("nao-home-test", recording_id="views")
-    rec.save(path, default_blueprint=build_blueprint([r.id for r in scenario.robots],
-                                                     (0.0, 0.0, 11.0, 5.0)))
+    rec.save(
+        path,
+        default_blueprint=build_blueprint([r.id for r in scenario.robots], (0.0, 0.0, 11.0, 5.0)),
+    )
     r = Recorder(rec, ViewerConfig(out_path=str(path), **cfg), scenario)
     fn(r)
     r.close()
@@ -49,8 +51,9 @@ def _column(path, entity, column) -> list:
 
 
 def _rows(path, entity) -> int:
-    return sum(c.num_rows for c in rrc.RrdReader(path).stream().to_chunks()
-               if c.entity_path == entity)
+    return sum(
+        c.num_rows for c in rrc.RrdReader(path).stream().to_chunks() if c.entity_path == entity
+    )
 
 
 def _frame(k: int) -> CameraFrame:
@@ -88,15 +91,17 @@ def test_boxes_follow_logged_frames_and_edges_come_from_pixels(tmp_path):
 def test_grid_is_placed_in_metres_and_maps_are_rate_limited(tmp_path):
     path = tmp_path / "g.rrd"
     cells = np.full((10, 20), GRID_UNKNOWN, np.uint8)
-    cells[:, :10] = 0     # west half free
-    cells[5, 15] = 254    # one occupied cell
+    cells[:, :10] = 0  # west half free
+    cells[5, 15] = 254  # one occupied cell
 
     def run(r):
         for k in range(7):  # one map and one grid per sim second, 0..6 s
             t = float(k)
             # point i appears at t = i; point 0 moves by 0.2 m at t = 4
-            pts = [MapPoint(i, 0.1 * i + (0.2 if i == 0 and k >= 4 else 0.0), 1.0)
-                   for i in range(k + 1)]
+            pts = [
+                MapPoint(i, 0.1 * i + (0.2 if i == 0 and k >= 4 else 0.0), 1.0)
+                for i in range(k + 1)
+            ]
             r.feature_map(FeatureMap("nao1", 20 * k, t, pts))
             r.grid(OccupancyGrid.from_cells("nao1", 20 * k, t, (0.5, -0.25), 0.05, cells))
 
@@ -117,7 +122,7 @@ def test_grid_is_placed_in_metres_and_maps_are_rate_limited(tmp_path):
     rgba = cv2.imdecode(blob, cv2.IMREAD_UNCHANGED)
     assert rgba.shape == (10, 20, 4)
     assert rgba[0, 0, 3] > 0 and rgba[0, 19, 3] == 0  # free is drawn, unknown transparent
-    assert rgba[5, 15, 0] < rgba[0, 0, 0]             # occupied darker than free
+    assert rgba[5, 15, 0] < rgba[0, 0, 0]  # occupied darker than free
     assert r.counts["grid_rows"] == 3
 
 
@@ -138,15 +143,29 @@ def test_world_is_y_up_and_blueprint_has_every_view(tmp_path):
             if "VisibleTimeRanges:ranges" in batch.schema.names:
                 windows.append(ch.entity_path.split("/ViewContents/overrides/")[-1])
             if "ViewContents:query" in batch.schema.names:
-                queries[ch.entity_path.removesuffix("/ViewContents")] = \
-                    batch.column("ViewContents:query").to_pylist()[-1]
+                queries[ch.entity_path.removesuffix("/ViewContents")] = batch.column(
+                    "ViewContents:query"
+                ).to_pylist()[-1]
     by_name = {name: queries.get(p, []) for p, name in views.items()}
     # deltas are shown over a window in the merged map and in each robot's own map
     delta = f"{ent.features_new('nao1')}/visualizers"
     assert windows.count(delta) == 2 and windows.count(f"{ent.est_path('nao1')}/visualizers") == 2
-    expected = {"Merged map", "SLAM nao1", "SLAM nao2", "Camera nao1", "Camera nao2",
-                "Edges nao1", "Edges nao2", "IMU nao1", "IMU nao2", "Yaw nao1", "Yaw nao2",
-                "Sonar nao1", "Sonar nao2", "Console"}
+    expected = {
+        "Merged map",
+        "SLAM nao1",
+        "SLAM nao2",
+        "Camera nao1",
+        "Camera nao2",
+        "Edges nao1",
+        "Edges nao2",
+        "IMU nao1",
+        "IMU nao2",
+        "Yaw nao1",
+        "Yaw nao2",
+        "Sonar nao1",
+        "Sonar nao2",
+        "Console",
+    }
     assert expected <= set(by_name)
     # collaboration: each robot's map shows the other robot's alerts and the registry's
     assert f"+ /{ent.alerts('nao2')}" in by_name["SLAM nao1"]
@@ -157,6 +176,10 @@ def test_world_is_y_up_and_blueprint_has_every_view(tmp_path):
     assert f"- /{ent.imu('nao1', 'yaw')}" in by_name["IMU nao1"]
     assert by_name["Yaw nao1"] == [f"+ /{ent.imu('nao1', 'yaw')}"]
     merged = by_name["Merged map"]
-    assert {f"+ /{ent.est_path('nao1')}", f"+ /{ent.est_path('nao2')}",
-            f"+ /{ent.grid('nao1')}", f"+ /{ent.features('nao2')}",
-            f"+ /{ent.features_new('nao2')}"} <= set(merged)
+    assert {
+        f"+ /{ent.est_path('nao1')}",
+        f"+ /{ent.est_path('nao2')}",
+        f"+ /{ent.grid('nao1')}",
+        f"+ /{ent.features('nao2')}",
+        f"+ /{ent.features_new('nao2')}",
+    } <= set(merged)
