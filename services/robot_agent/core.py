@@ -29,7 +29,7 @@ from services.robot_agent.perception import (
     console_level,
     floor_boundary,
     laplacian_edges,
-    locate,
+    locate_full,
 )
 from shared.messages import (
     HAZARD_TYPES,
@@ -122,6 +122,8 @@ class AgentCore:
         self.feature_map = FeatureMap()
         self.placement = PlacementValidator(plan) if plan is not None else None
         self._placement_alerts = 0
+        # Toy track id -> [alert id, seq, last publication t_s, observations then, info].
+        self._misplaced: dict[int, list] = {}
         self.last_edges: np.ndarray | None = None
         self.last_detections: list = []
         self.sync = TickSync()
@@ -184,10 +186,10 @@ class AgentCore:
         observations = []
         self.last_detections = self.detector.detect(frame.image, frame.t_s)
         for det in self.last_detections:
-            loc = locate(det, pose, yaw, pitch, intr, self.ekf.cov)
+            loc = locate_full(det, pose, yaw, pitch, intr, self.ekf.cov)
             if loc is not None:
-                observations.append((det.kind, loc[0], loc[1]))
-        self.floor_objects.observe(frame.t_s, [(k, xy) for k, xy, _cov in observations])
+                observations.append((det.kind, loc))  # split covariance: see the tracker
+        self.floor_objects.observe(frame.t_s, [(k, loc.xy) for k, loc in observations])
         alerts = []
         events = self.tracker.update(frame.t_s, observations)
         # The tracker's console holds every line of this update, the red-object one included.
@@ -229,10 +231,38 @@ class AgentCore:
         """Misplaced objects (tracked toys far from their planned place) and misaligned
         furniture (obstacle outlines from the edge image fitted against the plan)."""
         events: list[PlacementEvent] = []
+        alerts = []
         for tr in self.tracker.tracks("toy", confirmed_only=True):
-            ev = self.placement.check_object("toy", tr.xy)
-            if ev is not None:
-                events.append(ev)
+            pub = self._misplaced.get(tr.track_id)
+            if pub is None:
+                ev = self.placement.check_object("toy", tr.xy)
+                if ev is not None:
+                    events.append(ev)
+                    self._placement_alerts += 1
+                    pub = [f"{self.robot_id}-p{self._placement_alerts}", -1, -math.inf, 0, ev.info]
+                    self._misplaced[tr.track_id] = pub
+            # Like a hazard track: re-published (seq + 1) with the track's fused position and
+            # covariance as evidence grows, at most every track_republish_s.
+            if (
+                pub is not None
+                and tr.observations > pub[3]
+                and (pub[1] < 0 or frame.t_s - pub[2] >= self.cfg.perception.track_republish_s)
+            ):
+                pub[1] += 1
+                pub[2], pub[3] = frame.t_s, tr.observations
+                alerts.append(
+                    self._alert(
+                        frame,
+                        pub[0],
+                        pub[1],
+                        "misplaced_object",
+                        tr.xy,
+                        tr.cov,
+                        0.7,
+                        tr.observations,
+                        info=pub[4],
+                    )
+                )
         obst, _free = self.last_boundary
         if len(obst):
             x, y, th = pose
@@ -241,10 +271,11 @@ class AgentCore:
                 [x + c * obst[:, 0] - s * obst[:, 1], y + s * obst[:, 0] + c * obst[:, 1]]
             )
             events += self.placement.add_obstacle_points(world)
-        alerts = []
         for ev in events:
             self._pending_logs.append((console_level(ev.console), ev.console))
             self._pending_info.append(ev.info)
+            if ev.hazard_type == "misplaced_object":
+                continue  # its alert is the toy track's (above)
             self._placement_alerts += 1
             cov = np.diag([0.15**2, 0.15**2]) + self.ekf.cov[:2, :2]
             alerts.append(

@@ -6,12 +6,12 @@ from .config import PerceptionConfig
 from .edges import FloorColours, floor_boundary, laplacian_edges
 from .features import FeatureConfig, FeatureExtractor, FeatureMap, FeatureObservation
 from .hazards import Detection, HazardDetector
-from .locate import floor_point, locate
+from .locate import Location, floor_point, locate, locate_full
 from .placement import PlacementConfig, PlacementEvent, PlacementValidator
 from .tracker import HAZARD_KINDS, RED_OBJECT_LINE, HazardTracker, Track, TrackEvent, console_level
 
 __all__ = ["HAZARD_KINDS", "RED_OBJECT_LINE", "Detection", "FeatureConfig", "FeatureExtractor",
            "FeatureMap", "FeatureObservation", "FloorColours", "HazardDetector", "HazardTracker",
-           "PerceptionConfig", "PlacementConfig", "PlacementEvent", "PlacementValidator", "Track",
+           "Location", "PerceptionConfig", "PlacementConfig", "PlacementEvent", "PlacementValidator", "Track",
            "TrackEvent", "console_level", "floor_boundary", "floor_point", "laplacian_edges",
-           "locate"]
+           "locate", "locate_full"]

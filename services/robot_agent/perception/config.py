@@ -66,8 +66,14 @@ class PerceptionConfig:
     bottle_standing_max_tilt_deg: float = 30.0  # long axis within this of image vertical -> standing
     # --- locating on the floor ----------------------------------------------------------------
     pixel_sigma_px: float = 2.0  # contact-point noise (blob edges, mask threshold)
-    head_pitch_sigma_rad: float = 0.02  # gait pitch oscillation the head angles do not report
+    # Gait pitch oscillation the head angles do not report. 0.02 (its amplitude) gave located
+    # objects a NEES of 0.93, median 0.37 (chi2(2): 2.0 and 1.39, so the variance was ~2x too
+    # large); 0.01 with the roll below gives 1.4, median 0.69, 96 % under the 95 % quantile
+    # (benchmarks/registry_replay.py, default home, 2 robots, 90 s).
+    head_pitch_sigma_rad: float = 0.01
     head_yaw_sigma_rad: float = 0.01  # head yaw encoder and gait sway
+    # Body roll (gait sway) rotates the image about its centre; not reported by the encoders.
+    camera_roll_sigma_rad: float = 0.01
     max_locate_range_m: float = 4.5  # farther floor points are too uncertain to map
     # Contact point -> object centre along the viewing direction (the object's radius):
     # bottom-centre of a standing object is its front edge, not its centre.
@@ -83,7 +89,10 @@ class PerceptionConfig:
     # --- tracking -----------------------------------------------------------------------------
     track_gate_chi2: float = 13.8  # Mahalanobis gate, chi-square 2 dof at 99.9 %
     track_gate_max_m: float = 0.8  # never associate farther than this, whatever the covariance
-    track_min_sigma_m: float = 0.05  # covariance floor: frames share pose error, not independent
+    # Track covariance floor: detection biases the location model does not have (the contact
+    # pixel is not exactly the footprint's front edge); the shared pose error is modelled.
+    track_min_sigma_m: float = 0.05
+    track_frame_min_sigma_m: float = 0.02  # floor of one frame's own (independent) noise
     track_confirm_observations: int = 2  # frames before a track is announced (one-frame noise)
     track_confirm_window_s: float = 3.0  # ...within this time, else the tentative track is dropped
     track_confidence_half_obs: float = 3.0  # confidence = n / (n + this): 2 obs 0.4, 10 obs 0.77
@@ -106,4 +115,7 @@ class PerceptionConfig:
         check(self.track_gate_chi2 > 0 and self.track_gate_max_m > 0, "track_gate_chi2",
               "gates must be positive")
         check(self.track_confirm_observations >= 1, "track_confirm_observations", "must be >= 1")
-        check(self.track_min_sigma_m > 0, "track_min_sigma_m", "must be > 0")
+        check(self.track_min_sigma_m > 0 and self.track_frame_min_sigma_m > 0,
+              "track_min_sigma_m", "must be > 0")
+        check(self.camera_roll_sigma_rad >= 0 and self.head_yaw_sigma_rad >= 0,
+              "camera_roll_sigma_rad", "noise sigmas must be >= 0")

@@ -1,11 +1,23 @@
 """Tracking located detections over frames: one physical object -> one track -> one alert.
 
-Each observation (kind, world xy, 2x2 cov) is associated with the nearest track of its
-family (fire and red_object share the "red" family, so a flame that texture analysis
-misreads in a frame does not start a second object) inside a Mahalanobis gate and a hard
-distance gate; unmatched observations open tentative tracks. A track's position is the
-information-form fusion of its observations, with a covariance floor because successive
-frames share the same pose error and are not independent.
+Each observation (a :class:`~.locate.Location`, or a plain (xy, 2x2 cov)) is associated with
+the nearest track of its family (fire and red_object share the "red" family, so a flame that
+texture analysis misreads in a frame does not start a second object) inside a Mahalanobis
+gate and a hard distance gate; unmatched observations open tentative tracks.
+
+Fusion with correlated errors. A location's error is a frame part w_i (pixel, head angles,
+roll: independent from frame to frame, covariance W_i) plus the robot pose error mapped by
+J_i; the pose error of frames seen from (nearly) one pose is the same, so n frames do not
+shrink it by n. The track's position is the mean weighted by the frame parts only,
+x = S^-1 sum W_i^-1 z_i with S = sum W_i^-1, and its covariance assumes the pose errors of
+all its frames are fully correlated (e_i = L_i eps, L_i = J_i chol(P_i), one eps):
+
+    cov = S^-1 + (S^-1 G)(S^-1 G)^T,   G = sum W_i^-1 L_i
+
+so it never drops below the pose error the frames share (conservative when the robot has
+walked and relocalized between sightings). A floor (``track_min_sigma_m``) stands for
+detection biases the model does not have (contact pixel vs the object's footprint). A plain
+(xy, cov) observation is all frame noise (L = 0).
 
 A track is announced (``is_new``) once it has ``track_confirm_observations`` observations
 of its class within ``track_confirm_window_s``; that is when the paper's console lines are
@@ -17,17 +29,20 @@ placement validation (:meth:`HazardTracker.tracks`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .config import PerceptionConfig
+from .locate import Location
 
 HAZARD_KINDS = ("fire", "bottle", "plate")
 _FAMILY = {"fire": "red", "red_object": "red", "bottle": "bottle", "plate": "plate", "toy": "toy"}
-_WARN = {"fire": "WARNING: Fire detected - hazard!",
-         "bottle": "WARNING: Bottle detected on the floor - hazard!",
-         "plate": "WARNING: Plate detected on the floor - hazard!"}
+_WARN = {
+    "fire": "WARNING: Fire detected - hazard!",
+    "bottle": "WARNING: Bottle detected on the floor - hazard!",
+    "plate": "WARNING: Plate detected on the floor - hazard!",
+}
 RED_OBJECT_LINE = "Red object detected, but not fire (based on texture analysis)"
 
 
@@ -59,6 +74,9 @@ class Track:
     first_t_s: float
     last_t_s: float
     counts: dict[str, int]
+    info: np.ndarray = field(default_factory=lambda: np.zeros((2, 2)))  # S = sum W_i^-1
+    info_z: np.ndarray = field(default_factory=lambda: np.zeros(2))  # sum W_i^-1 z_i
+    info_l: np.ndarray = field(default_factory=lambda: np.zeros((2, 3)))  # G = sum W_i^-1 L_i
     announced: str | None = None  # the class it was announced as
     alert_id: str = ""
     seq: int = -1
@@ -85,25 +103,54 @@ class HazardTracker:
         self.console: list[str] = []  # every console line of the last update (red objects too)
 
     def tracks(self, kind: str | None = None, confirmed_only: bool = False) -> list[Track]:
-        return [t for t in self._tracks if (kind is None or t.kind == kind)
-                and (not confirmed_only or t.observations >= self.cfg.track_confirm_observations)]
+        return [
+            t
+            for t in self._tracks
+            if (kind is None or t.kind == kind)
+            and (not confirmed_only or t.observations >= self.cfg.track_confirm_observations)
+        ]
 
-    def _floor(self, cov: np.ndarray) -> np.ndarray:
+    def _floor(self, cov: np.ndarray, sigma_m: float | None = None) -> np.ndarray:
         w, v = np.linalg.eigh(0.5 * (cov + cov.T))
-        w = np.maximum(w, self.cfg.track_min_sigma_m ** 2)
+        w = np.maximum(w, (self.cfg.track_min_sigma_m if sigma_m is None else sigma_m) ** 2)
         return (v * w) @ v.T
+
+    def _fuse(self, tr: Track, xy: np.ndarray, frame_cov: np.ndarray, l_pose: np.ndarray) -> None:
+        """Add one frame to the track's sums and recompute its position and covariance."""
+        w_inv = np.linalg.inv(self._floor(frame_cov, self.cfg.track_frame_min_sigma_m))
+        tr.info = tr.info + w_inv
+        tr.info_z = tr.info_z + w_inv @ xy
+        tr.info_l = tr.info_l + w_inv @ l_pose
+        s_inv = np.linalg.inv(tr.info)
+        tr.xy = s_inv @ tr.info_z
+        m = s_inv @ tr.info_l
+        tr.cov = self._floor(s_inv + m @ m.T)
+
+    @staticmethod
+    def _split(obs) -> tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(kind, xy, total cov, frame cov, L) of an observation (kind, Location) or
+        (kind, xy, cov)."""
+        if len(obs) == 2 and isinstance(obs[1], Location):
+            kind, loc = obs
+            pc = loc.pose_cov
+            # chol of a PSD pose covariance (a tiny jitter: a zero covariance is valid input).
+            chol = np.linalg.cholesky(0.5 * (pc + pc.T) + 1e-12 * np.eye(3))
+            return kind, np.asarray(loc.xy, float), loc.cov, loc.cov_frame, loc.jac_pose @ chol
+        kind, xy, cov = obs
+        cov = np.asarray(cov, float)
+        return kind, np.asarray(xy, float), cov, cov, np.zeros((2, 3))
 
     def _associate(self, observations) -> list[tuple[int, Track | None]]:
         cfg = self.cfg
         pairs = []
-        for i, (kind, xy, cov) in enumerate(observations):
+        for i, (kind, xy, cov, _w, _l) in enumerate(observations):
             for tr in self._tracks:
                 if tr.family != _FAMILY[kind]:
                     continue
                 d = np.asarray(xy) - tr.xy
                 if float(np.hypot(*d)) > cfg.track_gate_max_m:
                     continue
-                s = tr.cov + self._floor(np.asarray(cov))
+                s = tr.cov + self._floor(cov)
                 d2 = float(d @ np.linalg.solve(s, d))
                 if d2 <= cfg.track_gate_chi2:
                     pairs.append((d2, i, tr))
@@ -119,30 +166,29 @@ class HazardTracker:
         return out
 
     def update(self, t_s: float, observations) -> list[TrackEvent]:
-        """observations: iterable of (kind, xy (2,), cov (2, 2)). Returns the hazard events."""
+        """observations: iterable of (kind, Location) or (kind, xy (2,), cov (2, 2)).
+        Returns the hazard events."""
         cfg = self.cfg
-        observations = [(k, np.asarray(xy, float), np.asarray(c, float)) for k, xy, c in observations
-                        if k in _FAMILY]
+        observations = [self._split(o) for o in observations if o[0] in _FAMILY]
         # Tentative tracks that never gathered enough evidence are dropped (one-frame noise).
-        self._tracks = [tr for tr in self._tracks
-                        if tr.announced is not None or tr.observations >= cfg.track_confirm_observations
-                        or t_s - tr.first_t_s <= cfg.track_confirm_window_s]
+        self._tracks = [
+            tr
+            for tr in self._tracks
+            if tr.announced is not None
+            or tr.observations >= cfg.track_confirm_observations
+            or t_s - tr.first_t_s <= cfg.track_confirm_window_s
+        ]
         self.console = []
         touched: list[Track] = []
         for i, tr in self._associate(observations):
-            kind, xy, cov = observations[i]
-            r = self._floor(cov)
+            kind, xy, _cov, w, l_pose = observations[i]
             if tr is None:
-                tr = Track(self._next_id, _FAMILY[kind], xy.copy(), r, t_s, t_s, {kind: 1})
+                tr = Track(self._next_id, _FAMILY[kind], xy.copy(), np.eye(2), t_s, t_s, {kind: 0})
                 self._next_id += 1
                 self._tracks.append(tr)
-            else:
-                info = np.linalg.inv(tr.cov) + np.linalg.inv(r)
-                new_cov = np.linalg.inv(info)
-                tr.xy = new_cov @ (np.linalg.solve(tr.cov, tr.xy) + np.linalg.solve(r, xy))
-                tr.cov = self._floor(new_cov)
-                tr.counts[kind] = tr.counts.get(kind, 0) + 1
-                tr.last_t_s = t_s
+            tr.counts[kind] = tr.counts.get(kind, 0) + 1
+            tr.last_t_s = t_s
+            self._fuse(tr, xy, w, l_pose)
             touched.append(tr)
         events = []
         for tr in touched:
@@ -160,7 +206,11 @@ class HazardTracker:
         cfg = self.cfg
         kind = tr.kind
         n = tr.counts.get(kind, 0)
-        if tr.announced != kind and tr.announced not in HAZARD_KINDS and n >= cfg.track_confirm_observations:
+        if (
+            tr.announced != kind
+            and tr.announced not in HAZARD_KINDS
+            and n >= cfg.track_confirm_observations
+        ):
             tr.announced = kind
             if kind == "red_object":
                 self.console.append(RED_OBJECT_LINE)
@@ -173,13 +223,26 @@ class HazardTracker:
             lines = (f"Added {kind} hazard to map at ({tr.xy[0]:.2f}, {tr.xy[1]:.2f})", _WARN[kind])
             self.console.extend(lines)
             return self._event(tr, t_s, True, lines)
-        if (tr.announced in HAZARD_KINDS and tr.observations > tr.last_emit_n
-                and t_s - tr.last_emit_t_s >= cfg.track_republish_s):
+        if (
+            tr.announced in HAZARD_KINDS
+            and tr.observations > tr.last_emit_n
+            and t_s - tr.last_emit_t_s >= cfg.track_republish_s
+        ):
             tr.seq += 1
             return self._event(tr, t_s, False, ())
         return None
 
     def _event(self, tr: Track, t_s: float, is_new: bool, lines: tuple[str, ...]) -> TrackEvent:
         tr.last_emit_t_s, tr.last_emit_n = t_s, tr.observations
-        return TrackEvent(tr.alert_id, tr.seq, str(tr.announced), (float(tr.xy[0]), float(tr.xy[1])),
-                          tr.cov.copy(), self._confidence(tr), tr.observations, is_new, lines, t_s)
+        return TrackEvent(
+            tr.alert_id,
+            tr.seq,
+            str(tr.announced),
+            (float(tr.xy[0]), float(tr.xy[1])),
+            tr.cov.copy(),
+            self._confidence(tr),
+            tr.observations,
+            is_new,
+            lines,
+            t_s,
+        )
