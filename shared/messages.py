@@ -396,10 +396,17 @@ class Alert(JsonMessage):
     observations: int
     status: Literal["seen", "gone"] = "seen"
     info: str = ""
+    # status "gone" only: the registry hazard the robot looked for and did not find (empty:
+    # the robot's own track ``alert_id``), and the sim time of the first of the consecutive
+    # frames that had it in view without detecting it (-1: not given).
+    hazard_id: str = ""
+    missed_since_t_s: float = -1.0
 
     def __post_init__(self) -> None:
         _robot(self.robot_id)
         check(keys.valid_id(self.alert_id), "alert_id", "must be 1-64 letters, digits, '_' or '-'")
+        check(not self.hazard_id or keys.valid_id(self.hazard_id), "hazard_id",
+              "must be empty or 1-64 letters, digits, '_' or '-'")
         check(self.seq >= 0, "seq", "must be >= 0")
         check(0.0 <= self.confidence <= 1.0, "confidence", "must be within [0, 1]")
         check(self.observations >= 1, "observations", "must be >= 1")

@@ -21,6 +21,9 @@ class RegistryConfig:
     confirm_observations: int = 3
     # Distinct robots whose sightings confirm a hazard at once.
     confirm_robots: int = 2
+    # A "gone" report clears a hazard only if its misses began this long after the last
+    # sighting of any robot (s; a track is re-published at most every second).
+    gone_after_seen_s: float = 1.0
     # Most alerts fused and committed in one SQLite transaction.
     max_batch: int = 512
     # Payloads of recently stored alerts kept to ack byte-identical resends without decoding.
@@ -39,6 +42,10 @@ class RegistryConfig:
         check(bool(self.out_dir), "out_dir", "must not be empty")
 
     def fusion_params(self) -> FusionParams:
-        return FusionParams(gate_chi2=self.gate_chi2, cov_floor_m2=self.cov_floor_m2,
-                            confirm_observations=self.confirm_observations,
-                            confirm_robots=self.confirm_robots)
+        return FusionParams(
+            gate_chi2=self.gate_chi2,
+            cov_floor_m2=self.cov_floor_m2,
+            confirm_observations=self.confirm_observations,
+            confirm_robots=self.confirm_robots,
+            gone_after_seen_s=self.gone_after_seen_s,
+        )

@@ -14,12 +14,26 @@ it starts a new hazard ``<type>-<n>`` (n counts per type from 1, so ids are dete
 a given alert order).
 
 Lifecycle. tentative -> confirmed once seen ``confirm_observations`` times or by
-``confirm_robots`` robots -> cleared when a robot that observed it reports ``status="gone"``.
-A cleared hazard takes no new tracks; a track of it that reports "seen" again re-opens it.
+``confirm_robots`` robots -> cleared by a ``status="gone"`` alert:
+
+- naming the hazard (``hazard_id``, any robot: the agents look for every known hazard): it
+  clears the hazard when no robot has reported a sighting since the reporter began missing
+  it, i.e. ``missed_since_t_s >= last_seen_t_s + gone_after_seen_s`` (the margin is a track's
+  re-publication period: a sighting can be that old when its alert arrives). Else it is
+  ignored: sightings since outweigh it. One report is enough because the agent only sends
+  one after many consecutive frames with the hazard in view and undetected
+  (perception.absence).
+- without ``hazard_id`` (the robot's own track, or gated by position): as before, a robot
+  that observed the hazard clears it.
+
+A cleared hazard takes no new tracks; a track of it that reports "seen" again re-opens it,
+if that sighting is newer than the absence evidence (a delayed resend of an older alert
+does not).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
@@ -62,12 +76,16 @@ class FusionParams:
     confirm_observations: int = 3
     # Distinct robots whose sighting confirms a hazard at once.
     confirm_robots: int = 2
+    # A gone report clears a hazard only if its misses began this long after the hazard's
+    # last sighting (s): a tracker re-publishes at most every second.
+    gone_after_seen_s: float = 1.0
 
     def __post_init__(self) -> None:
         check(self.gate_chi2 > 0, "gate_chi2", "must be > 0")
         check(self.cov_floor_m2 > 0, "cov_floor_m2", "must be > 0 (keeps covariances invertible)")
         check(self.confirm_observations >= 1, "confirm_observations", "must be >= 1")
         check(self.confirm_robots >= 1, "confirm_robots", "must be >= 1")
+        check(self.gone_after_seen_s >= 0, "gone_after_seen_s", "must be >= 0")
 
 
 @dataclass
@@ -97,8 +115,9 @@ class _Entry:
     @property
     def hazard(self) -> Hazard:
         if self._cache is None:
-            self._cache = Hazard(**{k: list(v) if isinstance(v, list) else v
-                                    for k, v in self.f.items()})
+            self._cache = Hazard(
+                **{k: list(v) if isinstance(v, list) else v for k, v in self.f.items()}
+            )
         return self._cache
 
     def update(self, **changes) -> None:
@@ -123,6 +142,9 @@ class HazardFusion:
         self._tracks: dict[tuple[str, str], Track] = {}
         self._entries: dict[str, _Entry] = {}
         self._next_n: dict[str, int] = {}
+        # Cleared hazard -> start of the absence evidence that cleared it (a sighting must be
+        # newer to re-open it); not persisted: after a restart any sighting re-opens.
+        self._absent_since: dict[str, float] = {}
 
     # --- queries --------------------------------------------------------------------------
     def hazards(self) -> list[Hazard]:
@@ -169,7 +191,8 @@ class HazardFusion:
             entry = self._entries[track.hazard_id]
             if entry.f["hazard_type"] == alert.hazard_type:
                 track.alert = alert
-                self._refresh(entry, alert, reopen=True)
+                reopen = alert.t_s > self._absent_since.get(track.hazard_id, -math.inf)
+                self._refresh(entry, alert, reopen=reopen)
                 return "updated", (track.hazard_id,)
             # The robot re-classified its track: it leaves its old hazard and is gated anew.
             entry.tracks.discard(key)
@@ -187,6 +210,18 @@ class HazardFusion:
         return ("new" if is_new else "updated"), left + (hid,)
 
     def _gone(self, alert: Alert, track: Track | None) -> tuple[Outcome, tuple[str, ...]]:
+        if alert.hazard_id:
+            entry = self._entries.get(alert.hazard_id)
+            if (
+                entry is None
+                or entry.f["hazard_type"] != alert.hazard_type
+                or entry.f["state"] == "cleared"
+                or alert.missed_since_t_s < entry.f["last_seen_t_s"] + self.params.gone_after_seen_s
+            ):
+                return "ignored", ()  # unknown, already cleared, or seen since
+            self._absent_since[alert.hazard_id] = alert.missed_since_t_s
+            entry.update(state="cleared", info=alert.info or f"reported gone by {alert.robot_id}")
+            return "updated", (alert.hazard_id,)
         if track is not None:
             hid = track.hazard_id
             # Keep the track's last position ("gone" carries no position evidence), new seq.
@@ -196,8 +231,11 @@ class HazardFusion:
             if hid is None or alert.robot_id not in self._entries[hid].f["robots"]:
                 return "ignored", ()  # only a robot that saw it may clear it
         entry = self._entries[hid]
-        entry.update(state="cleared", last_seen_t_s=max(entry.f["last_seen_t_s"], alert.t_s),
-                     info=alert.info or entry.f["info"])
+        entry.update(
+            state="cleared",
+            last_seen_t_s=max(entry.f["last_seen_t_s"], alert.t_s),
+            info=alert.info or entry.f["info"],
+        )
         return "updated", (hid,)
 
     def _floor(self, cov: list[float]) -> Mat2:
@@ -212,8 +250,9 @@ class HazardFusion:
             if h["hazard_type"] != alert.hazard_type or h["state"] == "cleared" or not e.tracks:
                 continue
             try:
-                d2 = _mahalanobis2(alert.x_m - h["x_m"], alert.y_m - h["y_m"],
-                                   _add2(ca, tuple(h["cov"])))
+                d2 = _mahalanobis2(
+                    alert.x_m - h["x_m"], alert.y_m - h["y_m"], _add2(ca, tuple(h["cov"]))
+                )
             except ZeroDivisionError:
                 continue
             if d2 <= best_d2:
@@ -225,10 +264,20 @@ class HazardFusion:
         self._next_n[alert.hazard_type] = n + 1
         hid = f"{alert.hazard_type}-{n}"
         self._entries[hid] = _Entry(
-            hazard_id=hid, hazard_type=alert.hazard_type, state="tentative",
-            x_m=alert.x_m, y_m=alert.y_m, cov=list(alert.cov), confidence=alert.confidence,
-            observations=0, robots=[], first_seen_t_s=alert.t_s, last_seen_t_s=alert.t_s,
-            revision=-1, info="")
+            hazard_id=hid,
+            hazard_type=alert.hazard_type,
+            state="tentative",
+            x_m=alert.x_m,
+            y_m=alert.y_m,
+            cov=list(alert.cov),
+            confidence=alert.confidence,
+            observations=0,
+            robots=[],
+            first_seen_t_s=alert.t_s,
+            last_seen_t_s=alert.t_s,
+            revision=-1,
+            info="",
+        )
         return hid
 
     def _refresh(self, entry: _Entry, alert: Alert | None, reopen: bool = False) -> None:
@@ -262,10 +311,17 @@ class HazardFusion:
             state = "tentative"
         t = alert.t_s if alert else h["last_seen_t_s"]
         entry.update(
-            state=state, x_m=x, y_m=y, cov=cov, confidence=1.0 - miss, observations=obs,
-            robots=robots, first_seen_t_s=min(h["first_seen_t_s"], t),
+            state=state,
+            x_m=x,
+            y_m=y,
+            cov=cov,
+            confidence=1.0 - miss,
+            observations=obs,
+            robots=robots,
+            first_seen_t_s=min(h["first_seen_t_s"], t),
             last_seen_t_s=max(h["last_seen_t_s"], t),
-            info=(alert.info if alert and alert.info else h["info"]))
+            info=(alert.info if alert and alert.info else h["info"]),
+        )
 
     # --- persistence ------------------------------------------------------------------------
     def restore(self, hazards: list[Hazard], tracks: list[Track]) -> None:

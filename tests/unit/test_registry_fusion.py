@@ -10,11 +10,33 @@ from shared.codec import DecodeError
 from shared.messages import Alert, cov_matrix
 
 
-def alert(robot="r1", aid=None, seq=0, x=1.0, y=2.0, var=0.01, kind="fire", obs=1,
-          status="seen", t=1.0, conf=0.8) -> Alert:
-    return Alert(robot_id=robot, alert_id=aid or f"{robot}-1", seq=seq, tick=int(t * 20),
-                 t_s=t, hazard_type=kind, x_m=x, y_m=y, cov=[var, 0.0, 0.0, var],
-                 confidence=conf, observations=obs, status=status)
+def alert(
+    robot="r1",
+    aid=None,
+    seq=0,
+    x=1.0,
+    y=2.0,
+    var=0.01,
+    kind="fire",
+    obs=1,
+    status="seen",
+    t=1.0,
+    conf=0.8,
+) -> Alert:
+    return Alert(
+        robot_id=robot,
+        alert_id=aid or f"{robot}-1",
+        seq=seq,
+        tick=int(t * 20),
+        t_s=t,
+        hazard_type=kind,
+        x_m=x,
+        y_m=y,
+        cov=[var, 0.0, 0.0, var],
+        confidence=conf,
+        observations=obs,
+        status=status,
+    )
 
 
 def test_two_robots_same_object_fuse_into_one_confirmed_hazard():
@@ -108,14 +130,20 @@ def test_retyped_track_moves_to_another_hazard():
 
 
 def test_ids_are_deterministic_per_type_and_restore_continues_numbering():
-    alerts = [alert("r1", aid=f"r1-{i}", x=3.0 * i, kind=k)
-              for i, k in enumerate(["fire", "bottle", "fire", "misplaced_object"])]
+    alerts = [
+        alert("r1", aid=f"r1-{i}", x=3.0 * i, kind=k)
+        for i, k in enumerate(["fire", "bottle", "fire", "misplaced_object"])
+    ]
     a, b = HazardFusion(), HazardFusion()
     for al in alerts:
         a.ingest(al)
         b.ingest(al)
-    assert [h.hazard_id for h in a.hazards()] == ["fire-1", "bottle-1", "fire-2",
-                                                  "misplaced_object-1"]
+    assert [h.hazard_id for h in a.hazards()] == [
+        "fire-1",
+        "bottle-1",
+        "fire-2",
+        "misplaced_object-1",
+    ]
     assert a.hazards() == b.hazards()
     c = HazardFusion()
     c.restore(a.hazards(), list(a.tracks().values()))
@@ -128,3 +156,69 @@ def test_params_are_validated():
         FusionParams(cov_floor_m2=0.0)
     with pytest.raises(DecodeError):
         FusionParams(confirm_observations=0)
+
+
+def gone(robot, hid, since, t, kind="fire", n=1):
+    return Alert(
+        robot_id=robot,
+        alert_id=f"{robot}-g{n}",
+        seq=0,
+        tick=int(t * 20),
+        t_s=t,
+        hazard_type=kind,
+        x_m=1.0,
+        y_m=2.0,
+        cov=[0.01, 0.0, 0.0, 0.01],
+        confidence=0.9,
+        observations=25,
+        status="gone",
+        hazard_id=hid,
+        missed_since_t_s=since,
+    )
+
+
+def test_gone_naming_the_hazard_clears_it_when_nobody_saw_it_since():
+    f = HazardFusion()
+    f.ingest(alert("r1", seq=0, obs=5, t=10.0))
+    # r2 never saw it, but it looked for the registry's hazard: its report counts.
+    res = f.ingest(gone("r2", "fire-1", since=12.0, t=14.5))
+    assert res.outcome == "updated"
+    h = res.changed[0]
+    assert h.state == "cleared" and h.last_seen_t_s == 10.0 and "r2" in h.info
+    # Resent or repeated: nothing more happens.
+    assert f.ingest(gone("r2", "fire-1", since=12.0, t=14.5)).outcome == "ignored"
+
+
+def test_gone_is_outweighed_by_a_sighting_since_it_began_missing():
+    f = HazardFusion()
+    f.ingest(alert("r1", seq=0, obs=5, t=10.0))
+    f.ingest(alert("r2", aid="r2-4", seq=0, obs=3, t=12.5, x=1.02))  # r2 sees it at 12.5
+    for since in (12.0, 13.0):  # began missing before it, or within the republish margin
+        assert f.ingest(gone("r1", "fire-1", since=since, t=15.0)).outcome == "ignored"
+    assert f.hazard("fire-1").state == "confirmed"
+    assert f.ingest(gone("r1", "fire-1", since=13.6, t=16.0, n=2)).outcome == "updated"
+
+
+def test_gone_for_an_unknown_hazard_or_another_type_is_ignored():
+    f = HazardFusion()
+    f.ingest(alert("r1", t=10.0))
+    assert f.ingest(gone("r1", "fire-9", since=20.0, t=22.0)).outcome == "ignored"
+    assert f.ingest(gone("r1", "fire-1", since=20.0, t=22.0, kind="bottle")).outcome == "ignored"
+    assert f.hazard("fire-1").state == "tentative"
+
+
+def test_only_a_sighting_newer_than_the_absence_reopens():
+    f = HazardFusion()
+    f.ingest(alert("r1", seq=0, obs=5, t=10.0))
+    f.ingest(gone("r2", "fire-1", since=12.0, t=14.0))
+    # A delayed resend of r1's sighting from before the absence window: still cleared.
+    assert f.ingest(alert("r1", seq=1, obs=6, t=11.0)).changed[0].state == "cleared"
+    # A sighting after it began missing: the hazard is back.
+    assert f.ingest(alert("r1", seq=2, obs=7, t=12.5)).changed[0].state == "confirmed"
+
+
+def test_gone_alert_fields_are_validated():
+    with pytest.raises(DecodeError):
+        gone("r1", "bad id!", since=1.0, t=2.0)
+    a = gone("r1", "fire-1", since=1.0, t=2.0)
+    assert Alert.decode(a.encode()) == a
