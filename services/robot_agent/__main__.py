@@ -37,6 +37,7 @@ from shared.messages import (
     SonarReading,
 )
 from shared.outbox import AlertOutbox
+from shared.profiling import profiled
 from shared.scenario import ScenarioError, load_plan
 from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
 
@@ -337,7 +338,10 @@ def main(argv: list[str] | None = None) -> int:
     start = starts[0]
     core = AgentCore(args.robot_id, cfg, start.start_m, math.radians(start.start_yaw_deg), plan)
     out_dir = Path(args.out_dir) if args.out_dir else None
-    with ServiceContext(f"agent-{args.robot_id}", zcfg, alive_key=keys.alive(args.robot_id)) as ctx:
+    with (
+        profiled(f"agent-{args.robot_id}"),
+        ServiceContext(f"agent-{args.robot_id}", zcfg, alive_key=keys.alive(args.robot_id)) as ctx,
+    ):
         svc = AgentService(ctx, core, out_dir, cfg.alert_resend_s)
         ctx.on_close(svc.close)
         svc.start()

@@ -31,6 +31,7 @@ from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load, with_overrides
 from shared.messages import CAMERA_ENCODING, ClockTick, MotionCommand
+from shared.profiling import profiled
 from shared.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
 
@@ -300,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     ids = [r.id for r in sc.robots[:n]]
     sim = Simulation(sc, ids, cfg, seed)
     n_ticks = round(args.duration / cfg.dt_s) if args.duration > 0 else None
-    with ServiceContext("sim", zcfg) as ctx:
+    with profiled("sim"), ServiceContext("sim", zcfg) as ctx:
         svc = SimService(ctx, sim, cfg, n_ticks, args.realtime, not args.no_wait)
         # ServiceContext's handler sets the stop event; also wake the lockstep wait at once.
         for sig in (signal.SIGTERM, signal.SIGINT):
