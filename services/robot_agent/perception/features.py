@@ -48,6 +48,9 @@ class FeatureConfig:
         check(0 <= self.merge_hamming <= 256, "merge_hamming", "must be within 0..256")
 
 
+_POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)  # bits set per byte
+
+
 class FeatureExtractor:
     def __init__(self, cfg: FeatureConfig | None = None):
         self.cfg = cfg or FeatureConfig()
@@ -56,7 +59,9 @@ class FeatureExtractor:
 
     def extract(self, rgb_or_gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(uv (N, 2) float32, descriptors (N, 32) uint8) of the strongest FAST corners."""
-        gray = rgb_or_gray if rgb_or_gray.ndim == 2 else cv2.cvtColor(rgb_or_gray, cv2.COLOR_RGB2GRAY)
+        gray = (
+            rgb_or_gray if rgb_or_gray.ndim == 2 else cv2.cvtColor(rgb_or_gray, cv2.COLOR_RGB2GRAY)
+        )
         kps = self._fast.detect(gray, None)
         kps = sorted(kps, key=lambda k: -k.response)[: self.cfg.max_keypoints]
         kps, desc = self._orb.compute(gray, kps)
@@ -65,14 +70,16 @@ class FeatureExtractor:
         return np.array([k.pt for k in kps], np.float32), desc
 
 
-def pixels_to_robot_floor(uv: np.ndarray, head_yaw: float, head_pitch: float, intr: Intrinsics
-                          ) -> tuple[np.ndarray, np.ndarray]:
+def pixels_to_robot_floor(
+    uv: np.ndarray, head_yaw: float, head_pitch: float, intr: Intrinsics
+) -> tuple[np.ndarray, np.ndarray]:
     """Robot-frame floor points (N, 2) of pixels (N, 2) and a mask of those below the horizon.
     Vectorised form of shared.robot_model.pixel_to_floor at pose (0, 0, 0)."""
     r_bc, t_bc = camera_in_base(head_yaw, head_pitch)
     uv = np.asarray(uv, float).reshape(-1, 2)
-    d_c = np.stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy,
-                    np.ones(len(uv))], axis=1)
+    d_c = np.stack(
+        [(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy, np.ones(len(uv))], axis=1
+    )
     d_b = d_c @ r_bc.T
     ok = d_b[:, 2] < -1e-6
     s = np.where(ok, -t_bc[2] / np.where(ok, d_b[:, 2], -1.0), 0.0)
@@ -105,9 +112,41 @@ class FeatureMap:
         self.points: dict[int, MapPoint] = {}
         self._next = 1
         self.console: list[str] = []  # "New feature detected at (x, y)" lines of the last update
+        # The points' ids, positions and descriptors as arrays in ``points`` order (rows
+        # mirror the MapPoints): matching reads them without a Python loop over the map.
+        self._n = 0
+        self._ids = np.zeros(256, np.int64)
+        self._pos = np.zeros((256, 2))
+        self._desc = np.zeros((256, 32), np.uint8)
+        self._row: dict[int, int] = {}
 
-    def update(self, t_s: float, uv: np.ndarray, desc: np.ndarray, pose_xyt, head_yaw: float,
-               head_pitch: float, intr: Intrinsics) -> list[FeatureObservation]:
+    def _append(self, p: MapPoint) -> None:
+        if self._n == len(self._ids):
+            cap = 2 * self._n
+            self._ids = np.resize(self._ids, cap)
+            self._pos = np.resize(self._pos, (cap, 2))
+            self._desc = np.resize(self._desc, (cap, 32))
+        i = self._n
+        self._ids[i], self._pos[i], self._desc[i] = p.id, p.xy, p.descriptor
+        self._row[p.id] = i
+        self._n += 1
+
+    def _rebuild(self) -> None:
+        self._n = 0
+        self._row = {}
+        for p in self.points.values():
+            self._append(p)
+
+    def update(
+        self,
+        t_s: float,
+        uv: np.ndarray,
+        desc: np.ndarray,
+        pose_xyt,
+        head_yaw: float,
+        head_pitch: float,
+        intr: Intrinsics,
+    ) -> list[FeatureObservation]:
         cfg = self.cfg
         self.console = []
         rel, ok = pixels_to_robot_floor(uv, head_yaw, head_pitch, intr)
@@ -119,50 +158,84 @@ class FeatureMap:
         sel = np.nonzero(ok)[0]
         match = self._match(world[sel], desc[sel], (x, y))
         out: list[FeatureObservation] = []
-        for k, pid in zip(sel, match, strict=True):
+        rel_l, rng_l = rel.tolist(), rng.tolist()  # Python floats: no numpy scalars per point
+        for k, pid in zip(sel.tolist(), match.tolist(), strict=True):
             if pid < 0:
                 pid = self._next
                 self._next += 1
-                self.points[pid] = MapPoint(pid, world[k].copy(), desc[k].copy(), 1, t_s)
+                p = self.points[pid] = MapPoint(pid, world[k].copy(), desc[k].copy(), 1, t_s)
+                self._append(p)
             else:
                 p = self.points[pid]
                 p.sightings += 1
                 p.xy += (world[k] - p.xy) / p.sightings
                 p.last_t_s = t_s
+                self._pos[self._row[pid]] = p.xy
                 if p.sightings == cfg.confirm_sightings:
                     self.console.append(f"New feature detected at ({p.xy[0]:.2f}, {p.xy[1]:.2f})")
-            p = self.points[int(pid)]
-            out.append(FeatureObservation(int(pid), float(rng[k]), float(math.atan2(rel[k, 1], rel[k, 0])),
-                                          desc[k], p.sightings >= cfg.confirm_sightings))
+            out.append(
+                FeatureObservation(
+                    pid,
+                    rng_l[k],
+                    math.atan2(rel_l[k][1], rel_l[k][0]),
+                    desc[k],
+                    p.sightings >= cfg.confirm_sightings,
+                )
+            )
         self._prune()
         return out
 
     def _match(self, world: np.ndarray, desc: np.ndarray, robot_xy) -> np.ndarray:
         """Map point id per observation (-1: new), vectorised: position gate, then the smallest
-        Hamming distance under the descriptor gate, each map point used at most once."""
+        Hamming distance under the descriptor gate, each map point used at most once.
+
+        Candidate pairs come from the points sorted by x (a window of 2 merge radii per
+        observation) instead of the full observation x point distance matrix; they are then
+        put back in (observation, map order) order, so ties break exactly as over the matrix."""
         cfg = self.cfg
         out = np.full(len(world), -1, np.int64)
-        if not self.points or not len(world):
+        if not self._n or not len(world):
             return out
-        ids = np.fromiter(self.points, np.int64, len(self.points))
-        pos = np.array([self.points[i].xy for i in ids])
-        near_robot = np.hypot(*(pos - np.asarray(robot_xy)).T) <= cfg.max_range_m + cfg.merge_radius_m
-        ids, pos = ids[near_robot], pos[near_robot]
-        if not len(ids):
+        n = self._n
+        ids, pos = self._ids[:n], self._pos[:n]
+        near_robot = np.nonzero(
+            np.hypot(*(pos - np.asarray(robot_xy)).T) <= cfg.max_range_m + cfg.merge_radius_m
+        )[0]
+        if not len(near_robot):
             return out
-        d2 = ((world[:, None, :] - pos[None, :, :]) ** 2).sum(-1)
-        oi, mi = np.nonzero(d2 <= cfg.merge_radius_m ** 2)
+        r = cfg.merge_radius_m
+        order = near_robot[np.argsort(pos[near_robot, 0], kind="stable")]
+        xs = pos[order, 0]
+        slack = 1e-9 + 1e-6 * r  # the window only has to contain every pair within r
+        lo = np.searchsorted(xs, world[:, 0] - r - slack, "left")
+        hi = np.searchsorted(xs, world[:, 0] + r + slack, "right")
+        cnt = hi - lo
+        total = int(cnt.sum())
+        if not total:
+            return out
+        oi = np.repeat(np.arange(len(world)), cnt)
+        start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+        mi = order[np.arange(total) + start]  # rows of the map arrays
+        d2 = ((world[oi] - pos[mi]) ** 2).sum(-1)
+        hit = d2 <= r**2
+        oi, mi = oi[hit], mi[hit]
         if not len(oi):
             return out
-        dsc = np.array([self.points[i].descriptor for i in ids[mi]])
-        ham = np.unpackbits(dsc ^ desc[oi], axis=1).sum(1)
+        srt = np.lexsort((mi, oi))
+        oi, mi = oi[srt], mi[srt]
+        ham = _POPCOUNT[self._desc[mi] ^ desc[oi]].sum(1)
         keep = ham <= cfg.merge_hamming
         oi, mi, ham = oi[keep], mi[keep], ham[keep]
+        best = np.argsort(ham, kind="stable")
+        taken = [False] * len(world)
         used: set[int] = set()
-        for j in np.argsort(ham, kind="stable"):
-            if out[oi[j]] < 0 and mi[j] not in used:
-                out[oi[j]] = ids[mi[j]]
-                used.add(int(mi[j]))
+        for o, m, pid in zip(
+            oi[best].tolist(), mi[best].tolist(), ids[mi[best]].tolist(), strict=True
+        ):
+            if not taken[o] and m not in used:
+                out[o] = pid
+                taken[o] = True
+                used.add(m)
         return out
 
     def _prune(self) -> None:
@@ -171,6 +244,7 @@ class FeatureMap:
             weak = sorted(self.points.values(), key=lambda p: (p.sightings, p.last_t_s))[:extra]
             for p in weak:
                 del self.points[p.id]
+            self._rebuild()
 
     def confirmed(self) -> list[MapPoint]:
         return [p for p in self.points.values() if p.sightings >= self.cfg.confirm_sightings]
