@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -21,14 +22,14 @@ from pathlib import Path
 import rerun as rr
 
 from services.viewer import entities as ent
-from services.viewer import live
+from services.viewer import live, trace
 from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
 from services.viewer.pump import OrderedPump
 from services.viewer.recorder import Recorder
 from services.viewer.repair import RepairError, optimize_rrd
-from shared import keys
+from shared import fastcodec, keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
 from shared.messages import (
@@ -113,12 +114,20 @@ def _same(field: str, from_key: str | None, in_msg: str) -> None:
         raise DecodeError(field, f"{in_msg!r} does not match the key's {from_key!r}")
 
 
+def decode(cls, payload: bytes):
+    """The message in ``payload``: JSON ones by the compiled decoder (same values and errors
+    as ``cls.decode``, a few times faster: decoding was half of the viewer's CPU)."""
+    if cls is CameraFrame:
+        return CameraFrame.decode(payload)
+    return fastcodec.decode(cls, payload)
+
+
 def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     """Key expression -> handler(key, payload); decoding errors propagate as DecodeError."""
 
     def robot_msg(cls, method):
         def h(key: str, payload: bytes) -> None:
-            msg = cls.decode(payload)
+            msg = decode(cls, payload)
             _same("robot_id", keys.robot_of(key), msg.robot_id)
             method(msg)
 
@@ -128,14 +137,14 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
         rid = keys.robot_of(key)
         if rid is None:
             raise DecodeError("key", f"{key} names no robot")
-        recorder.log_line(ent.robot_log(rid), LogLine.decode(payload))
+        recorder.log_line(ent.robot_log(rid), decode(LogLine, payload))
 
     def service_log(key: str, payload: bytes) -> None:
         parts = key.split("/")  # home/service/<name>/log
-        recorder.log_line(ent.service_log(parts[2]), LogLine.decode(payload))
+        recorder.log_line(ent.service_log(parts[2]), decode(LogLine, payload))
 
     def hazard(key: str, payload: bytes) -> None:
-        msg = Hazard.decode(payload)
+        msg = decode(Hazard, payload)
         _same("hazard_id", keys.hazard_id_of(key), msg.hazard_id)
         recorder.hazard(msg)
 
@@ -163,8 +172,8 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
         keys.alert_all(): robot_msg(Alert, recorder.alert),
         keys.hazards_all(): hazard,
         keys.truth_pose_all(): robot_msg(TruthPose, recorder.truth_pose),
-        keys.truth_objects(): lambda _k, p: recorder.truth_objects(TruthObjects.decode(p)),
-        keys.clock(): lambda _k, p: recorder.clock(ClockTick.decode(p)),
+        keys.truth_objects(): lambda _k, p: recorder.truth_objects(decode(TruthObjects, p)),
+        keys.clock(): lambda _k, p: recorder.clock(decode(ClockTick, p)),
         keys.sensors_all(): sensor,
     }
 
@@ -175,10 +184,15 @@ def _clock_handler(
     """Record the clock; on the final tick say what was recorded (the supervisor and the
     tests read this line to know the viewer has seen the whole run)."""
 
+    first: list[float] = []  # CPU seconds when the first tick came: startup apart
+
     def h(_key: str, payload: bytes) -> None:
-        msg = ClockTick.decode(payload)
+        msg = decode(ClockTick, payload)
         recorder.clock(msg)
+        if not first:
+            first.append(time.process_time())
         if msg.final:
+            cpu = time.process_time()
             counts = ", ".join(f"{k}={v}" for k, v in sorted(recorder.counts.items()))
             ctx.console(
                 keys.service_log(NAME),
@@ -187,7 +201,7 @@ def _clock_handler(
                 "INFO",
                 f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
                 f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
-                f"cpu {time.process_time():.1f} s",
+                f"cpu {cpu:.1f} s ({cpu - first[0]:.2f} s since the first tick)",
             )
 
     return h
@@ -235,7 +249,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with ctx:
             ctx.on_close(recorder.close)  # runs last: after every subscriber is gone
-            pump = OrderedPump(ctx.bad_input.record)
+            trace_path = os.environ.get(trace.ENV_VAR)
+            trace_file = open(trace_path, "wb") if trace_path else None  # noqa: SIM115
+            if trace_file is not None:
+                ctx.on_close(trace_file.close)  # after the worker has stopped
+            pump = OrderedPump(ctx.bad_input.record, trace_file)
             ctx.on_close(pump.close)  # then the queue is drained
             table = handlers(recorder)
             table[keys.clock()] = _clock_handler(ctx, recorder, pump)

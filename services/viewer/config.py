@@ -43,6 +43,12 @@ class ViewerConfig:
     pose_every_n: int = 2
     # Poses gathered into one trajectory segment row (20 Hz poses -> 4 rows/s at 5).
     trajectory_batch_poses: int = 5
+    # Rows of trajectory segments and pose shapes sent in one column call per entity (10: the
+    # file gets the same rows, for ~a tenth of Rerun's per-row Python cost; segments reach the
+    # recording 2.5 s late, poses 1 s). --live sends every row at once (live_rows_per_send).
+    strip_rows_per_send: int = 10
+    # The same with --live: 1 keeps the live view current.
+    live_rows_per_send: int = 1
     # IMU/sonar rows buffered per robot before one send_columns call (100 = 5 s of IMU; every
     # call is a chunk of its own, ~2 KB of headers).
     series_flush_rows: int = 100
@@ -66,6 +72,11 @@ class ViewerConfig:
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0
 
+    @property
+    def rows_per_send(self) -> int:
+        """Strip rows per column call in the current mode."""
+        return self.live_rows_per_send if self.live else self.strip_rows_per_send
+
     def __post_init__(self) -> None:
         check(bool(self.out_path), "out_path", "must not be empty")
         check(0 <= self.live_port <= 65535, "live_port", "must be within [0, 65535]")
@@ -74,6 +85,8 @@ class ViewerConfig:
         check(self.edges_every_n >= 0, "edges_every_n", "must be >= 0")
         check(self.pose_every_n >= 1, "pose_every_n", "must be >= 1")
         check(self.trajectory_batch_poses >= 1, "trajectory_batch_poses", "must be >= 1")
+        check(self.strip_rows_per_send >= 1, "strip_rows_per_send", "must be >= 1")
+        check(self.live_rows_per_send >= 1, "live_rows_per_send", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")

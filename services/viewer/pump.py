@@ -13,7 +13,9 @@ import logging
 import queue
 import threading
 from collections.abc import Callable
+from typing import BinaryIO
 
+from services.viewer.trace import write_sample
 from shared.codec import DecodeError
 
 log = logging.getLogger("nao_home.viewer")
@@ -23,10 +25,12 @@ Handler = Callable[[str, bytes], None]
 
 class OrderedPump:
     """``put(handler, key, payload)`` from any thread; ``handler(key, payload)`` runs on the
-    worker. DecodeError goes to ``on_bad(key, exc)``; any other exception is logged."""
+    worker. DecodeError goes to ``on_bad(key, exc)``; any other exception is logged. With a
+    ``trace`` file every sample is also written to it, in handling order (see trace.py)."""
 
-    def __init__(self, on_bad: Callable[[str, Exception], None]):
+    def __init__(self, on_bad: Callable[[str, Exception], None], trace: BinaryIO | None = None):
         self._on_bad = on_bad
+        self._trace = trace
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = object()
         self.max_backlog = 0
@@ -50,6 +54,8 @@ class OrderedPump:
             if item is self._stop:
                 return
             handler, key, payload = item
+            if self._trace is not None:
+                write_sample(self._trace, key, payload)
             try:
                 handler(key, payload)
             except DecodeError as exc:
