@@ -22,6 +22,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 import threading
 import time
 from collections import defaultdict
@@ -228,9 +229,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--profile", type=Path, default=None, help="cProfile (thread CPU) output")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--no-files", action="store_true", help="agents write no run-folder files")
     args = p.parse_args(argv)
     w, h = (int(v) for v in args.resolution.lower().split("x"))
-    rec = run(args.robots, (w, h), args.duration, args.scenario.resolve(), args.seed, args.profile)
+    with tempfile.TemporaryDirectory(prefix="nao-inproc-") as tmp:
+        # The agents write their logs, trajectories and checkpoints as in a real run.
+        out = None if args.no_files else Path(tmp)
+        rec = run(
+            args.robots,
+            (w, h),
+            args.duration,
+            args.scenario.resolve(),
+            args.seed,
+            args.profile,
+            out,
+        )
     print(json.dumps(rec))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

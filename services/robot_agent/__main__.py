@@ -19,7 +19,7 @@ from pathlib import Path
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
-from shared import keys
+from shared import fastencode, keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
 from shared.messages import (
@@ -168,7 +168,7 @@ class AgentService:
 
     def console(self, tick: int, t_s: float, level: str, text: str) -> None:
         print(f"[{self.rid}] {text}", flush=True)
-        self.pub_log.put(LogLine(self.rid, tick, t_s, level, text).encode())
+        self.pub_log.put(fastencode.encode(LogLine(self.rid, tick, t_s, level, text)))
 
     # --- main loop -------------------------------------------------------------------------
     def run(self) -> None:
@@ -205,7 +205,7 @@ class AgentService:
                 DetectionBox(d.kind, *(float(v) for v in d.bbox), float(d.score))
                 for d in core.last_detections
             ]
-            self.pub_det.put(FrameDetections(self.rid, msg.tick, msg.t_s, boxes).encode())
+            self.pub_det.put(fastencode.encode(FrameDetections(self.rid, msg.tick, msg.t_s, boxes)))
         elif kind == "hazard":
             line = core.on_hazard(msg)
             if line and self._clock is not None:
@@ -231,11 +231,11 @@ class AgentService:
                 "%s: tick %d answered without all sensors after %.2fs", self.rid, clock.tick, waited
             )
         out = self.core.tick(clock)
-        self.pub_cmd.put(out.command.encode())
+        self.pub_cmd.put(fastencode.encode(out.command))
         self._clock = None
         self.ticks += 1
         if out.pose is not None:
-            self.pub_pose.put(out.pose.encode())
+            self.pub_pose.put(fastencode.encode(out.pose))
             if self._tum:
                 p = out.pose
                 _tum_line(self._tum, p.t_s, p.x_m, p.y_m, p.theta_rad)
@@ -272,9 +272,9 @@ class AgentService:
     def publish_map(self, clock: ClockTick) -> None:
         points = self.core.map_points()
         self.pub_map.put(
-            FeatureMap(
-                self.rid, clock.tick, clock.t_s, points, sorted(self.core.known_hazards)
-            ).encode()
+            fastencode.encode(
+                FeatureMap(self.rid, clock.tick, clock.t_s, points, sorted(self.core.known_hazards))
+            )
         )
 
     def publish_grid(self, clock: ClockTick) -> None:
@@ -291,7 +291,7 @@ class AgentService:
             mode="" if ex is None else ex.mode,
             room=self.core.room_name or "",
         )
-        self.pub_grid.put(msg.encode())
+        self.pub_grid.put(fastencode.encode(msg))
 
     def write_grid(self) -> None:
         """grid_<id>.npz in the run folder: log-odds, observation counts, first-free times."""
