@@ -10,13 +10,15 @@ It measures what the distributed run cannot see without reading ground truth ins
 - registry duplicates: ``deploy.metrics.hazard_metrics`` (two hazards within 0.5 m of one
   true object) and ``same_object_duplicates`` (hazards of one type whose nearest true object
   within 1.0 m is the same: also catches a second hazard that is 0.5-1.0 m off);
-- clears: hazards cleared by "gone" alerts, and among them those that are true hazards.
+- clears: hazards cleared by "gone" alerts, and among them those that are true hazards
+  (``--remove NAME@T`` takes a scenario object out of the world at sim time T: its hazard
+  should be cleared, no other).
 
 The message flow is the service's: alerts go to the fusion, every changed hazard goes back
 to every agent's ``on_hazard`` before the next tick (the registry answers in < 1 ms).
 
     PYTHONPATH=. MUJOCO_GL=egl python benchmarks/registry_replay.py [--scenario FILE]
-        [--robots 2] [--duration 90] [--seed N] [--json OUT]
+        [--robots 2] [--duration 90] [--seed N] [--remove bottle-1@40] [--json OUT]
 """
 
 from __future__ import annotations
@@ -99,9 +101,31 @@ def same_object_duplicates(hazards: list[dict], truth: Truth) -> list[list[str]]
     return [g for g in groups.values() if len(g) > 1]
 
 
-def run(scenario: Scenario, robots: int, duration_s: float, seed: int) -> dict:
+def _remove(sim: Simulation, name: str) -> int:
+    """Sink a scenario object's geoms 20 m under the floor (out of every view)."""
+    import mujoco
+
+    n = 0
+    for g in range(sim.model.ngeom):
+        gname = mujoco.mj_id2name(sim.model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        if gname == f"object/{name}" or gname.startswith(f"object/{name}/"):
+            sim.model.geom_pos[g, 2] -= 20.0
+            n += 1
+    return n
+
+
+def run(
+    scenario: Scenario,
+    robots: int,
+    duration_s: float,
+    seed: int,
+    remove: dict[str, float] | None = None,
+) -> dict:
     ids = [r.id for r in scenario.robots[:robots]]
     sim = Simulation(scenario, ids, SimConfig(), seed)
+    remove = dict(remove or {})
+    removed: dict[str, float] = {}
+    src_of = {h.id: h.source for h in scenario.hazards}
     cfg = AgentConfig()
     cores = {}
     for r in scenario.robots[:robots]:
@@ -118,6 +142,12 @@ def run(scenario: Scenario, robots: int, duration_s: float, seed: int) -> dict:
     n_ticks = int(round(duration_s / sim.cfg.dt_s))
     t0 = time.perf_counter()
     for _ in range(n_ticks):
+        for name, t_rm in list(remove.items()):
+            if sim.t_s >= t_rm:
+                if not _remove(sim, name):
+                    raise SystemExit(f"--remove: no object {name!r} in the scenario")
+                removed[name] = sim.t_s
+                del remove[name]
         ts = sim.sense()
         clock = ClockTick(ts.tick, ts.t_s, sim.cfg.dt_s, robots=ids, sensors=ts.kinds)
         for rid, core in cores.items():
@@ -178,6 +208,8 @@ def run(scenario: Scenario, robots: int, duration_s: float, seed: int) -> dict:
                             nees(np.array([a.x_m, a.y_m]) - m[1], a.cov)
                         )
                 res = fusion.ingest(a)
+                if a.status == "gone":
+                    gone_alerts[-1].update(hazard_id=a.hazard_id, outcome=res.outcome)
                 for hz in res.changed:
                     if hz.state == "cleared" and hz.hazard_id not in cleared:
                         m = truth.nearest(hz.hazard_type, (hz.x_m, hz.y_m), truth.hazards)
@@ -185,6 +217,7 @@ def run(scenario: Scenario, robots: int, duration_s: float, seed: int) -> dict:
                             "t_s": a.t_s,
                             "by": rid,
                             "true_hazard": m[0] if m else None,
+                            "removed": m is not None and src_of.get(m[0]) in removed,
                         }
                     elif hz.state != "cleared":
                         cleared.pop(hz.hazard_id, None)
@@ -234,8 +267,9 @@ def run(scenario: Scenario, robots: int, duration_s: float, seed: int) -> dict:
         "nees_hazards": per_kind(hz_nees),
         "gone_alerts": gone_alerts,
         "cleared": cleared,
+        "removed": removed,
         "true_hazards_cleared": sorted(
-            {c["true_hazard"] for c in cleared.values() if c["true_hazard"]}
+            {c["true_hazard"] for c in cleared.values() if c["true_hazard"] and not c["removed"]}
         ),
         "hazards": [
             {
@@ -263,10 +297,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robots", type=int, default=2)
     p.add_argument("--duration", type=float, default=90.0, help="sim seconds")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    p.add_argument(
+        "--remove",
+        action="append",
+        default=[],
+        metavar="NAME@T",
+        help="take scenario object NAME out of the world at sim time T (repeatable)",
+    )
     p.add_argument("--json", help="write the result here")
     a = p.parse_args(argv)
     sc = load_scenario(a.scenario)
-    out = run(sc, a.robots, a.duration, sc.seed if a.seed is None else a.seed)
+    remove = {}
+    for item in a.remove:
+        name, _, t = item.partition("@")
+        remove[name] = float(t or 0.0)
+    out = run(sc, a.robots, a.duration, sc.seed if a.seed is None else a.seed, remove)
     text = json.dumps(out, indent=2)
     if a.json:
         Path(a.json).write_text(text + "\n")

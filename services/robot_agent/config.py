@@ -8,7 +8,7 @@ from services.robot_agent.estimator import EkfConfig
 from services.robot_agent.exploration import ExplorerConfig
 from services.robot_agent.mapping import GridConfig
 from services.robot_agent.motion import MotionConfig
-from services.robot_agent.perception import PerceptionConfig
+from services.robot_agent.perception import AbsenceConfig, PerceptionConfig
 from shared.codec import check
 
 
@@ -36,6 +36,8 @@ class AgentConfig:
     # Occupancy grid (sonar cones, camera floor rays) and the frontier/patrol planner above it.
     grid: GridConfig = field(default_factory=GridConfig)
     explorer: ExplorerConfig = field(default_factory=ExplorerConfig)
+    # When a known hazard in view but undetected is reported gone (perception.absence).
+    absence: AbsenceConfig = field(default_factory=AbsenceConfig)
 
     def __post_init__(self) -> None:
         check(self.sensor_wait_timeout_s > 0, "sensor_wait_timeout_s", "must be > 0")

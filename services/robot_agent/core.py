@@ -20,12 +20,15 @@ from services.robot_agent.exploration import Explorer
 from services.robot_agent.mapping import FloorObjects, OccupancyGrid
 from services.robot_agent.motion import MotionController
 from services.robot_agent.perception import (
+    AbsenceMonitor,
     FeatureExtractor,
     FeatureMap,
     HazardDetector,
     HazardTracker,
     PlacementEvent,
     PlacementValidator,
+    SeenBox,
+    WatchedHazard,
     console_level,
     floor_boundary,
     laplacian_edges,
@@ -124,6 +127,9 @@ class AgentCore:
         self._placement_alerts = 0
         # Toy track id -> [alert id, seq, last publication t_s, observations then, info].
         self._misplaced: dict[int, list] = {}
+        # Known hazards in view but not detected: "gone" reports (the registry's "cleared").
+        self.absence = AbsenceMonitor(plan, cfg.absence)
+        self._gone_reports = 0
         self.last_edges: np.ndarray | None = None
         self.last_detections: list = []
         self.sync = TickSync()
@@ -184,13 +190,15 @@ class AgentCore:
         pose = tuple(float(v) for v in self.ekf.pose)
         yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
         observations = []
+        seen = []
         self.last_detections = self.detector.detect(frame.image, frame.t_s)
         for det in self.last_detections:
             loc = locate_full(det, pose, yaw, pitch, intr, self.ekf.cov)
             if loc is not None:
                 observations.append((det.kind, loc))  # split covariance: see the tracker
+            seen.append(SeenBox(det.kind, det.bbox, None if loc is None else tuple(loc.xy)))
         self.floor_objects.observe(frame.t_s, [(k, loc.xy) for k, loc in observations])
-        alerts = []
+        alerts = self._gone_alerts(frame, pose, intr, seen)
         events = self.tracker.update(frame.t_s, observations)
         # The tracker's console holds every line of this update, the red-object one included.
         for line in self.tracker.console:
@@ -225,6 +233,53 @@ class AgentCore:
             self.grid.update_camera(pose, *self.last_boundary, frame.t_s)
         if self.placement is not None:
             alerts += self._placement(frame, pose, intr)
+        return alerts
+
+    def _gone_alerts(self, frame: CameraFrame, pose, intr: Intrinsics, seen) -> list[Alert]:
+        """Known hazards in view and not detected for many frames: "gone" alerts."""
+        watched = [
+            WatchedHazard(h.hazard_id, h.hazard_type, (h.x_m, h.y_m), h.last_seen_t_s)
+            for h in self.known_hazards.values()
+        ]
+        reports = self.absence.update(
+            frame.t_s,
+            pose,
+            frame.head_yaw_rad,
+            frame.head_pitch_rad,
+            intr,
+            watched,
+            seen,
+            self.sonar,
+        )
+        alerts = []
+        for r in reports:
+            self._gone_reports += 1
+            hz = self.known_hazards[r.hazard_id]
+            line = (
+                f"{r.hazard_type.capitalize()} hazard {r.hazard_id} at ({r.xy[0]:.2f}, "
+                f"{r.xy[1]:.2f}) not seen in {r.missed_frames} frames: reported gone"
+            )
+            self._pending_logs.append(("INFO", line))
+            self._pending_info.append(line)
+            alerts.append(
+                Alert(
+                    robot_id=self.robot_id,
+                    alert_id=f"{self.robot_id}-g{self._gone_reports}",
+                    seq=0,
+                    tick=frame.tick,
+                    t_s=frame.t_s,
+                    hazard_type=r.hazard_type,
+                    x_m=float(r.xy[0]),
+                    y_m=float(r.xy[1]),
+                    cov=list(hz.cov),
+                    confidence=1.0,
+                    observations=r.missed_frames,
+                    status="gone",
+                    info=line,
+                    hazard_id=r.hazard_id,
+                    missed_since_t_s=r.missed_since_t_s,
+                )
+            )
         return alerts
 
     def _placement(self, frame: CameraFrame, pose, intr: Intrinsics) -> list[Alert]:

@@ -72,8 +72,7 @@ class FakeRobot:
 
 
 def make_alert(robot, n, seq, x, y, kind="fire", obs=1, var=0.01, t=1.0):
-    return Alert(robot, f"{robot}-{n}", seq, int(t * 20), t, kind, x, y, [var, 0, 0, var],
-                 0.8, obs)
+    return Alert(robot, f"{robot}-{n}", seq, int(t * 20), t, kind, x, y, [var, 0, 0, var], 0.8, obs)
 
 
 def query(session, selector: str) -> list[tuple[str, Hazard]]:
@@ -114,8 +113,9 @@ def test_two_robots_one_object_one_hazard_and_filtered_queries(net, registry):
     r1.send(make_alert("r1", 1, 0, 1.00, 2.00))
     r2.send(make_alert("r2", 1, 0, 1.08, 1.95, var=0.02))
     r1.send(make_alert("r1", 2, 0, 4.0, 0.5, kind="bottle"))
-    hz = watch.wait_for(lambda h: "fire-1" in h and h["fire-1"].robots == ["r1", "r2"]
-                        and "bottle-1" in h)
+    hz = watch.wait_for(
+        lambda h: "fire-1" in h and h["fire-1"].robots == ["r1", "r2"] and "bottle-1" in h
+    )
     assert set(hz) == {"fire-1", "bottle-1"}
     assert hz["fire-1"].state == "confirmed" and hz["bottle-1"].state == "tentative"
     assert 1.0 < hz["fire-1"].x_m < 1.08
@@ -125,8 +125,9 @@ def test_two_robots_one_object_one_hazard_and_filtered_queries(net, registry):
     every = query(s, keys.hazards_all())
     assert sorted(k for k, _ in every) == [keys.hazard("bottle-1"), keys.hazard("fire-1")]
     assert all(k == keys.hazard(h.hazard_id) for k, h in every)
-    assert [h.hazard_id for _, h in query(s, "home/hazards/**?type=fire;state=confirmed")] == \
-        ["fire-1"]
+    assert [h.hazard_id for _, h in query(s, "home/hazards/**?type=fire;state=confirmed")] == [
+        "fire-1"
+    ]
     assert query(s, "home/hazards/**?type=bottle;state=confirmed") == []
     both = query(s, "home/hazards/**?state=tentative|confirmed")
     assert sorted(h.hazard_id for _, h in both) == ["bottle-1", "fire-1"]
@@ -135,12 +136,62 @@ def test_two_robots_one_object_one_hazard_and_filtered_queries(net, registry):
     assert errs and "lava" in errs[0].payload.to_string()
 
 
+def test_gone_alert_clears_a_hazard_and_the_change_is_published_on_its_key(net, registry):
+    _, s = net
+    got: list[Hazard] = []
+    cond = threading.Condition()
+
+    def on(sample) -> None:
+        with cond:
+            got.append(Hazard.decode(sample.payload.to_bytes()))
+            cond.notify_all()
+
+    sub = s.declare_subscriber(keys.hazard("fire-1"), on)  # the hazard's own key
+    r1, r2 = FakeRobot(s, "r1"), FakeRobot(s, "r2")
+    r1.send(make_alert("r1", 1, 0, 3.0, 2.0, obs=5, t=10.0))
+    with cond:
+        assert cond.wait_for(lambda: got and got[-1].state == "confirmed", 10.0), got
+    # r2 looked for it from t = 12 s on and never detected it: it reports it gone.
+    r2.send(
+        Alert(
+            "r2",
+            "r2-g1",
+            0,
+            290,
+            14.5,
+            "fire",
+            3.0,
+            2.0,
+            [0.01, 0, 0, 0.01],
+            1.0,
+            25,
+            status="gone",
+            hazard_id="fire-1",
+            missed_since_t_s=12.0,
+        )
+    )
+    with cond:
+        assert cond.wait_for(lambda: got[-1].state == "cleared", 10.0), got
+    assert got[-1].robots == ["r1"] and "r2" not in got[-1].robots
+    r2.drain()  # the gone alert is acknowledged like any other
+    assert [h.state for _, h in query(s, "home/hazards/**?state=cleared")] == ["cleared"]
+    # r1 sees it again later: re-opened, published on the same key.
+    r1.send(make_alert("r1", 1, 1, 3.0, 2.0, obs=7, t=20.0))
+    with cond:
+        assert cond.wait_for(lambda: got[-1].state == "confirmed", 10.0), got
+    r1.drain()
+    sub.undeclare()
+
+
 def test_malformed_alerts_are_counted_and_the_service_goes_on(net, registry):
     _, s = net
     watch = Watch(s)
     good = make_alert("r1", 1, 0, 3.0, 3.0, kind="plate")
-    bad = [b"not json", b'{"schema":"nao-home/alert","v":1}',
-           good.encode().replace(b'"v":1', b'"v":9')]
+    bad = [
+        b"not json",
+        b'{"schema":"nao-home/alert","v":1}',
+        good.encode().replace(b'"v":1', b'"v":9'),
+    ]
     for payload in bad:
         s.put(keys.alert("r1"), payload)
     s.put(keys.alert("r2"), good.encode())  # r2's key but r1's alert: rejected

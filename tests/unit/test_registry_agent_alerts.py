@@ -12,7 +12,7 @@ from services.hazard_registry.fusion import FusionParams, HazardFusion, _mahalan
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
 from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
-from shared.messages import CameraFrame, ImuBatch, OdometryIncrement
+from shared.messages import Alert, CameraFrame, Hazard, ImuBatch, OdometryIncrement
 from shared.robot_model import NAO
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
@@ -74,3 +74,65 @@ def test_toy_seen_near_and_far_is_one_registry_hazard():
     w, v = np.linalg.eigh(c)
     assert math.sqrt(w[1]) > 2.5 * math.sqrt(w[0])
     assert abs(v[0, 1]) > 0.9  # major axis along x, the viewing direction
+
+
+def _hazard(hid, kind, xy, last_seen):
+    return Hazard(
+        hid,
+        kind,
+        "confirmed",
+        xy[0],
+        xy[1],
+        [0.01, 0.0, 0.0, 0.01],
+        0.9,
+        10,
+        ["nao2"],
+        1.0,
+        last_seen,
+        3,
+        "",
+    )
+
+
+def _look(core, things, ticks, pose=(1.5, 1.5, 0.0), pitch=0.35):
+    intr = default_intrinsics()
+    alerts = []
+    for k in ticks:
+        core.on_odometry(OdometryIncrement("nao1", k, k * DT, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        core.on_imu(
+            ImuBatch(
+                "nao1", k, k * DT, [k * DT], [(0.0, 0.0, 0.0)], [(0.0, 0.0, 9.81)], 0.0, 0.0, 0.0
+            )
+        )
+        img = paint(things, pose, 0.0, pitch, intr, np.random.default_rng(k))
+        frame = CameraFrame(
+            "nao1", k, k * DT, 0.0, pitch, NAO.fovy_deg(320, 240), (0.05, 0.0, 0.52), img
+        )
+        alerts += core.on_camera(frame)
+    return alerts
+
+
+def test_agent_reports_a_known_hazard_gone_only_when_it_is_not_there():
+    sc = load_scenario(DEFAULT_SCENARIO)
+    ticks = range(100, 160, 2)  # 30 frames, 3 s, from t = 5 s
+    # Another robot's bottle, 2 m ahead, last seen at t = 1 s.
+    there = AgentCore("nao1", AgentConfig(), (1.5, 1.5), 0.0, sc.plan("nao1"))
+    there.on_hazard(_hazard("bottle-1", "bottle", (3.5, 1.5), 1.0))
+    seen = _look(there, [Thing("bottle_lying", (3.5, 1.5))], ticks)
+    assert not [a for a in seen if a.status == "gone"]
+    gone_core = AgentCore("nao1", AgentConfig(), (1.5, 1.5), 0.0, sc.plan("nao1"))
+    gone_core.on_hazard(_hazard("bottle-1", "bottle", (3.5, 1.5), 1.0))
+    (g,) = _look(gone_core, [], ticks)
+    assert (g.status, g.hazard_id, g.hazard_type, g.robot_id) == (
+        "gone",
+        "bottle-1",
+        "bottle",
+        "nao1",
+    )
+    assert g.missed_since_t_s == 5.0 and g.observations == 20 and g.alert_id == "nao1-g1"
+    # The registry clears it on that report (nobody saw it since 1 s).
+    fusion = HazardFusion()
+    fusion.ingest(
+        Alert("nao2", "nao2-1", 0, 20, 1.0, "bottle", 3.5, 1.5, [0.01, 0, 0, 0.01], 0.8, 10)
+    )
+    assert fusion.ingest(g).changed[0].state == "cleared"
