@@ -19,7 +19,7 @@ from pathlib import Path
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
-from shared import fastencode, keys
+from shared import fastcodec, fastencode, keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
 from shared.messages import (
@@ -104,15 +104,20 @@ class AgentService:
             msg = (
                 CameraFrame.decode(payload)
                 if kind == "camera"
-                else _SENSOR_TYPES[kind].decode(payload)
+                else fastcodec.decode(_SENSOR_TYPES[kind], payload)
             )
             if msg.robot_id != rid:
                 raise DecodeError("robot_id", f"{msg.robot_id!r} on {rid}'s key")
             self.inbox.put((kind, msg))
 
         ctx.subscribe(keys.sensors_of(rid), on_sensor)
-        ctx.subscribe(keys.clock(), lambda k, p: self.inbox.put(("clock", ClockTick.decode(p))))
-        ctx.subscribe(keys.hazards_all(), lambda k, p: self.inbox.put(("hazard", Hazard.decode(p))))
+        ctx.subscribe(
+            keys.clock(), lambda k, p: self.inbox.put(("clock", fastcodec.decode(ClockTick, p)))
+        )
+        ctx.subscribe(
+            keys.hazards_all(),
+            lambda k, p: self.inbox.put(("hazard", fastcodec.decode(Hazard, p))),
+        )
         ctx.subscribe(
             keys.hazard_ack(rid), lambda k, p: self.inbox.put(("ack", AlertAck.decode(p)))
         )

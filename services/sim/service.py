@@ -27,7 +27,7 @@ from services.sim.config import SimConfig
 from services.sim.engine import RobotSensors, Simulation
 from services.sim.lockstep import CommandInbox
 from services.sim.output import jitter_ms, summary_ms, write_outputs
-from shared import keys
+from shared import fastcodec, keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load, with_overrides
 from shared.messages import CAMERA_ENCODING, ClockTick, MotionCommand
@@ -118,7 +118,7 @@ class SimService:
 
     # --- callbacks --------------------------------------------------------------------------
     def _on_cmd(self, key: str, payload: bytes) -> None:
-        cmd = MotionCommand.decode(payload)
+        cmd = fastcodec.decode(MotionCommand, payload)
         if keys.robot_of(key) != cmd.robot_id:
             raise DecodeError("robot_id", f"command for {cmd.robot_id!r} arrived on {key}")
         self.inbox.put(cmd)
