@@ -178,6 +178,22 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     }
 
 
+def thread_cpu_s() -> dict[str, float]:
+    """CPU seconds per thread name of this process (Linux /proc; {} elsewhere): where the
+    viewer's CPU goes besides its own worker (Zenoh's receive threads, Rerun's encoders)."""
+    out: dict[str, float] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for stat in Path("/proc/self/task").glob("*/stat"):
+        try:
+            text = stat.read_text()
+        except OSError:
+            continue  # the thread ended meanwhile
+        name = text[text.index("(") + 1 : text.rindex(")")]
+        f = text[text.rindex(")") + 2 :].split()
+        out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / tick  # utime + stime
+    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
 def _clock_handler(
     ctx: ServiceContext, recorder: Recorder, pump: OrderedPump
 ) -> Callable[[str, bytes], None]:
@@ -201,7 +217,10 @@ def _clock_handler(
                 "INFO",
                 f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
                 f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
-                f"cpu {cpu:.1f} s ({cpu - first[0]:.2f} s since the first tick)",
+                f"cpu {cpu:.1f} s ({cpu - first[0]:.2f} s since the first tick; worker "
+                f"{pump.cpu_s():.2f} s; by thread: "
+                + ", ".join(f"{n} {c:.2f}" for n, c in list(thread_cpu_s().items())[:6])
+                + ")",
             )
 
     return h

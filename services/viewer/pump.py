@@ -10,6 +10,7 @@ everything published before it.
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -43,6 +44,16 @@ class OrderedPump:
         n = self._q.qsize()
         if n > self.max_backlog:
             self.max_backlog = n
+
+    def cpu_s(self) -> float:
+        """CPU seconds the worker thread has used (0 where the platform cannot tell)."""
+        tid = self._thread.native_id
+        try:
+            text = open(f"/proc/self/task/{tid}/stat").read()  # noqa: SIM115, PTH123
+        except OSError:
+            return 0.0
+        f = text[text.rindex(")") + 2 :].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
     @property
     def backlog(self) -> int:
