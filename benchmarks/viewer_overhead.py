@@ -5,10 +5,17 @@ Runs the supervisor on the same scenario, seed and duration with the viewer and 
 hits both configurations alike, and compares the sim's own real-time factor
 (``sim_stats.json``: sim time / wall time of the stepping loop, startup excluded). Prints a
 table and writes JSON (per run: real-time factor, lockstep timeouts, recording size and
-MB per sim-minute, the viewer's own CPU seconds from its last log line; per configuration:
-median, min, max; overhead = 1 - median_with / median_without).
+MB per sim-minute, the viewer's own CPU seconds from its last log line -- in all, and since
+the first tick, i.e. without its ~1 s of startup; per configuration: median, min, max;
+overhead = 1 - median_with / median_without).
 
-``python -m benchmarks.viewer_overhead --duration 20 --pairs 2 --out runs/viewer-overhead``
+The default is short (one pair of 10 s runs, about a minute on 2 cores); for a number worth
+quoting use an idle machine and e.g. ``--duration 60 --pairs 3``:
+
+``python -m benchmarks.viewer_overhead [--duration 10] [--pairs 1] [--out viewer_overhead]``
+
+For the viewer's CPU alone, repeatable and without the sim, record a trace and replay it:
+``NAO_VIEWER_TRACE=t.bin nao-home run ...`` then ``python -m services.viewer.replay t.bin``.
 """
 
 from __future__ import annotations
@@ -31,6 +38,22 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+_CPU = re.compile(
+    r"run finished.*; cpu (?P<total>[0-9.]+) s"
+    r"(?: \((?P<steady>[0-9.]+) s since the first tick(?:; worker (?P<worker>[0-9.]+) s)?)?"
+)
+
+
+def parse_viewer_cpu(log_text: str) -> dict:
+    """The viewer's CPU seconds from its final log line: total, since the first tick, worker
+    thread (None where the line does not say)."""
+    matches = list(_CPU.finditer(log_text))
+    found = matches[-1] if matches else None  # the last run's line
+    if found is None:
+        return {"total": None, "steady": None, "worker": None}
+    return {k: None if v is None else float(v) for k, v in found.groupdict().items()}
 
 
 def run_once(
@@ -81,11 +104,11 @@ def run_once(
     rrd = out / "recording.rrd"
     size_mb = rrd.stat().st_size / 1e6 if rrd.is_file() else None
     sim_s = float(stats["sim_time_s"])
-    viewer_cpu = None
     log = out / "logs" / "viewer.log"
-    if viewer and log.is_file():  # the viewer's final line: "... cpu <s> s"
-        m = re.search(r"run finished.*; cpu ([0-9.]+) s", log.read_text(errors="replace"))
-        viewer_cpu = float(m.group(1)) if m else None
+    cpu = {"total": None, "steady": None, "worker": None}
+    if viewer and log.is_file():
+        cpu = parse_viewer_cpu(log.read_text(errors="replace"))
+    viewer_cpu, steady = cpu["total"], cpu["steady"]
     return {
         "viewer": viewer,
         "out": str(out),
@@ -97,6 +120,9 @@ def run_once(
         "lockstep_timeouts": stats.get("lockstep_timeouts"),
         "viewer_cpu_s": viewer_cpu,
         "viewer_cpu_s_per_sim_s": None if viewer_cpu is None else round(viewer_cpu / sim_s, 3),
+        "viewer_cpu_steady_s": steady,
+        "viewer_worker_cpu_s": cpu["worker"],
+        "viewer_cpu_steady_s_per_sim_s": None if steady is None else round(steady / sim_s, 3),
         "rrd_mb": None if size_mb is None else round(size_mb, 3),
         "rrd_mb_per_sim_min": None if size_mb is None else round(size_mb / sim_s * 60.0, 3),
     }
@@ -120,6 +146,10 @@ def summarize(runs: list[dict]) -> dict:
         out["spread_without"] = round(
             (out["without_viewer"]["max_rtf"] - out["without_viewer"]["min_rtf"]) / wo, 4
         )
+    for key in ("viewer_cpu_s_per_sim_s", "viewer_cpu_steady_s_per_sim_s"):
+        vals = [r[key] for r in runs if r.get(key) is not None]
+        if vals:
+            out[key] = statistics.median(vals)
     sizes = [r["rrd_mb_per_sim_min"] for r in runs if r["rrd_mb_per_sim_min"] is not None]
     if sizes:
         out["rrd_mb_per_sim_min"] = statistics.median(sizes)
@@ -127,12 +157,55 @@ def summarize(runs: list[dict]) -> dict:
     return out
 
 
+def _f(v, fmt: str) -> str:
+    return "-" if v is None else format(v, fmt)
+
+
+def table(runs: list[dict], summary: dict) -> str:
+    """The runs, the configurations and the verdict as aligned text."""
+    lines = [
+        f"{'run':22s} {'RTF':>6s} {'timeouts':>8s} {'rrd MB':>7s} {'viewer cpu s':>12s}"
+        f" {'in run s':>8s} {'s/sim s':>7s}"
+    ]
+    for r in runs:
+        lines.append(
+            f"{Path(r['out']).name:22s} {r['real_time_factor']:6.3f} "
+            f"{_f(r['lockstep_timeouts'], 'd'):>8s} {_f(r['rrd_mb'], '.2f'):>7s} "
+            f"{_f(r['viewer_cpu_s'], '.1f'):>12s} {_f(r.get('viewer_cpu_steady_s'), '.2f'):>8s} "
+            f"{_f(r.get('viewer_cpu_steady_s_per_sim_s'), '.3f'):>7s}"
+        )
+    lines += ["", f"{'configuration':16s} {'n':>2s} {'median RTF':>10s} {'min':>7s} {'max':>7s}"]
+    for name in ("with_viewer", "without_viewer"):
+        c = summary.get(name)
+        if c:
+            lines.append(
+                f"{name:16s} {c['n']:2d} {c['median_rtf']:10.3f} {c['min_rtf']:7.3f} "
+                f"{c['max_rtf']:7.3f}"
+            )
+    if summary.get("overhead") is not None:
+        lines.append(
+            f"overhead (1 - with/without, medians): {100 * summary['overhead']:.1f} % "
+            f"(spread without the viewer: {100 * summary['spread_without']:.1f} %)"
+        )
+    if "rrd_mb_per_sim_min" in summary:
+        lines.append(
+            f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
+            f"{summary['rrd_mb_10_min_extrapolated']} MB for 10 minutes"
+        )
+    if "viewer_cpu_s_per_sim_s" in summary:
+        lines.append(
+            f"viewer CPU per sim second (median): {summary['viewer_cpu_s_per_sim_s']:.3f} s in all, "
+            f"{_f(summary.get('viewer_cpu_steady_s_per_sim_s'), '.3f')} s after startup"
+        )
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m benchmarks.viewer_overhead", description=__doc__.split("\n")[0]
     )
-    p.add_argument("--duration", type=float, default=20.0, help="sim seconds per run")
-    p.add_argument("--pairs", type=int, default=2, help="A B pairs (viewer, no viewer)")
+    p.add_argument("--duration", type=float, default=10.0, help="sim seconds per run")
+    p.add_argument("--pairs", type=int, default=1, help="A B pairs (viewer, no viewer)")
     p.add_argument("--seed", type=int, default=None)
     p.add_argument("--scenario", default=None)
     p.add_argument("--out", default="viewer_overhead", help="folder for runs and the JSON")
@@ -153,28 +226,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     summary = summarize(runs)
     print()
-    print(f"{'configuration':16s} {'n':>2s} {'median RTF':>10s} {'min':>7s} {'max':>7s}")
-    for name in ("with_viewer", "without_viewer"):
-        s = summary.get(name)
-        if s:
-            print(
-                f"{name:16s} {s['n']:2d} {s['median_rtf']:10.3f} {s['min_rtf']:7.3f} "
-                f"{s['max_rtf']:7.3f}"
-            )
-    if "overhead" in summary:
-        print(
-            f"overhead (1 - with/without, medians): {100 * summary['overhead']:.1f} % "
-            f"(spread without the viewer: {100 * summary['spread_without']:.1f} %)"
-        )
-    if "rrd_mb_per_sim_min" in summary:
-        print(
-            f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
-            f"{summary['rrd_mb_10_min_extrapolated']} MB for 10 minutes"
-        )
-    cpu = [r["viewer_cpu_s_per_sim_s"] for r in runs if r["viewer_cpu_s_per_sim_s"] is not None]
-    if cpu:
-        summary["viewer_cpu_s_per_sim_s"] = statistics.median(cpu)
-        print(f"viewer CPU: {summary['viewer_cpu_s_per_sim_s']:.3f} s per sim second (median)")
+    print(table(runs, summary))
     result = {
         "duration_s": a.duration,
         "pairs": a.pairs,

@@ -1,0 +1,56 @@
+"""benchmarks/viewer_overhead.py's pure parts: the viewer's CPU read from its log line (new
+and old forms), the summary's overhead and medians, and the printed table."""
+
+from __future__ import annotations
+
+import pytest
+
+from benchmarks.viewer_overhead import parse_viewer_cpu, summarize, table
+
+LINE = (
+    "viewer: run finished at tick 400; recorded camera=202; bad input 0; max backlog 23; "
+    "cpu 3.2 s (2.00 s since the first tick; worker 1.14 s; by thread: python 2.05, rx-0 0.24)"
+)
+
+
+def _run(name: str, viewer: bool, rtf: float, cpu=None, steady=None) -> dict:
+    return {
+        "out": f"/x/{name}",
+        "viewer": viewer,
+        "real_time_factor": rtf,
+        "lockstep_timeouts": 0,
+        "rrd_mb": 2.4 if viewer else None,
+        "rrd_mb_per_sim_min": 7.2 if viewer else None,
+        "viewer_cpu_s": cpu,
+        "viewer_cpu_s_per_sim_s": None if cpu is None else cpu / 20,
+        "viewer_cpu_steady_s": steady,
+        "viewer_cpu_steady_s_per_sim_s": None if steady is None else steady / 20,
+    }
+
+
+def test_viewer_cpu_is_read_from_its_final_line():
+    assert parse_viewer_cpu("noise\n" + LINE + "\n") == {
+        "total": 3.2,
+        "steady": 2.0,
+        "worker": 1.14,
+    }
+    old = "viewer: run finished at tick 9; recorded x=1; bad input 0; cpu 2.8 s"
+    assert parse_viewer_cpu(old) == {"total": 2.8, "steady": None, "worker": None}
+    assert parse_viewer_cpu("no such line") == {"total": None, "steady": None, "worker": None}
+
+
+def test_summary_and_table():
+    runs = [
+        _run("0_viewer", True, 0.54, 3.2, 2.0),
+        _run("0_noviewer", False, 0.60),
+        _run("1_viewer", True, 0.58, 3.0, 1.8),
+        _run("1_noviewer", False, 0.62),
+    ]
+    s = summarize(runs)
+    assert s["overhead"] == pytest.approx(1 - 0.56 / 0.61, abs=1e-4)
+    assert s["viewer_cpu_steady_s_per_sim_s"] == pytest.approx(0.095)
+    assert s["rrd_mb_10_min_extrapolated"] == 72.0
+    text = table(runs, s)
+    assert "0_viewer" in text and "1_noviewer" in text and "overhead" in text
+    assert "0.095 s after startup" in text
+    assert text.count("\n") >= 8
