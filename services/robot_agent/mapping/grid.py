@@ -107,6 +107,9 @@ def segment_distance(xx: np.ndarray, yy: np.ndarray, a, b) -> np.ndarray:
     return np.hypot(xx - ax - t * dx, yy - ay - t * dy)
 
 
+_HALF_DIAG = 0.7072  # a cell's half diagonal in cells, rounded up (sqrt(2) / 2 = 0.70711)
+
+
 class OccupancyGrid:
     def __init__(self, bounds: tuple[float, float, float, float], cfg: GridConfig | None = None):
         self.cfg = cfg or GridConfig()
@@ -128,6 +131,21 @@ class OccupancyGrid:
         r = int(math.ceil((NAO.sonar_max_range_m + 2 * self.cfg.sonar_hit_tol_m) / res)) + 1
         oy, ox = np.mgrid[-r : r + 1, -r : r + 1]
         self._off = np.stack([ox.ravel(), oy.ravel()], 1)
+        # The same offsets sorted by distance, with their direction and how far the direction
+        # to a cell's centre can differ from it (the sensor lies anywhere in its own cell):
+        # update_sonar takes the cells that can be in range and in a cone from these before
+        # computing exact ranges and bearings (which then decide, as over the full square).
+        d_off = np.hypot(self._off[:, 0], self._off[:, 1])
+        order = np.argsort(d_off, kind="stable")
+        self._soff = self._off[order]
+        self._soff_r = d_off[order] * res - _HALF_DIAG * res  # lower bound of a cell's range
+        self._soff_ang = np.arctan2(self._soff[:, 1], self._soff[:, 0])
+        with np.errstate(divide="ignore"):
+            self._soff_slack = np.where(
+                d_off[order] > _HALF_DIAG,
+                np.arcsin(np.minimum(1.0, _HALF_DIAG / np.maximum(d_off[order], 1e-9))),
+                np.pi,
+            )
         fr = int(math.ceil(self.cfg.footprint_radius_m / res))
         fy, fx = np.mgrid[-fr : fr + 1, -fr : fr + 1]
         keep = np.hypot(fx, fy) * res <= self.cfg.footprint_radius_m
@@ -143,8 +161,10 @@ class OccupancyGrid:
     # --- geometry -------------------------------------------------------------------------
     def cell_of(self, x: float, y: float) -> tuple[int, int]:
         """(ix, iy) of a world point (may be outside the grid)."""
-        return (int(math.floor((x - self.origin[0]) / self.res)),
-                int(math.floor((y - self.origin[1]) / self.res)))
+        return (
+            int(math.floor((x - self.origin[0]) / self.res)),
+            int(math.floor((y - self.origin[1]) / self.res)),
+        )
 
     def inside(self, ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
         return (ix >= 0) & (ix < self.width) & (iy >= 0) & (iy < self.height)
@@ -178,8 +198,10 @@ class OccupancyGrid:
             yaw = math.radians(f.yaw_deg)
             cs, sn = math.cos(yaw), math.sin(yaw)
             hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
-            poly = [(f.center_m[0] + cs * dx - sn * dy, f.center_m[1] + sn * dx + cs * dy)
-                    for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))]
+            poly = [
+                (f.center_m[0] + cs * dx - sn * dy, f.center_m[1] + sn * dx + cs * dy)
+                for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+            ]
             m = _polygon_mask(self.xx, self.yy, poly) & (prior == 0)
             prior[m] = c.prior_furniture
         # Outside every room (behind the outer walls) is not floor.
@@ -196,21 +218,36 @@ class OccupancyGrid:
         cx, cy = self.cell_of(x, y)
         self._apply(cx + self._foot[:, 0], cy + self._foot[:, 1], self.cfg.footprint_free)
 
-    def update_sonar(self, pose, left_m: float | None, right_m: float | None, t_s: float,
-                     max_range_m: float = NAO.sonar_max_range_m) -> None:
+    def update_sonar(
+        self,
+        pose,
+        left_m: float | None,
+        right_m: float | None,
+        t_s: float,
+        max_range_m: float = NAO.sonar_max_range_m,
+    ) -> None:
         self.t_s = t_s
         x, y, th = pose
         sx = x + NAO.sonar_forward_m * math.cos(th)
         sy = y + NAO.sonar_forward_m * math.sin(th)
         cx, cy = self.cell_of(sx, sy)
-        ix, iy = cx + self._off[:, 0], cy + self._off[:, 1]
-        dx = self.origin[0] + (ix + 0.5) * self.res - sx
-        dy = self.origin[1] + (iy + 0.5) * self.res - sy
-        rng = np.hypot(dx, dy)
-        bearing = np.arctan2(dy, dx) - th
         half = math.radians(NAO.sonar_cone_deg) / 2
         c = self.cfg
         for side, reading in ((1.0, left_m), (-1.0, right_m)):
+            # Candidates: cells that can lie within the reach of this reading's tests and
+            # within the cone (bounds with slack); the exact tests below decide.
+            reach = (
+                c.sonar_noecho_range_m if reading is None else float(reading) + c.sonar_hit_tol_m
+            )
+            n = int(np.searchsorted(self._soff_r, reach + 1e-9, "right"))
+            axis = th + side * math.radians(NAO.sonar_yaw_deg)
+            dang = np.abs((self._soff_ang[:n] - axis + math.pi) % (2 * math.pi) - math.pi)
+            cand = np.nonzero(dang <= half + self._soff_slack[:n] + 1e-6)[0]
+            ix, iy = cx + self._soff[cand, 0], cy + self._soff[cand, 1]
+            dx = self.origin[0] + (ix + 0.5) * self.res - sx
+            dy = self.origin[1] + (iy + 0.5) * self.res - sy
+            rng = np.hypot(dx, dy)
+            bearing = np.arctan2(dy, dx) - th
             rel = (bearing - side * math.radians(NAO.sonar_yaw_deg) + math.pi) % (2 * math.pi)
             in_cone = np.abs(rel - math.pi) <= half
             if reading is None:
@@ -233,8 +270,10 @@ class OccupancyGrid:
                 # Explained: a planned wall/furniture cell still held occupied, or a cell
                 # beyond what sonar alone can reach (camera-confirmed). Sonar-only cells do
                 # not explain (an unmapped obstacle must still build up).
-                if ((lo_arc > c.sonar_occ_cap)
-                        | (self.prior_occ[aiy, aix] & (lo_arc >= c.known_logodds))).any():
+                if (
+                    (lo_arc > c.sonar_occ_cap)
+                    | (self.prior_occ[aiy, aix] & (lo_arc >= c.known_logodds))
+                ).any():
                     continue
             cand = self.logodds[aiy, aix] > -c.known_logodds
             if not cand.any():
@@ -245,8 +284,9 @@ class OccupancyGrid:
             room = np.clip(c.sonar_occ_cap - self.logodds[aiy, aix], 0.0, occ)
             self._apply(aix, aiy, room)
 
-    def update_camera(self, pose, obstacles_robot: np.ndarray, free_ends_robot: np.ndarray,
-                      t_s: float) -> None:
+    def update_camera(
+        self, pose, obstacles_robot: np.ndarray, free_ends_robot: np.ndarray, t_s: float
+    ) -> None:
         """``obstacles_robot`` (M, 2) and ``free_ends_robot`` (K, 2): robot-frame floor points
         from :func:`perception.floor_boundary`."""
         self.t_s = t_s
@@ -255,7 +295,9 @@ class OccupancyGrid:
 
         def world(p: np.ndarray) -> np.ndarray:
             p = np.asarray(p, float).reshape(-1, 2)
-            return np.column_stack([x + cs * p[:, 0] - sn * p[:, 1], y + sn * p[:, 0] + cs * p[:, 1]])
+            return np.column_stack(
+                [x + cs * p[:, 0] - sn * p[:, 1], y + sn * p[:, 0] + cs * p[:, 1]]
+            )
 
         c = self.cfg
         ends = world(free_ends_robot)
@@ -297,7 +339,9 @@ class OccupancyGrid:
             ok = self.inside(ix, iy)
             ix, iy = ix[ok], iy[ok]
             known_free = self.logodds[iy, ix] <= -c.known_logodds
-            self._apply(ix, iy, np.where(known_free, c.camera_occ * c.camera_occ_on_free, c.camera_occ))
+            self._apply(
+                ix, iy, np.where(known_free, c.camera_occ * c.camera_occ_on_free, c.camera_occ)
+            )
 
     def mark_disc(self, x: float, y: float, radius_m: float, delta: float, t_s: float) -> None:
         """Evidence on a disc (e.g. a tracked object on the floor the sonar cannot see)."""
