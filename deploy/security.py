@@ -6,7 +6,8 @@ allows each user exactly its own keys, built from :mod:`shared.keys`:
 
 - the sim alone publishes sensors, the clock and ground truth; it reads the commands;
 - an agent publishes only ``home/robot/<id>/{cmd,pose,map,log,alert}``, reads only its own
-  sensors, the clock, the merged hazards and its acknowledgements, never ``home/truth/**``;
+  sensors, the clock, the merged hazards, its acknowledgements and the other robots' pose
+  estimates (to mask their bodies out of its detections), never ``home/truth/**``;
 - the registry alone publishes ``home/hazards/**`` and the acknowledgements;
 - the viewer and the operator only read; the supervisor (when the router is a process of
   its own) reads the clock and the liveliness tokens.
@@ -82,6 +83,7 @@ def roles(robot_ids: list[str]) -> list[Role]:
                 keys.clock(),
                 keys.hazards_all(),
                 keys.hazard_ack(rid),
+                keys.pose_all(),  # teammates' bodies are masked out of the hazard detections
             ],
             tokens=[keys.alive(rid)],
             queries=[keys.hazards_all()],

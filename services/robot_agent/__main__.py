@@ -34,6 +34,7 @@ from shared.messages import (
     LogLine,
     OccupancyGrid,
     OdometryIncrement,
+    PoseEstimate,
     SonarReading,
 )
 from shared.outbox import AlertOutbox
@@ -121,6 +122,13 @@ class AgentService:
         ctx.subscribe(
             keys.hazard_ack(rid), lambda k, p: self.inbox.put(("ack", AlertAck.decode(p)))
         )
+
+        def on_pose(key: str, payload: bytes) -> None:
+            msg = fastcodec.decode(PoseEstimate, payload)
+            if msg.robot_id != rid:  # our own pose comes back too: not a teammate
+                self.inbox.put(("teammate", msg))
+
+        ctx.subscribe(keys.pose_all(), on_pose)
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             ckpt = self.checkpoint_path()
@@ -215,6 +223,8 @@ class AgentService:
             line = core.on_hazard(msg)
             if line and self._clock is not None:
                 self.console(self._clock.tick, self._clock.t_s, "INFO", line)
+        elif kind == "teammate":
+            core.on_teammate_pose(msg)
         elif kind == "ack":
             if msg.robot_id == self.rid:
                 self.outbox.ack(msg)

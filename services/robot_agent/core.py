@@ -34,6 +34,7 @@ from services.robot_agent.perception import (
     laplacian_edges,
     locate_full,
 )
+from services.robot_agent.perception.teammates import TeammateMask
 from shared.messages import (
     HAZARD_TYPES,
     Alert,
@@ -121,6 +122,10 @@ class AgentCore:
         self._obstacle_stops = 0
         self.detector = HazardDetector(cfg.perception)
         self.tracker = HazardTracker(cfg.perception, robot_id)
+        # The other robots' published poses: their coloured bodies are not hazards.
+        self.teammates = TeammateMask(robot_id, cfg.teammates)
+        self.teammate_detections = 0
+        self._teammate_logged: dict[str, float] = {}
         self.features = FeatureExtractor()
         self.feature_map = FeatureMap()
         self.placement = PlacementValidator(plan) if plan is not None else None
@@ -191,9 +196,17 @@ class AgentCore:
         yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
         observations = []
         seen = []
-        self.last_detections = self.detector.detect(frame.image, frame.t_s)
-        for det in self.last_detections:
+        mates = self.teammates.boxes(frame.t_s, pose, yaw, pitch, intr)
+        self.last_detections = []
+        for det in self.detector.detect(frame.image, frame.t_s):
             loc = locate_full(det, pose, yaw, pitch, intr, self.ekf.cov)
+            mate = self.teammates.explains(
+                det.bbox, None if loc is None else tuple(loc.xy), frame.t_s, mates
+            )
+            if mate is not None:
+                self._teammate_seen(mate, det.kind, frame.t_s)
+                continue
+            self.last_detections.append(det)
             if loc is not None:
                 observations.append((det.kind, loc))  # split covariance: see the tracker
             seen.append(SeenBox(det.kind, det.bbox, None if loc is None else tuple(loc.xy)))
@@ -235,6 +248,19 @@ class AgentCore:
             alerts += self._placement(frame, pose, intr)
         return alerts
 
+    def on_teammate_pose(self, msg: PoseEstimate) -> None:
+        """Another robot's own pose estimate (home/robot/<id>/pose)."""
+        c = msg.cov
+        self.teammates.update(msg.robot_id, msg.t_s, msg.x_m, msg.y_m, [c[0], c[1], c[3], c[4]])
+
+    def _teammate_seen(self, mate: str, kind: str, t_s: float) -> None:
+        self.teammate_detections += 1
+        if t_s - self._teammate_logged.get(mate, -1e9) >= 30.0:  # a line, not one per frame
+            self._teammate_logged[mate] = t_s
+            line = f"Teammate {mate} in view: its {kind}-coloured body is not a hazard"
+            self._pending_logs.append(("INFO", line))
+            self._pending_info.append(line)
+
     def _gone_alerts(self, frame: CameraFrame, pose, intr: Intrinsics, seen) -> list[Alert]:
         """Known hazards in view and not detected for many frames: "gone" alerts."""
         watched = [
@@ -250,6 +276,7 @@ class AgentCore:
             watched,
             seen,
             self.sonar,
+            occluders=list(self.teammates.discs(frame.t_s).values()),
         )
         alerts = []
         for r in reports:

@@ -222,6 +222,7 @@ def test_agent_counts_malformed_input_on_each_of_its_keys(tmp_path):
         (keys.clock(), ClockTick),
         (keys.hazard("fuzz"), Hazard),
         (keys.hazard_ack(RID), AlertAck),
+        (keys.pose("nao2"), PoseEstimate),  # a teammate's pose
     ]
     code, log = _run_service(
         tmp_path,

@@ -138,6 +138,19 @@ class FrameView:
     status: dict[str, str] = field(default_factory=dict)  # id -> seen/miss/out/hidden/far
 
 
+def _hidden_by_discs(a, b, discs) -> bool:
+    """Does a disc (a teammate's body) stand on the sight line from ``a`` to ``b``?"""
+    a, d = np.asarray(a, float), np.subtract(b, a)
+    n2 = float(d @ d)
+    for c, r in discs:
+        if n2 <= 0:
+            return False
+        s = float(np.clip((np.asarray(c, float) - a) @ d / n2, 0.0, 1.0))
+        if s * math.sqrt(n2) < math.sqrt(n2) - r and np.hypot(*(a + s * d - c)) <= r:
+            return True
+    return False
+
+
 def _segment_hits_rect(a, b, centre, half, yaw: float) -> bool:
     """Does the segment a-b cross the rectangle (centre, half sizes, yaw)? (Liang-Barsky.)"""
     c, s = math.cos(yaw), math.sin(yaw)
@@ -221,7 +234,7 @@ class AbsenceMonitor:
         return False
 
     def _in_view(
-        self, hz: WatchedHazard, pose, head_yaw, head_pitch, intr: Intrinsics, sonar
+        self, hz: WatchedHazard, pose, head_yaw, head_pitch, intr: Intrinsics, sonar, occluders=()
     ) -> tuple[str, tuple[float, float] | None]:
         cfg = self.cfg
         x, y, th = pose
@@ -235,7 +248,7 @@ class AbsenceMonitor:
         b = cfg.border_px
         if depth <= 0 or not (b <= u <= intr.width - b and b <= v <= intr.height - b):
             return "out", None
-        if self.hidden_by_plan((x, y), hz.xy):
+        if self.hidden_by_plan((x, y), hz.xy) or _hidden_by_discs((x, y), hz.xy, occluders):
             return "hidden", (u, v)
         bearing = math.atan2(dy, dx) - th
         if self._hidden_by_sonar(bearing, dist, sonar):
@@ -252,7 +265,9 @@ class AbsenceMonitor:
         hazards: list[WatchedHazard],
         detections: list[SeenBox],
         sonar: tuple[float | None, float | None] = (None, None),
+        occluders: list[tuple[tuple[float, float], float]] = (),
     ) -> list[GoneReport]:
+        """``occluders``: floor discs (centre, radius) that block the view, e.g. teammates."""
         cfg = self.cfg
         pose = tuple(float(v) for v in pose)
         view = FrameView()
@@ -264,7 +279,7 @@ class AbsenceMonitor:
                 continue  # e.g. misaligned furniture: not a per-frame detection
             known.add(hz.hazard_id)
             w = self._watch.setdefault(hz.hazard_id, _Watch())
-            state, px = self._in_view(hz, pose, head_yaw, head_pitch, intr, sonar)
+            state, px = self._in_view(hz, pose, head_yaw, head_pitch, intr, sonar, occluders)
             seen = any(d.kind in kinds and self._matches(d, hz, px) for d in detections)
             if seen:  # even when not "in view" by our margins: it is there
                 w.misses = 0
