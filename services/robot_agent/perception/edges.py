@@ -15,6 +15,8 @@ found only by its outline.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 
@@ -28,7 +30,8 @@ def laplacian_edges(gray: np.ndarray, threshold: int = 30, blur_px: int = 5) -> 
         gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
     g = cv2.GaussianBlur(gray, (blur_px, blur_px), 0) if blur_px > 1 else gray
     lap = cv2.convertScaleAbs(cv2.Laplacian(g, cv2.CV_16S, ksize=3))
-    return np.where(lap >= threshold, 255, 0).astype(np.uint8)
+    # lap >= threshold -> 255 (uint8 values: "> threshold - 1" is the same test)
+    return cv2.threshold(lap, threshold - 1, 255, cv2.THRESH_BINARY)[1]
 
 
 def floor_colours(rgb: np.ndarray, rows_px: int = 24, min_frac: float = 0.004) -> np.ndarray:
@@ -50,7 +53,7 @@ class FloorColours:
         self.lut = np.zeros(4096, bool)
 
     def update(self, rgb: np.ndarray) -> np.ndarray:
-        band = _colour_keys(rgb[-self.rows_px:])
+        band = _colour_keys(rgb[-self.rows_px :])
         self._hist *= self.decay
         self._hist += np.bincount(band.ravel(), minlength=4096)
         self.lut = _widen(self._hist >= self.min_frac * self._hist.sum())
@@ -58,33 +61,50 @@ class FloorColours:
 
 
 def _widen(seen: np.ndarray) -> np.ndarray:
+    """Each seen colour and its neighbours one level up or down in each channel (no wrap:
+    level 15 is not next to level 0)."""
     seen = seen.reshape(16, 16, 16)
     wide = seen.copy()
-    for axis in range(3):
-        for shift in (-1, 1):
-            wide |= np.roll(seen, shift, axis=axis) & _no_wrap(shift, axis)
+    wide[1:] |= seen[:-1]
+    wide[:-1] |= seen[1:]
+    wide[:, 1:] |= seen[:, :-1]
+    wide[:, :-1] |= seen[:, 1:]
+    wide[:, :, 1:] |= seen[:, :, :-1]
+    wide[:, :, :-1] |= seen[:, :, 1:]
     return wide.ravel()
 
 
 def _colour_keys(rgb: np.ndarray) -> np.ndarray:
-    q = (rgb >> 4).astype(np.int32)
-    return (q[..., 0] << 8) | (q[..., 1] << 4) | q[..., 2]
+    """Coarse colour (4 bits per channel) of each pixel, 0..4095 (uint16: 4x less to move
+    than int32, and a strided view needs no copy)."""
+    q = rgb >> 4
+    return (q[..., 0].astype(np.uint16) << 8) | (q[..., 1].astype(np.uint16) << 4) | q[..., 2]
 
 
-def _no_wrap(shift: int, axis: int) -> np.ndarray:
-    """Mask that drops the row np.roll wrapped around (level 15 is not next to level 0)."""
-    m = np.ones((16, 16, 16), bool)
-    idx = [slice(None)] * 3
-    idx[axis] = 0 if shift > 0 else 15
-    m[tuple(idx)] = False
-    return m
+@lru_cache(maxsize=8)
+def _ray_grid(h: int, w: int, column_step_px: int, run_px: int) -> np.ndarray:
+    """Pixel centres (column-major: column, then rows from the bottom up) whose floor points
+    bound the free rays; the same for every frame of one image size (read-only)."""
+    cols = np.arange(column_step_px // 2, w, column_step_px) + 0.5
+    rows = np.arange(h - 1, -1, -run_px) + 0.5
+    grid = np.stack(np.meshgrid(cols, rows, indexing="ij"), -1).reshape(-1, 2)
+    grid.flags.writeable = False
+    return grid
 
 
-def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: Intrinsics,
-                   column_step_px: int = 4, run_px: int = 16, min_density: float = 0.5,
-                   max_range_m: float = 3.0, image: np.ndarray | None = None,
-                   min_not_floor: float = 0.7, floor: FloorColours | None = None,
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def floor_boundary(
+    edges: np.ndarray,
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    column_step_px: int = 4,
+    run_px: int = 16,
+    min_density: float = 0.5,
+    max_range_m: float = 3.0,
+    image: np.ndarray | None = None,
+    min_not_floor: float = 0.7,
+    floor: FloorColours | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """(obstacle points (M, 2), free-ray ends (K, 2)) in the robot frame, metres.
 
     Obstacle points: the first obstacle base per sampled column, within ``max_range_m``.
@@ -99,8 +119,9 @@ def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: 
     inset squares, plank joints: they are floor-coloured above and below) and accepts plain
     obstacles whose faces have no inner edges. An obstacle of the floor's colours is missed."""
     h, w = edges.shape
-    cols = np.arange(column_step_px // 2, w, column_step_px)
-    e = (edges[:, cols] > 0).astype(np.float32)
+    c0 = column_step_px // 2
+    cols = np.arange(c0, w, column_step_px)
+    e = (edges[:, c0::column_step_px] > 0).astype(np.float32)  # a strided view, not a gather
     top = np.clip(np.arange(h) - run_px + 1, 0, None)
     if image is None:
         # density of edges in the run_px rows above each pixel (inclusive), via a cumulative sum
@@ -108,15 +129,16 @@ def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: 
         density = (cs[np.arange(h) + 1] - cs[top]) / run_px
         hit = (e > 0) & (density >= min_density)
     else:
-        sub = np.ascontiguousarray(image[:, cols])
         lut = floor.update(image) if floor is not None else floor_colours(image)
-        other = (~lut[_colour_keys(sub)]).astype(np.float32)
+        other = (~lut[_colour_keys(image[:, c0::column_step_px])]).astype(np.float32)
         cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(other, axis=0)])
-        above = (cs[np.arange(h) + 1] - cs[top]) / np.maximum(1, np.arange(h) + 1 - top)[:, None]
-        near_edge = e.copy()
-        near_edge[1:] = np.maximum(near_edge[1:], e[:-1])
-        near_edge[:-1] = np.maximum(near_edge[:-1], e[1:])
-        hit = (near_edge > 0) & (above >= min_not_floor) & (np.arange(h) >= run_px)[:, None]
+        above = (cs[1:] - cs[top]) / np.maximum(1, np.arange(h) + 1 - top)[:, None]
+        is_edge = e > 0
+        near_edge = is_edge.copy()
+        near_edge[1:] |= is_edge[:-1]
+        near_edge[:-1] |= is_edge[1:]
+        hit = near_edge & (above >= min_not_floor)
+        hit[:run_px] = False
     # scan up from the bottom: the last True index along rows is the lowest obstacle pixel
     rev = hit[::-1]
     any_hit = rev.any(axis=0)
@@ -126,13 +148,14 @@ def floor_boundary(edges: np.ndarray, head_yaw: float, head_pitch: float, intr: 
     rng = np.hypot(pts[:, 0], pts[:, 1])
     obst = any_hit & ok & (rng <= max_range_m)
     # free rays: to the obstacle, else to the farthest visible floor point within range
-    rows = np.arange(h - 1, -1, -run_px) + 0.5
-    grid = np.stack(np.meshgrid(cols + 0.5, rows, indexing="ij"), -1).reshape(-1, 2)
-    gp, gok = pixels_to_robot_floor(grid, head_yaw, head_pitch, intr)
+    n_rows = len(range(h - 1, -1, -run_px))
+    gp, gok = pixels_to_robot_floor(
+        _ray_grid(h, w, column_step_px, run_px), head_yaw, head_pitch, intr
+    )
     gr = np.where(gok, np.hypot(gp[:, 0], gp[:, 1]), np.inf)
-    gr = np.where(gr <= max_range_m, gr, -1.0).reshape(len(cols), len(rows))
+    gr = np.where(gr <= max_range_m, gr, -1.0).reshape(len(cols), n_rows)
     best = np.argmax(gr, axis=1)
-    far = gp.reshape(len(cols), len(rows), 2)[np.arange(len(cols)), best]
+    far = gp.reshape(len(cols), n_rows, 2)[np.arange(len(cols)), best]
     far[gr[np.arange(len(cols)), best] < 0] = np.nan
     free = np.where(obst[:, None], pts, far)
     free = free[~np.isnan(free[:, 0])]
