@@ -116,7 +116,7 @@ def _same(field: str, from_key: str | None, in_msg: str) -> None:
 
 def decode(cls, payload: bytes):
     """The message in ``payload``: JSON ones by the compiled decoder (same values and errors
-    as ``cls.decode``, a few times faster: decoding was half of the viewer's CPU)."""
+    as ``cls.decode``, about twice as fast: decoding was ~a quarter of the worker's CPU)."""
     if cls is CameraFrame:
         return CameraFrame.decode(payload)
     return fastcodec.decode(cls, payload)
