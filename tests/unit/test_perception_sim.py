@@ -51,13 +51,13 @@ def sim():
     renderer.close()
 
 
-def _render(sim, xy, target, flame: int):
+def _render(sim, xy, target, flame: int, pitch: float = PITCH):
     w, renderer, data, _ = sim
     ri = w.robots["nao1"]
     yaw = math.atan2(target[1] - xy[1], target[0] - xy[0])
     data.qpos[:] = 0.0
     data.qpos[ri.qpos["x"]], data.qpos[ri.qpos["y"]], data.qpos[ri.qpos["yaw"]] = xy[0], xy[1], yaw
-    data.qpos[ri.qpos["head_pitch"]] = PITCH
+    data.qpos[ri.qpos["head_pitch"]] = pitch
     mujoco.mj_forward(w.model, data)
     w.model.geom_matid[w.fire_geoms] = w.fire_materials[flame % len(w.fire_materials)]
     renderer.update_scene(data, camera=ri.camera)
@@ -102,3 +102,18 @@ def test_fire_view_gives_one_fire_alert_and_the_paper_lines(sim):
     assert [e.hazard_type for e in new] == ["fire"]
     assert new[0].console[1] == "WARNING: Fire detected - hazard!"
     assert math.dist(events[-1].xy, target) < 0.15
+
+
+@pytest.mark.parametrize("dist_m", [3.0, 4.0])
+def test_the_cushion_far_away_is_never_called_fire(sim, dist_m):
+    """Seen from 4 m past the coffee table, the cushion's blob splits; a 97 px piece once
+    scored as fire (a 30-minute run reported the cushion as a fire). Small blobs are skipped."""
+    c = sim[3]["red-cushion"].center_m
+    xy = (c[0] - dist_m / math.sqrt(2), c[1] - dist_m / math.sqrt(2))
+    det = HazardDetector(PerceptionConfig())
+    kinds = []
+    for k in range(4):
+        img, _ = _render(sim, xy, c, k, pitch=0.15)  # the scan's far look
+        kinds += [d.kind for d in det.detect(img, 0.1 * k)]
+    assert "fire" not in kinds, kinds
+    assert "red_object" in kinds, kinds

@@ -53,7 +53,10 @@ class PerceptionConfig:
     fire_weight_entropy: float = 0.15
     fire_weight_flicker: float = 0.15
     fire_min_score: float = 0.55  # decision threshold on the weighted score (0..1)
-    fire_min_area_px: int = 80  # texture statistics need pixels; smaller red blobs are skipped
+    # Texture statistics need pixels: smaller red blobs are skipped. A red cushion piece of 97 px
+    # (split by a table leg, 4 m away) scored 0.85 in a rendered view; whole blobs of the
+    # cushion at 4 m have 300-380 px (scores 0.24-0.29) and the fire at 4 m 400-450 px.
+    fire_min_area_px: int = 200
     flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
     # --- shape analysis -----------------------------------------------------------------------
     plate_min_ellipse_fill: float = 0.80  # blob area / fitted ellipse area (a disc seen at any angle)
