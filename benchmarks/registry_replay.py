@@ -138,6 +138,9 @@ def run(
     observations: list[dict] = []  # every located observation matched to a true object
     alert_nees: dict[str, list[float]] = {}
     gone_alerts: list[dict] = []
+    # "robot:hazard" -> frames per absence status and the longest run of misses (a run goes
+    # on through frames out of view; only a sighting ends it)
+    absence: dict[str, dict] = {}
     cleared: dict[str, dict] = {}
     n_ticks = int(round(duration_s / sim.cfg.dt_s))
     t0 = time.perf_counter()
@@ -162,6 +165,11 @@ def run(
             pose = tuple(float(v) for v in core.ekf.pose)
             pcov = np.array(core.ekf.cov, float)
             alerts = core.on_camera(f)
+            for hid, st in core.absence.last_view.status.items():
+                a = absence.setdefault(f"{rid}:{hid}", {"run": 0, "longest_miss_run": 0})
+                a[st] = a.get(st, 0) + 1
+                a["run"] = a["run"] + 1 if st == "miss" else (0 if st == "seen" else a["run"])
+                a["longest_miss_run"] = max(a["longest_miss_run"], a["run"])
             h, w = f.image.shape[:2]
             intr = Intrinsics.from_fovy(w, h, f.fovy_deg)
             for det in core.last_detections:
@@ -224,7 +232,12 @@ def run(
                     for c in cores.values():
                         c.on_hazard(hz)
         for rid, core in cores.items():
-            sim.apply(rid, core.tick(clock).command)
+            out = core.tick(clock)
+            sim.apply(rid, out.command)
+            if out.pose is not None:  # teammates read each other's pose estimates
+                for other, c in cores.items():
+                    if other != rid:
+                        c.on_teammate_pose(out.pose)
         sim.advance()
     wall = time.perf_counter() - t0
     hazards = [h.to_json_dict() for h in fusion.hazards()]
@@ -268,6 +281,7 @@ def run(
         "gone_alerts": gone_alerts,
         "cleared": cleared,
         "removed": removed,
+        "absence": absence,
         "true_hazards_cleared": sorted(
             {c["true_hazard"] for c in cleared.values() if c["true_hazard"] and not c["removed"]}
         ),

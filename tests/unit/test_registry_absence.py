@@ -60,7 +60,7 @@ def test_a_fire_briefly_occluded_by_the_other_robot_is_not_reported():
     # With an echo in front, frames do not count at all, however long it stands there.
     echo = lambda k: (1.0, 1.0)  # noqa: E731
     assert frames(mon, FIRE, 20.0, 100, sonar=echo) == []
-    assert mon.last_view.status == {"fire-1": "hidden"}
+    assert mon.last_view.status == {"fire-1": "echo"}
 
 
 def test_hidden_by_a_planned_wall_far_or_out_of_view_is_never_a_miss():
@@ -103,3 +103,15 @@ def test_forgotten_hazards_are_dropped():
     frames(mon, FIRE, 5.0, 10)
     mon.update(6.0, POSE, 0.0, PITCH, INTR, [], [])
     assert mon.last_view.status == {} and not mon._watch
+
+
+def test_an_echo_the_plan_explains_does_not_hide_it():
+    mon = AbsenceMonitor(PLAN)
+    far_fire = WatchedHazard("fire-1", "fire", (4.5, 1.5), last_seen_t_s=1.0)  # 3 m ahead
+    right_axis = -math.radians(NAO.sonar_yaw_deg)
+    wall = mon.planned_echo_m(POSE, right_axis)  # the south wall, seen at the cone's edge
+    assert 1.6 < wall < 2.0
+    frames(mon, far_fire, 5.0, 1, sonar=lambda k: (None, wall))
+    assert mon.last_view.status == {"fire-1": "miss"}
+    frames(mon, far_fire, 5.1, 1, sonar=lambda k: (None, wall - 0.6))  # unplanned: in front
+    assert mon.last_view.status == {"fire-1": "echo"}

@@ -20,9 +20,11 @@ def _alert(robot, aid, seq, x, kind="fire", status="seen"):
 def test_round_trip_restores_every_hazard_and_track(tmp_path):
     f = HazardFusion()
     store = RegistryStore(tmp_path / "r.sqlite")
-    batches = [[_alert("r1", "r1-1", 0, 1.0), _alert("r2", "r2-1", 0, 1.02)],
-               [_alert("r1", "r1-2", 0, 5.0, "plate"), _alert("r1", "r1-1", 1, 1.01)],
-               [_alert("r2", "r2-1", 1, 1.0, status="gone")]]
+    batches = [
+        [_alert("r1", "r1-1", 0, 1.0), _alert("r2", "r2-1", 0, 1.02)],
+        [_alert("r1", "r1-2", 0, 5.0, "plate"), _alert("r1", "r1-1", 1, 1.01)],
+        [_alert("r2", "r2-1", 1, 1.0, status="gone")],
+    ]
     for batch in batches:
         changed, tracks = {}, {}
         for a in batch:
@@ -41,8 +43,10 @@ def test_round_trip_restores_every_hazard_and_track(tmp_path):
     assert g.hazard("fire-1").state == "cleared"
     assert g.ingest(_alert("r1", "r1-1", 1, 9.0)).outcome == "duplicate"
     # A later update fuses with the restored tracks exactly as without the restart.
-    assert g.ingest(_alert("r1", "r1-2", 1, 5.1, "plate")).changed == \
-        f.ingest(_alert("r1", "r1-2", 1, 5.1, "plate")).changed
+    assert (
+        g.ingest(_alert("r1", "r1-2", 1, 5.1, "plate")).changed
+        == f.ingest(_alert("r1", "r1-2", 1, 5.1, "plate")).changed
+    )
     assert again._db.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     again.close()
 
@@ -69,7 +73,7 @@ def test_query_filters():
 
 def test_config_from_toml(tmp_path):
     p = tmp_path / "c.toml"
-    p.write_text("[registry]\nconfirm_observations = 5\nsqlite_synchronous = \"FULL\"\n")
+    p.write_text('[registry]\nconfirm_observations = 5\nsqlite_synchronous = "FULL"\n')
     cfg = load(RegistryConfig, p, "registry")
     assert cfg.confirm_observations == 5 and cfg.fusion_params().confirm_observations == 5
     p.write_text("[registry]\nconfirm_robot = 5\n")

@@ -135,7 +135,8 @@ class _Watch:
 class FrameView:
     """Why each known hazard was or was not counted in the last frame (tests, logging)."""
 
-    status: dict[str, str] = field(default_factory=dict)  # id -> seen/miss/out/hidden/far
+    # id -> seen / miss / out (of the image) / far / hidden (plan, teammate) / echo (sonar)
+    status: dict[str, str] = field(default_factory=dict)
 
 
 def _hidden_by_discs(a, b, discs) -> bool:
@@ -152,7 +153,13 @@ def _hidden_by_discs(a, b, discs) -> bool:
 
 
 def _segment_hits_rect(a, b, centre, half, yaw: float) -> bool:
-    """Does the segment a-b cross the rectangle (centre, half sizes, yaw)? (Liang-Barsky.)"""
+    """Does the segment a-b cross the rectangle (centre, half sizes, yaw)?"""
+    return _segment_rect_entry(a, b, centre, half, yaw) is not None
+
+
+def _segment_rect_entry(a, b, centre, half, yaw: float) -> float | None:
+    """Where (0..1 along a-b) the segment enters the rectangle (centre, half sizes, yaw);
+    None if it misses it (Liang-Barsky clipping)."""
     c, s = math.cos(yaw), math.sin(yaw)
     pa = (
         (a[0] - centre[0]) * c + (a[1] - centre[1]) * s,
@@ -168,7 +175,7 @@ def _segment_hits_rect(a, b, centre, half, yaw: float) -> bool:
         for p, q in ((-d, pa[k] + half[k]), (d, half[k] - pa[k])):
             if abs(p) < 1e-12:
                 if q < 0:
-                    return False
+                    return None
                 continue
             r = q / p
             if p < 0:
@@ -176,8 +183,8 @@ def _segment_hits_rect(a, b, centre, half, yaw: float) -> bool:
             else:
                 t1 = min(t1, r)
             if t0 > t1:
-                return False
-    return True
+                return None
+    return t0
 
 
 class AbsenceMonitor:
@@ -200,6 +207,7 @@ class AbsenceMonitor:
                         math.atan2(y1 - y0, x1 - x0),
                     )
                 )
+            walls = list(self._rects)
             for f in plan.furniture:
                 self._rects.append(
                     (
@@ -208,6 +216,13 @@ class AbsenceMonitor:
                         math.radians(f.yaw_deg),
                     )
                 )
+        else:
+            walls = []
+        # The same without the margin: what the sonar should echo from in the planned home.
+        self._solid = walls + [
+            (tuple(f.center_m), (f.size_m[0] / 2, f.size_m[1] / 2), math.radians(f.yaw_deg))
+            for f in (plan.furniture if plan is not None else [])
+        ]
         self._watch: dict[str, _Watch] = {}
         self.last_view = FrameView()
 
@@ -221,15 +236,34 @@ class AbsenceMonitor:
         end = np.asarray(from_xy, float) + d * (1.0 - self.cfg.object_radius_m / n)
         return any(_segment_hits_rect(from_xy, end, c, h, y) for c, h, y in self._rects)
 
-    def _hidden_by_sonar(self, bearing: float, dist: float, sonar) -> bool:
+    def planned_echo_m(self, pose, axis_rad: float) -> float:
+        """The nearest planned wall or furniture in a sonar cone (fan of rays about the
+        robot-relative ``axis_rad``): the range its echo would have in the home as planned."""
+        g = self.geom
+        x, y, th = pose
+        half = math.radians(g.sonar_cone_deg) / 2
+        best = g.sonar_max_range_m
+        for k in range(7):
+            a = th + axis_rad + half * (k / 3.0 - 1.0)
+            end = (x + g.sonar_max_range_m * math.cos(a), y + g.sonar_max_range_m * math.sin(a))
+            for c, h, yaw in self._solid:
+                t = _segment_rect_entry((x, y), end, c, h, yaw)
+                if t is not None:
+                    best = min(best, t * g.sonar_max_range_m)
+        return best
+
+    def _hidden_by_sonar(self, pose, bearing: float, dist: float, sonar) -> bool:
+        """An echo in the hazard's cone, shorter than the hazard and than anything planned
+        in that cone: something unplanned stands in front (planned things are the sight
+        line test's)."""
         g, half = self.geom, math.radians(self.geom.sonar_cone_deg) / 2
+        m = self.cfg.sonar_margin_m
         for side, reading in zip((1.0, -1.0), sonar, strict=True):
             if reading is None:
                 continue
-            off = abs(
-                (bearing - side * math.radians(g.sonar_yaw_deg) + math.pi) % (2 * math.pi) - math.pi
-            )
-            if off <= half and reading < dist - self.cfg.sonar_margin_m:
+            axis = side * math.radians(g.sonar_yaw_deg)
+            off = abs((bearing - axis + math.pi) % (2 * math.pi) - math.pi)
+            if off <= half and reading < dist - m and reading < self.planned_echo_m(pose, axis) - m:
                 return True
         return False
 
@@ -251,8 +285,8 @@ class AbsenceMonitor:
         if self.hidden_by_plan((x, y), hz.xy) or _hidden_by_discs((x, y), hz.xy, occluders):
             return "hidden", (u, v)
         bearing = math.atan2(dy, dx) - th
-        if self._hidden_by_sonar(bearing, dist, sonar):
-            return "hidden", (u, v)
+        if self._hidden_by_sonar(pose, bearing, dist, sonar):
+            return "echo", (u, v)
         return "view", (u, v)
 
     def update(
