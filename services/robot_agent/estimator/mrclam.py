@@ -36,12 +36,17 @@ METHOD_NOTES = {
 
 def slam_config(known: bool = True) -> SlamConfig:
     """The EKF-SLAM settings used on MR.CLAM. Known correspondences: robust sightings instead
-    of a hard gate (a wide gate, Huber weights). Unknown ones: the strict gates (99.9 % to
+    of a hard gate (a wide gate, Huber weights). Unknown ones: strict gates (99 % to
     associate, 40 to start a landmark), since a wide association gate merges the landmarks
     of a tight cluster into one."""
     if known:
         return SlamConfig(huber_chi2=4.0, gate_chi2=100.0, new_landmark_chi2=100.0)
-    return SlamConfig(huber_chi2=4.0, gate_chi2=13.8, new_landmark_chi2=40.0)
+    # The sightings of one image are associated jointly (observe_frame); a match must beat
+    # every rival by 2 (chi2), landmarks whose bearing is predicted no better than 0.25 rad
+    # are not matched (the pose is lost: a wrong cluster would swing it by a radian), and
+    # the updates are iterated (first sightings at an uncertain heading are nonlinear).
+    return SlamConfig(huber_chi2=4.0, gate_chi2=9.2, new_landmark_chi2=40.0,
+                      ambiguity_margin_chi2=2.0, max_assoc_bearing_std_rad=0.25, iterations=3)
 
 
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:

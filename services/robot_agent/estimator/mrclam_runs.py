@@ -47,6 +47,8 @@ class MrclamConfig:
     # Cooperative mode: factor on another robot's position covariance when it is used as a
     # moving landmark (its estimate is correlated with ours through the shared landmarks).
     coop_cov_inflation: float = 2.0
+    # Prior mean of the odometry heading drift per metre (the filter's state c).
+    heading_drift_rad_per_m: float = 0.0
     # Resampling period of trajectories before evaluation.
     eval_dt_s: float = 0.1
     # Max time offset when pairing an estimate with a ground-truth sample.
@@ -54,7 +56,8 @@ class MrclamConfig:
 
     def __post_init__(self) -> None:
         for name, v in self.__dict__.items():
-            check(math.isfinite(v) and v >= 0, name, "must be a finite number >= 0")
+            if name != "heading_drift_rad_per_m":
+                check(math.isfinite(v) and v >= 0, name, "must be a finite number >= 0")
 
 
 @dataclass
@@ -134,20 +137,34 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
     ts, v, w = segments(log, cfg.lag_s)
     meas = usable_measurements(log, cfg, cooperative=others is not None)
     ekf = EkfSlam(scfg, *initial_pose(log, log.odom[0, 0]), scales=scales,
-                  scale_std_factor=factor)
+                  scale_std_factor=factor, heading_drift_rad_per_m=cfg.heading_drift_rad_per_m)
     out = np.empty((len(ts) + len(meas), 7))
     n_out = 0
     mi = 0
     t_now = ts[0]
     coop = {"used": 0, "rejected": 0}
 
-    def observe(row):
-        if row[1] > N_ROBOTS:
-            _observe(ekf, cfg, row, known)
-        elif others is not None and int(row[1]) in others:
-            ok = _observe_robot(ekf, cfg, row, others[int(row[1])])
-            if ok is not None:
-                coop["used" if ok else "rejected"] += 1
+    def observe(rows):
+        """The sightings of one image (rows sharing a timestamp)."""
+        lm = rows[rows[:, 1] > N_ROBOTS]
+        if known:
+            for row in lm:
+                _observe(ekf, cfg, row, known)
+        elif len(lm):
+            ekf.observe_frame([(r, b, measurement_cov(cfg, r)) for _, _, r, b in lm],
+                              t_s=float(lm[0, 0]))
+        for row in rows[rows[:, 1] <= N_ROBOTS]:
+            if others is not None and int(row[1]) in others:
+                ok = _observe_robot(ekf, cfg, row, others[int(row[1])])
+                if ok is not None:
+                    coop["used" if ok else "rejected"] += 1
+
+    def next_frame(i):
+        """End index of the image starting at measurement row i."""
+        j = i + 1
+        while j < len(meas) and meas[j, 0] == meas[i, 0]:
+            j += 1
+        return j
 
     def record():
         nonlocal n_out
@@ -157,8 +174,9 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
 
     # Sightings before motion starts: the robot stands still at its initial pose.
     while mi < len(meas) and meas[mi, 0] < t_now:
-        observe(meas[mi])
-        mi += 1
+        mj = next_frame(mi)
+        observe(meas[mi:mj])
+        mi = mj
     for k in range(len(ts)):
         t_end = ts[k + 1] if k + 1 < len(ts) else ts[k] + 0.015
         while mi < len(meas) and meas[mi, 0] < t_end:
@@ -166,8 +184,9 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
             if tm > t_now:
                 ekf.predict_velocity(v[k], w[k], tm - t_now)
                 t_now = tm
-            observe(meas[mi])
-            mi += 1
+            mj = next_frame(mi)
+            observe(meas[mi:mj])
+            mi = mj
             record()
         if t_end > t_now:
             ekf.predict_velocity(v[k], w[k], t_end - t_now)
@@ -179,6 +198,7 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
     extra = {"counts": dict(ekf.counts), "speed_scale": ekf.scales[0],
              "turn_scale": ekf.scales[1], "landmarks": len(ekf.landmarks()),
              "calibration": ekf.calibration, "robot_sightings": coop,
+             "nll": ekf.nll, "nll_count": ekf.nll_count,
              "landmark_map": {int(k): [float(a) for a in xy] for k, xy in ekf.landmarks().items()}}
     return Trajectory(out[:, 0], out[:, 1], out[:, 2], out[:, 3],
                       time.perf_counter() - t_start, extra, cov_xy=out[:, 4:7])
@@ -204,3 +224,38 @@ def _observe_robot(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray,
     before = ekf.counts["updated"]
     ekf.update_range_bearing(xy, r, b, R)
     return ekf.counts["updated"] > before
+
+
+def estimate_lag(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool = True,
+                 lags_s=(0.0, 0.1, 0.2, 0.3, 0.4), window_s: float | None = None
+                 ) -> tuple[float, dict[float, float]]:
+    """Command-to-motion lag that best predicts the robot's own landmark sightings.
+
+    Runs EKF-SLAM once per candidate lag (on the first ``window_s`` seconds when given) and
+    scores it by the predictive negative log-likelihood of the sightings (robust, see
+    EkfSlam._lm_update). Ground truth is not used (only the initial pose, as the filter).
+    The best grid point is refined by a parabola through it and its neighbours. Returns
+    (lag, {candidate lag: NLL per scored sighting}).
+    """
+    from dataclasses import replace
+
+    part = log
+    if window_s is not None:
+        t_end = log.odom[0, 0] + window_s
+        part = replace(log, odom=log.odom[log.odom[:, 0] <= t_end],
+                       meas=log.meas[log.meas[:, 0] <= t_end])
+    scores: dict[float, float] = {}
+    for lag in lags_s:
+        tr = ekf_slam(part, replace(cfg, lag_s=float(lag)), scfg, known=known)
+        scores[float(lag)] = tr.extra["nll"] / max(tr.extra["nll_count"], 1)
+    grid = sorted(scores)
+    i = min(range(len(grid)), key=lambda k: scores[grid[k]])
+    best = grid[i]
+    if 0 < i < len(grid) - 1:
+        (a, fa), (b, fb), (c, fc) = ((grid[k], scores[grid[k]]) for k in (i - 1, i, i + 1))
+        den = (b - a) * (fb - fc) - (b - c) * (fb - fa)
+        if den != 0.0:
+            vertex = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
+            best = float(min(max(vertex, a), c))
+    return best, scores
+

@@ -89,8 +89,21 @@ class SlamConfig:
     # instead of taking it at face value; 0 disables. A robust update degrades gracefully
     # where a hard gate has a cliff (one refused sighting changes the whole run).
     huber_chi2: float = 0.0
+    # Gauss-Newton iterations of a landmark sighting's update (iterated EKF): 1 is the plain
+    # EKF; more re-linearise range and bearing at the updated pose and landmark, which matters
+    # when the heading is uncertain (a landmark 5 m away, heading std 0.3 rad: 1.5 m lateral).
+    iterations: int = 1
     # Unknown correspondences: a sighting farther than this from every landmark is new.
     new_landmark_chi2: float = 40.0
+    # observe_frame: a match is used only if every other free landmark is this much farther
+    # (chi-square units) from the sighting; otherwise the sighting is ambiguous and ignored.
+    ambiguity_margin_chi2: float = 0.0
+    # observe_frame: landmarks whose predicted bearing std exceeds this are neither matched nor
+    # counted as far from a sighting (which is then ignored); 0 disables.
+    max_assoc_bearing_std_rad: float = 0.0
+    # False: sightings of a tentative landmark update only that landmark (delayed use: a
+    # landmark from one sighting at an uncertain heading must not swing the robot around).
+    tentative_updates_pose: bool = True
     # Accepted sightings that confirm a tentative landmark.
     confirm_hits: int = 3
     # A tentative landmark not confirmed within this time is removed.
@@ -118,6 +131,7 @@ class SlamConfig:
             check(getattr(self, name) > 0, name, "must be > 0")
         check(self.new_landmark_chi2 >= self.gate_chi2, "new_landmark_chi2", "must be >= gate_chi2")
         check(self.confirm_hits >= 1, "confirm_hits", "must be >= 1")
+        check(self.iterations >= 1, "iterations", "must be >= 1")
 
 
 @dataclass
@@ -146,14 +160,17 @@ class EkfSlam:
     """EKF-SLAM over pose + odometry scales + point landmarks (range-bearing)."""
 
     def __init__(self, cfg: SlamConfig, x_m: float, y_m: float, theta_rad: float,
-                 pose_std=(0.02, 0.02, 0.01), scales=(1.0, 1.0, 0.0), scale_std_factor=1.0):
+                 pose_std=(0.02, 0.02, 0.01), scales=(1.0, 1.0, 0.0), scale_std_factor=1.0,
+                 heading_drift_rad_per_m: float = 0.0):
         """``scales``: initial (k_v, k_w, a), e.g. from an earlier calibration; their prior
-        stds are the config's times ``scale_std_factor``."""
+        stds are the config's times ``scale_std_factor``. ``heading_drift_rad_per_m``: initial
+        value of the odometry heading drift state c (its prior std is the config's)."""
         self.cfg = cfg
         self._x = np.zeros(NR)
         self._P = np.zeros((NR, NR))  # C-contiguous, exactly n x n (BLAS updates it in place)
         self._since_sym = 0
         self._x[:6] = [x_m, y_m, wrap(theta_rad), *scales]
+        self._x[IC] = heading_drift_rad_per_m
         self._P[:3, :3] = np.diag(np.square(np.asarray(pose_std, float)))
         f2 = scale_std_factor ** 2
         self._P[3, 3] = cfg.speed_scale_std ** 2 * f2
@@ -168,6 +185,8 @@ class EkfSlam:
         self.slot: dict[int, int] = {}
         self._next_key = 1_000_000
         self.t_s = 0.0
+        self.nll = 0.0  # see _lm_update
+        self.nll_count = 0
         self.counts = {"updated": 0, "new": 0, "reinit": 0, "rejected": 0, "ambiguous": 0,
                        "full": 0, "pruned": 0, "lost": 0}
 
@@ -281,8 +300,10 @@ class EkfSlam:
 
     # -- generic sparse update --------------------------------------------------------------
     def _update(self, idx: np.ndarray, Hs: np.ndarray, y: np.ndarray, R: np.ndarray,
-                gate: float | None, huber: float = 0.0) -> float:
-        """EKF update with H nonzero only in columns ``idx``; returns NIS (before update)."""
+                gate: float | None, huber: float = 0.0, only: slice | None = None) -> float:
+        """EKF update with H nonzero only in columns ``idx``; returns NIS (before update).
+        ``only``: update just these states and keep the others (a Schmidt "consider" update:
+        the gain is zero elsewhere; the Joseph form below stays exact for any gain)."""
         n, P = self.n, self._P
         C = P[:n, idx] @ Hs.T  # P H^T, n x m
         HPH = Hs @ C[idx]
@@ -295,6 +316,10 @@ class EkfSlam:
             S = HPH + R * math.sqrt(nis / huber)
             Si = np.linalg.inv(S)
         K = C @ Si
+        if only is not None:
+            keep = np.zeros(n, bool)
+            keep[only] = True
+            K[~keep] = 0.0
         self._x[:n] += K @ y
         self._x[2] = wrap(self._x[2])
         m = len(y)
@@ -356,6 +381,46 @@ class EkfSlam:
         zhat, Hp, Hl = range_bearing(self._x, self._x[a:a + 2])
         y = np.array([r - zhat[0], wrap(b - zhat[1])])
         return np.array([0, 1, 2, a, a + 1]), np.hstack([Hp, Hl]), y
+
+    def _lm_update(self, j: int, r: float, b: float, R: np.ndarray, gate: float | None,
+                   huber: float = 0.0) -> float:
+        """Sighting update of landmark j (iterated when ``iterations`` > 1); returns the NIS
+        of the first linearisation, on which the gate and the Huber weight are decided."""
+        idx, Hs, y = self._lm_innovation(j, r, b)
+        x0 = self._x[idx]
+        Ps = self._P[np.ix_(idx, idx)]
+        S = Hs @ Ps @ Hs.T + R
+        nis = float(y @ np.linalg.solve(S, y))
+        # Predictive negative log-likelihood of the sightings (robust: NIS capped at the
+        # Huber threshold or 9): a ground-truth-free score of the noise models and lag.
+        cap = huber if huber > 0.0 else 9.0
+        self.nll += 0.5 * (min(nis, cap) + math.log(max(float(np.linalg.det(S)), 1e-300)))
+        self.nll_count += 1
+        if gate is not None and nis > gate:
+            return nis
+        only = None
+        if not self.cfg.tentative_updates_pose and not self.info[j].confirmed:
+            a = NR + 2 * j
+            only = slice(a, a + 2)  # a young landmark is refined, it does not move the robot
+        if self.cfg.iterations <= 1:
+            return self._update(idx, Hs, y, R, None, huber, only)
+        if huber > 0.0 and nis > huber:
+            R = R * math.sqrt(nis / huber)
+        z = np.array([r, b])
+        xi = x0.copy()
+        for _ in range(self.cfg.iterations - 1):
+            # Gauss-Newton step of the MAP problem in the 5 touched states.
+            K = Ps @ Hs.T @ np.linalg.inv(Hs @ Ps @ Hs.T + R)
+            if only is not None:
+                K[:3] = 0.0
+            xi = x0 + K @ y
+            zh, Hp, Hl = range_bearing(xi[:3], xi[3:])
+            Hs = np.hstack([Hp, Hl])
+            d = xi - x0
+            d[2] = wrap(float(d[2]))
+            y = np.array([z[0] - zh[0], wrap(z[1] - zh[1])]) + Hs @ d
+        self._update(idx, Hs, y, R, None, 0.0, only)
+        return nis
 
     def _add(self, key: int, r: float, b: float, R: np.ndarray, t_s: float) -> bool:
         if len(self.info) >= self.cfg.max_landmarks:
@@ -443,11 +508,9 @@ class EkfSlam:
             if j is None:
                 ok = self._add(key, r_m, bearing_rad, R, t)
                 return self._count(ObserveResult("new" if ok else "full", key))
-            idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
-            nis = self._update(idx, Hs, y, R, cfg.gate_chi2, cfg.huber_chi2)
+            nis = self._lm_update(j, r_m, bearing_rad, R, cfg.gate_chi2, cfg.huber_chi2)
             if nis > cfg.gate_chi2 and self._lost(j):
-                idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
-                nis = self._update(idx, Hs, y, R, cfg.gate_chi2, cfg.huber_chi2)
+                nis = self._lm_update(j, r_m, bearing_rad, R, cfg.gate_chi2, cfg.huber_chi2)
             if nis <= cfg.gate_chi2:
                 self._accept(j, t)
                 return self._count(ObserveResult("updated", key, nis))
@@ -462,8 +525,7 @@ class EkfSlam:
             return self._count(ObserveResult("rejected", key, nis))
         d2, j = self._nearest(r_m, bearing_rad, R)
         if j is not None and d2 <= cfg.gate_chi2:
-            idx, Hs, y = self._lm_innovation(j, r_m, bearing_rad)
-            nis = self._update(idx, Hs, y, R, None)
+            nis = self._lm_update(j, r_m, bearing_rad, R, None)
             self._accept(j, t)
             return self._count(ObserveResult("updated", self.info[j].key, nis))
         if j is None or d2 > cfg.new_landmark_chi2:
@@ -479,9 +541,15 @@ class EkfSlam:
 
     def _nearest(self, r: float, b: float, R: np.ndarray) -> tuple[float, int | None]:
         """Smallest Mahalanobis distance over all landmarks (vectorised, O(n))."""
-        m = len(self.info)
-        if m == 0:
+        if not self.info:
             return float("inf"), None
+        d2 = self._mahalanobis(r, b, R)
+        j = int(np.argmin(d2))
+        return float(d2[j]), j
+
+    def _mahalanobis(self, r: float, b: float, R: np.ndarray) -> np.ndarray:
+        """Squared Mahalanobis distance of a sighting to every landmark (vectorised, O(n))."""
+        m = len(self.info)
         x, P, n = self._x, self._P, self.n
         L = x[NR:n].reshape(m, 2)
         d = L - x[:2]
@@ -505,5 +573,66 @@ class EkfSlam:
         S = A + B + B.transpose(0, 2, 1) + Hl @ Pll @ Hl.transpose(0, 2, 1) + R
         y = np.column_stack([r - rr, wrap(b - (np.arctan2(d[:, 1], d[:, 0]) - x[2]))])
         d2 = np.einsum("mi,mi->m", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
-        j = int(np.argmin(d2))
-        return float(d2[j]), j
+        if self.cfg.max_assoc_bearing_std_rad > 0.0:
+            # A landmark whose predicted bearing is this uncertain cannot be told from its
+            # neighbours (clusters, or the pose is lost): it is no candidate for a match.
+            # It blocks a match or a new landmark where it may be (NaN: "cannot tell").
+            vague = S[:, 1, 1] > self.cfg.max_assoc_bearing_std_rad ** 2
+            plausible = (y[:, 0] ** 2 < 9.0 * S[:, 0, 0]) & (y[:, 1] ** 2 < 9.0 * S[:, 1, 1])
+            d2 = np.where(vague, np.where(plausible, np.nan, np.inf), d2)
+        return d2
+
+    def observe_frame(self, sightings, t_s: float | None = None) -> list[ObserveResult]:
+        """Unknown correspondences for the sightings of one image: ``sightings`` is a list of
+        (range, bearing, R). Two sightings of one image are never the same landmark, so they
+        are associated jointly (an optimal one-to-one assignment of Mahalanobis distances):
+        that tells the members of a tight landmark cluster apart by their relative bearings,
+        which a nearest neighbour per sighting merges. A sighting is used only when no other
+        free landmark is within ``ambiguity_margin_chi2`` of its match; one beyond
+        ``new_landmark_chi2`` of every landmark not taken by the image starts a tentative
+        landmark; anything in between is ignored (ambiguous)."""
+        from scipy.optimize import linear_sum_assignment
+
+        cfg = self.cfg
+        t = self.t_s if t_s is None else t_s
+        self.t_s = t
+        obs = [(float(r), float(b), self._meas_cov(R)) for r, b, R in sightings]
+        m = len(self.info)
+        out: list[ObserveResult | None] = [None] * len(obs)
+        match: dict[int, int] = {}
+        if m:
+            D = np.array([self._mahalanobis(r, b, R) for r, b, R in obs])
+            vague = np.isnan(D)  # may be that landmark, cannot tell: blocks, never matches
+            D = np.where(vague, -1.0, D)
+            big = 1e6
+            rows, cols = linear_sum_assignment(np.where((D <= cfg.gate_chi2) & ~vague, D, big))
+            match = {int(i): int(j) for i, j in zip(rows, cols, strict=True)
+                     if D[i, j] <= cfg.gate_chi2 and not vague[i, j]}
+            taken = set(match.values())
+            keys = [inf.key for inf in self.info]
+            for i in range(len(obs)):
+                free = np.ones(m, bool)
+                free[list(taken - {match.get(i, -1)})] = False
+                if i in match:
+                    j = match[i]
+                    rivals = free.copy()
+                    rivals[j] = False
+                    if rivals.any() and D[i, rivals].min() < D[i, j] + cfg.ambiguity_margin_chi2:
+                        out[i] = self._count(ObserveResult("ambiguous", keys[j], D[i, j]))
+                        match.pop(i)
+                elif free.any() and D[i, free].min() <= cfg.new_landmark_chi2:
+                    j = int(np.flatnonzero(free)[np.argmin(D[i, free])])
+                    out[i] = self._count(ObserveResult("ambiguous", keys[j], D[i, j]))
+            # Updates first (slots are stable until a landmark is added), then new landmarks.
+            for i, j in match.items():
+                r, b, R = obs[i]
+                nis = self._lm_update(j, r, b, R, None)
+                self._accept(j, t)
+                out[i] = self._count(ObserveResult("updated", self.info[j].key, nis))
+        for i, (r, b, R) in enumerate(obs):
+            if out[i] is None:
+                k = self._next_key
+                self._next_key += 1
+                ok = self._add(k, r, b, R, t)
+                out[i] = self._count(ObserveResult("new" if ok else "full", k if ok else None))
+        return out
