@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.codec import check
-from shared.robot_model import NAO, Intrinsics, NaoGeometry, project_world_point
+from shared.robot_model import NAO, Intrinsics, NaoGeometry, base_to_world, camera_in_base
 
 Box = tuple[int, int, int, int]  # x, y, w, h in pixels
 
@@ -95,23 +95,32 @@ class TeammateMask:
     ) -> dict[str, Box]:
         """Image box of each teammate's inflated body cylinder in view (clipped to the image)."""
         out: dict[str, Box] = {}
+        discs = self.discs(t_s)
+        if not discs:
+            return out
         n = self.cfg.ring_points
         ang = np.linspace(0.0, 2.0 * math.pi, n, endpoint=False)
-        for rid, ((cx, cy), r) in self.discs(t_s).items():
-            uv = []
-            for z in (0.0, self.geom.height_m):
-                for a in ang:
-                    p = np.array([cx + r * math.cos(a), cy + r * math.sin(a), z])
-                    u, v, depth = project_world_point(
-                        p, pose, head_yaw, head_pitch, intr, self.geom
-                    )
-                    if depth > 0.05:
-                        uv.append((u, v))
-            if len(uv) < 2:
+        # Ring directions with math.cos/sin (not np.cos): the same floats as per point.
+        ring = np.array([[math.cos(a), math.sin(a)] for a in ang])
+        # The camera pose once per frame, every rim point in one product (project_world_point
+        # per point, same arithmetic: this was most of an 8-robot agent's camera time).
+        r_wb, t_wb = base_to_world(*pose)
+        r_bc, t_bc = camera_in_base(head_yaw, head_pitch, self.geom)
+        r_wc, t_wc = r_wb @ r_bc, r_wb @ t_bc + t_wb
+        z = np.repeat([0.0, self.geom.height_m], n)
+        for rid, ((cx, cy), r) in discs.items():
+            p = np.column_stack(
+                [np.tile(cx + r * ring[:, 0], 2), np.tile(cy + r * ring[:, 1], 2), z]
+            )
+            pc = (p - t_wc) @ r_wc
+            vis = pc[:, 2] > 0.05
+            if vis.sum() < 2:
                 continue  # behind the camera
-            a = np.asarray(uv)
-            x0, y0 = max(a[:, 0].min(), 0.0), max(a[:, 1].min(), 0.0)
-            x1, y1 = min(a[:, 0].max(), intr.width - 1.0), min(a[:, 1].max(), intr.height - 1.0)
+            pc = pc[vis]
+            u = intr.fx * pc[:, 0] / pc[:, 2] + intr.cx
+            v = intr.fy * pc[:, 1] / pc[:, 2] + intr.cy
+            x0, y0 = max(u.min(), 0.0), max(v.min(), 0.0)
+            x1, y1 = min(u.max(), intr.width - 1.0), min(v.max(), intr.height - 1.0)
             if x1 <= x0 or y1 <= y0:
                 continue  # outside the image
             out[rid] = (int(x0), int(y0), int(math.ceil(x1 - x0)), int(math.ceil(y1 - y0)))
