@@ -76,7 +76,7 @@ class AgentService:
         self.ctx = ctx
         self.core = core
         self.rid = core.robot_id
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()  # C queue: less per-message overhead
         self.outbox = AlertOutbox(core.robot_id, first_backoff_s=resend_s)
         self.out_dir = out_dir
         self._datalog = None
