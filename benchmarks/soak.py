@@ -120,6 +120,18 @@ def lost(run: Path) -> dict:
     }
 
 
+def recording_growth(rrd: Path, sizes: list[tuple[float, float]]) -> dict | None:
+    """Final size, growth rate (least squares, MB per sim-minute) and the size the recording
+    had when the sim passed 600 s (the issue's 10-minute mark)."""
+    if not rrd.is_file() or len(sizes) < 2:
+        return None
+    t, mb = np.array(sizes).T
+    at600 = [m for ts, m in sizes if ts >= 600.0]
+    return {"final_mb": round(rrd.stat().st_size / 1e6, 1),
+            "mb_per_sim_min": round(float(np.polyfit(t / 60.0, mb, 1)[0]), 2),
+            "mb_at_600_s": round(at600[0], 1) if at600 else None}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sim-minutes", type=float, default=30.0, help="run length in sim minutes")
@@ -141,6 +153,7 @@ def main(argv: list[str] | None = None) -> int:
         sup = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
                                start_new_session=True)
     samples: dict[str, list[tuple[float, float]]] = {}
+    rrd_mb: list[tuple[float, float]] = []  # recording size against sim time (it grows linearly)
     wall0 = time.monotonic()
     try:
         while sup.poll() is None:
@@ -156,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
                 mb = rss_mb(pid)
                 if name is not None and mb is not None:
                     samples.setdefault(name, []).append((t_sim, mb))
+            rrd = out / "recording.rrd"
+            if running and rrd.is_file():
+                rrd_mb.append((t_sim, rrd.stat().st_size / 1e6))
             try:
                 sup.wait(a.sample_s)
             except subprocess.TimeoutExpired:
@@ -179,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             }
             for name, s in sorted(samples.items())
         },
+        "recording": recording_growth(out / "recording.rrd", rrd_mb),
         "error_lines": error_lines(out / "logs") if (out / "logs").is_dir() else {},
         "lost": lost(out),
         "series": {name: [[round(t, 1), round(m, 1)] for t, m in s]
@@ -189,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in report["processes"].items():
         print(f"  {name:<16} RSS {r['rss_first_mb']:7.1f} -> {r['rss_last_mb']:7.1f} MB "
               f"(max {r['rss_max_mb']:.1f}); slope {r['slope_mb_per_sim_min']} MB/sim-min")
+    rec = report["recording"]
+    if rec:
+        print(f"  recording: {rec['final_mb']} MB, {rec['mb_per_sim_min']} MB/sim-min, "
+              f"{rec['mb_at_600_s']} MB at sim 600 s")
     print(f"  error lines: {sum(len(v) for v in report['error_lines'].values())}")
     print(f"  lost: {json.dumps(report['lost'])}")
     return 0 if sup.returncode == 0 else 1
