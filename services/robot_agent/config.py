@@ -9,6 +9,7 @@ from services.robot_agent.exploration import ExplorerConfig
 from services.robot_agent.mapping import GridConfig
 from services.robot_agent.motion import MotionConfig
 from services.robot_agent.perception import AbsenceConfig, PerceptionConfig
+from services.robot_agent.perception.obstacles import ObstacleConfig
 from services.robot_agent.perception.teammates import TeammateConfig
 from shared.codec import check
 
@@ -41,6 +42,8 @@ class AgentConfig:
     absence: AbsenceConfig = field(default_factory=AbsenceConfig)
     # How the other robots' bodies (from their published poses) are masked out of detections.
     teammates: TeammateConfig = field(default_factory=TeammateConfig)
+    # Unplanned low obstacles seen by the camera (perception.obstacles): kept clear of.
+    obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
 
     def __post_init__(self) -> None:
         check(self.sensor_wait_timeout_s > 0, "sensor_wait_timeout_s", "must be > 0")

@@ -34,6 +34,7 @@ from services.robot_agent.perception import (
     laplacian_edges,
     locate_full,
 )
+from services.robot_agent.perception.obstacles import ObstacleDetector
 from services.robot_agent.perception.teammates import TeammateMask
 from shared.messages import (
     HAZARD_TYPES,
@@ -117,6 +118,9 @@ class AgentCore:
         # Low floor objects located by the camera (the sonar cannot see them): keep-out discs
         # for the planner and virtual sonar echoes for the safety layer.
         self.floor_objects = FloorObjects(cfg.explorer.floor_objects)
+        # Unplanned low obstacles (a book): not-floor blobs that neither the plan nor a hazard
+        # class nor a teammate explains, kept as floor objects of kind "obstacle".
+        self.obstacles = ObstacleDetector(plan, cfg.obstacles, cfg.perception)
         self._confirmed_objects = 0
         self.last_boundary: tuple[np.ndarray, np.ndarray] | None = None
         self._obstacle_stops = 0
@@ -244,9 +248,32 @@ class AgentCore:
         )
         if self.grid is not None:
             self.grid.update_camera(pose, *self.last_boundary, frame.t_s)
+        if self.cfg.obstacles.enabled:
+            self._observe_obstacles(frame, pose, intr, mates, observations)
         if self.placement is not None:
             alerts += self._placement(frame, pose, intr)
         return alerts
+
+    def _observe_obstacles(self, frame: CameraFrame, pose, intr: Intrinsics, mates, obs) -> None:
+        """Unplanned low obstacles of this frame (after floor_boundary learnt its floor colours)
+        become floor objects; hazard detections, known objects and teammates are excluded."""
+        known = [tuple(loc.xy) for _, loc in obs]
+        known += [(o.x_m, o.y_m) for o in self.floor_objects.objects() if o.kind != "obstacle"]
+        known += [(h.x_m, h.y_m) for h in self.known_hazards.values()]
+        boxes = [d.bbox for d in self.last_detections] + list(mates.values())
+        floor = self.detector.floor
+        yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
+        blobs = self.obstacles.find(
+            frame.image, floor.lut, pose, yaw, pitch, intr, boxes, known, floor.rows_px
+        )
+        mate = self.teammates.explains
+        blobs = [b for b in blobs if mate(b.bbox, b.xy, frame.t_s, mates) is None]
+        found = self.obstacles.update(frame.t_s, blobs)
+        self.floor_objects.observe(frame.t_s, [("obstacle", xy) for xy in found])
+        for x, y in self.obstacles.new_obstacles:
+            line = f"Unplanned obstacle on the floor at ({x:.2f}, {y:.2f}): keeping clear of it"
+            self._pending_logs.append(("INFO", line))
+            self._pending_info.append(line)
 
     def on_teammate_pose(self, msg: PoseEstimate) -> None:
         """Another robot's own pose estimate (home/robot/<id>/pose)."""

@@ -20,7 +20,15 @@ from shared.codec import check
 from shared.robot_model import NAO
 
 # Which kinds are one physical family (a red object may turn out to be fire).
-_FAMILY = {"fire": "red", "red_object": "red", "bottle": "bottle", "plate": "plate", "toy": "toy"}
+# "obstacle": an unplanned low thing of no hazard class (perception.obstacles).
+_FAMILY = {
+    "fire": "red",
+    "red_object": "red",
+    "bottle": "bottle",
+    "plate": "plate",
+    "toy": "toy",
+    "obstacle": "obstacle",
+}
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,495 @@
+"""Unplanned low obstacles on the floor (a book, a shoe): seen by the camera, from pixels only.
+
+The sonars sit 0.3 m up and the hazard detector only knows its colour classes, so a flat
+object of any other colour is invisible to both and the robot walks into it. This module
+finds such objects in one frame and confirms them over a few frames:
+
+1. *Not floor*: pixels whose coarse colour is not among the floor's colours
+   (:class:`perception.edges.FloorColours`' lookup table, learnt from the band just in front
+   of the feet), opened to drop grout lines and speckles, grouped into connected blobs.
+2. *Low and compact*: the blob's lowest pixel is where it meets the floor; that pixel is
+   projected onto the floor with the camera pose (:func:`perception.locate.floor_point`).
+   The ray through the blob's top pixel, followed to the contact point's distance, gives
+   the blob's height there: walls, furniture, teammates and the far floor of another room
+   rise far above ``max_height_m`` (the sonar sees what is taller). The floor width of the
+   blob bounds it too.
+3. *Not in the plan*: a contact point near a planned wall, furniture footprint (grown by
+   ``plan_margin_m``: the plan can be off, e.g. misaligned furniture) or door is the plan's.
+4. *Not someone else's*: blobs mostly of a hazard class's colour (red/orange, white, blue,
+   yellow: the hazard detector's HSV ranges), blobs on a hazard detection or near its floor
+   position, and blobs on a teammate (the boxes of :class:`perception.teammates.TeammateMask`)
+   are left to those.
+5. *Confirmed*: a candidate must be seen in ``confirm_frames`` frames within
+   ``confirm_window_s`` (one frame's odd floor colour is not an obstacle), and nothing is
+   reported before the floor's colours were learnt over ``warmup_frames`` frames.
+
+Heuristic limits (documented, measured in the tests): an obstacle of the floor's colours is
+missed, and so is one that touches something tall in the image (its blob is taken as tall)
+or lies within the plan margin of a planned piece. Pure numpy/OpenCV, no transport.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from shared.codec import check
+from shared.robot_model import Intrinsics, pixel_ray_world
+from shared.scenario import Plan
+
+from .config import PerceptionConfig
+from .locate import floor_point
+
+Box = tuple[int, int, int, int]  # x, y, w, h in pixels
+
+
+@dataclass(frozen=True)
+class ObstacleConfig:
+    """Thresholds of the unplanned-obstacle detector (see the module docstring)."""
+
+    enabled: bool = True  # off: the agent skips the detector
+    open_px: int = 3  # opening kernel on the not-floor mask: drops 1-2 px lines and speckles
+    min_area_px: int = 40  # smaller blobs are noise (a 0.2 m book at 2.5 m is ~150 px)
+    max_range_m: float = 2.0  # farther contact points are not used (range error grows ~r^2)
+    # Blobs are cut from the not-floor mask (whole: a piece of furniture stays one tall
+    # blob), but most of a blob's pixels must be this many levels (of 16 per channel) beyond
+    # the floor's colours: carpet insets and the far floor's shading are 1 level off, a book 4.
+    colour_margin_levels: int = 1
+    min_strong_frac: float = 0.5  # share of a blob's pixels beyond that margin
+    max_height_m: float = 0.22  # taller at the contact distance: a wall, furniture, a robot
+    max_width_m: float = 0.7  # wider on the floor: not one compact object
+    plan_margin_m: float = 0.15  # contact this near a planned wall/furniture/door: the plan's
+    wall_plan_margin_m: float = 0.1  # the same beyond a wall's half thickness
+    surface_margin_m: float = 0.05  # a contact ray through a planned box grown by this: its face
+    hazard_colour_frac: float = 0.35  # this share of hazard-class colour: the hazard detector's
+    hazard_near_m: float = 0.35  # this near a hazard detection's floor position: that object
+    centre_offset_m: float = 0.07  # the contact pixel is the front edge; the centre is behind
+    confirm_frames: int = 3  # sightings before a candidate is reported
+    confirm_window_s: float = 1.5  # ... within this long (then a candidate is forgotten)
+    merge_m: float = 0.3  # a sighting this near a candidate is that candidate
+    warmup_frames: int = 30  # frames before the floor's colours are trusted (3 s at 10 Hz)
+
+    def __post_init__(self) -> None:
+        check(self.open_px >= 1, "open_px", "must be >= 1")
+        check(self.min_area_px >= 1, "min_area_px", "must be >= 1")
+        check(self.colour_margin_levels >= 0, "colour_margin_levels", "must be >= 0")
+        for name in ("max_range_m", "max_height_m", "max_width_m", "merge_m", "confirm_window_s"):
+            check(getattr(self, name) > 0, name, "must be > 0")
+        for name in (
+            "plan_margin_m",
+            "wall_plan_margin_m",
+            "surface_margin_m",
+            "hazard_near_m",
+            "centre_offset_m",
+        ):
+            check(getattr(self, name) >= 0, name, "must be >= 0")
+        check(0.0 <= self.min_strong_frac <= 1.0, "min_strong_frac", "must be in [0, 1]")
+        check(0.0 < self.hazard_colour_frac <= 1.0, "hazard_colour_frac", "must be in (0, 1]")
+        check(self.confirm_frames >= 1, "confirm_frames", "must be >= 1")
+        check(self.warmup_frames >= 0, "warmup_frames", "must be >= 0")
+
+
+@dataclass(frozen=True)
+class ObstacleBlob:
+    """One frame's candidate: a low, compact, unplanned not-floor blob."""
+
+    bbox: Box
+    contact_px: tuple[float, float]  # (u, v) of its lowest pixels
+    xy: tuple[float, float]  # its centre on the floor, world frame (metres)
+    height_m: float  # the blob's top above the floor at the contact distance
+    width_m: float  # its width on the floor at the contact distance
+    area_px: int
+
+
+@dataclass
+class _Candidate:
+    xy: tuple[float, float]
+    first_t_s: float
+    last_t_s: float
+    sightings: int = 1
+    reported: bool = False
+
+
+@dataclass
+class FrameStats:
+    """Why blobs were dropped in the last frame (for tests and tuning)."""
+
+    blobs: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+
+    def drop(self, reason: str) -> None:
+        self.reasons[reason] = self.reasons.get(reason, 0) + 1
+
+
+def colour_keys(rgb: np.ndarray) -> np.ndarray:
+    """Coarse colour of each pixel (4 bits per channel, 0..4095): the index of
+    :attr:`FloorColours.lut` (the same packing as perception.edges)."""
+    q = rgb >> 4
+    return (q[..., 0].astype(np.uint16) << 8) | (q[..., 1].astype(np.uint16) << 4) | q[..., 2]
+
+
+class PlanFootprints:
+    """The plan's walls, furniture footprints and doors as floor geometry for point queries
+    (numpy arrays: one query tests every piece at once)."""
+
+    def __init__(self, plan: Plan | None):
+        walls = [] if plan is None else plan.walls
+        furniture = [] if plan is None else plan.furniture
+        doors = [] if plan is None else plan.doors
+        self.rooms = [] if plan is None else [tuple(r.bounds_m) for r in plan.rooms]
+        self._wa = np.array([w.start_m for w in walls], float).reshape(-1, 2)
+        self._wd = np.array([w.end_m for w in walls], float).reshape(-1, 2) - self._wa
+        self._wn = np.maximum((self._wd**2).sum(axis=1), 1e-12)
+        self._wh = np.array([0.5 * w.thickness_m for w in walls], float)
+        self._fc = np.array([f.center_m for f in furniture], float).reshape(-1, 2)
+        yaw = np.radians([f.yaw_deg for f in furniture])
+        self._fcos, self._fsin = np.cos(yaw), np.sin(yaw)
+        self._fh = np.array([(f.size_m[0] / 2, f.size_m[1] / 2) for f in furniture], float).reshape(
+            -1, 2
+        )
+        self._dc = np.array([d.center_m for d in doors], float).reshape(-1, 2)
+        self._dh = np.array([0.5 * d.width_m for d in doors], float)
+        # Every planned solid as an upright box: centre (x, y), yaw, half extents (x, y), height.
+        boxes = [
+            (
+                (f.center_m[0], f.center_m[1]),
+                math.radians(f.yaw_deg),
+                f.size_m[0] / 2,
+                f.size_m[1] / 2,
+                f.size_m[2],
+            )
+            for f in furniture
+        ]
+        for w in walls:
+            (ax, ay), (bx, by) = w.start_m, w.end_m
+            boxes.append(
+                (
+                    ((ax + bx) / 2, (ay + by) / 2),
+                    math.atan2(by - ay, bx - ax),
+                    math.hypot(bx - ax, by - ay) / 2 + w.thickness_m / 2,
+                    w.thickness_m / 2,
+                    w.height_m,
+                )
+            )
+        self._bc = np.array([b[0] for b in boxes], float).reshape(-1, 2)
+        self._bcos = np.cos([b[1] for b in boxes])
+        self._bsin = np.sin([b[1] for b in boxes])
+        self._bh = np.array([(b[2], b[3]) for b in boxes], float).reshape(-1, 2)
+        self._bz = np.array([b[4] for b in boxes], float)
+
+    def ray_blocked(self, origin, direction, t_max: float, margin_m: float) -> bool:
+        """Whether the ray ``origin + t direction`` (0 < t < ``t_max``) passes through a planned
+        wall or piece of furniture (grown by ``margin_m`` sideways): what a pixel on that ray
+        shows is the plan's, not something on the floor behind it (slab test, every box)."""
+        if not len(self._bz):
+            return False
+        o = np.asarray(origin, float)
+        d = np.asarray(direction, float)
+        rel = o[:2] - self._bc
+        # The ray in each box's frame (x along its length, y across, z up).
+        ou = self._bcos * rel[:, 0] + self._bsin * rel[:, 1]
+        ov = -self._bsin * rel[:, 0] + self._bcos * rel[:, 1]
+        du = self._bcos * d[0] + self._bsin * d[1]
+        dv = -self._bsin * d[0] + self._bcos * d[1]
+        t0 = np.zeros(len(self._bz))
+        t1 = np.full(len(self._bz), float(t_max))
+        # A box the camera is in (grown by the margin, beside it) would block every ray.
+        around = (np.abs(ou) <= self._bh[:, 0] + margin_m) & (
+            np.abs(ov) <= self._bh[:, 1] + margin_m
+        )
+        t1[around & (o[2] <= self._bz)] = -1.0
+        for oc, dc, lo, hi in (
+            (ou, du, -self._bh[:, 0] - margin_m, self._bh[:, 0] + margin_m),
+            (ov, dv, -self._bh[:, 1] - margin_m, self._bh[:, 1] + margin_m),
+            (np.full_like(ou, o[2]), np.full_like(ou, d[2]), 0.0 * self._bz, self._bz),
+        ):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                ta, tb = (lo - oc) / dc, (hi - oc) / dc
+            par = np.abs(dc) < 1e-12  # parallel to the slab: inside it or never
+            inside = (oc >= lo) & (oc <= hi)
+            ta = np.where(par, np.where(inside, -np.inf, np.inf), ta)
+            tb = np.where(par, np.inf, tb)  # outside: both +inf, so t0 = inf (no hit)
+            t0 = np.maximum(t0, np.minimum(ta, tb))
+            t1 = np.minimum(t1, np.maximum(ta, tb))
+        return bool((t0 < t1).any())
+
+    def wall_distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance of ``p`` to each wall's face (centre line minus half thickness)."""
+        t = np.clip(((p - self._wa) * self._wd).sum(axis=1) / self._wn, 0.0, 1.0)
+        return np.hypot(*(p - self._wa - t[:, None] * self._wd).T) - self._wh
+
+    def furniture_distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance of ``p`` to each furniture footprint (0 inside)."""
+        d = p - self._fc
+        u = self._fcos * d[:, 0] + self._fsin * d[:, 1]
+        v = -self._fsin * d[:, 0] + self._fcos * d[:, 1]
+        return np.hypot(
+            np.maximum(np.abs(u) - self._fh[:, 0], 0.0), np.maximum(np.abs(v) - self._fh[:, 1], 0.0)
+        )
+
+    def room_of(self, xy) -> int | None:
+        """Index of the plan room holding floor point ``xy`` (None: outside every room)."""
+        for i, (x0, y0, x1, y1) in enumerate(self.rooms):
+            if x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1:
+                return i
+        return None
+
+    def near_other_room(self, p, room: int, margin_m: float) -> bool:
+        """Whether ``p`` is within ``margin_m`` of a room other than ``room`` (a doorway's
+        threshold: the other floor seen through the door starts there)."""
+        for i, (x0, y0, x1, y1) in enumerate(self.rooms):
+            if (
+                i != room
+                and math.hypot(max(x0 - p[0], 0.0, p[0] - x1), max(y0 - p[1], 0.0, p[1] - y1))
+                <= margin_m
+            ):
+                return True
+        return False
+
+    def explains(
+        self, xy, margin_m: float, wall_margin_m: float, room: int | None = None
+    ) -> str | None:
+        """What of the plan lies at floor point ``xy`` (within the margins), or None. With
+        ``room`` (the viewer's room index), a point in another room is "other_room": that
+        floor's colours are not the ones learnt under the robot's feet."""
+        p = np.asarray(xy, float)
+        if self.rooms:
+            at = self.room_of(p)
+            if at is None:
+                return "outside"
+            if room is not None and (at != room or self.near_other_room(p, room, margin_m)):
+                return "other_room"
+        if len(self._wh) and float(self.wall_distance(p).min()) <= wall_margin_m:
+            return "wall"
+        if len(self._fh) and float(self.furniture_distance(p).min()) <= margin_m:
+            return "furniture"
+        if len(self._dh) and bool((np.hypot(*(p - self._dc).T) <= self._dh + margin_m).any()):
+            return "door"  # another room's floor seen through the doorway
+        return None
+
+
+def grow_colours(lut: np.ndarray, levels: int) -> np.ndarray:
+    """The (4096,) colour set grown by ``levels`` in every direction of the 16^3 colour cube
+    (a box: diagonal neighbours too), without wrapping from level 15 to 0."""
+    cube = lut.reshape(16, 16, 16).copy()
+    for _ in range(levels):
+        for axis in range(3):
+            a = np.moveaxis(cube, axis, 0)
+            grown = a.copy()
+            grown[1:] |= a[:-1]
+            grown[:-1] |= a[1:]
+            cube = np.moveaxis(grown, 0, axis)
+    return cube.ravel()
+
+
+def _in_ranges(hsv: np.ndarray, ranges) -> np.ndarray:
+    m = np.zeros(hsv.shape[:2], np.uint8)
+    for h0, h1, s0, s1, v0, v1 in ranges:
+        m |= cv2.inRange(hsv, (h0, s0, v0), (h1, s1, v1))
+    return m > 0
+
+
+def _overlap(a: Box, b: Box) -> float:
+    """Share of box ``a`` inside box ``b``."""
+    ix = max(0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    return ix * iy / max(1, a[2] * a[3])
+
+
+class ObstacleDetector:
+    """Per-frame blobs (:meth:`find`) and the confirmed obstacles of this frame (:meth:`update`)."""
+
+    def __init__(
+        self,
+        plan: Plan | None,
+        cfg: ObstacleConfig | None = None,
+        perception: PerceptionConfig | None = None,
+    ):
+        self.cfg = cfg or ObstacleConfig()
+        p = perception or PerceptionConfig()
+        # The hazard detector's colour classes: blobs of those colours are its business.
+        self._hazard_hsv = (
+            p.hsv_red_low,
+            p.hsv_red_high,
+            p.hsv_orange,
+            p.hsv_white,
+            p.hsv_blue,
+            p.hsv_yellow,
+        )
+        self.plan = PlanFootprints(plan)
+        k = self.cfg.open_px
+        self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
+        self._candidates: list[_Candidate] = []
+        self.frames = 0
+        self.stats = FrameStats()
+        self.last_blobs: list[ObstacleBlob] = []
+        self.new_obstacles: list[tuple[float, float]] = []  # first confirmed in the last update
+        self.confirmed_count = 0  # candidates confirmed so far
+
+    def find(
+        self,
+        rgb: np.ndarray,
+        floor_lut: np.ndarray,
+        pose,
+        head_yaw: float,
+        head_pitch: float,
+        intr: Intrinsics,
+        exclude_boxes: list[Box] = (),
+        exclude_xy: list[tuple[float, float]] = (),
+        band_rows_px: int = 24,
+    ) -> list[ObstacleBlob]:
+        """This frame's low, compact, unplanned not-floor blobs. ``exclude_boxes``: image boxes
+        already explained (hazard detections, teammates); ``exclude_xy``: floor positions of
+        objects already known (hazard detections located in this frame); ``band_rows_px``: the
+        bottom rows the floor's colours are learnt from (FloorColours.rows_px)."""
+        cfg = self.cfg
+        stats = self.stats = FrameStats()
+        pose = tuple(float(a) for a in pose)
+        h, w = rgb.shape[:2]
+        # The room whose floor the colours were learnt on: the band's corners must all be in
+        # one room (a band across a doorway mixes two floors: this frame says nothing).
+        rooms = set()
+        for u, v in ((0.0, h), (w, h), (0.0, h - band_rows_px), (w, h - band_rows_px)):
+            q = floor_point(u, v, pose, head_yaw, head_pitch, intr)
+            rooms.add(None if q is None else self.plan.room_of(q))
+        if len(rooms) > 1 or None in rooms and self.plan.rooms:
+            stats.drop("mixed_floor")
+            return []
+        room = rooms.pop()
+        cam = pixel_ray_world(intr.cx, intr.cy, pose, head_yaw, head_pitch, intr)[0]
+        # The row above which the floor (centre column: the nearest along any row) is beyond
+        # the range even from the camera, which is at most a head's length off the base; and
+        # the row a blob reaching it is taller than max_height_m within the range: the mask
+        # is cut there (what touches the cut is tall).
+        reach = cfg.max_range_m + 0.15
+        v_far = self._row(math.atan2(cam[2], reach), head_pitch, intr)
+        v0 = max(
+            0, int(self._row(math.atan2(cam[2] - cfg.max_height_m, reach), head_pitch, intr)) - 2
+        )
+        if v0 >= h - 1:
+            return []
+        lut = np.asarray(floor_lut, bool)
+        keys = colour_keys(rgb[v0:])
+        mask = (~lut[keys]).astype(np.uint8)
+        near_floor = grow_colours(lut, cfg.colour_margin_levels)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
+        n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        out: list[ObstacleBlob] = []
+        for i in range(1, n):
+            x, y, bw, bh, area = (int(v) for v in st[i])
+            if area < cfg.min_area_px:
+                continue
+            stats.blobs += 1
+            ya = y + v0  # image row of the blob's top (y: in the cut mask)
+            box = (x, ya, bw, bh)
+            if ya + bh >= h:
+                stats.drop("cut")  # its floor contact is below the image
+                continue
+            if y <= 0:
+                stats.drop("tall")  # goes up out of the image or the cut
+                continue
+            if ya + bh < v_far:
+                stats.drop("range")
+                continue
+            if any(_overlap(box, b) >= 0.3 for b in exclude_boxes):
+                stats.drop("excluded_box")
+                continue
+            sub = labels[y : y + bh, x : x + bw] == i
+            rows = np.nonzero(sub.any(axis=1))[0]
+            v_low = int(rows[-1])
+            us = np.nonzero(sub[max(0, v_low - 1) : v_low + 1].any(axis=0))[0]
+            u_c = x + 0.5 * (us[0] + us[-1]) + 0.5
+            v_c = ya + v_low + 1.0  # the bottom edge of the lowest pixel row
+            contact = floor_point(u_c, v_c, pose, head_yaw, head_pitch, intr)
+            if contact is None:
+                stats.drop("horizon")
+                continue
+            dist = float(np.hypot(*(contact - cam[:2])))
+            if math.dist(contact, pose[:2]) > cfg.max_range_m:
+                stats.drop("range")
+                continue
+            # Height of the blob's top at the contact's distance from the camera.
+            tops = np.nonzero(sub[int(rows[0])])[0]
+            o, d = pixel_ray_world(
+                x + tops.mean() + 0.5, ya + rows[0], pose, head_yaw, head_pitch, intr
+            )
+            height = float(o[2] + d[2] * dist / max(1e-9, float(np.hypot(d[0], d[1]))))
+            if height > cfg.max_height_m:
+                stats.drop("tall")
+                continue
+            left = floor_point(x, v_c, pose, head_yaw, head_pitch, intr)
+            right = floor_point(x + bw, v_c, pose, head_yaw, head_pitch, intr)
+            width = (
+                float(np.hypot(*(right - left)))
+                if left is not None and right is not None
+                else math.inf
+            )
+            if width > cfg.max_width_m:
+                stats.drop("wide")
+                continue
+            o, d = pixel_ray_world(u_c, v_c - 0.5, pose, head_yaw, head_pitch, intr)
+            if self.plan.ray_blocked(o, d, 0.98 * (o[2] / -d[2]), cfg.surface_margin_m):
+                stats.drop("plan_surface")  # a mark on a planned wall or piece's face
+                continue
+            if (~near_floor[keys[y : y + bh, x : x + bw][sub]]).mean() < cfg.min_strong_frac:
+                stats.drop("faint")  # nearly floor-coloured: an inset, the far floor's shading
+                continue
+            why = self.plan.explains(contact, cfg.plan_margin_m, cfg.wall_plan_margin_m, room)
+            if why is not None:
+                stats.drop(why)
+                continue
+            hsv = cv2.cvtColor(
+                np.ascontiguousarray(rgb[ya : ya + bh, x : x + bw]), cv2.COLOR_RGB2HSV
+            )
+            if _in_ranges(hsv, self._hazard_hsv)[sub].mean() >= cfg.hazard_colour_frac:
+                stats.drop("hazard_colour")
+                continue
+            c = contact - pose[:2]
+            centre = contact + cfg.centre_offset_m * c / max(1e-9, float(np.hypot(*c)))
+            if any(math.dist(centre, q) <= cfg.hazard_near_m for q in exclude_xy):
+                stats.drop("excluded_xy")
+                continue
+            out.append(
+                ObstacleBlob(
+                    box, (u_c, v_c), (float(centre[0]), float(centre[1])), height, width, area
+                )
+            )
+        self.last_blobs = out
+        return out
+
+    @staticmethod
+    def _row(depression_rad: float, head_pitch: float, intr: Intrinsics) -> float:
+        """Image row (centre column) of a ray this far below the horizontal."""
+        return intr.cy + intr.fy * math.tan(max(-1.5, min(depression_rad - head_pitch, 1.5)))
+
+    def update(self, t_s: float, blobs: list[ObstacleBlob]) -> list[tuple[float, float]]:
+        """Fold one frame's blobs into the candidates; the floor positions of the confirmed
+        ones seen in this frame (feed them to FloorObjects as kind "obstacle")."""
+        cfg = self.cfg
+        self.frames += 1
+        self.new_obstacles = []
+        self._candidates = [c for c in self._candidates if t_s - c.last_t_s <= cfg.confirm_window_s]
+        if self.frames <= cfg.warmup_frames:
+            return []  # the floor's colours are not learnt yet
+        confirmed = []
+        for b in blobs:
+            near = [c for c in self._candidates if math.dist(c.xy, b.xy) < cfg.merge_m]
+            if near:
+                c = min(near, key=lambda c: math.dist(c.xy, b.xy))
+                if c.last_t_s == t_s:
+                    continue  # two blobs of one object in one frame
+                c.xy, c.last_t_s = b.xy, t_s
+                c.sightings += 1
+            else:
+                c = _Candidate(b.xy, t_s, t_s)
+                self._candidates.append(c)
+            if c.sightings >= cfg.confirm_frames:
+                confirmed.append(b.xy)
+                if not c.reported:
+                    c.reported = True
+                    self.confirmed_count += 1
+                    self.new_obstacles.append(b.xy)
+        return confirmed
