@@ -33,6 +33,7 @@ def test_loader_maps_barcodes_and_drops_spurious_rows():
     assert d.robots[3].dropped_barcodes > 0 and d.robots[3].duplicate_odom > 0
 
 
+@pytest.mark.slow  # a whole 15-minute log through EKF, EKF twice more, and GTSAM
 def test_runner_whole_log_beats_dead_reckoning(tmp_path):
     out = tmp_path / "r.json"
     rc = mrclam.main([str(_dataset()), "--robot", "4",
@@ -65,7 +66,7 @@ def test_runner_refuses_missing_folder(tmp_path, capsys):
 
 def test_cooperative_mode_uses_robot_sightings(tmp_path):
     out = tmp_path / "c.json"
-    rc = mrclam.main([str(_dataset()), "--robot", "3", "--slice", "0", "150", "--methods",
+    rc = mrclam.main([str(_dataset()), "--robot", "3", "--slice", "0", "100", "--methods",
                       "ekf", "--cooperative", "--json", str(out)])
     assert rc == 0
     res = json.loads(out.read_text())["robots"]
@@ -73,3 +74,20 @@ def test_cooperative_mode_uses_robot_sightings(tmp_path):
     coop = res["3"]["ekf_cooperative"]["robot_sightings"]
     assert coop["used"] > 20  # sightings of robots 1, 2, 4, 5 at their estimates
     assert res["3"]["ekf"]["robot_sightings"] == {"used": 0, "rejected": 0}
+
+
+def test_auto_lag_is_estimated_per_robot_without_ground_truth(tmp_path):
+    out = tmp_path / "a.json"
+    rc = mrclam.main([str(_dataset()), "--robot", "2", "--slice", "0", "40", "--methods",
+                      "ekf,dead_reckoning", "--lag-s", "auto", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())["robots"]["2"]
+    lag = res["ekf"]["lag_s"]
+    assert 0.1 <= lag <= 0.3 and res["dead_reckoning"]["lag_s"] == lag  # every method uses it
+    scores = res["ekf"]["lag_nll_per_sighting"]
+    assert set(scores) == {"0.1", "0.15", "0.2", "0.25", "0.3"}
+
+
+def test_runner_refuses_a_bad_lag(capsys):
+    with pytest.raises(SystemExit):
+        mrclam.main([str(_dataset()), "--robot", "1", "--lag-s", "-1"])

@@ -32,7 +32,7 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
                 calibration: tuple[float, float, float] | None = None) -> Trajectory:
     """``calibration``: (k_v, k_w, a) applied to the commands (e.g. the EKF's estimate, so
     both methods see the same calibrated odometry); None uses the raw commands."""
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.thread_time()
     ts, v, w = segments(log, cfg.lag_s)
     if calibration is not None:
         kv, kw, a = calibration
@@ -104,6 +104,6 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
                      result.atPose2(X(i)).theta()] for i in range(len(kf))])
     lms = {int(gtsam.Symbol(key).index()): result.atPoint2(key).tolist() for key in seen}
     return Trajectory(kf, out[:, 0], out[:, 1], out[:, 2], time.perf_counter() - t_start,
-                      {"keyframes": len(kf), "factors": graph.size(), "landmark_map": lms,
+                      {"keyframes": len(kf), "cpu_s": time.thread_time() - c_start, "factors": graph.size(), "landmark_map": lms,
                        "final_error": graph.error(result),
                        "calibration": None if calibration is None else list(calibration)})

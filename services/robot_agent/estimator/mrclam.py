@@ -20,7 +20,7 @@ import numpy as np
 from shared import evaluation as ev
 
 from .mrclam_data import RobotLog, load_dataset
-from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam
+from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
 from .slam import SlamConfig
 
 METHODS = ("ekf", "ekf_calibrated", "dead_reckoning", "gtsam")
@@ -71,7 +71,7 @@ def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
     stats = ev.ate(e, gt)
     gt_len = ev.path_length(log.gt[:, 1:3], t=log.gt[:, 0], resample_dt=0.5)
     duration = float(log.odom[-1, 0] - log.odom[0, 0])
-    return {
+    out = {
         "ate_rmse_m": stats.rmse_m,
         "max_error_m": stats.max_m,
         "final_error_m": stats.final_m,
@@ -83,6 +83,10 @@ def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
         "realtime_factor": duration / max(tr.runtime_s, 1e-9),
         "evaluated_poses": int(len(i)),
     }
+    if "cpu_s" in tr.extra:  # CPU time, the honest cost when the machine is shared
+        out["cpu_s"] = tr.extra["cpu_s"]
+        out["realtime_factor_cpu"] = duration / max(tr.extra["cpu_s"], 1e-9)
+    return out
 
 
 def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
@@ -116,16 +120,31 @@ def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
 
 
 def format_table(results: dict) -> str:
-    cols = ("ate_rmse_m", "max_error_m", "final_error_m", "path_length_m", "runtime_s")
-    lines = [f"{'robot':>5} {'method':<15}" + "".join(f"{c:>15}" for c in cols)]
+    cols = ("ate_rmse_m", "max_error_m", "final_error_m", "path_length_m", "runtime_s",
+            "realtime_factor_cpu")
+    lines = [f"{'robot':>5} {'method':<15}" + "".join(f"{c:>20}" for c in cols)]
     for robot, per in results.items():
         for m, r in per.items():
-            lines.append(f"{robot:>5} {m:<15}" + "".join(f"{r[c]:>15.3f}" for c in cols))
+            lines.append(f"{robot:>5} {m:<15}"
+                         + "".join(f"{r.get(c, float('nan')):>20.3f}" for c in cols))
     for m in (*METHODS, "ekf_cooperative"):
         vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
         if vals:
-            lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>15.3f}")
+            lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>20.3f}")
     return "\n".join(lines)
+
+
+def _lag_arg(text: str) -> float | str:
+    if text == "auto":
+        return text
+    v = float(text)
+    if not 0.0 <= v < 5.0:
+        raise argparse.ArgumentTypeError("lag must be in [0, 5) s or 'auto'")
+    return v
+
+
+AUTO_LAGS_S = (0.10, 0.15, 0.20, 0.25, 0.30)  # the documented range 0.16-0.20 s, widened
+AUTO_LAG_WINDOW_S = 300.0  # enough sightings to score a lag, a third of a log's cost
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,8 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also run EKF-SLAM that uses sightings of the other robots, placed at "
                         "their own (non-cooperative) EKF estimates: needs every robot's logs")
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
-    p.add_argument("--lag-s", type=float, default=MrclamConfig.lag_s,
-                   help="command-to-motion delay in seconds")
+    p.add_argument("--lag-s", type=_lag_arg, default=MrclamConfig.lag_s,
+                   help="command-to-motion delay in seconds, or 'auto': per robot, the lag "
+                        "whose EKF best predicts the robot's own sightings (no ground truth; "
+                        "first 300 s, 0.10-0.30 s grid; every method then uses it)")
     p.add_argument("--slice", type=float, nargs=2, metavar=("START_S", "END_S"),
                    help="use only this time window (seconds after the first odometry)")
     return p
@@ -158,20 +179,30 @@ def main(argv=None) -> int:
     except (FileNotFoundError, ValueError) as exc:
         print(f"cannot load {args.dataset_dir}: {exc}", file=sys.stderr)
         return 2
-    cfg = replace(MrclamConfig(), lag_s=args.lag_s)
     known = args.correspondences == "known"
     scfg = slam_config(known)
     logs = {n: slice_log(log, *args.slice) if args.slice else log
             for n, log in data.robots.items()}
     wanted = args.robot or sorted(logs)
+    cfgs, lag_scores = {}, {}
+    for n in logs if args.cooperative else wanted:
+        lag = args.lag_s
+        if lag == "auto":
+            lag, lag_scores[n] = estimate_lag(logs[n], MrclamConfig(), scfg, known,
+                                              AUTO_LAGS_S, AUTO_LAG_WINDOW_S)
+        cfgs[n] = replace(MrclamConfig(), lag_s=float(lag))
     first: dict[int, Trajectory] = {}
     if args.cooperative:
-        first = {n: ekf_slam(log, cfg, scfg, known=known) for n, log in logs.items()}
+        first = {n: ekf_slam(log, cfgs[n], scfg, known=known) for n, log in logs.items()}
     results = {}
     for n in wanted:
         others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None
-        results[str(n)], _ = run_robot(logs[n], cfg, scfg, known, methods, others,
+        results[str(n)], _ = run_robot(logs[n], cfgs[n], scfg, known, methods, others,
                                        first.get(n))
+        for r in results[str(n)].values():
+            r["lag_s"] = cfgs[n].lag_s
+            if n in lag_scores:
+                r["lag_nll_per_sighting"] = {str(k): v for k, v in lag_scores[n].items()}
     print(format_table(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

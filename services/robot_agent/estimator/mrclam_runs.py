@@ -129,7 +129,7 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
     uncalibrated minute, which a filter cannot undo later: the map is built in that frame.
     It is offline (it reads the log twice), so it is reported as its own method.
     """
-    t_start = time.perf_counter()
+    t_start, c_start = time.perf_counter(), time.thread_time()
     scales, factor = (1.0, 1.0, 0.0), 1.0
     if calibration_pass:
         first = ekf_slam(log, cfg, scfg, known, others)
@@ -199,6 +199,8 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
              "turn_scale": ekf.scales[1], "landmarks": len(ekf.landmarks()),
              "calibration": ekf.calibration, "robot_sightings": coop,
              "nll": ekf.nll, "nll_count": ekf.nll_count,
+             # CPU time of this thread: the cost on a shared, loaded machine (wall time lies).
+             "cpu_s": time.thread_time() - c_start,
              "landmark_map": {int(k): [float(a) for a in xy] for k, xy in ekf.landmarks().items()}}
     return Trajectory(out[:, 0], out[:, 1], out[:, 2], out[:, 3],
                       time.perf_counter() - t_start, extra, cov_xy=out[:, 4:7])
