@@ -85,3 +85,41 @@ def test_candidate_sonar_update_equals_the_full_square_update():
     np.testing.assert_array_equal(fast.observed, ref.observed)
     np.testing.assert_array_equal(fast.free_since_s, ref.free_since_s)
     assert (fast.observed > 0).sum() > 2000 and (fast.logodds > 0.5).sum() > 50
+
+
+def reference_apply(g: OccupancyGrid, ix, iy, delta, count=True) -> None:
+    """The (row, column) form with np.unique(return_index) for every call."""
+    ok = g.inside(ix, iy)
+    ix, iy = ix[ok], iy[ok]
+    delta = np.broadcast_to(np.asarray(delta, np.float32), ok.shape)[ok]
+    if ix.size == 0:
+        return
+    lin, first = np.unique(iy * g.width + ix, return_index=True)
+    cy, cx = np.divmod(lin, g.width)
+    lo = g.logodds
+    lo[cy, cx] = np.clip(lo[cy, cx] + delta[first], g.cfg.l_min, g.cfg.l_max)
+    if count:
+        g.observed[cy, cx] = np.minimum(g.observed[cy, cx] + 1, 65000)
+        newly = (lo[cy, cx] < -g.cfg.known_logodds) & ~np.isfinite(g.free_since_s[cy, cx])
+        g.free_since_s[cy[newly], cx[newly]] = g.t_s
+
+
+def test_flat_apply_equals_the_row_column_apply():
+    plan = load_scenario(DEFAULT_SCENARIO).plan()
+    fast, ref = OccupancyGrid.for_plan(plan), OccupancyGrid.for_plan(plan)
+    rng = np.random.default_rng(5)
+    for k in range(400):
+        n = int(rng.integers(0, 300))
+        ix = rng.integers(-5, fast.width + 5, n)
+        iy = rng.integers(-5, fast.height + 5, n)
+        if k % 2:
+            delta = float(rng.uniform(-1, 1))  # scalar (free rays, sonar, footprint)
+        else:
+            delta = rng.uniform(-1, 1, n)  # per point, duplicates with different values
+        fast.t_s = ref.t_s = 0.1 * k
+        fast._apply(ix, iy, delta, count=bool(k % 5))
+        reference_apply(ref, ix, iy, delta, count=bool(k % 5))
+    np.testing.assert_array_equal(fast.logodds, ref.logodds)
+    np.testing.assert_array_equal(fast.observed, ref.observed)
+    np.testing.assert_array_equal(fast.free_since_s, ref.free_since_s)
+    assert np.isfinite(fast.free_since_s).sum() > 100

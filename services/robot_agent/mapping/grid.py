@@ -173,18 +173,25 @@ class OccupancyGrid:
         """Add log-odds once per distinct cell (a cell hit by many rays of one reading is one
         observation, not many)."""
         ok = self.inside(ix, iy)
-        ix, iy = ix[ok], iy[ok]
-        delta = np.broadcast_to(np.asarray(delta, np.float32), ok.shape)[ok]
-        if ix.size == 0:
+        if not ok.any():
             return
-        lin, first = np.unique(iy * self.width + ix, return_index=True)
-        cy, cx = np.divmod(lin, self.width)
-        lo = self.logodds
-        lo[cy, cx] = np.clip(lo[cy, cx] + delta[first], self.cfg.l_min, self.cfg.l_max)
+        lin = iy[ok] * self.width + ix[ok]
+        if np.ndim(delta) == 0:
+            # One value for all: which duplicate of a cell counts does not matter (no argsort).
+            lin = np.unique(lin)
+            d = np.float32(delta)
+        else:
+            lin, first = np.unique(lin, return_index=True)
+            d = np.broadcast_to(np.asarray(delta, np.float32), ok.shape)[ok][first]
+        # Flat views of the (contiguous) arrays: one index instead of (row, column) pairs.
+        lo = self.logodds.reshape(-1, copy=False)  # raises rather than write into a copy
+        lo[lin] = np.clip(lo[lin] + d, self.cfg.l_min, self.cfg.l_max)
         if count:
-            self.observed[cy, cx] = np.minimum(self.observed[cy, cx] + 1, 65000)
-            newly = (lo[cy, cx] < -self.cfg.known_logodds) & ~np.isfinite(self.free_since_s[cy, cx])
-            self.free_since_s[cy[newly], cx[newly]] = self.t_s
+            obs = self.observed.reshape(-1, copy=False)
+            obs[lin] = np.minimum(obs[lin] + 1, 65000)
+            since = self.free_since_s.reshape(-1, copy=False)
+            newly = lin[(lo[lin] < -self.cfg.known_logodds) & ~np.isfinite(since[lin])]
+            since[newly] = self.t_s
 
     # --- evidence -------------------------------------------------------------------------
     def seed_plan(self, plan) -> None:
