@@ -57,8 +57,13 @@ def nees(history: np.ndarray, truth: np.ndarray) -> tuple[float, int, tuple[floa
         k = int(np.argmin(np.abs(truth[:, 0] - t)))
         if abs(truth[k, 0] - t) > 0.06:
             continue
-        e = np.array([x - truth[k, 1], y - truth[k, 2],
-                      (th - truth[k, 3] + math.pi) % (2 * math.pi) - math.pi])
+        e = np.array(
+            [
+                x - truth[k, 1],
+                y - truth[k, 2],
+                (th - truth[k, 3] + math.pi) % (2 * math.pi) - math.pi,
+            ]
+        )
         P = np.array([[pxx, pxy, pxt], [pxy, pyy, pyt], [pxt, pyt, ptt]])
         vals.append(float(e @ np.linalg.solve(P, e)))
     n = len(vals)
@@ -75,8 +80,11 @@ def analyse(run: Path) -> dict:
     for rid, m in robots.items():
         if not isinstance(m, dict) or "ate_rmse_m" not in m:
             continue
-        row = {"distance_m": m.get("distance_m"), "ate_rmse_m": m["ate_rmse_m"],
-               "dead_reckoning_ate_rmse_m": m.get("dead_reckoning_ate_rmse_m")}
+        row = {
+            "distance_m": m.get("distance_m"),
+            "ate_rmse_m": m["ate_rmse_m"],
+            "dead_reckoning_ate_rmse_m": m.get("dead_reckoning_ate_rmse_m"),
+        }
         dr = row["dead_reckoning_ate_rmse_m"]
         row["dr_over_ekf"] = dr / m["ate_rmse_m"] if dr and m["ate_rmse_m"] > 0 else None
         state = run / f"agent_{rid}_state.json"
@@ -86,11 +94,22 @@ def analyse(run: Path) -> dict:
             hist = np.asarray(est.get("history", []), float)
             if len(hist):
                 avg, n, (lo, hi) = nees(hist, read_tum(truth))
-                row.update({"nees_avg": avg, "nees_samples": n, "nees_95_bounds": [lo, hi],
-                            "nees_consistent": bool(lo <= avg <= hi)})
-            row.update({"frame_cost_ms": est.get("frame_cost_ms"),
-                        "landmarks": est.get("landmarks"), "frames": est.get("frames"),
-                        "calibration": est.get("calibration")})
+                row.update(
+                    {
+                        "nees_avg": avg,
+                        "nees_samples": n,
+                        "nees_95_bounds": [lo, hi],
+                        "nees_consistent": bool(lo <= avg <= hi),
+                    }
+                )
+            row.update(
+                {
+                    "frame_cost_ms": est.get("frame_cost_ms"),
+                    "landmarks": est.get("landmarks"),
+                    "frames": est.get("frames"),
+                    "calibration": est.get("calibration"),
+                }
+            )
         out[rid] = row
     return out
 
@@ -104,30 +123,118 @@ def _truth_for(init: list, run: Path) -> tuple[str, np.ndarray] | None:
     for tp in sorted(run.glob("truth_*.tum")):
         tr = read_tum(tp)
         if math.hypot(tr[0, 1] - init[1], tr[0, 2] - init[2]) < 0.05:
-            return tp.stem[len("truth_"):], tr
+            return tp.stem[len("truth_") :], tr
     return None
 
 
-def replay(trace: list, overrides: dict):
-    """Run a fresh AgentEstimator over a recorded input trace; returns it."""
+def _typed(cls, overrides: dict):
+    """A config dataclass with string overrides converted to its fields' types."""
+    kinds = {f.name: f.type for f in fields(cls)}
+
+    def conv(k, v):
+        t = kinds[k]
+        if t in ("bool", bool):
+            return str(v).lower() in ("1", "true", "yes")
+        return int(v) if t in ("int", int) else float(v)
+
+    return replace(cls(), **{k: conv(k, v) for k, v in overrides.items()})
+
+
+def replay(trace: list, overrides: dict, sonar_map=None):
+    """Run a fresh AgentEstimator over a recorded input trace; returns it. Overrides named
+    ``sonar.FIELD`` go to SonarUpdateConfig, ``ekf.FIELD`` to EkfConfig, ``pose_std=a,b,c``
+    replaces the start pose std, the others to FeatureSlamConfig. Sonar readings are fused
+    against ``sonar_map`` (None: ignored, as without the sonar update)."""
     from services.robot_agent.estimator.agent import AgentEstimator, FeatureSlamConfig
     from services.robot_agent.estimator.pose_ekf import EkfConfig
+    from services.robot_agent.estimator.sonar_map import SonarUpdateConfig
 
-    kinds = {f.name: f.type for f in fields(FeatureSlamConfig)}
-    fc = replace(FeatureSlamConfig(), **{k: (int(v) if kinds[k] in ("int", int) else float(v))
-                                          for k, v in overrides.items()})
+    ov = dict(overrides)
+    pose_std = ov.pop("pose_std", None)
+    groups = {"sonar": {}, "ekf": {}, "": {}}
+    for k, v in ov.items():
+        g, _, name = k.rpartition(".")
+        groups[g][name] = v
+    fc = _typed(FeatureSlamConfig, groups[""])
+    sc = _typed(SonarUpdateConfig, groups["sonar"])
+    ec = _typed(EkfConfig, groups["ekf"])
     _, x, y, th, std = trace[0]
-    est = AgentEstimator(EkfConfig(), x, y, th, pose_std=tuple(std), features=fc)
+    if pose_std is not None:
+        std = [float(v) for v in pose_std.split(",")]
+    est = AgentEstimator(ec, x, y, th, pose_std=tuple(std), features=fc, sonar=sc)
     for rec in trace[1:]:
         if rec[0] == "odom":
             est.predict_odometry(*rec[1:])
         elif rec[0] == "yaw":
             est.update_yaw(rec[1], rec[2])
         elif rec[0] == "feat":
-            obs = [SimpleNamespace(point_id=i, confirmed=c, range_m=r, bearing_rad=b)
-                   for i, c, r, b in rec[2]]
+            obs = [
+                SimpleNamespace(point_id=i, confirmed=c, range_m=r, bearing_rad=b)
+                for i, c, r, b in rec[2]
+            ]
             est.observe_features(rec[1], obs)
+        elif rec[0] == "sonar":
+            est.update_sonar(rec[1], rec[2], rec[3], sonar_map)
     return est
+
+
+def sonar_noise(trace: list, truth: np.ndarray, sonar_map) -> dict:
+    """Each sonar reading against the plan's prediction from the true pose (the data behind
+    the sonar noise model and gating): per case (perp/edge/vertex) and range bin the robust
+    std and bias of the residual, and the share of gross outliers (> 0.15 m)."""
+    from services.robot_agent.estimator.sonar_map import SonarUpdateConfig
+
+    sc = SonarUpdateConfig()
+    g = sonar_map.geom
+    rows = []
+    for rec in trace:
+        if rec[0] != "sonar":
+            continue
+        k = int(np.argmin(np.abs(truth[:, 0] - rec[1])))
+        if abs(truth[k, 0] - rec[1]) > 0.03:
+            continue
+        for side, z in (("left", rec[2]), ("right", rec[3])):
+            if (
+                z is None
+                or z <= g.sonar_min_range_m + sc.min_margin_m
+                or z >= g.sonar_max_range_m - sc.max_margin_m
+            ):
+                continue
+            p = sonar_map.predict(truth[k, 1:4], side)
+            if p.kind == "none":
+                continue
+            amb = p.second_m - p.range_m < sc.ambiguity_m
+            wall = bool(sonar_map.is_wall[p.face])
+            rows.append((p.kind, amb, wall, p.range_m, z - p.range_m))
+    out = {}
+    for kind in ("perp", "edge", "vertex"):
+        for amb in (False, True):
+            for wall in (True, False):
+                sel = [r for r in rows if r[0] == kind and r[1] == amb and r[2] == wall]
+                if len(sel) < 10:
+                    continue
+                a = np.asarray([(r[3], r[4]) for r in sel])
+                key = f"{kind}{'-ambiguous' if amb else ''}-{'wall' if wall else 'furniture'}"
+                bins = []
+                for lo in np.arange(0.25, 2.5, 0.5):
+                    m = (a[:, 0] >= lo) & (a[:, 0] < lo + 0.5)
+                    if m.sum() < 10:
+                        continue
+                    e = a[m, 1]
+                    inl = e[np.abs(e) < 0.15]
+                    med = float(np.median(inl)) if len(inl) else float("nan")
+                    mad = 1.4826 * float(np.median(np.abs(inl - med))) if len(inl) else float("nan")
+                    bins.append(
+                        {
+                            "range_m": float(lo + 0.25),
+                            "n": int(m.sum()),
+                            "bias_m": med,
+                            "std_m": mad,
+                            "outliers": float(np.mean(np.abs(e) >= 0.15)),
+                        }
+                    )
+                out[key] = {"n": len(sel), "bins": bins}
+    return out
 
 
 def feature_noise(trace: list, truth: np.ndarray) -> list[tuple[float, float, float, int]]:
@@ -167,8 +274,24 @@ def feature_noise(trace: list, truth: np.ndarray) -> list[tuple[float, float, fl
     return out
 
 
-def replay_all(run: Path, tdir: Path, overrides: dict, noise: bool) -> dict:
+def plan_sonar_map(run: Path):
+    """The sonar map of the run's scenario plan (scenario.toml in the run folder)."""
+    from services.robot_agent.estimator.sonar_map import SonarMap
+    from shared.scenario import load_scenario
+
+    return SonarMap.from_plan(load_scenario(run / "scenario.toml").plan())
+
+
+def replay_all(
+    run: Path,
+    tdir: Path,
+    overrides: dict,
+    noise: bool,
+    sonar: bool = False,
+    sonar_stats: bool = False,
+) -> dict:
     out = {}
+    smap = plan_sonar_map(run) if (sonar or sonar_stats) else None
     for tp in sorted(tdir.glob("trace_*.jsonl")):
         trace = _load_trace(tp)
         if not trace or trace[0][0] != "init":
@@ -177,7 +300,7 @@ def replay_all(run: Path, tdir: Path, overrides: dict, noise: bool) -> dict:
         if hit is None:
             continue
         rid, truth = hit
-        est = replay(trace, overrides)
+        est = replay(trace, overrides, smap if sonar else None)
         rep = est.report()
         hist = np.asarray(rep["history"], float)
         avg, n, (lo, hi) = nees(hist, truth)
@@ -185,13 +308,25 @@ def replay_all(run: Path, tdir: Path, overrides: dict, noise: bool) -> dict:
         for h in hist:
             k = int(np.argmin(np.abs(truth[:, 0] - h[0])))
             err.append(math.hypot(h[1] - truth[k, 1], h[2] - truth[k, 2]))
-        row = {"ate_rmse_m": float(np.sqrt(np.mean(np.square(err)))) if err else float("nan"),
-               "nees_avg": avg, "nees_samples": n, "nees_95_bounds": [lo, hi],
-               "frame_cost_ms": rep["frame_cost_ms"], "frame_cpu_ms": rep["frame_cpu_ms"],
-               "landmarks": rep["landmarks"],
-               "frames": rep["frames"], "calibration": rep["calibration"]}
+        steps = np.hypot(np.diff(truth[:, 1]), np.diff(truth[:, 2]))
+        row = {
+            "ate_rmse_m": float(np.sqrt(np.mean(np.square(err)))) if err else float("nan"),
+            "max_error_m": float(np.max(err)) if err else float("nan"),
+            "distance_m": float(np.sum(steps[truth[1:, 0] <= hist[-1, 0]])) if err else 0.0,
+            "nees_avg": avg,
+            "nees_samples": n,
+            "nees_95_bounds": [lo, hi],
+            "frame_cost_ms": rep["frame_cost_ms"],
+            "frame_cpu_ms": rep["frame_cpu_ms"],
+            "landmarks": rep["landmarks"],
+            "sonar": rep.get("sonar"),
+            "frames": rep["frames"],
+            "calibration": rep["calibration"],
+        }
         if noise:
             row["feature_noise"] = feature_noise(trace, truth)
+        if sonar_stats:
+            row["sonar_noise"] = sonar_noise(trace, truth, smap)
         out[rid] = row
     return out
 
@@ -202,53 +337,101 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("out/slam_sim"), help="run folder")
     p.add_argument("--analyse", type=Path, help="only analyse this existing run folder")
     p.add_argument("--json", type=Path, help="write the table here (default: OUT/slam_sim.json)")
-    p.add_argument("--replay", type=Path, help="replay the estimator traces in this folder "
-                   "(needs --analyse RUN for the truth)")
-    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                   help="FeatureSlamConfig override for --replay (repeatable)")
+    p.add_argument(
+        "--replay",
+        type=Path,
+        help="replay the estimator traces in this folder (needs --analyse RUN for the truth)",
+    )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="FeatureSlamConfig override for --replay (repeatable)",
+    )
     p.add_argument("--noise", action="store_true", help="with --replay: feature error vs range")
+    p.add_argument(
+        "--sonar",
+        action="store_true",
+        help="with --replay: fuse the traced sonar readings against the run's plan",
+    )
+    p.add_argument(
+        "--sonar-noise",
+        action="store_true",
+        help="with --replay: sonar residuals against the plan from the true pose",
+    )
     args, extra = p.parse_known_args(argv)
     if args.replay is not None:
         if args.analyse is None:
             p.error("--replay needs --analyse RUN")
         ov = dict(kv.split("=", 1) for kv in args.set)
-        res = replay_all(args.analyse, args.replay, ov, args.noise)
-        print(f"replay {ov}")
-        print(f"{'robot':>6} {'ATE 1Hz':>8} {'NEES':>6} {'95% bounds':>13} {'ms/frame':>9} "
-              f"{'p95':>6} {'cpu ms':>6} {'lms':>4}  calibration")
+        res = replay_all(args.analyse, args.replay, ov, args.noise, args.sonar, args.sonar_noise)
+        print(f"replay {ov}{' with sonar' if args.sonar else ''}")
+        print(
+            f"{'robot':>6} {'dist m':>7} {'ATE 1Hz':>8} {'max':>6} {'NEES':>6} {'95% bounds':>13} "
+            f"{'ms/frame':>9} {'p95':>6} {'cpu ms':>6} {'lms':>4}  calibration"
+        )
         for rid, r in res.items():
             c, b = r["frame_cost_ms"], r["nees_95_bounds"]
-            print(f"{rid:>6} {r['ate_rmse_m']:8.3f} {r['nees_avg']:6.2f} {b[0]:6.2f}-{b[1]:<6.2f} "
-                  f"{c['mean']:9.3f} {c['p95']:6.3f} {r['frame_cpu_ms']['mean']:6.3f} "
-                  f"{r['landmarks']:4d}  "
-                  + " ".join(f"{v:.4f}" for v in r["calibration"]))
+            print(
+                f"{rid:>6} {r['distance_m']:7.1f} {r['ate_rmse_m']:8.3f} {r['max_error_m']:6.3f} "
+                f"{r['nees_avg']:6.2f} {b[0]:6.2f}-{b[1]:<6.2f} "
+                f"{c['mean']:9.3f} {c['p95']:6.3f} {r['frame_cpu_ms']['mean']:6.3f} "
+                f"{r['landmarks']:4d}  " + " ".join(f"{v:.4f}" for v in r["calibration"])
+            )
+            if args.sonar and r.get("sonar"):
+                print("        sonar " + " ".join(f"{k}={v}" for k, v in r["sonar"].items()))
             for rng, sr, sb, n in r.get("feature_noise", []):
-                print(f"        r {rng:4.2f} m: range std {sr:.3f} m, bearing std {sb:.4f} rad"
-                      f" (n={n})")
+                print(
+                    f"        r {rng:4.2f} m: range std {sr:.3f} m, bearing std {sb:.4f} rad"
+                    f" (n={n})"
+                )
+            for key, v in r.get("sonar_noise", {}).items():
+                print(f"        sonar {key}: n={v['n']}")
+                for bn in v["bins"]:
+                    print(
+                        f"          r {bn['range_m']:4.2f} m: n={bn['n']:5d} bias "
+                        f"{bn['bias_m']:+.4f} std {bn['std_m']:.4f} outliers "
+                        f"{bn['outliers']:.3f}"
+                    )
         if args.json:
             args.json.write_text(json.dumps(res, indent=2))
         return 0
     run = args.analyse
     if run is None:
         run = args.out
-        cmd = [sys.executable, "-m", "deploy.supervisor", "--duration", str(args.duration),
-               "--out", str(run), "--router-endpoint", f"tcp/127.0.0.1:{free_port()}",
-               "--no-progress", *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "deploy.supervisor",
+            "--duration",
+            str(args.duration),
+            "--out",
+            str(run),
+            "--router-endpoint",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--no-progress",
+            *extra,
+        ]
         rc = subprocess.call(cmd)
         if rc != 0:
             print(f"supervisor exited {rc}", file=sys.stderr)
             return rc
     res = analyse(run)
-    print(f"{'robot':>6} {'dist m':>7} {'EKF ATE':>8} {'DR ATE':>8} {'DR/EKF':>7} "
-          f"{'NEES':>6} {'95% bounds':>13} {'ms/frame':>9} {'p95':>6} {'lms':>4}")
+    print(
+        f"{'robot':>6} {'dist m':>7} {'EKF ATE':>8} {'DR ATE':>8} {'DR/EKF':>7} "
+        f"{'NEES':>6} {'95% bounds':>13} {'ms/frame':>9} {'p95':>6} {'lms':>4}"
+    )
     for rid, r in res.items():
         c = r.get("frame_cost_ms") or {}
         b = r.get("nees_95_bounds", [float("nan")] * 2)
-        print(f"{rid:>6} {r['distance_m'] or 0:7.1f} {r['ate_rmse_m']:8.3f} "
-              f"{r['dead_reckoning_ate_rmse_m'] or float('nan'):8.3f} "
-              f"{r['dr_over_ekf'] or float('nan'):7.1f} {r.get('nees_avg', float('nan')):6.2f} "
-              f"{b[0]:6.2f}-{b[1]:<6.2f} {c.get('mean', float('nan')):9.3f} "
-              f"{c.get('p95', float('nan')):6.3f} {r.get('landmarks') or 0:4d}")
+        print(
+            f"{rid:>6} {r['distance_m'] or 0:7.1f} {r['ate_rmse_m']:8.3f} "
+            f"{r['dead_reckoning_ate_rmse_m'] or float('nan'):8.3f} "
+            f"{r['dr_over_ekf'] or float('nan'):7.1f} {r.get('nees_avg', float('nan')):6.2f} "
+            f"{b[0]:6.2f}-{b[1]:<6.2f} {c.get('mean', float('nan')):9.3f} "
+            f"{c.get('p95', float('nan')):6.3f} {r.get('landmarks') or 0:4d}"
+        )
     out = args.json or run / "slam_sim.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2))

@@ -16,6 +16,7 @@ import numpy as np
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import compose_odometry
 from services.robot_agent.estimator.agent import AgentEstimator
+from services.robot_agent.estimator.sonar_map import SonarMap
 from services.robot_agent.exploration import Explorer
 from services.robot_agent.mapping import FloorObjects, OccupancyGrid
 from services.robot_agent.motion import MotionController
@@ -104,6 +105,8 @@ class AgentCore:
         self.cfg = cfg
         # EKF-SLAM: odometry + inertial yaw + camera floor features as landmarks.
         self.ekf = AgentEstimator(cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad)
+        # The plan's walls and furniture faces: what the sonar cones should echo from.
+        self.sonar_map = SonarMap.from_plan(plan) if plan is not None else None
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
         # Occupancy grid over the plan (seeded with its layout) and the frontier explorer of
         # this robot's own room above Algorithm 3; without a plan the agent only wanders.
@@ -167,7 +170,7 @@ class AgentCore:
             # walking engine's own integrated odometry (the increments in between were lost).
             dx, dy, dth = relative_pose(self._resume_odometry, (msg.x_m, msg.y_m, msg.theta_rad))
             self._resume_odometry = None
-        self.ekf.predict_odometry(dx, dy, dth)
+        self.ekf.predict_odometry(dx, dy, dth, t_s=msg.t_s)
         # Dead reckoning on the same increments: the baseline every metric is compared with.
         self.dead_reckoning = compose_odometry(*self.dead_reckoning, dx, dy, dth)
         self.distance_m += math.hypot(dx, dy)
@@ -184,6 +187,7 @@ class AgentCore:
 
     def on_sonar(self, msg: SonarReading) -> None:
         self.sonar = (msg.left_m, msg.right_m)
+        self.ekf.update_sonar(msg.t_s, msg.left_m, msg.right_m, self.sonar_map)
         if self.grid is not None:
             pose = tuple(float(v) for v in self.ekf.pose)
             self.grid.update_sonar(pose, msg.left_m, msg.right_m, msg.t_s)

@@ -28,6 +28,7 @@ from shared.codec import check
 
 from .pose_ekf import EkfConfig
 from .slam import IB, EkfSlam, SlamConfig
+from .sonar_map import EDGE, PERP, SonarMap, SonarUpdateConfig
 
 
 @dataclass(frozen=True)
@@ -84,28 +85,48 @@ class FeatureSlamConfig:
 def slam_config(ekf: EkfConfig, fc: FeatureSlamConfig) -> SlamConfig:
     """EkfSlam settings from the agent's pose-EKF noise model and the feature settings."""
     return SlamConfig(
-        trans_noise_frac=ekf.trans_noise_frac, lateral_noise_frac=fc.lateral_noise_frac,
-        rot_noise_frac=ekf.rot_noise_frac, rot_per_m_rad=fc.rot_per_m_rad,
-        trans_std_per_sqrt_s=0.0, rot_std_per_sqrt_s=0.0,
+        trans_noise_frac=ekf.trans_noise_frac,
+        lateral_noise_frac=fc.lateral_noise_frac,
+        rot_noise_frac=ekf.rot_noise_frac,
+        rot_per_m_rad=fc.rot_per_m_rad,
+        trans_std_per_sqrt_s=0.0,
+        rot_std_per_sqrt_s=0.0,
         # Per-step fractions shrink with the step size: keep a rate-invariant part too.
-        trans_std_per_sqrt_m=0.01, rot_std_per_sqrt_rad=0.01,
-        speed_scale_std=fc.speed_scale_std, turn_scale_std=fc.turn_scale_std, turn_asym_std=0.0,
-        yaw_meas_std_rad=fc.imu_yaw_white_std_rad, gate_chi2=fc.gate_chi2,
-        yaw_bias_std_rad=fc.imu_yaw_offset_std_rad, yaw_drift_std_radps=fc.imu_yaw_drift_std_radps,
+        trans_std_per_sqrt_m=0.01,
+        rot_std_per_sqrt_rad=0.01,
+        speed_scale_std=fc.speed_scale_std,
+        turn_scale_std=fc.turn_scale_std,
+        turn_asym_std=0.0,
+        yaw_meas_std_rad=fc.imu_yaw_white_std_rad,
+        gate_chi2=fc.gate_chi2,
+        yaw_bias_std_rad=fc.imu_yaw_offset_std_rad,
+        yaw_drift_std_radps=fc.imu_yaw_drift_std_radps,
         yaw_bias_rw_rad_per_sqrt_s=fc.imu_yaw_walk_rad_per_sqrt_s,
         heading_drift_std_rad_per_m=fc.heading_drift_std_rad_per_m,
-        new_landmark_chi2=max(fc.gate_chi2, 40.0), huber_chi2=fc.huber_chi2,
-        confirm_hits=fc.confirm_hits, tentative_timeout_s=fc.tentative_timeout_s,
-        max_landmarks=fc.max_landmarks + 1)
+        new_landmark_chi2=max(fc.gate_chi2, 40.0),
+        huber_chi2=fc.huber_chi2,
+        confirm_hits=fc.confirm_hits,
+        tentative_timeout_s=fc.tentative_timeout_s,
+        max_landmarks=fc.max_landmarks + 1,
+    )
 
 
 class AgentEstimator(EkfSlam):
     """EkfSlam with the agent's feature policy; constructed like PoseEkf."""
 
-    def __init__(self, cfg: EkfConfig, x_m: float, y_m: float, theta_rad: float,
-                 pose_std=(0.02, 0.02, 0.01), features: FeatureSlamConfig | None = None):
+    def __init__(
+        self,
+        cfg: EkfConfig,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        pose_std=(0.02, 0.02, 0.01),
+        features: FeatureSlamConfig | None = None,
+        sonar: SonarUpdateConfig | None = None,
+    ):
         self.ekf_cfg = cfg
         self.fcfg = features or FeatureSlamConfig()
+        self.scfg = sonar or SonarUpdateConfig()
         super().__init__(slam_config(cfg, self.fcfg), x_m, y_m, theta_rad, pose_std)
         # The agent anchors the inertial yaw to the start heading estimate, so the offset's
         # error is the start heading's error (correlation -1) plus the anchoring noise.
@@ -115,6 +136,22 @@ class AgentEstimator(EkfSlam):
             P[2, IB] = P[IB, 2] = -P[2, 2]
         self._n_odom = self._n_yaw = 0  # increments / yaws received (paired by order)
         self._pending_yaw: float | None = None
+        self._odom_t: float | None = None  # time stamp of the last increment (if given)
+        self._pending_sonar: tuple | None = None
+        # Per sonar-map object: readings used / refused, and the objects taken out of the map.
+        self._sonar_groups: np.ndarray | None = None
+        self._sonar_out: np.ndarray | None = None
+        self.sonar_distrusted: list[str] = []
+        self.sonar_stats = {
+            "readings": 0,
+            "used": 0,
+            "rejected": 0,
+            "ambiguous": 0,
+            "vertex": 0,
+            "no_surface": 0,
+            "doubtful": 0,
+            "limits": 0,
+        }
         self.frame_stats = {"frames": 0, "used": 0, "accepted": 0, "evicted": 0}
         self._cost_s: list[float] = []  # per-frame estimator cost (observe_features)
         self._cpu_s: list[float] = []  # the same in thread CPU time
@@ -127,27 +164,109 @@ class AgentEstimator(EkfSlam):
         self._trace = None
         tdir = os.environ.get("NAO_ESTIMATOR_TRACE")
         if tdir:
-            self._trace = open(os.path.join(tdir, f"trace_{os.getpid()}_{id(self)}.jsonl"), "w",
-                               buffering=1)
+            self._trace = open(
+                os.path.join(tdir, f"trace_{os.getpid()}_{id(self)}.jsonl"), "w", buffering=1
+            )
             self._log("init", x_m, y_m, theta_rad, list(pose_std))
 
     def _log(self, kind: str, *args) -> None:
         if self._trace is not None:
             self._trace.write(json.dumps([kind, *args]) + "\n")
 
-    def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
-                         dt_s: float = 0.0) -> None:
+    def predict_odometry(
+        self,
+        dx_m: float,
+        dy_m: float,
+        dtheta_rad: float,
+        dt_s: float = 0.0,
+        t_s: float | None = None,
+    ) -> None:
+        """``t_s``: the increment's end time (pairs it with the sonar reading of that tick)."""
         # Floor the per-step noise as PoseEkf does (a standing robot stays slightly uncertain).
-        self._log("odom", dx_m, dy_m, dtheta_rad, dt_s)
+        self._log("odom", dx_m, dy_m, dtheta_rad, dt_s, t_s)
         super().predict_odometry(dx_m, dy_m, dtheta_rad, dt_s)
         P = self._P
-        P[0, 0] += self.ekf_cfg.trans_floor_m ** 2
-        P[1, 1] += self.ekf_cfg.trans_floor_m ** 2
-        P[2, 2] += self.ekf_cfg.rot_floor_rad ** 2
+        P[0, 0] += self.ekf_cfg.trans_floor_m**2
+        P[1, 1] += self.ekf_cfg.trans_floor_m**2
+        P[2, 2] += self.ekf_cfg.rot_floor_rad**2
         self._n_odom += 1
         if self._pending_yaw is not None and self._n_odom >= self._n_yaw:
             yaw, self._pending_yaw = self._pending_yaw, None
             self._fuse_yaw(yaw)
+        if t_s is not None:
+            self._odom_t = t_s
+            if self._pending_sonar is not None and self._pending_sonar[0] <= t_s + 1e-6:
+                rec, self._pending_sonar = self._pending_sonar, None
+                self._fuse_sonar(*rec)
+
+    def update_sonar(
+        self, t_s: float, left_m: float | None, right_m: float | None, sonar_map: SonarMap | None
+    ) -> int:
+        """Both cones' minimum ranges against the plan's faces (``sonar_map``; None: only
+        traced). A reading of tick k is fused after the odometry increment ending at k (it
+        may arrive first: then it waits for it). Returns the readings fused now."""
+        self._log("sonar", t_s, left_m, right_m)
+        if sonar_map is None or not self.scfg.enabled:
+            return 0
+        n = 0
+        if self._pending_sonar is not None:  # two readings without an increment: the older
+            rec, self._pending_sonar = self._pending_sonar, None
+            n += self._fuse_sonar(*rec)
+        if self._odom_t is not None and self._odom_t < t_s - 1e-6:
+            self._pending_sonar = (t_s, left_m, right_m, sonar_map)
+            return n
+        return n + self._fuse_sonar(t_s, left_m, right_m, sonar_map)
+
+    def _fuse_sonar(self, t_s: float, left_m, right_m, sonar_map: SonarMap) -> int:
+        n = 0
+        for side, z in (("left", left_m), ("right", right_m)):
+            if z is not None:
+                n += self._sonar_reading(side, float(z), sonar_map)
+        return n
+
+    def _sonar_reading(self, side: str, z: float, sonar_map: SonarMap) -> int:
+        sc, g, st = self.scfg, sonar_map.geom, self.sonar_stats
+        st["readings"] += 1
+        if z <= g.sonar_min_range_m + sc.min_margin_m or z >= g.sonar_max_range_m - sc.max_margin_m:
+            st["limits"] += 1  # clipped at the minimum, or near the end of reach
+            return 0
+        if self._sonar_groups is None or len(self._sonar_groups) != len(sonar_map.group_names):
+            self._sonar_groups = np.zeros((len(sonar_map.group_names), 2), int)  # used, refused
+            self._sonar_out = np.zeros(len(sonar_map.group_names), bool)
+        pred = sonar_map.predict(self._x[:3], side, sc.use_furniture, self._sonar_out)
+        if pred.kind not in (PERP, EDGE) and not (sc.allow_vertex and pred.kind != "none"):
+            st["vertex" if pred.kind == "vertex" else "no_surface"] += 1
+            return 0
+        if pred.range_m >= g.sonar_max_range_m - sc.max_margin_m:
+            st["no_surface"] += 1  # the plan has nothing within reach: an unplanned echo
+            return 0
+        if pred.doubtful_m < pred.range_m + sc.doubt_margin_m:
+            st["doubtful"] += 1  # may come from furniture that is not where planned
+            return 0
+        H = pred.H.reshape(1, 3)
+        hph = float(pred.H @ self._P[:3, :3] @ pred.H)
+        if pred.second_m - pred.range_m < sc.ambiguity_m + sc.ambiguity_sigmas * math.sqrt(hph):
+            st["ambiguous"] += 1  # the minimum may come from another surface
+            return 0
+        sd = sc.std_m(pred.range_m)
+        nis = self._update(
+            np.arange(3), H, np.array([z - pred.range_m]), np.array([[sd * sd]]), sc.gate_chi2
+        )
+        grp = int(sonar_map.group[pred.face])
+        counts = self._sonar_groups[grp]
+        counts[int(nis > sc.gate_chi2)] += 1
+        if nis > sc.gate_chi2:
+            st["rejected"] += 1
+            if (
+                not sonar_map.is_wall[pred.face]
+                and counts[1] >= sc.distrust_rejects
+                and counts[1] > sc.distrust_fraction * counts.sum()
+            ):
+                self._sonar_out[grp] = True  # not where the plan says: out of the map
+                self.sonar_distrusted.append(sonar_map.group_names[grp])
+            return 0
+        st["used"] += 1
+        return 1
 
     def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:
         """The inertial unit's anchored yaw, through the offset model (its own white std;
@@ -171,13 +290,19 @@ class AgentEstimator(EkfSlam):
     def measurement_cov(self, r_m: float) -> np.ndarray:
         fc = self.fcfg
         sr = fc.range_std_m + fc.range_std_per_m2 * r_m * r_m
-        return np.diag([sr * sr, fc.bearing_std_rad ** 2])
+        return np.diag([sr * sr, fc.bearing_std_rad**2])
 
     def observe_features(self, t_s: float, observations) -> int:
         """Feed one frame's FeatureObservations; returns how many updated the state."""
         if self._trace is not None:
-            self._log("feat", t_s, [[int(o.point_id), bool(o.confirmed), float(o.range_m),
-                                     float(o.bearing_rad)] for o in observations])
+            self._log(
+                "feat",
+                t_s,
+                [
+                    [int(o.point_id), bool(o.confirmed), float(o.range_m), float(o.bearing_rad)]
+                    for o in observations
+                ],
+            )
         t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return self._observe_features(t_s, observations)
@@ -189,31 +314,44 @@ class AgentEstimator(EkfSlam):
             if t_s >= self._next_hist_t and len(self.history) < 20_000:
                 self._next_hist_t = t_s + 1.0
                 P = self.cov
-                self.history.append([round(t_s, 3), *(float(v) for v in self.pose),
-                                     *(float(P[i, j]) for i, j in
-                                       ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2)))])
+                self.history.append(
+                    [
+                        round(t_s, 3),
+                        *(float(v) for v in self.pose),
+                        *(
+                            float(P[i, j])
+                            for i, j in ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))
+                        ),
+                    ]
+                )
 
     def report(self) -> dict:
         """Counters, per-frame cost and the pose/covariance history (JSON-ready)."""
         c = np.asarray(self._cost_s) * 1e3
         u = np.asarray(self._cpu_s) * 1e3
         return {
-            "frames": dict(self.frame_stats), "counts": dict(self.counts),
-            "landmarks": len(self.info), "confirmed": len(self.landmarks()),
+            "frames": dict(self.frame_stats),
+            "counts": dict(self.counts),
+            "sonar": {**self.sonar_stats, "distrusted": list(self.sonar_distrusted)},
+            "landmarks": len(self.info),
+            "confirmed": len(self.landmarks()),
             "calibration": list(self.calibration),
-            "frame_cost_ms": {"mean": float(c.mean()) if len(c) else 0.0,
-                              "p95": float(np.percentile(c, 95)) if len(c) else 0.0,
-                              "max": float(c.max()) if len(c) else 0.0},
-            "frame_cpu_ms": {"mean": float(u.mean()) if len(u) else 0.0,
-                             "p95": float(np.percentile(u, 95)) if len(u) else 0.0},
+            "frame_cost_ms": {
+                "mean": float(c.mean()) if len(c) else 0.0,
+                "p95": float(np.percentile(c, 95)) if len(c) else 0.0,
+                "max": float(c.max()) if len(c) else 0.0,
+            },
+            "frame_cpu_ms": {
+                "mean": float(u.mean()) if len(u) else 0.0,
+                "p95": float(np.percentile(u, 95)) if len(u) else 0.0,
+            },
             "history": self.history,
         }
 
     def _observe_features(self, t_s: float, observations) -> int:
         fc = self.fcfg
         self.frame_stats["frames"] += 1
-        cand = [o for o in observations
-                if o.confirmed and o.range_m <= fc.max_range_m]
+        cand = [o for o in observations if o.confirmed and o.range_m <= fc.max_range_m]
         if not cand or fc.max_per_frame == 0:
             return 0
         chosen = self._choose(cand)
@@ -224,8 +362,13 @@ class AgentEstimator(EkfSlam):
                 continue
             if len(self.info) >= fc.max_landmarks and not self._evict(t_s):
                 continue
-            res = self.observe(o.range_m, o.bearing_rad, self.measurement_cov(o.range_m),
-                               key=int(o.point_id), t_s=t_s)
+            res = self.observe(
+                o.range_m,
+                o.bearing_rad,
+                self.measurement_cov(o.range_m),
+                key=int(o.point_id),
+                t_s=t_s,
+            )
             accepted += res.status == "updated"
         self.prune(t_s)
         self.frame_stats["used"] += len(chosen)
@@ -263,8 +406,9 @@ class AgentEstimator(EkfSlam):
         for o in redo:
             self.remove_landmark(o.point_id)
             self.counts["pruned"] -= 1
-            self._add(int(o.point_id), o.range_m, o.bearing_rad,
-                      self.measurement_cov(o.range_m), t_s)
+            self._add(
+                int(o.point_id), o.range_m, o.bearing_rad, self.measurement_cov(o.range_m), t_s
+            )
             self.counts["reinit"] += 1
         return k
 
@@ -273,9 +417,9 @@ class AgentEstimator(EkfSlam):
         H = np.zeros((2 * k, 3 + 2 * k))
         R = np.zeros((2 * k, 2 * k))
         for i in range(k):
-            H[2 * i:2 * i + 2, :3] = Hs[i][:, :3]
-            H[2 * i:2 * i + 2, 3 + 2 * i:5 + 2 * i] = Hs[i][:, 3:]
-            R[2 * i:2 * i + 2, 2 * i:2 * i + 2] = Rs[i]
+            H[2 * i : 2 * i + 2, :3] = Hs[i][:, :3]
+            H[2 * i : 2 * i + 2, 3 + 2 * i : 5 + 2 * i] = Hs[i][:, 3:]
+            R[2 * i : 2 * i + 2, 2 * i : 2 * i + 2] = Rs[i]
         self._update(idx, H, np.concatenate(ys), R, None)
         for j in js:
             self._accept(j, t_s)
