@@ -8,6 +8,9 @@ loop, start-up excluded). While it runs, /proc is polled (Linux) for each servic
 over the tick loop, so a record also says where the machine's cores went. ``--realtime`` adds
 a realtime-paced run per configuration and reports its tick start jitter. ``--engine`` adds
 the Simulation alone in this process (no Zenoh, scripted commands): the sim's own cost.
+``--inproc`` adds the sim and agent services in this process on an in-memory bus
+(benchmarks/sim_inproc.py): CPU per component without the other processes of a loaded machine,
+and a digest of truth and commands for checking that an optimisation changed no result.
 
     PYTHONPATH=. python benchmarks/sim_speed.py [--robots 1 2 4 8] [--resolution 160x120 320x240]
         [--duration 20] [--scenario scenarios/big_home.toml] [--realtime] [--engine]
@@ -242,6 +245,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scenario", type=Path, default=BIG_HOME, help="scenario with enough robot starts")
     p.add_argument("--realtime", action="store_true", help="also run each configuration paced to the wall clock")
     p.add_argument("--engine", action="store_true", help="also time the Simulation alone in this process")
+    p.add_argument("--inproc", action="store_true",
+                   help="also run the sim and agent services in this process without Zenoh "
+                        "(benchmarks/sim_inproc.py: CPU per component, a digest of the results)")
     p.add_argument("--keep", type=Path, default=None, help="keep the run folders under this directory")
     p.add_argument("--json", type=Path, default=Path("out/sim_speed.json"), help="write the records here")
     args = p.parse_args(argv)
@@ -263,9 +269,18 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"... {n} robots {r['resolution']} {r['mode']}: rtf {r['rtf']:.2f}", flush=True)
             if args.engine:
                 rows.append(engine_run(n, res, args.duration, args.scenario))
-    system = [r for r in rows if r["mode"] != "engine"]
+            if args.inproc:
+                from benchmarks import sim_inproc
+
+                with tempfile.TemporaryDirectory(prefix="nao-inproc-") as tmp:
+                    rows.append(sim_inproc.run(n, res, args.duration, args.scenario, out_dir=Path(tmp)))
+    system = [r for r in rows if r["mode"] not in ("engine", "inproc")]
     print_table(system)
     for r in rows:
+        if r["mode"] == "inproc":
+            parts = ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_ms_per_sim_s"].items())
+            print(f"  in process (no Zenoh), {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.2f}, "
+                  f"cpu ms per sim s: {parts}; digest {r['digest']}")
         if r["mode"] == "engine":
             print(f"  engine only, {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.1f}, "
                   f"{r['cpu_ms_per_tick']:.2f} CPU ms/tick, render {r['render_ms']['mean']:.2f} ms")
