@@ -102,7 +102,7 @@ class CpuSampler:
             if m is None:
                 continue  # the supervisor itself (it only watches)
             name = m.group(1).split(".", 1)[1] + (f":{m.group(2)}" if m.group(2) else "")
-            f = stat[stat.rindex(")") + 2:].split()
+            f = stat[stat.rindex(")") + 2 :].split()
             out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / self._hz
         return out
 
@@ -119,7 +119,8 @@ class CpuSampler:
             elif "sim" in snap:
                 # CPU times only grow: keep a service whose /proc read failed this time.
                 self.end = {k: max(v, snap.get(k, 0.0)) for k, v in self.end.items()} | {
-                    k: v for k, v in snap.items() if v > self.end.get(k, -1.0)}
+                    k: v for k, v in snap.items() if v > self.end.get(k, -1.0)
+                }
                 self.t_end = time.monotonic()
 
     def cores(self) -> dict[str, float]:
@@ -127,7 +128,9 @@ class CpuSampler:
         if self.start is None or not self.end or self.t_end <= self.t_start:
             return {}
         wall = self.t_end - self.t_start
-        return {k: round((v - self.start.get(k, 0.0)) / wall, 3) for k, v in sorted(self.end.items())}
+        return {
+            k: round((v - self.start.get(k, 0.0)) / wall, 3) for k, v in sorted(self.end.items())
+        }
 
 
 def _load_avg() -> float | None:
@@ -137,45 +140,89 @@ def _load_avg() -> float | None:
         return None
 
 
-def system_run(robots: int, res: tuple[int, int], duration_s: float, scenario: Path,
-               realtime: bool, keep: Path | None) -> dict:
+def system_run(
+    robots: int,
+    res: tuple[int, int],
+    duration_s: float,
+    scenario: Path,
+    realtime: bool,
+    keep: Path | None,
+) -> dict:
     """One supervisor run; returns its record."""
     w, h = res
     load = _load_avg()
     with tempfile.TemporaryDirectory(prefix="nao-speed-") as tmp:
-        out = (keep / f"r{robots}_{w}x{h}_{'rt' if realtime else 'ls'}") if keep else Path(tmp) / "run"
-        argv = [sys.executable, "-m", "deploy.supervisor", "--robots", str(robots), "--resolution", f"{w}x{h}",
-                "--duration", str(duration_s), "--out", str(out), "--scenario", str(scenario),
-                "--router-endpoint", f"tcp/127.0.0.1:{free_port()}", "--no-progress"]
+        out = (
+            (keep / f"r{robots}_{w}x{h}_{'rt' if realtime else 'ls'}")
+            if keep
+            else Path(tmp) / "run"
+        )
+        argv = [
+            sys.executable,
+            "-m",
+            "deploy.supervisor",
+            "--robots",
+            str(robots),
+            "--resolution",
+            f"{w}x{h}",
+            "--duration",
+            str(duration_s),
+            "--out",
+            str(out),
+            "--scenario",
+            str(scenario),
+            "--router-endpoint",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--no-progress",
+        ]
         if realtime:
             argv.append("--realtime")
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         t0 = time.monotonic()
         with CpuSampler(str(out), out / "logs" / "sim.log") as cpu:
-            proc = subprocess.run(argv, cwd=REPO, env=env, capture_output=True, text=True,
-                                  timeout=max(600.0, 60 * duration_s))
+            proc = subprocess.run(
+                argv,
+                cwd=REPO,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=max(600.0, 60 * duration_s),
+            )
         run_wall = time.monotonic() - t0
         stats_path = out / "sim_stats.json"
         if not stats_path.is_file():
-            raise RuntimeError(f"supervisor exited {proc.returncode} without sim_stats.json:\n"
-                               f"{proc.stdout[-1500:]}\n{proc.stderr[-1500:]}")
+            raise RuntimeError(
+                f"supervisor exited {proc.returncode} without sim_stats.json:\n"
+                f"{proc.stdout[-1500:]}\n{proc.stderr[-1500:]}"
+            )
         st = json.loads(stats_path.read_text())
         agents = [json.loads(p.read_text()) for p in sorted(out.glob("agent_*_stats.json"))]
     sim_s = st["sim_time_s"]
     cores = cpu.cores()
     frames = st["render_ms"]["n"]
     rec = {
-        "robots": robots, "resolution": f"{w}x{h}", "mode": st["mode"], "rtf": st["real_time_factor"],
-        "sim_s": sim_s, "wall_s": st["wall_time_s"], "run_wall_s": round(run_wall, 2),
-        "supervisor_exit": proc.returncode, "load_avg_1m_before": load,
+        "robots": robots,
+        "resolution": f"{w}x{h}",
+        "mode": st["mode"],
+        "rtf": st["real_time_factor"],
+        "sim_s": sim_s,
+        "wall_s": st["wall_time_s"],
+        "run_wall_s": round(run_wall, 2),
+        "supervisor_exit": proc.returncode,
+        "load_avg_1m_before": load,
         "camera_hz": round(frames / max(robots * sim_s, 1e-9), 2),
         "lockstep_timeouts": st["lockstep_timeouts"],
         "agent_sensor_wait_timeouts": sum(a.get("sensor_wait_timeouts", 0) for a in agents),
-        "step_ms": st["step_ms"], "render_ms": st["render_ms"], "tick_ms": st["tick_ms"],
-        "publish_ms": st.get("publish_ms"), "wait_ms": st.get("wait_ms"),
+        "step_ms": st["step_ms"],
+        "render_ms": st["render_ms"],
+        "tick_ms": st["tick_ms"],
+        "publish_ms": st.get("publish_ms"),
+        "wait_ms": st.get("wait_ms"),
         "tick_start_error_ms": st.get("tick_start_error_ms"),
-        "realtime_overruns": st.get("realtime_overruns"), "realtime_slip_s": st.get("realtime_slip_s"),
-        "cores": cores, "cores_total": round(sum(cores.values()), 3) if cores else None,
+        "realtime_overruns": st.get("realtime_overruns"),
+        "realtime_slip_s": st.get("realtime_slip_s"),
+        "cores": cores,
+        "cores_total": round(sum(cores.values()), 3) if cores else None,
     }
     if cores and rec["rtf"] > 0:
         # CPU milliseconds each service spends per simulated second.
@@ -204,15 +251,32 @@ def engine_run(robots: int, res: tuple[int, int], duration_s: float, scenario: P
             if rs.camera is not None:
                 rs.camera.encode()
         for rid in sim.ids:
-            sim.apply(rid, MotionCommand(rid, k, "Forwards", vx_mps=0.15, wz_radps=0.4 if (k // 40) % 2 else 0.0,
-                                         head_pitch_rad=0.2))
+            sim.apply(
+                rid,
+                MotionCommand(
+                    rid,
+                    k,
+                    "Forwards",
+                    vx_mps=0.15,
+                    wz_radps=0.4 if (k // 40) % 2 else 0.0,
+                    head_pitch_rad=0.2,
+                ),
+            )
         sim.advance()
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     sim.close()
-    return {"robots": robots, "resolution": f"{w}x{h}", "mode": "engine", "sim_s": n * cfg.dt_s,
-            "wall_s": round(wall, 3), "rtf": round(n * cfg.dt_s / wall, 2), "cpu_ms_per_tick": round(1e3 * cpu / n, 3),
-            "load_avg_1m_before": _load_avg(), "step_ms": summary_ms(sim.step_ms),
-            "render_ms": summary_ms(sim.render_ms)}
+    return {
+        "robots": robots,
+        "resolution": f"{w}x{h}",
+        "mode": "engine",
+        "sim_s": n * cfg.dt_s,
+        "wall_s": round(wall, 3),
+        "rtf": round(n * cfg.dt_s / wall, 2),
+        "cpu_ms_per_tick": round(1e3 * cpu / n, 3),
+        "load_avg_1m_before": _load_avg(),
+        "step_ms": summary_ms(sim.step_ms),
+        "render_ms": summary_ms(sim.render_ms),
+    }
 
 
 def _fmt(v: float | None, spec: str = ".1f") -> str:
@@ -220,36 +284,66 @@ def _fmt(v: float | None, spec: str = ".1f") -> str:
 
 
 def print_table(rows: list[dict]) -> None:
-    print(f"{'robots':>6} {'res':>8} {'mode':>8} {'RTF':>6} {'wall s':>7} {'step':>6} {'render':>7} "
-          f"{'publish':>7} {'wait':>6} {'t/outs':>6} {'cam Hz':>6} {'jit p50/p99/max ms':>19} {'cores':>5} {'load':>5}")
+    print(
+        f"{'robots':>6} {'res':>8} {'mode':>8} {'RTF':>6} {'wall s':>7} {'step':>6} {'render':>7} "
+        f"{'publish':>7} {'wait':>6} {'t/outs':>6} {'cam Hz':>6} {'jit p50/p99/max ms':>19} {'cores':>5} {'load':>5}"
+    )
     for r in rows:
         j = r.get("tick_start_error_ms")
         jit = f"{j['p50']:.1f}/{j['p99']:.1f}/{j['max']:.0f}" if j else "-"
-        print(f"{r['robots']:>6} {r['resolution']:>8} {r['mode']:>8} {r['rtf']:>6.2f} {r['wall_s']:>7.1f} "
-              f"{r['step_ms']['mean']:>6.2f} {r['render_ms']['mean']:>7.2f} "
-              f"{_fmt((r.get('publish_ms') or {}).get('mean'), '.2f'):>7} {_fmt((r.get('wait_ms') or {}).get('mean')):>6} "
-              f"{r.get('lockstep_timeouts', 0):>6} {_fmt(r.get('camera_hz')):>6} {jit:>19} "
-              f"{_fmt(r.get('cores_total'), '.2f'):>5} {_fmt(r.get('load_avg_1m_before'), '.1f'):>5}")
+        print(
+            f"{r['robots']:>6} {r['resolution']:>8} {r['mode']:>8} {r['rtf']:>6.2f} {r['wall_s']:>7.1f} "
+            f"{r['step_ms']['mean']:>6.2f} {r['render_ms']['mean']:>7.2f} "
+            f"{_fmt((r.get('publish_ms') or {}).get('mean'), '.2f'):>7} {_fmt((r.get('wait_ms') or {}).get('mean')):>6} "
+            f"{r.get('lockstep_timeouts', 0):>6} {_fmt(r.get('camera_hz')):>6} {jit:>19} "
+            f"{_fmt(r.get('cores_total'), '.2f'):>5} {_fmt(r.get('load_avg_1m_before'), '.1f'):>5}"
+        )
     for r in rows:
         if r.get("cpu_ms_per_sim_s"):
             parts = ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_ms_per_sim_s"].items())
-            print(f"  cpu ms per sim s, {r['robots']} robots {r['resolution']} {r['mode']}: {parts}")
+            print(
+                f"  cpu ms per sim s, {r['robots']} robots {r['resolution']} {r['mode']}: {parts}"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--robots", type=int, nargs="+", action="extend", help="robot counts (default 1 2 4 8)")
-    p.add_argument("--resolution", type=parse_resolution, nargs="+", action="extend",
-                   help="camera WxH (default 160x120 320x240)")
-    p.add_argument("--duration", type=float, default=20.0, help="sim seconds per run (default %(default)s)")
-    p.add_argument("--scenario", type=Path, default=BIG_HOME, help="scenario with enough robot starts")
-    p.add_argument("--realtime", action="store_true", help="also run each configuration paced to the wall clock")
-    p.add_argument("--engine", action="store_true", help="also time the Simulation alone in this process")
-    p.add_argument("--inproc", action="store_true",
-                   help="also run the sim and agent services in this process without Zenoh "
-                        "(benchmarks/sim_inproc.py: CPU per component, a digest of the results)")
-    p.add_argument("--keep", type=Path, default=None, help="keep the run folders under this directory")
-    p.add_argument("--json", type=Path, default=Path("out/sim_speed.json"), help="write the records here")
+    p.add_argument(
+        "--robots", type=int, nargs="+", action="extend", help="robot counts (default 1 2 4 8)"
+    )
+    p.add_argument(
+        "--resolution",
+        type=parse_resolution,
+        nargs="+",
+        action="extend",
+        help="camera WxH (default 160x120 320x240)",
+    )
+    p.add_argument(
+        "--duration", type=float, default=20.0, help="sim seconds per run (default %(default)s)"
+    )
+    p.add_argument(
+        "--scenario", type=Path, default=BIG_HOME, help="scenario with enough robot starts"
+    )
+    p.add_argument(
+        "--realtime",
+        action="store_true",
+        help="also run each configuration paced to the wall clock",
+    )
+    p.add_argument(
+        "--engine", action="store_true", help="also time the Simulation alone in this process"
+    )
+    p.add_argument(
+        "--inproc",
+        action="store_true",
+        help="also run the sim and agent services in this process without Zenoh "
+        "(benchmarks/sim_inproc.py: CPU per component, a digest of the results)",
+    )
+    p.add_argument(
+        "--keep", type=Path, default=None, help="keep the run folders under this directory"
+    )
+    p.add_argument(
+        "--json", type=Path, default=Path("out/sim_speed.json"), help="write the records here"
+    )
     args = p.parse_args(argv)
     robot_counts = args.robots or [1, 2, 4, 8]
     resolutions = args.resolution or [(160, 120), (320, 240)]
@@ -266,28 +360,45 @@ def main(argv: list[str] | None = None) -> int:
             for rt in modes:
                 rows.append(system_run(n, res, args.duration, args.scenario, rt, args.keep))
                 r = rows[-1]
-                print(f"... {n} robots {r['resolution']} {r['mode']}: rtf {r['rtf']:.2f}", flush=True)
+                print(
+                    f"... {n} robots {r['resolution']} {r['mode']}: rtf {r['rtf']:.2f}", flush=True
+                )
             if args.engine:
                 rows.append(engine_run(n, res, args.duration, args.scenario))
             if args.inproc:
                 from benchmarks import sim_inproc
 
                 with tempfile.TemporaryDirectory(prefix="nao-inproc-") as tmp:
-                    rows.append(sim_inproc.run(n, res, args.duration, args.scenario, out_dir=Path(tmp)))
+                    rows.append(
+                        sim_inproc.run(n, res, args.duration, args.scenario, out_dir=Path(tmp))
+                    )
     system = [r for r in rows if r["mode"] not in ("engine", "inproc")]
     print_table(system)
     for r in rows:
         if r["mode"] == "inproc":
             parts = ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_ms_per_sim_s"].items())
-            print(f"  in process (no Zenoh), {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.2f}, "
-                  f"cpu ms per sim s: {parts}; digest {r['digest']}")
+            print(
+                f"  in process (no Zenoh), {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.2f}, "
+                f"cpu ms per sim s: {parts}; digest {r['digest']}"
+            )
         if r["mode"] == "engine":
-            print(f"  engine only, {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.1f}, "
-                  f"{r['cpu_ms_per_tick']:.2f} CPU ms/tick, render {r['render_ms']['mean']:.2f} ms")
+            print(
+                f"  engine only, {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.1f}, "
+                f"{r['cpu_ms_per_tick']:.2f} CPU ms/tick, render {r['render_ms']['mean']:.2f} ms"
+            )
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps({"python": sys.version.split()[0], "cpus": os.cpu_count(),
-                                     "duration_s": args.duration, "scenario": str(args.scenario),
-                                     "records": rows}, indent=1))
+    args.json.write_text(
+        json.dumps(
+            {
+                "python": sys.version.split()[0],
+                "cpus": os.cpu_count(),
+                "duration_s": args.duration,
+                "scenario": str(args.scenario),
+                "records": rows,
+            },
+            indent=1,
+        )
+    )
     print(f"wrote {args.json}")
     return 0
 

@@ -37,7 +37,9 @@ class SimConfig:
     startup_wait_s: float = 30.0  # before tick 0: longest wait for every expected agent
     truth_objects_period_s: float = 1.0  # truth objects are published this often (sim time)
     progress_period_s: float = 10.0  # a progress line on stdout every this many sim seconds
-    collision_gap_s: float = 1.0  # contacts closer than this after the last one are the same collision
+    collision_gap_s: float = (
+        1.0  # contacts closer than this after the last one are the same collision
+    )
     fire_flicker_frames: int = 6  # prebuilt flame materials the fire cycles through
     fire_flicker_period_ticks: int = 1  # switch flame material every this many ticks
     gait: GaitParams = field(default_factory=GaitParams)  # walking oscillation the IMU sees
@@ -51,17 +53,37 @@ class SimConfig:
         n = self.dt_s / self.physics_timestep_s
         check(abs(n - round(n)) < 1e-6, "physics_timestep_s", "dt_s must be a multiple of it")
         k = self.imu_rate_hz * self.dt_s
-        check(k >= 1 and abs(k - round(k)) < 1e-6, "imu_rate_hz", "must give a whole number of samples per tick")
+        check(
+            k >= 1 and abs(k - round(k)) < 1e-6,
+            "imu_rate_hz",
+            "must give a whole number of samples per tick",
+        )
         check(round(n) % round(k) == 0, "imu_rate_hz", "IMU samples must fall on physics steps")
-        check(self.sonar_every_ticks >= 1 and self.camera_every_ticks >= 1, "sonar_every_ticks", "must be >= 1")
-        check(16 <= self.width_px <= 1920 and 16 <= self.height_px <= 1440, "width_px", "resolution out of range")
-        check(self.max_vx_mps > 0 and self.max_vy_mps >= 0 and self.max_wz_radps > 0, "max_vx_mps", "limits must be > 0")
+        check(
+            self.sonar_every_ticks >= 1 and self.camera_every_ticks >= 1,
+            "sonar_every_ticks",
+            "must be >= 1",
+        )
+        check(
+            16 <= self.width_px <= 1920 and 16 <= self.height_px <= 1440,
+            "width_px",
+            "resolution out of range",
+        )
+        check(
+            self.max_vx_mps > 0 and self.max_vy_mps >= 0 and self.max_wz_radps > 0,
+            "max_vx_mps",
+            "limits must be > 0",
+        )
         check(self.command_timeout_s > 0, "command_timeout_s", "must be > 0")
         check(self.startup_wait_s >= 0, "startup_wait_s", "must be >= 0")
         check(self.truth_objects_period_s > 0, "truth_objects_period_s", "must be > 0")
         check(self.progress_period_s > 0, "progress_period_s", "must be > 0")
         check(self.collision_gap_s >= 0, "collision_gap_s", "must be >= 0")
-        check(self.fire_flicker_frames >= 3, "fire_flicker_frames", "must be >= 3 to flicker without repeating")
+        check(
+            self.fire_flicker_frames >= 3,
+            "fire_flicker_frames",
+            "must be >= 3 to flicker without repeating",
+        )
         check(self.fire_flicker_period_ticks >= 1, "fire_flicker_period_ticks", "must be >= 1")
 
     @property

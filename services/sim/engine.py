@@ -94,19 +94,36 @@ def _clip(v: float, limit: float) -> float:
 def _rpy(xmat: np.ndarray) -> tuple[float, float, float]:
     """Roll, pitch (positive: nose down), yaw of a rotation matrix, ZYX convention."""
     r = xmat.reshape(3, 3)
-    return (math.atan2(r[2, 1], r[2, 2]), math.asin(max(-1.0, min(1.0, -r[2, 0]))),
-            math.atan2(r[1, 0], r[0, 0]))
+    return (
+        math.atan2(r[2, 1], r[2, 2]),
+        math.asin(max(-1.0, min(1.0, -r[2, 0]))),
+        math.atan2(r[1, 0], r[0, 0]),
+    )
 
 
 class Simulation:
     """The home with its robots; deterministic for a given scenario, robots, config and seed."""
 
-    def __init__(self, scenario: Scenario, robot_ids: list[str], cfg: SimConfig, seed: int,
-                 render: bool = True, geom: NaoGeometry = NAO):
+    def __init__(
+        self,
+        scenario: Scenario,
+        robot_ids: list[str],
+        cfg: SimConfig,
+        seed: int,
+        render: bool = True,
+        geom: NaoGeometry = NAO,
+    ):
         self.sc, self.cfg, self.geom = scenario, cfg, geom
         self.ids = list(robot_ids)
-        self.world: World = build_world(scenario, self.ids, cfg.width_px, cfg.height_px,
-                                        cfg.physics_timestep_s, cfg.fire_flicker_frames, geom)
+        self.world: World = build_world(
+            scenario,
+            self.ids,
+            cfg.width_px,
+            cfg.height_px,
+            cfg.physics_timestep_s,
+            cfg.fire_flicker_frames,
+            geom,
+        )
         self.model = self.world.model
         self.data = mujoco.MjData(self.model)
         self.tick = 0
@@ -114,22 +131,32 @@ class Simulation:
         self._cmd = np.zeros((n, 3))  # commanded vx, vy, wz per robot
         self._cur = np.zeros((n, 3))  # ramped vx, vy, wz per robot
         self._phase = np.zeros(n)  # gait phase in steps
-        self.state = {rid: _RobotState(self._cmd[i], self._cur[i]) for i, rid in enumerate(self.ids)}
+        self.state = {
+            rid: _RobotState(self._cmd[i], self._cur[i]) for i, rid in enumerate(self.ids)
+        }
         robots = [self.world.robots[rid] for rid in self.ids]
         self._act = {j: np.array([ri.act[j] for ri in robots], dtype=int) for j in ROBOT_JOINTS}
         self._yaw_q = np.array([ri.qpos["yaw"] for ri in robots], dtype=int)
         self._vmax = np.array([cfg.max_vx_mps, max(cfg.max_vy_mps, 1e-9), cfg.max_wz_radps])
         # Raw (noise-free) IMU samples of the current tick: (robots, samples, gyro xyz + accel xyz);
         # noise is added per robot in sense(), in one draw per tick.
-        self._imu_idx = np.array([list(range(ri.gyro_adr, ri.gyro_adr + 3)) +
-                                  list(range(ri.accel_adr, ri.accel_adr + 3)) for ri in robots], dtype=int)
+        self._imu_idx = np.array(
+            [
+                list(range(ri.gyro_adr, ri.gyro_adr + 3))
+                + list(range(ri.accel_adr, ri.accel_adr + 3))
+                for ri in robots
+            ],
+            dtype=int,
+        )
         self._imu_raw = np.zeros((n, cfg.imu_samples, 6))
         self._imu_t: list[float] = []
         self._sonar, self._imu, self._odo = {}, {}, {}
         for i, rid in enumerate(self.ids):
             ri = self.world.robots[rid]
             mk = lambda k, i=i: np.random.default_rng(np.random.SeedSequence([seed, i, k]))  # noqa: E731
-            self._sonar[rid] = SonarModel(cfg.sonar, geom.sonar_min_range_m, geom.sonar_max_range_m, mk(0))
+            self._sonar[rid] = SonarModel(
+                cfg.sonar, geom.sonar_min_range_m, geom.sonar_max_range_m, mk(0)
+            )
             self._imu[rid] = ImuModel(cfg.imu, mk(1))
             self._odo[rid] = OdometryModel(cfg.odometry, ri.start, mk(2))
             self.data.qpos[ri.qpos["x"]], self.data.qpos[ri.qpos["y"]] = ri.start[0], ri.start[1]
@@ -138,8 +165,10 @@ class Simulation:
         self._geom_robot = np.full(self.model.ngeom, -1, dtype=int)
         for i, rid in enumerate(self.ids):
             self._geom_robot[list(self.world.robots[rid].geoms)] = i
-        self._cones = {side: sonar_directions(sgn * geom.sonar_yaw_deg, geom.sonar_cone_deg, cfg.sonar)
-                       for side, sgn in (("left", 1.0), ("right", -1.0))}
+        self._cones = {
+            side: sonar_directions(sgn * geom.sonar_yaw_deg, geom.sonar_cone_deg, cfg.sonar)
+            for side, sgn in (("left", 1.0), ("right", -1.0))
+        }
         mujoco.mj_forward(self.model, self.data)
         self._imu_period = cfg.substeps // cfg.imu_samples
         for i in range(cfg.imu_samples):  # tick 0's batch: the robots standing still
@@ -151,17 +180,25 @@ class Simulation:
         self._vopt.geomgroup[CULL_GROUP] = 0
         # View-frustum culling: every rendered geom with a finite bounding sphere (not planes).
         m = self.model
-        self._cull_geoms = np.array([g for g in range(m.ngeom) if m.geom_rbound[g] > 0
-                                     and m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
-                                     and self._vopt.geomgroup[m.geom_group[g]]], dtype=int)
+        self._cull_geoms = np.array(
+            [
+                g
+                for g in range(m.ngeom)
+                if m.geom_rbound[g] > 0
+                and m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
+                and self._vopt.geomgroup[m.geom_group[g]]
+            ],
+            dtype=int,
+        )
         half_v = math.radians(float(m.cam_fovy[self.world.robots[self.ids[0]].camera])) / 2
         half_h = math.atan(math.tan(half_v) * cfg.width_px / cfg.height_px)
         self._frustum = (math.cos(half_h), math.sin(half_h), math.cos(half_v), math.sin(half_v))
         if self.renderer is not None:
             # The first frame of a GL context costs ~10x a normal one (shader set-up): pay it
             # here, not in tick 0 (it would show as realtime jitter and in render_ms).
-            self.renderer.update_scene(self.data, camera=self.world.robots[self.ids[0]].camera,
-                                         scene_option=self._vopt)
+            self.renderer.update_scene(
+                self.data, camera=self.world.robots[self.ids[0]].camera, scene_option=self._vopt
+            )
             self.renderer.render()
         self.step_ms: list[float] = []
         self.render_ms: list[float] = []
@@ -175,8 +212,15 @@ class Simulation:
         q, ri = self.data.qpos, self.world.robots[rid]
         return float(q[ri.qpos["x"]]), float(q[ri.qpos["y"]]), wrap_angle(float(q[ri.qpos["yaw"]]))
 
-    def place(self, rid: str, x: float, y: float, yaw: float, head_yaw: float = 0.0,
-              head_pitch: float = 0.0) -> None:
+    def place(
+        self,
+        rid: str,
+        x: float,
+        y: float,
+        yaw: float,
+        head_yaw: float = 0.0,
+        head_pitch: float = 0.0,
+    ) -> None:
         """Put a robot at a pose with its head at given angles, at rest (tests, scenario checks).
         Odometry and the previous-pose memory restart there."""
         ri, st, q = self.world.robots[rid], self.state[rid], self.data.qpos
@@ -197,16 +241,25 @@ class Simulation:
     def apply(self, rid: str, cmd: MotionCommand) -> None:
         """Store a command (clamped to the NAO's limits); it holds until the next one."""
         c, g, st = self.cfg, self.geom, self.state[rid]
-        st.cmd_v[:] = (_clip(cmd.vx_mps, c.max_vx_mps), _clip(cmd.vy_mps, c.max_vy_mps),
-                       _clip(cmd.wz_radps, c.max_wz_radps))
-        self._set_head(rid, _clip(cmd.head_yaw_rad, g.head_yaw_limit_rad),
-                       min(max(float(cmd.head_pitch_rad), g.head_pitch_min_rad), g.head_pitch_max_rad))
+        st.cmd_v[:] = (
+            _clip(cmd.vx_mps, c.max_vx_mps),
+            _clip(cmd.vy_mps, c.max_vy_mps),
+            _clip(cmd.wz_radps, c.max_wz_radps),
+        )
+        self._set_head(
+            rid,
+            _clip(cmd.head_yaw_rad, g.head_yaw_limit_rad),
+            min(max(float(cmd.head_pitch_rad), g.head_pitch_min_rad), g.head_pitch_max_rad),
+        )
 
     def _set_head(self, rid: str, head_yaw: float, head_pitch: float) -> None:
         """Head servo targets hold until the next command (MuJoCo keeps ctrl between steps)."""
         ri = self.world.robots[rid]
         self.state[rid].head = (head_yaw, head_pitch)
-        self.data.ctrl[ri.act["head_yaw"]], self.data.ctrl[ri.act["head_pitch"]] = head_yaw, head_pitch
+        self.data.ctrl[ri.act["head_yaw"]], self.data.ctrl[ri.act["head_pitch"]] = (
+            head_yaw,
+            head_pitch,
+        )
 
     # --- physics ----------------------------------------------------------------------------
     def advance(self) -> None:
@@ -276,7 +329,9 @@ class Simulation:
     def sense(self) -> TickSensors:
         """Every sensor of this tick (camera and sonar only on their ticks)."""
         kinds = self.begin_sense()
-        return TickSensors(self.tick, self.t_s, kinds, {rid: self.sense_robot(rid) for rid in self.ids})
+        return TickSensors(
+            self.tick, self.t_s, kinds, {rid: self.sense_robot(rid) for rid in self.ids}
+        )
 
     def begin_sense(self) -> list[str]:
         """Bring positions up to date for this tick's sensors and return the kinds due; then
@@ -290,7 +345,11 @@ class Simulation:
         self._flicker()
         self._sonar_now = k % cfg.sonar_every_ticks == 0
         self._camera_now = k % cfg.camera_every_ticks == 0 and self.renderer is not None
-        return ["imu", "odometry"] + (["sonar"] if self._sonar_now else []) + (["camera"] if self._camera_now else [])
+        return (
+            ["imu", "odometry"]
+            + (["sonar"] if self._sonar_now else [])
+            + (["camera"] if self._camera_now else [])
+        )
 
     def sense_robot(self, rid: str) -> RobotSensors:
         """One robot's sensors of this tick (after :meth:`begin_sense`)."""
@@ -302,8 +361,17 @@ class Simulation:
         raw = self._imu_raw[self.ids.index(rid)]
         gyro, accel = imu_model.sample_batch(raw[:, :3], raw[:, 3:])
         r, p, yw = imu_model.angles(roll, pitch, yaw, cfg.dt_s)
-        imu = ImuBatch(rid, k, t, list(self._imu_t), [tuple(v) for v in gyro.tolist()],
-                       [tuple(v) for v in accel.tolist()], r, p, yw)
+        imu = ImuBatch(
+            rid,
+            k,
+            t,
+            list(self._imu_t),
+            [tuple(v) for v in gyro.tolist()],
+            [tuple(v) for v in accel.tolist()],
+            r,
+            p,
+            yw,
+        )
         inc = increment_in_frame(*st.prev_pose, x, y, th)
         st.prev_pose = (x, y, th)
         odo = self._odo[rid]
@@ -321,7 +389,9 @@ class Simulation:
         mats = self.world.fire_materials
         phase = self.tick // self.cfg.fire_flicker_period_ticks
         for i, g in enumerate(self.world.fire_geoms):
-            self.model.geom_matid[g] = mats[self._flame_seq[(phase + 17 * i) % len(self._flame_seq)]]
+            self.model.geom_matid[g] = mats[
+                self._flame_seq[(phase + 17 * i) % len(self._flame_seq)]
+            ]
 
     def sonar_ranges(self, rid: str, x: float, y: float, th: float) -> dict[str, np.ndarray]:
         """True ray distances of both cones (-1: no hit) from the chest of a robot at (x, y, th)."""
@@ -335,16 +405,35 @@ class Simulation:
             n = len(dirs)
             dist = np.zeros(n)
             gid = np.zeros(n, dtype=np.int32)
-            mujoco.mj_multiRay(self.model, self.data, origin, vec, SONAR_GEOMGROUP, 1, ri.body,
-                               gid, dist, None, n, g.sonar_max_range_m + 1.0)
+            mujoco.mj_multiRay(
+                self.model,
+                self.data,
+                origin,
+                vec,
+                SONAR_GEOMGROUP,
+                1,
+                ri.body,
+                gid,
+                dist,
+                None,
+                n,
+                g.sonar_max_range_m + 1.0,
+            )
             out[side] = dist
         return out
 
     def _sonar_reading(self, rid: str, x: float, y: float, th: float) -> SonarReading:
         rays = self.sonar_ranges(rid, x, y, th)
         model = self._sonar[rid]
-        return SonarReading(rid, self.tick, self.t_s, model.measure(rays["left"]), model.measure(rays["right"]),
-                            self.geom.sonar_min_range_m, self.geom.sonar_max_range_m)
+        return SonarReading(
+            rid,
+            self.tick,
+            self.t_s,
+            model.measure(rays["left"]),
+            model.measure(rays["right"]),
+            self.geom.sonar_min_range_m,
+            self.geom.sonar_max_range_m,
+        )
 
     def head_angles(self, rid: str) -> tuple[float, float]:
         """Head joint encoders (yaw, pitch)."""
@@ -357,12 +446,19 @@ class Simulation:
         image (no shadows, no reflections here) and llvmpipe's cost is about linear in what
         it draws: the robots in the other half of the house, the furniture behind."""
         d, m, cand = self.data, self.model, self._cull_geoms
-        v = (d.geom_xpos[cand] - d.cam_xpos[camera]) @ d.cam_xmat[camera].reshape(3, 3)  # camera frame
+        v = (d.geom_xpos[cand] - d.cam_xpos[camera]) @ d.cam_xmat[camera].reshape(
+            3, 3
+        )  # camera frame
         x, y, z = v[:, 0], v[:, 1], v[:, 2]  # the camera looks along -z, y up
         r = m.geom_rbound[cand]
         ch, sh, cv, sv = self._frustum
-        out = ((z > r) | (-z * sh - x * ch < -r) | (-z * sh + x * ch < -r)
-               | (-z * sv - y * cv < -r) | (-z * sv + y * cv < -r))
+        out = (
+            (z > r)
+            | (-z * sh - x * ch < -r)
+            | (-z * sh + x * ch < -r)
+            | (-z * sv - y * cv < -r)
+            | (-z * sv + y * cv < -r)
+        )
         return cand[out]
 
     def render(self, rid: str) -> np.ndarray:
@@ -385,14 +481,26 @@ class Simulation:
         img = self.render(rid)
         hy, hp = self.head_angles(rid)
         _, t_bc = camera_in_base(hy, hp, self.geom)  # nominal kinematics, not body truth
-        return CameraFrame(rid, self.tick, self.t_s, hy, hp, self.geom.fovy_deg(self.cfg.width_px, self.cfg.height_px),
-                           (float(t_bc[0]), float(t_bc[1]), float(t_bc[2])), img)
+        return CameraFrame(
+            rid,
+            self.tick,
+            self.t_s,
+            hy,
+            hp,
+            self.geom.fovy_deg(self.cfg.width_px, self.cfg.height_px),
+            (float(t_bc[0]), float(t_bc[1]), float(t_bc[2])),
+            img,
+        )
 
     def truth_objects(self) -> TruthObjects:
-        objs = [TruthObject(o.name, o.kind, o.center_m[0], o.center_m[1], math.radians(o.yaw_deg))
-                for o in self.sc.objects]
-        objs += [TruthObject(f.name, f.kind, f.center_m[0], f.center_m[1], math.radians(f.yaw_deg))
-                 for f in self.sc.furniture]
+        objs = [
+            TruthObject(o.name, o.kind, o.center_m[0], o.center_m[1], math.radians(o.yaw_deg))
+            for o in self.sc.objects
+        ]
+        objs += [
+            TruthObject(f.name, f.kind, f.center_m[0], f.center_m[1], math.radians(f.yaw_deg))
+            for f in self.sc.furniture
+        ]
         return TruthObjects(self.tick, self.t_s, objs)
 
     def close(self) -> None:

@@ -54,9 +54,15 @@ def open_client(port: int) -> zenoh.Session:
 
 def start_sim(port: int, *args: str) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL="egl")
-    return subprocess.Popen([sys.executable, "-m", "services.sim", "--connect", f"tcp/127.0.0.1:{port}", *args],
-                            cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "services.sim", "--connect", f"tcp/127.0.0.1:{port}", *args],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+        text=True,
+    )
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
@@ -69,7 +75,12 @@ def stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
             proc.wait()
 
 
-DECODERS = {"imu": ImuBatch, "sonar": SonarReading, "odometry": OdometryIncrement, "camera": CameraFrame}
+DECODERS = {
+    "imu": ImuBatch,
+    "sonar": SonarReading,
+    "odometry": OdometryIncrement,
+    "camera": CameraFrame,
+}
 
 
 class FakeAgent:
@@ -82,8 +93,10 @@ class FakeAgent:
         self.clocks: list[ClockTick] = []
         self.final = threading.Event()
         self.pub = session.declare_publisher(keys.cmd(robot_id))
-        self.subs = [session.declare_subscriber(keys.sensors_of(robot_id), self._on_sensor),
-                     session.declare_subscriber(keys.clock(), self._on_clock)]
+        self.subs = [
+            session.declare_subscriber(keys.sensors_of(robot_id), self._on_sensor),
+            session.declare_subscriber(keys.clock(), self._on_clock),
+        ]
         self._queue: list[ClockTick] = []
         self.answering = threading.Event()  # clear it to play a frozen agent (alive, silent)
         self.answering.set()
@@ -110,7 +123,9 @@ class FakeAgent:
     def command(self, tick: int) -> MotionCommand:
         """Drive forward, turn now and then, look down a little: a fixed script of the tick."""
         wz = 0.6 if (tick // 40) % 2 else 0.0
-        return MotionCommand(self.rid, tick, "Forwards", vx_mps=0.15, wz_radps=wz, head_pitch_rad=0.2)
+        return MotionCommand(
+            self.rid, tick, "Forwards", vx_mps=0.15, wz_radps=wz, head_pitch_rad=0.2
+        )
 
     def _answer(self) -> None:
         while True:

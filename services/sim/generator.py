@@ -42,8 +42,16 @@ FURNITURE = [  # (room, name, kind, size range (l, w, h), texture, against a wal
     ("kitchen", "dining-table", "table", ((1.1, 1.5), (0.7, 0.9), (0.7, 0.8)), "wood", False),
     ("kitchen", "cabinet", "cabinet", ((0.6, 1.0), (0.4, 0.5), (0.8, 1.2)), "metal", True),
 ]
-OBJECTS = [("fire-1", "fire"), ("red-cushion", "red_box"), ("bottle-1", "bottle"), ("bottle-2", "bottle"),
-           ("plate-1", "plate"), ("plate-2", "plate"), ("toy-1", "toy"), ("book-1", "book")]
+OBJECTS = [
+    ("fire-1", "fire"),
+    ("red-cushion", "red_box"),
+    ("bottle-1", "bottle"),
+    ("bottle-2", "bottle"),
+    ("plate-1", "plate"),
+    ("plate-2", "plate"),
+    ("toy-1", "toy"),
+    ("book-1", "book"),
+]
 
 
 class _Grid:
@@ -54,7 +62,9 @@ class _Grid:
         ys = (np.arange(self.ny) + 0.5) * RES_M
         self.X, self.Y = np.meshgrid(xs, ys, indexing="ij")
 
-    def rect(self, cx: float, cy: float, lx: float, ly: float, yaw: float, pad: float = 0.0) -> np.ndarray:
+    def rect(
+        self, cx: float, cy: float, lx: float, ly: float, yaw: float, pad: float = 0.0
+    ) -> np.ndarray:
         c, s = math.cos(yaw), math.sin(yaw)
         dx, dy = self.X - cx, self.Y - cy
         u, v = c * dx + s * dy, -s * dx + c * dy
@@ -67,20 +77,31 @@ class _Grid:
         return min(self.nx - 1, max(0, int(x / RES_M))), min(self.ny - 1, max(0, int(y / RES_M)))
 
 
-def _walls(width_l: float, width_k: float, depth: float, door_y: float, door_w: float) -> list[Wall]:
+def _walls(
+    width_l: float, width_k: float, depth: float, door_y: float, door_w: float
+) -> list[Wall]:
     x1 = width_l + width_k
-    return [Wall((0.0, 0.0), (x1, 0.0), texture="wallpaper"), Wall((x1, 0.0), (x1, depth), texture="brick"),
-            Wall((x1, depth), (0.0, depth), texture="wallpaper"), Wall((0.0, depth), (0.0, 0.0), texture="brick"),
-            Wall((width_l, 0.0), (width_l, door_y - door_w / 2), texture="plaster"),
-            Wall((width_l, door_y + door_w / 2), (width_l, depth), texture="plaster")]
+    return [
+        Wall((0.0, 0.0), (x1, 0.0), texture="wallpaper"),
+        Wall((x1, 0.0), (x1, depth), texture="brick"),
+        Wall((x1, depth), (0.0, depth), texture="wallpaper"),
+        Wall((0.0, depth), (0.0, 0.0), texture="brick"),
+        Wall((width_l, 0.0), (width_l, door_y - door_w / 2), texture="plaster"),
+        Wall((width_l, door_y + door_w / 2), (width_l, depth), texture="plaster"),
+    ]
 
 
 def _wall_mask(grid: _Grid, walls: list[Wall]) -> np.ndarray:
     m = np.zeros_like(grid.occ)
     for w in walls:
         (ax, ay), (bx, by) = w.start_m, w.end_m
-        m |= grid.rect((ax + bx) / 2, (ay + by) / 2, math.hypot(bx - ax, by - ay) + w.thickness_m,
-                       w.thickness_m, math.atan2(by - ay, bx - ax))
+        m |= grid.rect(
+            (ax + bx) / 2,
+            (ay + by) / 2,
+            math.hypot(bx - ax, by - ay) + w.thickness_m,
+            w.thickness_m,
+            math.atan2(by - ay, bx - ax),
+        )
     return m
 
 
@@ -104,8 +125,12 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     wl, wk, depth = rng.uniform(4.5, 6.5), rng.uniform(4.0, 5.5), rng.uniform(4.0, 5.5)
     door_w = 1.0
     door_y = round(float(rng.uniform(1.0 + door_w / 2, depth - 1.0 - door_w / 2)), 3)
-    rooms = [Room("living", (0.0, 0.0, round(wl, 2), round(depth, 2)), str(rng.choice(["wood", "carpet"]))),
-             Room("kitchen", (round(wl, 2), 0.0, round(wl + wk, 2), round(depth, 2)), "tiles")]
+    rooms = [
+        Room(
+            "living", (0.0, 0.0, round(wl, 2), round(depth, 2)), str(rng.choice(["wood", "carpet"]))
+        ),
+        Room("kitchen", (round(wl, 2), 0.0, round(wl + wk, 2), round(depth, 2)), "tiles"),
+    ]
     wl, depth = rooms[0].bounds_m[2], rooms[0].bounds_m[3]
     x1 = rooms[1].bounds_m[2]
     walls = _walls(wl, x1 - wl, depth, door_y, door_w)
@@ -151,9 +176,19 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     i = int(rng.choice(movable))
     f = furniture[i]
     turn = round(float(rng.choice([-1, 1]) * rng.uniform(15, 30)), 1)
-    moved = Furniture(f.name, f.kind, f.center_m, f.size_m, f.yaw_deg + turn, f.texture,
-                      expected_center_m=f.center_m, expected_yaw_deg=f.yaw_deg)
-    occupied |= grid.rect(*moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg))
+    moved = Furniture(
+        f.name,
+        f.kind,
+        f.center_m,
+        f.size_m,
+        f.yaw_deg + turn,
+        f.texture,
+        expected_center_m=f.center_m,
+        expected_yaw_deg=f.yaw_deg,
+    )
+    occupied |= grid.rect(
+        *moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg)
+    )
     furniture[i] = moved
     objects: list[SceneObject] = []
     obj_mask = np.zeros_like(occupied)
@@ -163,16 +198,26 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
             rx0, ry0, rx1, ry1 = room.bounds_m
             x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
             lying = kind == "bottle" and name == "bottle-1"
-            o = SceneObject(name, kind, (round(float(x), 3), round(float(y), 3)),
-                            round(float(rng.uniform(0, 180)), 1), lying)
+            o = SceneObject(
+                name,
+                kind,
+                (round(float(x), 3), round(float(y), 3)),
+                round(float(rng.uniform(0, 180)), 1),
+                lying,
+            )
             if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | obj_mask | keep_clear)).any():
                 continue
             if kind == "toy":  # misplaced: it belongs somewhere else (a shelf corner, a box)
                 ex, ey = rng.uniform(0.6, rooms[0].bounds_m[2] - 0.6), rng.uniform(0.6, depth - 0.6)
                 if math.hypot(ex - x, ey - y) < 1.5:
                     continue
-                o = SceneObject(name, kind, o.center_m, o.yaw_deg, expected_center_m=(round(float(ex), 3),
-                                                                                     round(float(ey), 3)))
+                o = SceneObject(
+                    name,
+                    kind,
+                    o.center_m,
+                    o.yaw_deg,
+                    expected_center_m=(round(float(ex), 3), round(float(ey), 3)),
+                )
             objects.append(o)
             obj_mask |= grid.disc(x, y, o.radius_m)
             break
@@ -186,17 +231,33 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
         for _ in range(200):
             x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
             near = grid.disc(x, y, inflate + 0.4)
-            if not (near & (occupied | obj_mask)).any() and all(math.dist((x, y), r.start_m) > 1.0 for r in robots):
-                robots.append(RobotStart(rid, room.name, (round(float(x), 3), round(float(y), 3)),
-                                         round(float(rng.uniform(-180, 180)), 1)))
+            if not (near & (occupied | obj_mask)).any() and all(
+                math.dist((x, y), r.start_m) > 1.0 for r in robots
+            ):
+                robots.append(
+                    RobotStart(
+                        rid,
+                        room.name,
+                        (round(float(x), 3), round(float(y), 3)),
+                        round(float(rng.uniform(-180, 180)), 1),
+                    )
+                )
                 break
         else:
             return None
-    hazards = [HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
-               for o in objects if o.kind in ("fire", "bottle", "plate")]
-    hazards += [HazardTruth(f"h-{o.name}", "misplaced_object", o.center_m, o.name)
-                for o in objects if o.expected_center_m is not None]
-    hazards.append(HazardTruth(f"h-{moved.name}", "misaligned_furniture", moved.center_m, moved.name))
+    hazards = [
+        HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
+        for o in objects
+        if o.kind in ("fire", "bottle", "plate")
+    ]
+    hazards += [
+        HazardTruth(f"h-{o.name}", "misplaced_object", o.center_m, o.name)
+        for o in objects
+        if o.expected_center_m is not None
+    ]
+    hazards.append(
+        HazardTruth(f"h-{moved.name}", "misaligned_furniture", moved.center_m, moved.name)
+    )
     # Reachability: the robot disc (inflated obstacles) reaches within REACH_M of each hazard.
     blocked = occupied | obj_mask
     radius_cells = int(math.ceil(inflate / RES_M))
@@ -207,9 +268,19 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     for h in hazards:
         if not (reach & grid.disc(*h.position_m, REACH_M)).any():
             return None
-    sc = Scenario(1, f"generated-{seed}", rooms, walls, robots,
-                  [Door("hall-door", (wl, door_y), door_w, ("living", "kitchen"))],
-                  furniture, objects, hazards, f"Generated home (seed {seed}).", seed)
+    sc = Scenario(
+        1,
+        f"generated-{seed}",
+        rooms,
+        walls,
+        robots,
+        [Door("hall-door", (wl, door_y), door_w, ("living", "kitchen"))],
+        furniture,
+        objects,
+        hazards,
+        f"Generated home (seed {seed}).",
+        seed,
+    )
     return parse_scenario(to_dict(sc), f"generated-{seed}")  # the loader's own validation
 
 
@@ -220,7 +291,7 @@ def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
     for di in range(-r, r + 1):
         for dj in range(-r, r + 1):
             if di * di + dj * dj <= r * r:
-                out |= padded[r + di:r + di + mask.shape[0], r + dj:r + dj + mask.shape[1]]
+                out |= padded[r + di : r + di + mask.shape[0], r + dj : r + dj + mask.shape[1]]
     return out
 
 
@@ -235,15 +306,21 @@ def generate(seed: int) -> Scenario:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.sim.generator", description="write a random home")
+    p = argparse.ArgumentParser(
+        prog="python -m services.sim.generator", description="write a random home"
+    )
     p.add_argument("--seed", type=int, required=True)
     p.add_argument("--out", type=Path, required=True, help="scenario TOML to write")
     args = p.parse_args(argv)
     sc = generate(args.seed)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(f"# Generated by services.sim.generator --seed {args.seed}\nschema_version = 1\n"
-                        + sc.to_toml().replace("schema_version = 1\n", "", 1))
-    print(f"wrote {args.out}: {len(sc.furniture)} furniture, {len(sc.objects)} objects, {len(sc.hazards)} hazards")
+    args.out.write_text(
+        f"# Generated by services.sim.generator --seed {args.seed}\nschema_version = 1\n"
+        + sc.to_toml().replace("schema_version = 1\n", "", 1)
+    )
+    print(
+        f"wrote {args.out}: {len(sc.furniture)} furniture, {len(sc.objects)} objects, {len(sc.hazards)} hazards"
+    )
     return 0
 
 

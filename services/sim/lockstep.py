@@ -66,8 +66,11 @@ class CommandInbox:
 
     def missing(self, tick: int) -> list[str]:
         """Live robots whose command for ``tick`` has not arrived (call with the lock held)."""
-        return [r for r in self.ids if r in self._alive
-                and (r not in self._latest or self._latest[r].tick < tick)]
+        return [
+            r
+            for r in self.ids
+            if r in self._alive and (r not in self._latest or self._latest[r].tick < tick)
+        ]
 
     def wait_commands(self, tick: int, timeout_s: float, stop: threading.Event) -> list[str]:
         """Wait for every live agent's command for ``tick``; returns who is still missing

@@ -22,8 +22,13 @@ def summary_ms(values: list[float]) -> dict[str, float]:
     if not values:
         return {"n": 0, "mean": 0.0, "p50": 0.0, "p95": 0.0, "max": 0.0}
     a = np.asarray(values)
-    return {"n": int(a.size), "mean": round(float(a.mean()), 4), "p50": round(float(np.percentile(a, 50)), 4),
-            "p95": round(float(np.percentile(a, 95)), 4), "max": round(float(a.max()), 4)}
+    return {
+        "n": int(a.size),
+        "mean": round(float(a.mean()), 4),
+        "p50": round(float(np.percentile(a, 50)), 4),
+        "p95": round(float(np.percentile(a, 95)), 4),
+        "max": round(float(a.max()), 4),
+    }
 
 
 def jitter_ms(errors_ms: list[float], late_ms: float = 5.0) -> dict[str, float]:
@@ -32,9 +37,14 @@ def jitter_ms(errors_ms: list[float], late_ms: float = 5.0) -> dict[str, float]:
     if not errors_ms:
         return {"n": 0, "p50": 0.0, "p99": 0.0, "max": 0.0, "mean_abs": 0.0, "late": 0}
     a = np.asarray(errors_ms)
-    return {"n": int(a.size), "p50": round(float(np.percentile(a, 50)), 4),
-            "p99": round(float(np.percentile(a, 99)), 4), "max": round(float(a.max()), 4),
-            "mean_abs": round(float(np.abs(a).mean()), 4), "late": int((a > late_ms).sum())}
+    return {
+        "n": int(a.size),
+        "p50": round(float(np.percentile(a, 50)), 4),
+        "p99": round(float(np.percentile(a, 99)), 4),
+        "max": round(float(a.max()), 4),
+        "mean_abs": round(float(np.abs(a).mean()), 4),
+        "late": int((a > late_ms).sum()),
+    }
 
 
 def write_outputs(out_dir: Path, trajectories: dict[str, list], stats: dict) -> None:

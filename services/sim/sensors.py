@@ -30,9 +30,14 @@ class SonarParams:
 
     def __post_init__(self) -> None:
         check(self.rays_per_cone >= 1, "rays_per_cone", "must be >= 1")
-        check(all(-15.0 <= e <= 45.0 for e in self.elevations_deg), "elevations_deg",
-              "must be within [-15, 45] deg (lower rays hit the floor)")
-        check(self.range_sigma_m >= 0 and self.range_sigma_frac >= 0, "range_sigma_m", "must be >= 0")
+        check(
+            all(-15.0 <= e <= 45.0 for e in self.elevations_deg),
+            "elevations_deg",
+            "must be within [-15, 45] deg (lower rays hit the floor)",
+        )
+        check(
+            self.range_sigma_m >= 0 and self.range_sigma_frac >= 0, "range_sigma_m", "must be >= 0"
+        )
         check(0.0 <= self.dropout_prob < 1.0, "dropout_prob", "must be within [0, 1)")
 
 
@@ -47,9 +52,15 @@ class ImuParams:
     yaw_walk_radps_sqrt_s: float = 0.0005  # random walk on the drifting yaw
 
     def __post_init__(self) -> None:
-        for name in ("gyro_sigma_radps", "gyro_bias_sigma_radps", "accel_sigma_mps2",
-                     "accel_bias_sigma_mps2", "angle_sigma_rad", "yaw_drift_radps",
-                     "yaw_walk_radps_sqrt_s"):
+        for name in (
+            "gyro_sigma_radps",
+            "gyro_bias_sigma_radps",
+            "accel_sigma_mps2",
+            "accel_bias_sigma_mps2",
+            "angle_sigma_rad",
+            "yaw_drift_radps",
+            "yaw_walk_radps_sqrt_s",
+        ):
             check(getattr(self, name) >= 0.0, name, "must be >= 0")
 
 
@@ -62,8 +73,13 @@ class OdometryParams:
     heading_drift_rad_per_m: float = 0.02  # magnitude of the heading bias per metre walked
 
     def __post_init__(self) -> None:
-        for name in ("scale_sigma", "turn_scale_sigma", "slip_sigma_frac", "turn_slip_sigma_frac",
-                     "heading_drift_rad_per_m"):
+        for name in (
+            "scale_sigma",
+            "turn_scale_sigma",
+            "slip_sigma_frac",
+            "turn_slip_sigma_frac",
+            "heading_drift_rad_per_m",
+        ):
             check(getattr(self, name) >= 0.0, name, "must be >= 0")
 
 
@@ -75,16 +91,25 @@ def sonar_directions(yaw_deg: float, cone_deg: float, params: SonarParams) -> np
     dirs = []
     for e in params.elevations_deg:
         el = math.radians(e)
-        dirs.append(np.stack([np.cos(az) * math.cos(el), np.sin(az) * math.cos(el),
-                              np.full_like(az, math.sin(el))], axis=1))
+        dirs.append(
+            np.stack(
+                [
+                    np.cos(az) * math.cos(el),
+                    np.sin(az) * math.cos(el),
+                    np.full_like(az, math.sin(el)),
+                ],
+                axis=1,
+            )
+        )
     return np.concatenate(dirs, axis=0)
 
 
 class SonarModel:
     """Minimum range over a cone's rays, with range noise, range limits and dropouts."""
 
-    def __init__(self, params: SonarParams, min_range_m: float, max_range_m: float,
-                 rng: np.random.Generator):
+    def __init__(
+        self, params: SonarParams, min_range_m: float, max_range_m: float, rng: np.random.Generator
+    ):
         self.p, self.min_r, self.max_r, self.rng = params, min_range_m, max_range_m, rng
 
     def measure(self, ray_dists: np.ndarray) -> float | None:
@@ -114,12 +139,16 @@ class ImuModel:
         self.yaw_drift_rate = params.yaw_drift_radps * (1.0 if rng.random() < 0.5 else -1.0)
         self.yaw_error = 0.0
 
-    def sample(self, gyro_true: np.ndarray, accel_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def sample(
+        self, gyro_true: np.ndarray, accel_true: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """One sample: true (3,) vectors -> measured (3,) vectors."""
         g, a = self.sample_batch(np.reshape(gyro_true, (1, 3)), np.reshape(accel_true, (1, 3)))
         return g[0], a[0]
 
-    def sample_batch(self, gyro_true: np.ndarray, accel_true: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def sample_batch(
+        self, gyro_true: np.ndarray, accel_true: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """k samples at once: true (k, 3) arrays -> measured (k, 3) arrays (one noise draw
         per tick instead of one per sample: the sim calls this once per robot and tick)."""
         g = np.asarray(gyro_true, float)
@@ -128,10 +157,18 @@ class ImuModel:
         a = a + self.accel_bias + self.rng.normal(0, self.p.accel_sigma_mps2, a.shape)
         return g, a
 
-    def angles(self, roll: float, pitch: float, yaw: float, dt_s: float) -> tuple[float, float, float]:
-        self.yaw_error += self.yaw_drift_rate * dt_s + self.rng.normal(0, self.p.yaw_walk_radps_sqrt_s) * math.sqrt(dt_s)
+    def angles(
+        self, roll: float, pitch: float, yaw: float, dt_s: float
+    ) -> tuple[float, float, float]:
+        self.yaw_error += self.yaw_drift_rate * dt_s + self.rng.normal(
+            0, self.p.yaw_walk_radps_sqrt_s
+        ) * math.sqrt(dt_s)
         n = self.rng.normal(0, self.p.angle_sigma_rad, 3)
-        return float(roll + n[0]), float(pitch + n[1]), float(wrap_angle(yaw + self.yaw_error + n[2]))
+        return (
+            float(roll + n[0]),
+            float(pitch + n[1]),
+            float(wrap_angle(yaw + self.yaw_error + n[2])),
+        )
 
 
 class OdometryModel:
@@ -139,7 +176,9 @@ class OdometryModel:
     scale error, per-step slip noise and a heading drift proportional to distance walked;
     integrated into an odometry pose that starts at the robot's start pose."""
 
-    def __init__(self, params: OdometryParams, start: tuple[float, float, float], rng: np.random.Generator):
+    def __init__(
+        self, params: OdometryParams, start: tuple[float, float, float], rng: np.random.Generator
+    ):
         self.p, self.rng = params, rng
         self.scale = 1.0 + rng.normal(0, params.scale_sigma)
         self.turn_scale = 1.0 + rng.normal(0, params.turn_scale_sigma)
@@ -152,7 +191,11 @@ class OdometryModel:
         dist = math.hypot(dx, dy)
         ox = dx * self.scale + z[0] * self.p.slip_sigma_frac * dist
         oy = dy * self.scale + z[1] * self.p.slip_sigma_frac * dist
-        oth = dtheta * self.turn_scale + z[2] * self.p.turn_slip_sigma_frac * abs(dtheta) + self.drift * dist
+        oth = (
+            dtheta * self.turn_scale
+            + z[2] * self.p.turn_slip_sigma_frac * abs(dtheta)
+            + self.drift * dist
+        )
         c, s = math.cos(self.theta), math.sin(self.theta)
         self.x = float(self.x + c * ox - s * oy)
         self.y = float(self.y + s * ox + c * oy)
@@ -160,7 +203,9 @@ class OdometryModel:
         return float(ox), float(oy), float(oth)
 
 
-def increment_in_frame(x0: float, y0: float, th0: float, x1: float, y1: float, th1: float) -> tuple[float, float, float]:
+def increment_in_frame(
+    x0: float, y0: float, th0: float, x1: float, y1: float, th1: float
+) -> tuple[float, float, float]:
     """Pose change from (x0, y0, th0) to (x1, y1, th1) in the frame of the first pose."""
     c, s = math.cos(th0), math.sin(th0)
     ddx, ddy = x1 - x0, y1 - y0

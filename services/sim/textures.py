@@ -33,7 +33,9 @@ def _smooth_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray
     return a * (1 - f)[:, None] + b * f[:, None]
 
 
-def _fbm(rng: np.random.Generator, size: int, octaves: tuple[int, ...] = (4, 8, 16, 32)) -> np.ndarray:
+def _fbm(
+    rng: np.random.Generator, size: int, octaves: tuple[int, ...] = (4, 8, 16, 32)
+) -> np.ndarray:
     out = np.zeros((size, size))
     amp, total = 1.0, 0.0
     for c in octaves:
@@ -67,7 +69,7 @@ def tiles(name: str = "tiles", base=(215, 215, 205), size: int = SIZE, n: int = 
     idx = np.arange(size) // cell
     tone = 0.8 + 0.25 * rng.random((n, n))
     shade = tone[idx[:, None], idx[None, :]] * (0.95 + 0.1 * _fbm(rng, size))
-    grout = ((np.arange(size) % cell) < 4)
+    grout = (np.arange(size) % cell) < 4
     shade[grout, :] = 0.45
     shade[:, grout] = 0.45
     # small dark inserts at the crossings (decorative tiles): corners for FAST
@@ -80,7 +82,7 @@ def carpet(name: str = "carpet", base=(120, 60, 70), size: int = SIZE) -> np.nda
     rng = _rng(name)
     pattern = _fbm(rng, size, (8, 16, 64))
     x = np.arange(size)
-    diamonds = ((np.abs((x[:, None] % 64) - 32) + np.abs((x[None, :] % 64) - 32)) < 10)
+    diamonds = (np.abs((x[:, None] % 64) - 32) + np.abs((x[None, :] % 64) - 32)) < 10
     shade = 0.7 + 0.5 * pattern + 0.35 * diamonds
     return _to_rgb(base, shade)
 
@@ -92,8 +94,8 @@ def plaster(name: str = "plaster", base=(225, 220, 200), size: int = SIZE) -> np
     for _ in range(8):
         x0, y0 = rng.integers(10, size - 80, 2)
         w, h = rng.integers(30, 70, 2)
-        shade[y0:y0 + h, x0:x0 + w] = 0.3 + 0.4 * rng.random()
-        shade[y0 + 4:y0 + h - 4, x0 + 4:x0 + w - 4] *= 1.8
+        shade[y0 : y0 + h, x0 : x0 + w] = 0.3 + 0.4 * rng.random()
+        shade[y0 + 4 : y0 + h - 4, x0 + 4 : x0 + w - 4] *= 1.8
     return _to_rgb(base, shade)
 
 
@@ -107,9 +109,9 @@ def brick(name: str = "brick", base=(170, 80, 55), size: int = SIZE) -> np.ndarr
     for r in range(rows):
         off = (bw // 2) * (r % 2)
         cols = ((np.arange(size) + off) // bw) % 5
-        shade[r * bh:(r + 1) * bh, :] = tone[r, cols][None, :]
+        shade[r * bh : (r + 1) * bh, :] = tone[r, cols][None, :]
         joints = ((np.arange(size) + off) % bw) < 4
-        shade[r * bh:(r + 1) * bh, joints] = 1.5  # light mortar
+        shade[r * bh : (r + 1) * bh, joints] = 1.5  # light mortar
     shade[(y % bh) < 4, :] = 1.5
     shade *= 0.9 + 0.2 * _fbm(rng, size, (16, 64))
     return _to_rgb(base, shade)
@@ -129,7 +131,9 @@ def wallpaper(name: str = "wallpaper", base=(200, 190, 150), size: int = SIZE) -
     return _to_rgb(base, shade)
 
 
-def fabric(name: str = "fabric", base=(70, 90, 130), size: int = SIZE, weave: float = 0.25) -> np.ndarray:
+def fabric(
+    name: str = "fabric", base=(70, 90, 130), size: int = SIZE, weave: float = 0.25
+) -> np.ndarray:
     """A woven cloth: fine warp/weft ridges plus patches (cushions)."""
     rng = _rng(name)
     x = np.arange(size)
@@ -143,7 +147,7 @@ def marble(name: str = "marble", base=(230, 230, 225), size: int = SIZE) -> np.n
     rng = _rng(name)
     x = np.arange(size)[None, :] / size
     veins = np.abs(np.sin(2 * np.pi * (3 * x + 4 * _fbm(rng, size, (2, 4, 8, 16)))))
-    shade = 0.55 + 0.45 * veins ** 0.3
+    shade = 0.55 + 0.45 * veins**0.3
     return _to_rgb(base, shade)
 
 
@@ -187,17 +191,21 @@ def flame(frame: int, size: int = 128) -> np.ndarray:
 
     Each ``frame`` index gives different tongues, so switching among frames flickers."""
     rng = np.random.default_rng(1000 + frame)
-    y = np.linspace(1.0, 0.0, size)[:, None]  # height in the flame: 1 at row 0 (top), 0 at the bottom
+    y = np.linspace(1.0, 0.0, size)[
+        :, None
+    ]  # height in the flame: 1 at row 0 (top), 0 at the bottom
     x = np.linspace(-1.0, 1.0, size)[None, :]
     turb = _fbm(rng, size, (4, 8, 16, 32))
-    tongues = 0.5 + 0.5 * np.sin(2 * np.pi * (3 * x + rng.random()) + 4 * turb)  # flickering tongues
+    tongues = 0.5 + 0.5 * np.sin(
+        2 * np.pi * (3 * x + rng.random()) + 4 * turb
+    )  # flickering tongues
     # envelope: wide at the bottom, narrowing upwards, wobbling with noise
-    width = 0.95 - 0.8 * y ** 0.9
+    width = 0.95 - 0.8 * y**0.9
     heat = np.clip(1.0 - np.abs(x + 0.35 * (turb - 0.5)) / np.maximum(width, 0.05), 0, 1)
     heat = heat * (1.05 - 0.7 * y) * (0.7 + 0.3 * tongues) + 0.4 * (turb - 0.5) * y
     heat = np.clip(heat, 0, 1)
     r = np.clip(150 + 200 * heat, 0, 255)
-    g = np.clip(255 * (heat ** 1.3) * 1.15, 0, 255)
+    g = np.clip(255 * (heat**1.3) * 1.15, 0, 255)
     b = np.clip(255 * np.clip(heat - 0.75, 0, 1) * 2.5, 0, 255)
     alpha = np.where(heat > 0.12, 255, 0)
     return np.stack([r, g, b, alpha], axis=-1).astype(np.uint8)

@@ -87,15 +87,28 @@ class _Materials:
     def texture(self, name: str, img: np.ndarray) -> str:
         if name not in self.textures:
             h, w, c = img.shape
-            tex = self.spec.add_texture(name=f"tex_{name}", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                                        width=w, height=h, nchannel=c)
+            tex = self.spec.add_texture(
+                name=f"tex_{name}",
+                type=mujoco.mjtTexture.mjTEXTURE_2D,
+                width=w,
+                height=h,
+                nchannel=c,
+            )
             tex.data = np.ascontiguousarray(img).tobytes()
             self.textures.add(name)
         return f"tex_{name}"
 
-    def material(self, tex: str, img: np.ndarray | None = None, repeat=(1.0, 1.0), uniform: bool = False,
-                 emission: float = 0.0, specular: float = 0.1, name: str | None = None,
-                 alpha: float = 1.0) -> str:
+    def material(
+        self,
+        tex: str,
+        img: np.ndarray | None = None,
+        repeat=(1.0, 1.0),
+        uniform: bool = False,
+        emission: float = 0.0,
+        specular: float = 0.1,
+        name: str | None = None,
+        alpha: float = 1.0,
+    ) -> str:
         rep = (round(max(repeat[0], 0.05), 2), round(max(repeat[1], 0.05), 2))
         key = (tex, rep, uniform, emission, specular)
         if name is None and key in self.materials:
@@ -130,69 +143,125 @@ def _add_home(spec: mujoco.MjSpec, sc: Scenario, mats: _Materials) -> None:
 
     for room in sc.rooms:
         x0, y0, x1, y1 = room.bounds_m
-        g = wb.add_geom(name=f"floor/{room.name}", type=mujoco.mjtGeom.mjGEOM_PLANE,
-                        pos=[(x0 + x1) / 2, (y0 + y1) / 2, 0.0], size=[(x1 - x0) / 2, (y1 - y0) / 2, 0.5])
+        g = wb.add_geom(
+            name=f"floor/{room.name}",
+            type=mujoco.mjtGeom.mjGEOM_PLANE,
+            pos=[(x0 + x1) / 2, (y0 + y1) / 2, 0.0],
+            size=[(x1 - x0) / 2, (y1 - y0) / 2, 0.5],
+        )
         _static(g, mats.material(room.floor_texture, repeat=(1 / TILE_M, 1 / TILE_M), uniform=True))
         g.contype, g.conaffinity = 0, 0
     for i, w in enumerate(sc.walls):
         (ax, ay), (bx, by) = w.start_m, w.end_m
         length = math.hypot(bx - ax, by - ay)
-        g = wb.add_geom(name=f"wall/{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                        pos=[(ax + bx) / 2, (ay + by) / 2, w.height_m / 2],
-                        size=[length / 2 + w.thickness_m / 2, w.thickness_m / 2, w.height_m / 2],
-                        quat=_quat_yaw(math.atan2(by - ay, bx - ax)))
+        g = wb.add_geom(
+            name=f"wall/{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=[(ax + bx) / 2, (ay + by) / 2, w.height_m / 2],
+            size=[length / 2 + w.thickness_m / 2, w.thickness_m / 2, w.height_m / 2],
+            quat=_quat_yaw(math.atan2(by - ay, bx - ax)),
+        )
         _static(g, mats.material(w.texture, repeat=(length / TILE_M, w.height_m / TILE_M)))
     for f in sc.furniture:
-        g = wb.add_geom(name=f"furniture/{f.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                        pos=[f.center_m[0], f.center_m[1], f.size_m[2] / 2],
-                        size=[s / 2 for s in f.size_m], quat=_quat_yaw(math.radians(f.yaw_deg)))
+        g = wb.add_geom(
+            name=f"furniture/{f.name}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=[f.center_m[0], f.center_m[1], f.size_m[2] / 2],
+            size=[s / 2 for s in f.size_m],
+            quat=_quat_yaw(math.radians(f.yaw_deg)),
+        )
         lx, ly, lz = f.size_m
         _static(g, mats.material(f.texture, repeat=(max(lx, ly) / TILE_M, lz / TILE_M)))
 
 
-def _add_objects(spec: mujoco.MjSpec, sc: Scenario, flicker_frames: int, mats: _Materials) -> list[str]:
+def _add_objects(
+    spec: mujoco.MjSpec, sc: Scenario, flicker_frames: int, mats: _Materials
+) -> list[str]:
     """Objects as static geoms; returns the names of the flame geoms."""
     wb = spec.worldbody
     flames: list[str] = []
-    fire_mats = [mats.material(f"flame{k}", textures.flame(k), emission=0.8, specular=0.0,
-                               name=f"mat_flame{k}", alpha=0.99) for k in range(flicker_frames)]
+    fire_mats = [
+        mats.material(
+            f"flame{k}",
+            textures.flame(k),
+            emission=0.8,
+            specular=0.0,
+            name=f"mat_flame{k}",
+            alpha=0.99,
+        )
+        for k in range(flicker_frames)
+    ]
     cloth = mats.material("red_cloth", textures.red_cloth(), repeat=(1, 1), specular=0.05)
     for o in sc.objects:
         x, y = o.center_m
         yaw = math.radians(o.yaw_deg)
         if o.kind == "fire":
             w, h = FIRE_SIZE_M
-            base = wb.add_geom(name=f"object/{o.name}/embers", type=mujoco.mjtGeom.mjGEOM_BOX,
-                               pos=[x, y, 0.03], size=[w / 2, w / 2, 0.03], quat=_quat_yaw(yaw))
+            base = wb.add_geom(
+                name=f"object/{o.name}/embers",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[x, y, 0.03],
+                size=[w / 2, w / 2, 0.03],
+                quat=_quat_yaw(yaw),
+            )
             _static(base, rgba=(0.15, 0.07, 0.03, 1))
             for k, a in enumerate((0.0, math.pi / 2)):  # two crossed flame sheets
-                g = wb.add_geom(name=f"object/{o.name}/flame{k}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                                pos=[x, y, 0.06 + h / 2], size=[w / 2, 0.01, h / 2], quat=_quat_yaw(yaw + a))
+                g = wb.add_geom(
+                    name=f"object/{o.name}/flame{k}",
+                    type=mujoco.mjtGeom.mjGEOM_BOX,
+                    pos=[x, y, 0.06 + h / 2],
+                    size=[w / 2, 0.01, h / 2],
+                    quat=_quat_yaw(yaw + a),
+                )
                 _static(g, fire_mats[0])
                 flames.append(g.name)
         elif o.kind == "red_box":
-            g = wb.add_geom(name=f"object/{o.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                            pos=[x, y, RED_BOX_HALF_M[2]], size=list(RED_BOX_HALF_M), quat=_quat_yaw(yaw))
+            g = wb.add_geom(
+                name=f"object/{o.name}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[x, y, RED_BOX_HALF_M[2]],
+                size=list(RED_BOX_HALF_M),
+                quat=_quat_yaw(yaw),
+            )
             _static(g, cloth)
         elif o.kind == "bottle":
             if o.lying:  # axis horizontal along yaw: rotate the z axis onto (cos, sin, 0)
                 quat, z = _mat_quat(_yaw_lie(yaw)), BOTTLE_RADIUS_M
             else:
                 quat, z = [1.0, 0, 0, 0], BOTTLE_HALF_LEN_M
-            g = wb.add_geom(name=f"object/{o.name}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                            pos=[x, y, z], size=[BOTTLE_RADIUS_M, BOTTLE_HALF_LEN_M, 0], quat=quat)
+            g = wb.add_geom(
+                name=f"object/{o.name}",
+                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                pos=[x, y, z],
+                size=[BOTTLE_RADIUS_M, BOTTLE_HALF_LEN_M, 0],
+                quat=quat,
+            )
             _static(g, rgba=(0.1, 0.3, 0.9, 1))
         elif o.kind == "plate":
-            g = wb.add_geom(name=f"object/{o.name}", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                            pos=[x, y, PLATE_HALF_THICK_M], size=[PLATE_RADIUS_M, PLATE_HALF_THICK_M, 0])
+            g = wb.add_geom(
+                name=f"object/{o.name}",
+                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                pos=[x, y, PLATE_HALF_THICK_M],
+                size=[PLATE_RADIUS_M, PLATE_HALF_THICK_M, 0],
+            )
             _static(g, rgba=(0.96, 0.96, 0.94, 1))
         elif o.kind == "toy":
-            g = wb.add_geom(name=f"object/{o.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                            pos=[x, y, TOY_HALF_M[2]], size=list(TOY_HALF_M), quat=_quat_yaw(yaw))
+            g = wb.add_geom(
+                name=f"object/{o.name}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[x, y, TOY_HALF_M[2]],
+                size=list(TOY_HALF_M),
+                quat=_quat_yaw(yaw),
+            )
             _static(g, rgba=(0.95, 0.85, 0.1, 1))
         elif o.kind == "book":
-            g = wb.add_geom(name=f"object/{o.name}", type=mujoco.mjtGeom.mjGEOM_BOX,
-                            pos=[x, y, BOOK_HALF_M[2]], size=list(BOOK_HALF_M), quat=_quat_yaw(yaw))
+            g = wb.add_geom(
+                name=f"object/{o.name}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                pos=[x, y, BOOK_HALF_M[2]],
+                size=list(BOOK_HALF_M),
+                quat=_quat_yaw(yaw),
+            )
             _static(g, rgba=(0.1, 0.4, 0.2, 1))
     return flames
 
@@ -212,67 +281,149 @@ def _add_robot(spec: mujoco.MjSpec, rid: str, geom: NaoGeometry, color, fovy_deg
     base.add_joint(name=f"{rid}/y", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 1, 0])
     base.add_joint(name=f"{rid}/yaw", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1])
     h = geom.height_m
-    cyl = base.add_geom(name=f"{rid}/collision", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                        pos=[0, 0, h / 2], size=[geom.body_radius_m, h / 2, 0], mass=3.6)
+    cyl = base.add_geom(
+        name=f"{rid}/collision",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[0, 0, h / 2],
+        size=[geom.body_radius_m, h / 2, 0],
+        mass=3.6,
+    )
     cyl.group = ROBOT_COLLISION_GROUP
     cyl.contype, cyl.conaffinity = 2, 3  # hits the static world (1) and other robots (2)
     cyl.friction = [0.3, 0.005, 0.0001]
     white, dark = (0.92, 0.92, 0.95, 1), (0.25, 0.25, 0.3, 1)
     for side in (1, -1):  # legs (visual)
-        leg = base.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.035, 0.1, 0],
-                            pos=[0, 0.05 * side, 0.12], rgba=list(white), mass=0.0)
+        leg = base.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[0.035, 0.1, 0],
+            pos=[0, 0.05 * side, 0.12],
+            rgba=list(white),
+            mass=0.0,
+        )
         leg.group, leg.contype, leg.conaffinity = ROBOT_VISUAL_GROUP, 0, 0
-        foot = base.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.08, 0.04, 0.015],
-                             pos=[0.02, 0.05 * side, 0.015], rgba=list(dark), mass=0.0)
+        foot = base.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[0.08, 0.04, 0.015],
+            pos=[0.02, 0.05 * side, 0.015],
+            rgba=list(dark),
+            mass=0.0,
+        )
         foot.group, foot.contype, foot.conaffinity = ROBOT_VISUAL_GROUP, 0, 0
-    torso = base.add_body(name=f"{rid}/torso", pos=[0, 0, geom.torso_height_m], mass=1.3,
-                          inertia=[0.01, 0.01, 0.01], gravcomp=1.0)
-    torso.add_joint(name=f"{rid}/bob", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1], armature=0.1)
-    torso.add_joint(name=f"{rid}/sway", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[1, 0, 0], armature=0.01)
-    torso.add_joint(name=f"{rid}/pitch", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], armature=0.01)
-    chest = torso.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.045, 0.085, 0.09], pos=[0, 0, 0],
-                           rgba=list(color), mass=0.0)
+    torso = base.add_body(
+        name=f"{rid}/torso",
+        pos=[0, 0, geom.torso_height_m],
+        mass=1.3,
+        inertia=[0.01, 0.01, 0.01],
+        gravcomp=1.0,
+    )
+    torso.add_joint(
+        name=f"{rid}/bob", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0, 0, 1], armature=0.1
+    )
+    torso.add_joint(
+        name=f"{rid}/sway", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[1, 0, 0], armature=0.01
+    )
+    torso.add_joint(
+        name=f"{rid}/pitch", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0], armature=0.01
+    )
+    chest = torso.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[0.045, 0.085, 0.09],
+        pos=[0, 0, 0],
+        rgba=list(color),
+        mass=0.0,
+    )
     chest.group, chest.contype, chest.conaffinity = ROBOT_VISUAL_GROUP, 0, 0
     for side in (1, -1):  # arms
-        arm = torso.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.025, 0.08, 0],
-                             pos=[0, 0.11 * side, -0.02], rgba=list(white), mass=0.0)
+        arm = torso.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            size=[0.025, 0.08, 0],
+            pos=[0, 0.11 * side, -0.02],
+            rgba=list(white),
+            mass=0.0,
+        )
         arm.group, arm.contype, arm.conaffinity = ROBOT_VISUAL_GROUP, 0, 0
     torso.add_site(name=f"{rid}/imu", pos=[0, 0, 0])
     pivot = geom.head_pivot_height_m - geom.torso_height_m
-    head_y = torso.add_body(name=f"{rid}/head_yaw_link", pos=[0, 0, pivot], mass=0.1,
-                            inertia=[1e-4, 1e-4, 1e-4], gravcomp=1.0)
-    head_y.add_joint(name=f"{rid}/head_yaw", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 0, 1],
-                     armature=0.005, range=[-geom.head_yaw_limit_rad, geom.head_yaw_limit_rad])
+    head_y = torso.add_body(
+        name=f"{rid}/head_yaw_link",
+        pos=[0, 0, pivot],
+        mass=0.1,
+        inertia=[1e-4, 1e-4, 1e-4],
+        gravcomp=1.0,
+    )
+    head_y.add_joint(
+        name=f"{rid}/head_yaw",
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=[0, 0, 1],
+        armature=0.005,
+        range=[-geom.head_yaw_limit_rad, geom.head_yaw_limit_rad],
+    )
     head_p = head_y.add_body(name=f"{rid}/head", mass=0.4, inertia=[1e-3, 1e-3, 1e-3], gravcomp=1.0)
-    head_p.add_joint(name=f"{rid}/head_pitch", type=mujoco.mjtJoint.mjJNT_HINGE, axis=[0, 1, 0],
-                     armature=0.005, range=[geom.head_pitch_min_rad, geom.head_pitch_max_rad])
-    skull = head_p.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.045, 0, 0], pos=[-0.005, 0, 0.05],
-                            rgba=list(white), mass=0.0)
+    head_p.add_joint(
+        name=f"{rid}/head_pitch",
+        type=mujoco.mjtJoint.mjJNT_HINGE,
+        axis=[0, 1, 0],
+        armature=0.005,
+        range=[geom.head_pitch_min_rad, geom.head_pitch_max_rad],
+    )
+    skull = head_p.add_geom(
+        type=mujoco.mjtGeom.mjGEOM_SPHERE,
+        size=[0.045, 0, 0],
+        pos=[-0.005, 0, 0.05],
+        rgba=list(white),
+        mass=0.0,
+    )
     skull.group, skull.contype, skull.conaffinity = ROBOT_VISUAL_GROUP, 0, 0
     # MuJoCo cameras look along -z with y up; the optical frame looks along +z with y down.
     r_cam = R_HEAD_OPTICAL @ np.diag([1.0, -1.0, -1.0])
-    head_p.add_camera(name=f"{rid}/CameraTop", pos=list(geom.camera_offset_m), quat=_mat_quat(r_cam),
-                      fovy=fovy_deg)  # degrees whatever compiler.degree says
+    head_p.add_camera(
+        name=f"{rid}/CameraTop",
+        pos=list(geom.camera_offset_m),
+        quat=_mat_quat(r_cam),
+        fovy=fovy_deg,
+    )  # degrees whatever compiler.degree says
     for name, kv in (("x", 300.0), ("y", 300.0), ("yaw", 8.0)):
-        a = spec.add_actuator(name=f"{rid}/{name}", target=f"{rid}/{name}",
-                              trntype=mujoco.mjtTrn.mjTRN_JOINT)
+        a = spec.add_actuator(
+            name=f"{rid}/{name}", target=f"{rid}/{name}", trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
         a.set_to_velocity(kv=kv)
-    for name, kp in (("bob", 4000.0), ("sway", 60.0), ("pitch", 60.0), ("head_yaw", 3.0), ("head_pitch", 3.0)):
-        a = spec.add_actuator(name=f"{rid}/{name}", target=f"{rid}/{name}",
-                              trntype=mujoco.mjtTrn.mjTRN_JOINT)
+    for name, kp in (
+        ("bob", 4000.0),
+        ("sway", 60.0),
+        ("pitch", 60.0),
+        ("head_yaw", 3.0),
+        ("head_pitch", 3.0),
+    ):
+        a = spec.add_actuator(
+            name=f"{rid}/{name}", target=f"{rid}/{name}", trntype=mujoco.mjtTrn.mjTRN_JOINT
+        )
         a.set_to_position(kp=kp, dampratio=1.0)
-    spec.add_sensor(name=f"{rid}/gyro", type=mujoco.mjtSensor.mjSENS_GYRO,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{rid}/imu")
-    spec.add_sensor(name=f"{rid}/accelerometer", type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
-                    objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"{rid}/imu")
+    spec.add_sensor(
+        name=f"{rid}/gyro",
+        type=mujoco.mjtSensor.mjSENS_GYRO,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        objname=f"{rid}/imu",
+    )
+    spec.add_sensor(
+        name=f"{rid}/accelerometer",
+        type=mujoco.mjtSensor.mjSENS_ACCELEROMETER,
+        objtype=mujoco.mjtObj.mjOBJ_SITE,
+        objname=f"{rid}/imu",
+    )
 
 
 ROBOT_COLORS = [(0.9, 0.5, 0.1, 1), (0.2, 0.5, 0.9, 1), (0.3, 0.8, 0.3, 1), (0.8, 0.2, 0.7, 1)]
 
 
-def build_spec(sc: Scenario, robot_ids: list[str], width: int, height: int,
-               timestep_s: float, flicker_frames: int = 6,
-               geom: NaoGeometry = NAO) -> tuple[mujoco.MjSpec, list[str]]:
+def build_spec(
+    sc: Scenario,
+    robot_ids: list[str],
+    width: int,
+    height: int,
+    timestep_s: float,
+    flicker_frames: int = 6,
+    geom: NaoGeometry = NAO,
+) -> tuple[mujoco.MjSpec, list[str]]:
     spec = mujoco.MjSpec()
     spec.modelname = sc.name
     spec.compiler.degree = False
@@ -299,16 +450,30 @@ def build_spec(sc: Scenario, robot_ids: list[str], width: int, height: int,
     xs = [v for r in sc.rooms for v in (r.bounds_m[0], r.bounds_m[2])]
     ys = [v for r in sc.rooms for v in (r.bounds_m[1], r.bounds_m[3])]
     for dx, dy in ((0.3, 0.2), (-0.2, -0.3)):  # two directional lights, no shadows
-        spec.worldbody.add_light(type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL, castshadow=False,
-                                 pos=[(min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, 5.0],
-                                 dir=[dx, dy, -1.0], diffuse=[0.4, 0.4, 0.4], specular=[0.05, 0.05, 0.05])
+        spec.worldbody.add_light(
+            type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,
+            castshadow=False,
+            pos=[(min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, 5.0],
+            dir=[dx, dy, -1.0],
+            diffuse=[0.4, 0.4, 0.4],
+            specular=[0.05, 0.05, 0.05],
+        )
     for i, rid in enumerate(robot_ids):
-        _add_robot(spec, rid, geom, ROBOT_COLORS[i % len(ROBOT_COLORS)], geom.fovy_deg(width, height))
+        _add_robot(
+            spec, rid, geom, ROBOT_COLORS[i % len(ROBOT_COLORS)], geom.fovy_deg(width, height)
+        )
     return spec, flames
 
 
-def build_world(sc: Scenario, robot_ids: list[str], width: int = 320, height: int = 240,
-                timestep_s: float = 0.005, flicker_frames: int = 6, geom: NaoGeometry = NAO) -> World:
+def build_world(
+    sc: Scenario,
+    robot_ids: list[str],
+    width: int = 320,
+    height: int = 240,
+    timestep_s: float = 0.005,
+    flicker_frames: int = 6,
+    geom: NaoGeometry = NAO,
+) -> World:
     """Compile the home with the given robots (a subset of ``sc.robots``, in order)."""
     spec, flames = build_spec(sc, robot_ids, width, height, timestep_s, flicker_frames, geom)
     model = spec.compile()
@@ -331,8 +496,10 @@ def build_world(sc: Scenario, robot_ids: list[str], width: int = 320, height: in
         ri.geoms = {g for g in range(model.ngeom) if int(model.geom_bodyid[g]) in bodies}
         robots[rid] = ri
     fire_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in flames]
-    fire_mats = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"mat_flame{k}")
-                 for k in range(flicker_frames)]
+    fire_mats = [
+        mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, f"mat_flame{k}")
+        for k in range(flicker_frames)
+    ]
     return World(model, robots, fire_geoms, fire_mats, list(sc.objects))
 
 

@@ -5,5 +5,14 @@ from .grid import GridConfig, OccupancyGrid, grid_bounds_for_plan
 from .objects import FloorObject, FloorObjects, FloorObjectsConfig
 from .truth import grid_scores, room_truth_mask, truth_occupancy
 
-__all__ = ["FloorObject", "FloorObjects", "FloorObjectsConfig", "GridConfig", "OccupancyGrid",
-           "grid_bounds_for_plan", "grid_scores", "room_truth_mask", "truth_occupancy"]
+__all__ = [
+    "FloorObject",
+    "FloorObjects",
+    "FloorObjectsConfig",
+    "GridConfig",
+    "OccupancyGrid",
+    "grid_bounds_for_plan",
+    "grid_scores",
+    "room_truth_mask",
+    "truth_occupancy",
+]

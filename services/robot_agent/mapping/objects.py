@@ -79,15 +79,21 @@ class FloorObjects:
     def observe(self, t_s: float, sightings) -> None:
         """sightings: iterable of (kind, (x, y)) located on the floor in the world frame."""
         cfg = self.cfg
-        self._items = [o for o in self._items if o.observations >= cfg.confirm_observations
-                       or t_s - o.first_t_s <= cfg.tentative_s]
+        self._items = [
+            o
+            for o in self._items
+            if o.observations >= cfg.confirm_observations or t_s - o.first_t_s <= cfg.tentative_s
+        ]
         for kind, xy in sightings:
             if kind not in _FAMILY:
                 continue
             x, y = float(xy[0]), float(xy[1])
             fam = _FAMILY[kind]
-            near = [o for o in self._items if o.family == fam
-                    and math.hypot(o.x_m - x, o.y_m - y) < cfg.merge_m]
+            near = [
+                o
+                for o in self._items
+                if o.family == fam and math.hypot(o.x_m - x, o.y_m - y) < cfg.merge_m
+            ]
             if near:
                 o = min(near, key=lambda o: math.hypot(o.x_m - x, o.y_m - y))
                 a = cfg.newest_weight

@@ -48,9 +48,18 @@ def room_truth_mask(scenario, room_name: str, xx: np.ndarray, yy: np.ndarray) ->
     return ndimage.binary_erosion(free, iterations=1)
 
 
-def grid_scores(scenario, room_name: str, logodds: np.ndarray, observed: np.ndarray,
-                free_since_s: np.ndarray, origin, res: float, known_logodds: float,
-                duration_s: float | None = None, samples: int = 20) -> dict:
+def grid_scores(
+    scenario,
+    room_name: str,
+    logodds: np.ndarray,
+    observed: np.ndarray,
+    free_since_s: np.ndarray,
+    origin,
+    res: float,
+    known_logodds: float,
+    duration_s: float | None = None,
+    samples: int = 20,
+) -> dict:
     h, w = logodds.shape
     xs = origin[0] + (np.arange(w) + 0.5) * res
     ys = origin[1] + (np.arange(h) + 0.5) * res
@@ -79,14 +88,17 @@ def grid_scores(scenario, room_name: str, logodds: np.ndarray, observed: np.ndar
     if n_floor and end > 0:
         for k in range(1, samples + 1):
             t = end * k / samples
-            over_time.append([round(t, 1), round(float(np.searchsorted(t_first, t, "right")) / n_floor, 4)])
+            over_time.append(
+                [round(t, 1), round(float(np.searchsorted(t_first, t, "right")) / n_floor, 4)]
+            )
     return {
         "coverage": None if coverage is None else round(coverage, 4),
         "time_to_90_coverage_s": None if t90 is None else round(t90, 2),
         "occupancy_accuracy": None if accuracy is None else round(accuracy, 4),
         "occupancy_cells_judged": int(judged.sum()),
         "obstacle_recall": round(float((occ & occ_judged).sum() / occ_judged.sum()), 4)
-        if occ_judged.any() else None,
+        if occ_judged.any()
+        else None,
         "free_floor_cells": n_floor,
         "coverage_over_time": over_time,
     }

@@ -56,7 +56,9 @@ class PlacementConfig:
 
     def __post_init__(self) -> None:
         check(self.furniture_min_points >= 3, "furniture_min_points", "must be >= 3")
-        check(self.outline_tol_m > 0 and self.search_yaw_step_deg > 0, "outline_tol_m", "must be > 0")
+        check(
+            self.outline_tol_m > 0 and self.search_yaw_step_deg > 0, "outline_tol_m", "must be > 0"
+        )
         check(self.search_shift_step_m > 0, "search_shift_step_m", "must be > 0")
         check(0.0 <= self.min_explained_frac <= 1.0, "min_explained_frac", "must be within [0, 1]")
 
@@ -103,13 +105,18 @@ class PlacementValidator:
         self.cfg = cfg or PlacementConfig()
         self.plan = plan
         self._reported_objects: list[tuple[str, np.ndarray]] = []
-        self._furniture = {f.name: _FurnitureEvidence(f, against_wall=self._against_wall(f))
-                           for f in plan.furniture}
+        self._furniture = {
+            f.name: _FurnitureEvidence(f, against_wall=self._against_wall(f))
+            for f in plan.furniture
+        }
 
     def _against_wall(self, f: PlanFurniture) -> bool:
         corners = _rect_corners(f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
-        return any(float(_seg_distance(corners, w.start_m, w.end_m).min()) - w.thickness_m / 2
-                   <= self.cfg.wall_contact_m for w in self.plan.walls)
+        return any(
+            float(_seg_distance(corners, w.start_m, w.end_m).min()) - w.thickness_m / 2
+            <= self.cfg.wall_contact_m
+            for w in self.plan.walls
+        )
 
     # --- objects ------------------------------------------------------------------------------
     def check_object(self, kind: str, xy) -> PlacementEvent | None:
@@ -121,13 +128,19 @@ class PlacementValidator:
         dist = min(math.dist(xy, p) for p in places)
         if dist <= cfg.misplaced_distance_m:
             return None
-        if any(k == kind and math.dist(xy, p) <= cfg.dedup_radius_m for k, p in self._reported_objects):
+        if any(
+            k == kind and math.dist(xy, p) <= cfg.dedup_radius_m for k, p in self._reported_objects
+        ):
             return None
         self._reported_objects.append((kind, xy.copy()))
         home = min(places, key=lambda p: math.dist(xy, p))
-        return PlacementEvent("misplaced_object", kind, (float(xy[0]), float(xy[1])),
-                              f"{kind} belongs at ({home[0]:.2f}, {home[1]:.2f}), {dist:.2f} m away",
-                              f"WARNING: Misplaced {kind} detected at ({xy[0]:.2f}, {xy[1]:.2f})")
+        return PlacementEvent(
+            "misplaced_object",
+            kind,
+            (float(xy[0]), float(xy[1])),
+            f"{kind} belongs at ({home[0]:.2f}, {home[1]:.2f}), {dist:.2f} m away",
+            f"WARNING: Misplaced {kind} detected at ({xy[0]:.2f}, {xy[1]:.2f})",
+        )
 
     # --- furniture ----------------------------------------------------------------------------
     def add_obstacle_points(self, pts_world: np.ndarray) -> list[PlacementEvent]:
@@ -138,7 +151,9 @@ class PlacementValidator:
             return []
         near_wall = np.zeros(len(pts), bool)
         for w in self.plan.walls:
-            near_wall |= _seg_distance(pts, w.start_m, w.end_m) <= w.thickness_m / 2 + cfg.wall_margin_m
+            near_wall |= (
+                _seg_distance(pts, w.start_m, w.end_m) <= w.thickness_m / 2 + cfg.wall_margin_m
+            )
         pts = pts[~near_wall]
         events = []
         for ev in self._furniture.values():
@@ -161,11 +176,17 @@ class PlacementValidator:
             return None
         cfg, f = self.cfg, ev.plan
         pts = np.vstack(ev.points)
-        plan_in = int((_rect_distance(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
-                       <= cfg.outline_tol_m).sum())
+        plan_in = int(
+            (
+                _rect_distance(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
+                <= cfg.outline_tol_m
+            ).sum()
+        )
         best = (f.center_m, f.yaw_deg, plan_in)
         shifts = np.arange(-cfg.search_shift_m, cfg.search_shift_m + 1e-9, cfg.search_shift_step_m)
-        for dyaw in np.arange(-cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg):
+        for dyaw in np.arange(
+            -cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg
+        ):
             yaw = math.radians(f.yaw_deg + dyaw)
             for dx in shifts:
                 for dy in shifts:
@@ -183,15 +204,23 @@ class PlacementValidator:
         ev.judged_n = n
         centre, yaw, n_best, n_plan = self.fit(f.name)
         dyaw = abs((yaw - f.yaw_deg + 90.0) % 180.0 - 90.0)
-        if (dyaw <= cfg.yaw_tol_deg or n_best < cfg.min_gain * n_plan
-                or n_best - n_plan < cfg.min_gain_points or n_best < cfg.min_explained_frac * n):
+        if (
+            dyaw <= cfg.yaw_tol_deg
+            or n_best < cfg.min_gain * n_plan
+            or n_best - n_plan < cfg.min_gain_points
+            or n_best < cfg.min_explained_frac * n
+        ):
             return None
         ev.reported = True
         shift = math.dist(centre, f.center_m)
-        return PlacementEvent("misaligned_furniture", f.name, (float(centre[0]), float(centre[1])),
-                              f"{f.name}: yaw {yaw:.0f} deg (plan {f.yaw_deg:.0f}), shift {shift:.2f} m",
-                              f"WARNING: Misaligned furniture detected: {f.name} "
-                              f"at ({centre[0]:.2f}, {centre[1]:.2f})")
+        return PlacementEvent(
+            "misaligned_furniture",
+            f.name,
+            (float(centre[0]), float(centre[1])),
+            f"{f.name}: yaw {yaw:.0f} deg (plan {f.yaw_deg:.0f}), shift {shift:.2f} m",
+            f"WARNING: Misaligned furniture detected: {f.name} "
+            f"at ({centre[0]:.2f}, {centre[1]:.2f})",
+        )
 
 
 def _rect_corners(centre, size_xy, yaw) -> np.ndarray:
