@@ -15,6 +15,7 @@ from services.robot_agent.perception.obstacles import (
     ObstacleConfig,
     ObstacleDetector,
     PlanFootprints,
+    RoomFloorColours,
     colour_keys,
     grow_colours,
 )
@@ -80,15 +81,34 @@ def _blob(xy) -> ObstacleBlob:
     return ObstacleBlob((0, 0, 10, 10), (5.0, 10.0), xy, 0.03, 0.2, 80)
 
 
-def test_a_candidate_is_reported_after_warmup_and_confirmation_only():
-    det = ObstacleDetector(None, ObstacleConfig(warmup_frames=2, confirm_frames=3))
-    out = [det.update(0.1 * k, [_blob((1.0 + 0.01 * k, 2.0))]) for k in range(7)]
-    assert out[:4] == [[], [], [], []]  # 2 warm-up frames, then 2 sightings
-    assert all(len(o) == 1 for o in out[4:])
+def test_a_candidate_is_reported_after_confirmation_only():
+    det = ObstacleDetector(None, ObstacleConfig(confirm_frames=3))
+    out = [det.update(0.1 * k, [_blob((1.0 + 0.01 * k, 2.0))]) for k in range(5)]
+    assert out[:2] == [[], []] and all(len(o) == 1 for o in out[2:])
     assert det.new_obstacles == [] and det.confirmed_count == 1
     # One frame's blob elsewhere, never seen again, is forgotten.
     det.update(0.8, [_blob((3.0, 3.0))])
     assert det.update(3.0, []) == [] and len(det._candidates) == 0
+
+
+def test_the_room_memory_samples_distinct_views_and_keeps_rare_colours_out():
+    cfg = ObstacleConfig()
+    mem = RoomFloorColours(cfg)
+    floor = np.full((240, 320, 3), (120, 60, 70), np.uint8)
+    inset = floor.copy()
+    inset[-24:, :40] = (170, 110, 120)  # 5% of the band: an inset square of the carpet
+    book = floor.copy()
+    book[-24:, 100:140] = (30, 110, 60)  # a book in the band, 2 views of 100
+    for _ in range(20):
+        mem.update(floor, 0, (0.0, 0.0, 0.0), 0.0, 24)  # standing still: one sample only
+    assert mem.views(0) == 1 and mem.views(1) == 0
+    for k in range(100):
+        img = book if k in (50, 51) else inset if k % 5 == 0 else floor
+        mem.update(img, 0, (0.15 * (k + 1), 0.0, 0.0), 0.0, 24)
+    lut = mem.lut(0)
+    key = colour_keys(np.array([[[120, 60, 70], [170, 110, 120], [30, 110, 60]]], np.uint8))[0]
+    assert mem.views(0) == 101 and lut[key[0]] and lut[key[1]] and not lut[key[2]]
+    assert not mem.lut(1).any()
 
 
 def test_config_is_validated():
@@ -147,8 +167,10 @@ def _walk(home, end_xy, yaw, frames=16, step_m=0.03, mate=FAR, use_mask=True, us
     """Frames walking straight to ``end_xy``: the floor's colours are learnt on the way (as in
     the agent); returns (confirmed positions of the last frame, every confirmed position)."""
     sc = home[0]
-    # 10 warm-up frames (the agent waits 30 from its start): 16-frame walks keep tests short.
-    obst = ObstacleDetector(sc.plan("nao1"), ObstacleConfig(warmup_frames=10), PerceptionConfig())
+    # Short walks: 5 views of the floor, 2.5 cm apart, before anything is reported (the agent
+    # waits for 10, 10 cm apart; test_the_agent_keeps_clear_of_the_book_it_sees has those).
+    cfg = ObstacleConfig(warmup_views=5, view_step_m=0.025)
+    obst = ObstacleDetector(sc.plan("nao1"), cfg, PerceptionConfig())
     floor, hazards = FloorColours(), HazardDetector()
     mask = TeammateMask("nao1")
     found, last = [], []
@@ -236,16 +258,29 @@ def test_the_agent_keeps_clear_of_the_book_it_sees(home):
     kind "obstacle", a keep-out disc for the planner and a virtual echo ahead for Algorithm 3."""
     from services.robot_agent.config import AgentConfig
     from services.robot_agent.core import AgentCore
-    from shared.messages import CameraFrame
+    from shared.messages import CameraFrame, OdometryIncrement
 
     book = _obj(home, "book-1").center_m
     xy = (book[0] + 0.8, book[1])
-    core = AgentCore("nao1", AgentConfig(), xy, math.pi, home[0].plan("nao1"))
-    img = _render(home, xy, math.pi)
+    step, n = 0.105, 20  # a walk of 2 m to 0.8 m from the book (10 warm-up views first)
+    start = (xy[0] + step * (n - 1), xy[1])
+    core = AgentCore("nao1", AgentConfig(), start, math.pi, home[0].plan("nao1"))
     assert core._object_virtual_sonar(None, None, True) == (None, None)
-    for k in range(35):  # the 30 warm-up frames of the agent's start, then confirmation
+    for k in range(n):
+        here = (start[0] - step * k, start[1])
+        if k:
+            core.on_odometry(
+                OdometryIncrement("nao1", 2 * k, 0.1 * k, step, 0.0, 0.0, 0.0, 0.0, 0.0)
+            )
         frame = CameraFrame(
-            "nao1", 2 * k, 0.1 * k, 0.0, PITCH, NAO.fovy_deg(320, 240), (0.05, 0.0, 0.52), img
+            "nao1",
+            2 * k,
+            0.1 * k,
+            0.0,
+            PITCH,
+            NAO.fovy_deg(320, 240),
+            (0.05, 0.0, 0.52),
+            _render(home, here, math.pi),
         )
         core.on_camera(frame)
     objs = [o for o in core.floor_objects.objects(confirmed_only=True) if o.kind == "obstacle"]

@@ -4,9 +4,12 @@ The sonars sit 0.3 m up and the hazard detector only knows its colour classes, s
 object of any other colour is invisible to both and the robot walks into it. This module
 finds such objects in one frame and confirms them over a few frames:
 
-1. *Not floor*: pixels whose coarse colour is not among the floor's colours
-   (:class:`perception.edges.FloorColours`' lookup table, learnt from the band just in front
-   of the feet), opened to drop grout lines and speckles, grouped into connected blobs.
+1. *Not floor*: pixels whose coarse colour is not among the floor's colours, opened to drop
+   grout lines and speckles, grouped into connected blobs. The floor's colours are those of
+   :class:`perception.edges.FloorColours` (the band just in front of the feet over the last
+   few seconds) and of this room's long memory (:class:`RoomFloorColours`: the same band,
+   sampled only when the view has changed, so that standing still in front of one plain
+   patch does not forget the carpet's insets or the tiles' grout).
 2. *Low and compact*: the blob's lowest pixel is where it meets the floor; that pixel is
    projected onto the floor with the camera pose (:func:`perception.locate.floor_point`).
    The ray through the blob's top pixel, followed to the contact point's distance, gives
@@ -15,13 +18,15 @@ finds such objects in one frame and confirms them over a few frames:
    blob bounds it too.
 3. *Not in the plan*: a contact point near a planned wall, furniture footprint (grown by
    ``plan_margin_m``: the plan can be off, e.g. misaligned furniture) or door is the plan's.
-4. *Not someone else's*: blobs mostly of a hazard class's colour (red/orange, white, blue,
+4. *Not a pattern*: a blob with several others of its mean colour in view is a floor pattern
+   whose colours the band has not sampled yet (the carpet's inset squares).
+5. *Not someone else's*: blobs mostly of a hazard class's colour (red/orange, white, blue,
    yellow: the hazard detector's HSV ranges), blobs on a hazard detection or near its floor
    position, and blobs on a teammate (the boxes of :class:`perception.teammates.TeammateMask`)
    are left to those.
-5. *Confirmed*: a candidate must be seen in ``confirm_frames`` frames within
+6. *Confirmed*: a candidate must be seen in ``confirm_frames`` frames within
    ``confirm_window_s`` (one frame's odd floor colour is not an obstacle), and nothing is
-   reported before the floor's colours were learnt over ``warmup_frames`` frames.
+   reported in a room before its floor was sampled from ``warmup_views`` distinct views.
 
 Heuristic limits (documented, measured in the tests): an obstacle of the floor's colours is
 missed, and so is one that touches something tall in the image (its blob is taken as tall)
@@ -59,6 +64,10 @@ class ObstacleConfig:
     # the floor's colours: carpet insets and the far floor's shading are 1 level off, a book 4.
     colour_margin_levels: int = 1
     min_strong_frac: float = 0.5  # share of a blob's pixels beyond that margin
+    # A floor pattern not learnt yet (carpet insets, tile inserts) repeats: a blob with this
+    # many others of its mean colour (within a level), each >= pattern_min_area_px, is one.
+    pattern_count: int = 2
+    pattern_min_area_px: int = 12
     max_height_m: float = 0.22  # taller at the contact distance: a wall, furniture, a robot
     max_width_m: float = 0.7  # wider on the floor: not one compact object
     plan_margin_m: float = 0.15  # contact this near a planned wall/furniture/door: the plan's
@@ -70,12 +79,20 @@ class ObstacleConfig:
     confirm_frames: int = 3  # sightings before a candidate is reported
     confirm_window_s: float = 1.5  # ... within this long (then a candidate is forgotten)
     merge_m: float = 0.3  # a sighting this near a candidate is that candidate
-    warmup_frames: int = 30  # frames before the floor's colours are trusted (3 s at 10 Hz)
+    # The room's floor memory: a band sample when the view moved >= view_step_m or turned
+    # >= view_turn_rad (body + head yaw); samples fade by view_decay each; a colour is floor
+    # with >= view_min_frac of the memory; nothing is reported before warmup_views samples.
+    view_step_m: float = 0.1
+    view_turn_rad: float = 0.2
+    view_decay: float = 0.99  # ~100 samples: 10 m of walk (a book in the band 0.3 m: ~0.4%)
+    view_min_frac: float = 0.006
+    warmup_views: int = 10
 
     def __post_init__(self) -> None:
         check(self.open_px >= 1, "open_px", "must be >= 1")
         check(self.min_area_px >= 1, "min_area_px", "must be >= 1")
         check(self.colour_margin_levels >= 0, "colour_margin_levels", "must be >= 0")
+        check(self.pattern_count >= 1, "pattern_count", "must be >= 1")
         for name in ("max_range_m", "max_height_m", "max_width_m", "merge_m", "confirm_window_s"):
             check(getattr(self, name) > 0, name, "must be > 0")
         for name in (
@@ -89,7 +106,10 @@ class ObstacleConfig:
         check(0.0 <= self.min_strong_frac <= 1.0, "min_strong_frac", "must be in [0, 1]")
         check(0.0 < self.hazard_colour_frac <= 1.0, "hazard_colour_frac", "must be in (0, 1]")
         check(self.confirm_frames >= 1, "confirm_frames", "must be >= 1")
-        check(self.warmup_frames >= 0, "warmup_frames", "must be >= 0")
+        check(self.warmup_views >= 0, "warmup_views", "must be >= 0")
+        check(0.0 < self.view_decay <= 1.0, "view_decay", "must be in (0, 1]")
+        check(0.0 < self.view_min_frac < 1.0, "view_min_frac", "must be in (0, 1)")
+        check(self.view_step_m > 0 and self.view_turn_rad > 0, "view_step_m", "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -299,6 +319,40 @@ def _overlap(a: Box, b: Box) -> float:
     return ix * iy / max(1, a[2] * a[3])
 
 
+class RoomFloorColours:
+    """Each room's floor colours over a long walk: the bottom band's coarse colours, sampled
+    only from views that differ (moved or turned), fading slowly, thresholded and grown by a
+    level (as FloorColours does, for the lighting gradient)."""
+
+    def __init__(self, cfg: ObstacleConfig):
+        self.cfg = cfg
+        self._hist: dict[int | None, np.ndarray] = {}
+        self._views: dict[int | None, int] = {}
+        self._luts: dict[int | None, np.ndarray] = {}
+        self._last: tuple[float, float, float] | None = None
+
+    def update(self, rgb: np.ndarray, room: int | None, pose, head_yaw: float, rows_px: int):
+        cfg = self.cfg
+        view = (pose[0], pose[1], pose[2] + head_yaw)
+        if self._last is not None:
+            moved = math.hypot(view[0] - self._last[0], view[1] - self._last[1])
+            turned = abs((view[2] - self._last[2] + math.pi) % (2 * math.pi) - math.pi)
+            if moved < cfg.view_step_m and turned < cfg.view_turn_rad:
+                return
+        self._last = view
+        hist = self._hist.setdefault(room, np.zeros(4096))
+        hist *= cfg.view_decay
+        hist += np.bincount(colour_keys(rgb[-rows_px:]).ravel(), minlength=4096)
+        self._views[room] = self._views.get(room, 0) + 1
+        self._luts[room] = grow_colours(hist >= cfg.view_min_frac * hist.sum(), 1)
+
+    def views(self, room: int | None) -> int:
+        return self._views.get(room, 0)
+
+    def lut(self, room: int | None) -> np.ndarray:
+        return self._luts.get(room, np.zeros(4096, bool))
+
+
 class ObstacleDetector:
     """Per-frame blobs (:meth:`find`) and the confirmed obstacles of this frame (:meth:`update`)."""
 
@@ -323,7 +377,7 @@ class ObstacleDetector:
         k = self.cfg.open_px
         self._kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))
         self._candidates: list[_Candidate] = []
-        self.frames = 0
+        self.rooms = RoomFloorColours(self.cfg)
         self.stats = FrameStats()
         self.last_blobs: list[ObstacleBlob] = []
         self.new_obstacles: list[tuple[float, float]] = []  # first confirmed in the last update
@@ -359,6 +413,10 @@ class ObstacleDetector:
             stats.drop("mixed_floor")
             return []
         room = rooms.pop()
+        self.rooms.update(rgb, room, pose, head_yaw, band_rows_px)
+        if self.rooms.views(room) < cfg.warmup_views:
+            stats.drop("warmup")  # this room's floor is not known well enough yet
+            return []
         cam = pixel_ray_world(intr.cx, intr.cy, pose, head_yaw, head_pitch, intr)[0]
         # The row above which the floor (centre column: the nearest along any row) is beyond
         # the range even from the camera, which is at most a head's length off the base; and
@@ -371,13 +429,14 @@ class ObstacleDetector:
         )
         if v0 >= h - 1:
             return []
-        lut = np.asarray(floor_lut, bool)
+        lut = np.asarray(floor_lut, bool) | self.rooms.lut(room)
         keys = colour_keys(rgb[v0:])
         mask = (~lut[keys]).astype(np.uint8)
         near_floor = grow_colours(lut, cfg.colour_margin_levels)
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
         n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         out: list[ObstacleBlob] = []
+        colours = None  # mean colour (16 levels per channel) of every blob, when first needed
         for i in range(1, n):
             x, y, bw, bh, area = (int(v) for v in st[i])
             if area < cfg.min_area_px:
@@ -437,6 +496,13 @@ class ObstacleDetector:
             if (~near_floor[keys[y : y + bh, x : x + bw][sub]]).mean() < cfg.min_strong_frac:
                 stats.drop("faint")  # nearly floor-coloured: an inset, the far floor's shading
                 continue
+            if colours is None:
+                colours = self._blob_colours(rgb[v0:], labels, n)
+            like = np.abs(colours[1:] - colours[i]).max(axis=1) <= 1.0
+            like &= (st[1:, cv2.CC_STAT_AREA] >= cfg.pattern_min_area_px) & (st[1:, 1] > 0)
+            if int(like.sum()) - 1 >= cfg.pattern_count:
+                stats.drop("pattern")  # one of several alike: a floor pattern not yet learnt
+                continue
             why = self.plan.explains(contact, cfg.plan_margin_m, cfg.wall_plan_margin_m, room)
             if why is not None:
                 stats.drop(why)
@@ -461,6 +527,17 @@ class ObstacleDetector:
         return out
 
     @staticmethod
+    def _blob_colours(rgb: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
+        """(n, 3) mean colour of each connected component, in 16 levels per channel."""
+        lab = labels.ravel()
+        count = np.maximum(np.bincount(lab, minlength=n), 1)
+        flat = rgb.reshape(-1, 3)
+        return (
+            np.stack([np.bincount(lab, flat[:, c], minlength=n) / count for c in range(3)], axis=1)
+            / 16.0
+        )
+
+    @staticmethod
     def _row(depression_rad: float, head_pitch: float, intr: Intrinsics) -> float:
         """Image row (centre column) of a ray this far below the horizontal."""
         return intr.cy + intr.fy * math.tan(max(-1.5, min(depression_rad - head_pitch, 1.5)))
@@ -469,11 +546,8 @@ class ObstacleDetector:
         """Fold one frame's blobs into the candidates; the floor positions of the confirmed
         ones seen in this frame (feed them to FloorObjects as kind "obstacle")."""
         cfg = self.cfg
-        self.frames += 1
         self.new_obstacles = []
         self._candidates = [c for c in self._candidates if t_s - c.last_t_s <= cfg.confirm_window_s]
-        if self.frames <= cfg.warmup_frames:
-            return []  # the floor's colours are not learnt yet
         confirmed = []
         for b in blobs:
             near = [c for c in self._candidates if math.dist(c.xy, b.xy) < cfg.merge_m]
