@@ -3,8 +3,10 @@ with Rerun to an .rrd file (``--out``), optionally streaming to a local viewer (
 
 It only consumes. Zenoh's receive thread hands every sample to one worker thread
 (:class:`services.viewer.pump.OrderedPump`), which logs in arrival order without ever holding
-up the session. SIGTERM/SIGINT flush the recording and disconnect, so the file always
-gets its footer; after a SIGKILL the supervisor calls :func:`services.viewer.repair_rrd`.
+up the session. SIGTERM/SIGINT flush the recording and disconnect; the file is streamed without
+Rerun's footer (whose chunk manifest Rerun would hold in memory for the whole run) and the
+compaction on close writes it (:func:`finish_file`). After a SIGKILL, or if the compaction
+fails (exit code 3), the supervisor calls :func:`services.viewer.repair_rrd`.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from datetime import timedelta
 from pathlib import Path
 
 import rerun as rr
+import rerun_bindings
 
 from services.viewer import entities as ent
 from services.viewer import live, trace
@@ -78,6 +81,26 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
+def file_sink_of(cfg: ViewerConfig) -> rr.FileSink:
+    """The recording's file sink. Without ``cfg.stream_footer`` it keeps no per-chunk state:
+    with a footer, Rerun holds every chunk's manifest entry in memory for the whole run (the
+    viewer's only growth in a 30-minute soak); :func:`finish_file` writes the footer."""
+    return rr.FileSink(cfg.out_path, write_footer=cfg.stream_footer)
+
+
+def finish_file(cfg: ViewerConfig) -> bool:
+    """After the stream is closed: compact the file (``optimize_on_close``), which also gives
+    a file streamed without footer its footer. Returns whether the file now has its footer (if
+    not, the viewer exits non-zero and the supervisor repairs the file)."""
+    path = Path(cfg.out_path)
+    if cfg.optimize_on_close or not cfg.stream_footer:
+        try:
+            optimize_rrd(path, cfg.optimize_timeout_s)
+        except RepairError as exc:
+            log.warning("viewer: recording kept uncompacted: %s", exc)
+    return path.is_file() and rerun_bindings.check_for_rrd_footer(str(path))
+
+
 def open_recording(
     cfg: ViewerConfig,
     robot_ids: list[str],
@@ -93,7 +116,7 @@ def open_recording(
     )
     Path(cfg.out_path).parent.mkdir(parents=True, exist_ok=True)
     blueprint = build_blueprint(robot_ids, bounds_m)
-    file_sink = rr.FileSink(cfg.out_path)
+    file_sink = file_sink_of(cfg)
     if not cfg.live:
         rec.set_sinks(file_sink, default_blueprint=blueprint)
         return rec, None
@@ -103,7 +126,7 @@ def open_recording(
         live.check_serving(server.uri)
     except live.LiveError as exc:
         log.warning("viewer: no live stream (%s); recording to the file only", exc)
-        rec.set_sinks(rr.FileSink(cfg.out_path), default_blueprint=blueprint)
+        rec.set_sinks(file_sink_of(cfg), default_blueprint=blueprint)
         return rec, None
     live.write_url(cfg.out_path, server.uri)
     return rec, server.uri
@@ -291,15 +314,14 @@ def main(argv: list[str] | None = None) -> int:
                 )
             ctx.wait()
     finally:
-        recorder.close()  # also when the router never answered: the file still gets a footer
+        recorder.close()  # also when the router never answered: the file is still finished
         if live_url is not None:  # the server is gone with the stream: no stale URL
             live.url_file(cfg.out_path).unlink(missing_ok=True)
-    if cfg.optimize_on_close:
-        try:
-            optimize_rrd(cfg.out_path, cfg.optimize_timeout_s)
-        except RepairError as exc:
-            log.warning("viewer: recording kept uncompacted: %s", exc)
+    complete = finish_file(cfg)
     log.info("viewer: stopped; logged %s; bad input %d", recorder.counts, ctx.bad_input.total)
+    if not complete:
+        log.warning("viewer: %s has no footer (the supervisor repairs it)", cfg.out_path)
+        return 3
     return 0
 
 

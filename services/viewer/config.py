@@ -64,8 +64,14 @@ class ViewerConfig:
     # (each chunk costs ~2 KB of headers: 0.2 s made 40 % of a run's file).
     batch_flush_s: float = 5.0
     # Compact the file after closing it (`rerun rrd optimize`: ~15-40 % smaller); a failure or
-    # a kill keeps the uncompacted file.
+    # a kill keeps the uncompacted file. Done anyway without stream_footer (it writes the footer).
     optimize_on_close: bool = True
+    # Let Rerun's file sink write the footer (the chunk manifest) itself. It then keeps every
+    # chunk's manifest entry in memory until the file closes: ~500 chunks per sim-minute in a
+    # two-robot run, the viewer's RSS grew ~2 MB per sim-minute (issue 8). False: the file is
+    # streamed without a footer and the compaction on close writes it (the supervisor's repair
+    # does after a crash or a failed compaction).
+    stream_footer: bool = False
     # Longest time the compaction may take: below the supervisor's 15 s stop timeout, so a
     # slow compaction is given up (file kept as is) before the viewer would be killed.
     optimize_timeout_s: float = 10.0

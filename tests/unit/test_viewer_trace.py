@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import threading
+import warnings
 
 import pytest
 import rerun.chunk as rrc
@@ -61,8 +62,10 @@ def test_replay_writes_the_recording_and_measures_it(tmp_path):
     assert res["sim_s"] == pytest.approx(1.95)
     assert res["process_cpu_s"] > 0 and set(res["handler_cpu_s_by_kind"]) >= {"pose", "clock"}
     rows: dict[str, int] = {}
-    for ch in rrc.RrdReader(out).stream().to_chunks():
-        rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # streamed without footer, not compacted: "no footer"
+        for ch in rrc.RrdReader(out).stream().to_chunks():
+            rows[ch.entity_path] = rows.get(ch.entity_path, 0) + ch.num_rows
     # 40 poses: 8 segments of 5 (+ the static style row); shapes of every 2nd pose, of the
     # last one at close, + style
     assert rows[f"/{ent.est_path('nao1')}"] == 8 + 1
