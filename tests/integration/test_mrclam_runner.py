@@ -83,9 +83,9 @@ def test_auto_lag_is_estimated_per_robot_without_ground_truth(tmp_path):
     assert rc == 0
     res = json.loads(out.read_text())["robots"]["2"]
     lag = res["ekf"]["lag_s"]
-    assert 0.1 <= lag <= 0.3 and res["dead_reckoning"]["lag_s"] == lag  # every method uses it
+    assert 0.1 <= lag <= 0.4 and res["dead_reckoning"]["lag_s"] == lag  # every method uses it
     scores = res["ekf"]["lag_nll_per_sighting"]
-    assert set(scores) == {"0.1", "0.15", "0.2", "0.25", "0.3"}
+    assert set(scores) == {"0.1", "0.175", "0.25", "0.325", "0.4"}
 
 
 def test_runner_refuses_a_bad_lag(capsys):

@@ -143,7 +143,9 @@ def _lag_arg(text: str) -> float | str:
     return v
 
 
-AUTO_LAGS_S = (0.10, 0.15, 0.20, 0.25, 0.30)  # the documented range 0.16-0.20 s, widened
+# The documented 0.16-0.20 s, widened: on Dataset 6 the likelihood peaks at 0.23-0.30 s (the
+# robots' acceleration limits add to the pure delay).
+AUTO_LAGS_S = (0.10, 0.175, 0.25, 0.325, 0.40)
 AUTO_LAG_WINDOW_S = 300.0  # enough sightings to score a lag, a third of a log's cost
 
 
@@ -160,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lag-s", type=_lag_arg, default=MrclamConfig.lag_s,
                    help="command-to-motion delay in seconds, or 'auto': per robot, the lag "
                         "whose EKF best predicts the robot's own sightings (no ground truth; "
-                        "first 300 s, 0.10-0.30 s grid; every method then uses it)")
+                        "first 300 s, 0.10-0.40 s grid; every method then uses it)")
     p.add_argument("--slice", type=float, nargs=2, metavar=("START_S", "END_S"),
                    help="use only this time window (seconds after the first odometry)")
     return p
