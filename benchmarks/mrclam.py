@@ -34,8 +34,9 @@ def main(argv=None) -> int:
         print(f"MR.CLAM data not found at {folder} (set NAO_HOME_MRCLAM_DIR)", file=sys.stderr)
         return 2
     robots = [a for n in range(1, 6) for a in ("--robot", str(n))]
-    return mrclam.main([str(folder), *robots, "--correspondences", args.correspondences,
-                        "--json", str(args.json)])
+    return mrclam.main(
+        [str(folder), *robots, "--correspondences", args.correspondences, "--json", str(args.json)]
+    )
 
 
 if __name__ == "__main__":

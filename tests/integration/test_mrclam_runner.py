@@ -36,8 +36,9 @@ def test_loader_maps_barcodes_and_drops_spurious_rows():
 @pytest.mark.slow  # a whole 15-minute log through EKF, EKF twice more, and GTSAM
 def test_runner_whole_log_beats_dead_reckoning(tmp_path):
     out = tmp_path / "r.json"
-    rc = mrclam.main([str(_dataset()), "--robot", "4",
-                      "--correspondences", "known", "--json", str(out)])
+    rc = mrclam.main(
+        [str(_dataset()), "--robot", "4", "--correspondences", "known", "--json", str(out)]
+    )
     assert rc == 0
     res = json.loads(out.read_text())["robots"]["4"]
     assert set(res) == {"ekf", "ekf_calibrated", "dead_reckoning", "gtsam"}
@@ -51,8 +52,22 @@ def test_runner_whole_log_beats_dead_reckoning(tmp_path):
 
 def test_slice_and_unknown_correspondences_run(tmp_path):
     out = tmp_path / "s.json"
-    rc = mrclam.main([str(_dataset()), "--robot", "2", "--slice", "0", "120", "--methods",
-                      "ekf,dead_reckoning", "--correspondences", "unknown", "--json", str(out)])
+    rc = mrclam.main(
+        [
+            str(_dataset()),
+            "--robot",
+            "2",
+            "--slice",
+            "0",
+            "120",
+            "--methods",
+            "ekf,dead_reckoning",
+            "--correspondences",
+            "unknown",
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     res = json.loads(out.read_text())["robots"]["2"]
     assert 1000 < res["ekf"]["evaluated_poses"] <= 1210
@@ -66,8 +81,21 @@ def test_runner_refuses_missing_folder(tmp_path, capsys):
 
 def test_cooperative_mode_uses_robot_sightings(tmp_path):
     out = tmp_path / "c.json"
-    rc = mrclam.main([str(_dataset()), "--robot", "3", "--slice", "0", "100", "--methods",
-                      "ekf", "--cooperative", "--json", str(out)])
+    rc = mrclam.main(
+        [
+            str(_dataset()),
+            "--robot",
+            "3",
+            "--slice",
+            "0",
+            "100",
+            "--methods",
+            "ekf",
+            "--cooperative",
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     res = json.loads(out.read_text())["robots"]
     assert set(res) == {"3"}
@@ -78,8 +106,22 @@ def test_cooperative_mode_uses_robot_sightings(tmp_path):
 
 def test_auto_lag_is_estimated_per_robot_without_ground_truth(tmp_path):
     out = tmp_path / "a.json"
-    rc = mrclam.main([str(_dataset()), "--robot", "2", "--slice", "0", "40", "--methods",
-                      "ekf,dead_reckoning", "--lag-s", "auto", "--json", str(out)])
+    rc = mrclam.main(
+        [
+            str(_dataset()),
+            "--robot",
+            "2",
+            "--slice",
+            "0",
+            "40",
+            "--methods",
+            "ekf,dead_reckoning",
+            "--lag-s",
+            "auto",
+            "--json",
+            str(out),
+        ]
+    )
     assert rc == 0
     res = json.loads(out.read_text())["robots"]["2"]
     lag = res["ekf"]["lag_s"]

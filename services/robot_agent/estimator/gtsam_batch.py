@@ -27,9 +27,14 @@ from .mrclam_runs import (
 from .slam import SlamConfig
 
 
-def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
-                max_keyframe_gap_s: float = 0.5, huber_k: float = 1.5,
-                calibration: tuple[float, float, float] | None = None) -> Trajectory:
+def gtsam_batch(
+    log: RobotLog,
+    cfg: MrclamConfig,
+    scfg: SlamConfig,
+    max_keyframe_gap_s: float = 0.5,
+    huber_k: float = 1.5,
+    calibration: tuple[float, float, float] | None = None,
+) -> Trajectory:
     """``calibration``: (k_v, k_w, a) applied to the commands (e.g. the EKF's estimate, so
     both methods see the same calibrated odometry); None uses the raw commands."""
     t_start, c_start = time.perf_counter(), time.thread_time()
@@ -41,16 +46,20 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
     meas = usable_measurements(log, cfg, cooperative=False)
     meas = meas[meas[:, 0] >= ts[0]]
     t_end = ts[-1]
-    kf = np.unique(np.concatenate([meas[:, 0], np.arange(ts[0], t_end, max_keyframe_gap_s),
-                                   [ts[0]]]))
+    kf = np.unique(
+        np.concatenate([meas[:, 0], np.arange(ts[0], t_end, max_keyframe_gap_s), [ts[0]]])
+    )
     X = gtsam.symbol_shorthand.X
     L = gtsam.symbol_shorthand.L
     graph = gtsam.NonlinearFactorGraph()
     init = gtsam.Values()
     p0 = initial_pose(log, log.odom[0, 0])
     pose = gtsam.Pose2(*p0)
-    graph.add(gtsam.PriorFactorPose2(X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(
-        np.array([0.02, 0.02, 0.01]))))
+    graph.add(
+        gtsam.PriorFactorPose2(
+            X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(np.array([0.02, 0.02, 0.01]))
+        )
+    )
     init.insert(X(0), pose)
     # Integrate the held commands between consecutive keyframes.
     k = 0
@@ -70,15 +79,21 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
             dist += abs(d)
             t_now = t_next
         T = kf[i] - kf[i - 1]
-        st = math.sqrt((scfg.trans_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s ** 2 * T
-                       + 1e-8)
-        sl = math.sqrt((scfg.lateral_noise_frac * dist) ** 2
-                       + scfg.trans_std_per_sqrt_s ** 2 * T + 1e-8)
-        sr = math.sqrt((scfg.rot_noise_frac * abs(dth)) ** 2
-                       + scfg.rot_std_per_sqrt_s ** 2 * T + 1e-8)
+        st = math.sqrt(
+            (scfg.trans_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
+        )
+        sl = math.sqrt(
+            (scfg.lateral_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
+        )
+        sr = math.sqrt(
+            (scfg.rot_noise_frac * abs(dth)) ** 2 + scfg.rot_std_per_sqrt_s**2 * T + 1e-8
+        )
         rel = gtsam.Pose2(dx, dy, dth)
-        graph.add(gtsam.BetweenFactorPose2(X(i - 1), X(i), rel,
-                                           gtsam.noiseModel.Diagonal.Sigmas(np.array([st, sl, sr]))))
+        graph.add(
+            gtsam.BetweenFactorPose2(
+                X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(np.array([st, sl, sr]))
+            )
+        )
         pose = pose.compose(rel)
         init.insert(X(i), pose)
     huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
@@ -89,9 +104,11 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
         lk = L(int(subj))
         Rm = measurement_cov(cfg, float(r))
         nm = gtsam.noiseModel.Robust.Create(
-            huber, gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(Rm))[::-1].copy()))
-        graph.add(gtsam.BearingRangeFactor2D(X(i), lk, gtsam.Rot2.fromAngle(float(b)),
-                                             float(r), nm))
+            huber, gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(Rm))[::-1].copy())
+        )
+        graph.add(
+            gtsam.BearingRangeFactor2D(X(i), lk, gtsam.Rot2.fromAngle(float(b)), float(r), nm)
+        )
         if lk not in seen:
             seen.add(lk)
             p = init.atPose2(X(i))
@@ -100,10 +117,25 @@ def gtsam_batch(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig,
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(100)
     result = gtsam.LevenbergMarquardtOptimizer(graph, init, params).optimize()
-    out = np.array([[result.atPose2(X(i)).x(), result.atPose2(X(i)).y(),
-                     result.atPose2(X(i)).theta()] for i in range(len(kf))])
+    out = np.array(
+        [
+            [result.atPose2(X(i)).x(), result.atPose2(X(i)).y(), result.atPose2(X(i)).theta()]
+            for i in range(len(kf))
+        ]
+    )
     lms = {int(gtsam.Symbol(key).index()): result.atPoint2(key).tolist() for key in seen}
-    return Trajectory(kf, out[:, 0], out[:, 1], out[:, 2], time.perf_counter() - t_start,
-                      {"keyframes": len(kf), "cpu_s": time.thread_time() - c_start, "factors": graph.size(), "landmark_map": lms,
-                       "final_error": graph.error(result),
-                       "calibration": None if calibration is None else list(calibration)})
+    return Trajectory(
+        kf,
+        out[:, 0],
+        out[:, 1],
+        out[:, 2],
+        time.perf_counter() - t_start,
+        {
+            "keyframes": len(kf),
+            "cpu_s": time.thread_time() - c_start,
+            "factors": graph.size(),
+            "landmark_map": lms,
+            "final_error": graph.error(result),
+            "calibration": None if calibration is None else list(calibration),
+        },
+    )

@@ -45,8 +45,14 @@ def slam_config(known: bool = True) -> SlamConfig:
     # every rival by 2 (chi2), landmarks whose bearing is predicted no better than 0.25 rad
     # are not matched (the pose is lost: a wrong cluster would swing it by a radian), and
     # the updates are iterated (first sightings at an uncertain heading are nonlinear).
-    return SlamConfig(huber_chi2=4.0, gate_chi2=9.2, new_landmark_chi2=40.0,
-                      ambiguity_margin_chi2=2.0, max_assoc_bearing_std_rad=0.25, iterations=3)
+    return SlamConfig(
+        huber_chi2=4.0,
+        gate_chi2=9.2,
+        new_landmark_chi2=40.0,
+        ambiguity_margin_chi2=2.0,
+        max_assoc_bearing_std_rad=0.25,
+        iterations=3,
+    )
 
 
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
@@ -56,6 +62,7 @@ def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
 
     def cut(arr):
         return arr[(arr[:, 0] >= a) & (arr[:, 0] <= b)]
+
     return replace(log, odom=cut(log.odom), meas=cut(log.meas), gt=cut(log.gt))
 
 
@@ -63,8 +70,9 @@ def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
     """Metrics of one trajectory against ground truth (resampled to cfg.eval_dt_s)."""
     te = np.arange(tr.t[0], tr.t[-1], cfg.eval_dt_s)
     th = np.unwrap(tr.theta)
-    est = np.column_stack([np.interp(te, tr.t, tr.x), np.interp(te, tr.t, tr.y),
-                           np.interp(te, tr.t, th)])
+    est = np.column_stack(
+        [np.interp(te, tr.t, tr.x), np.interp(te, tr.t, tr.y), np.interp(te, tr.t, th)]
+    )
     i, j = ev.associate(te, log.gt[:, 0], cfg.eval_max_dt_s)
     gt = log.gt[j, 1:4]
     e = est[i]
@@ -89,9 +97,15 @@ def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
     return out
 
 
-def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
-              methods=METHODS, others: dict[int, Trajectory] | None = None,
-              ekf: Trajectory | None = None) -> tuple[dict, dict]:
+def run_robot(
+    log: RobotLog,
+    cfg: MrclamConfig,
+    scfg: SlamConfig,
+    known: bool,
+    methods=METHODS,
+    others: dict[int, Trajectory] | None = None,
+    ekf: Trajectory | None = None,
+) -> tuple[dict, dict]:
     """``others``: other robots' EKF trajectories (adds "ekf_cooperative"); ``ekf``: this
     robot's EKF run if already done."""
     trajs: dict[str, Trajectory] = {}
@@ -105,6 +119,7 @@ def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
         trajs["dead_reckoning"] = dead_reckoning(log, cfg)
     if "gtsam" in methods:
         from .gtsam_batch import gtsam_batch  # gtsam is optional for the agent itself
+
         trajs["gtsam"] = gtsam_batch(log, cfg, scfg, calibration=trajs["ekf"].extra["calibration"])
     if "ekf" not in methods:
         trajs.pop("ekf", None)
@@ -112,21 +127,34 @@ def run_robot(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
     for m, tr in trajs.items():
         x = tr.extra
         if m.startswith("ekf"):
-            metrics[m].update({"speed_scale": x["speed_scale"], "turn_scale": x["turn_scale"],
-                               "calibration": list(x["calibration"]),
-                               "landmarks": x["landmarks"], "counts": x["counts"],
-                               "robot_sightings": x["robot_sightings"]})
+            metrics[m].update(
+                {
+                    "speed_scale": x["speed_scale"],
+                    "turn_scale": x["turn_scale"],
+                    "calibration": list(x["calibration"]),
+                    "landmarks": x["landmarks"],
+                    "counts": x["counts"],
+                    "robot_sightings": x["robot_sightings"],
+                }
+            )
     return metrics, trajs
 
 
 def format_table(results: dict) -> str:
-    cols = ("ate_rmse_m", "max_error_m", "final_error_m", "path_length_m", "runtime_s",
-            "realtime_factor_cpu")
+    cols = (
+        "ate_rmse_m",
+        "max_error_m",
+        "final_error_m",
+        "path_length_m",
+        "runtime_s",
+        "realtime_factor_cpu",
+    )
     lines = [f"{'robot':>5} {'method':<15}" + "".join(f"{c:>20}" for c in cols)]
     for robot, per in results.items():
         for m, r in per.items():
-            lines.append(f"{robot:>5} {m:<15}"
-                         + "".join(f"{r.get(c, float('nan')):>20.3f}" for c in cols))
+            lines.append(
+                f"{robot:>5} {m:<15}" + "".join(f"{r.get(c, float('nan')):>20.3f}" for c in cols)
+            )
     for m in (*METHODS, "ekf_cooperative"):
         vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
         if vals:
@@ -155,16 +183,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--robot", type=int, action="append", help="robot number (repeatable)")
     p.add_argument("--correspondences", choices=("known", "unknown"), default="known")
     p.add_argument("--json", type=Path, help="write results here")
-    p.add_argument("--cooperative", action="store_true",
-                   help="also run EKF-SLAM that uses sightings of the other robots, placed at "
-                        "their own (non-cooperative) EKF estimates: needs every robot's logs")
+    p.add_argument(
+        "--cooperative",
+        action="store_true",
+        help="also run EKF-SLAM that uses sightings of the other robots, placed at "
+        "their own (non-cooperative) EKF estimates: needs every robot's logs",
+    )
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
-    p.add_argument("--lag-s", type=_lag_arg, default=MrclamConfig.lag_s,
-                   help="command-to-motion delay in seconds, or 'auto': per robot, the lag "
-                        "whose EKF best predicts the robot's own sightings (no ground truth; "
-                        "first 300 s, 0.10-0.40 s grid; every method then uses it)")
-    p.add_argument("--slice", type=float, nargs=2, metavar=("START_S", "END_S"),
-                   help="use only this time window (seconds after the first odometry)")
+    p.add_argument(
+        "--lag-s",
+        type=_lag_arg,
+        default=MrclamConfig.lag_s,
+        help="command-to-motion delay in seconds, or 'auto': per robot, the lag "
+        "whose EKF best predicts the robot's own sightings (no ground truth; "
+        "first 300 s, 0.10-0.40 s grid; every method then uses it)",
+    )
+    p.add_argument(
+        "--slice",
+        type=float,
+        nargs=2,
+        metavar=("START_S", "END_S"),
+        help="use only this time window (seconds after the first odometry)",
+    )
     return p
 
 
@@ -183,15 +223,15 @@ def main(argv=None) -> int:
         return 2
     known = args.correspondences == "known"
     scfg = slam_config(known)
-    logs = {n: slice_log(log, *args.slice) if args.slice else log
-            for n, log in data.robots.items()}
+    logs = {n: slice_log(log, *args.slice) if args.slice else log for n, log in data.robots.items()}
     wanted = args.robot or sorted(logs)
     cfgs, lag_scores = {}, {}
     for n in logs if args.cooperative else wanted:
         lag = args.lag_s
         if lag == "auto":
-            lag, lag_scores[n] = estimate_lag(logs[n], MrclamConfig(), scfg, known,
-                                              AUTO_LAGS_S, AUTO_LAG_WINDOW_S)
+            lag, lag_scores[n] = estimate_lag(
+                logs[n], MrclamConfig(), scfg, known, AUTO_LAGS_S, AUTO_LAG_WINDOW_S
+            )
         cfgs[n] = replace(MrclamConfig(), lag_s=float(lag))
     first: dict[int, Trajectory] = {}
     if args.cooperative:
@@ -199,8 +239,7 @@ def main(argv=None) -> int:
     results = {}
     for n in wanted:
         others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None
-        results[str(n)], _ = run_robot(logs[n], cfgs[n], scfg, known, methods, others,
-                                       first.get(n))
+        results[str(n)], _ = run_robot(logs[n], cfgs[n], scfg, known, methods, others, first.get(n))
         for r in results[str(n)].values():
             r["lag_s"] = cfgs[n].lag_s
             if n in lag_scores:
@@ -208,8 +247,16 @@ def main(argv=None) -> int:
     print(format_table(results))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps({"methods": METHOD_NOTES, "correspondences":
-                                         args.correspondences, "robots": results}, indent=2))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "methods": METHOD_NOTES,
+                    "correspondences": args.correspondences,
+                    "robots": results,
+                },
+                indent=2,
+            )
+        )
     return 0
 
 

@@ -67,9 +67,12 @@ def load_dataset(folder: str | Path, robots: list[int] | None = None) -> Dataset
     lm = _read(folder, "Landmark_Groundtruth", 3)
     landmarks = {int(r[0]): (float(r[1]), float(r[2])) for r in lm}
     if robots is None:
-        robots = [s for s in sorted(barcode_to_subject.values())
-                  if (folder / f"Robot{s}_Odometry.dat.gz").is_file()
-                  or (folder / f"Robot{s}_Odometry.dat").is_file()]
+        robots = [
+            s
+            for s in sorted(barcode_to_subject.values())
+            if (folder / f"Robot{s}_Odometry.dat.gz").is_file()
+            or (folder / f"Robot{s}_Odometry.dat").is_file()
+        ]
     logs = {}
     for n in robots:
         odom, dup = _dedupe_last(_read(folder, f"Robot{n}_Odometry", 3))

@@ -80,13 +80,18 @@ def segments(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.nd
 def initial_pose(log: RobotLog, t0: float) -> np.ndarray:
     gt = log.gt
     th = np.unwrap(gt[:, 3])
-    return np.array([np.interp(t0, gt[:, 0], gt[:, 1]), np.interp(t0, gt[:, 0], gt[:, 2]),
-                     wrap(float(np.interp(t0, gt[:, 0], th)))])
+    return np.array(
+        [
+            np.interp(t0, gt[:, 0], gt[:, 1]),
+            np.interp(t0, gt[:, 0], gt[:, 2]),
+            wrap(float(np.interp(t0, gt[:, 0], th))),
+        ]
+    )
 
 
 def measurement_cov(cfg: MrclamConfig, r: float) -> np.ndarray:
     sr = cfg.range_std_m + cfg.range_std_per_m * r
-    return np.diag([sr * sr, cfg.bearing_std_rad ** 2])
+    return np.diag([sr * sr, cfg.bearing_std_rad**2])
 
 
 def usable_measurements(log: RobotLog, cfg: MrclamConfig, cooperative: bool) -> np.ndarray:
@@ -113,9 +118,14 @@ def dead_reckoning(log: RobotLog, cfg: MrclamConfig) -> Trajectory:
     return Trajectory(ts, out[:, 0], out[:, 1], out[:, 2], time.perf_counter() - t0, {})
 
 
-def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
-             others: dict[int, Trajectory] | None = None,
-             calibration_pass: bool = False) -> Trajectory:
+def ekf_slam(
+    log: RobotLog,
+    cfg: MrclamConfig,
+    scfg: SlamConfig,
+    known: bool,
+    others: dict[int, Trajectory] | None = None,
+    calibration_pass: bool = False,
+) -> Trajectory:
     """Range-bearing EKF-SLAM; landmarks are not given (known: barcode = landmark key).
 
     ``others`` (cooperative mode): estimated trajectories of the other robots (subject ->
@@ -136,8 +146,13 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
         scales, factor = first.extra["calibration"], 0.25
     ts, v, w = segments(log, cfg.lag_s)
     meas = usable_measurements(log, cfg, cooperative=others is not None)
-    ekf = EkfSlam(scfg, *initial_pose(log, log.odom[0, 0]), scales=scales,
-                  scale_std_factor=factor, heading_drift_rad_per_m=cfg.heading_drift_rad_per_m)
+    ekf = EkfSlam(
+        scfg,
+        *initial_pose(log, log.odom[0, 0]),
+        scales=scales,
+        scale_std_factor=factor,
+        heading_drift_rad_per_m=cfg.heading_drift_rad_per_m,
+    )
     out = np.empty((len(ts) + len(meas), 7))
     n_out = 0
     mi = 0
@@ -151,8 +166,9 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
             for row in lm:
                 _observe(ekf, cfg, row, known)
         elif len(lm):
-            ekf.observe_frame([(r, b, measurement_cov(cfg, r)) for _, _, r, b in lm],
-                              t_s=float(lm[0, 0]))
+            ekf.observe_frame(
+                [(r, b, measurement_cov(cfg, r)) for _, _, r, b in lm], t_s=float(lm[0, 0])
+            )
         for row in rows[rows[:, 1] <= N_ROBOTS]:
             if others is not None and int(row[1]) in others:
                 ok = _observe_robot(ekf, cfg, row, others[int(row[1])])
@@ -195,25 +211,44 @@ def ekf_slam(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool,
             ekf.prune(t_now)
         record()
     out = out[:n_out]
-    extra = {"counts": dict(ekf.counts), "speed_scale": ekf.scales[0],
-             "turn_scale": ekf.scales[1], "landmarks": len(ekf.landmarks()),
-             "calibration": ekf.calibration, "robot_sightings": coop,
-             "nll": ekf.nll, "nll_count": ekf.nll_count,
-             # CPU time of this thread: the cost on a shared, loaded machine (wall time lies).
-             "cpu_s": time.thread_time() - c_start,
-             "landmark_map": {int(k): [float(a) for a in xy] for k, xy in ekf.landmarks().items()}}
-    return Trajectory(out[:, 0], out[:, 1], out[:, 2], out[:, 3],
-                      time.perf_counter() - t_start, extra, cov_xy=out[:, 4:7])
+    extra = {
+        "counts": dict(ekf.counts),
+        "speed_scale": ekf.scales[0],
+        "turn_scale": ekf.scales[1],
+        "landmarks": len(ekf.landmarks()),
+        "calibration": ekf.calibration,
+        "robot_sightings": coop,
+        "nll": ekf.nll,
+        "nll_count": ekf.nll_count,
+        # CPU time of this thread: the cost on a shared, loaded machine (wall time lies).
+        "cpu_s": time.thread_time() - c_start,
+        "landmark_map": {int(k): [float(a) for a in xy] for k, xy in ekf.landmarks().items()},
+    }
+    return Trajectory(
+        out[:, 0],
+        out[:, 1],
+        out[:, 2],
+        out[:, 3],
+        time.perf_counter() - t_start,
+        extra,
+        cov_xy=out[:, 4:7],
+    )
 
 
 def _observe(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray, known: bool) -> None:
     _, subj, r, b = row
-    ekf.observe(float(r), float(b), measurement_cov(cfg, float(r)),
-                key=int(subj) if known else None, t_s=float(row[0]))
+    ekf.observe(
+        float(r),
+        float(b),
+        measurement_cov(cfg, float(r)),
+        key=int(subj) if known else None,
+        t_s=float(row[0]),
+    )
 
 
-def _observe_robot(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray,
-                   other: Trajectory) -> bool | None:
+def _observe_robot(
+    ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray, other: Trajectory
+) -> bool | None:
     """Sighting of another robot at its estimated position; None when it has no estimate then."""
     t, _, r, b = (float(a) for a in row)
     if t < other.t[0] or t > other.t[-1]:
@@ -228,9 +263,14 @@ def _observe_robot(ekf: EkfSlam, cfg: MrclamConfig, row: np.ndarray,
     return ekf.counts["updated"] > before
 
 
-def estimate_lag(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool = True,
-                 lags_s=(0.0, 0.1, 0.2, 0.3, 0.4), window_s: float | None = None
-                 ) -> tuple[float, dict[float, float]]:
+def estimate_lag(
+    log: RobotLog,
+    cfg: MrclamConfig,
+    scfg: SlamConfig,
+    known: bool = True,
+    lags_s=(0.0, 0.1, 0.2, 0.3, 0.4),
+    window_s: float | None = None,
+) -> tuple[float, dict[float, float]]:
     """Command-to-motion lag that best predicts the robot's own landmark sightings.
 
     Runs EKF-SLAM once per candidate lag (on the first ``window_s`` seconds when given) and
@@ -244,8 +284,9 @@ def estimate_lag(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool
     part = log
     if window_s is not None:
         t_end = log.odom[0, 0] + window_s
-        part = replace(log, odom=log.odom[log.odom[:, 0] <= t_end],
-                       meas=log.meas[log.meas[:, 0] <= t_end])
+        part = replace(
+            log, odom=log.odom[log.odom[:, 0] <= t_end], meas=log.meas[log.meas[:, 0] <= t_end]
+        )
     scores: dict[float, float] = {}
     for lag in lags_s:
         tr = ekf_slam(part, replace(cfg, lag_s=float(lag)), scfg, known=known)
@@ -260,4 +301,3 @@ def estimate_lag(log: RobotLog, cfg: MrclamConfig, scfg: SlamConfig, known: bool
             vertex = b - 0.5 * ((b - a) ** 2 * (fb - fc) - (b - c) ** 2 * (fb - fa)) / den
             best = float(min(max(vertex, a), c))
     return best, scores
-

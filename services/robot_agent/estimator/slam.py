@@ -159,9 +159,17 @@ class ObserveResult:
 class EkfSlam:
     """EKF-SLAM over pose + odometry scales + point landmarks (range-bearing)."""
 
-    def __init__(self, cfg: SlamConfig, x_m: float, y_m: float, theta_rad: float,
-                 pose_std=(0.02, 0.02, 0.01), scales=(1.0, 1.0, 0.0), scale_std_factor=1.0,
-                 heading_drift_rad_per_m: float = 0.0):
+    def __init__(
+        self,
+        cfg: SlamConfig,
+        x_m: float,
+        y_m: float,
+        theta_rad: float,
+        pose_std=(0.02, 0.02, 0.01),
+        scales=(1.0, 1.0, 0.0),
+        scale_std_factor=1.0,
+        heading_drift_rad_per_m: float = 0.0,
+    ):
         """``scales``: initial (k_v, k_w, a), e.g. from an earlier calibration; their prior
         stds are the config's times ``scale_std_factor``. ``heading_drift_rad_per_m``: initial
         value of the odometry heading drift state c (its prior std is the config's)."""
@@ -172,13 +180,13 @@ class EkfSlam:
         self._x[:6] = [x_m, y_m, wrap(theta_rad), *scales]
         self._x[IC] = heading_drift_rad_per_m
         self._P[:3, :3] = np.diag(np.square(np.asarray(pose_std, float)))
-        f2 = scale_std_factor ** 2
-        self._P[3, 3] = cfg.speed_scale_std ** 2 * f2
-        self._P[4, 4] = cfg.turn_scale_std ** 2 * f2
-        self._P[5, 5] = cfg.turn_asym_std ** 2 * f2
-        self._P[IB, IB] = cfg.yaw_bias_std_rad ** 2
-        self._P[IBD, IBD] = cfg.yaw_drift_std_radps ** 2
-        self._P[IC, IC] = cfg.heading_drift_std_rad_per_m ** 2
+        f2 = scale_std_factor**2
+        self._P[3, 3] = cfg.speed_scale_std**2 * f2
+        self._P[4, 4] = cfg.turn_scale_std**2 * f2
+        self._P[5, 5] = cfg.turn_asym_std**2 * f2
+        self._P[IB, IB] = cfg.yaw_bias_std_rad**2
+        self._P[IBD, IBD] = cfg.yaw_drift_std_radps**2
+        self._P[IC, IC] = cfg.heading_drift_std_rad_per_m**2
         self._reject_streak = 0
         self.n = NR
         self.info: list[LandmarkInfo] = []
@@ -187,8 +195,16 @@ class EkfSlam:
         self.t_s = 0.0
         self.nll = 0.0  # see _lm_update
         self.nll_count = 0
-        self.counts = {"updated": 0, "new": 0, "reinit": 0, "rejected": 0, "ambiguous": 0,
-                       "full": 0, "pruned": 0, "lost": 0}
+        self.counts = {
+            "updated": 0,
+            "new": 0,
+            "reinit": 0,
+            "rejected": 0,
+            "ambiguous": 0,
+            "full": 0,
+            "pruned": 0,
+            "lost": 0,
+        }
 
     # -- read-out ---------------------------------------------------------------------------
     @property
@@ -240,12 +256,13 @@ class EkfSlam:
         for j, inf in enumerate(self.info):
             if inf.confirmed or not confirmed_only:
                 a = NR + 2 * j
-                out[inf.key] = self._x[a:a + 2].copy()
+                out[inf.key] = self._x[a : a + 2].copy()
         return out
 
     # -- prediction -------------------------------------------------------------------------
-    def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
-                         dt_s: float = 0.0) -> None:
+    def predict_odometry(
+        self, dx_m: float, dy_m: float, dtheta_rad: float, dt_s: float = 0.0
+    ) -> None:
         """Robot-frame increment at the step start, scaled by the estimated k_v, k_w +/- a."""
         cfg, x, P, n = self.cfg, self._x, self._P, self.n
         sgn = 1.0 if dtheta_rad >= 0.0 else -1.0
@@ -269,16 +286,20 @@ class EkfSlam:
         sx = cfg.trans_noise_frac * d
         sy = cfg.lateral_noise_frac * d
         st = cfg.rot_noise_frac * abs(et) + cfg.rot_per_m_rad * d
-        qt = cfg.trans_std_per_sqrt_s ** 2 * dt_s + cfg.trans_std_per_sqrt_m ** 2 * d + 1e-10
+        qt = cfg.trans_std_per_sqrt_s**2 * dt_s + cfg.trans_std_per_sqrt_m**2 * d + 1e-10
         sx2, sy2 = sx * sx + qt, sy * sy + qt
         Q = np.zeros((NR, NR))
         Q[0, 0] = c * c * sx2 + s * s * sy2
         Q[1, 1] = s * s * sx2 + c * c * sy2
         Q[0, 1] = Q[1, 0] = c * s * (sx2 - sy2)
-        Q[2, 2] = (st * st + cfg.rot_std_per_sqrt_s ** 2 * dt_s
-                   + cfg.rot_std_per_sqrt_rad ** 2 * abs(et) + 1e-10)
+        Q[2, 2] = (
+            st * st
+            + cfg.rot_std_per_sqrt_s**2 * dt_s
+            + cfg.rot_std_per_sqrt_rad**2 * abs(et)
+            + 1e-10
+        )
         if dt_s > 0.0:
-            q = cfg.scale_rw_per_sqrt_s ** 2 * dt_s
+            q = cfg.scale_rw_per_sqrt_s**2 * dt_s
             if P[3, 3] > 0:
                 Q[3, 3] = q
             for i in (4, 5):
@@ -299,8 +320,16 @@ class EkfSlam:
         self.predict_odometry(d * k * math.cos(half), d * k * math.sin(half), dth, dt_s)
 
     # -- generic sparse update --------------------------------------------------------------
-    def _update(self, idx: np.ndarray, Hs: np.ndarray, y: np.ndarray, R: np.ndarray,
-                gate: float | None, huber: float = 0.0, only: slice | None = None) -> float:
+    def _update(
+        self,
+        idx: np.ndarray,
+        Hs: np.ndarray,
+        y: np.ndarray,
+        R: np.ndarray,
+        gate: float | None,
+        huber: float = 0.0,
+        only: slice | None = None,
+    ) -> float:
         """EKF update with H nonzero only in columns ``idx``; returns NIS (before update).
         ``only``: update just these states and keep the others (a Schmidt "consider" update:
         the gain is zero elsewhere; the Joseph form below stays exact for any gain)."""
@@ -342,8 +371,7 @@ class EkfSlam:
         P[di] = np.maximum(P[di], self.cfg.min_var)
         self._since_sym = 0
 
-    def update_yaw(self, yaw_rad: float, std_rad: float | None = None,
-                   dt_s: float = 0.0) -> float:
+    def update_yaw(self, yaw_rad: float, std_rad: float | None = None, dt_s: float = 0.0) -> float:
         """Inertial world yaw (= theta + b); ``dt_s`` since the last one moves the offset b
         by its drift rate and random walk. Returns NIS."""
         cfg, x, P = self.cfg, self._x, self._P
@@ -357,14 +385,15 @@ class EkfSlam:
             x[IB] += dt_s * x[IBD]
             P[IB, :n] += dt_s * P[IBD, :n]
             P[:n, IB] += dt_s * P[:n, IBD]
-            P[IB, IB] += cfg.yaw_bias_rw_rad_per_sqrt_s ** 2 * dt_s
+            P[IB, IB] += cfg.yaw_bias_rw_rad_per_sqrt_s**2 * dt_s
         y = np.array([wrap(yaw_rad - x[2] - x[IB])])
-        return self._update(np.array([2, IB]), np.array([[1.0, 1.0]]), y,
-                            np.array([[std * std]]), None)
+        return self._update(
+            np.array([2, IB]), np.array([[1.0, 1.0]]), y, np.array([[std * std]]), None
+        )
 
     def _meas_cov(self, R) -> np.ndarray:
         if R is None:
-            return np.diag([self.cfg.range_std_m ** 2, self.cfg.bearing_std_rad ** 2])
+            return np.diag([self.cfg.range_std_m**2, self.cfg.bearing_std_rad**2])
         return np.asarray(R, dtype=float)
 
     def update_range_bearing(self, landmark_xy, r_m: float, bearing_rad: float, R=None) -> float:
@@ -378,12 +407,13 @@ class EkfSlam:
     # -- landmarks --------------------------------------------------------------------------
     def _lm_innovation(self, j: int, r: float, b: float):
         a = NR + 2 * j
-        zhat, Hp, Hl = range_bearing(self._x, self._x[a:a + 2])
+        zhat, Hp, Hl = range_bearing(self._x, self._x[a : a + 2])
         y = np.array([r - zhat[0], wrap(b - zhat[1])])
         return np.array([0, 1, 2, a, a + 1]), np.hstack([Hp, Hl]), y
 
-    def _lm_update(self, j: int, r: float, b: float, R: np.ndarray, gate: float | None,
-                   huber: float = 0.0) -> float:
+    def _lm_update(
+        self, j: int, r: float, b: float, R: np.ndarray, gate: float | None, huber: float = 0.0
+    ) -> float:
         """Sighting update of landmark j (iterated when ``iterations`` > 1); returns the NIS
         of the first linearisation, on which the gate and the Huber weight are decided."""
         idx, Hs, y = self._lm_innovation(j, r, b)
@@ -433,11 +463,11 @@ class EkfSlam:
         P[:n, :n] = self._P
         self._x, self._P = x, P
         xy, Jp, Jz = landmark_from_range_bearing(self._x, r, b)
-        self._x[n:n + 2] = xy
+        self._x[n : n + 2] = xy
         cross = Jp @ P[:3, :n]  # 2 x n
-        P[n:n + 2, :n] = cross
-        P[:n, n:n + 2] = cross.T
-        P[n:n + 2, n:n + 2] = Jp @ P[:3, :3] @ Jp.T + Jz @ R @ Jz.T
+        P[n : n + 2, :n] = cross
+        P[:n, n : n + 2] = cross.T
+        P[n : n + 2, n : n + 2] = Jp @ P[:3, :3] @ Jp.T + Jz @ R @ Jz.T
         self.n = n + 2
         self.slot[key] = len(self.info)
         self.info.append(LandmarkInfo(key, t_s, t_s))
@@ -447,7 +477,7 @@ class EkfSlam:
         """Drop a landmark and its rows/columns (O(n^2) copy; rare)."""
         j = self.slot.pop(key)
         a = NR + 2 * j
-        keep = np.r_[0:a, a + 2:self.n]
+        keep = np.r_[0:a, a + 2 : self.n]
         self._x = self._x[keep]
         self._P = np.ascontiguousarray(self._P[np.ix_(keep, keep)])
         self.info.pop(j)
@@ -458,8 +488,11 @@ class EkfSlam:
 
     def prune(self, t_s: float) -> None:
         """Remove tentative landmarks that were not confirmed in time."""
-        stale = [inf.key for inf in self.info
-                 if not inf.confirmed and t_s - inf.first_seen_s > self.cfg.tentative_timeout_s]
+        stale = [
+            inf.key
+            for inf in self.info
+            if not inf.confirmed and t_s - inf.first_seen_s > self.cfg.tentative_timeout_s
+        ]
         for k in stale:
             self.remove_landmark(k)
 
@@ -475,9 +508,9 @@ class EkfSlam:
             return False
         self._reject_streak = 0
         P = self._P
-        P[0, 0] += cfg.lost_inflate_m ** 2
-        P[1, 1] += cfg.lost_inflate_m ** 2
-        P[2, 2] += cfg.lost_inflate_rad ** 2
+        P[0, 0] += cfg.lost_inflate_m**2
+        P[1, 1] += cfg.lost_inflate_m**2
+        P[2, 2] += cfg.lost_inflate_rad**2
         self.counts["lost"] += 1
         return True
 
@@ -491,8 +524,14 @@ class EkfSlam:
         if inf.hits >= self.cfg.confirm_hits:
             inf.confirmed = True
 
-    def observe(self, r_m: float, bearing_rad: float, R=None, key: int | None = None,
-                t_s: float | None = None) -> ObserveResult:
+    def observe(
+        self,
+        r_m: float,
+        bearing_rad: float,
+        R=None,
+        key: int | None = None,
+        t_s: float | None = None,
+    ) -> ObserveResult:
         """Range-bearing sighting of a landmark whose position is estimated (SLAM).
 
         ``key`` given: known correspondence (e.g. a barcode); the sighting is still gated.
@@ -577,7 +616,7 @@ class EkfSlam:
             # A landmark whose predicted bearing is this uncertain cannot be told from its
             # neighbours (clusters, or the pose is lost): it is no candidate for a match.
             # It blocks a match or a new landmark where it may be (NaN: "cannot tell").
-            vague = S[:, 1, 1] > self.cfg.max_assoc_bearing_std_rad ** 2
+            vague = S[:, 1, 1] > self.cfg.max_assoc_bearing_std_rad**2
             plausible = (y[:, 0] ** 2 < 9.0 * S[:, 0, 0]) & (y[:, 1] ** 2 < 9.0 * S[:, 1, 1])
             d2 = np.where(vague, np.where(plausible, np.nan, np.inf), d2)
         return d2
@@ -606,8 +645,11 @@ class EkfSlam:
             D = np.where(vague, -1.0, D)
             big = 1e6
             rows, cols = linear_sum_assignment(np.where((D <= cfg.gate_chi2) & ~vague, D, big))
-            match = {int(i): int(j) for i, j in zip(rows, cols, strict=True)
-                     if D[i, j] <= cfg.gate_chi2 and not vague[i, j]}
+            match = {
+                int(i): int(j)
+                for i, j in zip(rows, cols, strict=True)
+                if D[i, j] <= cfg.gate_chi2 and not vague[i, j]
+            }
             taken = set(match.values())
             keys = [inf.key for inf in self.info]
             for i in range(len(obs)):
