@@ -39,7 +39,6 @@ from services.robot_agent.core import AgentCore  # noqa: E402
 from services.sim.config import SimConfig  # noqa: E402
 from services.sim.engine import Simulation  # noqa: E402
 from services.sim.service import SimService  # noqa: E402
-from shared import keys  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 from shared.session import BadInput  # noqa: E402
 
@@ -55,11 +54,25 @@ class _Bus:
         self.bytes = 0
 
     def route(self, key: str) -> list:
-        out = list(self.handlers.get(key, ()))
-        if key.rsplit("/", 1)[-1] in keys.SENSOR_KINDS:
-            rid = keys.robot_of(key)
-            out += self.handlers.get(keys.sensors_of(rid), [])
+        out = []
+        for pattern, handlers in self.handlers.items():
+            if _matches(pattern, key):
+                out += handlers
         return out
+
+
+def _matches(pattern: str, key: str) -> bool:
+    """Zenoh key expression match for the forms the services use: ``*`` is one chunk,
+    ``**`` any number of chunks."""
+
+    def rec(p: list[str], k: list[str]) -> bool:
+        if not p:
+            return not k
+        if p[0] == "**":
+            return any(rec(p[1:], k[i:]) for i in range(len(k) + 1))
+        return bool(k) and (p[0] == "*" or p[0] == k[0]) and rec(p[1:], k[1:])
+
+    return rec(pattern.split("/"), key.split("/"))
 
 
 class _Pub:
