@@ -89,6 +89,9 @@ def test_a_candidate_is_reported_after_confirmation_only():
     # One frame's blob elsewhere, never seen again, is forgotten.
     det.update(0.8, [_blob((3.0, 3.0))])
     assert det.update(3.0, []) == [] and len(det._candidates) == 0
+    # The first object seen again later is confirmed again, but it is not a new obstacle.
+    again = [det.update(5.0 + 0.1 * k, [_blob((1.05, 2.0))]) for k in range(3)]
+    assert len(again[-1]) == 1 and det.new_obstacles == [] and det.confirmed_count == 1
 
 
 def test_the_room_memory_samples_distinct_views_and_keeps_rare_colours_out():

@@ -381,7 +381,8 @@ class ObstacleDetector:
         self.stats = FrameStats()
         self.last_blobs: list[ObstacleBlob] = []
         self.new_obstacles: list[tuple[float, float]] = []  # first confirmed in the last update
-        self.confirmed_count = 0  # candidates confirmed so far
+        self.confirmed_count = 0  # distinct obstacles confirmed so far
+        self._reported: list[tuple[float, float]] = []
 
     def find(
         self,
@@ -528,10 +529,11 @@ class ObstacleDetector:
 
     @staticmethod
     def _blob_colours(rgb: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
-        """(n, 3) mean colour of each connected component, in 16 levels per channel."""
-        lab = labels.ravel()
+        """(n, 3) mean colour of each connected component, in 16 levels per channel (from
+        every other row and column: a mean needs no more, at a quarter of the cost)."""
+        lab = labels[::2, ::2].ravel()
         count = np.maximum(np.bincount(lab, minlength=n), 1)
-        flat = rgb.reshape(-1, 3)
+        flat = rgb[::2, ::2].reshape(-1, 3)
         return (
             np.stack([np.bincount(lab, flat[:, c], minlength=n) / count for c in range(3)], axis=1)
             / 16.0
@@ -564,6 +566,9 @@ class ObstacleDetector:
                 confirmed.append(b.xy)
                 if not c.reported:
                     c.reported = True
-                    self.confirmed_count += 1
-                    self.new_obstacles.append(b.xy)
+                    # New unless an earlier candidate was confirmed there (seen again later).
+                    if all(math.dist(b.xy, q) >= cfg.merge_m for q in self._reported):
+                        self.confirmed_count += 1
+                        self.new_obstacles.append(b.xy)
+                    self._reported.append(b.xy)
         return confirmed
