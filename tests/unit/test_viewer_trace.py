@@ -1,13 +1,16 @@
 """The viewer's input trace (NAO_VIEWER_TRACE): the pump writes every sample in handling
 order, read_trace gives them back and refuses a torn file, and the replay feeds them to the
-viewer's handlers into a recording with the same rows a live viewer writes."""
+viewer's handlers into a recording with the same rows a live viewer writes, also looped as a
+longer run (samples moved later each pass) with the process's memory sampled per pass."""
 
 from __future__ import annotations
 
 import io
+import json
 import threading
 import warnings
 
+import numpy as np
 import pytest
 import rerun.chunk as rrc
 
@@ -15,9 +18,9 @@ from services.viewer import entities as ent
 from services.viewer.config import ViewerConfig
 from services.viewer.pump import OrderedPump
 from services.viewer.replay import replay
-from services.viewer.trace import TraceError, read_trace, write_sample
+from services.viewer.trace import TraceError, read_trace, shifted, write_sample
 from shared import keys
-from shared.messages import ClockTick, PoseEstimate, TruthPose
+from shared.messages import Alert, CameraFrame, ClockTick, Hazard, ImuBatch, PoseEstimate, TruthPose
 from shared.scenario import DEFAULT_SCENARIO
 
 COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
@@ -71,3 +74,53 @@ def test_replay_writes_the_recording_and_measures_it(tmp_path):
     assert rows[f"/{ent.est_path('nao1')}"] == 8 + 1
     assert rows[f"/{ent.truth_path('nao1')}"] == 8 + 1
     assert rows[f"/{ent.pose('nao1')}"] == 20 + 1 + 1
+
+
+def test_shifted_moves_a_sample_later_in_the_run():
+    img = np.zeros((4, 6, 3), np.uint8)
+    frame = CameraFrame("nao1", 7, 0.35, 0.1, 0.2, 47.6, (0.0, 0.0, 0.5), img)
+    got = CameraFrame.decode(shifted(frame.encode(), 100, 5.0))
+    assert (got.tick, got.t_s) == (107, pytest.approx(5.35))
+    assert got.head_pitch_rad == pytest.approx(0.2)  # the rest as it was (float32 header)
+    imu = ImuBatch("nao1", 7, 0.35, [0.34, 0.35], [(0, 0, 0)] * 2, [(0, 0, 9.8)] * 2, 0, 0, 1)
+    got = ImuBatch.decode(shifted(imu.encode(), 100, 5.0))
+    assert got.tick == 107 and got.sample_t_s == pytest.approx([5.34, 5.35])
+    hz = Hazard("h1", "fire", "confirmed", 1, 2, [1, 0, 0, 1], 0.9, 2, ["nao1"], 0.5, 0.9, 3)
+    got = Hazard.decode(shifted(hz.encode(), 100, 5.0, 1000))
+    assert (got.first_seen_t_s, got.last_seen_t_s, got.revision) == (5.5, 5.9, 1003)
+    assert (got.x_m, got.y_m) == (1, 2)
+    gone = Alert("nao1", "a1", 1, 7, 0.35, "fire", 1, 2, [1, 0, 0, 1], 0.8, 3, "gone")
+    assert Alert.decode(shifted(gone.encode(), 100, 5.0)).missed_since_t_s == -1.0  # not given
+    assert json.loads(shifted(b"{}", 1, 1.0)) == {}
+    for bad in (b"[1]", b"\xff\x00junk", b"{trunc"):  # malformed samples stay malformed
+        assert shifted(bad, 1, 1.0) == bad
+
+
+def test_replay_loops_the_trace_later_each_time_and_samples_memory(tmp_path):
+    path = tmp_path / "run.bin"
+    with open(path, "wb") as f:
+        for k in range(40):
+            t = 0.05 * k
+            pose = PoseEstimate("nao1", k, t, t, 1.0, 0.0, COV3, 0.0)
+            write_sample(f, keys.pose("nao1"), pose.encode())
+            write_sample(f, keys.clock(), ClockTick(k, t, 0.05, final=k == 39).encode())
+    out = tmp_path / "loops.rrd"
+    cfg = ViewerConfig(out_path=str(out), optimize_on_close=False)
+    res = replay(path, cfg, DEFAULT_SCENARIO, loops=3)
+    assert res["loops"] == 3 and res["bad"] == 0
+    assert res["sim_s"] == pytest.approx(2 * 2.0 + 1.95)
+    assert res["counts"]["pose"] == 120
+    assert res["counts"]["clock"] == 120 - 2  # the final tick of the first passes left out
+    assert [t for t, _ in res["rss_mb_by_sim_s"]] == [2.0, 4.0, 6.0]
+    assert all(mb > 0 for _, mb in res["rss_mb_by_sim_s"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # streamed without footer, not compacted
+        chunks = list(rrc.RrdReader(out).stream().to_chunks())
+    est = [c.to_record_batch() for c in chunks if c.entity_path == f"/{ent.est_path('nao1')}"]
+    ticks = [
+        t for b in est if "LineStrips2D:strips" in b.schema.names for t in b["tick"].to_pylist()
+    ]
+    assert ticks == list(range(4, 120, 5))  # one path over the three passes, segments of 5
+    logs = [c.to_record_batch() for c in chunks if c.entity_path == f"/{ent.LOGS}/sim"]
+    finished = [row for b in logs for row in b["TextLog:text"].to_pylist()]
+    assert finished == [["run finished at tick 119"]]  # one final tick: the last pass's
