@@ -43,18 +43,15 @@ def cast(smap: SonarMap, pose, side: str, rays: int) -> float:
     """Minimum hit distance of a fan of ``rays`` rays across the cone (brute force)."""
     o = smap.origin(pose)
     a0, a1 = (pose[2] + e for e in smap.edges[side])
-    best = math.inf
-    for a in np.linspace(a0, a1, rays):
-        u = np.array([math.cos(a), math.sin(a)])
-        AO, D = smap.A - o, smap.D
-        den = u[0] * D[:, 1] - u[1] * D[:, 0]
-        with np.errstate(all="ignore"):
-            t = (AO[:, 0] * D[:, 1] - AO[:, 1] * D[:, 0]) / den
-            s = (AO[:, 0] * u[1] - AO[:, 1] * u[0]) / den
-        ok = (t > 0) & (s >= 0) & (s <= 1)
-        if ok.any():
-            best = min(best, float(t[ok].min()))
-    return best
+    a = np.linspace(a0, a1, rays)[:, None]
+    ux, uy = np.cos(a), np.sin(a)
+    AO, D = smap.A - o, smap.D
+    den = ux * D[:, 1] - uy * D[:, 0]
+    with np.errstate(all="ignore"):
+        t = (AO[:, 0] * D[:, 1] - AO[:, 1] * D[:, 0]) / den
+        s = (AO[:, 0] * uy - AO[:, 1] * ux) / den
+    t = np.where((t > 0) & (s >= 0) & (s <= 1), t, np.inf)
+    return float(t.min())
 
 
 def outside_obstacles(smap: SonarMap, pose) -> bool:
@@ -196,3 +193,57 @@ def test_misplaced_furniture_is_doubted_and_walls_still_used():
     assert est.sonar_distrusted == ["object/4"]
     assert est.sonar_stats["doubtful"] > 50 and est.sonar_stats["used"] > 300
     assert math.hypot(est.x_m - 1.5, est.y_m - 2.0) < 0.02
+
+
+def drive_with_sim_noise(seed: int, features=None, seconds: float = 60.0) -> float:
+    """The sim's noise models in a 4 x 4 room (odometry scale, per-step slip and heading
+    drift; inertial yaw with a drifting offset; sonar 0.01 + 0.01 r): average pose NEES at
+    1 Hz of the agent's estimator fusing odometry, yaw and sonar."""
+    from services.robot_agent.estimator.agent import FeatureSlamConfig
+
+    rng = np.random.default_rng(seed)
+    smap = room()
+    est = AgentEstimator(EkfConfig(), 2.0, 1.5, 0.3, features=features or FeatureSlamConfig())
+    x, y, th = 2.0, 1.5, 0.3
+    scale, drift = 1.0 + rng.normal(0, 0.04), 0.02 * rng.choice([-1.0, 1.0])
+    b, bdot = 0.0, 3e-4 * rng.choice([-1.0, 1.0])
+    dt, vals = 0.05, []
+    for k in range(int(seconds / dt)):
+        w = 0.35 if (x < 0.8 or x > 3.2 or y < 0.8 or y > 3.2) else 0.05
+        dx, dth = 0.1 * dt, w * dt
+        x, y, th = x + dx * math.cos(th), y + dx * math.sin(th), th + dth
+        t = (k + 1) * dt
+        z = rng.standard_normal(3)
+        est.predict_odometry(
+            dx * scale + z[0] * 0.05 * dx,
+            z[1] * 0.05 * dx,
+            dth + z[2] * 0.05 * abs(dth) + drift * dx,
+            t_s=t,
+        )
+        b += bdot * dt + rng.normal(0, 5e-4 * math.sqrt(dt))
+        est.update_yaw(th + b + rng.normal(0, 0.002))
+        if k % 2 == 0:
+            r = [cast(smap, (x, y, th), s, 13) for s in ("left", "right")]
+            r = [v + rng.standard_normal() * (0.01 + 0.01 * v) for v in r]
+            est.update_sonar(t, *(v if v < 2.55 else None for v in r), smap)
+        if k % 20 == 19 and t > 5.0:
+            e = est.pose - np.array([x, y, th])
+            e[2] = math.remainder(e[2], 2 * math.pi)
+            vals.append(float(e @ np.linalg.solve(est.cov, e)))
+    return float(np.mean(vals))
+
+
+def test_filter_is_consistent_under_the_sims_noise():
+    from services.robot_agent.estimator.agent import FeatureSlamConfig
+
+    nees = [drive_with_sim_noise(s, seconds=30.0) for s in range(3)]
+    # Average pose NEES of a consistent filter is 3 (3 dof); 25 samples per run.
+    assert 1.5 < np.mean(nees) < 4.5, nees
+    # The former odometry random walk (0.01 per sqrt m / rad) was over-cautious.
+    loose = FeatureSlamConfig(
+        trans_std_per_sqrt_m=0.01,
+        rot_std_per_sqrt_rad=0.01,
+        imu_yaw_white_std_rad=0.003,
+        imu_yaw_walk_rad_per_sqrt_s=7e-4,
+    )
+    assert np.mean([drive_with_sim_noise(s, loose, 30.0) for s in range(3)]) < np.mean(nees)

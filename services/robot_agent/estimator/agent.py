@@ -43,8 +43,11 @@ class FeatureSlamConfig:
     # Feature-map sightings a point needs before the EKF uses it (perception's confirmation).
     min_point_sightings: int = 2
     # Range std: constant part and the part growing with range^2 (camera pitch error).
+    # Measured spread of a point's sightings (slam_sim.py --replay --noise, 400 s trace):
+    # 0.034 m at 1.1 m, 0.058 m at 2-2.9 m; 0.03 r^2 (0.15 m at 2 m) made the filter
+    # under-confident. Kept above the spread: a point's own bias is not in it.
     range_std_m: float = 0.03
-    range_std_per_m2: float = 0.03
+    range_std_per_m2: float = 0.012
     # Bearing std of a floor point (pixel noise, head yaw error).
     bearing_std_rad: float = 0.02
     # Sightings farther than this are not used (their range is too pitch-sensitive).
@@ -62,14 +65,20 @@ class FeatureSlamConfig:
     # OdometryParams: 5 % per-step slip on both axes, a per-robot heading drift of 0.02 rad/m
     # estimated as a state instead of white noise, which under-covers a correlated error).
     lateral_noise_frac: float = 0.05
+    # Per-step fractions shrink with the step size: a rate-invariant random walk per sqrt(m)
+    # walked and per sqrt(rad) turned on top (the sim's slip is white per step: 0.01 was
+    # 8x its variance per metre and the filter under-confident; NEES on replays).
+    trans_std_per_sqrt_m: float = 0.002
+    rot_std_per_sqrt_rad: float = 0.002
     rot_per_m_rad: float = 0.005
     heading_drift_std_rad_per_m: float = 0.025
     # Inertial unit yaw: white noise (sim: 0.002 rad) around theta + b, with the offset b
     # drifting (sim: ~3e-4 rad/s, random walk 5e-4 rad/sqrt(s)); a drifting offset fused as an
-    # absolute yaw at 20 Hz made the filter overconfident in heading.
-    imu_yaw_white_std_rad: float = 0.003
+    # absolute yaw at 20 Hz made the filter overconfident in heading. With the sonar the
+    # sim's own values keep the heading NEES near 1 per component (0.003 / 7e-4: 0.3-0.6).
+    imu_yaw_white_std_rad: float = 0.002
     imu_yaw_drift_std_radps: float = 5e-4
-    imu_yaw_walk_rad_per_sqrt_s: float = 7e-4
+    imu_yaw_walk_rad_per_sqrt_s: float = 5e-4
     # Initial std of the offset beyond the start heading's own uncertainty (anchoring noise).
     imu_yaw_offset_std_rad: float = 0.004
     # Time between inertial readings (lockstep: one per 20 Hz tick).
@@ -91,9 +100,8 @@ def slam_config(ekf: EkfConfig, fc: FeatureSlamConfig) -> SlamConfig:
         rot_per_m_rad=fc.rot_per_m_rad,
         trans_std_per_sqrt_s=0.0,
         rot_std_per_sqrt_s=0.0,
-        # Per-step fractions shrink with the step size: keep a rate-invariant part too.
-        trans_std_per_sqrt_m=0.01,
-        rot_std_per_sqrt_rad=0.01,
+        trans_std_per_sqrt_m=fc.trans_std_per_sqrt_m,
+        rot_std_per_sqrt_rad=fc.rot_std_per_sqrt_rad,
         speed_scale_std=fc.speed_scale_std,
         turn_scale_std=fc.turn_scale_std,
         turn_asym_std=0.0,
