@@ -159,7 +159,16 @@ class FeatureMap:
         match = self._match(world[sel], desc[sel], (x, y))
         out: list[FeatureObservation] = []
         rel_l, rng_l = rel.tolist(), rng.tolist()  # Python floats: no numpy scalars per point
-        for k, pid in zip(sel.tolist(), match.tolist(), strict=True):
+        sel_l, match_l = sel.tolist(), match.tolist()
+        # Running means of the matched points in one array operation (each map point is
+        # matched at most once per frame, so the updates are independent).
+        hit = [j for j, pid in enumerate(match_l) if pid >= 0]
+        if hit:
+            rows = np.array([self._row[match_l[j]] for j in hit])
+            n = np.array([self.points[match_l[j]].sightings + 1 for j in hit], np.float64)
+            old = self._pos[rows]
+            self._pos[rows] = old + (world[sel[hit]] - old) / n[:, None]
+        for k, pid in zip(sel_l, match_l, strict=True):
             if pid < 0:
                 pid = self._next
                 self._next += 1
@@ -168,9 +177,8 @@ class FeatureMap:
             else:
                 p = self.points[pid]
                 p.sightings += 1
-                p.xy += (world[k] - p.xy) / p.sightings
+                p.xy[:] = self._pos[self._row[pid]]
                 p.last_t_s = t_s
-                self._pos[self._row[pid]] = p.xy
                 if p.sightings == cfg.confirm_sightings:
                     self.console.append(f"New feature detected at ({p.xy[0]:.2f}, {p.xy[1]:.2f})")
             out.append(
