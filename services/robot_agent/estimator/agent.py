@@ -226,22 +226,37 @@ class AgentEstimator(EkfSlam):
         return n + self._fuse_sonar(t_s, left_m, right_m, sonar_map)
 
     def _fuse_sonar(self, t_s: float, left_m, right_m, sonar_map: SonarMap) -> int:
-        n = 0
-        for side, z in (("left", left_m), ("right", right_m)):
-            if z is not None:
-                n += self._sonar_reading(side, float(z), sonar_map)
-        return n
-
-    def _sonar_reading(self, side: str, z: float, sonar_map: SonarMap) -> int:
         sc, g, st = self.scfg, sonar_map.geom, self.sonar_stats
-        st["readings"] += 1
-        if z <= g.sonar_min_range_m + sc.min_margin_m or z >= g.sonar_max_range_m - sc.max_margin_m:
-            st["limits"] += 1  # clipped at the minimum, or near the end of reach
+        todo = []
+        for side, z in (("left", left_m), ("right", right_m)):
+            if z is None:
+                continue
+            st["readings"] += 1
+            if (
+                z <= g.sonar_min_range_m + sc.min_margin_m
+                or z >= g.sonar_max_range_m - sc.max_margin_m
+            ):
+                st["limits"] += 1  # clipped at the minimum, or near the end of reach
+                continue
+            todo.append((side, float(z)))
+        if not todo:
             return 0
         if self._sonar_groups is None or len(self._sonar_groups) != len(sonar_map.group_names):
             self._sonar_groups = np.zeros((len(sonar_map.group_names), 2), int)  # used, refused
             self._sonar_out = np.zeros(len(sonar_map.group_names), bool)
-        pred = sonar_map.predict(self._x[:3], side, sc.use_furniture, self._sonar_out)
+        # Both cones predicted from the pose before either update (one vectorised pass); the
+        # second innovation is then moved by the first update (y -= H dx): a joint update.
+        x0 = self._x[:3].copy()
+        preds = sonar_map.predict_cones(
+            x0, tuple(side for side, _ in todo), sc.use_furniture, self._sonar_out
+        )
+        n = 0
+        for (_side, z), pred in zip(todo, preds, strict=True):
+            n += self._sonar_reading(z, pred, sonar_map, x0)
+        return n
+
+    def _sonar_reading(self, z: float, pred, sonar_map: SonarMap, x0: np.ndarray) -> int:
+        sc, g, st = self.scfg, sonar_map.geom, self.sonar_stats
         if pred.kind not in (PERP, EDGE) and not (sc.allow_vertex and pred.kind != "none"):
             st["vertex" if pred.kind == "vertex" else "no_surface"] += 1
             return 0
@@ -257,9 +272,10 @@ class AgentEstimator(EkfSlam):
             st["ambiguous"] += 1  # the minimum may come from another surface
             return 0
         sd = sc.std_m(pred.range_m)
-        nis = self._update(
-            np.arange(3), H, np.array([z - pred.range_m]), np.array([[sd * sd]]), sc.gate_chi2
-        )
+        dx = self._x[:3] - x0
+        dx[2] = math.remainder(dx[2], 2 * math.pi)
+        y = z - pred.range_m - float(pred.H @ dx)
+        nis = self._update(np.arange(3), H, np.array([y]), np.array([[sd * sd]]), sc.gate_chi2)
         grp = int(sonar_map.group[pred.face])
         counts = self._sonar_groups[grp]
         counts[int(nis > sc.gate_chi2)] += 1

@@ -177,32 +177,30 @@ class SonarMap:
         f = self.geom.sonar_forward_m
         return np.array([x + f * math.cos(th), y + f * math.sin(th)])
 
-    def face_ranges(self, pose, side: str, mask: np.ndarray | None = None):
-        """Per face: nearest distance in the cone (inf if none), the parameter s of the nearest
-        point on the face and its case code (0 perp, 1 edge a0, 2 edge a1, 3 vertex)."""
+    def face_ranges(self, pose, sides=("left", "right"), mask: np.ndarray | None = None):
+        """Per cone (rows, in ``sides`` order) and face (columns): the nearest distance in the
+        cone (inf if none), the parameter s of that point on the face and its case code
+        (0 perp, 1 edge a0, 2 edge a1, 3 vertex)."""
         th = float(pose[2])
         o = self.origin(pose)
-        a0, a1 = (th + e for e in self.edges[side])
-        u0 = np.array([math.cos(a0), math.sin(a0)])
-        u1 = np.array([math.cos(a1), math.sin(a1)])
+        a = np.array([[th + e for e in self.edges[side]] for side in sides])  # (k, 2)
         AO = self.A - o
-        m = len(self.A)
-        lo, hi = np.zeros(m), np.ones(m)
-        code_lo = np.full(m, 3)
-        code_hi = np.full(m, 3)
+        k, m = len(sides), len(self.A)
+        lo, hi = np.zeros((k, m)), np.ones((k, m))
+        code_lo = np.full((k, m), 3)
+        code_hi = np.full((k, m), 3)
         # Inside the cone: cross(u0, p - o) >= 0 and cross(u1, p - o) <= 0 (width < 180 deg);
         # each is linear in s along the face: c + s * g.
-        for u, sign, code in ((u0, 1.0, 1), (u1, -1.0, 2)):
-            c = sign * (u[0] * AO[:, 1] - u[1] * AO[:, 0])
-            g = sign * (u[0] * self.D[:, 1] - u[1] * self.D[:, 0])
+        for col, sign, code in ((0, 1.0, 1), (1, -1.0, 2)):
+            ux, uy = np.cos(a[:, col])[:, None], np.sin(a[:, col])[:, None]
+            c = sign * (ux * AO[:, 1] - uy * AO[:, 0])
+            g = sign * (ux * self.D[:, 1] - uy * self.D[:, 0])
             with np.errstate(divide="ignore", invalid="ignore"):
                 s0 = -c / g
-            up = g > 0  # c + s g >= 0  <=>  s >= s0
-            dn = g < 0  # s <= s0
-            new_lo = up & (s0 > lo)
+            new_lo = (g > 0) & (s0 > lo)  # c + s g >= 0  <=>  s >= s0
             lo = np.where(new_lo, s0, lo)
             code_lo = np.where(new_lo, code, code_lo)
-            new_hi = dn & (s0 < hi)
+            new_hi = (g < 0) & (s0 < hi)  # s <= s0
             hi = np.where(new_hi, s0, hi)
             code_hi = np.where(new_hi, code, code_hi)
             lo = np.where((g == 0) & (c < 0), np.inf, lo)  # parallel and outside
@@ -213,9 +211,9 @@ class SonarMap:
         sp = -np.sum(AO * self.D, axis=1) / self.L2
         s = np.clip(sp, lo, hi)
         code = np.where(sp <= lo, code_lo, np.where(sp >= hi, code_hi, 0))
-        P = self.A + s[:, None] * self.D
-        d = np.hypot(P[:, 0] - o[0], P[:, 1] - o[1])
-        d = np.where(ok, d, np.inf)
+        px = self.A[:, 0] + s * self.D[:, 0] - o[0]
+        py = self.A[:, 1] + s * self.D[:, 1] - o[1]
+        d = np.where(ok, np.hypot(px, py), np.inf)
         return d, s, code
 
     def predict(
@@ -225,21 +223,33 @@ class SonarMap:
         ``doubtful``: a boolean per object (group) that may not be where the plan says; its
         faces still hide what is behind them, and the nearest distance to any of them in the
         cone is reported (``doubtful_m``)."""
+        return self.predict_cones(pose, (side,), use_furniture, doubtful)[0]
+
+    def predict_cones(
+        self,
+        pose,
+        sides=("left", "right"),
+        use_furniture: bool = True,
+        doubtful: np.ndarray | None = None,
+    ) -> list[SonarPrediction]:
+        """:meth:`predict` of several cones from one pose in one vectorised pass."""
         mask = None if use_furniture else self.is_wall
-        d, s, code = self.face_ranges(pose, side, mask)
-        j = int(np.argmin(d)) if len(d) else -1
-        if j < 0 or not math.isfinite(d[j]):
-            return SonarPrediction(math.inf, np.zeros(3), NONE, -1, math.inf)
-        other = self.surface != self.surface[j]
-        second = float(d[other].min()) if other.any() else math.inf
-        doubt = math.inf
-        if doubtful is not None and doubtful.any():
-            dm = doubtful[self.group]
-            doubt = float(d[dm].min())
-        r = float(d[j])
-        kind = (PERP, EDGE, EDGE, VERTEX)[int(code[j])]
-        H = self._jacobian(pose, side, j, int(code[j]), r, float(s[j]))
-        return SonarPrediction(r, H, kind, j, second, doubt)
+        dd, ss, cc = self.face_ranges(pose, sides, mask)
+        dm = doubtful[self.group] if doubtful is not None and doubtful.any() else None
+        out = []
+        for side, d, s, code in zip(sides, dd, ss, cc, strict=True):
+            j = int(np.argmin(d)) if len(d) else -1
+            if j < 0 or not math.isfinite(d[j]):
+                out.append(SonarPrediction(math.inf, np.zeros(3), NONE, -1, math.inf))
+                continue
+            other = self.surface != self.surface[j]
+            second = float(d[other].min()) if other.any() else math.inf
+            doubt = float(d[dm].min()) if dm is not None else math.inf
+            r = float(d[j])
+            kind = (PERP, EDGE, EDGE, VERTEX)[int(code[j])]
+            H = self._jacobian(pose, side, j, int(code[j]), r, float(s[j]))
+            out.append(SonarPrediction(r, H, kind, j, second, doubt))
+        return out
 
     def _jacobian(self, pose, side: str, j: int, code: int, r: float, s: float) -> np.ndarray:
         th = float(pose[2])
