@@ -142,9 +142,8 @@ from services.robot_agent.perception.teammates import TeammateMask  # noqa: E402
 FAR = (20.0, 20.0)  # where the teammate stands when it is not part of the view
 
 
-@pytest.fixture(scope="module")
-def home():
-    sc = generator.generate(1)
+def _home(seed: int):
+    sc = generator.generate(seed)
     try:
         w = world_mod.build_world(sc, ["nao1", "nao2"])
         renderer = mujoco.Renderer(w.model, 240, 320)
@@ -152,6 +151,16 @@ def home():
         pytest.skip(f"cannot render: {exc}")
     yield sc, w, renderer, mujoco.MjData(w.model)
     renderer.close()
+
+
+@pytest.fixture(scope="module")
+def home():
+    yield from _home(1)  # carpet with inset squares; the book at (2.44, 1.36)
+
+
+@pytest.fixture(scope="module")
+def home3():
+    yield from _home(3)  # a wood floor; the book in the middle of the room, near the start
 
 
 def _render(home, xy, yaw, mate=FAR, mate_yaw=0.0):
@@ -210,6 +219,12 @@ def test_the_book_ahead_is_found_within_15_cm(home):
         assert last, f"no obstacle confirmed from {dist_m} m"
         errs = [math.dist(xy, book) for xy in found]
         assert max(errs) < 0.15, errs
+
+
+def test_the_book_on_a_wood_floor_is_found_within_15_cm(home3):
+    book = _obj(home3, "book-1").center_m
+    last, found = _walk(home3, (book[0] - 1.2, book[1] + 0.2), -0.15)
+    assert last and max(math.dist(xy, book) for xy in found) < 0.15, found
 
 
 def test_the_book_seen_across_the_view_is_found(home):
