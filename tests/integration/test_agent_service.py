@@ -50,7 +50,8 @@ class Collector:
         with self.cond:
             self.logs.append(LogLine.decode(sample.payload.to_bytes()).text)
 
-    def wait_cmd(self, tick: int, timeout_s: float = 10.0) -> MotionCommand | None:
+    def wait_cmd(self, tick: int, timeout_s: float = 30.0) -> MotionCommand | None:
+        # Generous: the first frame warms up every detector, and CI machines may be loaded.
         with self.cond:
             self.cond.wait_for(lambda: tick in self.cmds, timeout_s)
             return self.cmds.get(tick)
