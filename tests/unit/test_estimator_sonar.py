@@ -247,3 +247,18 @@ def test_filter_is_consistent_under_the_sims_noise():
         imu_yaw_walk_rad_per_sqrt_s=7e-4,
     )
     assert np.mean([drive_with_sim_noise(s, loose, 30.0) for s in range(3)]) < np.mean(nees)
+
+
+def test_confident_but_wrong_pose_is_recovered_from_the_walls():
+    # Pushed 0.3 m while it believes its pose to 2 cm: every wall reading fails the gate
+    # until the filter takes itself to be lost and widens its covariance.
+    smap = room()
+    truth = np.array([2.0, 1.5, 0.3])
+    runs = {}
+    for lost in (40, 0):
+        cfg = SonarUpdateConfig(enabled=True, lost_after_rejects=lost)
+        est = AgentEstimator(EkfConfig(), 2.3, 1.2, 0.3, pose_std=(0.02, 0.02, 0.01), sonar=cfg)
+        pose = simulate(est, truth, smap, 400, np.random.default_rng(5), sonar_map=smap)
+        runs[lost] = (math.hypot(*(est.pose[:2] - pose[:2])), est.sonar_stats["lost"])
+    assert runs[40][0] < 0.05 and runs[40][1] >= 1
+    assert runs[0][0] > 0.2

@@ -150,6 +150,7 @@ class AgentEstimator(EkfSlam):
         self._sonar_groups: np.ndarray | None = None
         self._sonar_out: np.ndarray | None = None
         self.sonar_distrusted: list[str] = []
+        self._sonar_streak = 0  # wall readings refused in a row
         self.sonar_stats = {
             "readings": 0,
             "used": 0,
@@ -158,6 +159,7 @@ class AgentEstimator(EkfSlam):
             "vertex": 0,
             "no_surface": 0,
             "doubtful": 0,
+            "lost": 0,
             "limits": 0,
         }
         self.frame_stats = {"frames": 0, "used": 0, "accepted": 0, "evicted": 0}
@@ -281,6 +283,17 @@ class AgentEstimator(EkfSlam):
         counts[int(nis > sc.gate_chi2)] += 1
         if nis > sc.gate_chi2:
             st["rejected"] += 1
+            # Only echoes beyond the planned wall count: an unplanned object (a robot, a
+            # person standing in front) only ever shortens a reading.
+            if sonar_map.is_wall[pred.face] and sc.lost_after_rejects > 0 and y > 0.0:
+                self._sonar_streak += 1
+                if self._sonar_streak >= sc.lost_after_rejects:
+                    self._sonar_streak = 0
+                    P = self._P
+                    P[0, 0] += sc.lost_inflate_m**2
+                    P[1, 1] += sc.lost_inflate_m**2
+                    P[2, 2] += sc.lost_inflate_rad**2
+                    st["lost"] += 1
             if (
                 not sonar_map.is_wall[pred.face]
                 and counts[1] >= sc.distrust_rejects
@@ -290,6 +303,7 @@ class AgentEstimator(EkfSlam):
                 self.sonar_distrusted.append(sonar_map.group_names[grp])
             return 0
         st["used"] += 1
+        self._sonar_streak = 0
         return 1
 
     def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:

@@ -58,6 +58,13 @@ class SonarUpdateConfig:
     # its readings, it is doubted for good: no reading is used that it may have echoed, i.e.
     # with its planned faces in the cone less than ``doubt_margin_m`` beyond the prediction.
     distrust_rejects: int = 10
+    # Wall readings refused for echoing from beyond the wall, this many with none used in
+    # between: the pose, not the walls, is taken to be wrong (a push, a slip) and its
+    # covariance grows by these stds so that the walls can pull it back; 0 disables. (An
+    # unplanned object only shortens readings: it cannot trigger this.)
+    lost_after_rejects: int = 40
+    lost_inflate_m: float = 0.15
+    lost_inflate_rad: float = 0.05
     distrust_fraction: float = 0.2
     doubt_margin_m: float = 0.5
     # Readings this close to the sonar's limits are clipped or missing: not used.
@@ -75,6 +82,8 @@ class SonarUpdateConfig:
             "max_margin_m",
             "distrust_fraction",
             "doubt_margin_m",
+            "lost_inflate_m",
+            "lost_inflate_rad",
         ):
             check(
                 math.isfinite(getattr(self, name)) and getattr(self, name) >= 0,
