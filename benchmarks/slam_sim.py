@@ -18,7 +18,12 @@ the environment every agent estimator writes its inputs to DIR; then
 feeds them to a fresh AgentEstimator (FeatureSlamConfig fields overridden by ``--set``) and
 reports ATE of its 1 Hz history, NEES and ms/frame; ``--noise`` also prints the feature
 sightings' range/bearing error against range (world points from truth, by point id), the
-data behind the range-noise model.
+data behind the range-noise model. ``--sonar`` fuses the traced sonar readings against the
+run's plan (scenario.toml in RUN; without it the replay ignores them, as the filter did
+before the sonar update); ``--sonar-noise`` prints the sonar residuals against the plan's
+prediction from the true pose, per case (perp/edge/vertex, wall/furniture) and range.
+``--set sonar.FIELD=V`` overrides SonarUpdateConfig, ``--set ekf.FIELD=V`` EkfConfig and
+``--set pose_std=a,b,c`` the start pose std.
 """
 
 from __future__ import annotations

@@ -262,3 +262,23 @@ def test_confident_but_wrong_pose_is_recovered_from_the_walls():
         runs[lost] = (math.hypot(*(est.pose[:2] - pose[:2])), est.sonar_stats["lost"])
     assert runs[40][0] < 0.05 and runs[40][1] >= 1
     assert runs[0][0] > 0.2
+
+
+def test_agent_core_fuses_sonar_against_its_plan():
+    from services.robot_agent.config import AgentConfig
+    from services.robot_agent.core import AgentCore
+    from shared.messages import OdometryIncrement, SonarReading
+
+    plan = load_scenario(DEFAULT_SCENARIO).plan("nao1")
+    # The robot believes it starts 5 cm north of where it stands (1.0, 1.0), facing the
+    # south wall (0.95 m from its sonar): the sonar pulls the estimate back.
+    core = AgentCore("nao1", AgentConfig(), (1.0, 1.05), -math.pi / 2, plan)
+    core.ekf._P[1, 1] = 0.05**2  # as unsure as it is wrong
+    true_pose = (1.0, 1.0, -math.pi / 2)
+    for k in range(1, 41):
+        core.on_odometry(OdometryIncrement("nao1", k, k * 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        if k % 2 == 0:
+            r = [cast(core.sonar_map, true_pose, s, 13) for s in ("left", "right")]
+            core.on_sonar(SonarReading("nao1", k, k * 0.05, *(v if v < 2.55 else None for v in r)))
+    assert core.ekf.sonar_stats["used"] >= 10
+    assert abs(core.ekf.y_m - 1.0) < 0.01
