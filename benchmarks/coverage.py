@@ -47,9 +47,20 @@ def parse_seeds(text: str) -> list[int]:
 
 def run_one(name: str, scenario: Path, duration_s: float, out: Path, viewer: bool) -> dict:
     run_dir = out / name
-    argv = [sys.executable, "-m", "deploy.supervisor", "--scenario", str(scenario),
-            "--duration", str(duration_s), "--out", str(run_dir), "--no-progress",
-            "--router-endpoint", f"tcp/127.0.0.1:{free_port()}"]
+    argv = [
+        sys.executable,
+        "-m",
+        "deploy.supervisor",
+        "--scenario",
+        str(scenario),
+        "--duration",
+        str(duration_s),
+        "--out",
+        str(run_dir),
+        "--no-progress",
+        "--router-endpoint",
+        f"tcp/127.0.0.1:{free_port()}",
+    ]
     if not viewer:
         argv.append("--no-viewer")
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
@@ -57,8 +68,12 @@ def run_one(name: str, scenario: Path, duration_s: float, out: Path, viewer: boo
     proc = subprocess.run(argv, env=env, capture_output=True, text=True)
     wall = time.monotonic() - t0
     if proc.returncode != 0:
-        return {"name": name, "error": f"exit {proc.returncode}", "stderr": proc.stderr[-2000:],
-                "wall_s": round(wall, 1)}
+        return {
+            "name": name,
+            "error": f"exit {proc.returncode}",
+            "stderr": proc.stderr[-2000:],
+            "wall_s": round(wall, 1),
+        }
     return collect(name, run_dir, duration_s, wall)
 
 
@@ -68,15 +83,22 @@ def collect(name: str, run_dir: Path, duration_s: float | None, wall: float | No
     if not metrics_path.is_file():
         return {"name": name, "error": "no metrics.json", "wall_s": wall}
     m = json.loads(metrics_path.read_text())
-    robots = {rid: {k: r.get(k) for k in (*FIELDS, "coverage_over_time")}
-              for rid, r in m.get("robots", {}).items()}
+    robots = {
+        rid: {k: r.get(k) for k in (*FIELDS, "coverage_over_time")}
+        for rid, r in m.get("robots", {}).items()
+    }
     stats = run_dir / "sim_stats.json"
     sim = json.loads(stats.read_text()) if stats.is_file() else {}
     for rid, r in robots.items():
         r["contact_ticks"] = sim.get("contact_ticks", {}).get(rid)
         r["object_clearance"] = object_clearance(run_dir, rid)
-    return {"name": name, "run_dir": str(run_dir), "duration_s": duration_s,
-            "wall_s": None if wall is None else round(wall, 1), "robots": robots}
+    return {
+        "name": name,
+        "run_dir": str(run_dir),
+        "duration_s": duration_s,
+        "wall_s": None if wall is None else round(wall, 1),
+        "robots": robots,
+    }
 
 
 def object_clearance(run_dir: Path, rid: str) -> dict | None:
@@ -92,39 +114,61 @@ def object_clearance(run_dir: Path, rid: str) -> dict | None:
 
     sc = load_scenario(run_dir / "scenario.toml")
     t = np.loadtxt(truth, ndmin=2)
-    gaps = {o.name: round(float(np.hypot(t[:, 1] - o.center_m[0], t[:, 2] - o.center_m[1]).min()
-                                - NAO.body_radius_m - o.radius_m), 3) for o in sc.objects}
+    gaps = {
+        o.name: round(
+            float(
+                np.hypot(t[:, 1] - o.center_m[0], t[:, 2] - o.center_m[1]).min()
+                - NAO.body_radius_m
+                - o.radius_m
+            ),
+            3,
+        )
+        for o in sc.objects
+    }
     return dict(sorted(gaps.items(), key=lambda kv: kv[1])[:3])
 
 
 def summarize(results: list[dict], prefix: str) -> dict:
-    rows = [r for res in results if res["name"].startswith(prefix) and "robots" in res
-            for r in res["robots"].values()]
+    rows = [
+        r
+        for res in results
+        if res["name"].startswith(prefix) and "robots" in res
+        for r in res["robots"].values()
+    ]
 
     def mean(k):
         vals = [r[k] for r in rows if r.get(k) is not None]
         return round(sum(vals) / len(vals), 4) if vals else None
 
-    return {"robots": len(rows), "mean_coverage": mean("coverage"),
-            "mean_occupancy_accuracy": mean("occupancy_accuracy"),
-            "total_collisions": sum(r.get("collisions") or 0 for r in rows),
-            "reached_90": sum(1 for r in rows if r.get("time_to_90_coverage_s") is not None)}
+    return {
+        "robots": len(rows),
+        "mean_coverage": mean("coverage"),
+        "mean_occupancy_accuracy": mean("occupancy_accuracy"),
+        "total_collisions": sum(r.get("collisions") or 0 for r in rows),
+        "reached_90": sum(1 for r in rows if r.get("time_to_90_coverage_s") is not None),
+    }
 
 
 def print_table(results: list[dict]) -> None:
-    print(f"{'run':<14}{'robot':<8}{'coverage':>9}{'t90 [s]':>9}{'accuracy':>9}{'coll':>6}"
-          f"{'dist [m]':>9}{'wall [s]':>9}")
+    print(
+        f"{'run':<14}{'robot':<8}{'coverage':>9}{'t90 [s]':>9}{'accuracy':>9}{'coll':>6}"
+        f"{'dist [m]':>9}{'wall [s]':>9}"
+    )
     for res in results:
         if "robots" not in res:
             print(f"{res['name']:<14}{'-':<8} {res['error']}")
             continue
         for rid, r in res["robots"].items():
+
             def f(v, fmt):
                 return format(v, fmt) if v is not None else "-"
-            print(f"{res['name']:<14}{rid:<8}{f(r['coverage'], '.3f'):>9}"
-                  f"{f(r['time_to_90_coverage_s'], '.0f'):>9}{f(r['occupancy_accuracy'], '.3f'):>9}"
-                  f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{f(res['wall_s'], '.0f'):>9}"
-                  f"  {r.get('object_clearance')}")
+
+            print(
+                f"{res['name']:<14}{rid:<8}{f(r['coverage'], '.3f'):>9}"
+                f"{f(r['time_to_90_coverage_s'], '.0f'):>9}{f(r['occupancy_accuracy'], '.3f'):>9}"
+                f"{f(r['collisions'], 'd'):>6}{f(r['distance_m'], '.1f'):>9}{f(res['wall_s'], '.0f'):>9}"
+                f"  {r.get('object_clearance')}"
+            )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -136,14 +180,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--viewer", action="store_true", help="also record (slower)")
     p.add_argument("--out", type=Path, default=None, help="runs go here (default: a temp dir)")
     p.add_argument("--json", type=Path, default=None, help="write the results here")
-    p.add_argument("--from-runs", type=Path, default=None,
-                   help="do not run: score the run folders run_seed<N> already in this folder "
-                        "(e.g. the --work folder of benchmarks/hazards.py, which runs the same "
-                        "supervisor on the same generated homes)")
+    p.add_argument(
+        "--from-runs",
+        type=Path,
+        default=None,
+        help="do not run: score the run folders run_seed<N> already in this folder "
+        "(e.g. the --work folder of benchmarks/hazards.py, which runs the same "
+        "supervisor on the same generated homes)",
+    )
     a = p.parse_args(argv)
     if a.from_runs:
-        results = [collect(f"seed{seed}", a.from_runs / f"run_seed{seed}", None, None)
-                   for seed in parse_seeds(a.seeds)]
+        results = [
+            collect(f"seed{seed}", a.from_runs / f"run_seed{seed}", None, None)
+            for seed in parse_seeds(a.seeds)
+        ]
         report = {"results": results, "generated": summarize(results, "seed")}
         print_table(results)
         print(json.dumps({"generated": report["generated"]}, indent=2))
@@ -161,8 +211,11 @@ def main(argv: list[str] | None = None) -> int:
         path.write_text(generate(seed).to_toml())
         results.append(run_one(f"seed{seed}", path, a.generated_duration, out, a.viewer))
         print_table(results[-1:])
-    report = {"results": results, "default": summarize(results, "default"),
-              "generated": summarize(results, "seed")}
+    report = {
+        "results": results,
+        "default": summarize(results, "default"),
+        "generated": summarize(results, "seed"),
+    }
     print()
     print_table(results)
     print(json.dumps({"default": report["default"], "generated": report["generated"]}, indent=2))

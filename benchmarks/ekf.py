@@ -49,7 +49,7 @@ def bench(n_lm: int, reps: int, rng: np.random.Generator) -> dict:
         state["i"] += 1
         j = ekf.slot[k]
         a = NR + 2 * j
-        z, _, _ = range_bearing(ekf.state, ekf.state[a:a + 2])
+        z, _, _ = range_bearing(ekf.state, ekf.state[a : a + 2])
         ekf.observe(z[0] + 0.01, z[1] + 0.001, key=k, t_s=1.0)
 
     t_ours = _time(ours, reps)
@@ -59,17 +59,17 @@ def bench(n_lm: int, reps: int, rng: np.random.Generator) -> dict:
     fp = ExtendedKalmanFilter(dim_x=n, dim_z=2)
     fp.x = ekf.state.copy()
     fp.P = ekf.covariance
-    R = np.diag([0.1 ** 2, 0.02 ** 2])
+    R = np.diag([0.1**2, 0.02**2])
 
     def hj(x, a):
-        _, Hp, Hl = range_bearing(x, x[a:a + 2])
+        _, Hp, Hl = range_bearing(x, x[a : a + 2])
         H = np.zeros((2, len(x)))
         H[:, :3] = Hp
-        H[:, a:a + 2] = Hl
+        H[:, a : a + 2] = Hl
         return H
 
     def hx(x, a):
-        return range_bearing(x, x[a:a + 2])[0]
+        return range_bearing(x, x[a : a + 2])[0]
 
     def resid(z, zh):
         return np.array([z[0] - zh[0], wrap(z[1] - zh[1])])
@@ -78,13 +78,25 @@ def bench(n_lm: int, reps: int, rng: np.random.Generator) -> dict:
         a = NR + 2 * (state["i"] % n_lm)
         state["i"] += 1
         z = hx(fp.x, a)
-        fp.update(np.array([z[0] + 0.01, z[1] + 0.001]), hj, hx, R=R, args=(a,),
-                  hx_args=(a,), residual=resid)
+        fp.update(
+            np.array([z[0] + 0.01, z[1] + 0.001]),
+            hj,
+            hx,
+            R=R,
+            args=(a,),
+            hx_args=(a,),
+            residual=resid,
+        )
 
     t_naive = _time(naive, max(3, reps // 10 if n_lm > 100 else reps))
-    return {"landmarks": n_lm, "state_dim": n, "ours_update_ms": 1e3 * t_ours,
-            "ours_predict_ms": 1e3 * t_pred, "filterpy_update_ms": 1e3 * t_naive,
-            "speedup": t_naive / t_ours}
+    return {
+        "landmarks": n_lm,
+        "state_dim": n,
+        "ours_update_ms": 1e3 * t_ours,
+        "ours_predict_ms": 1e3 * t_pred,
+        "filterpy_update_ms": 1e3 * t_naive,
+        "speedup": t_naive / t_ours,
+    }
 
 
 def main(argv=None) -> int:
@@ -95,11 +107,15 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     rng = np.random.default_rng(0)
     rows = [bench(n, args.reps, rng) for n in args.landmarks]
-    print(f"{'landmarks':>9} {'dim':>5} {'ours upd ms':>12} {'ours pred ms':>13} "
-          f"{'filterpy upd ms':>16} {'speedup':>8}")
+    print(
+        f"{'landmarks':>9} {'dim':>5} {'ours upd ms':>12} {'ours pred ms':>13} "
+        f"{'filterpy upd ms':>16} {'speedup':>8}"
+    )
     for r in rows:
-        print(f"{r['landmarks']:>9} {r['state_dim']:>5} {r['ours_update_ms']:>12.3f} "
-              f"{r['ours_predict_ms']:>13.3f} {r['filterpy_update_ms']:>16.3f} {r['speedup']:>8.1f}")
+        print(
+            f"{r['landmarks']:>9} {r['state_dim']:>5} {r['ours_update_ms']:>12.3f} "
+            f"{r['ours_predict_ms']:>13.3f} {r['filterpy_update_ms']:>16.3f} {r['speedup']:>8.1f}"
+        )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(rows, indent=2))

@@ -47,7 +47,7 @@ def free_port() -> int:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """"1-10" -> [1..10]; "1,3,5" and "2" also work."""
+    """ "1-10" -> [1..10]; "1,3,5" and "2" also work."""
     out: list[int] = []
     for part in text.split(","):
         a, _, b = part.strip().partition("-")
@@ -57,14 +57,27 @@ def parse_seeds(text: str) -> list[int]:
 
 def run_system(scenario_path: Path, out_dir: Path, duration_s: float, timeout_s: float) -> dict:
     """Run the supervisor on one scenario; returns {returncode, wall_s}."""
-    cmd = [sys.executable, "-m", "deploy.supervisor", "--scenario", str(scenario_path),
-           "--duration", str(duration_s), "--out", str(out_dir),
-           "--router-endpoint", f"tcp/127.0.0.1:{free_port()}", "--no-progress", "--no-viewer"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "deploy.supervisor",
+        "--scenario",
+        str(scenario_path),
+        "--duration",
+        str(duration_s),
+        "--out",
+        str(out_dir),
+        "--router-endpoint",
+        f"tcp/127.0.0.1:{free_port()}",
+        "--no-progress",
+        "--no-viewer",
+    ]
     env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     t0 = time.monotonic()
     with open(out_dir.parent / f"{out_dir.name}.log", "w") as log:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
         try:
             rc = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
@@ -78,11 +91,18 @@ def confusions(hazards: list[dict], sc: Scenario, radius_m: float = HAZARD_MATCH
     fires = [(h["x_m"], h["y_m"]) for h in live if h["hazard_type"] == "fire"]
     true_fires = [t.position_m for t in sc.hazards if t.type == "fire"]
     reds = [o.center_m for o in sc.objects if o.kind == "red_box"]
-    red_as_fire = sum(1 for f in fires if any(math.dist(f, r) <= radius_m for r in reds)
-                      and not any(math.dist(f, t) <= radius_m for t in true_fires))
+    red_as_fire = sum(
+        1
+        for f in fires
+        if any(math.dist(f, r) <= radius_m for r in reds)
+        and not any(math.dist(f, t) <= radius_m for t in true_fires)
+    )
     fire_missed = sum(1 for t in true_fires if not any(math.dist(f, t) <= radius_m for f in fires))
-    return {"red_as_fire": red_as_fire, "fire_missed": fire_missed,
-            "fire_red_confusions": red_as_fire + fire_missed}
+    return {
+        "red_as_fire": red_as_fire,
+        "fire_missed": fire_missed,
+        "fire_red_confusions": red_as_fire + fire_missed,
+    }
 
 
 def score(hazards: list[dict], sc: Scenario) -> dict:
@@ -113,7 +133,10 @@ def aggregate(results: list[dict]) -> dict:
         pc["median_position_error_m"] = float(np.median(e)) if e else None
         pc["p90_position_error_m"] = float(np.percentile(e, 90)) if e else None
     return {
-        "scenarios": len(results), "truth": truth, "matched": tp, "false_positives": fp,
+        "scenarios": len(results),
+        "truth": truth,
+        "matched": tp,
+        "false_positives": fp,
         "registry_duplicates": sum(r["registry_duplicates"] for r in results),
         "precision": tp / (tp + fp) if tp + fp else None,
         "recall": tp / truth if truth else None,
@@ -131,28 +154,40 @@ def _f(v, nd=2) -> str:
 
 
 def print_table(agg: dict, per_scenario: dict) -> None:
-    print(f"{'scenario':<22} {'truth':>5} {'found':>5} {'FP':>3} {'dup':>3} {'prec':>5} "
-          f"{'recall':>6} {'fire/red':>8} {'med m':>6} {'p90 m':>6}")
+    print(
+        f"{'scenario':<22} {'truth':>5} {'found':>5} {'FP':>3} {'dup':>3} {'prec':>5} "
+        f"{'recall':>6} {'fire/red':>8} {'med m':>6} {'p90 m':>6}"
+    )
     for name, r in per_scenario.items():
         if "error" in r:
             print(f"{name:<22} {r['error']}")
             continue
-        print(f"{name:<22} {r['truth']:>5} {r['matched']:>5} {r['false_positives']:>3} "
-              f"{r['registry_duplicates']:>3} {_f(r['precision']):>5} {_f(r['recall']):>6} "
-              f"{r['fire_red_confusions']:>8} {_f(r['median_position_error_m']):>6} "
-              f"{_f(r['p90_position_error_m']):>6}")
-    print(f"{'ALL':<22} {agg['truth']:>5} {agg['matched']:>5} {agg['false_positives']:>3} "
-          f"{agg['registry_duplicates']:>3} {_f(agg['precision']):>5} {_f(agg['recall']):>6} "
-          f"{agg['fire_red_confusions']:>8} {_f(agg['median_position_error_m']):>6} "
-          f"{_f(agg['p90_position_error_m']):>6}")
-    print(f"\n{'class':<22} {'truth':>5} {'rep':>5} {'hit':>5} {'prec':>5} {'recall':>6} "
-          f"{'med m':>6} {'p90 m':>6}")
+        print(
+            f"{name:<22} {r['truth']:>5} {r['matched']:>5} {r['false_positives']:>3} "
+            f"{r['registry_duplicates']:>3} {_f(r['precision']):>5} {_f(r['recall']):>6} "
+            f"{r['fire_red_confusions']:>8} {_f(r['median_position_error_m']):>6} "
+            f"{_f(r['p90_position_error_m']):>6}"
+        )
+    print(
+        f"{'ALL':<22} {agg['truth']:>5} {agg['matched']:>5} {agg['false_positives']:>3} "
+        f"{agg['registry_duplicates']:>3} {_f(agg['precision']):>5} {_f(agg['recall']):>6} "
+        f"{agg['fire_red_confusions']:>8} {_f(agg['median_position_error_m']):>6} "
+        f"{_f(agg['p90_position_error_m']):>6}"
+    )
+    print(
+        f"\n{'class':<22} {'truth':>5} {'rep':>5} {'hit':>5} {'prec':>5} {'recall':>6} "
+        f"{'med m':>6} {'p90 m':>6}"
+    )
     for cls, c in agg["per_class"].items():
-        print(f"{cls:<22} {c['truth']:>5} {c['reported']:>5} {c['matched']:>5} "
-              f"{_f(c['precision']):>5} {_f(c['recall']):>6} {_f(c['median_position_error_m']):>6} "
-              f"{_f(c['p90_position_error_m']):>6}")
-    print(f"\nfire/red confusions: {agg['fire_red_confusions']} "
-          f"(red_as_fire {agg['red_as_fire']}, fire_missed {agg['fire_missed']})")
+        print(
+            f"{cls:<22} {c['truth']:>5} {c['reported']:>5} {c['matched']:>5} "
+            f"{_f(c['precision']):>5} {_f(c['recall']):>6} {_f(c['median_position_error_m']):>6} "
+            f"{_f(c['p90_position_error_m']):>6}"
+        )
+    print(
+        f"\nfire/red confusions: {agg['fire_red_confusions']} "
+        f"(red_as_fire {agg['red_as_fire']}, fire_missed {agg['fire_missed']})"
+    )
 
 
 def main(argv=None) -> int:
@@ -160,9 +195,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="", help="generated homes, e.g. 1-10 or 1,4,7")
     ap.add_argument("--scenario", action="append", default=[], help="a scenario TOML (repeatable)")
     ap.add_argument("--duration", type=float, default=120.0, help="sim seconds per run")
-    ap.add_argument("--work", default="", help="folder for scenarios and run folders (default: temp)")
-    ap.add_argument("--rescore", action="store_true",
-                    help="do not run: score the run folders already in --work")
+    ap.add_argument(
+        "--work", default="", help="folder for scenarios and run folders (default: temp)"
+    )
+    ap.add_argument(
+        "--rescore", action="store_true", help="do not run: score the run folders already in --work"
+    )
     ap.add_argument("--json", default="")
     args = ap.parse_args(argv)
     work = Path(args.work or tempfile.mkdtemp(prefix="hazards_bench_"))
@@ -193,8 +231,11 @@ def main(argv=None) -> int:
         r.update(info)
         r["false_reports"] = _false_reports(json.loads(hz_path.read_text()), r)
         per_scenario[name] = r
-        print(f"[{name}] {r['matched']}/{r['truth']} found, {r['false_positives']} false, "
-              f"wall {info['wall_s']} s", flush=True)
+        print(
+            f"[{name}] {r['matched']}/{r['truth']} found, {r['false_positives']} false, "
+            f"wall {info['wall_s']} s",
+            flush=True,
+        )
     ok = [r for r in per_scenario.values() if "error" not in r]
     agg = aggregate(ok) if ok else {}
     if agg:
@@ -209,10 +250,17 @@ def main(argv=None) -> int:
 def _false_reports(hazards: list[dict], r: dict) -> list[dict]:
     """The reports that matched nothing (for diagnosis): type, position, robots, info."""
     matched = {m["hazard_id"] for m in r["matches"]}
-    return [{"hazard_id": h["hazard_id"], "type": h["hazard_type"],
-             "xy": [round(h["x_m"], 2), round(h["y_m"], 2)], "robots": h.get("robots"),
-             "info": h.get("info", "")} for h in hazards
-            if h.get("state") != "cleared" and h["hazard_id"] not in matched]
+    return [
+        {
+            "hazard_id": h["hazard_id"],
+            "type": h["hazard_type"],
+            "xy": [round(h["x_m"], 2), round(h["y_m"], 2)],
+            "robots": h.get("robots"),
+            "info": h.get("info", ""),
+        }
+        for h in hazards
+        if h.get("state") != "cleared" and h["hazard_id"] not in matched
+    ]
 
 
 if __name__ == "__main__":

@@ -33,8 +33,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     intr = default_intrinsics()
     rng = np.random.default_rng(0)
-    things = [Thing("plate", (2.0, 1.3)), Thing("bottle", (2.2, 0.6)), Thing("fire", (3.0, 1.5)),
-              Thing("red_box", (2.8, 0.3), 0.3), Thing("toy", (1.8, 0.9))]
+    things = [
+        Thing("plate", (2.0, 1.3)),
+        Thing("bottle", (2.2, 0.6)),
+        Thing("fire", (3.0, 1.5)),
+        Thing("red_box", (2.8, 0.3), 0.3),
+        Thing("toy", (1.8, 0.9)),
+    ]
     frames = [paint(things, (1.0 + 0.01 * k, 1.0, 0.0), 0.0, 0.35, intr, rng, k) for k in range(10)]
     det, fx, fm = HazardDetector(), FeatureExtractor(), FeatureMap()
     stages = {"detect": [], "features": [], "feature_map": [], "edges": [], "total": []}
@@ -50,16 +55,29 @@ def main(argv=None) -> int:
         t3 = time.perf_counter()
         floor_boundary(laplacian_edges(gray), 0.0, 0.35, intr, image=img)
         t4 = time.perf_counter()
-        for name, dt in (("detect", t1 - t0), ("features", t2 - t1), ("feature_map", t3 - t2),
-                         ("edges", t4 - t3), ("total", t4 - t0)):
+        for name, dt in (
+            ("detect", t1 - t0),
+            ("features", t2 - t1),
+            ("feature_map", t3 - t2),
+            ("edges", t4 - t3),
+            ("total", t4 - t0),
+        ):
             stages[name].append(dt * 1e3)
-    result = {"resolution": "320x240", "frames": args.frames, "target_ms": TARGET_MS,
-              "map_points": len(fm.points), "stages_ms": {}}
+    result = {
+        "resolution": "320x240",
+        "frames": args.frames,
+        "target_ms": TARGET_MS,
+        "map_points": len(fm.points),
+        "stages_ms": {},
+    }
     print(f"{'stage':<12} {'mean ms':>8} {'p50 ms':>8} {'p95 ms':>8}")
     for name, v in stages.items():
         a = np.array(v[5:])  # skip warm-up
-        row = {"mean": float(a.mean()), "p50": float(np.percentile(a, 50)),
-               "p95": float(np.percentile(a, 95))}
+        row = {
+            "mean": float(a.mean()),
+            "p50": float(np.percentile(a, 50)),
+            "p95": float(np.percentile(a, 95)),
+        }
         result["stages_ms"][name] = row
         print(f"{name:<12} {row['mean']:8.2f} {row['p50']:8.2f} {row['p95']:8.2f}")
     ok = result["stages_ms"]["total"]["p50"] <= TARGET_MS

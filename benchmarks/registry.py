@@ -35,8 +35,20 @@ def _alert(robot: str, obj: int, seq: int, info: str = "") -> Alert:
     # Objects 3 m apart on a grid; the two robots see each 4 cm apart (one hazard each).
     x, y = 3.0 * (obj % 10), 3.0 * (obj // 10)
     dx = 0.04 if robot == "t2" else 0.0
-    return Alert(robot, f"{robot}-{obj}", seq, seq, 0.05 * seq, KINDS[obj % len(KINDS)],
-                 x + dx, y, [0.01, 0.0, 0.0, 0.01], 0.8, seq + 1, info=info)
+    return Alert(
+        robot,
+        f"{robot}-{obj}",
+        seq,
+        seq,
+        0.05 * seq,
+        KINDS[obj % len(KINDS)],
+        x + dx,
+        y,
+        [0.01, 0.0, 0.0, 0.01],
+        0.8,
+        seq + 1,
+        info=info,
+    )
 
 
 def latency(session, n: int, objects: int) -> np.ndarray:
@@ -45,9 +57,11 @@ def latency(session, n: int, objects: int) -> np.ndarray:
     want = [""]
     sub = session.declare_subscriber(
         keys.hazards_all(),
-        lambda s: got.set() if Hazard.decode(s.payload.to_bytes()).info == want[0] else None)
-    pub = session.declare_publisher(keys.alert("r1"),
-                                    congestion_control=zenoh.CongestionControl.BLOCK)
+        lambda s: got.set() if Hazard.decode(s.payload.to_bytes()).info == want[0] else None,
+    )
+    pub = session.declare_publisher(
+        keys.alert("r1"), congestion_control=zenoh.CongestionControl.BLOCK
+    )
     out = []
     try:
         for i in range(n + 20):  # the first 20 warm up
@@ -79,9 +93,12 @@ def throughput(session, n: int, objects: int) -> tuple[float, int]:
 
     sub = session.declare_subscriber(keys.hazard_ack_all(), on_ack)
     # BLOCK: a burst must not be dropped at the sender (put's default is DROP).
-    pubs = {r: session.declare_publisher(keys.alert(r),
-                                         congestion_control=zenoh.CongestionControl.BLOCK)
-            for r in ("t1", "t2")}
+    pubs = {
+        r: session.declare_publisher(
+            keys.alert(r), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        for r in ("t1", "t2")
+    }
     payloads = []
     for k in range(n // 2):
         robot = "t1" if k % 2 == 0 else "t2"
@@ -125,23 +142,29 @@ def main(argv: list[str] | None = None) -> int:
             reg.stop()
             session.close()
             router.close()
-    res = {"latency_p50_ms": float(np.percentile(lat, 50)),
-           "latency_p99_ms": float(np.percentile(lat, 99)),
-           "latency_max_ms": float(lat.max()), "latency_n": int(lat.size),
-           "alerts_per_s": float(rate), "throughput_n": args.throughput_n,
-           "objects": args.objects, "hazards": n_hazards}
-    rows = [("alert -> hazard latency p50", f"{res['latency_p50_ms']:.2f} ms", "-"),
-            ("alert -> hazard latency p99", f"{res['latency_p99_ms']:.2f} ms", "<= 10 ms"),
-            ("alert -> hazard latency max", f"{res['latency_max_ms']:.2f} ms", "-"),
-            ("alerts/s with dedup (ack'd)", f"{res['alerts_per_s']:.0f}", ">= 5000"),
-            ("hazards / objects", f"{n_hazards} / {args.objects}", "equal")]
+    res = {
+        "latency_p50_ms": float(np.percentile(lat, 50)),
+        "latency_p99_ms": float(np.percentile(lat, 99)),
+        "latency_max_ms": float(lat.max()),
+        "latency_n": int(lat.size),
+        "alerts_per_s": float(rate),
+        "throughput_n": args.throughput_n,
+        "objects": args.objects,
+        "hazards": n_hazards,
+    }
+    rows = [
+        ("alert -> hazard latency p50", f"{res['latency_p50_ms']:.2f} ms", "-"),
+        ("alert -> hazard latency p99", f"{res['latency_p99_ms']:.2f} ms", "<= 10 ms"),
+        ("alert -> hazard latency max", f"{res['latency_max_ms']:.2f} ms", "-"),
+        ("alerts/s with dedup (ack'd)", f"{res['alerts_per_s']:.0f}", ">= 5000"),
+        ("hazards / objects", f"{n_hazards} / {args.objects}", "equal"),
+    ]
     print(f"{'metric':<32}{'value':>16}{'target':>12}")
     for name, value, target in rows:
         print(f"{name:<32}{value:>16}{target:>12}")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2) + "\n")
-    ok = (res["latency_p99_ms"] <= 10.0 and res["alerts_per_s"] >= 5000
-          and n_hazards == args.objects)
+    ok = res["latency_p99_ms"] <= 10.0 and res["alerts_per_s"] >= 5000 and n_hazards == args.objects
     return 0 if ok else 1
 
 

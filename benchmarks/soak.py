@@ -91,8 +91,9 @@ def slope_mb_per_min(samples: list[tuple[float, float]]) -> float | None:
 def error_lines(logs: Path) -> dict[str, list[str]]:
     out = {}
     for f in sorted(logs.glob("*.log")):
-        lines = [ln.strip() for ln in f.read_text(errors="replace").splitlines()
-                 if ERROR_RE.search(ln)]
+        lines = [
+            ln.strip() for ln in f.read_text(errors="replace").splitlines() if ERROR_RE.search(ln)
+        ]
         if lines:
             out[f.name] = lines[:20] + ([f"... {len(lines) - 20} more"] if len(lines) > 20 else [])
     return out
@@ -100,6 +101,7 @@ def error_lines(logs: Path) -> dict[str, list[str]]:
 
 def lost(run: Path) -> dict:
     """What the run's own outputs say about losses."""
+
     def load(name: str) -> dict:
         p = run / name
         return json.loads(p.read_text()) if p.is_file() else {}
@@ -127,9 +129,11 @@ def recording_growth(rrd: Path, sizes: list[tuple[float, float]]) -> dict | None
         return None
     t, mb = np.array(sizes).T
     at600 = [m for ts, m in sizes if ts >= 600.0]
-    return {"final_mb": round(rrd.stat().st_size / 1e6, 1),
-            "mb_per_sim_min": round(float(np.polyfit(t / 60.0, mb, 1)[0]), 2),
-            "mb_at_600_s": round(at600[0], 1) if at600 else None}
+    return {
+        "final_mb": round(rrd.stat().st_size / 1e6, 1),
+        "mb_per_sim_min": round(float(np.polyfit(t / 60.0, mb, 1)[0]), 2),
+        "mb_at_600_s": round(at600[0], 1) if at600 else None,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -142,16 +146,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-viewer", action="store_true", help="run without the recorder")
     a = p.parse_args(argv)
     out = Path(a.out)
-    cmd = [sys.executable, "-m", "deploy.supervisor", "--duration", str(a.sim_minutes * 60),
-           "--robots", str(a.robots), "--out", str(out), "--no-progress",
-           "--router-endpoint", f"tcp/127.0.0.1:{a.port}"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "deploy.supervisor",
+        "--duration",
+        str(a.sim_minutes * 60),
+        "--robots",
+        str(a.robots),
+        "--out",
+        str(out),
+        "--no-progress",
+        "--router-endpoint",
+        f"tcp/127.0.0.1:{a.port}",
+    ]
     if a.no_viewer:
         cmd.append("--no-viewer")
     env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     out.mkdir(parents=True, exist_ok=True)
     with open(out.parent / f"{out.name}.supervisor.out", "w") as log:
-        sup = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT,
-                               start_new_session=True)
+        sup = subprocess.Popen(
+            cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+        )
     samples: dict[str, list[tuple[float, float]]] = {}
     rrd_mb: list[tuple[float, float]] = []  # recording size against sim time (it grows linearly)
     wall0 = time.monotonic()
@@ -190,26 +206,30 @@ def main(argv: list[str] | None = None) -> int:
                 "rss_first_mb": round(s[0][1], 1),
                 "rss_max_mb": round(max(m for _, m in s), 1),
                 "rss_last_mb": round(s[-1][1], 1),
-                "slope_mb_per_sim_min": (None if (k := slope_mb_per_min(s)) is None
-                                         else round(k, 3)),
+                "slope_mb_per_sim_min": (
+                    None if (k := slope_mb_per_min(s)) is None else round(k, 3)
+                ),
             }
             for name, s in sorted(samples.items())
         },
         "recording": recording_growth(out / "recording.rrd", rrd_mb),
         "error_lines": error_lines(out / "logs") if (out / "logs").is_dir() else {},
         "lost": lost(out),
-        "series": {name: [[round(t, 1), round(m, 1)] for t, m in s]
-                   for name, s in samples.items()},
+        "series": {name: [[round(t, 1), round(m, 1)] for t, m in s] for name, s in samples.items()},
     }
     (out / "soak.json").write_text(json.dumps(report, indent=2))
     print(f"soak: {a.sim_minutes} sim-min, {wall_s / 60:.1f} wall-min, exit {sup.returncode}")
     for name, r in report["processes"].items():
-        print(f"  {name:<16} RSS {r['rss_first_mb']:7.1f} -> {r['rss_last_mb']:7.1f} MB "
-              f"(max {r['rss_max_mb']:.1f}); slope {r['slope_mb_per_sim_min']} MB/sim-min")
+        print(
+            f"  {name:<16} RSS {r['rss_first_mb']:7.1f} -> {r['rss_last_mb']:7.1f} MB "
+            f"(max {r['rss_max_mb']:.1f}); slope {r['slope_mb_per_sim_min']} MB/sim-min"
+        )
     rec = report["recording"]
     if rec:
-        print(f"  recording: {rec['final_mb']} MB, {rec['mb_per_sim_min']} MB/sim-min, "
-              f"{rec['mb_at_600_s']} MB at sim 600 s")
+        print(
+            f"  recording: {rec['final_mb']} MB, {rec['mb_per_sim_min']} MB/sim-min, "
+            f"{rec['mb_at_600_s']} MB at sim 600 s"
+        )
     print(f"  error lines: {sum(len(v) for v in report['error_lines'].values())}")
     print(f"  lost: {json.dumps(report['lost'])}")
     return 0 if sup.returncode == 0 else 1

@@ -77,12 +77,16 @@ def nees_metrics(est_path: Path, cov_path: Path, truth_path: Path) -> dict:
         return {"error": "too few associated poses"}
     rows = keep[i_e]
     xx, xy, xt, yy, yt, tt = (cov[rows, c] for c in range(1, 7))
-    P = np.stack([np.stack([xx, xy, xt], -1), np.stack([xy, yy, yt], -1),
-                  np.stack([xt, yt, tt], -1)], 1)
+    P = np.stack(
+        [np.stack([xx, xy, xt], -1), np.stack([xy, yy, yt], -1), np.stack([xt, yt, tt], -1)], 1
+    )
     err = est[rows] - gt[i_g]
     n = len(rows)
-    out = {"nees_samples": n, "nees_pose": ev.average_nees(err, P),
-           "nees_position": ev.average_nees(err[:, :2], P[:, :2, :2])}
+    out = {
+        "nees_samples": n,
+        "nees_pose": ev.average_nees(err, P),
+        "nees_position": ev.average_nees(err[:, :2], P[:, :2, :2]),
+    }
     out["nees_pose_bounds_95"] = [round(b, 3) for b in ev.nees_bounds(3, n)]
     out["nees_position_bounds_95"] = [round(b, 3) for b in ev.nees_bounds(2, n)]
     lo, hi = out["nees_pose_bounds_95"]
@@ -155,8 +159,9 @@ def hazard_metrics(
     }
 
 
-def coverage_metrics(grid_path: Path, scenario: Scenario, robot_id: str,
-                     duration_s: float | None = None) -> dict:
+def coverage_metrics(
+    grid_path: Path, scenario: Scenario, robot_id: str, duration_s: float | None = None
+) -> dict:
     """Coverage and occupancy accuracy of one agent's grid_<id>.npz against the scenario's
     true floor plan (definitions in services.robot_agent.mapping.truth): ``coverage`` is the
     fraction of the robot's room's free floor (room minus actual furniture, objects and walls)

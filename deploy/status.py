@@ -32,8 +32,9 @@ from shared.session import open_session
 SHM_DIR = "/dev/shm"
 
 
-def service_state(running: bool, alive: bool, ever_ready: bool, restarting: bool,
-                  finished: bool) -> str:
+def service_state(
+    running: bool, alive: bool, ever_ready: bool, restarting: bool, finished: bool
+) -> str:
     if finished:
         return "finished"
     if restarting:
@@ -100,10 +101,14 @@ def query_alive(zcfg: ZenohConfig, timeout_s: float) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="nao-home status", description=__doc__.splitlines()[0])
-    p.add_argument("--run", metavar="DIR", help="run folder (reads status.json, uses its "
-                   "zenoh-operator.json5)")
-    p.add_argument("--connect", default=None,
-                   help=f"router endpoint (default: the run's, else {DEFAULT_ROUTER_ENDPOINT})")
+    p.add_argument(
+        "--run", metavar="DIR", help="run folder (reads status.json, uses its zenoh-operator.json5)"
+    )
+    p.add_argument(
+        "--connect",
+        default=None,
+        help=f"router endpoint (default: the run's, else {DEFAULT_ROUTER_ENDPOINT})",
+    )
     p.add_argument("--zenoh-config", metavar="FILE", help="zenoh json5 (credentials)")
     p.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for answers")
     a = p.parse_args(argv)
@@ -124,8 +129,10 @@ def main(argv: list[str] | None = None) -> int:
     healthy = bool(alive)
     if status is not None:
         age = time.time() - status.get("updated_unix_s", 0.0)
-        print(f"run {a.run}: phase {status.get('phase')}, sim t={status.get('sim_t_s', 0):.1f} s,"
-              f" status.json {age:.1f} s old")
+        print(
+            f"run {a.run}: phase {status.get('phase')}, sim t={status.get('sim_t_s', 0):.1f} s,"
+            f" status.json {age:.1f} s old"
+        )
         for name, s in status.get("services", {}).items():
             print(f"  {name:<18} {s['state']:<10} pid {s['pid']}  restarts {s['restarts']}")
             healthy &= s["state"] in ("ok", "finished", "stopped")

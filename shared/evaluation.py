@@ -26,8 +26,11 @@ def associate(t_est, t_gt, max_dt: float) -> tuple[np.ndarray, np.ndarray]:
     t_gt = np.asarray(t_gt, dtype=float)
     if t_est.size == 0 or t_gt.size == 0:
         return np.zeros(0, dtype=int), np.zeros(0, dtype=int)
-    j = np.clip(np.searchsorted(t_gt, t_est), 1, len(t_gt) - 1) if len(t_gt) > 1 \
+    j = (
+        np.clip(np.searchsorted(t_gt, t_est), 1, len(t_gt) - 1)
+        if len(t_gt) > 1
         else np.zeros(len(t_est), dtype=int)
+    )
     if len(t_gt) > 1:
         left_closer = np.abs(t_est - t_gt[j - 1]) <= np.abs(t_gt[j] - t_est)
         j = np.where(left_closer, j - 1, j)
@@ -75,9 +78,14 @@ def ate(est, gt, align: bool = False) -> AteStats:
         R, t = align_se2(est, gt)
         est = est @ R.T + t
     err = np.linalg.norm(est - gt, axis=1)
-    return AteStats(rmse_m=float(np.sqrt(np.mean(err ** 2))), mean_m=float(err.mean()),
-                    median_m=float(np.median(err)), max_m=float(err.max()),
-                    final_m=float(err[-1]), errors_m=err)
+    return AteStats(
+        rmse_m=float(np.sqrt(np.mean(err**2))),
+        mean_m=float(err.mean()),
+        median_m=float(np.median(err)),
+        max_m=float(err.max()),
+        final_m=float(err[-1]),
+        errors_m=err,
+    )
 
 
 def path_length(xy, t=None, resample_dt: float | None = None) -> float:
@@ -190,6 +198,18 @@ def read_tum(path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     return d[:, 0], d[:, 1], d[:, 2], yaw
 
 
-__all__ = ["AteStats", "align_se2", "associate", "ate", "ate_rmse", "average_nees", "nees_bounds",
-           "drift_percent", "localization_precision", "path_length", "read_tum", "rpe_per_m",
-           "write_tum"]
+__all__ = [
+    "AteStats",
+    "align_se2",
+    "associate",
+    "ate",
+    "ate_rmse",
+    "average_nees",
+    "nees_bounds",
+    "drift_percent",
+    "localization_precision",
+    "path_length",
+    "read_tum",
+    "rpe_per_m",
+    "write_tum",
+]

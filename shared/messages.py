@@ -339,7 +339,11 @@ class OccupancyGrid(JsonMessage):
         _robot(self.robot_id)
         _finite(self.origin_x_m, "origin_x_m")
         _finite(self.origin_y_m, "origin_y_m")
-        check(self.resolution_m > 0 and math.isfinite(self.resolution_m), "resolution_m", "must be > 0")
+        check(
+            self.resolution_m > 0 and math.isfinite(self.resolution_m),
+            "resolution_m",
+            "must be > 0",
+        )
         check(0 < self.width <= 4096 and 0 < self.height <= 4096, "width", "must be in 1..4096")
         try:
             n = len(base64.b64decode(self.cells_b64, validate=True))
@@ -348,13 +352,32 @@ class OccupancyGrid(JsonMessage):
         check(n == self.width * self.height, "cells_b64", f"holds {n} cells, expected width*height")
 
     @classmethod
-    def from_cells(cls, robot_id: str, tick: int, t_s: float, origin: tuple[float, float],
-                   resolution_m: float, cells: np.ndarray, mode: str = "", room: str = "",
-                   ) -> OccupancyGrid:
+    def from_cells(
+        cls,
+        robot_id: str,
+        tick: int,
+        t_s: float,
+        origin: tuple[float, float],
+        resolution_m: float,
+        cells: np.ndarray,
+        mode: str = "",
+        room: str = "",
+    ) -> OccupancyGrid:
         cells = np.ascontiguousarray(cells, dtype=np.uint8)
         h, w = cells.shape
-        return cls(robot_id, tick, t_s, float(origin[0]), float(origin[1]), float(resolution_m),
-                   w, h, base64.b64encode(cells.tobytes()).decode(), mode, room)
+        return cls(
+            robot_id,
+            tick,
+            t_s,
+            float(origin[0]),
+            float(origin[1]),
+            float(resolution_m),
+            w,
+            h,
+            base64.b64encode(cells.tobytes()).decode(),
+            mode,
+            room,
+        )
 
     def cells(self) -> np.ndarray:
         """(height, width) uint8, row 0 = south."""
@@ -405,8 +428,11 @@ class Alert(JsonMessage):
     def __post_init__(self) -> None:
         _robot(self.robot_id)
         check(keys.valid_id(self.alert_id), "alert_id", "must be 1-64 letters, digits, '_' or '-'")
-        check(not self.hazard_id or keys.valid_id(self.hazard_id), "hazard_id",
-              "must be empty or 1-64 letters, digits, '_' or '-'")
+        check(
+            not self.hazard_id or keys.valid_id(self.hazard_id),
+            "hazard_id",
+            "must be empty or 1-64 letters, digits, '_' or '-'",
+        )
         check(self.seq >= 0, "seq", "must be >= 0")
         check(0.0 <= self.confidence <= 1.0, "confidence", "must be within [0, 1]")
         check(self.observations >= 1, "observations", "must be >= 1")

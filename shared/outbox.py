@@ -25,8 +25,13 @@ class _Pending:
 class AlertOutbox:
     """Unacknowledged alerts of one robot, keyed by ``alert_id``."""
 
-    def __init__(self, robot_id: str | None = None, first_backoff_s: float = 0.5,
-                 max_backoff_s: float = 8.0, factor: float = 2.0):
+    def __init__(
+        self,
+        robot_id: str | None = None,
+        first_backoff_s: float = 0.5,
+        max_backoff_s: float = 8.0,
+        factor: float = 2.0,
+    ):
         if not (0 < first_backoff_s <= max_backoff_s) or factor < 1.0:
             raise ValueError("need 0 < first_backoff_s <= max_backoff_s and factor >= 1")
         self.robot_id = robot_id  # None: taken from the first alert added
@@ -74,7 +79,7 @@ class AlertOutbox:
         for p in self._pending.values():
             if p.next_s <= now_s:
                 out.append(p.alert)
-                backoff = min(self.max_backoff_s, self.first_backoff_s * self.factor ** p.attempts)
+                backoff = min(self.max_backoff_s, self.first_backoff_s * self.factor**p.attempts)
                 p.attempts += 1
                 p.next_s = now_s + backoff
         return out

@@ -135,8 +135,9 @@ class ServiceContext:
     def on_close(self, fn: Callable[[], None]) -> None:
         self._closers.append(fn)
 
-    def subscribe(self, key_expr: str, handler: Callable[[str, bytes], None],
-                  indirect: bool = True):
+    def subscribe(
+        self, key_expr: str, handler: Callable[[str, bytes], None], indirect: bool = True
+    ):
         """Subscribe with a callback that never lets an exception escape: DecodeError is
         counted as bad input; anything else is logged with its traceback.
 

@@ -25,8 +25,10 @@ log = logging.getLogger("nao_home.hazard_registry")
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m services.hazard_registry",
-                                description="Merge robots' hazard alerts into one registry.")
+    p = argparse.ArgumentParser(
+        prog="python -m services.hazard_registry",
+        description="Merge robots' hazard alerts into one registry.",
+    )
     add_zenoh_args(p)
     p.add_argument("--db", metavar="FILE", help="SQLite file (default <out-dir>/registry.sqlite)")
     p.add_argument("--out-dir", metavar="DIR", help="where hazards.json is written at stop")
@@ -37,8 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     setup_logging(args.log_level)
     try:
-        cfg = with_overrides(load(RegistryConfig, args.config, "registry"),
-                             out_dir=args.out_dir, db_file=args.db)
+        cfg = with_overrides(
+            load(RegistryConfig, args.config, "registry"), out_dir=args.out_dir, db_file=args.db
+        )
         zcfg = zenoh_config_from_args(args)
     except ConfigError as exc:
         print(f"hazard_registry: {exc}", file=sys.stderr)
@@ -49,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with ServiceContext(SERVICE, zcfg) as ctx:
             reg = Registry(ctx, cfg, store)
-            log.info("hazard_registry: %d hazards restored from %s",
-                     len(reg.snapshot()), db_path)
+            log.info("hazard_registry: %d hazards restored from %s", len(reg.snapshot()), db_path)
             reg.start()
             assert ctx.session is not None
             sub = ctx.subscribe(keys.alert_all(), reg.on_alert)

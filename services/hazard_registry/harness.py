@@ -50,9 +50,16 @@ class RegistryProcess:
 
     def __init__(self, port: int, out_dir: Path, extra: list[str] | None = None):
         self.port, self.out_dir = port, Path(out_dir)
-        self.args = [sys.executable, "-m", "services.hazard_registry",
-                     "--connect", f"tcp/127.0.0.1:{port}", "--out-dir", str(out_dir),
-                     *(extra or [])]
+        self.args = [
+            sys.executable,
+            "-m",
+            "services.hazard_registry",
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--out-dir",
+            str(out_dir),
+            *(extra or []),
+        ]
         self.proc: subprocess.Popen | None = None
         self.log_path = self.out_dir / "registry.log"
 
@@ -65,12 +72,19 @@ class RegistryProcess:
             if sample.kind == zenoh.SampleKind.PUT:
                 ready.set()
 
-        sub = session.liveliness().declare_subscriber(keys.service_alive(SERVICE), on_token,
-                                                      history=True)
+        sub = session.liveliness().declare_subscriber(
+            keys.service_alive(SERVICE), on_token, history=True
+        )
         env = dict(os.environ, PYTHONPATH=str(REPO_ROOT))
         with open(self.log_path, "ab") as log_file:
-            self.proc = subprocess.Popen(self.args, cwd=REPO_ROOT, env=env, stdout=log_file,
-                                         stderr=subprocess.STDOUT, start_new_session=True)
+            self.proc = subprocess.Popen(
+                self.args,
+                cwd=REPO_ROOT,
+                env=env,
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
         try:
             deadline_ok = ready.wait(timeout_s)
         finally:
@@ -108,7 +122,8 @@ class RegistryProcess:
         if session is not None:
             sub = session.liveliness().declare_subscriber(
                 keys.service_alive(SERVICE),
-                lambda s: gone.set() if s.kind == zenoh.SampleKind.DELETE else None)
+                lambda s: gone.set() if s.kind == zenoh.SampleKind.DELETE else None,
+            )
         self._signal(signal.SIGKILL)
         self.proc.wait(timeout_s)
         if sub is not None:

@@ -25,8 +25,9 @@ class HazardFilter:
     states: frozenset[str] = frozenset()  # empty: any state
 
     def matches(self, h: Hazard) -> bool:
-        return ((not self.types or h.hazard_type in self.types)
-                and (not self.states or h.state in self.states))
+        return (not self.types or h.hazard_type in self.types) and (
+            not self.states or h.state in self.states
+        )
 
     def apply(self, hazards: Iterable[Hazard]) -> list[Hazard]:
         return [h for h in hazards if self.matches(h)]

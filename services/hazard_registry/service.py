@@ -168,8 +168,10 @@ class Registry:
             bodies = {hid: h.encode() for hid, h in hazards.items()}
             # The stored body is the received payload when the track holds that very alert
             # (no re-encoding); a "gone" alert changed the track, so that one is encoded.
-            rows = [(t.alert, t.hazard_id, payload if t.alert is a else None)
-                    for t, a, payload in tracks.values()]
+            rows = [
+                (t.alert, t.hazard_id, payload if t.alert is a else None)
+                for t, a, payload in tracks.values()
+            ]
             self.store.write_rows(rows, bodies.items())
             self.stats.batches += 1
         for payload, ident in seen.items():
@@ -207,8 +209,10 @@ class Registry:
 
     def _announce(self, a: Alert, h: Hazard, outcome: str) -> None:
         if outcome == "new":
-            text = (f"Registry: new {h.hazard_type} hazard {h.hazard_id} at "
-                    f"({h.x_m:.2f}, {h.y_m:.2f}) reported by {a.robot_id}")
+            text = (
+                f"Registry: new {h.hazard_type} hazard {h.hazard_id} at "
+                f"({h.x_m:.2f}, {h.y_m:.2f}) reported by {a.robot_id}"
+            )
         else:
             text = f"Registry: hazard {h.hazard_id} is {h.state} (robots: {', '.join(h.robots)})"
         self.ctx.console(keys.service_log(SERVICE), a.tick, a.t_s, "INFO", text)

@@ -113,10 +113,17 @@ class PlanGrid:
         return (self.origin[0] + (ix + 0.5) * self.res, self.origin[1] + (iy + 0.5) * self.res)
 
 
-def pool_grid(logodds: np.ndarray, origin, res: float, known: float, room_bounds,
-              plan_res: float, cfg: ExplorerConfig,
-              discs: list[tuple[float, float, float]] = (),
-              soft_discs: list[tuple[float, float, float]] = ()) -> PlanGrid:
+def pool_grid(
+    logodds: np.ndarray,
+    origin,
+    res: float,
+    known: float,
+    room_bounds,
+    plan_res: float,
+    cfg: ExplorerConfig,
+    discs: list[tuple[float, float, float]] = (),
+    soft_discs: list[tuple[float, float, float]] = (),
+) -> PlanGrid:
     """Pool the occupancy grid's cells inside ``room_bounds`` into planning cells.
 
     ``discs``: (x, y, radius) keep-out zones (hazards, tracked objects). ``soft_discs``: the
@@ -163,8 +170,16 @@ def pool_grid(logodds: np.ndarray, origin, res: float, known: float, room_bounds
     return PlanGrid(org, pres, occ, free, unknown, cost.astype(float), clear, keepout)
 
 
-_NEIGH = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
-          (-1, -1, math.sqrt(2)), (-1, 1, math.sqrt(2)), (1, -1, math.sqrt(2)), (1, 1, math.sqrt(2))]
+_NEIGH = [
+    (-1, 0, 1.0),
+    (1, 0, 1.0),
+    (0, -1, 1.0),
+    (0, 1, 1.0),
+    (-1, -1, math.sqrt(2)),
+    (-1, 1, math.sqrt(2)),
+    (1, -1, math.sqrt(2)),
+    (1, 1, math.sqrt(2)),
+]
 
 
 def wavefront(cost: np.ndarray, start: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
@@ -227,8 +242,13 @@ def frontier_clusters(pg: PlanGrid, reachable: np.ndarray, min_cells: int) -> li
     return out
 
 
-def patrol_waypoints(pg: PlanGrid, reachable: np.ndarray, spacing_m: float, clearance_m: float,
-                     start_xy: tuple[float, float]) -> list[tuple[float, float]]:
+def patrol_waypoints(
+    pg: PlanGrid,
+    reachable: np.ndarray,
+    spacing_m: float,
+    clearance_m: float,
+    start_xy: tuple[float, float],
+) -> list[tuple[float, float]]:
     """One waypoint per lattice block (the known-free reachable cell of most clearance, if it
     has ``clearance_m``), ordered as a nearest-neighbour loop from ``start_xy``."""
     ok = pg.free & reachable & (pg.clearance_m >= clearance_m)
@@ -239,7 +259,9 @@ def patrol_waypoints(pg: PlanGrid, reachable: np.ndarray, spacing_m: float, clea
     h, w = ok.shape
     for by in range(0, h, k):
         for bx in range(0, w, k):
-            blk = np.where(ok[by : by + k, bx : bx + k], pg.clearance_m[by : by + k, bx : bx + k], -1)
+            blk = np.where(
+                ok[by : by + k, bx : bx + k], pg.clearance_m[by : by + k, bx : bx + k], -1
+            )
             if blk.max() < 0:
                 continue
             iy, ix = np.unravel_index(int(np.argmax(blk)), blk.shape)
@@ -297,8 +319,17 @@ class Explorer:
         # that shrank to where the robot stands let it creep in further at every re-plan).
         inside = [d for d in discs if math.dist(pose[:2], d[:2]) < d[2]]
         hard = [d for d in discs if math.dist(pose[:2], d[:2]) >= d[2]]
-        pg = pool_grid(grid.logodds, grid.origin, grid.res, grid.cfg.known_logodds,
-                       self.room_bounds, cfg.plan_resolution_m, cfg, hard, inside)
+        pg = pool_grid(
+            grid.logodds,
+            grid.origin,
+            grid.res,
+            grid.cfg.known_logodds,
+            self.room_bounds,
+            cfg.plan_resolution_m,
+            cfg,
+            hard,
+            inside,
+        )
         start = pg.cell(pose[0], pose[1])
         dist, parent = wavefront(pg.cost, start)
         reachable = np.isfinite(dist)
@@ -323,20 +354,26 @@ class Explorer:
                 self.events.append("New frontier found - exploring again")
             self.mode = "explore"
             goal_cell = best[1]
-            if self.goal is None or self.goal.kind != "frontier" or math.dist(self.goal.xy, best[2]) > 0.3:
+            if (
+                self.goal is None
+                or self.goal.kind != "frontier"
+                or math.dist(self.goal.xy, best[2]) > 0.3
+            ):
                 self.goal = _Goal(best[2], "frontier", t_s)
         else:
             if self.mode == "explore":
                 self.covered_at_s = t_s if self.covered_at_s is None else self.covered_at_s
                 self.events.append("Room covered - no frontier left, starting the patrol route")
-                self.waypoints = patrol_waypoints(pg, reachable, cfg.patrol_spacing_m,
-                                                  cfg.patrol_clearance_m, (pose[0], pose[1]))
+                self.waypoints = patrol_waypoints(
+                    pg, reachable, cfg.patrol_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
+                )
                 self.patrol_index = 0
                 self.goal = None
             self.mode = "patrol"
             if not self.waypoints:
-                self.waypoints = patrol_waypoints(pg, reachable, cfg.patrol_spacing_m,
-                                                  cfg.patrol_clearance_m, (pose[0], pose[1]))
+                self.waypoints = patrol_waypoints(
+                    pg, reachable, cfg.patrol_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
+                )
             for _ in range(len(self.waypoints)):
                 wp = self.waypoints[self.patrol_index % len(self.waypoints)]
                 cell = pg.cell(*wp)
@@ -388,8 +425,13 @@ class Explorer:
             self.plan(t_s, pose, grid, discs)
         sway = cfg.head_sway_rad * math.sin(2 * math.pi * t_s / cfg.head_sway_period_s)
         if self.goal is None or len(self.goal.path) < 2:
-            return Drive(0.0, cfg.turn_rate_radps * 0.5, sway, "idle" if self.goal is None else self.mode,
-                         None if self.goal is None else self.goal.xy)
+            return Drive(
+                0.0,
+                cfg.turn_rate_radps * 0.5,
+                sway,
+                "idle" if self.goal is None else self.mode,
+                None if self.goal is None else self.goal.xy,
+            )
         lx, ly = _lookahead(self.goal.path, (x, y), cfg.lookahead_m)
         err = _wrap(math.atan2(ly - y, lx - x) - th)
         wz = max(-cfg.turn_rate_radps, min(cfg.turn_rate_radps, 2.0 * err))
@@ -400,7 +442,9 @@ class Explorer:
 
 
 def _nearest_index(path, xy) -> int:
-    return min(range(len(path)), key=lambda i: (path[i][0] - xy[0]) ** 2 + (path[i][1] - xy[1]) ** 2)
+    return min(
+        range(len(path)), key=lambda i: (path[i][0] - xy[0]) ** 2 + (path[i][1] - xy[1]) ** 2
+    )
 
 
 def _path_remaining(path, xy) -> float:

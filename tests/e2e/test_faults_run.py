@@ -37,12 +37,31 @@ class SupervisedRun:
     def __init__(self, out: Path, *extra: str):
         self.out = out
         self.port = free_port()
-        cmd = [sys.executable, "-m", "deploy.supervisor", "--duration", str(DURATION_S),
-               "--robots", "2", "--out", str(out), "--router-endpoint",
-               f"tcp/127.0.0.1:{self.port}", "--no-progress", "--no-viewer", *extra]
+        cmd = [
+            sys.executable,
+            "-m",
+            "deploy.supervisor",
+            "--duration",
+            str(DURATION_S),
+            "--robots",
+            "2",
+            "--out",
+            str(out),
+            "--router-endpoint",
+            f"tcp/127.0.0.1:{self.port}",
+            "--no-progress",
+            "--no-viewer",
+            *extra,
+        ]
         self.log = open(out.parent / f"{out.name}.out", "w")  # noqa: SIM115 - closed in finish
-        self.proc = subprocess.Popen(cmd, cwd=REPO, env=child_env(), stdout=self.log,
-                                     stderr=subprocess.STDOUT, start_new_session=True)
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=REPO,
+            env=child_env(),
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     def status(self) -> dict:
         try:
@@ -57,17 +76,22 @@ class SupervisedRun:
             if st and pred(st):
                 return st
             if self.proc.poll() is not None:
-                pytest.fail(f"supervisor exited ({self.proc.returncode}) before: {what}\n"
-                            + self.output()[-3000:])
+                pytest.fail(
+                    f"supervisor exited ({self.proc.returncode}) before: {what}\n"
+                    + self.output()[-3000:]
+                )
             with contextlib.suppress(subprocess.TimeoutExpired):
                 self.proc.wait(0.2)
         pytest.fail(f"timed out waiting for: {what}; status {self.status()}")
 
     def wait_sim_past(self, t_s: float) -> dict:
         return self.wait_status(
-            lambda st: st.get("sim_t_s", 0) >= t_s
-            and all(s["state"] == "ok" for s in st["services"].values()),
-            f"sim past {t_s} s with every service ok")
+            lambda st: (
+                st.get("sim_t_s", 0) >= t_s
+                and all(s["state"] == "ok" for s in st["services"].values())
+            ),
+            f"sim past {t_s} s with every service ok",
+        )
 
     def pid(self, name: str) -> int:
         return self.status()["services"][name]["pid"]
@@ -130,8 +154,12 @@ def test_sigkill_agent_is_restarted_and_resumes_from_its_checkpoint(run_factory)
     assert (run.out / "agent_nao1_state.json").is_file()  # checkpoints are being written
     killed = run.signal("agent-nao1", signal.SIGKILL)
     st = run.wait_status(
-        lambda st: st["services"]["agent-nao1"]["restarts"] == 1
-        and st["services"]["agent-nao1"]["state"] == "ok", "agent-nao1 restarted")
+        lambda st: (
+            st["services"]["agent-nao1"]["restarts"] == 1
+            and st["services"]["agent-nao1"]["state"] == "ok"
+        ),
+        "agent-nao1 restarted",
+    )
     assert st["services"]["agent-nao1"]["pid"] != killed
     m = _complete(run)
     assert m["run"]["restarts"]["agent-nao1"] == 1
@@ -153,7 +181,8 @@ def _hazards_via_operator(run: SupervisedRun) -> dict[str, dict]:
         replies = list(s.get(keys.hazards_all(), timeout=10.0))
     return {
         keys.hazard_id_of(str(r.ok.key_expr)): json.loads(r.ok.payload.to_bytes())
-        for r in replies if r.ok is not None
+        for r in replies
+        if r.ok is not None
     }
 
 
@@ -167,9 +196,13 @@ def test_sigkill_registry_loses_no_hazard_and_no_alert(run_factory):
         before = _hazards_via_operator(run)
     assert before, "no hazard registered before the kill"
     run.signal("hazard_registry", signal.SIGKILL)
-    run.wait_status(lambda st: st["services"]["hazard_registry"]["restarts"] == 1
-                    and st["services"]["hazard_registry"]["state"] == "ok",
-                    "registry restarted")
+    run.wait_status(
+        lambda st: (
+            st["services"]["hazard_registry"]["restarts"] == 1
+            and st["services"]["hazard_registry"]["state"] == "ok"
+        ),
+        "registry restarted",
+    )
     after_restart = _hazards_via_operator(run)
     assert set(before) <= set(after_restart), "hazards lost by the restart"
     m = _complete(run)
@@ -188,8 +221,11 @@ def test_sigstop_agent_times_out_lockstep_is_reported_frozen_and_run_completes(r
     run.wait_sim_past(6.0)
     run.signal("agent-nao2", signal.SIGSTOP)
     try:
-        run.wait_status(lambda st: st["services"]["agent-nao2"]["state"] == "frozen",
-                        "agent-nao2 reported frozen", timeout_s=120)
+        run.wait_status(
+            lambda st: st["services"]["agent-nao2"]["state"] == "frozen",
+            "agent-nao2 reported frozen",
+            timeout_s=120,
+        )
     finally:
         run.signal("agent-nao2", signal.SIGCONT)
     m = _complete(run)
@@ -205,9 +241,13 @@ def test_sigkill_router_process_is_restarted_and_everything_reconnects(run_facto
     run = run_factory("--router-process")
     run.wait_sim_past(6.0)
     run.signal("router", signal.SIGKILL)
-    run.wait_status(lambda st: st["services"]["router"]["restarts"] == 1
-                    and all(s["state"] == "ok" for s in st["services"].values()),
-                    "router restarted and every service alive again")
+    run.wait_status(
+        lambda st: (
+            st["services"]["router"]["restarts"] == 1
+            and all(s["state"] == "ok" for s in st["services"].values())
+        ),
+        "router restarted and every service alive again",
+    )
     m = _complete(run)
     assert m["run"]["restarts"]["router"] == 1
     assert all(n == 0 for k, n in m["run"]["restarts"].items() if k != "router")

@@ -103,26 +103,73 @@ def _run(out: Path, endpoint: str, listen: str, prefix) -> dict:
     procs: dict[str, subprocess.Popen] = {}
 
     def start(name: str, role: str, user: str | None, *args: str) -> None:
-        z = [] if user is None else ["--connect", endpoint,
-                                     "--zenoh-config", str(sec.client_configs[user])]
+        z = (
+            []
+            if user is None
+            else ["--connect", endpoint, "--zenoh-config", str(sec.client_configs[user])]
+        )
         log = open(out / "logs" / f"{name}.log", "w")  # noqa: SIM115 - the child owns it
         procs[name] = subprocess.Popen(
-            [*prefix(role), sys.executable, "-m", *args, *z], cwd=REPO, env=child_env(),
-            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-            start_new_session=True)
+            [*prefix(role), sys.executable, "-m", *args, *z],
+            cwd=REPO,
+            env=child_env(),
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
 
     try:
-        start("router", "router", None, "deploy.router", "--listen", listen,
-              "--config", str(sec.router_config))
-        start("registry", "registry", "hazard_registry", "services.hazard_registry",
-              "--out-dir", str(out))
+        start(
+            "router",
+            "router",
+            None,
+            "deploy.router",
+            "--listen",
+            listen,
+            "--config",
+            str(sec.router_config),
+        )
+        start(
+            "registry",
+            "registry",
+            "hazard_registry",
+            "services.hazard_registry",
+            "--out-dir",
+            str(out),
+        )
         for rid in ROBOTS:
             (out / f"plan_{rid}.toml").write_text(sc.plan(rid).to_toml())
-            start(f"agent_{rid}", "agents", f"agent-{rid}", "services.robot_agent",
-                  "--robot-id", rid, "--plan", str(out / f"plan_{rid}.toml"), "--out-dir", str(out))
-        start("sim", "sim", "sim", "services.sim", "--scenario", str(out / "scenario.toml"),
-              "--robots", str(len(ROBOTS)), "--seed", str(SEED), "--duration", str(DURATION_S),
-              "--out-dir", str(out), "--resolution", "320x240")
+            start(
+                f"agent_{rid}",
+                "agents",
+                f"agent-{rid}",
+                "services.robot_agent",
+                "--robot-id",
+                rid,
+                "--plan",
+                str(out / f"plan_{rid}.toml"),
+                "--out-dir",
+                str(out),
+            )
+        start(
+            "sim",
+            "sim",
+            "sim",
+            "services.sim",
+            "--scenario",
+            str(out / "scenario.toml"),
+            "--robots",
+            str(len(ROBOTS)),
+            "--seed",
+            str(SEED),
+            "--duration",
+            str(DURATION_S),
+            "--out-dir",
+            str(out),
+            "--resolution",
+            "320x240",
+        )
         assert procs["sim"].wait(900) == 0, (out / "logs" / "sim.log").read_text()[-3000:]
         for rid in ROBOTS:  # agents end on the sim's final tick by themselves
             with contextlib.suppress(subprocess.TimeoutExpired):
@@ -170,7 +217,9 @@ def test_multi_host_run_completes_with_the_same_results_as_one_host(runs):
         path_m = np.linalg.norm(np.diff(a[:, 1:3], axis=0), axis=1).sum()
         turned_rad = np.abs(np.diff(np.unwrap(2 * np.arctan2(a[:, 6], a[:, 7])))).sum()
         # 12 s is short: a robot may spend it turning towards its first frontier.
-        assert path_m > 0.3 or turned_rad > 1.0, f"{rid} did not move ({path_m:.2f} m, {turned_rad:.2f} rad)"
+        assert path_m > 0.3 or turned_rad > 1.0, (
+            f"{rid} did not move ({path_m:.2f} m, {turned_rad:.2f} rad)"
+        )
     m_h = json.loads((base / "multi" / "hazards.json").read_text())
     s_h = json.loads((base / "single" / "hazards.json").read_text())
     assert m_h, "no hazard found across namespaces"

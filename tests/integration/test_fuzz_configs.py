@@ -19,14 +19,19 @@ CASES = [
     ("services.hazard_registry", "[registry]\nmax_batch = 0\n", "max_batch"),
     ("services.viewer", "[viewer]\njpeg_quality = 101\n", "jpeg_quality"),
     ("services.robot_agent", "[agent]\npose_every_ticks = 0\n", "pose_every_ticks"),
-    ("services.hazard_registry", "[registry]\nsqlite_synchronous = 'OFF'\n",
-     "sqlite_synchronous"),
+    ("services.hazard_registry", "[registry]\nsqlite_synchronous = 'OFF'\n", "sqlite_synchronous"),
 ]
 
 
 def _run(args: list[str], tmp_path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", *args], cwd=REPO, env=child_env(),
-                          capture_output=True, text=True, timeout=120)
+    return subprocess.run(
+        [sys.executable, "-m", *args],
+        cwd=REPO,
+        env=child_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
 
 
 @pytest.mark.parametrize("module,toml,field", CASES)
@@ -56,15 +61,25 @@ def _bad_scenario(tmp_path, old: str, new: str):
 def test_invalid_scenario_is_refused_by_the_sim_and_the_supervisor(tmp_path):
     bad = tmp_path / "bad_scenario.toml"
     bad.write_text("name = 'x'\n[[robots]]\nid = 'bad/id'\n")
-    for args in (["services.sim", "--scenario", str(bad), "--connect", "tcp/127.0.0.1:9"],
-                 ["deploy.supervisor", "--scenario", str(bad), "--out", str(tmp_path / "run"),
-                  "--no-progress"]):
+    for args in (
+        ["services.sim", "--scenario", str(bad), "--connect", "tcp/127.0.0.1:9"],
+        [
+            "deploy.supervisor",
+            "--scenario",
+            str(bad),
+            "--out",
+            str(tmp_path / "run"),
+            "--no-progress",
+        ],
+    ):
         r = _run(args, tmp_path)
         assert r.returncode == 2, (args[0], r.returncode, r.stderr[-2000:])
         assert "Traceback" not in r.stderr and "scenario" in r.stderr, r.stderr[-2000:]
 
 
 def test_supervisor_refuses_more_robots_than_the_scenario_has(tmp_path):
-    r = _run(["deploy.supervisor", "--robots", "9", "--out", str(tmp_path / "run"),
-              "--no-progress"], tmp_path)
+    r = _run(
+        ["deploy.supervisor", "--robots", "9", "--out", str(tmp_path / "run"), "--no-progress"],
+        tmp_path,
+    )
     assert r.returncode == 2 and "robots" in r.stderr, r.stderr[-2000:]

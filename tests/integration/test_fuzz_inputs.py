@@ -57,8 +57,16 @@ _ANY = st.recursive(
     max_leaves=6,
 )
 _WRONG = st.one_of(
-    st.none(), st.text(max_size=6), st.just([]), st.just({}), st.just(-1), st.just(10**30),
-    st.just(1e308), st.just("NaN"), st.lists(st.integers(), max_size=3), st.booleans(),
+    st.none(),
+    st.text(max_size=6),
+    st.just([]),
+    st.just({}),
+    st.just(-1),
+    st.just(10**30),
+    st.just(1e308),
+    st.just("NaN"),
+    st.lists(st.integers(), max_size=3),
+    st.booleans(),
 )
 
 
@@ -69,9 +77,9 @@ def _fields(cls) -> list[str]:
 def _near_valid(cls) -> st.SearchStrategy[bytes]:
     """Right schema and version, every field present but some missing or wrong."""
     head = {"schema": st.just(cls.SCHEMA), "v": st.just(cls.VERSION)}
-    return st.fixed_dictionaries(
-        head, optional={n: _WRONG | _ANY for n in _fields(cls)}
-    ).map(lambda o: json.dumps(o).encode())
+    return st.fixed_dictionaries(head, optional={n: _WRONG | _ANY for n in _fields(cls)}).map(
+        lambda o: json.dumps(o).encode()
+    )
 
 
 def _camera_like() -> st.SearchStrategy[bytes]:
@@ -110,8 +118,13 @@ def payloads(cls) -> list[bytes]:
         seen: dict[bytes, None] = {}
 
         # Ten payloads per example: the engine's per-example cost dominates otherwise.
-        @settings(max_examples=N_PER_KEY // 3, database=None, deadline=None,
-                  phases=[Phase.generate], suppress_health_check=list(HealthCheck))
+        @settings(
+            max_examples=N_PER_KEY // 3,
+            database=None,
+            deadline=None,
+            phases=[Phase.generate],
+            suppress_health_check=list(HealthCheck),
+        )
         @given(st.lists(malformed(cls), min_size=10, max_size=10, unique=True))
         def draw(batch: list[bytes]) -> None:
             for p in batch:
@@ -135,8 +148,10 @@ def test_generated_payloads_are_all_refused_and_varied():
 def _send_all(session: zenoh.Session, plan: list[tuple[str, type]]) -> None:
     for key, cls in plan:
         pub = session.declare_publisher(
-            key, reliability=zenoh.Reliability.RELIABLE,
-            congestion_control=zenoh.CongestionControl.BLOCK)
+            key,
+            reliability=zenoh.Reliability.RELIABLE,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+        )
         for p in payloads(cls):
             pub.put(p)
         pub.undeclare()
@@ -166,8 +181,9 @@ def _wait_ready(session: zenoh.Session, alive_key: str, proc, timeout_s: float =
     pytest.fail(f"{alive_key} never appeared")
 
 
-def _run_service(tmp_path: Path, args: list[str], alive_key: str,
-                 plan: list[tuple[str, type]]) -> tuple[int, str]:
+def _run_service(
+    tmp_path: Path, args: list[str], alive_key: str, plan: list[tuple[str, type]]
+) -> tuple[int, str]:
     for _, cls in plan:
         payloads(cls)  # draw before the service starts: its wait is then only on Zenoh
     port = free_port()
@@ -189,8 +205,12 @@ def _run_service(tmp_path: Path, args: list[str], alive_key: str,
 @slow
 def test_registry_counts_every_malformed_alert(tmp_path):
     plan = [(keys.alert(RID), Alert), (keys.alert("nao2"), Alert)]
-    code, log = _run_service(tmp_path, ["services.hazard_registry", "--out-dir", str(tmp_path)],
-                             keys.service_alive("hazard_registry"), plan)
+    code, log = _run_service(
+        tmp_path,
+        ["services.hazard_registry", "--out-dir", str(tmp_path)],
+        keys.service_alive("hazard_registry"),
+        plan,
+    )
     assert code == 0, log[-3000:]
     stats = json.loads((tmp_path / "registry_stats.json").read_text())
     assert stats["rejected"] >= 2 * N_PER_KEY and stats["alerts"] == 0, stats
@@ -202,9 +222,22 @@ def test_sim_counts_every_malformed_command(tmp_path):
     plan = [(keys.cmd(RID), MotionCommand)]
     code, log = _run_service(
         tmp_path,
-        ["services.sim", "--robots", "1", "--duration", "0", "--realtime", "--no-wait",
-         "--resolution", "32x24", "--out-dir", str(tmp_path)],
-        keys.service_alive("sim"), plan)
+        [
+            "services.sim",
+            "--robots",
+            "1",
+            "--duration",
+            "0",
+            "--realtime",
+            "--no-wait",
+            "--resolution",
+            "32x24",
+            "--out-dir",
+            str(tmp_path),
+        ],
+        keys.service_alive("sim"),
+        plan,
+    )
     assert code == 0, log[-3000:]
     stats = json.loads((tmp_path / "sim_stats.json").read_text())
     assert stats["bad_commands"] >= N_PER_KEY, stats
@@ -226,9 +259,18 @@ def test_agent_counts_malformed_input_on_each_of_its_keys(tmp_path):
     ]
     code, log = _run_service(
         tmp_path,
-        ["services.robot_agent", "--robot-id", RID, "--plan", str(plan_toml),
-         "--out-dir", str(tmp_path)],
-        keys.alive(RID), plan)
+        [
+            "services.robot_agent",
+            "--robot-id",
+            RID,
+            "--plan",
+            str(plan_toml),
+            "--out-dir",
+            str(tmp_path),
+        ],
+        keys.alive(RID),
+        plan,
+    )
     assert code == 0, log[-3000:]
     stats = json.loads((tmp_path / f"agent_{RID}_stats.json").read_text())
     for key, _ in plan:
@@ -254,11 +296,17 @@ def test_viewer_counts_malformed_input_on_each_of_its_keys(tmp_path):
         (keys.sensor(RID, "camera"), CameraFrame),
     ]
     code, log = _run_service(
-        tmp_path, ["services.viewer", "--out", str(tmp_path / "rec.rrd")],
-        keys.service_alive("viewer"), plan)
+        tmp_path,
+        ["services.viewer", "--out", str(tmp_path / "rec.rrd")],
+        keys.service_alive("viewer"),
+        plan,
+    )
     assert code == 0, log[-3000:]
     total = len(plan) * N_PER_KEY
-    counted = [int(line.rsplit("bad input", 1)[1]) for line in log.splitlines()
-               if "viewer: stopped" in line and "bad input" in line]
+    counted = [
+        int(line.rsplit("bad input", 1)[1])
+        for line in log.splitlines()
+        if "viewer: stopped" in line and "bad input" in line
+    ]
     assert counted and counted[-1] >= total, log[-2000:]
     assert math.isfinite(total)

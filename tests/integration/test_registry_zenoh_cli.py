@@ -26,8 +26,15 @@ CLI = shutil.which("zenoh", path=str(Path(sys.executable).parent)) or shutil.whi
 
 
 def cli_args(port: int) -> list[str]:
-    return [CLI, "--mode", "client", "--connect", f"tcp/127.0.0.1:{port}",
-            "--cfg", "scouting/multicast/enabled:false"]
+    return [
+        CLI,
+        "--mode",
+        "client",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--cfg",
+        "scouting/multicast/enabled:false",
+    ]
 
 
 @pytest.mark.skipif(CLI is None, reason="zenoh-cli (the `zenoh` command) is not installed")
@@ -39,10 +46,13 @@ def test_zenoh_cli_subscribes_and_queries_hazards(tmp_path):
     sub = None
     try:
         reg.start(s)
-        sub = subprocess.Popen(cli_args(port) + ["subscribe", "-k", keys.hazards_all(),
-                                                 "--decoder", "json"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               start_new_session=True, text=True)
+        sub = subprocess.Popen(
+            cli_args(port) + ["subscribe", "-k", keys.hazards_all(), "--decoder", "json"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            start_new_session=True,
+            text=True,
+        )
         lines: queue.Queue[str] = queue.Queue()
         threading.Thread(target=lambda: [lines.put(x) for x in sub.stdout], daemon=True).start()
         # The CLI's subscription is ready at an unknown moment: re-publish the track (growing
@@ -60,9 +70,12 @@ def test_zenoh_cli_subscribes_and_queries_hazards(tmp_path):
         h = Hazard.from_json_dict(json.loads(line))
         assert h.hazard_id == "fire-1" and h.hazard_type == "fire"
 
-        out = subprocess.run(cli_args(port) + ["get", "-s", "home/hazards/**?type=fire",
-                                               "--decoder", "json"],
-                             capture_output=True, text=True, timeout=30)
+        out = subprocess.run(
+            cli_args(port) + ["get", "-s", "home/hazards/**?type=fire", "--decoder", "json"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
         assert out.returncode == 0, out.stderr
         got = [Hazard.from_json_dict(json.loads(x)) for x in out.stdout.splitlines() if x]
         assert [g.hazard_id for g in got] == ["fire-1"]

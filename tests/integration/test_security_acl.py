@@ -93,8 +93,11 @@ def _settle(session: zenoh.Session, key_expr: str, inbox: Inbox, timeout_s: floa
 def test_files_are_private_and_operator_config_is_in_the_run_folder(run, tmp_path):
     sec, _, ep = run
     assert stat.S_IMODE((tmp_path / "secrets").stat().st_mode) == 0o700
-    for path in [sec.router_config, *sec.client_configs.values(),
-                 tmp_path / "secrets" / "credentials.txt"]:
+    for path in [
+        sec.router_config,
+        *sec.client_configs.values(),
+        tmp_path / "secrets" / "credentials.txt",
+    ]:
         assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
     assert sec.operator_config == tmp_path / "zenoh-operator.json5"
     cfg = json.loads(sec.operator_config.read_text())
@@ -204,8 +207,11 @@ def test_operator_reads_everything_and_publishes_nothing(run):
 
 
 def _client(ep: str, user: str | None, password: str | None) -> zenoh.Config:
-    cfg = {"mode": "client", "connect": {"endpoints": [ep]},
-           "scouting": {"multicast": {"enabled": False}}}
+    cfg = {
+        "mode": "client",
+        "connect": {"endpoints": [ep]},
+        "scouting": {"multicast": {"enabled": False}},
+    }
     if user is not None:
         cfg["transport"] = {"auth": {"usrpwd": {"user": user, "password": password}}}
     zc = zenoh.Config.from_json5(json.dumps(cfg))

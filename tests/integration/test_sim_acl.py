@@ -35,14 +35,29 @@ def test_lockstep_under_the_run_acl(tmp_path, n_robots):
     sec = security.make_run_security(tmp_path / "secrets", tmp_path, ids, ep)
     out = tmp_path / "out"
     with router_mod.open_router([ep], str(sec.router_config)):
-        sessions = [zenoh.open(zenoh.Config.from_file(str(sec.client_configs[f"agent-{r}"])))
-                    for r in ids]
+        sessions = [
+            zenoh.open(zenoh.Config.from_file(str(sec.client_configs[f"agent-{r}"]))) for r in ids
+        ]
         agents = [FakeAgent(s, r) for s, r in zip(sessions, ids, strict=True)]
         cfg = tmp_path / "sim.toml"
         cfg.write_text("[sim]\ncommand_timeout_s = 0.5\n")
-        proc = start_sim(port, "--duration", "1", "--config", str(cfg), "--resolution", "160x120",
-                         "--scenario", str(BIG_HOME), "--robots", str(n_robots),
-                         "--zenoh-config", str(sec.client_configs["sim"]), "--out-dir", str(out))
+        proc = start_sim(
+            port,
+            "--duration",
+            "1",
+            "--config",
+            str(cfg),
+            "--resolution",
+            "160x120",
+            "--scenario",
+            str(BIG_HOME),
+            "--robots",
+            str(n_robots),
+            "--zenoh-config",
+            str(sec.client_configs["sim"]),
+            "--out-dir",
+            str(out),
+        )
         try:
             proc.wait(60)  # at worst 20 timeouts of 0.5 s
             final = agents[0].final.wait(5)
@@ -52,9 +67,13 @@ def test_lockstep_under_the_run_acl(tmp_path, n_robots):
                 a.close()
             for s in sessions:
                 s.close()
-    assert all(len(a.clocks) == 21 for a in agents), "the agents do not receive the sim's clock under the ACL"
+    assert all(len(a.clocks) == 21 for a in agents), (
+        "the agents do not receive the sim's clock under the ACL"
+    )
     assert all((4, "camera") in a.sensors for a in agents), "an agent got no camera"
     assert final and proc.returncode == 0
     stats = json.loads((out / "sim_stats.json").read_text())
-    assert stats["lockstep_timeouts"] == 0, "the sim does not receive the agents' commands under the ACL"
+    assert stats["lockstep_timeouts"] == 0, (
+        "the sim does not receive the agents' commands under the ACL"
+    )
     assert stats["robots"] == ids and all((out / f"truth_{r}.tum").is_file() for r in ids)

@@ -31,9 +31,11 @@ class Recorder:
         self.truth: list[TruthPose] = []
         self.objects: list[TruthObjects] = []
         self.clock: list[ClockTick] = []
-        self.subs = [session.declare_subscriber(keys.truth_pose_all(), self._truth),
-                     session.declare_subscriber(keys.truth_objects(), self._objects),
-                     session.declare_subscriber(keys.clock(), self._clock)]
+        self.subs = [
+            session.declare_subscriber(keys.truth_pose_all(), self._truth),
+            session.declare_subscriber(keys.truth_objects(), self._objects),
+            session.declare_subscriber(keys.clock(), self._clock),
+        ]
 
     def _truth(self, s):
         with self.lock:
@@ -53,7 +55,9 @@ def _run(port, tmp_path, name, *extra, malformed_at=None, duration="3"):
     with open_client(port) as c:
         agents = [FakeAgent(c, "nao1", malformed_at=malformed_at), FakeAgent(c, "nao2")]
         rec = Recorder(c)
-        proc = start_sim(port, "--duration", duration, "--seed", "11", "--out-dir", str(out), *extra)
+        proc = start_sim(
+            port, "--duration", duration, "--seed", "11", "--out-dir", str(out), *extra
+        )
         try:
             assert agents[0].final.wait(90), "no final tick"
             proc.wait(30)
@@ -79,7 +83,9 @@ def test_lockstep_run_sensors_truth_malformed_and_final_tick(router, tmp_path):
         assert ((k, "camera") in a1.sensors) == (k % 2 == 0)
         assert set(a1.clocks[k].sensors) == {kind for (t, kind) in a1.sensors if t == k}
     cam = a1.sensors[(10, "camera")]
-    assert isinstance(cam, CameraFrame) and cam.image.shape == (240, 320, 3) and cam.robot_id == "nao1"
+    assert (
+        isinstance(cam, CameraFrame) and cam.image.shape == (240, 320, 3) and cam.robot_id == "nao1"
+    )
     assert all(rid == "nao2" for (_, _), m in agents[1].sensors.items() for rid in [m.robot_id])
     assert len(a1.sensors[(7, "imu")].sample_t_s) == 5
     with rec.lock:
@@ -118,8 +124,17 @@ def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router, tmp_path):
     with open_client(port) as c:
         a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
         a2.answering.clear()  # alive token, but never answers (like a SIGSTOPped process)
-        proc = start_sim(port, "--duration", "1", "--config", str(cfg), "--resolution", "160x120",
-                         "--out-dir", str(out))
+        proc = start_sim(
+            port,
+            "--duration",
+            "1",
+            "--config",
+            str(cfg),
+            "--resolution",
+            "160x120",
+            "--out-dir",
+            str(out),
+        )
         try:
             assert a1.final.wait(60)
             proc.wait(30)
@@ -168,7 +183,9 @@ def test_too_many_robots_is_refused(router):
 
 def test_realtime_paces_to_the_wall_clock(router, tmp_path):
     port, _ = router
-    proc, out, agents, _ = _run(port, tmp_path, "rt", "--realtime", "--resolution", "160x120", duration="1.5")
+    proc, out, agents, _ = _run(
+        port, tmp_path, "rt", "--realtime", "--resolution", "160x120", duration="1.5"
+    )
     assert proc.returncode == 0
     stats = json.loads((out / "sim_stats.json").read_text())
     assert stats["mode"] == "realtime" and agents[0].clocks[0].mode == "realtime"
@@ -178,7 +195,11 @@ def test_realtime_paces_to_the_wall_clock(router, tmp_path):
     j = stats["tick_start_error_ms"]  # tick start vs its wall-clock slot
     assert j["n"] == stats["ticks"] and j["p50"] <= j["p99"] <= j["max"]
     errs = stats["per_tick_start_error_ms"]  # over a tick (50 ms) behind = an overrun
-    assert sum(e > 50.001 for e in errs) <= stats["realtime_overruns"] <= sum(e >= 49.999 for e in errs)
+    assert (
+        sum(e > 50.001 for e in errs)
+        <= stats["realtime_overruns"]
+        <= sum(e >= 49.999 for e in errs)
+    )
     assert j["p50"] < 50.0  # pacing works at all (a loose bound: the test machine is shared)
     tum = (out / "truth_nao1.tum").read_text().splitlines()
     assert float(tum[-1].split()[1]) > 1.05  # the latest commands were applied

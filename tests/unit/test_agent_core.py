@@ -22,7 +22,9 @@ DT = 0.05
 
 
 def imu(tick, yaw):
-    return ImuBatch("nao1", tick, tick * DT, [tick * DT], [(0.0, 0.0, 0.0)], [(0.0, 0.0, 9.81)], 0.0, 0.0, yaw)
+    return ImuBatch(
+        "nao1", tick, tick * DT, [tick * DT], [(0.0, 0.0, 0.0)], [(0.0, 0.0, 9.81)], 0.0, 0.0, yaw
+    )
 
 
 def odo(tick, dx=0.0, dth=0.0):
@@ -31,8 +33,12 @@ def odo(tick, dx=0.0, dth=0.0):
 
 def frame(tick, things, pose, pitch=0.38, seed=0):
     intr = default_intrinsics()
-    img = paint(things, pose, 0.0, pitch, intr, np.random.default_rng(seed + tick), flame_phase=tick)
-    return CameraFrame("nao1", tick, tick * DT, 0.0, pitch, NAO.fovy_deg(320, 240), (0.05, 0.0, 0.52), img)
+    img = paint(
+        things, pose, 0.0, pitch, intr, np.random.default_rng(seed + tick), flame_phase=tick
+    )
+    return CameraFrame(
+        "nao1", tick, tick * DT, 0.0, pitch, NAO.fovy_deg(320, 240), (0.05, 0.0, 0.52), img
+    )
 
 
 def test_tick_sync_waits_for_listed_sensors():
@@ -92,20 +98,28 @@ def test_red_object_is_not_fire():
 
 def test_known_fire_from_another_robot_is_kept_at_a_margin():
     core = AgentCore("nao1", AgentConfig(), (1.0, 1.0), 0.0)
-    fire = Hazard("fire-1", "fire", "confirmed", 1.9, 1.05, [0.01, 0, 0, 0.01], 0.9, 5, ["nao2"], 0.0, 1.0)
+    fire = Hazard(
+        "fire-1", "fire", "confirmed", 1.9, 1.05, [0.01, 0, 0, 0.01], 0.9, 5, ["nao2"], 0.0, 1.0
+    )
     line = core.on_hazard(fire)
     assert line and "nao2" in line and "fire" in line
     core.on_sonar(SonarReading("nao1", 0, 0.0, None, None))
     actions = [core.tick(ClockTick(k, k * DT, DT)).command.action for k in range(5)]
     assert actions[0] == "Stop" and "Forwards" not in actions
-    core.on_hazard(Hazard("fire-1", "fire", "cleared", 2.2, 1.05, [0.01, 0, 0, 0.01], 0.9, 5, ["nao2"], 0.0, 2.0))
+    core.on_hazard(
+        Hazard(
+            "fire-1", "fire", "cleared", 2.2, 1.05, [0.01, 0, 0, 0.01], 0.9, 5, ["nao2"], 0.0, 2.0
+        )
+    )
     assert "fire-1" not in core.known_hazards
 
 
 def test_restart_bridges_the_odometry_gap_since_the_checkpoint():
     core = AgentCore("nao1", AgentConfig(), (1.0, 1.0), 0.0)
     for k in range(10):
-        core.on_odometry(OdometryIncrement("nao1", k, k * DT, 0.01, 0.0, 0.0, 0.01 * (k + 1), 0.0, 0.0))
+        core.on_odometry(
+            OdometryIncrement("nao1", k, k * DT, 0.01, 0.0, 0.0, 0.01 * (k + 1), 0.0, 0.0)
+        )
     state = core.checkpoint()
     assert state["odometry"] == pytest.approx([0.1, 0.0, 0.0])
     restarted = AgentCore("nao1", AgentConfig(), (1.0, 1.0), 0.0)

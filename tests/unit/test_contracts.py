@@ -58,7 +58,13 @@ def test_decode_refuses_with_field(payload, field):
 
 def test_decode_refuses_wrong_types_and_values():
     good = PoseEstimate("nao1", 1, 0.0, 0.0, 0.0, 0.0, EYE3).to_json_dict()
-    for field, value in (("tick", "3"), ("x_m", None), ("cov", [1, 2, 3]), ("extra", 1), ("tick", True)):
+    for field, value in (
+        ("tick", "3"),
+        ("x_m", None),
+        ("cov", [1, 2, 3]),
+        ("extra", 1),
+        ("tick", True),
+    ):
         bad = dict(good, **{field: value})
         with pytest.raises(DecodeError) as err:
             PoseEstimate.from_json_dict(bad)
@@ -77,7 +83,19 @@ def test_alert_and_hazard_validation():
         Alert.from_json_dict(dict(a.to_json_dict(), hazard_type="cat"))
     with pytest.raises(DecodeError, match="confidence"):
         Alert.from_json_dict(dict(a.to_json_dict(), confidence=1.5))
-    h = Hazard("bottle-1", "bottle", "confirmed", 1, 2, [0.01, 0, 0, 0.01], 0.9, 4, ["nao1", "nao2"], 0.1, 3.0)
+    h = Hazard(
+        "bottle-1",
+        "bottle",
+        "confirmed",
+        1,
+        2,
+        [0.01, 0, 0, 0.01],
+        0.9,
+        4,
+        ["nao1", "nao2"],
+        0.1,
+        3.0,
+    )
     assert Hazard.decode(h.encode()).robots == ["nao1", "nao2"]
 
 

@@ -33,9 +33,16 @@ def _drive(cap: int, steps: int = 2400, seed: int = 1):
             r = np.hypot(d[:, 0], d[:, 1])
             b = wrap(np.arctan2(d[:, 1], d[:, 0]) - truth[2])
             vis = np.nonzero((r > 0.3) & (r < 2.5) & (np.abs(b) < 0.5))[0]
-            obs = [FeatureObservation(int(i), float(r[i] + rng.normal(0, 0.02 + 0.02 * r[i] ** 2)),
-                                      float(b[i] + rng.normal(0, 0.01)), np.zeros(32, np.uint8),
-                                      True) for i in vis]
+            obs = [
+                FeatureObservation(
+                    int(i),
+                    float(r[i] + rng.normal(0, 0.02 + 0.02 * r[i] ** 2)),
+                    float(b[i] + rng.normal(0, 0.01)),
+                    np.zeros(32, np.uint8),
+                    True,
+                )
+                for i in vis
+            ]
             est.observe_features(k * dt, obs)
         errs.append(np.hypot(*(est.pose[:2] - truth[:2])))
         dr_errs.append(np.hypot(dr[0] - truth[0], dr[1] - truth[1]))

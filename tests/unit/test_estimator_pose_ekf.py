@@ -35,12 +35,12 @@ def test_yaw_update_wraps_innovation_across_pi():
     # The true difference is 0.02 rad, not ~2 pi: the estimate moves across +pi, not backwards.
     assert nis < 0.1
     assert abs(abs(ekf.theta_rad) - math.pi) < 0.01
-    assert ekf.cov[2, 2] < 0.01 ** 2
+    assert ekf.cov[2, 2] < 0.01**2
 
 
 def test_range_bearing_gate_rejects_outlier_and_accepts_inlier():
     ekf = PoseEkf(EkfConfig(), 0.0, 0.0, 0.0)
-    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    R = np.diag([0.05**2, 0.01**2])
     nis = ekf.update_range_bearing([3.0, 0.0], 4.0, 0.0, R)
     assert nis > 13.8 and ekf.rejected == 1 and np.allclose(ekf.pose, 0.0)
     ekf.update_range_bearing([3.0, 0.0], 2.95, 0.0, R)
@@ -52,7 +52,7 @@ def test_filter_is_consistent_on_a_simulated_loop():
     rng = np.random.default_rng(7)
     cfg = EkfConfig()
     lms = np.array([[3.0, 0.0], [0.0, 3.0], [-3.0, 0.0], [0.0, -3.0]])
-    R = np.diag([0.05 ** 2, 0.02 ** 2])
+    R = np.diag([0.05**2, 0.02**2])
     nees = []
     for _ in range(20):
         truth = np.array([1.0, 0.0, math.pi / 2])
@@ -60,10 +60,13 @@ def test_filter_is_consistent_on_a_simulated_loop():
         ekf.P = np.diag([1e-6, 1e-6, 1e-6])
         for k in range(300):
             u = np.array([0.02, 0.0, 0.02])
-            Q = np.diag([(cfg.trans_noise_frac * 0.02 + cfg.trans_floor_m) ** 2,
-                         (cfg.lateral_noise_frac * 0.02 + cfg.trans_floor_m) ** 2,
-                         (cfg.rot_noise_frac * 0.02 + cfg.rot_per_m_rad * 0.02
-                          + cfg.rot_floor_rad) ** 2])
+            Q = np.diag(
+                [
+                    (cfg.trans_noise_frac * 0.02 + cfg.trans_floor_m) ** 2,
+                    (cfg.lateral_noise_frac * 0.02 + cfg.trans_floor_m) ** 2,
+                    (cfg.rot_noise_frac * 0.02 + cfg.rot_per_m_rad * 0.02 + cfg.rot_floor_rad) ** 2,
+                ]
+            )
             un = u + rng.multivariate_normal(np.zeros(3), Q)
             truth = np.array(compose_odometry(*truth, *un))
             ekf.predict_odometry(*u)

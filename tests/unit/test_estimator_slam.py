@@ -15,14 +15,16 @@ LMS = np.array([[4.0, 0.0], [0.0, 4.0], [-4.0, 0.0], [0.0, -4.0], [3.0, 3.0], [-
 
 def _sight(truth, lm, rng, sr=0.05, sb=0.01):
     d = lm - truth[:2]
-    return np.hypot(*d) + rng.normal(0, sr), wrap(math.atan2(d[1], d[0]) - truth[2] + rng.normal(0, sb))
+    return np.hypot(*d) + rng.normal(0, sr), wrap(
+        math.atan2(d[1], d[0]) - truth[2] + rng.normal(0, sb)
+    )
 
 
 def _run(known: bool, seed=0, steps=1500, kv=0.9, kw=0.8):
     rng = np.random.default_rng(seed)
     truth = np.array([1.5, 0.0, math.pi / 2])
     ekf = EkfSlam(SlamConfig(), *truth, pose_std=(1e-3, 1e-3, 1e-3))
-    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    R = np.diag([0.05**2, 0.01**2])
     errs = []
     for k in range(steps):
         v, w, dt = 0.15, 0.1, 0.1
@@ -62,7 +64,7 @@ def test_unknown_correspondences_find_each_landmark_once():
 
 def test_outlier_is_gated_and_bad_first_sighting_is_reinitialised():
     ekf = EkfSlam(SlamConfig(), 0.0, 0.0, 0.0)
-    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    R = np.diag([0.05**2, 0.01**2])
     assert ekf.observe(3.0, 0.0, R, key=7).status == "new"
     before = ekf.state
     assert ekf.observe(4.5, 0.0, R, key=7).status == "rejected"
@@ -89,7 +91,7 @@ def test_sparse_update_equals_dense_joseph_form():
         ekf.observe(rng.uniform(1, 4), rng.uniform(-3, 3), key=k)
         ekf.predict_velocity(0.2, 0.1, 0.5)
     x0, P0 = ekf.state, ekf.covariance
-    R = np.diag([0.1 ** 2, 0.02 ** 2])
+    R = np.diag([0.1**2, 0.02**2])
     j = ekf.slot[3]
     idx, Hs, y = ekf._lm_innovation(j, 2.0, 0.1)
     H = np.zeros((2, ekf.n))
@@ -110,7 +112,7 @@ def test_left_right_turn_asymmetry_is_learned_under_a_wiggling_command():
     truth = np.array([1.0, 0.0, 0.0])
     cfg = SlamConfig(turn_asym_std=0.1)
     ekf = EkfSlam(cfg, *truth, pose_std=(1e-3, 1e-3, 1e-3))
-    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    R = np.diag([0.05**2, 0.01**2])
     for k in range(3000):
         w = 0.4 if (k // 5) % 2 == 0 else -0.4
         dt = 0.05
@@ -128,20 +130,32 @@ def test_left_right_turn_asymmetry_is_learned_under_a_wiggling_command():
 
 
 def test_huber_weight_limits_the_pull_of_a_gross_sighting():
-    plain = EkfSlam(SlamConfig(gate_chi2=1e6, new_landmark_chi2=1e6), 0.0, 0.0, 0.0,
-                    pose_std=(0.3, 0.3, 0.1))
-    robust = EkfSlam(SlamConfig(gate_chi2=1e6, new_landmark_chi2=1e6, huber_chi2=4.0),
-                     0.0, 0.0, 0.0, pose_std=(0.3, 0.3, 0.1))
+    plain = EkfSlam(
+        SlamConfig(gate_chi2=1e6, new_landmark_chi2=1e6), 0.0, 0.0, 0.0, pose_std=(0.3, 0.3, 0.1)
+    )
+    robust = EkfSlam(
+        SlamConfig(gate_chi2=1e6, new_landmark_chi2=1e6, huber_chi2=4.0),
+        0.0,
+        0.0,
+        0.0,
+        pose_std=(0.3, 0.3, 0.1),
+    )
     for ekf in (plain, robust):
         # A 2 m outlier on x, as uncertain as the pose itself (0.3 m).
-        ekf._update(np.array([0, 1, 2]), np.eye(3)[:2], np.array([2.0, 0.0]),
-                    np.diag([0.3 ** 2, 0.3 ** 2]), None, ekf.cfg.huber_chi2)
+        ekf._update(
+            np.array([0, 1, 2]),
+            np.eye(3)[:2],
+            np.array([2.0, 0.0]),
+            np.diag([0.3**2, 0.3**2]),
+            None,
+            ekf.cfg.huber_chi2,
+        )
     assert abs(plain.x_m) > 0.8
     assert abs(robust.x_m) < 0.7 * abs(plain.x_m)
 
 
 def test_lost_robot_recovers_after_a_streak_of_refused_sightings():
-    R = np.diag([0.05 ** 2, 0.01 ** 2])
+    R = np.diag([0.05**2, 0.01**2])
     cfg = SlamConfig(lost_after_rejects=3, lost_inflate_rad=0.6, lost_inflate_m=0.5)
     ekf = EkfSlam(cfg, 0.0, 0.0, 0.0, pose_std=(1e-3, 1e-3, 1e-3))
     for _ in range(4):
@@ -152,7 +166,10 @@ def test_lost_robot_recovers_after_a_streak_of_refused_sightings():
     statuses = []
     for _ in range(3):
         for i, lm in enumerate(LMS[:4]):
-            statuses.append(ekf.observe(float(np.hypot(*lm)),
-                                        wrap(math.atan2(lm[1], lm[0]) - 0.5), R, key=i).status)
+            statuses.append(
+                ekf.observe(
+                    float(np.hypot(*lm)), wrap(math.atan2(lm[1], lm[0]) - 0.5), R, key=i
+                ).status
+            )
     assert statuses[:2] == ["rejected", "rejected"] and ekf.counts["lost"] >= 1
     assert abs(ekf.theta_rad - 0.5) < 0.05

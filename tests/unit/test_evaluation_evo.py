@@ -19,8 +19,9 @@ def _pair(tmp_path):
     t = 1.25e9 + np.arange(0, 60, 0.1)
     a = np.linspace(0, 3 * np.pi, len(t))
     gt = np.column_stack([2 * np.cos(a), np.sin(2 * a), a])
-    est = gt + np.column_stack([np.cumsum(rng.normal(0, 0.01, (len(t), 2)), axis=0),
-                                rng.normal(0, 0.01, len(t))])
+    est = gt + np.column_stack(
+        [np.cumsum(rng.normal(0, 0.01, (len(t), 2)), axis=0), rng.normal(0, 0.01, len(t))]
+    )
     c, s = np.cos(0.2), np.sin(0.2)
     est[:, :2] = est[:, :2] @ np.array([[c, -s], [s, c]]).T + [0.5, -0.3]
     est[:, 2] += 0.2

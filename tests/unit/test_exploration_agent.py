@@ -14,8 +14,9 @@ DT = 0.05
 def _core():
     sc = load_scenario(DEFAULT_SCENARIO)
     start = sc.robot("nao1")
-    return AgentCore("nao1", AgentConfig(), start.start_m, math.radians(start.start_yaw_deg),
-                     sc.plan("nao1"))
+    return AgentCore(
+        "nao1", AgentConfig(), start.start_m, math.radians(start.start_yaw_deg), sc.plan("nao1")
+    )
 
 
 def _tick(core, k, left=None, right=None):
@@ -40,8 +41,9 @@ def test_agent_explores_its_room_with_the_grid():
 
 def test_known_fire_is_a_keep_out_zone():
     core = _core()
-    core.on_hazard(Hazard("h1", "fire", "confirmed", 2.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 3,
-                          ["nao2"], 0.0, 0.0))
+    core.on_hazard(
+        Hazard("h1", "fire", "confirmed", 2.0, 1.0, [0.01, 0, 0, 0.01], 0.9, 3, ["nao2"], 0.0, 0.0)
+    )
     discs = core.keep_out_discs()
     assert discs == [(2.0, 1.0, core.cfg.fire_margin_m)]
     _tick(core, 0, None, None)

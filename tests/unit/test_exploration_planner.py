@@ -88,8 +88,9 @@ def test_explorer_heads_for_the_frontier_then_patrols_a_covered_room():
 def test_keep_out_disc_is_avoided():
     g = _room_grid()
     cfg = ExplorerConfig()
-    pg = pool_grid(g.logodds, g.origin, g.res, 0.4, ROOM, cfg.plan_resolution_m, cfg,
-                   discs=[(2.0, 1.5, 1.0)])
+    pg = pool_grid(
+        g.logodds, g.origin, g.res, 0.4, ROOM, cfg.plan_resolution_m, cfg, discs=[(2.0, 1.5, 1.0)]
+    )
     dist, parent = wavefront(pg.cost, pg.cell(0.5, 1.5))
     from services.robot_agent.exploration import extract_path
 

@@ -21,8 +21,11 @@ def _write_run(tmp_path, scale: float, seed: int = 3):
     write_tum(tmp_path / "truth.tum", t, gx, gy, gth)
     write_tum(tmp_path / "est.tum", t, gx + e[:, 0], gy + e[:, 1], gth + e[:, 2])
     Ps = P * scale
-    rows = [f"{ti:.3f},{Ps[0, 0]:.6e},{Ps[0, 1]:.6e},{Ps[0, 2]:.6e},{Ps[1, 1]:.6e},"
-            f"{Ps[1, 2]:.6e},{Ps[2, 2]:.6e}" for ti in t]
+    rows = [
+        f"{ti:.3f},{Ps[0, 0]:.6e},{Ps[0, 1]:.6e},{Ps[0, 2]:.6e},{Ps[1, 1]:.6e},"
+        f"{Ps[1, 2]:.6e},{Ps[2, 2]:.6e}"
+        for ti in t
+    ]
     (tmp_path / "cov.csv").write_text("\n".join([COV_LOG_HEADER, *rows]) + "\n")
     return tmp_path / "est.tum", tmp_path / "cov.csv", tmp_path / "truth.tum"
 

@@ -42,7 +42,11 @@ def test_periodic_scan_sweeps_head_and_returns_to_walking():
     assert actions[:10] == ["Forwards"] * 10
     assert actions[10] == "Stop"
     scan = [c for c in cmds if c.action == "Scan"]
-    assert scan and max(c.head_yaw_rad for c in scan) > 0.5 and min(c.head_yaw_rad for c in scan) < -0.5
+    assert (
+        scan
+        and max(c.head_yaw_rad for c in scan) > 0.5
+        and min(c.head_yaw_rad for c in scan) < -0.5
+    )
     assert all(c.vx_mps == 0.0 for c in scan)
     first_scan = actions.index("Scan")
     last_scan_of_first = first_scan + actions[first_scan:].index("Forwards")

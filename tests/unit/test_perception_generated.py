@@ -112,8 +112,9 @@ def test_floor_boundary_ignores_tile_grout_and_finds_the_table_base(homes):
         edges = laplacian_edges(img)
         obst, _ = floor_boundary(edges, 0.0, PITCH, INTR, image=img, floor=floor)
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    world = np.column_stack([pose[0] + c * obst[:, 0] - s * obst[:, 1],
-                             pose[1] + s * obst[:, 0] + c * obst[:, 1]])
+    world = np.column_stack(
+        [pose[0] + c * obst[:, 0] - s * obst[:, 1], pose[1] + s * obst[:, 0] + c * obst[:, 1]]
+    )
     d = _rect_distance(world, table.center_m, table.size_m[:2], math.radians(table.yaw_deg))
     assert len(d) >= 40 and np.mean(d <= 0.06) >= 0.8, (len(d), np.median(d))
     old, _ = floor_boundary(edges, 0.0, PITCH, INTR)  # the texture-blind rule, for contrast
@@ -124,12 +125,18 @@ def _free(sc, x, y, pad=0.35) -> bool:
     for f in sc.furniture:
         c, s = math.cos(math.radians(f.yaw_deg)), math.sin(math.radians(f.yaw_deg))
         dx, dy = x - f.center_m[0], y - f.center_m[1]
-        if abs(c * dx + s * dy) < f.size_m[0] / 2 + pad and abs(-s * dx + c * dy) < f.size_m[1] / 2 + pad:
+        if (
+            abs(c * dx + s * dy) < f.size_m[0] / 2 + pad
+            and abs(-s * dx + c * dy) < f.size_m[1] / 2 + pad
+        ):
             return False
     if any(math.dist((x, y), o.center_m) < pad + 0.1 for o in sc.objects):
         return False
-    return any(r.bounds_m[0] + pad < x < r.bounds_m[2] - pad
-               and r.bounds_m[1] + pad < y < r.bounds_m[3] - pad for r in sc.rooms)
+    return any(
+        r.bounds_m[0] + pad < x < r.bounds_m[2] - pad
+        and r.bounds_m[1] + pad < y < r.bounds_m[3] - pad
+        for r in sc.rooms
+    )
 
 
 def _clear_view(sc, target, dist):
@@ -137,10 +144,13 @@ def _clear_view(sc, target, dist):
     for k in range(72):
         a = math.radians(5 * k)
         xy = (target[0] + dist * math.cos(a), target[1] + dist * math.sin(a))
-        line = [(xy[0] + t * (target[0] - xy[0]), xy[1] + t * (target[1] - xy[1]))
-                for t in np.linspace(0.0, 0.85, 30)]
-        if _free(sc, *xy) and all(_free(sc, *p, pad=0.05) or math.dist(p, target) < 0.5
-                                        for p in line):
+        line = [
+            (xy[0] + t * (target[0] - xy[0]), xy[1] + t * (target[1] - xy[1]))
+            for t in np.linspace(0.0, 0.85, 30)
+        ]
+        if _free(sc, *xy) and all(
+            _free(sc, *p, pad=0.05) or math.dist(p, target) < 0.5 for p in line
+        ):
             return xy
     raise AssertionError("no clear view")
 
@@ -169,7 +179,9 @@ def test_turned_table_reported_and_wall_pieces_never(homes, seed):
         obst, _ = floor_boundary(laplacian_edges(img), 0.0, PITCH, INTR, image=img, floor=floor)
         ex, ey, et = x + rng.normal(0, 0.03), y + rng.normal(0, 0.03), th + rng.normal(0, 0.026)
         c, s = math.cos(et), math.sin(et)
-        world = np.column_stack([ex + c * obst[:, 0] - s * obst[:, 1], ey + s * obst[:, 0] + c * obst[:, 1]])
+        world = np.column_stack(
+            [ex + c * obst[:, 0] - s * obst[:, 1], ey + s * obst[:, 0] + c * obst[:, 1]]
+        )
         events += val.add_obstacle_points(world)
     turned = next(f for f in sc.furniture if f.expected_yaw_deg is not None)
     hits = [e for e in events if e.name == turned.name]

@@ -20,9 +20,14 @@ from shared.codec import DecodeError
 INTR = default_intrinsics()
 POSE = (1.0, 1.0, 0.0)
 PITCH = 0.35
-SCENE = [Thing("plate", (2.0, 1.3)), Thing("bottle", (2.2, 0.6)), Thing("fire", (3.0, 1.5)),
-         Thing("red_box", (2.8, 0.3), 0.3), Thing("toy", (1.8, 0.9)),
-         Thing("bottle_lying", (2.5, 1.0), 0.5)]
+SCENE = [
+    Thing("plate", (2.0, 1.3)),
+    Thing("bottle", (2.2, 0.6)),
+    Thing("fire", (3.0, 1.5)),
+    Thing("red_box", (2.8, 0.3), 0.3),
+    Thing("toy", (1.8, 0.9)),
+    Thing("bottle_lying", (2.5, 1.0), 0.5),
+]
 
 
 def _frames(n: int, things=SCENE, pose=POSE, seed: int = 0):
@@ -49,8 +54,12 @@ def test_every_class_is_found_and_red_box_is_not_fire():
 
 def test_positions_match_the_projection_model():
     ds = _detect_all(_frames(2))[-1]
-    truth = {"fire": [(3.0, 1.5)], "plate": [(2.0, 1.3)], "toy": [(1.8, 0.9)],
-             "bottle": [(2.2, 0.6), (2.5, 1.0)]}
+    truth = {
+        "fire": [(3.0, 1.5)],
+        "plate": [(2.0, 1.3)],
+        "toy": [(1.8, 0.9)],
+        "bottle": [(2.2, 0.6), (2.5, 1.0)],
+    }
     for d in ds:
         if d.kind == "red_object":
             continue
@@ -67,7 +76,7 @@ def test_uniform_red_vs_flame_noise_rectangles():
     img[60:140, 30:110] = (200, 25, 30)  # uniform red with a soft gradient
     img[60:140, 30:110, 0] = np.linspace(170, 210, 80, dtype=np.uint8)[:, None]
     heat = rng.random((80, 80))
-    flame = np.stack([150 + 105 * heat, 30 + 200 * heat ** 2, 20 * heat], axis=-1)  # red..yellow
+    flame = np.stack([150 + 105 * heat, 30 + 200 * heat**2, 20 * heat], axis=-1)  # red..yellow
     img[60:140, 200:280] = flame.astype(np.uint8)
     ds = HazardDetector().detect(img, 0.0)
     by_x = sorted(ds, key=lambda d: d.bbox[0])
@@ -96,8 +105,10 @@ def test_tracker_one_object_one_alert_growing_confidence():
     rng = np.random.default_rng(1)
     events = []
     for k in range(40):
-        obs = [("bottle", np.array([7.35, 0.0]) + rng.normal(0, 0.05, 2), cov),
-               ("plate", np.array([3.4, 0.9]) + rng.normal(0, 0.05, 2), cov)]
+        obs = [
+            ("bottle", np.array([7.35, 0.0]) + rng.normal(0, 0.05, 2), cov),
+            ("plate", np.array([3.4, 0.9]) + rng.normal(0, 0.05, 2), cov),
+        ]
         events += tr.update(0.1 * k, obs)
     new = [e for e in events if e.is_new]
     assert sorted(e.hazard_type for e in new) == ["bottle", "plate"]
@@ -133,8 +144,9 @@ def test_tracker_drops_single_frame_noise_and_separates_objects():
     tr = HazardTracker(PerceptionConfig(), "nao1")
     assert tr.update(0.0, [("bottle", (1.0, 1.0), np.eye(2) * 0.01)]) == []
     assert tr.update(5.0, [("bottle", (1.0, 1.0), np.eye(2) * 0.01)]) == []  # old one expired
-    ev = tr.update(5.1, [("bottle", (1.0, 1.0), np.eye(2) * 0.01),
-                         ("bottle", (2.5, 1.0), np.eye(2) * 0.01)])
+    ev = tr.update(
+        5.1, [("bottle", (1.0, 1.0), np.eye(2) * 0.01), ("bottle", (2.5, 1.0), np.eye(2) * 0.01)]
+    )
     ev += tr.update(5.2, [("bottle", (2.5, 1.0), np.eye(2) * 0.01)])
     assert sorted(round(e.xy[0], 1) for e in ev if e.is_new) == [1.0, 2.5]
     assert len({e.alert_id for e in ev}) == 2

@@ -26,11 +26,14 @@ def _floor_image(pose, marks, rng):
     img = np.full((240, 320, 3), 60, np.uint8)
     img = np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8)
     for mx, my in marks:
-        corners = [project_world_point(np.array([mx + dx, my + dy, 0.0]), pose, 0.0, PITCH, INTR)
-                   for dx, dy in ((0, 0), (0.06, 0), (0.06, 0.06), (0, 0.06))]
+        corners = [
+            project_world_point(np.array([mx + dx, my + dy, 0.0]), pose, 0.0, PITCH, INTR)
+            for dx, dy in ((0, 0), (0.06, 0), (0.06, 0.06), (0, 0.06))
+        ]
         if min(c[2] for c in corners) <= 0:
             continue
         import cv2
+
         cv2.fillPoly(img, [np.array([(c[0], c[1]) for c in corners], np.int32)], (230, 230, 230))
     return img
 
@@ -90,8 +93,13 @@ def test_placement_finds_the_misplaced_toy_and_the_rotated_table():
         side = rng.integers(0, 4, 300)
         lx = np.where(side < 2, t * f.size_m[0], np.where(side == 2, 0.5, -0.5) * f.size_m[0])
         ly = np.where(side < 2, np.where(side == 0, 0.5, -0.5) * f.size_m[1], t * f.size_m[1])
-        pts = np.stack([cx + lx * math.cos(yaw) - ly * math.sin(yaw),
-                        cy + lx * math.sin(yaw) + ly * math.cos(yaw)], 1) + rng.normal(0, 0.02, (300, 2))
+        pts = np.stack(
+            [
+                cx + lx * math.cos(yaw) - ly * math.sin(yaw),
+                cy + lx * math.sin(yaw) + ly * math.cos(yaw),
+            ],
+            1,
+        ) + rng.normal(0, 0.02, (300, 2))
         events += pv.add_obstacle_points(pts)
     assert [e.name for e in events] == ["coffee-table"]
     assert events[0].hazard_type == "misaligned_furniture"

@@ -82,7 +82,9 @@ def test_each_object_found_and_located(sim, view):
     tol = 0.2 if kind == "red_object" else 0.15  # a 0.34 m box: its front edge is 0.17 m off
     assert min(e for k, e in near if k == kind) < tol, near
     assert all(k == kind for k, _ in near), near  # e.g. the cushion is never called fire
-    assert not [k for k, _, _ in located if k == "plate" and kind != "plate"], "tiles taken for a plate"
+    assert not [k for k, _, _ in located if k == "plate" and kind != "plate"], (
+        "tiles taken for a plate"
+    )
 
 
 def test_fire_view_gives_one_fire_alert_and_the_paper_lines(sim):

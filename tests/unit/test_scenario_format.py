@@ -23,7 +23,13 @@ def test_default_home_loads_and_round_trips(raw):
     sc = load_scenario(DEFAULT_SCENARIO)
     assert [r.name for r in sc.rooms] == ["living", "kitchen"]
     assert {r.id for r in sc.robots} == {"nao1", "nao2"}
-    assert {h.type for h in sc.hazards} >= {"fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"}
+    assert {h.type for h in sc.hazards} >= {
+        "fire",
+        "bottle",
+        "plate",
+        "misplaced_object",
+        "misaligned_furniture",
+    }
     assert parse_scenario(tomllib.loads(sc.to_toml())) == sc
 
 
@@ -58,7 +64,11 @@ def _mutate(raw, fn):
         (lambda d: d["robots"][0].update(room="garage"), "robots[0].room", "unknown room"),
         (lambda d: d["robots"][0].update(id="nao/1"), "robots[0].id", "letters"),
         (lambda d: d["objects"][0].update(kind="dragon"), "objects[0].kind", "one of"),
-        (lambda d: d["objects"][0].update(center_m=[2.2, 4.5]), "objects[0].center_m", "overlaps furniture"),
+        (
+            lambda d: d["objects"][0].update(center_m=[2.2, 4.5]),
+            "objects[0].center_m",
+            "overlaps furniture",
+        ),
         (lambda d: d["furniture"][0].update(size_m=[0, 1, 1]), "furniture[0].size_m", "within"),
         (lambda d: d["walls"][0].update(thickness_m="thin"), "walls[0].thickness_m", "number"),
         (lambda d: d["hazards"][0].update(source="nothing"), "hazards[0].source", "unknown"),

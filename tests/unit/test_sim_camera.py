@@ -28,8 +28,15 @@ def scene():
     spec, _ = build_spec(sc, [ROBOT], W, H, 0.005)
     sites = []
     for i, p in enumerate(MARKERS):
-        g = spec.worldbody.add_geom(name=f"marker{i}", type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.02, 0, 0],
-                                    pos=list(p), rgba=[0, 1, 0, 1], contype=0, conaffinity=0)
+        g = spec.worldbody.add_geom(
+            name=f"marker{i}",
+            type=mujoco.mjtGeom.mjGEOM_SPHERE,
+            size=[0.02, 0, 0],
+            pos=list(p),
+            rgba=[0, 1, 0, 1],
+            contype=0,
+            conaffinity=0,
+        )
         sites.append(g)
     m = spec.compile()
     mat = mujoco.MjvOption()
@@ -40,8 +47,10 @@ def scene():
 
 def _render(m, renderer, opt, pose, head_yaw, head_pitch, marker):
     d = mujoco.MjData(m)
+
     def q(j):
         return m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{ROBOT}/{j}")]
+
     d.qpos[q("x")], d.qpos[q("y")], d.qpos[q("yaw")] = pose
     d.qpos[q("head_yaw")], d.qpos[q("head_pitch")] = head_yaw, head_pitch
     for i in range(len(MARKERS)):  # show one marker at a time
@@ -67,6 +76,8 @@ def test_marker_renders_where_the_model_projects_it(scene, head_yaw, head_pitch)
         vs, us = np.nonzero(green)
         # pixel centres are at +0.5 in the projection's continuous coordinates
         du, dv = us.mean() + 0.5 - u, vs.mean() + 0.5 - v
-        assert math.hypot(du, dv) < 2.0, f"marker {i}: rendered {du:+.2f}, {dv:+.2f} px off the model"
+        assert math.hypot(du, dv) < 2.0, (
+            f"marker {i}: rendered {du:+.2f}, {dv:+.2f} px off the model"
+        )
         checked += 1
     assert checked >= 2

@@ -16,11 +16,17 @@ def test_generated_homes_are_valid_and_clear(seed):
     assert sc == generate(seed)
     kinds = sorted(o.kind for o in sc.objects)
     assert kinds.count("fire") == 1 and "red_box" in kinds and kinds.count("bottle") == 2
-    assert {h.type for h in sc.hazards} == {"fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"}
+    assert {h.type for h in sc.hazards} == {
+        "fire",
+        "bottle",
+        "plate",
+        "misplaced_object",
+        "misaligned_furniture",
+    }
     assert any(o.lying for o in sc.objects if o.kind == "bottle")
     objs = sc.objects
     for i, a in enumerate(objs):
-        for b in objs[i + 1:]:
+        for b in objs[i + 1 :]:
             assert math.dist(a.center_m, b.center_m) > a.radius_m + b.radius_m, (a.name, b.name)
     starts = [r.start_m for r in sc.robots]
     assert math.dist(*starts) > 1.0

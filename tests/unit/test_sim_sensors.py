@@ -68,8 +68,12 @@ def test_sonar_model_range_limits_and_dropouts():
 def test_same_seed_same_sensors_other_seed_other_noise(scenario):
     def run(seed):
         sim = Simulation(scenario, ["nao1", "nao2"], SimConfig(), seed=seed, render=False)
-        return [(rs.imu.gyro_radps, rs.odometry.x_m, rs.sonar.left_m if rs.sonar else 0.0, rs.truth.x_m)
-                for ts in _drive(sim, 40, wz=0.3) for rs in ts.robots.values()]
+        return [
+            (rs.imu.gyro_radps, rs.odometry.x_m, rs.sonar.left_m if rs.sonar else 0.0, rs.truth.x_m)
+            for ts in _drive(sim, 40, wz=0.3)
+            for rs in ts.robots.values()
+        ]
+
     a, b, c = run(5), run(5), run(6)
     assert a == b
     assert [x[0] for x in a] != [x[0] for x in c]  # noise differs
@@ -89,13 +93,23 @@ def test_odometry_is_biased_but_close(scenario):
 
 
 def test_odometry_model_scale_error():
-    model = OdometryModel(OdometryParams(scale_sigma=0.05, slip_sigma_frac=0.0, turn_slip_sigma_frac=0.0,
-                                         heading_drift_rad_per_m=0.0), (0.0, 0.0, 0.0), np.random.default_rng(1))
+    model = OdometryModel(
+        OdometryParams(
+            scale_sigma=0.05,
+            slip_sigma_frac=0.0,
+            turn_slip_sigma_frac=0.0,
+            heading_drift_rad_per_m=0.0,
+        ),
+        (0.0, 0.0, 0.0),
+        np.random.default_rng(1),
+    )
     for _ in range(100):
         model.step(0.01, 0.0, 0.0)
     assert model.x == pytest.approx(model.scale * 1.0, rel=1e-9)
     assert model.scale != 1.0
-    assert increment_in_frame(1, 1, math.pi / 2, 1, 2, math.pi / 2) == pytest.approx((1.0, 0.0, 0.0))
+    assert increment_in_frame(1, 1, math.pi / 2, 1, 2, math.pi / 2) == pytest.approx(
+        (1.0, 0.0, 0.0)
+    )
 
 
 def test_imu_sees_gravity_at_rest_and_the_gait_when_walking(scenario):
@@ -120,5 +134,6 @@ def test_sonar_sees_the_other_robot(scenario):
     sim.place("nao2", 4.0, 1.9, math.pi)
     rays = sim.sonar_ranges("nao1", 3.0, 1.9, 0.0)
     # centre 1.0 m ahead, body radius 0.16 m, sonar 0.05 m forward of the centre
-    assert min(rays["left"][rays["left"] >= 0].min(), rays["right"][rays["right"] >= 0].min()) == \
-        pytest.approx(1.0 - 0.16 - 0.05, abs=0.01)
+    assert min(
+        rays["left"][rays["left"] >= 0].min(), rays["right"][rays["right"] >= 0].min()
+    ) == pytest.approx(1.0 - 0.16 - 0.05, abs=0.01)

@@ -26,8 +26,17 @@ def _drive(sim: Simulation, ticks: int) -> list:
     for k in range(ticks):
         out.append(sim.sense())
         for i, rid in enumerate(sim.ids):
-            sim.apply(rid, MotionCommand(rid, k, "Forwards", vx_mps=0.15 - 0.01 * i,
-                                         wz_radps=0.5 if (k // 10 + i) % 2 else -0.3, head_pitch_rad=0.2))
+            sim.apply(
+                rid,
+                MotionCommand(
+                    rid,
+                    k,
+                    "Forwards",
+                    vx_mps=0.15 - 0.01 * i,
+                    wz_radps=0.5 if (k // 10 + i) % 2 else -0.3,
+                    head_pitch_rad=0.2,
+                ),
+            )
         sim.advance()
     return out
 
@@ -54,8 +63,13 @@ def test_eight_robots_sense_move_and_repeat_bit_for_bit():
     def run():
         sim = Simulation(sc, ids, SimConfig(), seed=9, render=False)
         seq = _drive(sim, 30)
-        return sim, [[(rs.truth.x_m, rs.truth.y_m, rs.truth.theta_rad, rs.imu.gyro_radps, rs.odometry.x_m)
-                      for rs in ts.robots.values()] for ts in seq]
+        return sim, [
+            [
+                (rs.truth.x_m, rs.truth.y_m, rs.truth.theta_rad, rs.imu.gyro_radps, rs.odometry.x_m)
+                for rs in ts.robots.values()
+            ]
+            for ts in seq
+        ]
 
     sim, a = run()
     _, b = run()
@@ -78,7 +92,10 @@ def test_vectorised_gait_shows_in_the_imu_only_when_walking():
     assert sim.state["nao2"].cur_v.tolist() == [0.0, 0.0, 0.0]
     assert sim.state["nao1"].cur_v[0] == pytest.approx(0.2)
     # The walker sways (roll rate); the standing robot only has noise and bias.
-    assert np.abs(gyro["nao1"][:, 0]).max() > 3 * np.abs(gyro["nao2"][:, 0] - gyro["nao2"][:, 0].mean()).max()
+    assert (
+        np.abs(gyro["nao1"][:, 0]).max()
+        > 3 * np.abs(gyro["nao2"][:, 0] - gyro["nao2"][:, 0].mean()).max()
+    )
 
 
 def test_render_quality_keeps_round_things_round_enough():
@@ -102,7 +119,13 @@ def test_view_culling_leaves_images_unchanged():
     culled = []
     try:
         for r in sc.robots:
-            sim.place(r.id, *r.start_m, rng.uniform(-np.pi, np.pi), rng.uniform(-1.0, 1.0), rng.uniform(-0.3, 0.5))
+            sim.place(
+                r.id,
+                *r.start_m,
+                rng.uniform(-np.pi, np.pi),
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-0.3, 0.5),
+            )
             sim.begin_sense()
             culled.append(len(sim.outside_view(sim.world.robots[r.id].camera)))
             img = sim.render(r.id)

@@ -50,7 +50,11 @@ def test_surface_textures_have_corners(name):
     assert img.dtype == np.uint8 and img.shape == (textures.SIZE, textures.SIZE, 3)
     assert np.array_equal(img, textures.surface(name))  # deterministic
     if name != "plain":
-        n = len(cv2.FastFeatureDetector_create(threshold=10).detect(cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)))
+        n = len(
+            cv2.FastFeatureDetector_create(threshold=10).detect(
+                cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+            )
+        )
         assert n >= 8, f"{name}: only {n} FAST corners"
 
 
@@ -68,7 +72,7 @@ def _window(img, center, pose, head, half=6):
     intr = Intrinsics.from_fovy(320, 240, NAO.fovy_deg(320, 240))
     u, v, _ = project_world_point(np.array(center), pose, head[0], head[1], intr)
     u, v = int(round(u)), int(round(v))
-    return img[v - half:v + half, u - half:u + half].astype(float)
+    return img[v - half : v + half, u - half : u + half].astype(float)
 
 
 def test_fire_flickers_and_the_red_box_stays_uniform(scenario):
@@ -81,9 +85,15 @@ def test_fire_flickers_and_the_red_box_stays_uniform(scenario):
     for _ in range(6):
         ts = sim.sense()
         if ts.robots["nao2"].camera is not None:
-            fires.append(_window(ts.robots["nao2"].camera.image, (10.3, 3.6, 0.3), fire_pose, (0, 0)))
+            fires.append(
+                _window(ts.robots["nao2"].camera.image, (10.3, 3.6, 0.3), fire_pose, (0, 0))
+            )
             # a point on the cushion's face towards the robot (its centre is 0.17 m behind it)
-            boxes.append(_window(ts.robots["nao1"].camera.image, (4.45, 4.02, 0.08), box_pose, (0, 0.3), half=3))
+            boxes.append(
+                _window(
+                    ts.robots["nao1"].camera.image, (4.45, 4.02, 0.08), box_pose, (0, 0.3), half=3
+                )
+            )
         sim.advance()
     sim.close()
     assert len(fires) == 3
@@ -121,12 +131,17 @@ def test_robots_collide_with_each_other(scenario):
             sim.apply(rid, MotionCommand(rid, k, "Forwards", vx_mps=0.2))
         sim.advance()
     assert sim.collisions() == {"nao1": 1, "nao2": 1}
-    assert math.dist(sim.truth_pose("nao1")[:2], sim.truth_pose("nao2")[:2]) > 2 * NAO.body_radius_m - 0.02
+    assert (
+        math.dist(sim.truth_pose("nao1")[:2], sim.truth_pose("nao2")[:2])
+        > 2 * NAO.body_radius_m - 0.02
+    )
 
 
 def test_commands_are_clamped(scenario):
     sim = Simulation(scenario, ["nao1"], SimConfig(), seed=0, render=False)
-    sim.apply("nao1", MotionCommand("nao1", 0, "Forwards", vx_mps=5.0, wz_radps=-9.0, head_pitch_rad=3.0))
+    sim.apply(
+        "nao1", MotionCommand("nao1", 0, "Forwards", vx_mps=5.0, wz_radps=-9.0, head_pitch_rad=3.0)
+    )
     st = sim.state["nao1"]
     assert tuple(st.cmd_v) == (0.2, 0.0, -1.0)
     assert st.head[1] == pytest.approx(NAO.head_pitch_max_rad)

@@ -51,9 +51,19 @@ class EkfConfig:
     min_var: float = 1e-12
 
     def __post_init__(self) -> None:
-        for name in ("trans_noise_frac", "lateral_noise_frac", "rot_noise_frac", "rot_per_m_rad",
-                     "trans_floor_m", "rot_floor_rad", "gyro_arw_rad_per_sqrt_s",
-                     "gyro_scale_frac", "rb_gate_chi2", "yaw_gate_chi2", "min_var"):
+        for name in (
+            "trans_noise_frac",
+            "lateral_noise_frac",
+            "rot_noise_frac",
+            "rot_per_m_rad",
+            "trans_floor_m",
+            "rot_floor_rad",
+            "gyro_arw_rad_per_sqrt_s",
+            "gyro_scale_frac",
+            "rb_gate_chi2",
+            "yaw_gate_chi2",
+            "min_var",
+        ):
             v = getattr(self, name)
             check(math.isfinite(v) and v >= 0.0, name, "must be a finite number >= 0")
         check(self.yaw_meas_std_rad > 0.0, "yaw_meas_std_rad", "must be > 0")
@@ -74,19 +84,21 @@ def _angle_residual(idx: tuple[int, ...]):
         for i in idx:
             y[i] = wrap(y[i])
         return y
+
     return residual
 
 
 class PoseEkf(ExtendedKalmanFilter):
     """EKF over (x [m], y [m], theta [rad]) in the world frame."""
 
-    def __init__(self, cfg: EkfConfig, x_m: float, y_m: float, theta_rad: float,
-                 pose_std=(0.02, 0.02, 0.01)):
+    def __init__(
+        self, cfg: EkfConfig, x_m: float, y_m: float, theta_rad: float, pose_std=(0.02, 0.02, 0.01)
+    ):
         super().__init__(dim_x=3, dim_z=1)
         self.cfg = cfg
         self.x = np.array([x_m, y_m, wrap(theta_rad)], dtype=float)
         self.P = np.diag(np.square(np.asarray(pose_std, dtype=float)))
-        self.R = np.array([[cfg.yaw_meas_std_rad ** 2]])
+        self.R = np.array([[cfg.yaw_meas_std_rad**2]])
         self._inc = (0.0, 0.0, 0.0)
         self.rejected = 0  # measurements refused by a gate
 
@@ -95,8 +107,14 @@ class PoseEkf(ExtendedKalmanFilter):
         """filterpy hook: the nonlinear motion model (increment set by predict_odometry)."""
         self.x = np.array(compose_odometry(*self.x, *self._inc))
 
-    def predict_odometry(self, dx_m: float, dy_m: float, dtheta_rad: float,
-                         dtheta_gyro_rad: float | None = None, dt_s: float = 0.0) -> None:
+    def predict_odometry(
+        self,
+        dx_m: float,
+        dy_m: float,
+        dtheta_rad: float,
+        dtheta_gyro_rad: float | None = None,
+        dt_s: float = 0.0,
+    ) -> None:
         """Apply a robot-frame increment measured at the step start.
 
         When ``dtheta_gyro_rad`` is given the heading change comes from the gyro instead of
@@ -107,8 +125,9 @@ class PoseEkf(ExtendedKalmanFilter):
         if dtheta_gyro_rad is not None:
             dtheta_rad = dtheta_gyro_rad
             sg = cfg.gyro_scale_frac * abs(dtheta_rad)
-            Qu[2, 2] = sg * sg + cfg.gyro_arw_rad_per_sqrt_s ** 2 * max(dt_s, 0.0) \
-                + cfg.rot_floor_rad ** 2
+            Qu[2, 2] = (
+                sg * sg + cfg.gyro_arw_rad_per_sqrt_s**2 * max(dt_s, 0.0) + cfg.rot_floor_rad**2
+            )
         F, G = odometry_jacobians(float(self.x[2]), dx_m, dy_m)
         self.F = F
         self.Q = G @ Qu @ G.T
@@ -128,8 +147,13 @@ class PoseEkf(ExtendedKalmanFilter):
         if self.cfg.yaw_gate_chi2 > 0.0 and nis > self.cfg.yaw_gate_chi2:
             self.rejected += 1
             return nis
-        self.update(np.array([yaw_rad]), lambda x: H, lambda x: np.array([x[2]]), R=R,
-                    residual=_angle_residual((0,)))
+        self.update(
+            np.array([yaw_rad]),
+            lambda x: H,
+            lambda x: np.array([x[2]]),
+            R=R,
+            residual=_angle_residual((0,)),
+        )
         self._condition()
         return nis
 
@@ -148,8 +172,13 @@ class PoseEkf(ExtendedKalmanFilter):
         if self.cfg.rb_gate_chi2 > 0.0 and nis > self.cfg.rb_gate_chi2:
             self.rejected += 1
             return nis
-        self.update(np.array([r_m, bearing_rad]), lambda x: range_bearing(x, lm)[1],
-                    lambda x: range_bearing(x, lm)[0], R=R, residual=_angle_residual((1,)))
+        self.update(
+            np.array([r_m, bearing_rad]),
+            lambda x: range_bearing(x, lm)[1],
+            lambda x: range_bearing(x, lm)[0],
+            R=R,
+            residual=_angle_residual((1,)),
+        )
         self._condition()
         return nis
 

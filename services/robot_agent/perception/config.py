@@ -59,14 +59,18 @@ class PerceptionConfig:
     fire_min_area_px: int = 200
     flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
     # --- shape analysis -----------------------------------------------------------------------
-    plate_min_ellipse_fill: float = 0.80  # blob area / fitted ellipse area (a disc seen at any angle)
+    plate_min_ellipse_fill: float = (
+        0.80  # blob area / fitted ellipse area (a disc seen at any angle)
+    )
     plate_max_rect_fill: float = 0.90  # blob area / min-area rectangle (a rectangle is ~1.0)
     # A disc on the floor seen from 0.53 m height at 0.4-4 m is a flat ellipse (minor/major
     # <= ~0.8) with a near-horizontal major axis; a ball (a robot's head) is round.
     plate_max_aspect: float = 0.85
     plate_max_axis_tilt_deg: float = 30.0
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
-    bottle_standing_max_tilt_deg: float = 30.0  # long axis within this of image vertical -> standing
+    bottle_standing_max_tilt_deg: float = (
+        30.0  # long axis within this of image vertical -> standing
+    )
     # --- locating on the floor ----------------------------------------------------------------
     pixel_sigma_px: float = 2.0  # contact-point noise (blob edges, mask threshold)
     # Gait pitch oscillation the head angles do not report. 0.02 (its amplitude) gave located
@@ -102,23 +106,48 @@ class PerceptionConfig:
     track_republish_s: float = 1.0  # re-publish a track with new evidence at most this often
 
     def __post_init__(self) -> None:
-        for name in ("hsv_red_low", "hsv_red_high", "hsv_orange", "hsv_white", "hsv_blue",
-                     "hsv_yellow"):
+        for name in (
+            "hsv_red_low",
+            "hsv_red_high",
+            "hsv_orange",
+            "hsv_white",
+            "hsv_blue",
+            "hsv_yellow",
+        ):
             h0, h1, s0, s1, v0, v1 = getattr(self, name)
-            check(0 <= h0 <= h1 <= 179 and 0 <= s0 <= s1 <= 255 and 0 <= v0 <= v1 <= 255, name,
-                  "must be (h_min, h_max, s_min, s_max, v_min, v_max) within 0..179/255, min <= max")
+            check(
+                0 <= h0 <= h1 <= 179 and 0 <= s0 <= s1 <= 255 and 0 <= v0 <= v1 <= 255,
+                name,
+                "must be (h_min, h_max, s_min, s_max, v_min, v_max) within 0..179/255, min <= max",
+            )
         check(self.min_area_px >= 1, "min_area_px", "must be >= 1")
         check(0.0 < self.max_area_frac <= 1.0, "max_area_frac", "must be within (0, 1]")
-        w = (self.fire_weight_hue + self.fire_weight_roughness + self.fire_weight_entropy
-             + self.fire_weight_flicker)
+        w = (
+            self.fire_weight_hue
+            + self.fire_weight_roughness
+            + self.fire_weight_entropy
+            + self.fire_weight_flicker
+        )
         check(abs(w - 1.0) < 1e-6, "fire_weight_hue", "the four fire weights must sum to 1")
         check(0.0 < self.fire_min_score < 1.0, "fire_min_score", "must be within (0, 1)")
-        check(self.pixel_sigma_px > 0 and self.head_pitch_sigma_rad >= 0, "pixel_sigma_px",
-              "noise sigmas must be positive")
-        check(self.track_gate_chi2 > 0 and self.track_gate_max_m > 0, "track_gate_chi2",
-              "gates must be positive")
+        check(
+            self.pixel_sigma_px > 0 and self.head_pitch_sigma_rad >= 0,
+            "pixel_sigma_px",
+            "noise sigmas must be positive",
+        )
+        check(
+            self.track_gate_chi2 > 0 and self.track_gate_max_m > 0,
+            "track_gate_chi2",
+            "gates must be positive",
+        )
         check(self.track_confirm_observations >= 1, "track_confirm_observations", "must be >= 1")
-        check(self.track_min_sigma_m > 0 and self.track_frame_min_sigma_m > 0,
-              "track_min_sigma_m", "must be > 0")
-        check(self.camera_roll_sigma_rad >= 0 and self.head_yaw_sigma_rad >= 0,
-              "camera_roll_sigma_rad", "noise sigmas must be >= 0")
+        check(
+            self.track_min_sigma_m > 0 and self.track_frame_min_sigma_m > 0,
+            "track_min_sigma_m",
+            "must be > 0",
+        )
+        check(
+            self.camera_roll_sigma_rad >= 0 and self.head_yaw_sigma_rad >= 0,
+            "camera_roll_sigma_rad",
+            "noise sigmas must be >= 0",
+        )

@@ -102,7 +102,9 @@ class HazardDetector:
         dets: list[Detection] = []
         red_now: list[_RedBlob] = []
 
-        red = _mask(hsv, cfg.hsv_red_low) | _mask(hsv, cfg.hsv_red_high) | _mask(hsv, cfg.hsv_orange)
+        red = (
+            _mask(hsv, cfg.hsv_red_low) | _mask(hsv, cfg.hsv_red_high) | _mask(hsv, cfg.hsv_orange)
+        )
         for cnt, area in self._blobs(red, max_area, cfg.fire_min_area_px, self._red_kernel):
             (_, _), (rw, rh), _ = cv2.minAreaRect(cnt)
             if min(rw, rh) < cfg.red_min_width_px and max(rw, rh) > 3 * min(rw, rh):
@@ -122,8 +124,17 @@ class HazardDetector:
             x, y, w, h = cv2.boundingRect(cnt)
             if any(_overlap((x, y, w, h), f) > 0.3 for f in fires):
                 continue  # a flame's yellow core, not a toy
-            dets.append(Detection("toy", (x, y, w, h), (x + w / 2.0, float(y + h)), area, 1.0,
-                                  "blob", centre_offset_m=cfg.centre_offset_other_m))
+            dets.append(
+                Detection(
+                    "toy",
+                    (x, y, w, h),
+                    (x + w / 2.0, float(y + h)),
+                    area,
+                    1.0,
+                    "blob",
+                    centre_offset_m=cfg.centre_offset_other_m,
+                )
+            )
 
         self._prev_v, self._prev_t, self._prev_red = v.copy(), t_s, red_now
         return dets
@@ -138,11 +149,12 @@ class HazardDetector:
             if min_area <= area <= max_area:
                 yield cnt, float(area)
 
-    def texture_metrics(self, cnt: np.ndarray, hsv: np.ndarray, prev_shift: tuple[int, int] | None
-                        ) -> dict[str, float]:
+    def texture_metrics(
+        self, cnt: np.ndarray, hsv: np.ndarray, prev_shift: tuple[int, int] | None
+    ) -> dict[str, float]:
         """The four fire measurements inside one contour (see the module docstring)."""
         x, y, w, h = cv2.boundingRect(cnt)
-        roi = hsv[y:y + h, x:x + w]
+        roi = hsv[y : y + h, x : x + w]
         filled = np.zeros((h, w), np.uint8)
         cv2.drawContours(filled, [cnt - np.array([x, y])], -1, 255, thickness=cv2.FILLED)
         inner = cv2.erode(filled, self._kernel, iterations=1)
@@ -174,9 +186,11 @@ class HazardDetector:
         """Weighted mean of the measurements' ratios to their references, each capped at 1.
         Without a previous frame the flicker weight is spread over the other three."""
         c = self.cfg
-        parts = [(c.fire_weight_hue, m["hue_std_deg"] / c.fire_ref_hue_std_deg),
-                 (c.fire_weight_roughness, m["roughness_v"] / c.fire_ref_roughness_v),
-                 (c.fire_weight_entropy, m["entropy_bits"] / c.fire_ref_entropy_bits)]
+        parts = [
+            (c.fire_weight_hue, m["hue_std_deg"] / c.fire_ref_hue_std_deg),
+            (c.fire_weight_roughness, m["roughness_v"] / c.fire_ref_roughness_v),
+            (c.fire_weight_entropy, m["entropy_bits"] / c.fire_ref_entropy_bits),
+        ]
         if m["flicker_v"] >= 0.0:
             parts.append((c.fire_weight_flicker, m["flicker_v"] / c.fire_ref_flicker_v))
         wsum = sum(w for w, _ in parts)
@@ -186,19 +200,33 @@ class HazardDetector:
         cfg = self.cfg
         x, y, w, h = cv2.boundingRect(cnt)
         mom = cv2.moments(cnt)
-        cen = (mom["m10"] / mom["m00"], mom["m01"] / mom["m00"]) if mom["m00"] else (x + w / 2, y + h / 2)
+        cen = (
+            (mom["m10"] / mom["m00"], mom["m01"] / mom["m00"])
+            if mom["m00"]
+            else (x + w / 2, y + h / 2)
+        )
         shift = None
         if prev_ok and self._prev_red:
             best = max(self._prev_red, key=lambda b: _overlap((x, y, w, h), b.bbox))
             if _overlap((x, y, w, h), best.bbox) > 0.3:
-                shift = (int(round(cen[0] - best.centroid[0])), int(round(cen[1] - best.centroid[1])))
+                shift = (
+                    int(round(cen[0] - best.centroid[0])),
+                    int(round(cen[1] - best.centroid[1])),
+                )
         m = self.texture_metrics(cnt, hsv, shift)
         score = self.fire_score(m)
         fire = score >= cfg.fire_min_score
-        det = Detection("fire" if fire else "red_object", (x, y, w, h), (x + w / 2.0, float(y + h)),
-                        area, score, "blob", texture=m,
-                        centre_offset_m=cfg.centre_offset_fire_m if fire else cfg.centre_offset_other_m,
-                        contact_height_m=cfg.contact_height_fire_m if fire else 0.0)
+        det = Detection(
+            "fire" if fire else "red_object",
+            (x, y, w, h),
+            (x + w / 2.0, float(y + h)),
+            area,
+            score,
+            "blob",
+            texture=m,
+            centre_offset_m=cfg.centre_offset_fire_m if fire else cfg.centre_offset_other_m,
+            contact_height_m=cfg.contact_height_fire_m if fire else 0.0,
+        )
         return det, _RedBlob(cen, (x, y, w, h))
 
     def _plate(self, cnt, area, shape) -> Detection | None:
@@ -221,9 +249,16 @@ class HazardDetector:
             return None
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
-        return Detection("plate", (x, y, w, h), (float(ex), float(ey)), area, score, "ellipse",
-                         ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)),
-                         contact_height_m=cfg.contact_height_plate_m)
+        return Detection(
+            "plate",
+            (x, y, w, h),
+            (float(ex), float(ey)),
+            area,
+            score,
+            "ellipse",
+            ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)),
+            contact_height_m=cfg.contact_height_plate_m,
+        )
 
     def _bottle(self, cnt, area) -> Detection:
         cfg = self.cfg
@@ -234,7 +269,10 @@ class HazardDetector:
         # Angle of the long axis from the image x axis, folded to [0, 90].
         axis_deg = ang if rw >= rh else ang + 90.0
         tilt_from_vertical = abs(90.0 - (axis_deg % 180.0))
-        standing = elong >= cfg.bottle_min_elongation and tilt_from_vertical <= cfg.bottle_standing_max_tilt_deg
+        standing = (
+            elong >= cfg.bottle_min_elongation
+            and tilt_from_vertical <= cfg.bottle_standing_max_tilt_deg
+        )
         if standing:
             contact = (x + w / 2.0, float(y + h))  # the base: bottom-centre
         else:
@@ -248,9 +286,15 @@ class HazardDetector:
             v_low = float(y + col.max() + 1) if len(col) else float(ry)
             contact = (float(rx), v_low)
         score = float(min(1.0, elong / cfg.bottle_min_elongation))
-        return Detection("bottle", (x, y, w, h), contact, area, score,
-                         "standing" if standing else "lying",
-                         centre_offset_m=cfg.centre_offset_bottle_m)
+        return Detection(
+            "bottle",
+            (x, y, w, h),
+            contact,
+            area,
+            score,
+            "standing" if standing else "lying",
+            centre_offset_m=cfg.centre_offset_bottle_m,
+        )
 
 
 def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:

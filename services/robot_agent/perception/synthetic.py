@@ -45,8 +45,13 @@ def outline_points(t: Thing) -> np.ndarray:
         for d in np.linspace(-0.12, 0.12, 7):
             for a in np.linspace(0, 2 * np.pi, 12, endpoint=False):
                 r = 0.035
-                pts.append((x + d * c - r * math.cos(a) * s, y + d * s + r * math.cos(a) * c,
-                            r + r * math.sin(a)))
+                pts.append(
+                    (
+                        x + d * c - r * math.cos(a) * s,
+                        y + d * s + r * math.cos(a) * c,
+                        r + r * math.sin(a),
+                    )
+                )
         return np.array(pts)
     if t.kind == "fire":
         # as the sim draws it: flame sheets 0.4 m wide rising from 6 cm high embers
@@ -55,19 +60,32 @@ def outline_points(t: Thing) -> np.ndarray:
         h = 0.2 if t.kind == "red_box" else 0.12
         r = 0.18 if t.kind == "red_box" else 0.08
         c, s = math.cos(t.yaw_rad), math.sin(t.yaw_rad)
-        pts = [(x + c * dx - s * dy, y + s * dx + c * dy, z)
-               for dx in (-r, r) for dy in (-r, r) for z in (0.0, h)]
+        pts = [
+            (x + c * dx - s * dy, y + s * dx + c * dy, z)
+            for dx in (-r, r)
+            for dy in (-r, r)
+            for z in (0.0, h)
+        ]
         return np.array(pts)
     raise ValueError(t.kind)
 
 
-def paint(things: list[Thing], pose, head_yaw: float, head_pitch: float, intr: Intrinsics,
-          rng: np.random.Generator, flame_phase: int = 0) -> np.ndarray:
+def paint(
+    things: list[Thing],
+    pose,
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    rng: np.random.Generator,
+    flame_phase: int = 0,
+) -> np.ndarray:
     """An RGB image of ``things`` (farthest first) over a textured floor and a grey wall."""
     h, w = intr.height, intr.width
     img = np.empty((h, w, 3), np.uint8)
     img[:] = (150, 100, 60)  # the sim's wood floor colour
-    img = np.clip(img.astype(np.int16) + rng.normal(0, 6, (h, w, 1)).astype(np.int16), 0, 255).astype(np.uint8)
+    img = np.clip(
+        img.astype(np.int16) + rng.normal(0, 6, (h, w, 1)).astype(np.int16), 0, 255
+    ).astype(np.uint8)
     # everything above the horizon is a plain grey wall
     for v in range(h):  # rows whose ray misses the floor within 8 m are wall
         p = pixel_to_floor(w / 2, v + 0.5, tuple(pose), head_yaw, head_pitch, intr)
@@ -105,7 +123,12 @@ def _texture(kind: str, sel: np.ndarray, rng: np.random.Generator, phase: int) -
         val = 140 + 115 * heat
         hsv = np.stack([hue_deg / 2, np.full(n, 230), val], axis=1).astype(np.uint8)
         return cv2.cvtColor(hsv[None], cv2.COLOR_HSV2RGB)[0]
-    base = {"red_box": (200, 25, 30), "bottle": (30, 60, 200), "bottle_lying": (30, 60, 200),
-            "plate": (252, 252, 248), "toy": (235, 205, 30)}[kind]
+    base = {
+        "red_box": (200, 25, 30),
+        "bottle": (30, 60, 200),
+        "bottle_lying": (30, 60, 200),
+        "plate": (252, 252, 248),
+        "toy": (235, 205, 30),
+    }[kind]
     col = np.array(base, np.float32)[None] * shade[:, None] + rng.normal(0, 2.0, (n, 1))
     return np.clip(col, 0, 255).astype(np.uint8)
