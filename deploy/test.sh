@@ -10,4 +10,5 @@ if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 && command -v apt-get >/dev/nul
   (apt-get update -qq && apt-get install -y -qq mesa-vulkan-drivers) >/dev/null 2>&1 || true
 fi
 ruff check shared services deploy tests benchmarks
+ruff format --check shared services deploy tests benchmarks
 exec python -m pytest -q "$@"
