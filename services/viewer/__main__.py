@@ -21,9 +21,12 @@ from dataclasses import replace
 from datetime import timedelta
 from pathlib import Path
 
+# isort: off
+from services.viewer import allocator  # noqa: F401 - first: sets mimalloc's options for rerun
 import rerun as rr
 import rerun_bindings
 
+# isort: on
 from services.viewer import entities as ent
 from services.viewer import live, trace
 from services.viewer.blueprint import build_blueprint

@@ -1,19 +1,25 @@
 """The viewer's memory stays flat over a long run (issue 8): its Python state does not grow
-with the number of messages, and the file is streamed without Rerun's chunk manifest (which
-Rerun would otherwise hold in memory for the whole run), the footer being written on close.
+with the number of messages, the file is streamed without Rerun's chunk manifest (which Rerun
+would otherwise hold in memory for the whole run), the footer being written on close, and the
+viewer process starts Rerun's allocator with prompt purging of freed pages.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import warnings
 from collections import deque
 from dataclasses import fields, is_dataclass
+from pathlib import Path
 
 import numpy as np
 import rerun.chunk as rrc
 import rerun_bindings
 
+from services.viewer import allocator
 from services.viewer import entities as ent
 from services.viewer.__main__ import finish_file, open_recording
 from services.viewer.config import ViewerConfig
@@ -37,6 +43,7 @@ from shared.messages import (
 )
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
+REPO = Path(__file__).resolve().parents[2]
 ROBOTS = ("nao1", "nao2")
 COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
 COV2 = [0.01, 0, 0, 0.01]
@@ -171,3 +178,19 @@ def test_footer_streamed_on_request_and_a_failed_compaction_is_reported(tmp_path
     _record(failing, ticks=10)
     assert not finish_file(failing)
     assert not rerun_bindings.check_for_rrd_footer(failing.out_path)
+
+
+def test_viewer_process_starts_rerun_with_prompt_purging():
+    # mimalloc reads its options when rerun's library loads: the viewer's entry point must set
+    # them before anything imports rerun (mimalloc prints its options when verbose).
+    env = {k: v for k, v in os.environ.items() if k != allocator.PURGE_DELAY_ENV}
+    res = subprocess.run(
+        [sys.executable, "-m", "services.viewer", "--help"],
+        capture_output=True,
+        text=True,
+        env={**env, "MIMALLOC_VERBOSE": "1", "RERUN_ANALYTICS": "0"},
+        cwd=REPO,
+        timeout=60,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "option 'purge_delay': 0" in res.stderr
