@@ -33,6 +33,7 @@ from deploy import status as health
 from deploy.router import ROUTER_SERVICE, open_router
 from deploy.security import make_run_security
 from deploy.tls import TlsError, TlsFiles, hosts_for, make_ca, tls_endpoint
+from services.viewer.config import COMPACT_S_PER_MB
 from shared import keys
 from shared.codec import DecodeError, check
 from shared.config import DEFAULT_ROUTER_ENDPOINT, ZenohConfig
@@ -476,6 +477,14 @@ class Supervisor:
         if removed:
             self.note(f"removed {len(removed)} stale shared-memory files: {' '.join(removed)}")
 
+    def _stop_wait_s(self, child) -> float:
+        """The viewer compacts its recording on SIGTERM, which takes time linear in its size."""
+        wait = self.cfg.stop_timeout_s
+        rrd = self.run_dir / "recording.rrd"
+        if child.name == "viewer" and rrd.is_file():
+            wait += COMPACT_S_PER_MB * rrd.stat().st_size / 1e6
+        return wait
+
     def stop_all(self) -> None:
         """Stop in order: the sim first (no more ticks), then agents, registry, viewer, and
         the router (when it is a process) last."""
@@ -489,7 +498,7 @@ class Supervisor:
             self._signal(child, signal.SIGTERM)
             try:
                 if child.proc is not None:
-                    child.proc.wait(self.cfg.stop_timeout_s)
+                    child.proc.wait(self._stop_wait_s(child))
             except subprocess.TimeoutExpired:
                 self.note(f"{child.name} ignored SIGTERM; killing it")
                 self._signal(child, signal.SIGKILL)

@@ -98,7 +98,8 @@ def finish_file(cfg: ViewerConfig) -> bool:
     path = Path(cfg.out_path)
     if cfg.optimize_on_close or not cfg.stream_footer:
         try:
-            optimize_rrd(path, cfg.optimize_timeout_s)
+            size_mb = path.stat().st_size / 1e6 if path.is_file() else 0.0
+            optimize_rrd(path, cfg.optimize_timeout_s + cfg.optimize_timeout_s_per_mb * size_mb)
         except RepairError as exc:
             log.warning("viewer: recording kept uncompacted: %s", exc)
     return path.is_file() and rerun_bindings.check_for_rrd_footer(str(path))

@@ -11,6 +11,10 @@ from shared.codec import check
 FEATURE_DELTA_WINDOW_S = 75.0
 
 
+# Compaction seconds allowed per MB of recording (shared with the supervisor's stop wait).
+COMPACT_S_PER_MB = 0.3
+
+
 @dataclass(frozen=True)
 class ViewerConfig:
     # Where the recording goes; `--out` overrides it.
@@ -72,9 +76,13 @@ class ViewerConfig:
     # streamed without a footer and the compaction on close writes it (the supervisor's repair
     # does after a crash or a failed compaction).
     stream_footer: bool = False
-    # Longest time the compaction may take: below the supervisor's 15 s stop timeout, so a
-    # slow compaction is given up (file kept as is) before the viewer would be killed.
+    # Longest time the compaction may take (plus the per-MB part below): within the
+    # supervisor's stop wait for the viewer (15 s + the same per-MB part), so a slow
+    # compaction is given up (file kept as is, repaired) before the viewer would be killed.
     optimize_timeout_s: float = 10.0
+    # ... plus this much per MB of recording: compaction is linear in the file (a 96 MB file
+    # took 21.6 s wall on a loaded 2-core machine, 3 s of CPU); the supervisor waits as long.
+    optimize_timeout_s_per_mb: float = COMPACT_S_PER_MB
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0
 
@@ -106,3 +114,4 @@ class ViewerConfig:
         check(self.live_batch_flush_s > 0, "live_batch_flush_s", "must be > 0")
         check(bool(self.live_memory_limit), "live_memory_limit", "must not be empty")
         check(self.optimize_timeout_s > 0, "optimize_timeout_s", "must be > 0")
+        check(self.optimize_timeout_s_per_mb >= 0, "optimize_timeout_s_per_mb", "must be >= 0")
