@@ -8,7 +8,7 @@ messages and publishes what it returns; tests drive it directly with synthetic m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -228,6 +228,24 @@ class AgentCore:
         for ev in events:
             if ev.hazard_type not in HAZARD_TYPES:
                 continue  # e.g. a red object that texture analysis says is not fire
+            if ev.retract:  # the registry clears the hazard this track fed
+                alerts.append(
+                    replace(
+                        self._alert(
+                            frame,
+                            ev.alert_id,
+                            ev.seq,
+                            ev.hazard_type,
+                            ev.xy,
+                            ev.cov,
+                            0.0,
+                            ev.observations,
+                            info=ev.console[0],
+                        ),
+                        status="gone",
+                    )
+                )
+                continue
             alerts.append(
                 self._alert(
                     frame,

@@ -29,7 +29,7 @@ placement validation (:meth:`HazardTracker.tracks`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -37,6 +37,10 @@ from .config import PerceptionConfig
 from .locate import Location
 
 HAZARD_KINDS = ("fire", "bottle", "plate")
+# An announced hazard is withdrawn when its track's majority class has changed with at least
+# this many observations, and this many times the announced class's own count.
+RETRACT_MIN_OBSERVATIONS = 10
+RETRACT_RATIO = 2.0
 _FAMILY = {"fire": "red", "red_object": "red", "bottle": "bottle", "plate": "plate", "toy": "toy"}
 _WARN = {
     "fire": "WARNING: Fire detected - hazard!",
@@ -63,6 +67,9 @@ class TrackEvent:
     is_new: bool
     console: tuple[str, ...]  # the paper's lines (only on the new event)
     t_s: float
+    # The track was announced as a hazard and its evidence now says otherwise (a fire that
+    # texture analysis, over many more frames, calls a red object): withdraw the alert.
+    retract: bool = False
 
 
 @dataclass
@@ -206,6 +213,24 @@ class HazardTracker:
         cfg = self.cfg
         kind = tr.kind
         n = tr.counts.get(kind, 0)
+        if (
+            tr.announced in HAZARD_KINDS
+            and kind != tr.announced
+            and n >= RETRACT_MIN_OBSERVATIONS
+            and n >= RETRACT_RATIO * tr.counts.get(tr.announced, 0)
+        ):
+            # A few far frames called it fire; many more, closer, say it is not.
+            was = tr.announced
+            tr.announced, tr.seq = kind, tr.seq + 1
+            line = (
+                f"{RED_OBJECT_LINE}: the {was} hazard at ({tr.xy[0]:.2f}, {tr.xy[1]:.2f}) "
+                "is withdrawn"
+                if kind == "red_object"
+                else f"The {was} hazard at ({tr.xy[0]:.2f}, {tr.xy[1]:.2f}) is a {kind}: withdrawn"
+            )
+            self.console.append(line)
+            ev = self._event(tr, t_s, False, (line,))
+            return replace(ev, hazard_type=was, retract=True)
         if (
             tr.announced != kind
             and tr.announced not in HAZARD_KINDS
