@@ -306,7 +306,7 @@ class AgentCore:
         self.teammate_detections += 1
         if t_s - self._teammate_logged.get(mate, -1e9) >= 30.0:  # a line, not one per frame
             self._teammate_logged[mate] = t_s
-            line = f"Teammate {mate} in view: its {kind}-coloured body is not a hazard"
+            line = f"Teammate {mate} in view: a {kind} detection on its body is not a hazard"
             self._pending_logs.append(("INFO", line))
             self._pending_info.append(line)
 
