@@ -234,7 +234,8 @@ def test_sigstop_agent_times_out_lockstep_is_reported_frozen_and_run_completes(r
     assert "lockstep timeout" in run.read("logs/sim.log")
     assert "agent-nao2 frozen" in run.read("logs/supervisor.log")
     assert m["run"]["restarts"]["agent-nao2"] == 0  # frozen is reported, not killed
-    assert m["robots"]["nao1"]["distance_m"] > 1.0  # the other robot went on
+    # The other robot went on (it walks ~0.1 m/s and starts with a scan of its room).
+    assert m["robots"]["nao1"]["distance_m"] > 0.5
 
 
 def test_sigkill_router_process_is_restarted_and_everything_reconnects(run_factory):
