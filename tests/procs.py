@@ -95,3 +95,30 @@ def zenoh_client(port: int):
         yield session
     finally:
         session.close()
+
+
+@contextlib.contextmanager
+def secured_router(tmp_path: Path, robots: list[str], endpoint: str, tls=None):
+    """A router with a run's credentials and access control on ``endpoint`` (tcp/ or, with
+    ``tls`` certificates, tls/); yields (security, session(user), endpoint), where
+    ``session(user)`` opens (once) a client logged in as that service's user."""
+    import zenoh
+
+    from deploy.router import open_router
+    from deploy.security import make_run_security
+
+    sec = make_run_security(tmp_path / "secrets", tmp_path, robots, endpoint, tls)
+    router = open_router([endpoint], str(sec.router_config))
+    sessions: dict[str, zenoh.Session] = {}
+
+    def session(user: str) -> zenoh.Session:
+        if user not in sessions:
+            sessions[user] = zenoh.open(zenoh.Config.from_file(str(sec.client_configs[user])))
+        return sessions[user]
+
+    try:
+        yield sec, session, endpoint
+    finally:
+        for s in sessions.values():
+            s.close()
+        router.close()

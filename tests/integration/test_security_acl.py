@@ -18,10 +18,8 @@ import time
 import pytest
 import zenoh
 
-from deploy.router import open_router
-from deploy.security import make_run_security
 from shared import keys
-from tests.procs import free_port
+from tests.procs import free_port, secured_router
 
 pytestmark = pytest.mark.integration
 
@@ -58,23 +56,8 @@ class Inbox:
 
 @pytest.fixture
 def run(tmp_path):
-    port = free_port()
-    ep = f"tcp/127.0.0.1:{port}"
-    sec = make_run_security(tmp_path / "secrets", tmp_path, ROBOTS, ep)
-    router = open_router([ep], str(sec.router_config))
-    sessions: dict[str, zenoh.Session] = {}
-
-    def session(user: str) -> zenoh.Session:
-        if user not in sessions:
-            sessions[user] = zenoh.open(zenoh.Config.from_file(str(sec.client_configs[user])))
-        return sessions[user]
-
-    try:
-        yield sec, session, ep
-    finally:
-        for s in sessions.values():
-            s.close()
-        router.close()
+    with secured_router(tmp_path, ROBOTS, f"tcp/127.0.0.1:{free_port()}") as r:
+        yield r
 
 
 def _settle(session: zenoh.Session, key_expr: str, inbox: Inbox, timeout_s: float = 10.0):

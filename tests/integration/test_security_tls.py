@@ -27,7 +27,7 @@ from shared import keys
 from shared.config import ZenohConfig
 from shared.session import open_session
 from tests.integration.test_security_acl import Inbox, _settle
-from tests.procs import REPO, child_env, free_port
+from tests.procs import REPO, child_env, free_port, secured_router
 
 pytestmark = pytest.mark.integration
 
@@ -43,22 +43,8 @@ def tls_files(tmp_path_factory) -> TlsFiles:
 
 @pytest.fixture
 def run(tmp_path, tls_files):
-    ep = f"tls/127.0.0.1:{free_port()}"
-    sec = make_run_security(tmp_path / "secrets", tmp_path, ROBOTS, ep, tls_files)
-    router = open_router([ep], str(sec.router_config))
-    sessions: dict[str, zenoh.Session] = {}
-
-    def session(user: str) -> zenoh.Session:
-        if user not in sessions:
-            sessions[user] = zenoh.open(zenoh.Config.from_file(str(sec.client_configs[user])))
-        return sessions[user]
-
-    try:
-        yield sec, session, ep
-    finally:
-        for s in sessions.values():
-            s.close()
-        router.close()
+    with secured_router(tmp_path, ROBOTS, f"tls/127.0.0.1:{free_port()}", tls_files) as r:
+        yield r
 
 
 def _config(path, changes: dict) -> zenoh.Config:
