@@ -1,10 +1,11 @@
 """Malformed input on every key each service subscribes to: no crash, every message counted.
 
-Hypothesis draws at least 1,000 malformed payloads per message type: random bytes, broken
-UTF-8, truncated or random JSON, and "near-valid" objects (right schema name and version,
-fields missing or of the wrong type or out of range). Each payload is checked to be refused
-by the message's own ``decode`` (a non-``DecodeError`` exception there fails the test: a
-crash bug). The real service process gets exactly 1,000 of them on each key; the test waits
+Hypothesis draws (derandomized: the same every run) 1,000 malformed payloads per message
+type, a quarter of them near-valid: right schema name and version, fields missing or of the
+wrong type or out of range (for binary camera frames: the magic, then a broken header). The
+rest are random bytes, broken UTF-8, random JSON and text. Each payload is checked to be
+refused by the message's own ``decode`` (a non-``DecodeError`` exception there fails the
+test: a crash bug). The real service process gets exactly 1,000 of them on each key; the test waits
 for its log line "malformed message #1000 on <key>" (``shared.session.BadInput`` logs every
 100th), sends SIGTERM, and checks the exit code and the counts in its stats file.
 """
@@ -49,6 +50,7 @@ pytestmark = pytest.mark.integration
 slow = pytest.mark.slow  # 1,000 payloads per key through a real process: tens of seconds
 
 N_PER_KEY = 1000  # a multiple of 100: BadInput logs the 100th, 200th, ... of each key
+NEAR_VALID_PER_KEY = N_PER_KEY // 4
 RID = "nao1"
 
 _ANY = st.recursive(
@@ -83,22 +85,26 @@ def _near_valid(cls) -> st.SearchStrategy[bytes]:
 
 
 def _camera_like() -> st.SearchStrategy[bytes]:
-    return st.one_of(
-        st.binary(max_size=64).map(lambda b: b"NHCF" + b),
-        st.binary(min_size=60, max_size=200),
-    )
+    """The frame magic followed by a broken header or body."""
+    return st.binary(max_size=200).map(lambda b: b"NHCF" + b)
 
 
 def malformed(cls) -> st.SearchStrategy[bytes]:
+    """Any malformed payload: random bytes, broken UTF-8, random JSON, random text."""
     parts = [
         st.binary(max_size=256),
         st.binary(max_size=32).map(lambda b: b"\xff\xfe" + b),
         _ANY.map(lambda o: json.dumps(o).encode()),
         st.text(max_size=40).map(str.encode),
+        st.binary(min_size=60, max_size=200),  # header-sized garbage for the binary frames
     ]
-    # The near-valid branch twice: it reaches the field checks, the others stop earlier.
-    parts += [_near_valid(cls) if cls is not CameraFrame else _camera_like()] * 2
     return st.one_of(*parts).filter(lambda p: refused(cls, p))
+
+
+def near_valid(cls) -> st.SearchStrategy[bytes]:
+    """Payloads that reach the field checks (a frame-like header for binary frames)."""
+    strategy = _near_valid(cls) if cls is not CameraFrame else _camera_like()
+    return strategy.filter(lambda p: refused(cls, p))
 
 
 def refused(cls, payload: bytes) -> bool:
@@ -112,37 +118,58 @@ def refused(cls, payload: bytes) -> bool:
 _POOL: dict[type, list[bytes]] = {}
 
 
-def payloads(cls) -> list[bytes]:
-    """N_PER_KEY distinct malformed payloads for ``cls`` (drawn once per session)."""
-    if cls not in _POOL:
-        seen: dict[bytes, None] = {}
+def _draw(strategy: st.SearchStrategy[bytes], n: int, seen: dict[bytes, None]) -> None:
+    """Add up to ``n`` new distinct payloads from ``strategy`` to ``seen`` (deterministic)."""
+    goal = len(seen) + n
 
-        # Ten payloads per example: the engine's per-example cost dominates otherwise.
-        @settings(
-            max_examples=N_PER_KEY // 3,
-            database=None,
-            deadline=None,
-            phases=[Phase.generate],
-            suppress_health_check=list(HealthCheck),
-        )
-        @given(st.lists(malformed(cls), min_size=10, max_size=10, unique=True))
-        def draw(batch: list[bytes]) -> None:
-            for p in batch:
+    # Ten payloads per example: the engine's per-example cost dominates otherwise.
+    @settings(
+        max_examples=max(1, n // 3),
+        derandomize=True,  # the same payloads every run: a CI result can be reproduced
+        database=None,
+        deadline=None,
+        phases=[Phase.generate],
+        suppress_health_check=list(HealthCheck),
+    )
+    @given(st.lists(strategy, min_size=10, max_size=10, unique=True))
+    def draw(batch: list[bytes]) -> None:
+        for p in batch:
+            if len(seen) < goal:
                 seen.setdefault(p, None)
 
-        draw()
+    draw()
+
+
+def payloads(cls) -> list[bytes]:
+    """N_PER_KEY distinct malformed payloads for ``cls`` (drawn once per session).
+
+    A quarter are near-valid so that every field check is exercised, not only the parser.
+    """
+    if cls not in _POOL:
+        seen: dict[bytes, None] = {}
+        _draw(near_valid(cls), NEAR_VALID_PER_KEY, seen)
+        _draw(malformed(cls), N_PER_KEY - len(seen), seen)
         assert len(seen) >= N_PER_KEY, f"only {len(seen)} distinct payloads for {cls.__name__}"
         _POOL[cls] = list(seen)[:N_PER_KEY]
     return _POOL[cls]
+
+
+def _is_near_valid(cls, payload: bytes) -> bool:
+    if cls is CameraFrame:
+        return payload.startswith(b"NHCF")
+    try:
+        obj = json.loads(payload)
+    except ValueError:
+        return False
+    return isinstance(obj, dict) and obj.get("schema") == cls.SCHEMA and obj.get("v") == cls.VERSION
 
 
 def test_generated_payloads_are_all_refused_and_varied():
     for cls in (Alert, MotionCommand, CameraFrame, ClockTick):
         ps = payloads(cls)
         assert len(ps) == N_PER_KEY and all(refused(cls, p) for p in ps)
-        near = [p for p in ps if p.startswith(b'{"schema": "' + cls.SCHEMA.encode())]
-        if cls is not CameraFrame:
-            assert len(near) >= N_PER_KEY // 20, f"{cls.__name__}: too few near-valid payloads"
+        near = [p for p in ps if _is_near_valid(cls, p)]
+        assert len(near) >= NEAR_VALID_PER_KEY, f"{cls.__name__}: too few near-valid payloads"
 
 
 def _send_all(session: zenoh.Session, plan: list[tuple[str, type]]) -> None:
