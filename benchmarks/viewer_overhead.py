@@ -109,6 +109,10 @@ def run_once(
     if viewer and log.is_file():
         cpu = parse_viewer_cpu(log.read_text(errors="replace"))
     viewer_cpu, steady = cpu["total"], cpu["steady"]
+    backlog = None
+    if viewer and log.is_file():
+        found = re.findall(r"max backlog (\d+)", log.read_text(errors="replace"))
+        backlog = int(found[-1]) if found else None
     return {
         "viewer": viewer,
         "out": str(out),
@@ -123,6 +127,7 @@ def run_once(
         "viewer_cpu_steady_s": steady,
         "viewer_worker_cpu_s": cpu["worker"],
         "viewer_cpu_steady_s_per_sim_s": None if steady is None else round(steady / sim_s, 3),
+        "viewer_max_backlog": backlog,  # samples queued at most: bounded = it kept up
         "rrd_mb": None if size_mb is None else round(size_mb, 3),
         "rrd_mb_per_sim_min": None if size_mb is None else round(size_mb / sim_s * 60.0, 3),
     }
@@ -165,14 +170,15 @@ def table(runs: list[dict], summary: dict) -> str:
     """The runs, the configurations and the verdict as aligned text."""
     lines = [
         f"{'run':22s} {'RTF':>6s} {'timeouts':>8s} {'rrd MB':>7s} {'viewer cpu s':>12s}"
-        f" {'in run s':>8s} {'s/sim s':>7s}"
+        f" {'in run s':>8s} {'s/sim s':>7s} {'backlog':>7s}"
     ]
     for r in runs:
         lines.append(
             f"{Path(r['out']).name:22s} {r['real_time_factor']:6.3f} "
             f"{_f(r['lockstep_timeouts'], 'd'):>8s} {_f(r['rrd_mb'], '.2f'):>7s} "
             f"{_f(r['viewer_cpu_s'], '.1f'):>12s} {_f(r.get('viewer_cpu_steady_s'), '.2f'):>8s} "
-            f"{_f(r.get('viewer_cpu_steady_s_per_sim_s'), '.3f'):>7s}"
+            f"{_f(r.get('viewer_cpu_steady_s_per_sim_s'), '.3f'):>7s} "
+            f"{_f(r.get('viewer_max_backlog'), 'd'):>7s}"
         )
     lines += ["", f"{'configuration':16s} {'n':>2s} {'median RTF':>10s} {'min':>7s} {'max':>7s}"]
     for name in ("with_viewer", "without_viewer"):

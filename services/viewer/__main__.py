@@ -205,6 +205,22 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     }
 
 
+def lower_priority(nice: int) -> None:
+    """Add ``nice`` to the niceness of every thread of this process (Linux niceness is per
+    thread: the ones imports started, e.g. OpenCV's pool, keep theirs otherwise). Threads
+    started later (Rerun's, Zenoh's) inherit it from the main thread."""
+    if nice <= 0 or not hasattr(os, "setpriority"):
+        return
+    tasks = Path("/proc/self/task")
+    tids = [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]
+    for tid in tids:
+        try:
+            now = os.getpriority(os.PRIO_PROCESS, tid)
+            os.setpriority(os.PRIO_PROCESS, tid, min(19, now + nice))
+        except OSError:  # the thread ended meanwhile, or not allowed: run as it is
+            pass
+
+
 def thread_cpu_s() -> dict[str, float]:
     """CPU seconds per thread name of this process (Linux /proc; {} elsewhere): where the
     viewer's CPU goes besides its own worker (Zenoh's receive threads, Rerun's encoders)."""
@@ -287,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ScenarioError, DecodeError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
+    lower_priority(cfg.nice)
     rec, live_url = open_recording(
         cfg, [r.id for r in scenario.robots], home_geometry(scenario).bounds()
     )
@@ -299,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
             trace_file = open(trace_path, "wb") if trace_path else None  # noqa: SIM115
             if trace_file is not None:
                 ctx.on_close(trace_file.close)  # after the worker has stopped
-            pump = OrderedPump(ctx.bad_input.record, trace_file)
+            pump = OrderedPump(ctx.bad_input.record, trace_file, cfg.batch_period_s)
             ctx.on_close(pump.close)  # then the queue is drained
             table = handlers(recorder)
             table[keys.clock()] = _clock_handler(ctx, recorder, pump)

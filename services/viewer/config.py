@@ -83,6 +83,13 @@ class ViewerConfig:
     # ... plus this much per MB of recording: compaction is linear in the file (a 96 MB file
     # took 21.6 s wall on a loaded 2-core machine, 3 s of CPU); the supervisor waits as long.
     optimize_timeout_s_per_mb: float = COMPACT_S_PER_MB
+    # The worker handles what has queued up this often instead of waking for every sample
+    # (0: at once). Batches cost less CPU than the same samples one wake-up each.
+    batch_period_s: float = 0.1
+    # Scheduling niceness the viewer gives itself at start (0-19; Linux/Unix). The recorder is
+    # not on the lockstep's path: at 10 it yields the cores to the sim and the agents and
+    # catches up in their idle moments (its queue absorbs the difference).
+    nice: int = 10
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0
 
@@ -102,6 +109,8 @@ class ViewerConfig:
         check(self.strip_rows_per_send >= 1, "strip_rows_per_send", "must be >= 1")
         check(self.live_rows_per_send >= 1, "live_rows_per_send", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
+        check(0 <= self.batch_period_s <= 1.0, "batch_period_s", "must be within [0, 1]")
+        check(0 <= self.nice <= 19, "nice", "must be within [0, 19]")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")
         check(

@@ -13,6 +13,7 @@ import logging
 import os
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import BinaryIO
 
@@ -29,8 +30,14 @@ class OrderedPump:
     worker. DecodeError goes to ``on_bad(key, exc)``; any other exception is logged. With a
     ``trace`` file every sample is also written to it, in handling order (see trace.py)."""
 
-    def __init__(self, on_bad: Callable[[str, Exception], None], trace: BinaryIO | None = None):
+    def __init__(
+        self,
+        on_bad: Callable[[str, Exception], None],
+        trace: BinaryIO | None = None,
+        batch_period_s: float = 0.0,
+    ):
         self._on_bad = on_bad
+        self._batch_period_s = batch_period_s
         self._trace = trace
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = object()
@@ -61,7 +68,15 @@ class OrderedPump:
 
     def _run(self) -> None:
         while True:
-            item = self._q.get()
+            try:
+                item = self._q.get_nowait()
+            except queue.Empty:
+                if self._batch_period_s > 0:
+                    # Wake a few times a second for what has queued up, not once a sample:
+                    # the same work costs ~1.5-2.5x the CPU when split by a sleep each time
+                    # (cold caches), measured on this 2-core machine.
+                    time.sleep(self._batch_period_s)
+                item = self._q.get()
             if item is self._stop:
                 return
             handler, key, payload = item

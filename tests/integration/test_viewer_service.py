@@ -25,6 +25,7 @@ import zenoh
 
 from services.viewer import entities as ent
 from services.viewer import live, repair_rrd
+from services.viewer.config import ViewerConfig
 from shared import keys
 from shared.messages import (
     Alert,
@@ -238,6 +239,11 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     v = Viewer(client, router, out)
     try:
         assert v.ready.wait(30), "viewer never announced its liveliness"
+        # it yields the cores to the lockstep: niced by its config, threads included
+        want = min(19, os.getpriority(os.PRIO_PROCESS, 0) + ViewerConfig().nice)
+        for task in Path(f"/proc/{v.proc.pid}/task").iterdir():
+            stat = (task / "stat").read_text()
+            assert int(stat[stat.rindex(")") + 2 :].split()[16]) == want, task.name
         sent = _publish_run(client)
         assert v.done.wait(20), "viewer never saw the final tick"
         assert "bad input 1" in v.done_text

@@ -40,6 +40,15 @@ def test_pump_traces_samples_in_handling_order(tmp_path):
     assert got == [(f"home/k{i % 3}", bytes([i]) * i) for i in range(50)] + [("home/end", b"")]
 
 
+def test_batching_pump_keeps_the_order_and_drains_on_close():
+    got: list[str] = []
+    pump = OrderedPump(lambda k, e: None, batch_period_s=0.05)
+    for i in range(200):
+        pump.put(lambda k, p: got.append(k), f"home/k{i}", b"")
+    pump.close()  # handles what is queued, then stops
+    assert got == [f"home/k{i}" for i in range(200)]
+
+
 def test_torn_trace_is_refused(tmp_path):
     buf = io.BytesIO()
     write_sample(buf, "home/a", b"12345")
