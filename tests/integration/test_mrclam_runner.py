@@ -133,3 +133,51 @@ def test_auto_lag_is_estimated_per_robot_without_ground_truth(tmp_path):
 def test_runner_refuses_a_bad_lag(capsys):
     with pytest.raises(SystemExit):
         mrclam.main([str(_dataset()), "--robot", "1", "--lag-s", "-1"])
+
+
+def test_range_noise_grows_with_range():
+    # Far sightings are noisier (Dataset 6: robust spread 0.03-0.07 m at 1-2 m, 0.1-0.3 m
+    # at 3-9 m), so the runner's range std must grow with range.
+    from services.robot_agent.estimator.mrclam_runs import MrclamConfig, measurement_cov
+
+    cfg = MrclamConfig()
+    near, far = measurement_cov(cfg, 1.0), measurement_cov(cfg, 6.0)
+    assert 0.05 < near[0, 0] ** 0.5 < 0.15 and far[0, 0] ** 0.5 > 0.3
+    assert near[1, 1] == far[1, 1]
+
+
+def test_gtsam_optimum_does_not_depend_on_its_start():
+    # Started from the EKF's trajectory and map instead of dead reckoning, LM must reach
+    # the same cost (the GTSAM reference is the optimum of its cost, not a local minimum).
+    from services.robot_agent.estimator.gtsam_batch import gtsam_batch
+    from services.robot_agent.estimator.mrclam_runs import MrclamConfig, ekf_slam
+
+    log = mrclam.slice_log(load_dataset(_dataset(), [1]).robots[1], 0.0, 120.0)
+    cfg, scfg = MrclamConfig(), mrclam.slam_config(True)
+    ekf = ekf_slam(log, cfg, scfg, known=True)
+    a = gtsam_batch(log, cfg, scfg, calibration=ekf.extra["calibration"])
+    b = gtsam_batch(log, cfg, scfg, calibration=ekf.extra["calibration"], init=ekf)
+    assert a.extra["initial_error"] != b.extra["initial_error"]  # the start did change
+    assert b.extra["final_error"] < b.extra["initial_error"]
+    assert abs(a.extra["final_error"] - b.extra["final_error"]) < 0.02 * a.extra["final_error"]
+
+
+def test_plain_and_gzipped_copies_give_the_same_result(tmp_path):
+    import gzip
+
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    names = ["Barcodes", "Landmark_Groundtruth"] + [
+        f"Robot2_{k}" for k in ("Odometry", "Measurement", "Groundtruth")
+    ]
+    for name in names:
+        with gzip.open(_dataset() / f"{name}.dat.gz", "rb") as src:
+            (plain / f"{name}.dat").write_bytes(src.read())
+    out = {}
+    for label, folder in (("gz", _dataset()), ("plain", plain)):
+        path = tmp_path / f"{label}.json"
+        argv = [str(folder), "--robot", "2", "--slice", "0", "60", "--methods", "ekf"]
+        assert mrclam.main([*argv, "--json", str(path)]) == 0
+        out[label] = json.loads(path.read_text())["robots"]["2"]["ekf"]
+    assert out["plain"]["evaluated_poses"] == out["gz"]["evaluated_poses"] > 500
+    assert out["plain"]["ate_rmse_m"] == out["gz"]["ate_rmse_m"]

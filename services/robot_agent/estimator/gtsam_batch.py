@@ -4,7 +4,9 @@ Keyframes are every landmark-sighting time plus at least every ``max_keyframe_ga
 Odometry between keyframes is the same lagged, held-command integration as dead
 reckoning (optionally scaled by a given calibration, e.g. the EKF's online estimate); its covariance follows the EKF's time-based motion noise. Sightings use a Huber
 robust kernel (the logs have a heavy outlier tail). Landmarks start at their first
-sighting from dead reckoning; Levenberg-Marquardt solves the whole log at once.
+sighting from dead reckoning; Levenberg-Marquardt solves the whole log at once; started from the EKF's trajectory and map
+instead (``init``) it reaches the same cost on Dataset 6 (robots 1, 2, 4, 5 identical; robot 3
+a slightly higher local minimum): the reference is the optimum of its cost, not a bad start.
 """
 
 from __future__ import annotations
@@ -34,9 +36,12 @@ def gtsam_batch(
     max_keyframe_gap_s: float = 0.5,
     huber_k: float = 1.5,
     calibration: tuple[float, float, float] | None = None,
+    init: Trajectory | None = None,
 ) -> Trajectory:
     """``calibration``: (k_v, k_w, a) applied to the commands (e.g. the EKF's estimate, so
-    both methods see the same calibrated odometry); None uses the raw commands."""
+    both methods see the same calibrated odometry); None uses the raw commands.
+    ``init``: a trajectory (with ``extra["landmark_map"]``) to start the optimiser from,
+    instead of dead reckoning; the cost is the same, only the starting point changes."""
     t_start, c_start = time.perf_counter(), time.thread_time()
     ts, v, w = segments(log, cfg.lag_s)
     if calibration is not None:
@@ -52,7 +57,7 @@ def gtsam_batch(
     X = gtsam.symbol_shorthand.X
     L = gtsam.symbol_shorthand.L
     graph = gtsam.NonlinearFactorGraph()
-    init = gtsam.Values()
+    values = gtsam.Values()
     p0 = initial_pose(log, log.odom[0, 0])
     pose = gtsam.Pose2(*p0)
     graph.add(
@@ -60,7 +65,7 @@ def gtsam_batch(
             X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(np.array([0.02, 0.02, 0.01]))
         )
     )
-    init.insert(X(0), pose)
+    values.insert(X(0), pose)
     # Integrate the held commands between consecutive keyframes.
     k = 0
     t_now = kf[0]
@@ -95,7 +100,7 @@ def gtsam_batch(
             )
         )
         pose = pose.compose(rel)
-        init.insert(X(i), pose)
+        values.insert(X(i), pose)
     huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
     kf_index = {t: i for i, t in enumerate(kf)}
     seen = set()
@@ -111,12 +116,14 @@ def gtsam_batch(
         )
         if lk not in seen:
             seen.add(lk)
-            p = init.atPose2(X(i))
+            p = values.atPose2(X(i))
             a = p.theta() + b
-            init.insert(lk, np.array([p.x() + r * math.cos(a), p.y() + r * math.sin(a)]))
+            values.insert(lk, np.array([p.x() + r * math.cos(a), p.y() + r * math.sin(a)]))
+    if init is not None:
+        _start_from(values, init, kf, seen, X)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(100)
-    result = gtsam.LevenbergMarquardtOptimizer(graph, init, params).optimize()
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
     out = np.array(
         [
             [result.atPose2(X(i)).x(), result.atPose2(X(i)).y(), result.atPose2(X(i)).theta()]
@@ -136,6 +143,26 @@ def gtsam_batch(
             "factors": graph.size(),
             "landmark_map": lms,
             "final_error": graph.error(result),
+            "initial_error": graph.error(values),
             "calibration": None if calibration is None else list(calibration),
         },
     )
+
+
+def _start_from(values, init: Trajectory, kf: np.ndarray, landmarks: set, X) -> None:
+    """Replace the dead-reckoning initial values by ``init``'s poses and landmark map."""
+    th = np.unwrap(init.theta)
+    for i, t in enumerate(kf):
+        values.update(
+            X(i),
+            gtsam.Pose2(
+                float(np.interp(t, init.t, init.x)),
+                float(np.interp(t, init.t, init.y)),
+                float(np.interp(t, init.t, th)),
+            ),
+        )
+    lm = init.extra.get("landmark_map", {})
+    for key in landmarks:
+        j = int(gtsam.Symbol(key).index())
+        if j in lm:
+            values.update(key, np.asarray(lm[j], float))

@@ -55,6 +55,16 @@ def slam_config(known: bool = True) -> SlamConfig:
     )
 
 
+def mrclam_config(known: bool = True) -> MrclamConfig:
+    """How the logs are fed to the estimators. Known correspondences: the range std grows
+    with range (MrclamConfig's default). Unknown ones keep a flat 0.2 m range std: their
+    association gates were tuned with it, and the growing std widens the gates of far
+    sightings (Dataset 6, unknown: EKF mean ATE 1.330 -> 1.601 m with it)."""
+    if known:
+        return MrclamConfig()
+    return MrclamConfig(range_std_m=0.2, range_std_per_m=0.0)
+
+
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
     """The part of a log between start_s and end_s seconds after its first odometry record."""
     t0 = log.odom[0, 0]
@@ -230,9 +240,9 @@ def main(argv=None) -> int:
         lag = args.lag_s
         if lag == "auto":
             lag, lag_scores[n] = estimate_lag(
-                logs[n], MrclamConfig(), scfg, known, AUTO_LAGS_S, AUTO_LAG_WINDOW_S
+                logs[n], mrclam_config(known), scfg, known, AUTO_LAGS_S, AUTO_LAG_WINDOW_S
             )
-        cfgs[n] = replace(MrclamConfig(), lag_s=float(lag))
+        cfgs[n] = replace(mrclam_config(known), lag_s=float(lag))
     first: dict[int, Trajectory] = {}
     if args.cooperative:
         first = {n: ekf_slam(log, cfgs[n], scfg, known=known) for n, log in logs.items()}

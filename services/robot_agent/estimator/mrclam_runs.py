@@ -34,10 +34,13 @@ class MrclamConfig:
 
     # Delay between a logged command and the robot's motion (platform property, see module doc).
     lag_s: float = 0.18
-    # Range std of a sighting (robust sigma 0.07-0.18 m, inflated for the heavy tail).
-    range_std_m: float = 0.2
+    # Range std of a sighting at zero range; with the next term 0.15 m at 2 m, 0.30 m at 5 m.
+    # Measured on Dataset 6 against ground truth (diagnosis only): the robust spread of the
+    # range error grows from 0.03-0.07 m at 1-2 m to 0.1-0.3 m at 3-9 m, where 3-12 % of the
+    # rows are > 0.5 m off; a flat 0.2 m trusted far sightings too much.
+    range_std_m: float = 0.05
     # Extra range std per metre of range (far sightings are noisier).
-    range_std_per_m: float = 0.0
+    range_std_per_m: float = 0.05
     # Bearing std (robust sigma 0.004-0.018 rad, inflated: timing error while turning).
     bearing_std_rad: float = 0.025
     # Sightings closer than this are dropped (heavy short-range tail of the range error).
