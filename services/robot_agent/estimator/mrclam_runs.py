@@ -9,6 +9,19 @@ are estimated online by the EKF as two extra states (from odometry + landmark si
 Every method starts from the ground-truth pose at the first odometry record (the MR.CLAM
 convention: the world frame is Vicon's), so errors are reported without any alignment.
 Only landmark sightings (subjects > 5) are used unless ``others`` is given (cooperative).
+
+What limits the accuracy (Dataset 6, measured against ground truth for diagnosis only):
+- Turn scale: the heading change over 5 s windows is 0.92-0.96x the commanded one (plus
+  -0.002..-0.005 rad/s while moving); the data README's 0.72-0.85x is an instantaneous-rate
+  regression, attenuated by the response transient. The online k_w (0.91-0.95) agrees
+  with the integrated ratio, so a 0.85 prior would be wrong, and constant calibration is not
+  the bottleneck: EKF-SLAM given the ground-truth-fitted constants still scores 0.48 m mean.
+- Odometry heading noise after calibration: 0.055 rad per 5 s, 0.125 rad per 20 s
+  (~0.028 rad/sqrt(s)), i.e. ~0.15 rad over a 20-55 s stretch without landmarks.
+- Range error: biased per landmark and robot (up to 0.28 m), spread growing with range.
+- An EKF given the TRUE landmark map scores 0.236 m mean (0.201 m with the fitted constants);
+  the SLAM maps have the right shape (0.07-0.14 m after a rigid fit) but are rotated by
+  0.02-0.16 rad, a frame set by the first minute's heading error.
 """
 
 from __future__ import annotations
