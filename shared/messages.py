@@ -50,9 +50,15 @@ def _finite(value: float, name: str) -> None:
 
 def _cov(values: list[float], n: int, name: str) -> None:
     check(len(values) == n * n, name, f"must hold {n * n} numbers (row-major {n}x{n})")
-    m = np.asarray(values, dtype=float).reshape(n, n)
-    check(bool(np.allclose(m, m.T, atol=1e-9)), name, "must be symmetric")
-    check(bool(np.all(np.diag(m) >= 0.0)), name, "diagonal must be non-negative")
+    # Plain Python on 9 or 4 numbers: numpy's allclose cost ~100 us a message, and every agent
+    # decodes every teammate's 20 Hz pose. Same test as allclose(m, m.T, atol=1e-9) both ways.
+    for i in range(n):
+        for j in range(i + 1, n):
+            a, b = values[i * n + j], values[j * n + i]
+            ok = abs(a - b) <= 1e-9 + 1e-5 * min(abs(a), abs(b))
+            check(ok, name, "must be symmetric")
+    for i in range(n):
+        check(values[i * n + i] >= 0.0, name, "diagonal must be non-negative")
 
 
 def _robot(robot_id: str) -> None:

@@ -72,6 +72,13 @@ def test_decode_refuses_wrong_types_and_values():
     asym = dict(good, cov=[1, 0.5, 0, 0, 1, 0, 0, 0, 1])
     with pytest.raises(DecodeError, match="symmetric"):
         PoseEstimate.from_json_dict(asym)
+    # within allclose's tolerance (1e-9 + 1e-5 relative) is symmetric; just beyond is not
+    near = dict(good, cov=[1, 0.5, 0, 0.5 + 4e-6, 1, 0, 0, 0, 1])
+    assert PoseEstimate.from_json_dict(near).cov[3] == 0.5 + 4e-6
+    with pytest.raises(DecodeError, match="symmetric"):
+        PoseEstimate.from_json_dict(dict(good, cov=[1, 0.5, 0, 0.5 + 6e-6, 1, 0, 0, 0, 1]))
+    with pytest.raises(DecodeError, match="non-negative"):
+        PoseEstimate.from_json_dict(dict(good, cov=[1, 0, 0, 0, -1e-3, 0, 0, 0, 1]))
     with pytest.raises(DecodeError):
         PoseEstimate.decode(json.dumps(dict(good, x_m=float("nan")), allow_nan=True).encode())
 

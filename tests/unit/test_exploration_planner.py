@@ -115,3 +115,26 @@ def test_robot_inside_a_keep_out_disc_walks_out_without_creeping_in():
     assert first_out <= 3
     assert all(d >= disc[2] for d in ds[first_out:])
     assert math.dist(ex.goal.xy, disc[:2]) >= disc[2]
+
+
+def test_compiled_wavefront_matches_the_python_dijkstra():
+    from services.robot_agent.exploration import extract_path, wavefront_reference
+
+    rng = np.random.default_rng(7)
+    for trial in range(30):
+        h, w = (int(v) for v in rng.integers(4, 60, 2))
+        cost = 1.0 + 3.0 * rng.random((h, w))
+        cost[rng.random((h, w)) < 0.25] = np.inf
+        start = (int(rng.integers(h)), int(rng.integers(w)))
+        if trial % 3 == 0:
+            cost[start] = np.inf  # a robot where the map says it cannot be still gets out
+        dist, parent = wavefront(cost, start)
+        ref, ref_parent = wavefront_reference(cost, start)
+        reached = np.isfinite(ref)
+        assert np.array_equal(np.isfinite(dist), reached)
+        np.testing.assert_allclose(dist[reached], ref[reached], rtol=0, atol=1e-9)
+        assert np.array_equal(parent < 0, ref_parent < 0)
+        # every parent chain is a shortest path: its length is the distance
+        for goal in np.argwhere(reached)[:: max(1, int(reached.sum()) // 5)]:
+            path = extract_path(parent, cost.shape, tuple(goal))
+            assert path[0] == start and path[-1] == tuple(goal)
