@@ -9,6 +9,7 @@ import json
 import os
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from services.robot_agent.estimator import mrclam
@@ -102,6 +103,25 @@ def test_cooperative_mode_uses_robot_sightings(tmp_path):
     coop = res["3"]["ekf_cooperative"]["robot_sightings"]
     assert coop["used"] > 20  # sightings of robots 1, 2, 4, 5 at their estimates
     assert res["3"]["ekf"]["robot_sightings"] == {"used": 0, "rejected": 0}
+    team = res["3"]["ekf_team"]  # one filter over all five robots and their shared map
+    assert team["robot_sightings"]["used"] > 100 and team["landmarks"] >= 10
+    assert team["evaluated_poses"] > 900
+
+
+@pytest.mark.slow  # all five whole logs through the team filter (~5 s CPU)
+def test_team_ekf_meets_the_issue_targets_on_dataset_6():
+    # Issue 9, known correspondences, whole logs, no alignment: every robot <= 0.20 m,
+    # mean <= 0.15 m, >= 100x faster than real time (the whole team's CPU time against
+    # one log's duration). Measured: 0.121/0.138/0.150/0.176/0.142 m, ~250x.
+    from services.robot_agent.estimator.mrclam_team import team_ekf_slam
+
+    data = load_dataset(_dataset())
+    cfgs = {n: mrclam.mrclam_config(True) for n in data.robots}
+    out = team_ekf_slam(data.robots, cfgs, mrclam.slam_config(True))
+    res = {n: mrclam.evaluate(out[n], data.robots[n], cfgs[n]) for n in out}
+    ate = [r["ate_rmse_m"] for r in res.values()]
+    assert len(ate) == 5 and max(ate) <= 0.20 and np.mean(ate) <= 0.15
+    assert min(r["realtime_factor_cpu"] for r in res.values()) > 100
 
 
 def test_auto_lag_is_estimated_per_robot_without_ground_truth(tmp_path):

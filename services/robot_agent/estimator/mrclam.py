@@ -1,7 +1,7 @@
 """``nao-home mrclam DATASET_DIR --robot N ... --correspondences known|unknown --json OUT``.
 
 Runs dead reckoning, range-bearing EKF-SLAM (landmarks not given) and GTSAM batch smoothing
-on MR.CLAM robot logs and reports, per robot and method, ATE RMSE (no alignment: every
+(with --cooperative also the team EKF-SLAM of mrclam_team.py) on MR.CLAM robot logs and reports, per robot and method, ATE RMSE (no alignment: every
 method starts at the ground-truth pose of the first odometry record), max and final error,
 path length and runtime. Ground truth is used only for that start pose and for scoring.
 See mrclam_runs.py for the time-lag and calibration choices.
@@ -21,6 +21,7 @@ from shared import evaluation as ev
 
 from .mrclam_data import RobotLog, load_dataset
 from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
+from .mrclam_team import team_ekf_slam
 from .slam import SlamConfig
 
 METHODS = ("ekf", "ekf_calibrated", "dead_reckoning", "gtsam")
@@ -29,6 +30,8 @@ METHOD_NOTES = {
     "ekf": "EKF-SLAM, one causal pass",
     "ekf_calibrated": "EKF-SLAM started from the odometry calibration of a first EKF pass (offline)",
     "ekf_cooperative": "EKF-SLAM + sightings of other robots at their EKF estimates (--cooperative)",
+    "ekf_team": "one EKF-SLAM over all robots and their shared map, every robot's sightings in "
+    "time order (--cooperative, known correspondences; runtime = the whole team's)",
     "dead_reckoning": "lagged held commands, uncalibrated",
     "gtsam": "GTSAM batch (LM, Huber), odometry calibrated with the EKF's estimate when it ran",
 }
@@ -115,9 +118,11 @@ def run_robot(
     methods=METHODS,
     others: dict[int, Trajectory] | None = None,
     ekf: Trajectory | None = None,
+    team: Trajectory | None = None,
 ) -> tuple[dict, dict]:
     """``others``: other robots' EKF trajectories (adds "ekf_cooperative"); ``ekf``: this
-    robot's EKF run if already done."""
+    robot's EKF run if already done; ``team``: its trajectory from the team EKF (adds
+    "ekf_team")."""
     trajs: dict[str, Trajectory] = {}
     if "ekf" in methods or "gtsam" in methods:
         trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
@@ -125,6 +130,8 @@ def run_robot(
         trajs["ekf_calibrated"] = ekf_slam(log, cfg, scfg, known=known, calibration_pass=True)
     if others is not None:
         trajs["ekf_cooperative"] = ekf_slam(log, cfg, scfg, known=known, others=others)
+    if team is not None:
+        trajs["ekf_team"] = team
     if "dead_reckoning" in methods:
         trajs["dead_reckoning"] = dead_reckoning(log, cfg)
     if "gtsam" in methods:
@@ -165,7 +172,7 @@ def format_table(results: dict) -> str:
             lines.append(
                 f"{robot:>5} {m:<15}" + "".join(f"{r.get(c, float('nan')):>20.3f}" for c in cols)
             )
-    for m in (*METHODS, "ekf_cooperative"):
+    for m in (*METHODS, "ekf_cooperative", "ekf_team"):
         vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
         if vals:
             lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>20.3f}")
@@ -197,7 +204,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--cooperative",
         action="store_true",
         help="also run EKF-SLAM that uses sightings of the other robots, placed at "
-        "their own (non-cooperative) EKF estimates: needs every robot's logs",
+        "their own (non-cooperative) EKF estimates, and (known correspondences) one "
+        "team EKF-SLAM over all robots and their shared map: needs every robot's logs",
     )
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
     p.add_argument(
@@ -244,12 +252,17 @@ def main(argv=None) -> int:
             )
         cfgs[n] = replace(mrclam_config(known), lag_s=float(lag))
     first: dict[int, Trajectory] = {}
+    team: dict[int, Trajectory] = {}
     if args.cooperative:
         first = {n: ekf_slam(log, cfgs[n], scfg, known=known) for n, log in logs.items()}
+        if known:  # the team filter names landmarks and robots by their barcodes
+            team = team_ekf_slam(logs, cfgs, scfg)
     results = {}
     for n in wanted:
         others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None
-        results[str(n)], _ = run_robot(logs[n], cfgs[n], scfg, known, methods, others, first.get(n))
+        results[str(n)], _ = run_robot(
+            logs[n], cfgs[n], scfg, known, methods, others, first.get(n), team.get(n)
+        )
         for r in results[str(n)].values():
             r["lag_s"] = cfgs[n].lag_s
             if n in lag_scores:

@@ -65,6 +65,9 @@ class MrclamConfig:
     coop_cov_inflation: float = 2.0
     # Prior mean of the odometry heading drift per metre (the filter's state c).
     heading_drift_rad_per_m: float = 0.0
+    # Team EKF (mrclam_team): prior std of each robot's turn-rate bias while moving (rad/s);
+    # a generic bound (0.01 rad/s is 9 rad over a 15-minute log), not a measured value.
+    turn_bias_std_radps: float = 0.01
     # Resampling period of trajectories before evaluation.
     eval_dt_s: float = 0.1
     # Max time offset when pairing an estimate with a ground-truth sample.

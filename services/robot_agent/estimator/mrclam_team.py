@@ -1,0 +1,292 @@
+"""Team EKF-SLAM on MR.CLAM: one filter over every robot's pose and odometry calibration
+and the landmark map they share, fed with all robots' sightings in time order.
+
+Why: a single robot's map is built in the frame of its first minute. Its heading error
+before the landmarks are mapped rotates the whole map, and nothing it sees later undoes
+that (Dataset 6: the single-robot EKF-SLAM maps have the right shape, 0.07-0.14 m after a
+rigid fit, but are rotated by 0.02-0.16 rad; given ground-truth poses for its first 30 or
+60 s the single-robot ATE drops from 0.44 to 0.29 or 0.24 m). The five robots start at
+known poses and their early heading errors are independent; a shared map averages them,
+and the robots' sightings of each other (15-28 % of the rows) tie their frames together
+all the time. Causal: each sighting is used once, at its time; ground truth only gives
+the start poses (as for every method) and the scores.
+
+State per robot: x, y, theta, k_v (speed scale), k_w (turn-rate scale), bias (turn rate
+added while moving, rad/s); then two entries per landmark, added at its first sighting
+by any robot. Prediction: each robot's lagged, held commands (``segments``), runs of
+identical commands merged into one exact arc. Motion noise grows with time while the
+robot moves (none at standstill). Robots move independently, so each one's motion is
+applied lazily, when one of its sightings (or a sighting of it) arrives: its own block
+step by step, its cross terms with the rest of the state in one product per sighting.
+Sightings: range-bearing to a landmark or to another robot's position, Huber-weighted,
+gated, Joseph-form update.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .mrclam_data import RobotLog
+from .mrclam_runs import (
+    N_ROBOTS,
+    MrclamConfig,
+    Trajectory,
+    initial_pose,
+    measurement_cov,
+    segments,
+    usable_measurements,
+)
+from .slam import SlamConfig
+
+NB = 6  # per-robot block: x, y, theta, k_v, k_w, bias
+
+
+def command_runs(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(start times, v, w) of the held commands with consecutive identical ones merged;
+    the last one acts for 0.015 s (as in ekf_slam). Returns one more time than commands."""
+    ts, v, w = segments(log, lag_s)
+    keep = np.r_[True, (v[1:] != v[:-1]) | (w[1:] != w[:-1])]
+    return np.r_[ts[keep], ts[-1] + 0.015], v[keep], w[keep]
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class _Robot:
+    """One robot's slot in the team state and its command stream."""
+
+    def __init__(self, base: int, log: RobotLog, cfg: MrclamConfig):
+        self.base = base
+        self.cfg = cfg
+        self.ts, self.v, self.w = command_runs(log, cfg.lag_s)
+        self.k = 0  # current command
+        self.t = float(self.ts[0])
+        self.F = np.eye(NB)  # motion Jacobian not yet applied to the cross terms
+        self.pending = False
+        self.rec: list[tuple] = []
+
+    @property
+    def t_first(self) -> float:
+        return float(self.ts[0])
+
+    @property
+    def t_last(self) -> float:
+        return float(self.ts[-1])
+
+
+class TeamEkf:
+    """The filter; ``run`` drives it over a set of robot logs."""
+
+    def __init__(self, logs: dict[int, RobotLog], cfgs: dict[int, MrclamConfig], scfg: SlamConfig):
+        self.scfg = scfg
+        self.ids = sorted(logs)
+        self.robots = {n: _Robot(NB * i, logs[n], cfgs[n]) for i, n in enumerate(self.ids)}
+        n0 = NB * len(self.ids)
+        self.x = np.zeros(n0)
+        self.P = np.zeros((n0, n0))
+        for n in self.ids:
+            b, c = self.robots[n].base, cfgs[n]
+            self.x[b : b + 3] = initial_pose(logs[n], logs[n].odom[0, 0])
+            self.x[b + 3 : b + 6] = 1.0, 1.0, 0.0
+            self.P[b : b + 3, b : b + 3] = np.diag([0.02**2, 0.02**2, 0.01**2])
+            self.P[b + 3, b + 3] = scfg.speed_scale_std**2
+            self.P[b + 4, b + 4] = scfg.turn_scale_std**2
+            self.P[b + 5, b + 5] = c.turn_bias_std_radps**2
+        self.slot: dict[int, int] = {}  # landmark subject -> state index
+        self.counts = {
+            "landmark": 0,
+            "robot": 0,
+            "new": 0,
+            "rejected": 0,
+            "robot_rejected": 0,
+            "skipped": 0,
+        }
+
+    # -- motion -----------------------------------------------------------------------------
+    def _step(self, r: _Robot, v: float, w: float, dt: float) -> None:
+        if dt <= 0.0 or (v == 0.0 and w == 0.0):
+            return  # standing still: no motion, no motion noise
+        x, b, s = self.x, r.base, self.scfg
+        a = (x[b + 4] * w + x[b + 5]) * dt
+        half = 0.5 * a
+        sk = math.sin(half) / half if abs(half) > 1e-9 else 1.0
+        d = x[b + 3] * v * dt * sk
+        th = x[b + 2]
+        c, sn = math.cos(th + half), math.sin(th + half)
+        x[b] += d * c
+        x[b + 1] += d * sn
+        x[b + 2] = _wrap(th + a)
+        F = np.eye(NB)
+        F[0, 2], F[1, 2] = -d * sn, d * c
+        F[0, 3], F[1, 3] = v * dt * sk * c, v * dt * sk * sn
+        F[2, 4], F[2, 5] = w * dt, dt
+        # Half the heading change steers the chord (sinc's derivative neglected).
+        F[0, 4], F[1, 4] = -0.5 * d * sn * w * dt, 0.5 * d * c * w * dt
+        F[0, 5], F[1, 5] = -0.5 * d * sn * dt, 0.5 * d * c * dt
+        Q = np.zeros((NB, NB))
+        q = s.trans_std_per_sqrt_s**2 * dt + s.trans_std_per_sqrt_m**2 * abs(d)
+        Q[0, 0] = Q[1, 1] = q
+        Q[2, 2] = s.rot_std_per_sqrt_s**2 * dt + s.rot_std_per_sqrt_rad**2 * abs(a)
+        # Calibration random walks, only for states that are estimated (prior std > 0).
+        rw = s.scale_rw_per_sqrt_s**2 * dt
+        Q[3, 3] = rw if s.speed_scale_std > 0.0 else 0.0
+        Q[4, 4] = rw if s.turn_scale_std > 0.0 else 0.0
+        Q[5, 5] = 1e-4 * rw if r.cfg.turn_bias_std_radps > 0.0 else 0.0
+        blk = slice(b, b + NB)
+        self.P[blk, blk] = F @ self.P[blk, blk] @ F.T + Q
+        r.F = F @ r.F
+        r.pending = True
+
+    def _advance(self, r: _Robot, t: float) -> None:
+        """Apply r's commands up to time t (its own block only; see _sync)."""
+        while r.t < t and r.k < len(r.v):
+            t_end = min(float(r.ts[r.k + 1]), t)
+            self._step(r, r.v[r.k], r.w[r.k], t_end - r.t)
+            r.t = t_end
+            if t_end >= r.ts[r.k + 1]:
+                r.k += 1
+                self._record(r)
+        r.t = max(r.t, t)
+
+    def _sync(self, r: _Robot) -> None:
+        """Apply r's accumulated motion Jacobian to its cross terms with the rest."""
+        if not r.pending:
+            return
+        b, n = r.base, len(self.x)
+        other = np.r_[0:b, b + NB : n]
+        blk = slice(b, b + NB)
+        cross = r.F @ self.P[blk, other]
+        self.P[blk, other] = cross
+        self.P[other, blk] = cross.T
+        r.F = np.eye(NB)
+        r.pending = False
+
+    def _record(self, r: _Robot) -> None:
+        b, P = r.base, self.P
+        r.rec.append((r.t, *self.x[b : b + 3], P[b, b], P[b, b + 1], P[b + 1, b + 1]))
+
+    # -- sightings --------------------------------------------------------------------------
+    def _add_landmark(self, r: _Robot, subj: int, rng: float, brg: float, R: np.ndarray):
+        b, n = r.base, len(self.x)
+        a = self.x[b + 2] + brg
+        c, s = math.cos(a), math.sin(a)
+        Jp = np.array([[1.0, 0.0, -rng * s], [0.0, 1.0, rng * c]])
+        Jz = np.array([[c, -rng * s], [s, rng * c]])
+        self.x = np.r_[self.x, self.x[b] + rng * c, self.x[b + 1] + rng * s]
+        P = np.zeros((n + 2, n + 2))
+        P[:n, :n] = self.P
+        cross = Jp @ self.P[b : b + 3, :n]
+        P[n:, :n] = cross
+        P[:n, n:] = cross.T
+        P[n:, n:] = Jp @ self.P[b : b + 3, b : b + 3] @ Jp.T + Jz @ R @ Jz.T
+        self.P = P
+        self.slot[subj] = n
+        self.counts["new"] += 1
+
+    def _update(self, b: int, j: int, rng: float, brg: float, R: np.ndarray) -> bool:
+        """Range-bearing from the robot at state index b to the point at index j."""
+        x, P, s = self.x, self.P, self.scfg
+        dx, dy = x[j] - x[b], x[j + 1] - x[b + 1]
+        q = max(dx * dx + dy * dy, 1e-12)
+        rr = math.sqrt(q)
+        y = np.array([rng - rr, _wrap(brg - (math.atan2(dy, dx) - x[b + 2]))])
+        idx = np.array([b, b + 1, b + 2, j, j + 1])
+        H = np.array(
+            [[-dx / rr, -dy / rr, 0.0, dx / rr, dy / rr], [dy / q, -dx / q, -1.0, -dy / q, dx / q]]
+        )
+        C = P[:, idx] @ H.T  # P H^T
+        HPH = H @ C[idx]
+        S = HPH + R
+        nis = float(y @ np.linalg.solve(S, y))
+        if nis > s.gate_chi2:
+            self.counts["rejected"] += 1
+            return False
+        if s.huber_chi2 > 0.0 and nis > s.huber_chi2:
+            S = HPH + R * math.sqrt(nis / s.huber_chi2)  # M-estimator weight
+        K = C @ np.linalg.inv(S)
+        self.x += K @ y
+        for r in self.robots.values():
+            x[r.base + 2] = _wrap(x[r.base + 2])
+        # Joseph form (I - KH) P (I - KH)^T + K R K^T, expanded for the sparse H.
+        KC = K @ C.T
+        P += K @ S @ K.T - KC - KC.T
+        P[...] = 0.5 * (P + P.T)
+        return True
+
+    def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
+        r = self.robots[n]
+        if not r.t_first <= t <= r.t_last:
+            self.counts["skipped"] += 1
+            return
+        self._advance(r, t)
+        self._sync(r)
+        R = measurement_cov(r.cfg, rng)
+        if subj > N_ROBOTS:
+            if subj not in self.slot:
+                self._add_landmark(r, subj, rng, brg, R)
+                return
+            if self._update(r.base, self.slot[subj], rng, brg, R):
+                self.counts["landmark"] += 1
+        else:
+            o = self.robots.get(subj)
+            if o is None or subj == n or not o.t_first <= t <= o.t_last:
+                self.counts["skipped"] += 1
+                return
+            self._advance(o, t)
+            self._sync(o)
+            if self._update(r.base, o.base, rng, brg, R):
+                self.counts["robot"] += 1
+            else:
+                self.counts["robot_rejected"] += 1
+        self._record(r)
+
+    def finish(self) -> None:
+        for r in self.robots.values():
+            self._advance(r, r.t_last)
+            self._sync(r)
+
+
+def team_ekf_slam(
+    logs: dict[int, RobotLog], cfgs: dict[int, MrclamConfig], scfg: SlamConfig
+) -> dict[int, Trajectory]:
+    """Run the team filter over ``logs`` (known correspondences: barcodes name landmarks
+    and robots); returns each robot's trajectory. ``runtime_s`` and ``extra["cpu_s"]`` are
+    the whole team's cost (every robot's entry carries the same numbers)."""
+    t0, c0 = time.perf_counter(), time.thread_time()
+    ekf = TeamEkf(logs, cfgs, scfg)
+    rows = [
+        (float(t), n, int(s), float(rg), float(bg))
+        for n in ekf.ids
+        for t, s, rg, bg in usable_measurements(logs[n], cfgs[n], cooperative=True)
+    ]
+    rows.sort(key=lambda e: e[0])  # stable: same-time rows keep robot order
+    for t, n, s, rg, bg in rows:
+        ekf.observe(n, t, s, rg, bg)
+    ekf.finish()
+    cpu, wall = time.thread_time() - c0, time.perf_counter() - t0
+    lm = {int(k): [float(a) for a in ekf.x[j : j + 2]] for k, j in ekf.slot.items()}
+    out = {}
+    for n, r in ekf.robots.items():
+        rec = np.array(r.rec)
+        b = r.base
+        kv, kw, bias = (float(a) for a in ekf.x[b + 3 : b + 6])
+        extra = {
+            "cpu_s": cpu,
+            "speed_scale": kv,
+            "turn_scale": kw,
+            "calibration": (kv, kw, bias),
+            "landmarks": len(lm),
+            "counts": dict(ekf.counts),
+            "robot_sightings": {
+                "used": ekf.counts["robot"],
+                "rejected": ekf.counts["robot_rejected"],
+            },
+            "landmark_map": lm,
+            "team": list(ekf.ids),
+        }
+        out[n] = Trajectory(rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], wall, extra, rec[:, 4:7])
+    return out
