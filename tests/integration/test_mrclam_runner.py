@@ -106,6 +106,23 @@ def test_cooperative_mode_uses_robot_sightings(tmp_path):
     team = res["3"]["ekf_team"]  # one filter over all five robots and their shared map
     assert team["robot_sightings"]["used"] > 100 and team["landmarks"] >= 10
     assert team["evaluated_poses"] > 900
+    assert "gtsam_team" not in res["3"]  # only with the gtsam method
+
+
+def test_team_gtsam_runs_on_a_slice():
+    from services.robot_agent.estimator.gtsam_batch import gtsam_team
+    from services.robot_agent.estimator.mrclam_team import team_ekf_slam
+
+    data = load_dataset(_dataset())
+    logs = {n: mrclam.slice_log(log, 0.0, 60.0) for n, log in data.robots.items()}
+    cfgs = {n: mrclam.mrclam_config(True) for n in logs}
+    scfg = mrclam.slam_config(True)
+    team = team_ekf_slam(logs, cfgs, scfg)
+    out = gtsam_team(logs, cfgs, scfg, {n: tr.extra["calibration"] for n, tr in team.items()})
+    assert set(out) == set(logs)
+    assert out[1].extra["final_error"] < 0.1 * out[1].extra["initial_error"]
+    for n, tr in out.items():
+        assert mrclam.evaluate(tr, logs[n], cfgs[n])["ate_rmse_m"] < 0.3
 
 
 @pytest.mark.slow  # all five whole logs through the team filter (~5 s CPU)

@@ -11,6 +11,7 @@ a slightly higher local minimum): the reference is the optimum of its cost, not 
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -19,6 +20,7 @@ import numpy as np
 
 from .mrclam_data import RobotLog
 from .mrclam_runs import (
+    N_ROBOTS,
     MrclamConfig,
     Trajectory,
     initial_pose,
@@ -58,49 +60,7 @@ def gtsam_batch(
     L = gtsam.symbol_shorthand.L
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
-    p0 = initial_pose(log, log.odom[0, 0])
-    pose = gtsam.Pose2(*p0)
-    graph.add(
-        gtsam.PriorFactorPose2(
-            X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(np.array([0.02, 0.02, 0.01]))
-        )
-    )
-    values.insert(X(0), pose)
-    # Integrate the held commands between consecutive keyframes.
-    k = 0
-    t_now = kf[0]
-    for i in range(1, len(kf)):
-        dx = dy = dth = 0.0
-        dist = 0.0
-        while t_now < kf[i]:
-            while k + 1 < len(ts) and ts[k + 1] <= t_now:
-                k += 1
-            t_next = min(kf[i], ts[k + 1]) if k + 1 < len(ts) else kf[i]
-            dt = t_next - t_now
-            d, a = v[k] * dt, w[k] * dt
-            dx += d * math.cos(dth + 0.5 * a)
-            dy += d * math.sin(dth + 0.5 * a)
-            dth += a
-            dist += abs(d)
-            t_now = t_next
-        T = kf[i] - kf[i - 1]
-        st = math.sqrt(
-            (scfg.trans_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
-        )
-        sl = math.sqrt(
-            (scfg.lateral_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
-        )
-        sr = math.sqrt(
-            (scfg.rot_noise_frac * abs(dth)) ** 2 + scfg.rot_std_per_sqrt_s**2 * T + 1e-8
-        )
-        rel = gtsam.Pose2(dx, dy, dth)
-        graph.add(
-            gtsam.BetweenFactorPose2(
-                X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(np.array([st, sl, sr]))
-            )
-        )
-        pose = pose.compose(rel)
-        values.insert(X(i), pose)
+    _odometry_chain(graph, values, X, initial_pose(log, log.odom[0, 0]), ts, v, w, kf, scfg)
     huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
     kf_index = {t: i for i, t in enumerate(kf)}
     seen = set()
@@ -166,3 +126,139 @@ def _start_from(values, init: Trajectory, kf: np.ndarray, landmarks: set, X) -> 
         j = int(gtsam.Symbol(key).index())
         if j in lm:
             values.update(key, np.asarray(lm[j], float))
+
+
+def _odometry_chain(graph, values, X, p0, ts, v, w, kf, scfg: SlamConfig) -> None:
+    """Prior on X(0) at p0 and BetweenFactors from the held commands (ts, v, w) integrated
+    between consecutive keyframe times kf; initial values by dead reckoning."""
+    pose = gtsam.Pose2(*p0)
+    graph.add(
+        gtsam.PriorFactorPose2(
+            X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(np.array([0.02, 0.02, 0.01]))
+        )
+    )
+    values.insert(X(0), pose)
+    k = 0
+    t_now = kf[0]
+    for i in range(1, len(kf)):
+        dx = dy = dth = 0.0
+        dist = 0.0
+        while t_now < kf[i]:
+            while k + 1 < len(ts) and ts[k + 1] <= t_now:
+                k += 1
+            t_next = min(kf[i], ts[k + 1]) if k + 1 < len(ts) else kf[i]
+            dt = t_next - t_now
+            d, a = v[k] * dt, w[k] * dt
+            dx += d * math.cos(dth + 0.5 * a)
+            dy += d * math.sin(dth + 0.5 * a)
+            dth += a
+            dist += abs(d)
+            t_now = t_next
+        T = kf[i] - kf[i - 1]
+        st = math.sqrt(
+            (scfg.trans_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
+        )
+        sl = math.sqrt(
+            (scfg.lateral_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
+        )
+        sr = math.sqrt(
+            (scfg.rot_noise_frac * abs(dth)) ** 2 + scfg.rot_std_per_sqrt_s**2 * T + 1e-8
+        )
+        rel = gtsam.Pose2(dx, dy, dth)
+        graph.add(
+            gtsam.BetweenFactorPose2(
+                X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(np.array([st, sl, sr]))
+            )
+        )
+        pose = pose.compose(rel)
+        values.insert(X(i), pose)
+
+
+def _sighting_noise(cfg: MrclamConfig, r: float, huber):
+    """Huber-robust (bearing, range) noise of a sighting, the EKF's measurement model."""
+    Rm = measurement_cov(cfg, float(r))
+    return gtsam.noiseModel.Robust.Create(
+        huber, gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(Rm))[::-1].copy())
+    )
+
+
+def gtsam_team(
+    logs: dict[int, RobotLog],
+    cfgs: dict[int, MrclamConfig],
+    scfg: SlamConfig,
+    calibrations: dict[int, tuple[float, float, float]],
+    max_keyframe_gap_s: float = 0.5,
+    huber_k: float = 1.5,
+) -> dict[int, Trajectory]:
+    """Batch counterpart of the team EKF (mrclam_team): every robot's odometry chain, the
+    shared landmarks and the robot-to-robot sightings in one graph, solved at once.
+    ``calibrations``: per robot (k_v, k_w, turn bias while moving), e.g. the team EKF's
+    final estimates, applied to the commands (the bias is rad/s added while moving)."""
+    t_start, c_start = time.perf_counter(), time.thread_time()
+    L = gtsam.symbol_shorthand.L
+    keys = {n: functools.partial(gtsam.symbol, chr(ord("a") + k)) for k, n in enumerate(logs)}
+    streams, kfs, rows = {}, {}, []
+    for n, log in logs.items():
+        ts, v, w = segments(log, cfgs[n].lag_s)
+        kv, kw, bias = calibrations[n]
+        moving = (v != 0.0) | (w != 0.0)
+        streams[n] = (ts, v * kv, kw * w + np.where(moving, bias, 0.0))
+        for t, subj, r, b in usable_measurements(log, cfgs[n], cooperative=True):
+            rows.append((float(t), n, int(subj), float(r), float(b)))
+    span = {n: (st[0][0], st[0][-1]) for n, st in streams.items()}
+    rows = [
+        e
+        for e in rows
+        if span[e[1]][0] <= e[0] <= span[e[1]][1]
+        and (e[2] > N_ROBOTS or (e[2] in logs and e[2] != e[1]))
+        and (e[2] > N_ROBOTS or span[e[2]][0] <= e[0] <= span[e[2]][1])
+    ]
+    for n in logs:
+        ts = streams[n][0]
+        own = [t for t, m, s, _, _ in rows if m == n or s == n]  # both ends need a pose
+        kfs[n] = np.unique(np.concatenate([own, np.arange(ts[0], ts[-1], max_keyframe_gap_s)]))
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for n, log in logs.items():
+        ts, v, w = streams[n]
+        _odometry_chain(
+            graph, values, keys[n], initial_pose(log, log.odom[0, 0]), ts, v, w, kfs[n], scfg
+        )
+    index = {n: {t: i for i, t in enumerate(kf)} for n, kf in kfs.items()}
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
+    seen = set()
+    for t, n, subj, r, b in rows:
+        xi = keys[n](index[n][t])
+        nm = _sighting_noise(cfgs[n], r, huber)
+        bearing = gtsam.Rot2.fromAngle(b)
+        if subj > N_ROBOTS:
+            lk = L(subj)
+            graph.add(gtsam.BearingRangeFactor2D(xi, lk, bearing, r, nm))
+            if lk not in seen:
+                seen.add(lk)
+                p = values.atPose2(xi)
+                a = p.theta() + b
+                values.insert(lk, np.array([p.x() + r * math.cos(a), p.y() + r * math.sin(a)]))
+        else:
+            xj = keys[subj](index[subj][t])
+            graph.add(gtsam.BearingRangeFactorPose2(xi, xj, bearing, r, nm))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(100)
+    result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
+    cpu, wall = time.thread_time() - c_start, time.perf_counter() - t_start
+    lms = {int(gtsam.Symbol(key).index()): result.atPoint2(key).tolist() for key in seen}
+    out = {}
+    for n, kf in kfs.items():
+        poses = [result.atPose2(keys[n](i)) for i in range(len(kf))]
+        xyz = np.array([[p.x(), p.y(), p.theta()] for p in poses])
+        extra = {
+            "keyframes": len(kf),
+            "cpu_s": cpu,
+            "factors": graph.size(),
+            "landmark_map": lms,
+            "final_error": graph.error(result),
+            "initial_error": graph.error(values),
+            "calibration": list(calibrations[n]),
+        }
+        out[n] = Trajectory(kf, xyz[:, 0], xyz[:, 1], xyz[:, 2], wall, extra)
+    return out

@@ -34,6 +34,8 @@ METHOD_NOTES = {
     "time order (--cooperative, known correspondences; runtime = the whole team's)",
     "dead_reckoning": "lagged held commands, uncalibrated",
     "gtsam": "GTSAM batch (LM, Huber), odometry calibrated with the EKF's estimate when it ran",
+    "gtsam_team": "GTSAM batch over all robots, the shared map and the robot-to-robot sightings, "
+    "odometry calibrated with the team EKF's final estimates (--cooperative, known)",
 }
 
 
@@ -119,10 +121,11 @@ def run_robot(
     others: dict[int, Trajectory] | None = None,
     ekf: Trajectory | None = None,
     team: Trajectory | None = None,
+    team_gtsam: Trajectory | None = None,
 ) -> tuple[dict, dict]:
     """``others``: other robots' EKF trajectories (adds "ekf_cooperative"); ``ekf``: this
-    robot's EKF run if already done; ``team``: its trajectory from the team EKF (adds
-    "ekf_team")."""
+    robot's EKF run if already done; ``team``, ``team_gtsam``: its trajectories from the
+    team EKF and the team GTSAM batch (add "ekf_team", "gtsam_team")."""
     trajs: dict[str, Trajectory] = {}
     if "ekf" in methods or "gtsam" in methods:
         trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
@@ -132,6 +135,8 @@ def run_robot(
         trajs["ekf_cooperative"] = ekf_slam(log, cfg, scfg, known=known, others=others)
     if team is not None:
         trajs["ekf_team"] = team
+    if team_gtsam is not None:
+        trajs["gtsam_team"] = team_gtsam
     if "dead_reckoning" in methods:
         trajs["dead_reckoning"] = dead_reckoning(log, cfg)
     if "gtsam" in methods:
@@ -172,7 +177,7 @@ def format_table(results: dict) -> str:
             lines.append(
                 f"{robot:>5} {m:<15}" + "".join(f"{r.get(c, float('nan')):>20.3f}" for c in cols)
             )
-    for m in (*METHODS, "ekf_cooperative", "ekf_team"):
+    for m in (*METHODS, "ekf_cooperative", "ekf_team", "gtsam_team"):
         vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
         if vals:
             lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>20.3f}")
@@ -253,15 +258,29 @@ def main(argv=None) -> int:
         cfgs[n] = replace(mrclam_config(known), lag_s=float(lag))
     first: dict[int, Trajectory] = {}
     team: dict[int, Trajectory] = {}
+    team_gtsam: dict[int, Trajectory] = {}
     if args.cooperative:
         first = {n: ekf_slam(log, cfgs[n], scfg, known=known) for n, log in logs.items()}
         if known:  # the team filter names landmarks and robots by their barcodes
             team = team_ekf_slam(logs, cfgs, scfg)
+            if "gtsam" in methods:
+                from .gtsam_batch import gtsam_team
+
+                calib = {n: tr.extra["calibration"] for n, tr in team.items()}
+                team_gtsam = gtsam_team(logs, cfgs, scfg, calib)
     results = {}
     for n in wanted:
         others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None
         results[str(n)], _ = run_robot(
-            logs[n], cfgs[n], scfg, known, methods, others, first.get(n), team.get(n)
+            logs[n],
+            cfgs[n],
+            scfg,
+            known,
+            methods,
+            others,
+            first.get(n),
+            team.get(n),
+            team_gtsam.get(n),
         )
         for r in results[str(n)].values():
             r["lag_s"] = cfgs[n].lag_s
