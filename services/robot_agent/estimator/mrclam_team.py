@@ -97,6 +97,8 @@ class TeamEkf:
             self.P[b + 4, b + 4] = scfg.turn_scale_std**2
             self.P[b + 5, b + 5] = c.turn_bias_std_radps**2
         self.slot: dict[int, int] = {}  # landmark subject -> state index
+        self.nll = 0.0  # see _update
+        self.nll_count = 0
         self.counts = {
             "landmark": 0,
             "robot": 0,
@@ -202,6 +204,11 @@ class TeamEkf:
         HPH = H @ C[idx]
         S = HPH + R
         nis = float(y @ np.linalg.solve(S, y))
+        # Predictive negative log-likelihood of the sightings, NIS capped (robust): a
+        # ground-truth-free score of the noise models (as EkfSlam.nll).
+        cap = s.huber_chi2 if s.huber_chi2 > 0.0 else 9.0
+        self.nll += 0.5 * (min(nis, cap) + math.log(max(float(np.linalg.det(S)), 1e-300)))
+        self.nll_count += 1
         if nis > s.gate_chi2:
             self.counts["rejected"] += 1
             return False
@@ -287,6 +294,7 @@ def team_ekf_slam(
             },
             "landmark_map": lm,
             "team": list(ekf.ids),
+            "nll_per_sighting": ekf.nll / max(ekf.nll_count, 1),
         }
         out[n] = Trajectory(rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], wall, extra, rec[:, 4:7])
     return out
