@@ -205,20 +205,30 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     }
 
 
-def lower_priority(nice: int) -> None:
-    """Add ``nice`` to the niceness of every thread of this process (Linux niceness is per
-    thread: the ones imports started, e.g. OpenCV's pool, keep theirs otherwise). Threads
-    started later (Rerun's, Zenoh's) inherit it from the main thread."""
-    if nice <= 0 or not hasattr(os, "setpriority"):
-        return
+# Zenoh's own threads (receive, transmit, network, accept, application runtimes): they stay at
+# normal priority, or a starved viewer would stop reading its socket and the router would
+# hold up the sim's reliable publishers behind it.
+ZENOH_THREADS = ("rx-", "tx-", "net-", "acc-", "app-")
+
+
+def lower_priority(nice: int, keep: tuple[str, ...] = ZENOH_THREADS) -> list[int]:
+    """Add ``nice`` to the niceness of every thread of this process but those whose name
+    starts with one of ``keep`` (Linux niceness is per thread). Returns the threads lowered."""
     tasks = Path("/proc/self/task")
-    tids = [int(t.name) for t in tasks.iterdir()] if tasks.is_dir() else [0]
-    for tid in tids:
+    if nice <= 0 or not hasattr(os, "setpriority") or not tasks.is_dir():
+        return []
+    done = []
+    for task in tasks.iterdir():
         try:
+            if (task / "comm").read_text().strip().startswith(keep):
+                continue
+            tid = int(task.name)
             now = os.getpriority(os.PRIO_PROCESS, tid)
             os.setpriority(os.PRIO_PROCESS, tid, min(19, now + nice))
-        except OSError:  # the thread ended meanwhile, or not allowed: run as it is
+            done.append(tid)
+        except OSError:  # the thread ended meanwhile, or not allowed: it runs as it is
             pass
+    return done
 
 
 def thread_cpu_s() -> dict[str, float]:
@@ -303,7 +313,6 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ScenarioError, DecodeError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
-    lower_priority(cfg.nice)
     rec, live_url = open_recording(
         cfg, [r.id for r in scenario.robots], home_geometry(scenario).bounds()
     )
@@ -327,6 +336,8 @@ def main(argv: list[str] | None = None) -> int:
                 )
                 ctx.on_close(sub.undeclare)
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
+            # Every thread is up now (Rerun's, the worker, Zenoh's): all but Zenoh's yield.
+            lower_priority(cfg.nice)
             ctx.announce()
             log.info("viewer: recording to %s", cfg.out_path)
             if live_url is not None:

@@ -86,9 +86,11 @@ class ViewerConfig:
     # The worker handles what has queued up this often instead of waking for every sample
     # (0: at once). Batches cost less CPU than the same samples one wake-up each.
     batch_period_s: float = 0.1
-    # Scheduling niceness the viewer gives itself at start (0-19; Linux/Unix). The recorder is
-    # not on the lockstep's path: at 10 it yields the cores to the sim and the agents and
-    # catches up in their idle moments (its queue absorbs the difference).
+    # Niceness added to the viewer's threads once they are up (0-19; Linux), all but Zenoh's
+    # (which only copy samples into the queue and must keep reading the socket). The recorder
+    # is not on the lockstep's path: at 10 it yields the cores to the sim and the agents and
+    # catches up in their idle moments (its queue absorbs the difference). SCHED_IDLE was
+    # tried and slowed the sim (the worker holds the GIL the receive threads need).
     nice: int = 10
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0

@@ -25,6 +25,7 @@ import zenoh
 
 from services.viewer import entities as ent
 from services.viewer import live, repair_rrd
+from services.viewer.__main__ import ZENOH_THREADS
 from services.viewer.config import ViewerConfig
 from shared import keys
 from shared.messages import (
@@ -239,11 +240,12 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     v = Viewer(client, router, out)
     try:
         assert v.ready.wait(30), "viewer never announced its liveliness"
-        # it yields the cores to the lockstep: niced by its config, threads included
+        # it yields the cores to the lockstep: its threads niced by its config, but Zenoh's
+        # (which must keep reading the socket); done before it announces itself
+        lowered, kept = _niceness(v.proc.pid)
         want = min(19, os.getpriority(os.PRIO_PROCESS, 0) + ViewerConfig().nice)
-        for task in Path(f"/proc/{v.proc.pid}/task").iterdir():
-            stat = (task / "stat").read_text()
-            assert int(stat[stat.rindex(")") + 2 :].split()[16]) == want, task.name
+        assert set(lowered.values()) == {want} and len(lowered) >= 3, lowered
+        assert kept and all(n.startswith(ZENOH_THREADS) for n in kept), kept
         sent = _publish_run(client)
         assert v.done.wait(20), "viewer never saw the final tick"
         assert "bad input 1" in v.done_text
@@ -310,6 +312,22 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
         "Sonar nao2",
         "Console",
     } <= names
+
+
+def _niceness(pid: int) -> tuple[dict[str, int], dict[str, int]]:
+    """The process's threads that run niced and those that do not: name -> niceness."""
+    lowered, kept = {}, {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            stat = (task / "stat").read_text()
+        except OSError:
+            continue  # ended meanwhile
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
+        nice = int(stat[stat.rindex(")") + 2 :].split()[16])
+        (lowered if nice > os.getpriority(os.PRIO_PROCESS, 0) else kept)[f"{name}/{task.name}"] = (
+            nice
+        )
+    return lowered, kept
 
 
 def _readable_camera(path: Path) -> bool:
