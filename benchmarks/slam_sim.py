@@ -7,7 +7,9 @@ estimator's per-frame cost.
 ATE and dead reckoning come from the run's metrics.json. NEES uses the pose/covariance
 history that the agent's estimator keeps (about 1 Hz, in agent_<id>_state.json) against
 truth_<id>.tum: NEES_k = e_k^T P_k^-1 e_k over (x, y, theta); the average over N samples of
-a consistent filter lies within chi2(3N) quantiles / N (two-sided 95 %). ``--analyse DIR``
+a consistent filter lies within chi2(3N) quantiles / N (two-sided 95 %), N the series'
+effective number of independent samples (its errors are correlated over many seconds).
+``--analyse DIR``
 re-reads an existing run folder without running anything.
 
 Offline replay (seconds instead of a whole-system run): with ``NAO_ESTIMATOR_TRACE=DIR`` in
@@ -39,7 +41,8 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
-from scipy.stats import chi2
+
+from shared.evaluation import effective_samples, nees_bounds
 
 
 def free_port() -> int:
@@ -56,7 +59,8 @@ def read_tum(path: Path) -> np.ndarray:
 
 
 def nees(history: np.ndarray, truth: np.ndarray) -> tuple[float, int, tuple[float, float]]:
-    """Average NEES of (x, y, theta), sample count and the 95 % bounds of the average."""
+    """Average NEES of (x, y, theta), sample count and the 95 % bounds of the average for the
+    series' effective number of independent samples (shared.evaluation.effective_samples)."""
     vals = []
     for t, x, y, th, pxx, pxy, pyy, pxt, pyt, ptt in history:
         k = int(np.argmin(np.abs(truth[:, 0] - t)))
@@ -74,7 +78,7 @@ def nees(history: np.ndarray, truth: np.ndarray) -> tuple[float, int, tuple[floa
     n = len(vals)
     if n == 0:
         return float("nan"), 0, (float("nan"), float("nan"))
-    lo, hi = chi2.ppf([0.025, 0.975], 3 * n) / n
+    lo, hi = nees_bounds(3, effective_samples(vals))
     return float(np.mean(vals)), n, (float(lo), float(hi))
 
 

@@ -63,8 +63,10 @@ NEES_SAMPLE_DT_S = 1.0  # NEES sampled once per sim second: neighbouring poses a
 
 def nees_metrics(est_path: Path, cov_path: Path, truth_path: Path) -> dict:
     """Average NEES of the pose (x, y, theta) and of the position alone against truth, sampled
-    every NEES_SAMPLE_DT_S, with the 95 % chi-square interval for that many samples. A
-    consistent filter lands inside the interval; below it is over-cautious, above over-confident.
+    every NEES_SAMPLE_DT_S, with the 95 % chi-square interval for the effective number of
+    independent samples of that series (and, for comparison, the one that treats every sample
+    as independent). A consistent filter lands inside the interval; below it is over-cautious,
+    above over-confident.
     """
     t_e, est = _load(est_path)
     t_g, gt = _load(truth_path)
@@ -82,15 +84,25 @@ def nees_metrics(est_path: Path, cov_path: Path, truth_path: Path) -> dict:
     )
     err = est[rows] - gt[i_g]
     n = len(rows)
+    pose = ev.nees_series(err, P)
+    position = ev.nees_series(err[:, :2], P[:, :2, :2])
+    n_pose, n_pos = ev.effective_samples(pose), ev.effective_samples(position)
     out = {
         "nees_samples": n,
-        "nees_pose": ev.average_nees(err, P),
-        "nees_position": ev.average_nees(err[:, :2], P[:, :2, :2]),
+        "nees_pose": float(pose.mean()),
+        "nees_position": float(position.mean()),
+        # the samples are correlated over tens of seconds: the interval is the chi-square one
+        # for the series' effective number of independent samples (shared.evaluation)
+        "nees_effective_samples": round(n_pose, 1),
+        "nees_pose_bounds_95": [round(b, 3) for b in ev.nees_bounds(3, n_pose)],
+        "nees_position_bounds_95": [round(b, 3) for b in ev.nees_bounds(2, n_pos)],
+        # the interval as if the n samples were independent (too narrow: see the docstring)
+        "nees_pose_bounds_95_iid": [round(b, 3) for b in ev.nees_bounds(3, n)],
     }
-    out["nees_pose_bounds_95"] = [round(b, 3) for b in ev.nees_bounds(3, n)]
-    out["nees_position_bounds_95"] = [round(b, 3) for b in ev.nees_bounds(2, n)]
     lo, hi = out["nees_pose_bounds_95"]
     out["nees_consistent"] = bool(lo <= out["nees_pose"] <= hi)
+    lo, hi = out["nees_pose_bounds_95_iid"]
+    out["nees_consistent_iid"] = bool(lo <= out["nees_pose"] <= hi)
     return out
 
 

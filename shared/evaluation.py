@@ -168,9 +168,45 @@ def average_nees(errors, covs) -> float:
     return float(np.mean(np.sum(e * sol, axis=1)))
 
 
-def nees_bounds(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+def nees_series(errors, covs) -> np.ndarray:
+    """Per-sample NEES e_i^T P_i^-1 e_i (angles wrapped as in :func:`average_nees`)."""
+    e = np.array(errors, dtype=float)
+    if e.ndim == 1:
+        e = e[:, None]
+    if e.shape[1] == 3:
+        e[:, 2] = _wrap(e[:, 2])
+    P = np.asarray(covs, dtype=float).reshape(len(e), e.shape[1], e.shape[1])
+    return np.sum(e * np.linalg.solve(P, e[:, :, None])[:, :, 0], axis=1)
+
+
+def effective_samples(series) -> float:
+    """Number of independent samples worth of a correlated series for its mean:
+    n / tau, tau = 1 + 2 sum of autocorrelations, summed by Geyer's initial positive sequence
+    (pairs of lags while their sum stays positive). A filter's errors are correlated over
+    many seconds, so n samples of its NEES say much less than n independent draws."""
+    x = np.asarray(series, dtype=float)
+    n = len(x)
+    x = x - x.mean()
+    var = float(np.dot(x, x)) / n if n else 0.0
+    if n < 4 or var <= 0.0:
+        return float(n)
+    f = np.fft.rfft(x, 2 * n)
+    acf = np.fft.irfft(f * np.conj(f))[:n] / (var * n)
+    tau = -1.0
+    for m in range(n // 2):
+        pair = acf[2 * m] + acf[2 * m + 1]
+        if pair <= 0.0:
+            break
+        tau += 2.0 * pair
+    return float(n / max(tau, 1.0))
+
+
+def nees_bounds(k: int, n: float, confidence: float = 0.95) -> tuple[float, float]:
     """Two-sided chi-square interval of the average NEES of ``n`` independent samples of a
-    ``k``-dimensional consistent estimate: chi2(k n) quantiles divided by ``n``."""
+    ``k``-dimensional consistent estimate: chi2(k n) quantiles divided by ``n``. For the
+    samples of one run pass ``n`` = :func:`effective_samples` of the NEES series (which may
+    be fractional): with n the raw count the interval is far too narrow for correlated
+    errors and rejects a consistent filter most of the time."""
     from scipy.stats import chi2
 
     a = (1.0 - confidence) / 2.0
@@ -206,6 +242,8 @@ __all__ = [
     "ate_rmse",
     "average_nees",
     "nees_bounds",
+    "nees_series",
+    "effective_samples",
     "drift_percent",
     "localization_precision",
     "path_length",

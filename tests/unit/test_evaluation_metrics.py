@@ -77,3 +77,43 @@ def test_tum_round_trip(tmp_path):
     assert np.allclose(t2, t, atol=1e-6)
     assert np.allclose(x2, gt[:, 0]) and np.allclose(y2, gt[:, 1])
     assert np.allclose(np.cos(th2 - gt[:, 2]), 1.0)
+
+
+def _ar1_errors(rng, n: int, rho: float, std: float) -> np.ndarray:
+    """(n, 3) Gaussian errors, each component AR(1) with lag-1 correlation rho and std."""
+    e = np.empty((n, 3))
+    e[0] = rng.normal(size=3)
+    for i in range(1, n):
+        e[i] = rho * e[i - 1] + math.sqrt(1 - rho**2) * rng.normal(size=3)
+    return std * e
+
+
+def test_effective_samples_of_white_and_correlated_series():
+    rng = np.random.default_rng(3)
+    white = rng.normal(size=4000)
+    assert 3000 < ev.effective_samples(white) <= 4000 * 1.2
+    e = _ar1_errors(rng, 4000, 0.95, 1.0)[:, 0]
+    tau = (1 + 0.95) / (1 - 0.95)  # 39 for an AR(1) mean
+    assert 0.6 < ev.effective_samples(e) / (4000 / tau) < 1.6
+
+
+def test_correlated_nees_bounds_accept_a_consistent_filter_and_reject_a_wrong_one():
+    rng = np.random.default_rng(11)
+    n, trials = 600, 200
+    P = np.broadcast_to(np.eye(3), (n, 3, 3))
+    naive_out = corrected_out = 0
+    for _ in range(trials):
+        s = ev.nees_series(_ar1_errors(rng, n, 0.95, 1.0), P)  # consistent: P is the truth
+        avg = float(s.mean())
+        lo, hi = ev.nees_bounds(3, n)
+        naive_out += not lo <= avg <= hi
+        lo, hi = ev.nees_bounds(3, ev.effective_samples(s))
+        corrected_out += not lo <= avg <= hi
+    # the interval for n independent samples rejects most consistent runs; the one for the
+    # series' effective sample size about the nominal 5 %
+    assert naive_out / trials > 0.5
+    assert corrected_out / trials < 0.15
+    # an over-confident filter (errors 1.5x its std) is still refused on a long run
+    s = ev.nees_series(_ar1_errors(rng, 6000, 0.95, 1.5), np.broadcast_to(np.eye(3), (6000, 3, 3)))
+    lo, hi = ev.nees_bounds(3, ev.effective_samples(s))
+    assert s.mean() > hi
