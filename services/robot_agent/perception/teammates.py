@@ -65,9 +65,13 @@ class TeammateMask:
         prev = self._latest.get(robot_id)
         if prev is not None and prev.t_s > t_s:
             return  # samples on different keys can overtake each other
-        c = np.asarray(cov_xy, dtype=float).reshape(2, 2)
-        std = math.sqrt(max(float(np.linalg.eigvalsh(c).max()), 0.0))
-        self._latest[robot_id] = _Seen(float(t_s), (float(x_m), float(y_m)), std)
+        a, b, _, d = (float(v) for v in np.ravel(cov_xy))
+        # larger eigenvalue of [[a, b], [b, d]] in closed form (numpy's eigvalsh cost ~40 us,
+        # at 20 Hz per teammate)
+        big = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+        self._latest[robot_id] = _Seen(
+            float(t_s), (float(x_m), float(y_m)), math.sqrt(max(big, 0.0))
+        )
 
     def discs(self, t_s: float) -> dict[str, tuple[tuple[float, float], float]]:
         """Teammate id -> (centre, radius) of the floor disc its body can occupy at ``t_s``."""
