@@ -141,6 +141,22 @@ def test_team_ekf_meets_the_issue_targets_on_dataset_6():
     assert min(r["realtime_factor_cpu"] for r in res.values()) > 100
 
 
+@pytest.mark.slow  # all five whole logs through the team filter (~5 s CPU)
+def test_team_ekf_with_unknown_correspondences_on_dataset_6():
+    # Landmarks found by distance, robots by barcode. Measured: 0.135/0.166/0.157/0.156/
+    # 0.157 m (mean 0.154), 13 landmarks for 15 (tight clusters); single-robot mean 1.33 m.
+    from dataclasses import replace
+
+    from services.robot_agent.estimator.mrclam_team import team_ekf_slam
+
+    data = load_dataset(_dataset())
+    cfgs = {n: replace(mrclam.mrclam_config(False), **mrclam.TEAM_RANGE_MODEL) for n in data.robots}
+    out = team_ekf_slam(data.robots, cfgs, mrclam.slam_config(False), known=False)
+    ate = [mrclam.evaluate(out[n], data.robots[n], cfgs[n])["ate_rmse_m"] for n in out]
+    assert max(ate) <= 0.20 and np.mean(ate) <= 0.17
+    assert 10 <= out[1].extra["landmarks"] <= 20
+
+
 def test_auto_lag_is_estimated_per_robot_without_ground_truth(tmp_path):
     out = tmp_path / "a.json"
     rc = mrclam.main(

@@ -110,3 +110,19 @@ def test_team_filter_without_calibration_states_is_worse():
     fixed, calib = ate(replace(slam_config(True), speed_scale_std=0.0, turn_scale_std=0.0))
     assert calib[0] == 1.0 and calib[1] == 1.0
     assert fixed > with_states
+
+
+def test_team_filter_finds_the_landmarks_without_their_barcodes():
+    # Unknown correspondences: robots are still named by barcode, landmarks are not.
+    logs = _logs()
+    cfgs = {n: MrclamConfig(lag_s=LAG, range_std_m=0.05, range_std_per_m=0.0) for n in logs}
+    out = team_ekf_slam(logs, cfgs, slam_config(False), known=False)
+    for n, tr in out.items():
+        gt = logs[n].gt
+        ex = tr.x - np.interp(tr.t, gt[:, 0], gt[:, 1])
+        ey = tr.y - np.interp(tr.t, gt[:, 0], gt[:, 2])
+        assert np.sqrt(np.mean(ex**2 + ey**2)) < 0.1
+    lm = out[1].extra["landmark_map"]
+    assert len(lm) == len(LANDMARKS)  # no duplicates, none missed
+    for xy in lm.values():
+        assert min(math.dist(xy, p) for p in LANDMARKS.values()) < 0.1

@@ -31,11 +31,12 @@ METHOD_NOTES = {
     "ekf_calibrated": "EKF-SLAM started from the odometry calibration of a first EKF pass (offline)",
     "ekf_cooperative": "EKF-SLAM + sightings of other robots at their EKF estimates (--cooperative)",
     "ekf_team": "one EKF-SLAM over all robots and their shared map, every robot's sightings in "
-    "time order (--cooperative, known correspondences; runtime = the whole team's)",
+    "time order (--cooperative; runtime = the whole team's)",
     "dead_reckoning": "lagged held commands, uncalibrated",
     "gtsam": "GTSAM batch (LM, Huber), odometry calibrated with the EKF's estimate when it ran",
     "gtsam_team": "GTSAM batch over all robots, the shared map and the robot-to-robot sightings, "
-    "odometry calibrated with the team EKF's final estimates (--cooperative, known)",
+    "odometry calibrated with the team EKF's final estimates (--cooperative; like gtsam, it "
+    "always uses the barcodes)",
 }
 
 
@@ -68,6 +69,13 @@ def mrclam_config(known: bool = True) -> MrclamConfig:
     if known:
         return MrclamConfig()
     return MrclamConfig(range_std_m=0.2, range_std_per_m=0.0)
+
+
+# Range std of the team filter, in both correspondence modes (see mrclam_config).
+TEAM_RANGE_MODEL = {
+    "range_std_m": MrclamConfig.range_std_m,
+    "range_std_per_m": MrclamConfig.range_std_per_m,
+}
 
 
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
@@ -209,8 +217,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--cooperative",
         action="store_true",
         help="also run EKF-SLAM that uses sightings of the other robots, placed at "
-        "their own (non-cooperative) EKF estimates, and (known correspondences) one "
-        "team EKF-SLAM over all robots and their shared map: needs every robot's logs",
+        "their own (non-cooperative) EKF estimates, and one team EKF-SLAM over all "
+        "robots and their shared map: needs every robot's logs",
     )
     p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
     p.add_argument(
@@ -261,13 +269,15 @@ def main(argv=None) -> int:
     team_gtsam: dict[int, Trajectory] = {}
     if args.cooperative:
         first = {n: ekf_slam(log, cfgs[n], scfg, known=known) for n, log in logs.items()}
-        if known:  # the team filter names landmarks and robots by their barcodes
-            team = team_ekf_slam(logs, cfgs, scfg)
-            if "gtsam" in methods:
-                from .gtsam_batch import gtsam_team
+        # The team filter always uses the range model that grows with range (measured; the
+        # flat one is kept only for the single-robot filter's unknown-correspondence gates).
+        tcfgs = {n: replace(c, **TEAM_RANGE_MODEL) for n, c in cfgs.items()}
+        team = team_ekf_slam(logs, tcfgs, scfg, known=known)
+        if "gtsam" in methods:
+            from .gtsam_batch import gtsam_team
 
-                calib = {n: tr.extra["calibration"] for n, tr in team.items()}
-                team_gtsam = gtsam_team(logs, cfgs, scfg, calib)
+            calib = {n: tr.extra["calibration"] for n, tr in team.items()}
+            team_gtsam = gtsam_team(logs, tcfgs, scfg, calib)
     results = {}
     for n in wanted:
         others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None

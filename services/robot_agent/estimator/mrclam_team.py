@@ -19,7 +19,9 @@ robot moves (none at standstill). Robots move independently, so each one's motio
 applied lazily, when one of its sightings (or a sighting of it) arrives: its own block
 step by step, its cross terms with the rest of the state in one product per sighting.
 Sightings: range-bearing to a landmark or to another robot's position, Huber-weighted,
-gated, Joseph-form update.
+gated, Joseph-form update. Unknown correspondences: a robot is still named by its barcode;
+a landmark sighting goes to the nearest landmark (Mahalanobis) when unambiguous, starts a
+landmark when far from all, and is ignored in between.
 """
 
 from __future__ import annotations
@@ -81,8 +83,16 @@ class _Robot:
 class TeamEkf:
     """The filter; ``run`` drives it over a set of robot logs."""
 
-    def __init__(self, logs: dict[int, RobotLog], cfgs: dict[int, MrclamConfig], scfg: SlamConfig):
+    def __init__(
+        self,
+        logs: dict[int, RobotLog],
+        cfgs: dict[int, MrclamConfig],
+        scfg: SlamConfig,
+        known: bool = True,
+    ):
         self.scfg = scfg
+        self.known = known  # False: landmarks are associated by distance, not barcode
+        self._next_key = 1_000_000  # keys of landmarks found with unknown correspondences
         self.ids = sorted(logs)
         self.robots = {n: _Robot(NB * i, logs[n], cfgs[n]) for i, n in enumerate(self.ids)}
         n0 = NB * len(self.ids)
@@ -105,6 +115,7 @@ class TeamEkf:
             "new": 0,
             "rejected": 0,
             "robot_rejected": 0,
+            "ambiguous": 0,
             "skipped": 0,
         }
 
@@ -232,7 +243,9 @@ class TeamEkf:
         self._advance(r, t)
         self._sync(r)
         R = measurement_cov(r.cfg, rng)
-        if subj > N_ROBOTS:
+        if subj > N_ROBOTS and not self.known:
+            self._observe_unknown(r, rng, brg, R)
+        elif subj > N_ROBOTS:
             if subj not in self.slot:
                 self._add_landmark(r, subj, rng, brg, R)
                 return
@@ -251,6 +264,57 @@ class TeamEkf:
                 self.counts["robot_rejected"] += 1
         self._record(r)
 
+    def _observe_unknown(self, r: _Robot, rng: float, brg: float, R: np.ndarray) -> None:
+        """Unknown correspondences: the nearest landmark (Mahalanobis) if it is within the
+        gate and no rival is within ``ambiguity_margin_chi2`` of it; a new landmark if every
+        one is beyond ``new_landmark_chi2``; otherwise the sighting is ignored."""
+        s = self.scfg
+        d2 = self._landmark_d2(r, rng, brg, R)
+        if not len(d2) or np.min(d2) > s.new_landmark_chi2:
+            self._add_landmark(r, self._next_key, rng, brg, R)
+            self._next_key += 1
+            return
+        order = np.argsort(d2)
+        best = float(d2[order[0]])
+        rival = float(d2[order[1]]) if len(d2) > 1 else np.inf
+        if best <= s.gate_chi2 and rival >= best + s.ambiguity_margin_chi2:
+            j = list(self.slot.values())[int(order[0])]
+            if self._update(r.base, j, rng, brg, R):
+                self.counts["landmark"] += 1
+            return
+        self.counts["ambiguous"] += 1
+
+    def _landmark_d2(self, r: _Robot, rng: float, brg: float, R: np.ndarray) -> np.ndarray:
+        """Squared Mahalanobis distance of a sighting from robot r to every landmark."""
+        if not self.slot:
+            return np.zeros(0)
+        x, P, b = self.x, self.P, r.base
+        j = np.fromiter(self.slot.values(), int)
+        d = np.column_stack([x[j] - x[b], x[j + 1] - x[b + 1]])
+        q = np.maximum(np.sum(d * d, axis=1), 1e-12)
+        rr = np.sqrt(q)
+        m = len(j)
+        Hl = np.empty((m, 2, 2))
+        Hl[:, 0, 0], Hl[:, 0, 1] = d[:, 0] / rr, d[:, 1] / rr
+        Hl[:, 1, 0], Hl[:, 1, 1] = -d[:, 1] / q, d[:, 0] / q
+        Hp = np.zeros((m, 2, 3))
+        Hp[:, :, :2] = -Hl
+        Hp[:, 1, 2] = -1.0
+        Prl = np.stack([P[b : b + 3, j], P[b : b + 3, j + 1]], axis=2).transpose(1, 0, 2)
+        Pll = np.empty((m, 2, 2))
+        Pll[:, 0, 0], Pll[:, 0, 1] = P[j, j], P[j, j + 1]
+        Pll[:, 1, 0], Pll[:, 1, 1] = P[j + 1, j], P[j + 1, j + 1]
+        B = Hp @ Prl @ Hl.transpose(0, 2, 1)
+        S = Hp @ P[b : b + 3, b : b + 3] @ Hp.transpose(0, 2, 1) + B + B.transpose(0, 2, 1)
+        S += Hl @ Pll @ Hl.transpose(0, 2, 1) + R
+        bear = np.arctan2(d[:, 1], d[:, 0]) - x[b + 2]
+        y = np.column_stack([rng - rr, (brg - bear + np.pi) % (2 * np.pi) - np.pi])
+        d2 = np.einsum("mi,mi->m", y, np.linalg.solve(S, y[:, :, None])[:, :, 0])
+        if s_max := self.scfg.max_assoc_bearing_std_rad:
+            # A landmark whose bearing is this uncertain cannot be told from its neighbours.
+            d2 = np.where(S[:, 1, 1] > s_max**2, np.inf, d2)
+        return d2
+
     def finish(self) -> None:
         for r in self.robots.values():
             self._advance(r, r.t_last)
@@ -258,13 +322,17 @@ class TeamEkf:
 
 
 def team_ekf_slam(
-    logs: dict[int, RobotLog], cfgs: dict[int, MrclamConfig], scfg: SlamConfig
+    logs: dict[int, RobotLog],
+    cfgs: dict[int, MrclamConfig],
+    scfg: SlamConfig,
+    known: bool = True,
 ) -> dict[int, Trajectory]:
-    """Run the team filter over ``logs`` (known correspondences: barcodes name landmarks
-    and robots); returns each robot's trajectory. ``runtime_s`` and ``extra["cpu_s"]`` are
+    """Run the team filter over ``logs``; returns each robot's trajectory. Barcodes name
+    the robots; ``known``: they name the landmarks too, else landmark sightings are
+    associated by Mahalanobis distance (``scfg``'s gates, e.g. slam_config(False)). ``runtime_s`` and ``extra["cpu_s"]`` are
     the whole team's cost (every robot's entry carries the same numbers)."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    ekf = TeamEkf(logs, cfgs, scfg)
+    ekf = TeamEkf(logs, cfgs, scfg, known)
     rows = [
         (float(t), n, int(s), float(rg), float(bg))
         for n in ekf.ids
