@@ -1,9 +1,9 @@
 """``python -m services.viewer``: subscribe to everything nao-home publishes and record it
 with Rerun to an .rrd file (``--out``), optionally streaming to a local viewer (``--live``).
 
-It only consumes. Zenoh's receive thread hands every sample to one worker thread
-(:class:`services.viewer.pump.OrderedPump`), which logs in arrival order without ever holding
-up the session. SIGTERM/SIGINT flush the recording and disconnect; the file is streamed without
+It only consumes. Zenoh's receive threads put every sample into its subscriber's Rust-side
+FIFO channel, and one worker thread sweeps the channels every 0.1 s
+(:class:`services.viewer.channels.ChannelPump`), so the session is never held up by Python. SIGTERM/SIGINT flush the recording and disconnect; the file is streamed without
 Rerun's footer (whose chunk manifest Rerun would hold in memory for the whole run) and the
 compaction on close writes it (:func:`finish_file`). After a SIGKILL, or if the compaction
 fails (exit code 3), the supervisor calls :func:`services.viewer.repair_rrd`.
@@ -25,14 +25,15 @@ from pathlib import Path
 from services.viewer import allocator  # noqa: F401 - first: sets mimalloc's options for rerun
 import rerun as rr
 import rerun_bindings
+import zenoh
 
 # isort: on
 from services.viewer import entities as ent
 from services.viewer import live, trace
 from services.viewer.blueprint import build_blueprint
+from services.viewer.channels import ChannelPump
 from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
-from services.viewer.pump import OrderedPump
 from services.viewer.recorder import Recorder
 from services.viewer.repair import RepairError, optimize_rrd
 from shared import fastcodec, keys
@@ -248,7 +249,7 @@ def thread_cpu_s() -> dict[str, float]:
 
 
 def _clock_handler(
-    ctx: ServiceContext, recorder: Recorder, pump: OrderedPump
+    ctx: ServiceContext, recorder: Recorder, pump: ChannelPump
 ) -> Callable[[str, bytes], None]:
     """Record the clock; on the final tick say what was recorded (the supervisor and the
     tests read this line to know the viewer has seen the whole run)."""
@@ -325,16 +326,25 @@ def main(argv: list[str] | None = None) -> int:
             trace_file = open(trace_path, "wb") if trace_path else None  # noqa: SIM115
             if trace_file is not None:
                 ctx.on_close(trace_file.close)  # after the worker has stopped
-            pump = OrderedPump(ctx.bad_input.record, trace_file, cfg.batch_period_s)
-            ctx.on_close(pump.close)  # then the queue is drained
+            pump = ChannelPump(ctx.bad_input.record, trace_file, cfg.batch_period_s)
             table = handlers(recorder)
             table[keys.clock()] = _clock_handler(ctx, recorder, pump)
+            # Sweep order: sensors first (a camera frame before the agent's boxes for it, which
+            # follow it on the wire), the clock last (a final tick after what came before it).
+            order = [keys.sensors_all()] + [
+                k for k in table if k not in (keys.sensors_all(), keys.clock())
+            ]
+            table = {k: table[k] for k in [*order, keys.clock()]}
+            assert ctx.session is not None
             for key_expr, handler in table.items():
-                # on Zenoh's receive thread (arrival order), only a copy into the queue
-                sub = ctx.subscribe(
-                    key_expr, lambda k, p, h=handler: pump.put(h, k, p), indirect=False
+                # Zenoh's receive threads fill the channel without Python (no GIL wait)
+                sub = ctx.session.declare_subscriber(
+                    key_expr, zenoh.handlers.FifoChannel(cfg.channel_capacity)
                 )
                 ctx.on_close(sub.undeclare)
+                pump.add(sub, handler)
+            ctx.on_close(pump.close)  # runs before the undeclares: what is waiting is handled
+            pump.start()
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
             # Every thread is up now (Rerun's, the worker, Zenoh's): all but Zenoh's yield.
             lower_priority(cfg.nice)

@@ -86,6 +86,9 @@ class ViewerConfig:
     # The worker handles what has queued up this often instead of waking for every sample
     # (0: at once). Batches cost less CPU than the same samples one wake-up each.
     batch_period_s: float = 0.1
+    # Samples each key expression's Zenoh channel holds (a full channel makes Zenoh wait, i.e.
+    # back-pressure; 4096 is minutes of every stream at 20 Hz).
+    channel_capacity: int = 4096
     # Niceness added to the viewer's threads once they are up (0-19; Linux), all but Zenoh's
     # (which only copy samples into the queue and must keep reading the socket). The recorder
     # is not on the lockstep's path: at 10 it yields the cores to the sim and the agents and
@@ -112,6 +115,7 @@ class ViewerConfig:
         check(self.live_rows_per_send >= 1, "live_rows_per_send", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(0 <= self.batch_period_s <= 1.0, "batch_period_s", "must be within [0, 1]")
+        check(self.channel_capacity >= 16, "channel_capacity", "must be >= 16")
         check(0 <= self.nice <= 19, "nice", "must be within [0, 19]")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")

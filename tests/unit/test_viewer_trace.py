@@ -20,6 +20,7 @@ from services.viewer.pump import OrderedPump
 from services.viewer.replay import replay
 from services.viewer.trace import TraceError, read_trace, shifted, write_sample
 from shared import keys
+from shared.codec import DecodeError
 from shared.messages import Alert, CameraFrame, ClockTick, Hazard, ImuBatch, PoseEstimate, TruthPose
 from shared.scenario import DEFAULT_SCENARIO
 
@@ -133,3 +134,46 @@ def test_replay_loops_the_trace_later_each_time_and_samples_memory(tmp_path):
     logs = [c.to_record_batch() for c in chunks if c.entity_path == f"/{ent.LOGS}/sim"]
     finished = [row for b in logs for row in b["TextLog:text"].to_pylist()]
     assert finished == [["run finished at tick 119"]]  # one final tick: the last pass's
+
+
+class _FakeSub:
+    """A subscriber with a FifoChannel: try_recv gives the queued samples, then None."""
+
+    def __init__(self, key: str, payloads: list[bytes]):
+        self._items = [type("S", (), {"key_expr": key, "payload": _Payload(p)}) for p in payloads]
+
+    def try_recv(self):
+        return self._items.pop(0) if self._items else None
+
+
+class _Payload:
+    def __init__(self, data: bytes):
+        self._data = data
+
+    def to_bytes(self) -> bytes:
+        return self._data
+
+
+def test_channel_pump_sweeps_channels_in_order_and_drains_on_close():
+    from services.viewer.channels import ChannelPump
+
+    got: list[tuple[str, bytes]] = []
+    bad: list[str] = []
+
+    def handle(k: str, p: bytes) -> None:
+        if p == b"bad":
+            raise DecodeError("x", "broken")
+        got.append((k, p))
+
+    pump = ChannelPump(lambda k, e: bad.append(k), batch_period_s=0.05)
+    pump.add(_FakeSub("home/sensor", [b"s1", b"s2"]), handle)
+    pump.add(_FakeSub("home/clock", [b"c1", b"bad"]), handle)
+    pump.put(handle, "home/hazards/h1", b"reply")  # a query reply comes in as a callback
+    pump.close()  # never started: close alone handles everything waiting
+    assert got == [
+        ("home/hazards/h1", b"reply"),
+        ("home/sensor", b"s1"),
+        ("home/sensor", b"s2"),
+        ("home/clock", b"c1"),
+    ]
+    assert bad == ["home/clock"] and pump.handled == 5 and pump.max_backlog == 5

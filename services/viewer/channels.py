@@ -1,0 +1,111 @@
+"""The viewer's intake: samples wait in Zenoh's own FIFO channels, one worker drains them.
+
+Zenoh's receive threads push each sample into a Rust-side channel of its subscriber, without
+running Python: they never wait for the GIL. With a Python callback per sample they did, and
+the worker (niced, see ``lower_priority``) holding the GIL could stall them; the router then
+held back the sim's reliable publishers behind the viewer. A run measured the difference: the
+viewer subscribed to everything with callbacks that dropped each sample cost the sim 0.7 %,
+the same viewer doing its work ~10 %.
+
+Every ``batch_period_s`` the worker sweeps the channels in the order they were added (the
+clock's last, so a final tick is handled after what came before it in that sweep) and runs
+each sample's handler. DecodeError goes to ``on_bad(key, exc)``, anything else is logged. With
+a ``trace`` file every sample is also written to it, in handling order (see trace.py).
+Replies to queries (callbacks) come in through :meth:`put`.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+from collections.abc import Callable
+from typing import Any, BinaryIO
+
+from services.viewer.trace import write_sample
+from shared.codec import DecodeError
+
+log = logging.getLogger("nao_home.viewer")
+
+Handler = Callable[[str, bytes], None]
+
+
+class ChannelPump:
+    def __init__(
+        self,
+        on_bad: Callable[[str, Exception], None],
+        trace: BinaryIO | None = None,
+        batch_period_s: float = 0.1,
+    ):
+        self._on_bad = on_bad
+        self._trace = trace
+        self._period_s = batch_period_s
+        self._subs: list[tuple[Any, Handler]] = []
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._lock = threading.Lock()  # one sweep at a time (the worker's, or close()'s)
+        self.max_backlog = 0  # most samples handled in one sweep
+        self.handled = 0
+        self._thread = threading.Thread(target=self._run, name="viewer-pump", daemon=True)
+
+    def add(self, subscriber: Any, handler: Handler) -> None:
+        """A Zenoh subscriber declared with a FifoChannel handler, and what handles its samples."""
+        self._subs.append((subscriber, handler))
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def put(self, handler: Handler, key: str, payload: bytes) -> None:
+        self._q.put((handler, key, payload))
+
+    def cpu_s(self) -> float:
+        """CPU seconds the worker thread has used (0 where the platform cannot tell)."""
+        tid = self._thread.native_id
+        try:
+            text = open(f"/proc/self/task/{tid}/stat").read()  # noqa: SIM115, PTH123
+        except (OSError, TypeError):
+            return 0.0
+        f = text[text.rindex(")") + 2 :].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+    def _handle(self, handler: Handler, key: str, payload: bytes) -> None:
+        if self._trace is not None:
+            write_sample(self._trace, key, payload)
+        try:
+            handler(key, payload)
+        except DecodeError as exc:
+            self._on_bad(key, exc)
+        except Exception:  # noqa: BLE001 - the viewer must outlive one bad message
+            log.exception("viewer: handler for %s failed", key)
+        self.handled += 1
+
+    def sweep(self) -> int:
+        """Handle everything waiting now; returns how many samples."""
+        n = 0
+        with self._lock:
+            while True:
+                try:
+                    handler, key, payload = self._q.get_nowait()
+                except queue.Empty:
+                    break
+                self._handle(handler, key, payload)
+                n += 1
+            for sub, handler in self._subs:
+                while (sample := sub.try_recv()) is not None:
+                    self._handle(handler, str(sample.key_expr), sample.payload.to_bytes())
+                    n += 1
+        self.max_backlog = max(self.max_backlog, n)
+        return n
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.sweep()
+            self._stop.wait(self._period_s)  # a sweep a period: batches cost less CPU
+
+    def close(self, timeout_s: float = 30.0) -> None:
+        """Stop the worker, then handle what is still waiting (call before undeclaring)."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout_s)
+        self.sweep()
