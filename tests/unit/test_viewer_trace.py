@@ -16,7 +16,6 @@ import rerun.chunk as rrc
 
 from services.viewer import entities as ent
 from services.viewer.config import ViewerConfig
-from services.viewer.pump import OrderedPump
 from services.viewer.replay import replay
 from services.viewer.trace import TraceError, read_trace, shifted, write_sample
 from shared import keys
@@ -28,26 +27,19 @@ COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
 
 
 def test_pump_traces_samples_in_handling_order(tmp_path):
+    from services.viewer.channels import ChannelPump
+
     path = tmp_path / "t.bin"
     done = threading.Event()
     with open(path, "wb") as f:
-        pump = OrderedPump(lambda k, e: None, f)
-        for i in range(50):
-            pump.put(lambda k, p: None, f"home/k{i % 3}", bytes([i]) * i)
-        pump.put(lambda k, p: done.set(), "home/end", b"")
-        assert done.wait(10)
+        pump = ChannelPump(lambda k, e: None, f, batch_period_s=0.01)
+        pump.add(_FakeSub("home/k", [bytes([i]) * i for i in range(50)]), lambda k, p: None)
+        pump.add(_FakeSub("home/end", [b""]), lambda k, p: done.set())
+        pump.start()
+        assert done.wait(10)  # the worker's own sweep, not close()'s
         pump.close()
     got = list(read_trace(path))
-    assert got == [(f"home/k{i % 3}", bytes([i]) * i) for i in range(50)] + [("home/end", b"")]
-
-
-def test_batching_pump_keeps_the_order_and_drains_on_close():
-    got: list[str] = []
-    pump = OrderedPump(lambda k, e: None, batch_period_s=0.05)
-    for i in range(200):
-        pump.put(lambda k, p: got.append(k), f"home/k{i}", b"")
-    pump.close()  # handles what is queued, then stops
-    assert got == [f"home/k{i}" for i in range(200)]
+    assert got == [("home/k", bytes([i]) * i) for i in range(50)] + [("home/end", b"")]
 
 
 def test_torn_trace_is_refused(tmp_path):
