@@ -42,7 +42,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from shared.evaluation import effective_samples, nees_bounds
+from shared.evaluation import effective_samples, nees_bounds, nees_series
 
 
 def free_port() -> int:
@@ -61,25 +61,18 @@ def read_tum(path: Path) -> np.ndarray:
 def nees(history: np.ndarray, truth: np.ndarray) -> tuple[float, int, tuple[float, float]]:
     """Average NEES of (x, y, theta), sample count and the 95 % bounds of the average for the
     series' effective number of independent samples (shared.evaluation.effective_samples)."""
-    vals = []
+    errs, covs = [], []
     for t, x, y, th, pxx, pxy, pyy, pxt, pyt, ptt in history:
         k = int(np.argmin(np.abs(truth[:, 0] - t)))
         if abs(truth[k, 0] - t) > 0.06:
             continue
-        e = np.array(
-            [
-                x - truth[k, 1],
-                y - truth[k, 2],
-                (th - truth[k, 3] + math.pi) % (2 * math.pi) - math.pi,
-            ]
-        )
-        P = np.array([[pxx, pxy, pxt], [pxy, pyy, pyt], [pxt, pyt, ptt]])
-        vals.append(float(e @ np.linalg.solve(P, e)))
-    n = len(vals)
-    if n == 0:
+        errs.append([x - truth[k, 1], y - truth[k, 2], th - truth[k, 3]])  # angle wrapped there
+        covs.append([[pxx, pxy, pxt], [pxy, pyy, pyt], [pxt, pyt, ptt]])
+    if not errs:
         return float("nan"), 0, (float("nan"), float("nan"))
+    vals = nees_series(errs, covs)
     lo, hi = nees_bounds(3, effective_samples(vals))
-    return float(np.mean(vals)), n, (float(lo), float(hi))
+    return float(np.mean(vals)), len(vals), (float(lo), float(hi))
 
 
 def analyse(run: Path) -> dict:

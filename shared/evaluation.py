@@ -158,18 +158,11 @@ def average_nees(errors, covs) -> float:
     ``errors`` (N, k), ``covs`` (N, k, k). For a consistent filter it is close to k. When k
     is 3 the third component is taken as an angle and wrapped.
     """
-    e = np.array(errors, dtype=float)
-    if e.ndim == 1:
-        e = e[:, None]
-    if e.shape[1] == 3:
-        e[:, 2] = _wrap(e[:, 2])
-    P = np.asarray(covs, dtype=float).reshape(len(e), e.shape[1], e.shape[1])
-    sol = np.linalg.solve(P, e[:, :, None])[:, :, 0]
-    return float(np.mean(np.sum(e * sol, axis=1)))
+    return float(np.mean(nees_series(errors, covs)))
 
 
 def nees_series(errors, covs) -> np.ndarray:
-    """Per-sample NEES e_i^T P_i^-1 e_i (angles wrapped as in :func:`average_nees`)."""
+    """Per-sample NEES e_i^T P_i^-1 e_i; shapes and angle wrapping as in :func:`average_nees`."""
     e = np.array(errors, dtype=float)
     if e.ndim == 1:
         e = e[:, None]

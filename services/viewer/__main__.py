@@ -3,9 +3,10 @@ with Rerun to an .rrd file (``--out``), optionally streaming to a local viewer (
 
 It only consumes. Zenoh's receive threads put every sample into its subscriber's Rust-side
 FIFO channel, and one worker thread sweeps the channels every 0.1 s
-(:class:`services.viewer.channels.ChannelPump`), so the session is never held up by Python. SIGTERM/SIGINT flush the recording and disconnect; the file is streamed without
-Rerun's footer (whose chunk manifest Rerun would hold in memory for the whole run) and the
-compaction on close writes it (:func:`finish_file`). After a SIGKILL, or if the compaction
+(:class:`services.viewer.channels.ChannelPump`), so the session is never held up by Python.
+SIGTERM/SIGINT flush the recording and disconnect; the file is streamed without Rerun's footer
+(whose chunk manifest Rerun would hold in memory for the whole run) and the compaction on
+close writes it (:func:`finish_file`). After a SIGKILL, or if the compaction
 fails (exit code 3), the supervisor calls :func:`services.viewer.repair_rrd`.
 """
 

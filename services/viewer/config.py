@@ -83,8 +83,8 @@ class ViewerConfig:
     # ... plus this much per MB of recording: compaction is linear in the file (a 96 MB file
     # took 21.6 s wall on a loaded 2-core machine, 3 s of CPU); the supervisor waits as long.
     optimize_timeout_s_per_mb: float = COMPACT_S_PER_MB
-    # The worker handles what has queued up this often instead of waking for every sample
-    # (0: at once). Batches cost less CPU than the same samples one wake-up each.
+    # The worker sweeps the Zenoh channels this often (it polls them: there is no wake-up per
+    # sample). Batches cost less CPU than the same samples one wake-up each.
     batch_period_s: float = 0.1
     # Samples each key expression's Zenoh channel holds (a full channel makes Zenoh wait, i.e.
     # back-pressure; 4096 is minutes of every stream at 20 Hz).
@@ -114,7 +114,7 @@ class ViewerConfig:
         check(self.strip_rows_per_send >= 1, "strip_rows_per_send", "must be >= 1")
         check(self.live_rows_per_send >= 1, "live_rows_per_send", "must be >= 1")
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
-        check(0 <= self.batch_period_s <= 1.0, "batch_period_s", "must be within [0, 1]")
+        check(0.005 <= self.batch_period_s <= 1.0, "batch_period_s", "must be within [0.005, 1]")
         check(self.channel_capacity >= 16, "channel_capacity", "must be >= 16")
         check(0 <= self.nice <= 19, "nice", "must be within [0, 19]")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
