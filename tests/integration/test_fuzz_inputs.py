@@ -5,8 +5,8 @@ type, a quarter of them near-valid: right schema name and version, fields missin
 wrong type or out of range (for binary camera frames: the magic, then a broken header). The
 rest are random bytes, broken UTF-8, random JSON and text. Each payload is checked to be
 refused by the message's own ``decode`` (a non-``DecodeError`` exception there fails the
-test: a crash bug). The real service process gets exactly 1,000 of them on each key; the test waits
-for its log line "malformed message #1000 on <key>" (``shared.session.BadInput`` logs every
+test: a crash bug). The real service process gets exactly 1,000 of them on each key; the
+test waits for its log line "malformed message #1000 on <key>" (``shared.session.BadInput`` logs every
 100th), sends SIGTERM, and checks the exit code and the counts in its stats file.
 """
 

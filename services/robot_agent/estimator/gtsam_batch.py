@@ -1,10 +1,11 @@
 """Batch smoothing baseline with GTSAM: Pose2 odometry chain + BearingRange landmark factors.
 
 Keyframes are every landmark-sighting time plus at least every ``max_keyframe_gap_s``.
-Odometry between keyframes is the same lagged, held-command integration as dead
-reckoning (optionally scaled by a given calibration, e.g. the EKF's online estimate); its covariance follows the EKF's time-based motion noise. Sightings use a Huber
-robust kernel (the logs have a heavy outlier tail). Landmarks start at their first
-sighting from dead reckoning; Levenberg-Marquardt solves the whole log at once; started from the EKF's trajectory and map
+Odometry between keyframes is the same lagged, held-command integration as dead reckoning
+(optionally scaled by a given calibration, e.g. the EKF's online estimate); its covariance
+follows the EKF's time-based motion noise. Sightings use a Huber robust kernel (the logs have
+a heavy outlier tail). Landmarks start at their first sighting from dead reckoning;
+Levenberg-Marquardt solves the whole log at once. Started from the EKF's trajectory and map
 instead (``init``) it reaches the same cost on Dataset 6 (robots 1, 2, 4, 5 identical; robot 3
 a slightly higher local minimum): the reference is the optimum of its cost, not a bad start.
 """
