@@ -190,11 +190,14 @@ def gtsam_team(
     calibrations: dict[int, tuple[float, float, float]],
     max_keyframe_gap_s: float = 0.5,
     huber_k: float = 1.5,
+    covariances: bool = True,
 ) -> dict[int, Trajectory]:
     """Batch counterpart of the team EKF (mrclam_team): every robot's odometry chain, the
     shared landmarks and the robot-to-robot sightings in one graph, solved at once.
     ``calibrations``: per robot (k_v, k_w, turn bias while moving), e.g. the team EKF's
-    final estimates, applied to the commands (the bias is rad/s added while moving)."""
+    final estimates, applied to the commands (the bias is rad/s added while moving).
+    ``covariances``: also each keyframe's marginal position covariance (``cov_xy``, world
+    frame, from gtsam.Marginals; for the NEES), computed after the runtime is taken."""
     t_start, c_start = time.perf_counter(), time.thread_time()
     L = gtsam.symbol_shorthand.L
     keys = {n: functools.partial(gtsam.symbol, chr(ord("a") + k)) for k, n in enumerate(logs)}
@@ -248,10 +251,19 @@ def gtsam_team(
     result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
     cpu, wall = time.thread_time() - c_start, time.perf_counter() - t_start
     lms = {int(gtsam.Symbol(key).index()): result.atPoint2(key).tolist() for key in seen}
+    marginals = gtsam.Marginals(graph, result) if covariances else None
     out = {}
     for n, kf in kfs.items():
         poses = [result.atPose2(keys[n](i)) for i in range(len(kf))]
         xyz = np.array([[p.x(), p.y(), p.theta()] for p in poses])
+        cov = None
+        if marginals is not None:
+            cov = np.array(
+                [
+                    _world_xy_cov(marginals.marginalCovariance(keys[n](i)), p.theta())
+                    for i, p in enumerate(poses)
+                ]
+            )
         extra = {
             "keyframes": len(kf),
             "cpu_s": cpu,
@@ -261,5 +273,14 @@ def gtsam_team(
             "initial_error": graph.error(values),
             "calibration": list(calibrations[n]),
         }
-        out[n] = Trajectory(kf, xyz[:, 0], xyz[:, 1], xyz[:, 2], wall, extra)
+        out[n] = Trajectory(kf, xyz[:, 0], xyz[:, 1], xyz[:, 2], wall, extra, cov)
     return out
+
+
+def _world_xy_cov(cov: np.ndarray, theta: float) -> tuple[float, float, float]:
+    """(xx, xy, yy) in the world frame of a Pose2 marginal, whose tangent space is the
+    body frame: a position perturbation d in it moves the pose by R(theta) d."""
+    c, s = math.cos(theta), math.sin(theta)
+    R = np.array([[c, -s], [s, c]])
+    w = R @ cov[:2, :2] @ R.T
+    return float(w[0, 0]), float(w[0, 1]), float(w[1, 1])

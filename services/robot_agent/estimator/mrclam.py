@@ -89,6 +89,17 @@ def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
     return replace(log, odom=cut(log.odom), meas=cut(log.meas), gt=cut(log.gt))
 
 
+def position_nees(tr: Trajectory, t: np.ndarray, err: np.ndarray) -> dict:
+    """Average position NEES (2 dof: 2 for a consistent estimate) of the errors ``err`` at
+    times ``t``, the covariance interpolated between the trajectory's records, with the 95 %
+    chi-square interval for the series' effective number of independent samples."""
+    c = np.column_stack([np.interp(t, tr.t, tr.cov_xy[:, k]) for k in range(3)])
+    cov = np.stack([c[:, 0], c[:, 1], c[:, 1], c[:, 2]], axis=1).reshape(-1, 2, 2)
+    series = ev.nees_series(err, cov)
+    lo, hi = ev.nees_bounds(2, ev.effective_samples(series))
+    return {"nees_pos": float(np.mean(series)), "nees_pos_bounds_95": [lo, hi]}
+
+
 def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
     """Metrics of one trajectory against ground truth (resampled to cfg.eval_dt_s)."""
     te = np.arange(tr.t[0], tr.t[-1], cfg.eval_dt_s)
@@ -114,6 +125,8 @@ def evaluate(tr: Trajectory, log: RobotLog, cfg: MrclamConfig) -> dict:
         "realtime_factor": duration / max(tr.runtime_s, 1e-9),
         "evaluated_poses": int(len(i)),
     }
+    if tr.cov_xy is not None:
+        out.update(position_nees(tr, te[i], e[:, :2] - gt[:, :2]))
     if "cpu_s" in tr.extra:  # CPU time, the honest cost when the machine is shared
         out["cpu_s"] = tr.extra["cpu_s"]
         out["realtime_factor_cpu"] = duration / max(tr.extra["cpu_s"], 1e-9)
