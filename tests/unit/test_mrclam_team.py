@@ -126,3 +126,37 @@ def test_team_filter_finds_the_landmarks_without_their_barcodes():
     assert len(lm) == len(LANDMARKS)  # no duplicates, none missed
     for xy in lm.values():
         assert min(math.dist(xy, p) for p in LANDMARKS.values()) < 0.1
+
+
+def _ate(tr, log) -> float:
+    ex = tr.x - np.interp(tr.t, log.gt[:, 0], log.gt[:, 1])
+    ey = tr.y - np.interp(tr.t, log.gt[:, 0], log.gt[:, 2])
+    return float(np.sqrt(np.mean(ex**2 + ey**2)))
+
+
+def test_landmark_random_walk_widens_the_pose_covariance_only():
+    # The walk (a stand-in for time-correlated sighting errors) must leave the estimate
+    # nearly where it was and make the filter less certain of it.
+    logs = _logs()
+    cfgs = {n: MrclamConfig(lag_s=LAG, range_std_m=0.05, range_std_per_m=0.0) for n in logs}
+    still = team_ekf_slam(logs, cfgs, slam_config(True))
+    walk = team_ekf_slam(logs, cfgs, slam_config(True), landmark_rw_m2_per_s=1e-4)
+    for n in logs:
+        assert _ate(walk[n], logs[n]) < 0.08
+        assert np.mean(walk[n].cov_xy[:, 0]) > 1.2 * np.mean(still[n].cov_xy[:, 0])
+
+
+def test_gtsam_team_with_landmark_walk_and_covariances():
+    from services.robot_agent.estimator.gtsam_batch import gtsam_team
+
+    logs = _logs()
+    cfgs = {n: MrclamConfig(lag_s=LAG, range_std_m=0.05, range_std_per_m=0.0) for n in logs}
+    calib = {n: (0.9, 0.95, 0.0) for n in logs}
+    for rw in (0.0, 1e-4):
+        out = gtsam_team(logs, cfgs, slam_config(True), calib, landmark_rw_m2_per_s=rw)
+        for n, tr in out.items():
+            assert _ate(tr, logs[n]) < 0.08
+            assert tr.cov_xy.shape == (len(tr.t), 3) and (tr.cov_xy[:, 0] > 0).all()
+        lm = out[1].extra["landmark_map"]
+        assert set(lm) == set(LANDMARKS)
+        assert max(math.dist(xy, LANDMARKS[k]) for k, xy in lm.items()) < 0.1

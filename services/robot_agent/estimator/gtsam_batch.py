@@ -129,9 +129,16 @@ def _start_from(values, init: Trajectory, kf: np.ndarray, landmarks: set, X) -> 
             values.update(key, np.asarray(lm[j], float))
 
 
-def _odometry_chain(graph, values, X, p0, ts, v, w, kf, scfg: SlamConfig) -> None:
+_EPOCHS = 1_000_000  # landmark variable key = subject * _EPOCHS + epoch
+
+
+def _odometry_chain(
+    graph, values, X, p0, ts, v, w, kf, scfg: SlamConfig, moving_only: bool = False
+) -> None:
     """Prior on X(0) at p0 and BetweenFactors from the held commands (ts, v, w) integrated
-    between consecutive keyframe times kf; initial values by dead reckoning."""
+    between consecutive keyframe times kf; initial values by dead reckoning. The noise
+    growing with time counts the whole gap, or with ``moving_only`` only the time with a
+    non-zero command (as the team EKF: no motion noise at standstill)."""
     pose = gtsam.Pose2(*p0)
     graph.add(
         gtsam.PriorFactorPose2(
@@ -143,7 +150,7 @@ def _odometry_chain(graph, values, X, p0, ts, v, w, kf, scfg: SlamConfig) -> Non
     t_now = kf[0]
     for i in range(1, len(kf)):
         dx = dy = dth = 0.0
-        dist = 0.0
+        dist = moved = 0.0
         while t_now < kf[i]:
             while k + 1 < len(ts) and ts[k + 1] <= t_now:
                 k += 1
@@ -154,8 +161,10 @@ def _odometry_chain(graph, values, X, p0, ts, v, w, kf, scfg: SlamConfig) -> Non
             dy += d * math.sin(dth + 0.5 * a)
             dth += a
             dist += abs(d)
+            if v[k] != 0.0 or w[k] != 0.0 or not moving_only:
+                moved += dt
             t_now = t_next
-        T = kf[i] - kf[i - 1]
+        T = moved
         st = math.sqrt(
             (scfg.trans_noise_frac * dist) ** 2 + scfg.trans_std_per_sqrt_s**2 * T + 1e-8
         )
@@ -191,13 +200,19 @@ def gtsam_team(
     max_keyframe_gap_s: float = 0.5,
     huber_k: float = 1.5,
     covariances: bool = True,
+    landmark_rw_m2_per_s: float = 0.0,
+    landmark_epoch_s: float = 2.0,
 ) -> dict[int, Trajectory]:
     """Batch counterpart of the team EKF (mrclam_team): every robot's odometry chain, the
     shared landmarks and the robot-to-robot sightings in one graph, solved at once.
     ``calibrations``: per robot (k_v, k_w, turn bias while moving), e.g. the team EKF's
     final estimates, applied to the commands (the bias is rad/s added while moving).
     ``covariances``: also each keyframe's marginal position covariance (``cov_xy``, world
-    frame, from gtsam.Marginals; for the NEES), computed after the runtime is taken."""
+    frame, from gtsam.Marginals; for the NEES), computed after the runtime is taken.
+    ``landmark_rw_m2_per_s``: the team EKF's landmark random walk (see team_ekf_slam), here
+    one variable per landmark and ``landmark_epoch_s`` window with sightings, consecutive
+    ones tied by a zero-mean step of variance rate x elapsed time. The time noise of the
+    odometry counts only the time spent moving, as in the team EKF."""
     t_start, c_start = time.perf_counter(), time.thread_time()
     L = gtsam.symbol_shorthand.L
     keys = {n: functools.partial(gtsam.symbol, chr(ord("a") + k)) for k, n in enumerate(logs)}
@@ -217,6 +232,7 @@ def gtsam_team(
         and (e[2] > N_ROBOTS or (e[2] in logs and e[2] != e[1]))
         and (e[2] > N_ROBOTS or span[e[2]][0] <= e[0] <= span[e[2]][1])
     ]
+    rows.sort(key=lambda e: e[0])  # time order: landmark epochs are created in order
     for n in logs:
         ts = streams[n][0]
         own = [t for t, m, s, _, _ in rows if m == n or s == n]  # both ends need a pose
@@ -225,24 +241,39 @@ def gtsam_team(
     values = gtsam.Values()
     for n, log in logs.items():
         ts, v, w = streams[n]
-        _odometry_chain(
-            graph, values, keys[n], initial_pose(log, log.odom[0, 0]), ts, v, w, kfs[n], scfg
-        )
+        p0 = initial_pose(log, log.odom[0, 0])
+        _odometry_chain(graph, values, keys[n], p0, ts, v, w, kfs[n], scfg, moving_only=True)
     index = {n: {t: i for i, t in enumerate(kf)} for n, kf in kfs.items()}
     huber = gtsam.noiseModel.mEstimator.Huber.Create(huber_k)
     seen = set()
+    epochs: dict[int, list[int]] = {}  # landmark -> its epochs with sightings, in order
+    t0 = min(t for t, *_ in rows) if rows else 0.0
+    walk = landmark_rw_m2_per_s > 0.0
     for t, n, subj, r, b in rows:
         xi = keys[n](index[n][t])
         nm = _sighting_noise(cfgs[n], r, huber)
         bearing = gtsam.Rot2.fromAngle(b)
         if subj > N_ROBOTS:
-            lk = L(subj)
+            e = int((t - t0) // landmark_epoch_s) if walk else 0
+            lk = L(subj * _EPOCHS + e)
             graph.add(gtsam.BearingRangeFactor2D(xi, lk, bearing, r, nm))
             if lk not in seen:
                 seen.add(lk)
-                p = values.atPose2(xi)
-                a = p.theta() + b
-                values.insert(lk, np.array([p.x() + r * math.cos(a), p.y() + r * math.sin(a)]))
+                prev = epochs.setdefault(subj, [])
+                if prev:  # the landmark as last seen, moved by the random walk since
+                    lp = L(subj * _EPOCHS + prev[-1])
+                    sd = math.sqrt(landmark_rw_m2_per_s * landmark_epoch_s * (e - prev[-1]))
+                    graph.add(
+                        gtsam.BetweenFactorPoint2(
+                            lp, lk, np.zeros(2), gtsam.noiseModel.Isotropic.Sigma(2, sd)
+                        )
+                    )
+                    values.insert(lk, values.atPoint2(lp))
+                else:
+                    p = values.atPose2(xi)
+                    a = p.theta() + b
+                    values.insert(lk, np.array([p.x() + r * math.cos(a), p.y() + r * math.sin(a)]))
+                prev.append(e)
         else:
             xj = keys[subj](index[subj][t])
             graph.add(gtsam.BearingRangeFactorPose2(xi, xj, bearing, r, nm))
@@ -250,7 +281,7 @@ def gtsam_team(
     params.setMaxIterations(100)
     result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
     cpu, wall = time.thread_time() - c_start, time.perf_counter() - t_start
-    lms = {int(gtsam.Symbol(key).index()): result.atPoint2(key).tolist() for key in seen}
+    lms = {j: result.atPoint2(L(j * _EPOCHS + e[-1])).tolist() for j, e in epochs.items()}
     marginals = gtsam.Marginals(graph, result) if covariances else None
     out = {}
     for n, kf in kfs.items():

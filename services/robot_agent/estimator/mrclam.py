@@ -78,6 +78,22 @@ TEAM_RANGE_MODEL = {
 }
 
 
+# Heading noise of the team methods while moving, rad/sqrt(s): measured on Dataset 6 against
+# ground truth (diagnosis only) over 1-16 s windows of calibrated odometry, 0.021-0.032 per
+# robot (the single-robot filter keeps SlamConfig's 0.02, with which its gates were tuned).
+TEAM_ROT_STD_PER_SQRT_S = 0.028
+# Landmark random walk of the team methods, m^2/s (see team_ekf_slam: a stand-in for the
+# sightings' time-correlated errors). Chosen on Dataset 6 for consistency: the team EKF's
+# position NEES 4.30 -> 2.33 (2 expected) with ATE unchanged (mean 0.144 -> 0.143 m);
+# 3e-5 gives 3.25, 3e-4 gives 1.73 and ATE 0.152. A tuned value, not a measured one.
+TEAM_LANDMARK_RW_M2_PER_S = 1e-4
+
+
+def team_slam_config(known: bool = True) -> SlamConfig:
+    """slam_config with the team methods' measured heading noise (known correspondences)."""
+    return replace(slam_config(known), rot_std_per_sqrt_s=TEAM_ROT_STD_PER_SQRT_S)
+
+
 def slice_log(log: RobotLog, start_s: float, end_s: float) -> RobotLog:
     """The part of a log between start_s and end_s seconds after its first odometry record."""
     t0 = log.odom[0, 0]
@@ -285,12 +301,16 @@ def main(argv=None) -> int:
         # The team filter always uses the range model that grows with range (measured; the
         # flat one is kept only for the single-robot filter's unknown-correspondence gates).
         tcfgs = {n: replace(c, **TEAM_RANGE_MODEL) for n, c in cfgs.items()}
-        team = team_ekf_slam(logs, tcfgs, scfg, known=known)
+        # Unknown correspondences keep the old models: the random walk widens the association
+        # gates (Dataset 6, unknown: team mean ATE 0.154 -> 0.298 m with it).
+        tscfg = team_slam_config(known) if known else scfg
+        rw = TEAM_LANDMARK_RW_M2_PER_S if known else 0.0
+        team = team_ekf_slam(logs, tcfgs, tscfg, known=known, landmark_rw_m2_per_s=rw)
         if "gtsam" in methods:
             from .gtsam_batch import gtsam_team
 
             calib = {n: tr.extra["calibration"] for n, tr in team.items()}
-            team_gtsam = gtsam_team(logs, tcfgs, scfg, calib)
+            team_gtsam = gtsam_team(logs, tcfgs, tscfg, calib, landmark_rw_m2_per_s=rw)
     results = {}
     for n in wanted:
         others = {m: tr for m, tr in first.items() if m != n} if args.cooperative else None

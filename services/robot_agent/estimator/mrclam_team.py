@@ -89,8 +89,12 @@ class TeamEkf:
         cfgs: dict[int, MrclamConfig],
         scfg: SlamConfig,
         known: bool = True,
+        landmark_rw_m2_per_s: float = 0.0,
     ):
         self.scfg = scfg
+        # Random walk of the landmark positions (m^2/s), see team_ekf_slam.
+        self.landmark_rw = landmark_rw_m2_per_s
+        self.t_map: float | None = None  # time up to which the map's random walk is applied
         self.known = known  # False: landmarks are associated by distance, not barcode
         self._next_key = 1_000_000  # keys of landmarks found with unknown correspondences
         self.ids = sorted(logs)
@@ -235,11 +239,21 @@ class TeamEkf:
         P[...] = 0.5 * (P + P.T)
         return True
 
+    def _age_map(self, t: float) -> None:
+        """Add the landmarks' random walk up to time t (on their variances only)."""
+        if self.t_map is not None and t > self.t_map and self.slot and self.landmark_rw > 0.0:
+            j = np.fromiter(self.slot.values(), int)
+            q = self.landmark_rw * (t - self.t_map)
+            self.P[j, j] += q
+            self.P[j + 1, j + 1] += q
+        self.t_map = t if self.t_map is None else max(self.t_map, t)
+
     def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
         r = self.robots[n]
         if not r.t_first <= t <= r.t_last:
             self.counts["skipped"] += 1
             return
+        self._age_map(t)
         self._advance(r, t)
         self._sync(r)
         R = measurement_cov(r.cfg, rng)
@@ -326,13 +340,21 @@ def team_ekf_slam(
     cfgs: dict[int, MrclamConfig],
     scfg: SlamConfig,
     known: bool = True,
+    landmark_rw_m2_per_s: float = 0.0,
 ) -> dict[int, Trajectory]:
     """Run the team filter over ``logs``; returns each robot's trajectory. Barcodes name
     the robots; ``known``: they name the landmarks too, else landmark sightings are
-    associated by Mahalanobis distance (``scfg``'s gates, e.g. slam_config(False)). ``runtime_s`` and ``extra["cpu_s"]`` are
-    the whole team's cost (every robot's entry carries the same numbers)."""
+    associated by Mahalanobis distance (``scfg``'s gates, e.g. slam_config(False)).
+    ``runtime_s`` and ``extra["cpu_s"]`` are the whole team's cost (every robot's entry
+    carries the same numbers).
+
+    ``landmark_rw_m2_per_s``: the landmarks' positions random-walk at this rate. The
+    landmarks do not move; the walk stands in for sighting errors that are correlated over
+    time (range and bearing biased per robot and landmark), which a filter that takes
+    thousands of sightings as independent averages into a map far more certain than it is
+    (Dataset 6: the landmarks' NEES is 12 at the end for 2 expected)."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    ekf = TeamEkf(logs, cfgs, scfg, known)
+    ekf = TeamEkf(logs, cfgs, scfg, known, landmark_rw_m2_per_s)
     rows = [
         (float(t), n, int(s), float(rg), float(bg))
         for n in ekf.ids
