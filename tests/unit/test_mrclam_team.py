@@ -160,3 +160,24 @@ def test_gtsam_team_with_landmark_walk_and_covariances():
         lm = out[1].extra["landmark_map"]
         assert set(lm) == set(LANDMARKS)
         assert max(math.dist(xy, LANDMARKS[k]) for k, xy in lm.items()) < 0.1
+
+
+def test_rts_smoothing_lowers_the_error_of_the_team_filter():
+    from services.robot_agent.estimator.mrclam_team import team_ekf_slam_rts
+
+    logs = _logs()
+    cfgs = {n: MrclamConfig(lag_s=LAG, range_std_m=0.05, range_std_per_m=0.0) for n in logs}
+    lazy = team_ekf_slam(logs, cfgs, slam_config(True))
+    filtered, smoothed = team_ekf_slam_rts(logs, cfgs, slam_config(True))
+    for n in logs:
+        f, s = filtered[n], smoothed[n]
+        # Store mode moves every robot at each sighting: the same filter up to round-off
+        # of the split arcs.
+        assert abs(_ate(f, logs[n]) - _ate(lazy[n], logs[n])) < 1e-3
+        assert _ate(s, logs[n]) < 0.85 * _ate(f, logs[n])
+        np.testing.assert_allclose(s.t, f.t)
+        # The last instant is smoothed = filtered; the smoother is more certain before it.
+        np.testing.assert_allclose([s.x[-1], s.y[-1]], [f.x[-1], f.y[-1]], atol=1e-9)
+        assert np.mean(s.cov_xy[:, 0] <= f.cov_xy[:, 0] + 1e-12) > 0.99
+        assert np.mean(s.cov_xy[:, 0]) < 0.95 * np.mean(f.cov_xy[:, 0])
+        assert s.extra["instants"] > 100 and s.extra["rts_s"] > 0.0

@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from .mrclam_data import RobotLog
+from .mrclam_rts import rts_smooth
 from .mrclam_runs import (
     N_ROBOTS,
     MrclamConfig,
@@ -90,6 +91,7 @@ class TeamEkf:
         scfg: SlamConfig,
         known: bool = True,
         landmark_rw_m2_per_s: float = 0.0,
+        store: bool = False,
     ):
         self.scfg = scfg
         # Random walk of the landmark positions (m^2/s), see team_ekf_slam.
@@ -122,6 +124,82 @@ class TeamEkf:
             "ambiguous": 0,
             "skipped": 0,
         }
+        # store: keep what the RTS backward pass needs (see smooth); every robot is then
+        # moved to each sighting's time and every cross term kept current, so that each
+        # stored instant holds a consistent covariance and a pose of every robot.
+        self.store = store
+        self._map_q = 0.0  # landmark variance added since the last stored instant
+        if store:
+            self.rec_x_pred: list = []
+            self.rec_x_post: list = []
+            self.rec_P_post: list = []
+            self.rec_trans: list = []
+            self.rec_robot_t: list = []
+            self._open_instant(None)
+
+    # -- stored instants (RTS) --------------------------------------------------------------
+    def _open_instant(self, trans) -> None:
+        """A new instant: its predicted mean is the current state, and so is its posterior
+        until a sighting updates it (_posted)."""
+        self.rec_x_pred.append(self.x.copy())
+        self.rec_trans.append(trans)
+        self.rec_robot_t.append([r.t for r in self.robots.values()])
+        self._post = (self.x.copy(), self.P.copy())
+
+    def _posted(self) -> None:
+        if self.store:
+            self._post = (self.x.copy(), self.P.copy())
+
+    def _commit(self) -> None:
+        x, P = self._post
+        self.rec_x_post.append(x)
+        self.rec_P_post.append(P)
+
+    def _move_all(self, t: float) -> None:
+        """Store mode: every robot to time t (within its log), all cross terms applied; a
+        new instant if anything moved since the last one. Its transition: each moved
+        robot's composite Jacobian and the noise it added (predicted block minus the
+        propagated posterior one), and the landmarks' random walk."""
+        for r in self.robots.values():
+            if r.t_first <= t <= r.t_last:
+                self._advance(r, t)
+        self._new_instant()
+
+    def _new_instant(self) -> None:
+        moved = {r.base: r.F.copy() for r in self.robots.values() if r.pending}
+        for r in self.robots.values():
+            self._sync(r)
+        if not moved and self._map_q == 0.0:
+            return
+        self._commit()
+        P0 = self.rec_P_post[-1]
+        Q = {}
+        for b, F in moved.items():
+            blk = slice(b, b + NB)
+            Q[b] = self.P[blk, blk] - F @ P0[blk, blk] @ F.T
+        self._open_instant(("motion", moved, Q, self._map_q))
+        self._map_q = 0.0
+
+    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(F, Q) from stored instant k - 1's posterior to instant k's prediction."""
+        n0, n = len(self.rec_x_post[k - 1]), len(self.rec_x_pred[k])
+        trans = self.rec_trans[k]
+        if trans[0] == "aug":
+            _, b, Jp, Qz = trans
+            F = np.zeros((n, n0))
+            F[:n0, :n0] = np.eye(n0)
+            F[n0:, b : b + 3] = Jp
+            Q = np.zeros((n, n))
+            Q[n0:, n0:] = Qz
+            return F, Q
+        _, moved, Qr, map_q = trans
+        F, Q = np.eye(n0), np.zeros((n0, n0))
+        for b, Fb in moved.items():
+            F[b : b + NB, b : b + NB] = Fb
+            Q[b : b + NB, b : b + NB] = Qr[b]
+        lm = np.arange(NB * len(self.ids), n0)
+        Q[lm, lm] += map_q
+        return F, Q
 
     # -- motion -----------------------------------------------------------------------------
     def _step(self, r: _Robot, v: float, w: float, dt: float) -> None:
@@ -193,6 +271,9 @@ class TeamEkf:
         c, s = math.cos(a), math.sin(a)
         Jp = np.array([[1.0, 0.0, -rng * s], [0.0, 1.0, rng * c]])
         Jz = np.array([[c, -rng * s], [s, rng * c]])
+        if self.store:  # augmentation is a transition of its own: [I; Jp] and Jz R Jz^T
+            self._commit()
+            trans = ("aug", b, Jp, Jz @ R @ Jz.T)
         self.x = np.r_[self.x, self.x[b] + rng * c, self.x[b + 1] + rng * s]
         P = np.zeros((n + 2, n + 2))
         P[:n, :n] = self.P
@@ -203,6 +284,8 @@ class TeamEkf:
         self.P = P
         self.slot[subj] = n
         self.counts["new"] += 1
+        if self.store:
+            self._open_instant(trans)
 
     def _update(self, b: int, j: int, rng: float, brg: float, R: np.ndarray) -> bool:
         """Range-bearing from the robot at state index b to the point at index j."""
@@ -246,6 +329,7 @@ class TeamEkf:
             q = self.landmark_rw * (t - self.t_map)
             self.P[j, j] += q
             self.P[j + 1, j + 1] += q
+            self._map_q += q
         self.t_map = t if self.t_map is None else max(self.t_map, t)
 
     def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
@@ -254,6 +338,8 @@ class TeamEkf:
             self.counts["skipped"] += 1
             return
         self._age_map(t)
+        if self.store:
+            self._move_all(t)
         self._advance(r, t)
         self._sync(r)
         R = measurement_cov(r.cfg, rng)
@@ -265,6 +351,7 @@ class TeamEkf:
                 return
             if self._update(r.base, self.slot[subj], rng, brg, R):
                 self.counts["landmark"] += 1
+                self._posted()
         else:
             o = self.robots.get(subj)
             if o is None or subj == n or not o.t_first <= t <= o.t_last:
@@ -274,6 +361,7 @@ class TeamEkf:
             self._sync(o)
             if self._update(r.base, o.base, rng, brg, R):
                 self.counts["robot"] += 1
+                self._posted()
             else:
                 self.counts["robot_rejected"] += 1
         self._record(r)
@@ -295,6 +383,7 @@ class TeamEkf:
             j = list(self.slot.values())[int(order[0])]
             if self._update(r.base, j, rng, brg, R):
                 self.counts["landmark"] += 1
+                self._posted()
             return
         self.counts["ambiguous"] += 1
 
@@ -332,7 +421,107 @@ class TeamEkf:
     def finish(self) -> None:
         for r in self.robots.values():
             self._advance(r, r.t_last)
-            self._sync(r)
+            if not self.store:
+                self._sync(r)
+        if self.store:
+            self._new_instant()
+            self._commit()
+
+
+def smooth(ekf: TeamEkf, filtered: dict[int, Trajectory]) -> dict[int, np.ndarray]:
+    """RTS backward pass over a finished store-mode filter; returns each robot's smoothed
+    records (t, x, y, theta, cxx, cxy, cyy) at the filter's record times.
+
+    The pass runs over the stored instants (every sighting time with a change; every robot
+    has a pose in each). Between two instants the records are the filter's prediction from
+    the first; their smoothed value is the prediction plus the correction interpolated in
+    time from (smoothed - posterior) at the first instant to (smoothed - predicted) at the
+    second: exact at both ends, linear in between. Why not the same recursion per record:
+    it needs the full cross-covariance row of each record (n x n work for ~60 records a
+    second per robot, several times the whole pass), while the instants are ~20 a second
+    for the team, so the interpolation spans are short (the team sees something almost
+    all the time). The smoothed covariance is interpolated the same way."""
+    idx = {n: i for i, n in enumerate(ekf.ids)}
+    n_inst = len(ekf.rec_x_post)
+    xs = np.empty((n_inst, len(ekf.ids), 3))
+    cs = np.empty((n_inst, len(ekf.ids), 3))
+    bases = [ekf.robots[n].base for n in ekf.ids]
+
+    def keep(k, x, P):
+        for i, b in enumerate(bases):
+            xs[k, i] = x[b : b + 3]
+            cs[k, i] = P[b, b], P[b, b + 1], P[b + 1, b + 1]
+
+    angles = np.array([b + 2 for b in bases])
+    rts_smooth(ekf.rec_x_post, ekf.rec_P_post, ekf.rec_x_pred, ekf.transition, angles, keep)
+    T = np.array(ekf.rec_robot_t)
+    out = {}
+    for n in ekf.ids:
+        i, b = idx[n], ekf.robots[n].base
+        post = np.array([x[b : b + 3] for x in ekf.rec_x_post])
+        pred = np.array([x[b : b + 3] for x in ekf.rec_x_pred])
+        tu, first = np.unique(T[:, i], return_index=True)
+        last = np.r_[first[1:] - 1, n_inst - 1]
+        dl = xs[last, i] - post[last]
+        dr = xs[first, i] - pred[first]
+        dl[:, 2], dr[:, 2] = _wrap_arr(dl[:, 2]), _wrap_arr(dr[:, 2])
+        tr = filtered[n]
+        t = tr.t
+        j = np.clip(np.searchsorted(tu, t, side="right") - 1, 0, len(tu) - 1)
+        j1 = np.minimum(j + 1, len(tu) - 1)
+        span = tu[j1] - tu[j]
+        w = np.where(span > 0, (t - tu[j]) / np.where(span > 0, span, 1.0), 0.0)
+        w = np.clip(w, 0.0, 1.0)[:, None]
+        inside = (t > tu[j]) & (j1 > j)
+        d = np.where(inside[:, None], dl[j] + w * (dr[j1] - dl[j]), dl[j])
+        c = np.where(
+            inside[:, None],
+            cs[last[j], i] + w * (cs[first[j1], i] - cs[last[j], i]),
+            cs[last[j], i],
+        )
+        est = np.column_stack([tr.x, tr.y, tr.theta]) + d
+        est[:, 2] = _wrap_arr(est[:, 2])
+        out[n] = np.column_stack([t, est, c])
+    return out
+
+
+def _wrap_arr(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def team_ekf_slam_rts(
+    logs: dict[int, RobotLog],
+    cfgs: dict[int, MrclamConfig],
+    scfg: SlamConfig,
+    known: bool = True,
+    landmark_rw_m2_per_s: float = 0.0,
+) -> tuple[dict[int, Trajectory], dict[int, Trajectory]]:
+    """The team filter (as team_ekf_slam, in store mode) and its RTS smoothing: returns
+    (filtered, smoothed) trajectories. The filtered ones' runtime is the forward pass; the
+    smoothed ones' is forward + backward, and ``extra`` has the backward pass alone
+    (``rts_s``, ``rts_cpu_s``), the stored instants and their bytes."""
+    filtered, ekf = _run(logs, cfgs, scfg, known, landmark_rw_m2_per_s, store=True)
+    t0, c0 = time.perf_counter(), time.thread_time()
+    rows = smooth(ekf, filtered)
+    cpu, wall = time.thread_time() - c0, time.perf_counter() - t0
+    stored = sum(P.nbytes for P in ekf.rec_P_post) + sum(
+        x.nbytes for x in (*ekf.rec_x_post, *ekf.rec_x_pred)
+    )
+    out = {}
+    for n, tr in filtered.items():
+        r = rows[n]
+        extra = dict(tr.extra)
+        extra.update(
+            cpu_s=tr.extra["cpu_s"] + cpu,
+            rts_s=wall,
+            rts_cpu_s=cpu,
+            instants=len(ekf.rec_x_post),
+            stored_bytes=int(stored),
+        )
+        out[n] = Trajectory(
+            r[:, 0], r[:, 1], r[:, 2], r[:, 3], tr.runtime_s + wall, extra, r[:, 4:7]
+        )
+    return filtered, out
 
 
 def team_ekf_slam(
@@ -353,8 +542,12 @@ def team_ekf_slam(
     time (range and bearing biased per robot and landmark), which a filter that takes
     thousands of sightings as independent averages into a map far more certain than it is
     (Dataset 6: the landmarks' NEES is 12 at the end for 2 expected)."""
+    return _run(logs, cfgs, scfg, known, landmark_rw_m2_per_s)[0]
+
+
+def _run(logs, cfgs, scfg, known, landmark_rw_m2_per_s, store=False):
     t0, c0 = time.perf_counter(), time.thread_time()
-    ekf = TeamEkf(logs, cfgs, scfg, known, landmark_rw_m2_per_s)
+    ekf = TeamEkf(logs, cfgs, scfg, known, landmark_rw_m2_per_s, store)
     rows = [
         (float(t), n, int(s), float(rg), float(bg))
         for n in ekf.ids
@@ -387,4 +580,4 @@ def team_ekf_slam(
             "nll_per_sighting": ekf.nll / max(ekf.nll_count, 1),
         }
         out[n] = Trajectory(rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], wall, extra, rec[:, 4:7])
-    return out
+    return out, ekf
