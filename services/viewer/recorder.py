@@ -165,11 +165,62 @@ class _StripRows:
 
 
 @dataclass
+class _BoxRows:
+    """Rows of detection boxes on one entity, buffered for one ``send_columns`` call (a
+    ``Boxes2D`` row cost ~0.6 ms of Python); a row without boxes clears the previous ones."""
+
+    entity: str
+    ticks: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    walls: list[float] = field(default_factory=list)
+    centers: list[tuple[float, float]] = field(default_factory=list)
+    half_sizes: list[tuple[float, float]] = field(default_factory=list)
+    labels: list[str] = field(default_factory=list)
+    colours: list[tuple[int, int, int]] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)  # boxes per row
+
+    def add(self, tick: int, t_s: float, boxes) -> None:
+        self.ticks.append(tick)
+        self.times.append(t_s)
+        self.walls.append(time.time())
+        for d in boxes:
+            self.centers.append((d.x_px + 0.5 * d.w_px, d.y_px + 0.5 * d.h_px))
+            self.half_sizes.append((0.5 * d.w_px, 0.5 * d.h_px))
+            self.labels.append(f"{d.kind} {d.score:.2f}")
+            self.colours.append(DETECTION_COLOURS.get(d.kind, (255, 255, 255)))
+        self.lengths.append(len(boxes))
+
+    def __len__(self) -> int:
+        return len(self.ticks)
+
+    def send(self, rec: rr.RecordingStream) -> None:
+        if not self.ticks:
+            return
+        rec.send_columns(
+            self.entity,
+            indexes=[
+                rr.TimeColumn("tick", sequence=np.asarray(self.ticks, dtype=np.int64)),
+                rr.TimeColumn("sim_time", duration=np.asarray(self.times, dtype=np.float64)),
+                rr.TimeColumn("log_time", timestamp=np.asarray(self.walls, dtype=np.float64)),
+            ],
+            columns=rr.Boxes2D.columns(
+                centers=np.asarray(self.centers, dtype=np.float32).reshape(-1, 2),
+                half_sizes=np.asarray(self.half_sizes, dtype=np.float32).reshape(-1, 2),
+                labels=self.labels,
+                colors=np.asarray(self.colours, dtype=np.uint8).reshape(-1, 3),
+            ).partition(self.lengths),
+        )
+        self.ticks, self.times, self.walls, self.lengths = [], [], [], []
+        self.centers, self.half_sizes, self.labels, self.colours = [], [], [], []
+
+
+@dataclass
 class _Robot:
     index: int
     lock: threading.Lock = field(default_factory=threading.Lock)
     paths: dict[str, _Path] = field(default_factory=dict)
     rows: dict[str, _StripRows] = field(default_factory=dict)  # entity -> unsent rows
+    boxes: _BoxRows | None = None  # unsent detection rows
     imu: _Series = field(default_factory=_Series)
     sonar: _Series = field(default_factory=_Series)
     camera_frames: int = 0
@@ -206,11 +257,20 @@ def _triangle(x: float, y: float, theta: float, size_m: float = 0.25) -> np.ndar
 
 
 def _ellipse(x: float, y: float, cov2: np.ndarray, sigma: float = 2.0, n: int = 24) -> np.ndarray:
-    vals, vecs = np.linalg.eigh(0.5 * (cov2 + cov2.T))
-    radii = sigma * np.sqrt(np.clip(vals, 0.0, None))
-    a = np.linspace(0.0, 2 * math.pi, n + 1)
-    circle = np.stack([np.cos(a), np.sin(a)], axis=1) * radii
-    return circle @ vecs.T + (x, y)
+    """The ``sigma`` ellipse of a 2x2 covariance, closed with ``n`` + 1 points. The eigen
+    decomposition of a symmetric 2x2 in closed form: ``eigh`` cost ~0.3 ms per pose here."""
+    a, b, d = float(cov2[0][0]), 0.5 * (float(cov2[0][1]) + float(cov2[1][0])), float(cov2[1][1])
+    mid, half = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
+    l1, l2 = mid + half, mid - half  # l1 >= l2
+    phi = 0.5 * math.atan2(2.0 * b, a - d)  # direction of l1's eigenvector
+    r1, r2 = sigma * math.sqrt(max(l1, 0.0)), sigma * math.sqrt(max(l2, 0.0))
+    ang = _CIRCLE_ANGLES if n == 24 else np.linspace(0.0, 2 * math.pi, n + 1)
+    c, s = math.cos(phi), math.sin(phi)
+    u, v = r1 * np.cos(ang), r2 * np.sin(ang)
+    return np.stack([x + c * u - s * v, y + s * u + c * v], axis=1)
+
+
+_CIRCLE_ANGLES = np.linspace(0.0, 2 * math.pi, 25)
 
 
 def _crosses(xy: np.ndarray, half_m: float = 0.035) -> np.ndarray:
@@ -563,18 +623,12 @@ class Recorder:
             if not msg.boxes and not r.boxes_shown:
                 return  # nothing to clear: no row
             r.boxes_shown = bool(msg.boxes)
-            self._at(msg.tick, msg.t_s)
-            b = msg.boxes
-            self.rec.log(
-                ent.detections(msg.robot_id),
-                rr.Boxes2D(
-                    mins=[(d.x_px, d.y_px) for d in b],
-                    sizes=[(d.w_px, d.h_px) for d in b],
-                    labels=[f"{d.kind} {d.score:.2f}" for d in b],
-                    colors=[DETECTION_COLOURS.get(d.kind, (255, 255, 255)) for d in b],
-                    radii=1.0,
-                ),
-            )
+            if r.boxes is None:  # the first row: the boxes' style, once (as the paths')
+                r.boxes = _BoxRows(ent.detections(msg.robot_id))
+                self.rec.log(r.boxes.entity, rr.Boxes2D.from_fields(radii=1.0), static=True)
+            r.boxes.add(msg.tick, msg.t_s, msg.boxes)
+            if len(r.boxes) >= self.cfg.rows_per_send:
+                r.boxes.send(self.rec)
         self._count("box_rows")
 
     def grid(self, msg: OccupancyGrid) -> None:
@@ -694,6 +748,8 @@ class Recorder:
                         self._strip_row(r, p.entity, *p.when, [seg])
                 for rows in r.rows.values():
                     rows.send(self.rec)
+                if r.boxes is not None:
+                    r.boxes.send(self.rec)
                 if len(r.imu):
                     self._send_series(r.imu, lambda axis, rid=rid: ent.imu(rid, axis))
                     r.imu = _Series()

@@ -278,8 +278,9 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
             assert rows[f"/{ent.imu(rid, axis)}"] == TICKS + 1  # + static series style
         assert rows[f"/{ent.sonar(rid, 'left')}"] == TICKS // 2 + 1
         assert rows[f"/{ent.sonar(rid, 'right')}"] == TICKS // 4 + 1  # no-echo gaps dropped
-    # nao1: boxes on 5 logged frames, each followed by a logged empty frame that clears them
-    assert rows[f"/{ent.detections('nao1')}"] == 10
+    # nao1: boxes on 5 logged frames, each followed by a logged empty frame that clears them,
+    # + the style row
+    assert rows[f"/{ent.detections('nao1')}"] == 10 + 1
     assert f"/{ent.detections('nao2')}" not in rows  # nothing seen: no rows at all
     det = f"/{ent.detections('nao1')}"
     labels = _column(out, det, "Boxes2D:labels")
