@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.robot_agent.estimator.mrclam_rts import rts_smooth
+from services.robot_agent.estimator.mrclam_rts import BlockTransition, rts_smooth
 
 K = 14  # instants 0..K-1
 AUG_AT = 6  # the state grows from 3 to 5 entries at this instant
@@ -130,3 +130,24 @@ def test_keep_callback_sees_every_instant_last_to_first_and_wraps_angles():
     got, _ = rts_smooth(x_post, P_post, shifted, lambda k: (Fs[k], Qs[k]), angles=angles)
     for a, b in zip(ref, got, strict=True):
         np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_block_transition_equals_its_dense_form():
+    rng = np.random.default_rng(3)
+    n = 14
+    A = rng.normal(size=(n, n))
+    P = A @ A.T + np.eye(n)
+    blocks = {0: rng.normal(size=(3, 3)), 6: rng.normal(size=(4, 4))}
+    q = {0: np.diag([0.1, 0.2, 0.3]), 6: 0.05 * np.eye(4)}
+    tr = BlockTransition(blocks, q, np.arange(10, n), 0.01)
+    F, Q = tr.dense(n)
+    np.testing.assert_allclose(tr.left(P), F @ P, atol=1e-12)
+    np.testing.assert_allclose(tr.predicted(tr.left(P)), F @ P @ F.T + Q, atol=1e-12)
+    # And the backward pass gives the same with either form.
+    x_post = [rng.normal(size=n) for _ in range(3)]
+    x_pred = [None, rng.normal(size=n), rng.normal(size=n)]
+    Ps = [P, P + np.eye(n), P + 2 * np.eye(n)]
+    a, pa = rts_smooth(x_post, Ps, x_pred, lambda k: tr)
+    b, pb = rts_smooth(x_post, Ps, x_pred, lambda k: (F, Q))
+    for u, v in zip(a + pa, b + pb, strict=True):
+        np.testing.assert_allclose(u, v, atol=1e-9)

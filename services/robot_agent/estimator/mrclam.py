@@ -1,9 +1,11 @@
 """``nao-home mrclam DATASET_DIR --robot N ... --correspondences known|unknown --json OUT``.
 
 Runs dead reckoning, range-bearing EKF-SLAM (landmarks not given) and GTSAM batch smoothing
-(with --cooperative also the team EKF-SLAM of mrclam_team.py) on MR.CLAM robot logs and reports, per robot and method, ATE RMSE (no alignment: every
-method starts at the ground-truth pose of the first odometry record), max and final error,
-path length and runtime. Ground truth is used only for that start pose and for scoring.
+(with --cooperative also the team EKF-SLAM of mrclam_team.py, its RTS smoothing and its
+GTSAM counterpart) on MR.CLAM robot logs and reports, per robot and method, ATE RMSE (no
+alignment: every method starts at the ground-truth pose of the first odometry record), max
+and final error, path length, runtime and, for methods with covariances, position NEES.
+Ground truth is used only for that start pose and for scoring.
 See mrclam_runs.py for the time-lag and calibration choices.
 """
 
@@ -21,7 +23,7 @@ from shared import evaluation as ev
 
 from .mrclam_data import RobotLog, load_dataset
 from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
-from .mrclam_team import team_ekf_slam
+from .mrclam_team import team_ekf_slam_rts
 from .slam import SlamConfig
 
 METHODS = ("ekf", "ekf_calibrated", "dead_reckoning", "gtsam")
@@ -32,6 +34,8 @@ METHOD_NOTES = {
     "ekf_cooperative": "EKF-SLAM + sightings of other robots at their EKF estimates (--cooperative)",
     "ekf_team": "one EKF-SLAM over all robots and their shared map, every robot's sightings in "
     "time order (--cooperative; runtime = the whole team's)",
+    "ekf_team_rts": "ekf_team smoothed by a Rauch-Tung-Striebel backward pass over its "
+    "stored update instants (offline; runtime = forward + backward pass, whole team)",
     "dead_reckoning": "lagged held commands, uncalibrated",
     "gtsam": "GTSAM batch (LM, Huber), odometry calibrated with the EKF's estimate when it ran",
     "gtsam_team": "GTSAM batch over all robots, the shared map and the robot-to-robot sightings, "
@@ -159,10 +163,12 @@ def run_robot(
     ekf: Trajectory | None = None,
     team: Trajectory | None = None,
     team_gtsam: Trajectory | None = None,
+    team_rts: Trajectory | None = None,
 ) -> tuple[dict, dict]:
     """``others``: other robots' EKF trajectories (adds "ekf_cooperative"); ``ekf``: this
-    robot's EKF run if already done; ``team``, ``team_gtsam``: its trajectories from the
-    team EKF and the team GTSAM batch (add "ekf_team", "gtsam_team")."""
+    robot's EKF run if already done; ``team``, ``team_gtsam``, ``team_rts``: its
+    trajectories from the team EKF, the team GTSAM batch and the team EKF's RTS smoothing
+    (add "ekf_team", "gtsam_team", "ekf_team_rts")."""
     trajs: dict[str, Trajectory] = {}
     if "ekf" in methods or "gtsam" in methods:
         trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
@@ -172,6 +178,8 @@ def run_robot(
         trajs["ekf_cooperative"] = ekf_slam(log, cfg, scfg, known=known, others=others)
     if team is not None:
         trajs["ekf_team"] = team
+    if team_rts is not None:
+        trajs["ekf_team_rts"] = team_rts
     if team_gtsam is not None:
         trajs["gtsam_team"] = team_gtsam
     if "dead_reckoning" in methods:
@@ -214,7 +222,7 @@ def format_table(results: dict) -> str:
             lines.append(
                 f"{robot:>5} {m:<15}" + "".join(f"{r.get(c, float('nan')):>20.3f}" for c in cols)
             )
-    for m in (*METHODS, "ekf_cooperative", "ekf_team", "gtsam_team"):
+    for m in (*METHODS, "ekf_cooperative", "ekf_team", "ekf_team_rts", "gtsam_team"):
         vals = [per[m]["ate_rmse_m"] for per in results.values() if m in per]
         if vals:
             lines.append(f"{'mean':>5} {m:<15}{np.mean(vals):>20.3f}")
@@ -296,6 +304,7 @@ def main(argv=None) -> int:
     first: dict[int, Trajectory] = {}
     team: dict[int, Trajectory] = {}
     team_gtsam: dict[int, Trajectory] = {}
+    team_rts: dict[int, Trajectory] = {}
     if args.cooperative:
         first = {n: ekf_slam(log, cfgs[n], scfg, known=known) for n, log in logs.items()}
         # The team filter always uses the range model that grows with range (measured; the
@@ -305,7 +314,7 @@ def main(argv=None) -> int:
         # gates (Dataset 6, unknown: team mean ATE 0.154 -> 0.298 m with it).
         tscfg = team_slam_config(known) if known else scfg
         rw = TEAM_LANDMARK_RW_M2_PER_S if known else 0.0
-        team = team_ekf_slam(logs, tcfgs, tscfg, known=known, landmark_rw_m2_per_s=rw)
+        team, team_rts = team_ekf_slam_rts(logs, tcfgs, tscfg, known, landmark_rw_m2_per_s=rw)
         if "gtsam" in methods:
             from .gtsam_batch import gtsam_team
 
@@ -324,6 +333,7 @@ def main(argv=None) -> int:
             first.get(n),
             team.get(n),
             team_gtsam.get(n),
+            team_rts.get(n),
         )
         for r in results[str(n)].values():
             r["lag_s"] = cfgs[n].lag_s

@@ -26,17 +26,52 @@ def _wrap(a):
     return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
+class BlockTransition:
+    """A square transition that is the identity but for diagonal ``blocks`` (start index ->
+    matrix), with noise on ``q_blocks`` (start index -> matrix) and ``q_diag`` added to the
+    diagonal at ``q_idx``: F P and F P F^T + Q without dense n x n products (a team filter
+    instant moves one or two robots of five)."""
+
+    def __init__(self, blocks: dict, q_blocks: dict, q_idx: np.ndarray, q_diag: float):
+        self.blocks, self.q_blocks, self.q_idx, self.q_diag = blocks, q_blocks, q_idx, q_diag
+
+    def left(self, P: np.ndarray) -> np.ndarray:
+        FP = P.copy()
+        for b, B in self.blocks.items():
+            FP[b : b + len(B)] = B @ P[b : b + len(B)]
+        return FP
+
+    def predicted(self, FP: np.ndarray) -> np.ndarray:
+        Pp = FP.copy()
+        for b, B in self.blocks.items():
+            Pp[:, b : b + len(B)] = FP[:, b : b + len(B)] @ B.T
+        for b, Qb in self.q_blocks.items():
+            Pp[b : b + len(Qb), b : b + len(Qb)] += Qb
+        Pp[self.q_idx, self.q_idx] += self.q_diag
+        return Pp
+
+    def dense(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        F, Q = np.eye(n), np.zeros((n, n))
+        for b, B in self.blocks.items():
+            F[b : b + len(B), b : b + len(B)] = B
+        for b, Qb in self.q_blocks.items():
+            Q[b : b + len(Qb), b : b + len(Qb)] = Qb
+        Q[self.q_idx, self.q_idx] += self.q_diag
+        return F, Q
+
+
 def rts_smooth(
     x_post: Sequence[np.ndarray],
     P_post: Sequence[np.ndarray],
     x_pred: Sequence[np.ndarray],
-    transition: Callable[[int], tuple[np.ndarray, np.ndarray]],
+    transition: Callable[[int], tuple[np.ndarray, np.ndarray] | BlockTransition],
     angles: np.ndarray | None = None,
     keep: Callable[[int, np.ndarray, np.ndarray], None] | None = None,
 ) -> tuple[list[np.ndarray], list[np.ndarray]] | None:
     """Smoothed means and covariances of every instant, last to first.
 
-    ``x_pred[k]`` and ``transition(k)`` are those of instant k >= 1 (index 0 unused).
+    ``x_pred[k]`` and ``transition(k)`` are those of instant k >= 1 (index 0 unused);
+    a transition is (F, Q) or a BlockTransition.
     ``angles``: indices (into every state, the smallest included) of angle entries.
     ``keep(k, x_s, P_s)``: called for each instant, from the last to the first; without it
     the lists of all smoothed means and covariances are returned (small problems), with it
@@ -47,10 +82,15 @@ def rts_smooth(
     if keep is not None:
         keep(n_inst - 1, xs, Ps)
     for k in range(n_inst - 2, -1, -1):
-        F, Q = transition(k + 1)
+        tr = transition(k + 1)
         P = P_post[k]
-        FP = F @ P
-        P_pred = FP @ F.T + Q
+        if isinstance(tr, BlockTransition):
+            FP = tr.left(P)
+            P_pred = tr.predicted(FP)
+        else:
+            F, Q = tr
+            FP = F @ P
+            P_pred = FP @ F.T + Q
         P_pred = 0.5 * (P_pred + P_pred.T)
         C = np.linalg.solve(P_pred, FP).T  # P F^T P_pred^-1 (both symmetric)
         d = xs - x_pred[k + 1]

@@ -32,7 +32,7 @@ import time
 import numpy as np
 
 from .mrclam_data import RobotLog
-from .mrclam_rts import rts_smooth
+from .mrclam_rts import BlockTransition, rts_smooth
 from .mrclam_runs import (
     N_ROBOTS,
     MrclamConfig,
@@ -45,6 +45,7 @@ from .mrclam_runs import (
 from .slam import SlamConfig
 
 NB = 6  # per-robot block: x, y, theta, k_v, k_w, bias
+_EYE = np.eye(NB)  # copied, not rebuilt: np.eye costs more than a copy in the motion loop
 
 
 def command_runs(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -68,7 +69,7 @@ class _Robot:
         self.ts, self.v, self.w = command_runs(log, cfg.lag_s)
         self.k = 0  # current command
         self.t = float(self.ts[0])
-        self.F = np.eye(NB)  # motion Jacobian not yet applied to the cross terms
+        self.F = _EYE.copy()  # motion Jacobian not yet applied to the cross terms
         self.pending = False
         self.rec: list[tuple] = []
 
@@ -124,9 +125,9 @@ class TeamEkf:
             "ambiguous": 0,
             "skipped": 0,
         }
-        # store: keep what the RTS backward pass needs (see smooth); every robot is then
-        # moved to each sighting's time and every cross term kept current, so that each
-        # stored instant holds a consistent covariance and a pose of every robot.
+        # store: keep what the RTS backward pass needs (see smooth); every cross term is
+        # then kept current (not lazily), so that each stored instant holds a consistent
+        # covariance (the estimates are the lazy filter's: same to the last digit here).
         self.store = store
         self._map_q = 0.0  # landmark variance added since the last stored instant
         if store:
@@ -155,20 +156,21 @@ class TeamEkf:
         self.rec_x_post.append(x)
         self.rec_P_post.append(P)
 
-    def _move_all(self, t: float) -> None:
-        """Store mode: every robot to time t (within its log), all cross terms applied; a
-        new instant if anything moved since the last one. Its transition: each moved
-        robot's composite Jacobian and the noise it added (predicted block minus the
-        propagated posterior one), and the landmarks' random walk."""
-        for r in self.robots.values():
+    def _move(self, t: float, robots: list[_Robot]) -> None:
+        """Store mode: ``robots`` (the sighting's ends) to time t, then every robot's cross
+        terms applied; a new instant if anything moved since the last one. Its transition:
+        each moved robot's composite Jacobian and the noise it added (predicted block minus
+        the propagated posterior one), and the landmarks' random walk. The other robots
+        stay at their own last times, as in the lazy filter (same estimates): each instant
+        holds every robot's pose at that robot's time."""
+        for r in robots:
             if r.t_first <= t <= r.t_last:
                 self._advance(r, t)
         self._new_instant()
 
     def _new_instant(self) -> None:
         moved = {r.base: r.F.copy() for r in self.robots.values() if r.pending}
-        for r in self.robots.values():
-            self._sync(r)
+        self._sync_all(moved)
         if not moved and self._map_q == 0.0:
             return
         self._commit()
@@ -180,7 +182,7 @@ class TeamEkf:
         self._open_instant(("motion", moved, Q, self._map_q))
         self._map_q = 0.0
 
-    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+    def transition(self, k: int) -> tuple[np.ndarray, np.ndarray] | BlockTransition:
         """(F, Q) from stored instant k - 1's posterior to instant k's prediction."""
         n0, n = len(self.rec_x_post[k - 1]), len(self.rec_x_pred[k])
         trans = self.rec_trans[k]
@@ -193,13 +195,7 @@ class TeamEkf:
             Q[n0:, n0:] = Qz
             return F, Q
         _, moved, Qr, map_q = trans
-        F, Q = np.eye(n0), np.zeros((n0, n0))
-        for b, Fb in moved.items():
-            F[b : b + NB, b : b + NB] = Fb
-            Q[b : b + NB, b : b + NB] = Qr[b]
-        lm = np.arange(NB * len(self.ids), n0)
-        Q[lm, lm] += map_q
-        return F, Q
+        return BlockTransition(moved, Qr, np.arange(NB * len(self.ids), n0), map_q)
 
     # -- motion -----------------------------------------------------------------------------
     def _step(self, r: _Robot, v: float, w: float, dt: float) -> None:
@@ -215,7 +211,7 @@ class TeamEkf:
         x[b] += d * c
         x[b + 1] += d * sn
         x[b + 2] = _wrap(th + a)
-        F = np.eye(NB)
+        F = _EYE.copy()
         F[0, 2], F[1, 2] = -d * sn, d * c
         F[0, 3], F[1, 3] = v * dt * sk * c, v * dt * sk * sn
         F[2, 4], F[2, 5] = w * dt, dt
@@ -247,6 +243,25 @@ class TeamEkf:
                 self._record(r)
         r.t = max(r.t, t)
 
+    def _sync_all(self, moved: dict[int, np.ndarray]) -> None:
+        """_sync of every robot in ``moved`` (base -> pending Jacobian) at once: the robots'
+        rows and columns times the block-diagonal Jacobian, their own (already propagated)
+        blocks kept."""
+        if not moved:
+            return
+        m, P = NB * len(self.ids), self.P
+        F = np.eye(m)
+        for b, Fb in moved.items():
+            F[b : b + NB, b : b + NB] = Fb
+        own = {b: P[b : b + NB, b : b + NB].copy() for b in moved}
+        P[:m, :] = F @ P[:m, :]
+        P[:, :m] = P[:, :m] @ F.T
+        for b, blk in own.items():
+            P[b : b + NB, b : b + NB] = blk
+        for r in self.robots.values():
+            r.F = _EYE.copy()
+            r.pending = False
+
     def _sync(self, r: _Robot) -> None:
         """Apply r's accumulated motion Jacobian to its cross terms with the rest."""
         if not r.pending:
@@ -257,7 +272,7 @@ class TeamEkf:
         cross = r.F @ self.P[blk, other]
         self.P[blk, other] = cross
         self.P[other, blk] = cross.T
-        r.F = np.eye(NB)
+        r.F = _EYE.copy()
         r.pending = False
 
     def _record(self, r: _Robot) -> None:
@@ -339,7 +354,8 @@ class TeamEkf:
             return
         self._age_map(t)
         if self.store:
-            self._move_all(t)
+            ends = [r] + ([self.robots[subj]] if subj in self.robots and subj != n else [])
+            self._move(t, ends)
         self._advance(r, t)
         self._sync(r)
         R = measurement_cov(r.cfg, rng)
@@ -432,15 +448,17 @@ def smooth(ekf: TeamEkf, filtered: dict[int, Trajectory]) -> dict[int, np.ndarra
     """RTS backward pass over a finished store-mode filter; returns each robot's smoothed
     records (t, x, y, theta, cxx, cxy, cyy) at the filter's record times.
 
-    The pass runs over the stored instants (every sighting time with a change; every robot
-    has a pose in each). Between two instants the records are the filter's prediction from
-    the first; their smoothed value is the prediction plus the correction interpolated in
-    time from (smoothed - posterior) at the first instant to (smoothed - predicted) at the
-    second: exact at both ends, linear in between. Why not the same recursion per record:
-    it needs the full cross-covariance row of each record (n x n work for ~60 records a
-    second per robot, several times the whole pass), while the instants are ~20 a second
-    for the team, so the interpolation spans are short (the team sees something almost
-    all the time). The smoothed covariance is interpolated the same way."""
+    The pass runs over the stored instants (every sighting time with a change); a robot's
+    pose in them is sampled at its own times (its sightings and those of it). Between two
+    of them the records are the filter's prediction from the first; their smoothed value
+    is that prediction plus the correction interpolated in time from (smoothed - posterior)
+    at the first to (smoothed - predicted) at the second: exact at both ends, linear in
+    between (for a heading random walk between two fixes, the smoothed correction is linear
+    in time). Why not the same recursion per record: it needs each record's full
+    cross-covariance row (n x n work for ~60 records a second per robot). Measured on
+    Dataset 6: moving every robot to every sighting's time instead (denser samples, +1.5 s
+    forward) gives the same smoothed ATE to 0.002 m. The smoothed covariance is interpolated
+    the same way."""
     idx = {n: i for i, n in enumerate(ekf.ids)}
     n_inst = len(ekf.rec_x_post)
     xs = np.empty((n_inst, len(ekf.ids), 3))
