@@ -133,6 +133,30 @@ def run_once(
     }
 
 
+def pair_overheads(runs: list[dict]) -> list[float]:
+    """1 - with/without for each pair (runs in order, two per pair, either order)."""
+    out = []
+    for a, b in zip(runs[0::2], runs[1::2], strict=False):
+        w, wo = (a, b) if a["viewer"] else (b, a)
+        if w["viewer"] and not wo["viewer"] and wo["real_time_factor"] > 0:
+            out.append(1.0 - w["real_time_factor"] / wo["real_time_factor"])
+    return out
+
+
+def bootstrap_ci(values: list[float], n_resamples: int = 10_000, seed: int = 0) -> tuple:
+    """95 % percentile-bootstrap interval of the mean of ``values`` (None for < 3 values):
+    how sure the pairs make the overhead, given the load's run-to-run spread."""
+    if len(values) < 3:
+        return None
+    import numpy as np  # only here: the benchmark's runs need nothing but the stdlib
+
+    v = np.asarray(values, dtype=float)
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, len(v), size=(n_resamples, len(v)))].mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return round(float(lo), 4), round(float(hi), 4)
+
+
 def summarize(runs: list[dict]) -> dict:
     out = {}
     for name, flag in (("with_viewer", True), ("without_viewer", False)):
@@ -151,6 +175,11 @@ def summarize(runs: list[dict]) -> dict:
         out["spread_without"] = round(
             (out["without_viewer"]["max_rtf"] - out["without_viewer"]["min_rtf"]) / wo, 4
         )
+    pairs = pair_overheads(runs)
+    if pairs:
+        out["pair_overheads"] = [round(v, 4) for v in pairs]
+        out["mean_pair_overhead"] = round(statistics.fmean(pairs), 4)
+        out["mean_pair_overhead_ci95"] = bootstrap_ci(pairs)
     for key in ("viewer_cpu_s_per_sim_s", "viewer_cpu_steady_s_per_sim_s"):
         vals = [r[key] for r in runs if r.get(key) is not None]
         if vals:
@@ -193,6 +222,17 @@ def table(runs: list[dict], summary: dict) -> str:
             f"overhead (1 - with/without, medians): {100 * summary['overhead']:.1f} % "
             f"(spread without the viewer: {100 * summary['spread_without']:.1f} %)"
         )
+    if summary.get("pair_overheads"):
+        ci = summary.get("mean_pair_overhead_ci95")
+        ci_text = (
+            ""
+            if ci is None
+            else f", 95 % bootstrap interval {100 * ci[0]:.1f} to {100 * ci[1]:.1f} %"
+        )
+        lines.append(
+            f"overhead per pair: {', '.join(f'{100 * v:.1f}' for v in summary['pair_overheads'])} %;"
+            f" mean {100 * summary['mean_pair_overhead']:.1f} %{ci_text}"
+        )
     if "rrd_mb_per_sim_min" in summary:
         lines.append(
             f"recording: {summary['rrd_mb_per_sim_min']:.2f} MB per sim-minute -> "
@@ -220,7 +260,8 @@ def main(argv: list[str] | None = None) -> int:
     root.mkdir(parents=True, exist_ok=True)
     runs = []
     for i in range(a.pairs):
-        for viewer in (True, False):
+        # A B, B A, A B ...: a slow drift of the machine's load favours neither configuration
+        for viewer in (True, False) if i % 2 == 0 else (False, True):
             tag = "viewer" if viewer else "noviewer"
             r = run_once(root / f"{i}_{tag}", viewer, a.duration, a.seed, a.scenario)
             runs.append(r)

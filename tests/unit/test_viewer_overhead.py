@@ -54,3 +54,23 @@ def test_summary_and_table():
     assert "0_viewer" in text and "1_noviewer" in text and "overhead" in text
     assert "0.095 s after startup" in text
     assert text.count("\n") >= 8
+
+
+def test_pair_overheads_take_either_order_and_the_interval_brackets_the_mean():
+    runs = [
+        _run("0_viewer", True, 0.54),
+        _run("0_noviewer", False, 0.60),
+        _run("1_noviewer", False, 0.62),  # B A: the second pair runs without the viewer first
+        _run("1_viewer", True, 0.58),
+        _run("2_viewer", True, 0.50),
+        _run("2_noviewer", False, 0.50),
+    ]
+    s = summarize(runs)
+    expected = [1 - 0.54 / 0.60, 1 - 0.58 / 0.62, 0.0]
+    assert s["pair_overheads"] == pytest.approx(expected, abs=1e-4)
+    assert s["mean_pair_overhead"] == pytest.approx(sum(expected) / 3, abs=1e-4)
+    lo, hi = s["mean_pair_overhead_ci95"]
+    assert min(expected) - 1e-4 <= lo <= s["mean_pair_overhead"] <= hi <= max(expected) + 1e-4
+    assert hi - lo > 0.01  # three different pairs: not a point
+    assert "overhead per pair" in table(runs, s) and "bootstrap" in table(runs, s)
+    assert summarize(runs[:4]).get("mean_pair_overhead_ci95") is None  # 2 pairs: no interval
