@@ -171,9 +171,9 @@ def test_rts_smoothing_lowers_the_error_of_the_team_filter():
     filtered, smoothed = team_ekf_slam_rts(logs, cfgs, slam_config(True))
     for n in logs:
         f, s = filtered[n], smoothed[n]
-        # Store mode moves every robot at each sighting: the same filter up to round-off
-        # of the split arcs.
-        assert abs(_ate(f, logs[n]) - _ate(lazy[n], logs[n])) < 1e-3
+        # Store mode keeps every cross term current instead of lazily: the same filter.
+        np.testing.assert_allclose(f.x, lazy[n].x, atol=1e-9)
+        np.testing.assert_allclose(f.cov_xy, lazy[n].cov_xy, atol=1e-12)
         assert _ate(s, logs[n]) < 0.85 * _ate(f, logs[n])
         np.testing.assert_allclose(s.t, f.t)
         # The last instant is smoothed = filtered; the smoother is more certain before it.
