@@ -140,40 +140,39 @@ class TeamEkf:
 
     # -- stored instants (RTS) --------------------------------------------------------------
     def _open_instant(self, trans) -> None:
-        """A new instant: its predicted mean is the current state, and so is its posterior
-        until a sighting updates it (_posted)."""
+        """A new instant, predicted mean = the current state; its posterior is committed
+        (_commit) when the next motion or augmentation is about to change the state."""
         self.rec_x_pred.append(self.x.copy())
         self.rec_trans.append(trans)
         self.rec_robot_t.append([r.t for r in self.robots.values()])
-        self._post = (self.x.copy(), self.P.copy())
-
-    def _posted(self) -> None:
-        if self.store:
-            self._post = (self.x.copy(), self.P.copy())
 
     def _commit(self) -> None:
-        x, P = self._post
-        self.rec_x_post.append(x)
-        self.rec_P_post.append(P)
+        self.rec_x_post.append(self.x.copy())
+        self.rec_P_post.append(self.P.copy())
 
     def _move(self, t: float, robots: list[_Robot]) -> None:
-        """Store mode: ``robots`` (the sighting's ends) to time t, then every robot's cross
-        terms applied; a new instant if anything moved since the last one. Its transition:
-        each moved robot's composite Jacobian and the noise it added (predicted block minus
-        the propagated posterior one), and the landmarks' random walk. The other robots
-        stay at their own last times, as in the lazy filter (same estimates): each instant
-        holds every robot's pose at that robot's time."""
-        for r in robots:
-            if r.t_first <= t <= r.t_last:
-                self._advance(r, t)
-        self._new_instant()
-
-    def _new_instant(self) -> None:
-        moved = {r.base: r.F.copy() for r in self.robots.values() if r.pending}
-        self._sync_all(moved)
-        if not moved and self._map_q == 0.0:
+        """Store mode: the map's random walk to t and ``robots`` (the sighting's ends) to
+        time t, every robot's cross terms applied, in a new instant (the open one committed
+        first) if anything is to change. The other robots stay at their own last times, as
+        in the lazy filter (same estimates): each instant holds every robot's pose at that
+        robot's time."""
+        active = [r for r in robots if r.t_first <= t <= r.t_last and r.t < t]
+        ages = self.landmark_rw > 0.0 and self.slot and self.t_map is not None and t > self.t_map
+        if not active and not ages:
+            self._age_map(t)  # only starts the map's clock
             return
         self._commit()
+        self._age_map(t)
+        for r in active:
+            self._advance(r, t)
+        self._open_after_motion()
+
+    def _open_after_motion(self) -> None:
+        """The transition since the committed posterior: each moved robot's composite
+        Jacobian and the noise it added (its predicted block minus the propagated posterior
+        one), and the landmarks' random walk."""
+        moved = {r.base: r.F.copy() for r in self.robots.values() if r.pending}
+        self._sync_all(moved)
         P0 = self.rec_P_post[-1]
         Q = {}
         for b, F in moved.items():
@@ -352,10 +351,11 @@ class TeamEkf:
         if not r.t_first <= t <= r.t_last:
             self.counts["skipped"] += 1
             return
-        self._age_map(t)
         if self.store:
             ends = [r] + ([self.robots[subj]] if subj in self.robots and subj != n else [])
             self._move(t, ends)
+        else:
+            self._age_map(t)
         self._advance(r, t)
         self._sync(r)
         R = measurement_cov(r.cfg, rng)
@@ -367,7 +367,6 @@ class TeamEkf:
                 return
             if self._update(r.base, self.slot[subj], rng, brg, R):
                 self.counts["landmark"] += 1
-                self._posted()
         else:
             o = self.robots.get(subj)
             if o is None or subj == n or not o.t_first <= t <= o.t_last:
@@ -377,7 +376,6 @@ class TeamEkf:
             self._sync(o)
             if self._update(r.base, o.base, rng, brg, R):
                 self.counts["robot"] += 1
-                self._posted()
             else:
                 self.counts["robot_rejected"] += 1
         self._record(r)
@@ -399,7 +397,6 @@ class TeamEkf:
             j = list(self.slot.values())[int(order[0])]
             if self._update(r.base, j, rng, brg, R):
                 self.counts["landmark"] += 1
-                self._posted()
             return
         self.counts["ambiguous"] += 1
 
@@ -435,12 +432,14 @@ class TeamEkf:
         return d2
 
     def finish(self) -> None:
+        if self.store:
+            self._commit()
         for r in self.robots.values():
             self._advance(r, r.t_last)
             if not self.store:
                 self._sync(r)
         if self.store:
-            self._new_instant()
+            self._open_after_motion()
             self._commit()
 
 
