@@ -207,9 +207,9 @@ def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     }
 
 
-# Zenoh's own threads (receive, transmit, network, accept, application runtimes): they stay at
-# normal priority, or a starved viewer would stop reading its socket and the router would
-# hold up the sim's reliable publishers behind it.
+# Zenoh's own threads (receive, transmit, network, accept, application runtimes): with
+# ``nice_zenoh_threads = false`` they stay at normal priority (a starved viewer that stopped
+# reading its socket would make the router hold up the sim's reliable publishers behind it).
 ZENOH_THREADS = ("rx-", "tx-", "net-", "acc-", "app-")
 
 
@@ -347,8 +347,8 @@ def main(argv: list[str] | None = None) -> int:
             ctx.on_close(pump.close)  # runs before the undeclares: what is waiting is handled
             pump.start()
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
-            # Every thread is up now (Rerun's, the worker, Zenoh's): all but Zenoh's yield.
-            lower_priority(cfg.nice)
+            # Every thread is up now (Rerun's, the worker, Zenoh's): they yield.
+            lower_priority(cfg.nice, () if cfg.nice_zenoh_threads else ZENOH_THREADS)
             ctx.announce()
             log.info("viewer: recording to %s", cfg.out_path)
             if live_url is not None:

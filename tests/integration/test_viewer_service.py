@@ -240,12 +240,13 @@ def test_viewer_records_and_closes_cleanly_on_sigterm(router, client, tmp_path):
     v = Viewer(client, router, out)
     try:
         assert v.ready.wait(30), "viewer never announced its liveliness"
-        # it yields the cores to the lockstep: its threads niced by its config, but Zenoh's
-        # (which must keep reading the socket); done before it announces itself
+        # it yields the cores to the lockstep: every thread niced by its config, Zenoh's
+        # receive threads included (nice_zenoh_threads); done before it announces itself
         lowered, kept = _niceness(v.proc.pid)
         want = min(19, os.getpriority(os.PRIO_PROCESS, 0) + ViewerConfig().nice)
         assert set(lowered.values()) == {want} and len(lowered) >= 3, lowered
-        assert kept and all(n.startswith(ZENOH_THREADS) for n in kept), kept
+        assert any(n.startswith(ZENOH_THREADS) for n in lowered), lowered
+        assert not kept, kept
         sent = _publish_run(client)
         assert v.done.wait(20), "viewer never saw the final tick"
         assert "bad input 1" in v.done_text
