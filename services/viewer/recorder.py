@@ -106,6 +106,15 @@ class _Path:
         return pts
 
 
+def _time_columns(ticks, times, walls) -> list:
+    """The three timelines of a batch of rows: tick, sim time (s) and wall time (s)."""
+    return [
+        rr.TimeColumn("tick", sequence=np.asarray(ticks, dtype=np.int64)),
+        rr.TimeColumn("sim_time", duration=np.asarray(times, dtype=np.float64)),
+        rr.TimeColumn("log_time", timestamp=np.asarray(walls, dtype=np.float64)),
+    ]
+
+
 @dataclass
 class _Series:
     """Scalar rows buffered for one ``send_columns`` call per entity."""
@@ -154,11 +163,7 @@ class _StripRows:
             return
         rec.send_columns(
             self.entity,
-            indexes=[
-                rr.TimeColumn("tick", sequence=np.asarray(self.ticks, dtype=np.int64)),
-                rr.TimeColumn("sim_time", duration=np.asarray(self.times, dtype=np.float64)),
-                rr.TimeColumn("log_time", timestamp=np.asarray(self.walls, dtype=np.float64)),
-            ],
+            indexes=_time_columns(self.ticks, self.times, self.walls),
             columns=rr.LineStrips2D.columns(strips=self.strips).partition(self.lengths),
         )
         self.ticks, self.times, self.walls, self.strips, self.lengths = [], [], [], [], []
@@ -198,11 +203,7 @@ class _BoxRows:
             return
         rec.send_columns(
             self.entity,
-            indexes=[
-                rr.TimeColumn("tick", sequence=np.asarray(self.ticks, dtype=np.int64)),
-                rr.TimeColumn("sim_time", duration=np.asarray(self.times, dtype=np.float64)),
-                rr.TimeColumn("log_time", timestamp=np.asarray(self.walls, dtype=np.float64)),
-            ],
+            indexes=_time_columns(self.ticks, self.times, self.walls),
             columns=rr.Boxes2D.columns(
                 centers=np.asarray(self.centers, dtype=np.float32).reshape(-1, 2),
                 half_sizes=np.asarray(self.half_sizes, dtype=np.float32).reshape(-1, 2),
@@ -718,11 +719,7 @@ class Recorder:
                 continue
             self.rec.send_columns(
                 entity_of(name),
-                indexes=[
-                    rr.TimeColumn("tick", sequence=ticks[ok]),
-                    rr.TimeColumn("sim_time", duration=times[ok]),
-                    rr.TimeColumn("log_time", timestamp=walls[ok]),
-                ],
+                indexes=_time_columns(ticks[ok], times[ok], walls[ok]),
                 columns=rr.Scalars.columns(scalars=v[ok]),
             )
 
