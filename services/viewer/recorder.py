@@ -106,33 +106,52 @@ class _Path:
         return pts
 
 
-def _time_columns(ticks, times, walls) -> list:
-    """The three timelines of a batch of rows: tick, sim time (s) and wall time (s)."""
-    return [
-        rr.TimeColumn("tick", sequence=np.asarray(ticks, dtype=np.int64)),
-        rr.TimeColumn("sim_time", duration=np.asarray(times, dtype=np.float64)),
-        rr.TimeColumn("log_time", timestamp=np.asarray(walls, dtype=np.float64)),
-    ]
+@dataclass
+class _Stamps:
+    """The three timelines of buffered rows: tick, sim time (s) and the wall time (s) each
+    row was added (Rerun's ``log_time``, which ``send_columns`` does not fill in)."""
+
+    ticks: list[int] = field(default_factory=list)
+    times: list[float] = field(default_factory=list)
+    walls: list[float] = field(default_factory=list)
+
+    def add(self, tick: int, t_s: float) -> None:
+        self.ticks.append(tick)
+        self.times.append(t_s)
+        self.walls.append(time.time())
+
+    def __len__(self) -> int:
+        return len(self.ticks)
+
+    def columns(self, keep: np.ndarray | None = None) -> list:
+        """The index columns of every row, or of the rows where ``keep`` is true."""
+        cols = (
+            np.asarray(self.ticks, dtype=np.int64),
+            np.asarray(self.times, dtype=np.float64),
+            np.asarray(self.walls, dtype=np.float64),
+        )
+        ticks, times, walls = cols if keep is None else (c[keep] for c in cols)
+        return [
+            rr.TimeColumn("tick", sequence=ticks),
+            rr.TimeColumn("sim_time", duration=times),
+            rr.TimeColumn("log_time", timestamp=walls),
+        ]
 
 
 @dataclass
 class _Series:
     """Scalar rows buffered for one ``send_columns`` call per entity."""
 
-    ticks: list[int] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)
-    walls: list[float] = field(default_factory=list)
+    when: _Stamps = field(default_factory=_Stamps)
     values: dict[str, list[float]] = field(default_factory=dict)
 
     def add(self, tick: int, t_s: float, **vals: float | None) -> None:
-        self.ticks.append(tick)
-        self.times.append(t_s)
-        self.walls.append(time.time())
+        self.when.add(tick, t_s)
         for k, v in vals.items():
             self.values.setdefault(k, []).append(math.nan if v is None else float(v))
 
     def __len__(self) -> int:
-        return len(self.ticks)
+        return len(self.when)
 
 
 @dataclass
@@ -142,31 +161,27 @@ class _StripRows:
     ten rows about as much as one row."""
 
     entity: str
-    ticks: list[int] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)
-    walls: list[float] = field(default_factory=list)
+    when: _Stamps = field(default_factory=_Stamps)
     strips: list = field(default_factory=list)  # every row's strips, one after another
     lengths: list[int] = field(default_factory=list)  # strips per row
 
     def add(self, tick: int, t_s: float, strips: list) -> None:
-        self.ticks.append(tick)
-        self.times.append(t_s)
-        self.walls.append(time.time())
+        self.when.add(tick, t_s)
         self.strips.extend(strips)
         self.lengths.append(len(strips))
 
     def __len__(self) -> int:
-        return len(self.ticks)
+        return len(self.when)
 
     def send(self, rec: rr.RecordingStream) -> None:
-        if not self.ticks:
+        if not self.when:
             return
         rec.send_columns(
             self.entity,
-            indexes=_time_columns(self.ticks, self.times, self.walls),
+            indexes=self.when.columns(),
             columns=rr.LineStrips2D.columns(strips=self.strips).partition(self.lengths),
         )
-        self.ticks, self.times, self.walls, self.strips, self.lengths = [], [], [], [], []
+        self.when, self.strips, self.lengths = _Stamps(), [], []
 
 
 @dataclass
@@ -175,9 +190,7 @@ class _BoxRows:
     ``Boxes2D`` row cost ~0.6 ms of Python); a row without boxes clears the previous ones."""
 
     entity: str
-    ticks: list[int] = field(default_factory=list)
-    times: list[float] = field(default_factory=list)
-    walls: list[float] = field(default_factory=list)
+    when: _Stamps = field(default_factory=_Stamps)
     centers: list[tuple[float, float]] = field(default_factory=list)
     half_sizes: list[tuple[float, float]] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
@@ -185,9 +198,7 @@ class _BoxRows:
     lengths: list[int] = field(default_factory=list)  # boxes per row
 
     def add(self, tick: int, t_s: float, boxes) -> None:
-        self.ticks.append(tick)
-        self.times.append(t_s)
-        self.walls.append(time.time())
+        self.when.add(tick, t_s)
         for d in boxes:
             self.centers.append((d.x_px + 0.5 * d.w_px, d.y_px + 0.5 * d.h_px))
             self.half_sizes.append((0.5 * d.w_px, 0.5 * d.h_px))
@@ -196,14 +207,14 @@ class _BoxRows:
         self.lengths.append(len(boxes))
 
     def __len__(self) -> int:
-        return len(self.ticks)
+        return len(self.when)
 
     def send(self, rec: rr.RecordingStream) -> None:
-        if not self.ticks:
+        if not self.when:
             return
         rec.send_columns(
             self.entity,
-            indexes=_time_columns(self.ticks, self.times, self.walls),
+            indexes=self.when.columns(),
             columns=rr.Boxes2D.columns(
                 centers=np.asarray(self.centers, dtype=np.float32).reshape(-1, 2),
                 half_sizes=np.asarray(self.half_sizes, dtype=np.float32).reshape(-1, 2),
@@ -211,7 +222,7 @@ class _BoxRows:
                 colors=np.asarray(self.colours, dtype=np.uint8).reshape(-1, 3),
             ).partition(self.lengths),
         )
-        self.ticks, self.times, self.walls, self.lengths = [], [], [], []
+        self.when, self.lengths = _Stamps(), []
         self.centers, self.half_sizes, self.labels, self.colours = [], [], [], []
 
 
@@ -709,9 +720,6 @@ class Recorder:
         self._count("odometry")
 
     def _send_series(self, s: _Series, entity_of) -> None:
-        ticks = np.asarray(s.ticks, dtype=np.int64)
-        times = np.asarray(s.times, dtype=np.float64)
-        walls = np.asarray(s.walls, dtype=np.float64)
         for name, vals in s.values.items():
             v = np.asarray(vals, dtype=np.float64)
             ok = np.isfinite(v)  # a sonar without echo is a gap, not a zero
@@ -719,7 +727,7 @@ class Recorder:
                 continue
             self.rec.send_columns(
                 entity_of(name),
-                indexes=_time_columns(ticks[ok], times[ok], walls[ok]),
+                indexes=s.when.columns(ok),
                 columns=rr.Scalars.columns(scalars=v[ok]),
             )
 
