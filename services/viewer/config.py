@@ -47,9 +47,10 @@ class ViewerConfig:
     pose_every_n: int = 2
     # Poses gathered into one trajectory segment row (20 Hz poses -> 4 rows/s at 5).
     trajectory_batch_poses: int = 5
-    # Rows of trajectory segments and pose shapes sent in one column call per entity (10: the
-    # file gets the same rows, for ~a tenth of Rerun's per-row Python cost; segments reach the
-    # recording 2.5 s late, poses 1 s). --live sends every row at once (live_rows_per_send).
+    # Rows of trajectory segments, pose shapes, detection boxes, camera frames and edge images
+    # sent in one column call per entity (10: the file gets the same rows, for ~a tenth of
+    # Rerun's per-row Python cost; segments reach the recording 2.5 s late, poses 1 s, camera
+    # frames 2 s). --live sends every row at once (live_rows_per_send).
     strip_rows_per_send: int = 10
     # The same with --live: 1 keeps the live view current.
     live_rows_per_send: int = 1

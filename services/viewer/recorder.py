@@ -6,9 +6,9 @@ it logs; per-robot buffers (trajectory segments, IMU/sonar columns) sit under on
 Wall time is Rerun's own ``log_time`` timeline (when the viewer logged a row); the columns
 sent with ``send_columns`` carry it explicitly.
 
-Camera frames are JPEG-encoded with OpenCV (~1.5 ms; Rerun's ``Image.compress`` took ~20 ms
+Camera frames are JPEG-encoded with OpenCV (~0.3 ms; Rerun's ``Image.compress`` took ~20 ms
 here), Laplacian edge images are computed from the frame with the agent's own pure function
-and stored as PNG (binary images compress ~20x).
+and stored as PNG (binary images compress ~20x); both are sent as columns, ten rows a call.
 """
 
 from __future__ import annotations
@@ -227,12 +227,44 @@ class _BoxRows:
 
 
 @dataclass
+class _ImageRows:
+    """Encoded images (JPEG, PNG) of one entity, buffered for one ``send_columns`` call: an
+    ``EncodedImage`` row through ``log()`` cost ~1.1 ms of Python, ten rows as columns
+    ~0.8 ms in all (the blobs are numpy views of the encoder's output, not copied)."""
+
+    entity: str
+    media_type: str
+    when: _Stamps = field(default_factory=_Stamps)
+    blobs: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, tick: int, t_s: float, blob: np.ndarray) -> None:
+        self.when.add(tick, t_s)
+        self.blobs.append(blob.reshape(-1))
+
+    def __len__(self) -> int:
+        return len(self.when)
+
+    def send(self, rec: rr.RecordingStream) -> None:
+        if not self.when:
+            return
+        rec.send_columns(
+            self.entity,
+            indexes=self.when.columns(),
+            columns=rr.EncodedImage.columns(
+                blob=self.blobs, media_type=[self.media_type] * len(self.blobs)
+            ),
+        )
+        self.when, self.blobs = _Stamps(), []
+
+
+@dataclass
 class _Robot:
     index: int
     lock: threading.Lock = field(default_factory=threading.Lock)
     paths: dict[str, _Path] = field(default_factory=dict)
     rows: dict[str, _StripRows] = field(default_factory=dict)  # entity -> unsent rows
     boxes: _BoxRows | None = None  # unsent detection rows
+    images: dict[str, _ImageRows] = field(default_factory=dict)  # entity -> unsent frames
     imu: _Series = field(default_factory=_Series)
     sonar: _Series = field(default_factory=_Series)
     camera_frames: int = 0
@@ -601,11 +633,7 @@ class Recorder:
         )
         if not ok:
             return
-        self._at(msg.tick, msg.t_s)
-        self.rec.log(
-            ent.camera(msg.robot_id),
-            rr.EncodedImage(contents=jpeg.tobytes(), media_type="image/jpeg"),
-        )
+        self._image_row(r, ent.camera(msg.robot_id), "image/jpeg", msg.tick, msg.t_s, jpeg)
         self._count("camera")
         if with_edges:
             self.edges(msg.robot_id, msg.tick, msg.t_s, laplacian_edges(msg.image))
@@ -618,11 +646,19 @@ class Recorder:
         )
         if not ok:
             return
-        self._at(tick, t_s)
-        self.rec.log(
-            ent.edges(robot_id), rr.EncodedImage(contents=png.tobytes(), media_type="image/png")
-        )
+        self._image_row(self._robot(robot_id), ent.edges(robot_id), "image/png", tick, t_s, png)
         self._count("edges")
+
+    def _image_row(
+        self, r: _Robot, entity: str, media_type: str, tick: int, t_s: float, blob: np.ndarray
+    ) -> None:
+        with r.lock:
+            rows = r.images.get(entity)
+            if rows is None:
+                rows = r.images[entity] = _ImageRows(entity, media_type)
+            rows.add(tick, t_s, blob)
+            if len(rows) >= self.cfg.rows_per_send:
+                rows.send(self.rec)
 
     def detections(self, msg: FrameDetections) -> None:
         """Boxes (pixels) on the camera image of the same tick, labelled with kind and score;
@@ -755,6 +791,8 @@ class Recorder:
                     rows.send(self.rec)
                 if r.boxes is not None:
                     r.boxes.send(self.rec)
+                for images in r.images.values():
+                    images.send(self.rec)
                 if len(r.imu):
                     self._send_series(r.imu, lambda axis, rid=rid: ent.imu(rid, axis))
                     r.imu = _Series()

@@ -333,14 +333,17 @@ def _niceness(pid: int) -> tuple[dict[str, int], dict[str, int]]:
 
 
 def _readable_camera(path: Path) -> bool:
+    """The file already holds the home's walls and camera frames (they reach it on their own
+    schedules: columns at once, logged rows when Rerun's batcher flushes)."""
     if not path.exists():
         return False
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "no footer": expected while it is being written
         try:
-            return _rows(path).get(f"/{ent.camera('nao1')}", 0) >= 1
+            rows = _rows(path)
         except Exception:  # noqa: BLE001 - a half-written first message is not readable yet
             return False
+    return rows.get(f"/{ent.camera('nao1')}", 0) >= 1 and f"/{ent.HOME}/walls" in rows
 
 
 def test_killed_recording_is_repaired(router, client, tmp_path):
@@ -348,7 +351,9 @@ def test_killed_recording_is_repaired(router, client, tmp_path):
     v = Viewer(client, router, out)
     try:
         assert v.ready.wait(30), "viewer never announced its liveliness"
-        _publish_run(client, ticks=20)
+        # 60 ticks: 15 logged frames a robot, so ten of them leave the viewer's column
+        # buffer (ten rows a call) before the kill; what is still buffered dies with it.
+        _publish_run(client, ticks=60)
         assert v.done.wait(20), "viewer never saw the final tick"
         # The file sink writes in the background: poll (with a deadline) until the torn file
         # already holds camera frames, then kill without any chance to write the footer.

@@ -49,9 +49,10 @@ COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
 COV2 = [0.01, 0, 0, 0.01]
 DT = 0.05
 # A multiple of every buffer's period (IMU columns of 100 rows, sonar 100 rows at 10 Hz,
-# segments of 5 poses sent 10 rows at a time, maps every 100 ticks) and of the message
-# pattern below: the state is in the same phase after any multiple of it.
-PERIOD_TICKS = 200
+# segments of 5 poses sent 10 rows at a time, maps every 100 ticks, camera frames and edge
+# images 10 rows a call: an edge image every 8 ticks) and of the message pattern below: the
+# state is in the same phase after any multiple of it.
+PERIOD_TICKS = 400
 IMG = np.random.default_rng(3).integers(0, 255, (48, 64, 3), dtype=np.uint8)
 GRID = np.full((20, 30), 255, np.uint8)
 GRID[5:10, 5:20] = 0
@@ -127,7 +128,7 @@ def test_recorder_state_is_bounded_however_long_the_run(tmp_path):
     r.close()
     assert r.counts["pose"] == 3 * PERIOD_TICKS * len(ROBOTS)
     # the first period fills the bounded buffers (the last 64 logged frames' ticks); after it,
-    # the same state after 400 ticks as after 600: nothing is kept per message
+    # the same state after two periods as after three: nothing is kept per message
     assert 0 < sizes[0] <= sizes[1]
     assert sizes[2] == sizes[1], sizes
 

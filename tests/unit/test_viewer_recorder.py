@@ -100,6 +100,33 @@ def test_camera_every_n(tmp_path):
     assert sum(c.num_rows for c in _chunks(path, f"/{ent.camera('nao1')}")) == 3
 
 
+def test_camera_and_edge_rows_go_out_as_columns_with_their_ticks(tmp_path):
+    """25 frames, 10 rows a column call: two full calls while recording and the rest at close;
+    every frame lands at its own tick, as JPEG, every edge image as PNG."""
+    path = tmp_path / "cols.rrd"
+    img = np.zeros((24, 32, 3), np.uint8)
+    img[:, 16:] = 220  # a vertical edge, so the edge image is not empty
+
+    def run(r):
+        for k in range(25):
+            r.camera(CameraFrame("nao1", 2 * k, 0.1 * k, 0.0, 0.0, 47.6, (0, 0, 0.5), img))
+
+    _record(path, run, camera_every_n=1, edges_every_n=1, strip_rows_per_send=10)
+    for entity, media in ((ent.camera("nao1"), "image/jpeg"), (ent.edges("nao1"), "image/png")):
+        ticks, medias, blobs = [], [], []
+        for c in _chunks(path, f"/{entity}"):
+            b = c.to_record_batch()
+            if "EncodedImage:blob" not in b.schema.names:
+                continue
+            ticks += b.column("tick").to_pylist()
+            medias += [m[0] for m in b.column("EncodedImage:media_type").to_pylist()]
+            blobs += [bytes(x[0]) for x in b.column("EncodedImage:blob").to_pylist()]
+        assert sorted(ticks) == [2 * k for k in range(25)], entity
+        assert set(medias) == {media}
+        magic = b"\xff\xd8" if media == "image/jpeg" else b"\x89PNG"
+        assert all(blob.startswith(magic) for blob in blobs)
+
+
 def test_config_is_validated():
     with pytest.raises(DecodeError):
         ViewerConfig(jpeg_quality=0)
