@@ -233,6 +233,23 @@ def lower_priority(nice: int, keep: tuple[str, ...] = ZENOH_THREADS) -> list[int
     return done
 
 
+def lower_session_group(nice: int, autogroup: Path = Path("/proc/self/autogroup")) -> bool:
+    """Give this session's scheduler group (Linux autogroup) the niceness ``nice``; True if
+    it was set. With autogroups on (the default on most distributions, and here) the CPU is
+    shared between sessions first, and a thread's niceness only weighs against the threads
+    of its own session. The supervisor starts every service as the leader of a session of
+    its own, so however niced the viewer's threads were, its session took the cores from the
+    sim and the agents with the same weight as each of theirs. Only done when this process
+    leads its session: a viewer started from a shell would lower the shell's whole session."""
+    if nice <= 0 or os.getsid(0) != os.getpid() or not autogroup.is_file():
+        return False
+    try:
+        autogroup.write_text(f"{min(19, nice)}\n")
+    except OSError:  # autogroups off, or not allowed: the threads' niceness still holds
+        return False
+    return True
+
+
 def thread_cpu_s() -> dict[str, float]:
     """CPU seconds per thread name of this process (Linux /proc; {} elsewhere): where the
     viewer's CPU goes besides its own worker (Zenoh's receive threads, Rerun's encoders)."""
@@ -349,6 +366,8 @@ def main(argv: list[str] | None = None) -> int:
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
             # Every thread is up now (Rerun's, the worker, Zenoh's): they yield.
             lower_priority(cfg.nice, () if cfg.nice_zenoh_threads else ZENOH_THREADS)
+            if lower_session_group(cfg.nice):
+                log.info("viewer: session scheduler group at nice %d", cfg.nice)
             ctx.announce()
             log.info("viewer: recording to %s", cfg.out_path)
             if live_url is not None:

@@ -52,3 +52,42 @@ def test_every_thread_is_niced_unless_zenoh_threads_are_kept():
     kept = _run(keep=True)
     assert kept["rx-0"] == base and kept["viewer-pump"] == base + 5
     assert everything["lowered"] == kept["lowered"] + 1
+
+
+GROUP_CHILD = r"""
+import json, os
+from services.viewer.__main__ import lower_session_group
+
+done = lower_session_group(7)
+print(json.dumps({"done": done, "group": open("/proc/self/autogroup").read().strip()}))
+"""
+
+
+def _group_child(new_session: bool) -> dict:
+    res = subprocess.run(
+        [sys.executable, "-c", GROUP_CHILD],
+        cwd=REPO,
+        env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"},
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+        start_new_session=new_session,
+    )
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def _autogroups_on() -> bool:
+    flag = Path("/proc/sys/kernel/sched_autogroup_enabled")
+    return Path("/proc/self/autogroup").is_file() and flag.is_file() and flag.read_text() == "1\n"
+
+
+@pytest.mark.skipif(not _autogroups_on(), reason="needs Linux scheduler autogroups")
+def test_the_session_group_is_lowered_only_when_the_viewer_leads_its_session():
+    # as the supervisor starts it: the leader of a session of its own, whose group it lowers
+    led = _group_child(new_session=True)
+    assert led["done"] and led["group"].endswith("nice 7"), led
+    # inside someone else's session (a shell's, pytest's here): that group is left alone
+    inside = _group_child(new_session=False)
+    assert not inside["done"]
+    assert inside["group"] == Path("/proc/self/autogroup").read_text().strip()
