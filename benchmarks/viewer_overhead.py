@@ -57,7 +57,12 @@ def parse_viewer_cpu(log_text: str) -> dict:
 
 
 def run_once(
-    out: Path, viewer: bool, duration_s: float, seed: int | None, scenario: str | None
+    out: Path,
+    viewer: bool,
+    duration_s: float,
+    seed: int | None,
+    scenario: str | None,
+    env_extra: dict[str, str] | None = None,
 ) -> dict:
     cmd = [
         sys.executable,
@@ -83,6 +88,7 @@ def run_once(
         "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
         "RERUN_ANALYTICS": "0",
         "NAO_HOME_SCREENSHOT": "0",
+        **(env_extra or {}),
     }
     t0 = time.monotonic()
     res = subprocess.run(

@@ -89,6 +89,7 @@ class SimService:
         self.inbox = CommandInbox(sim.ids)
         self.timeouts = 0
         self.tick_ms: list[float] = []
+        self.tick_start_s: list[float] = []  # time.monotonic() at each tick's start
         self.publish_ms: list[float] = []  # sense (render included) + publish, per tick
         self.wait_ms: list[float] = []  # lockstep wait for the commands, or realtime sleep
         self.start_err_ms: list[float] = []  # realtime: tick start minus its wall-clock slot
@@ -173,6 +174,7 @@ class SimService:
         self.wall_start = anchor = time.monotonic()  # realtime: tick k's slot is anchor + k * dt
         while True:
             t0 = time.perf_counter()
+            self.tick_start_s.append(time.monotonic())
             k = sim.tick
             if self.realtime:
                 err = time.monotonic() - (anchor + k * cfg.dt_s)
@@ -262,6 +264,11 @@ class SimService:
             "realtime_overruns": self.overruns,
             "realtime_slip_s": round(self.slip_s, 4),
             "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
+            # Wall time of every tick (sense, publish, lockstep wait, step) and when it started
+            # on the machine's monotonic clock, which every process shares: lines the ticks
+            # up with what another process did meanwhile (benchmarks/viewer_overhead.py --duty).
+            "per_tick_ms": [round(v, 3) for v in self.tick_ms],
+            "per_tick_start_monotonic_s": [round(v, 4) for v in self.tick_start_s],
             "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],
             "per_tick_start_error_ms": [round(v, 3) for v in self.start_err_ms]
             if self.realtime

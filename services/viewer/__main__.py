@@ -32,7 +32,7 @@ import zenoh
 from services.viewer import entities as ent
 from services.viewer import live, trace
 from services.viewer.blueprint import build_blueprint
-from services.viewer.channels import ChannelPump
+from services.viewer.channels import ChannelPump, duty_from_env
 from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
 from services.viewer.recorder import Recorder
@@ -282,13 +282,14 @@ def _clock_handler(
         if msg.final:
             cpu = time.process_time()
             counts = ", ".join(f"{k}={v}" for k, v in sorted(recorder.counts.items()))
+            dropped = f"dropped by the duty cycle {pump.dropped}; " if pump.dropped else ""
             ctx.console(
                 keys.service_log(NAME),
                 msg.tick,
                 msg.t_s,
                 "INFO",
                 f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
-                f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
+                f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; {dropped}"
                 f"cpu {cpu:.1f} s ({cpu - first[0]:.2f} s since the first tick; worker "
                 f"{pump.cpu_s():.2f} s; by thread: "
                 + ", ".join(f"{n} {c:.2f}" for n, c in list(thread_cpu_s().items())[:6])
@@ -329,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         zcfg = zenoh_config_from_args(args)
         scenario = load_scenario(cfg.scenario_path or DEFAULT_SCENARIO)
-    except (ConfigError, ScenarioError, DecodeError) as exc:
+        duty_s = duty_from_env(os.environ)
+    except (ConfigError, ScenarioError, DecodeError, ValueError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
     rec, live_url = open_recording(
@@ -344,7 +346,13 @@ def main(argv: list[str] | None = None) -> int:
             trace_file = open(trace_path, "wb") if trace_path else None  # noqa: SIM115
             if trace_file is not None:
                 ctx.on_close(trace_file.close)  # after the worker has stopped
-            pump = ChannelPump(ctx.bad_input.record, trace_file, cfg.batch_period_s)
+            pump = ChannelPump(ctx.bad_input.record, trace_file, cfg.batch_period_s, duty_s)
+            if duty_s > 0:
+                log.warning(
+                    "viewer: benchmark duty cycle: samples dropped unread every other %.1f s "
+                    "(the recording has gaps)",
+                    duty_s,
+                )
             table = handlers(recorder)
             table[keys.clock()] = _clock_handler(ctx, recorder, pump)
             # Sweep order: sensors first (a camera frame before the agent's boxes for it, which
@@ -360,7 +368,7 @@ def main(argv: list[str] | None = None) -> int:
                     key_expr, zenoh.handlers.FifoChannel(cfg.channel_capacity)
                 )
                 ctx.on_close(sub.undeclare)
-                pump.add(sub, handler)
+                pump.add(sub, handler, always=key_expr == keys.clock())
             ctx.on_close(pump.close)  # runs before the undeclares: what is waiting is handled
             pump.start()
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))

@@ -12,6 +12,12 @@ clock's last, so a final tick is handled after what came before it in that sweep
 each sample's handler. DecodeError goes to ``on_bad(key, exc)``, anything else is logged. With
 a ``trace`` file every sample is also written to it, in handling order (see trace.py).
 Replies to queries (callbacks) come in through :meth:`put`.
+
+For measuring the viewer's cost within one run (``benchmarks/viewer_overhead.py --duty``),
+``duty_s`` > 0 makes the pump handle samples only in even windows of that many seconds of the
+monotonic clock (shared by every process on the machine) and drop them unread in odd ones
+(but for subscriptions added with ``always``: the clock, whose final tick ends the run):
+the recording then has gaps, which is why only that benchmark sets it (``NAO_VIEWER_DUTY_S``).
 """
 
 from __future__ import annotations
@@ -20,6 +26,7 @@ import logging
 import os
 import queue
 import threading
+import time
 from collections.abc import Callable
 from typing import Any, BinaryIO
 
@@ -27,6 +34,23 @@ from services.viewer.trace import write_sample
 from shared.codec import DecodeError
 
 log = logging.getLogger("nao_home.viewer")
+
+DUTY_ENV_VAR = "NAO_VIEWER_DUTY_S"
+
+
+def duty_from_env(environ) -> float:
+    """The benchmark's duty-cycle window (s) from ``NAO_VIEWER_DUTY_S``; 0 when unset."""
+    text = environ.get(DUTY_ENV_VAR, "")
+    if not text:
+        return 0.0
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{DUTY_ENV_VAR}={text!r}: not a number of seconds") from None
+    if not 0.5 <= value <= 600:
+        raise ValueError(f"{DUTY_ENV_VAR}={text!r}: must be within [0.5, 600] s")
+    return value
+
 
 Handler = Callable[[str, bytes], None]
 
@@ -37,11 +61,14 @@ class ChannelPump:
         on_bad: Callable[[str, Exception], None],
         trace: BinaryIO | None = None,
         batch_period_s: float = 0.1,
+        duty_s: float = 0.0,
     ):
         self._on_bad = on_bad
         self._trace = trace
         self._period_s = batch_period_s
-        self._subs: list[tuple[Any, Handler]] = []
+        self._duty_s = duty_s
+        self.dropped = 0  # samples dropped unread in the duty cycle's off windows
+        self._subs: list[tuple[Any, Handler, bool]] = []
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self._lock = threading.Lock()  # one sweep at a time (the worker's, or close()'s)
@@ -49,9 +76,10 @@ class ChannelPump:
         self.handled = 0
         self._thread = threading.Thread(target=self._run, name="viewer-pump", daemon=True)
 
-    def add(self, subscriber: Any, handler: Handler) -> None:
-        """A Zenoh subscriber declared with a FifoChannel handler, and what handles its samples."""
-        self._subs.append((subscriber, handler))
+    def add(self, subscriber: Any, handler: Handler, always: bool = False) -> None:
+        """A Zenoh subscriber declared with a FifoChannel handler, and what handles its samples
+        (``always``: in the duty cycle's off windows too)."""
+        self._subs.append((subscriber, handler, always))
 
     def start(self) -> None:
         self._thread.start()
@@ -80,10 +108,44 @@ class ChannelPump:
             log.exception("viewer: handler for %s failed", key)
         self.handled += 1
 
-    def sweep(self) -> int:
+    def off_window(self, now_s: float | None = None) -> bool:
+        """In the duty cycle's off half (never without one)."""
+        if self._duty_s <= 0:
+            return False
+        now_s = time.monotonic() if now_s is None else now_s
+        return int(now_s // self._duty_s) % 2 == 1
+
+    def _drop_all(self) -> int:
+        n = 0
+        while True:
+            try:
+                self._q.get_nowait()
+            except queue.Empty:
+                break
+            self.dropped += 1
+            n += 1
+        for sub, handler, always in self._subs:
+            if always:
+                n += self._drain(sub, handler)
+                continue
+            while sub.try_recv() is not None:
+                self.dropped += 1
+                n += 1
+        return n
+
+    def _drain(self, sub: Any, handler: Handler) -> int:
+        n = 0
+        while (sample := sub.try_recv()) is not None:
+            self._handle(handler, str(sample.key_expr), sample.payload.to_bytes())
+            n += 1
+        return n
+
+    def sweep(self, final: bool = False) -> int:
         """Handle everything waiting now; returns how many samples."""
         n = 0
         with self._lock:
+            if not final and self.off_window():
+                return self._drop_all()
             while True:
                 try:
                     handler, key, payload = self._q.get_nowait()
@@ -91,10 +153,8 @@ class ChannelPump:
                     break
                 self._handle(handler, key, payload)
                 n += 1
-            for sub, handler in self._subs:
-                while (sample := sub.try_recv()) is not None:
-                    self._handle(handler, str(sample.key_expr), sample.payload.to_bytes())
-                    n += 1
+            for sub, handler, _ in self._subs:
+                n += self._drain(sub, handler)
         self.max_backlog = max(self.max_backlog, n)
         return n
 
@@ -108,4 +168,4 @@ class ChannelPump:
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout_s)
-        self.sweep()
+        self.sweep(final=True)  # the end of the run (its final tick) is always handled

@@ -94,7 +94,9 @@ class ViewerConfig:
     # (which only copy samples into the queue and must keep reading the socket). The recorder
     # is not on the lockstep's path: at 10 it yields the cores to the sim and the agents and
     # catches up in their idle moments (its queue absorbs the difference). SCHED_IDLE was
-    # tried and slowed the sim (the worker holds the GIL the receive threads need).
+    # tried and slowed the sim (the worker holds the GIL the receive threads need). When the
+    # viewer leads its own session (as the supervisor starts it), the session's scheduler
+    # group (Linux autogroup) gets this niceness too: between sessions only that one counts.
     nice: int = 10
     # Zenoh's own threads (receive, transmit, ...) get ``nice`` too. Their copying of ~4.6 MB/s
     # of camera frames at full priority cost the sim half the viewer's overhead: 6 interleaved

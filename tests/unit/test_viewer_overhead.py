@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 
+from benchmarks.viewer_duty import analyse, duty_overheads, window_means
 from benchmarks.viewer_overhead import parse_viewer_cpu, summarize, table
 
 LINE = (
@@ -74,3 +75,31 @@ def test_pair_overheads_take_either_order_and_the_interval_brackets_the_mean():
     assert hi - lo > 0.01  # three different pairs: not a point
     assert "overhead per pair" in table(runs, s) and "bootstrap" in table(runs, s)
     assert summarize(runs[:4]).get("mean_pair_overhead_ci95") is None  # 2 pairs: no interval
+
+
+def test_duty_windows_recover_a_known_overhead_under_drift():
+    """Ticks 10 % slower in on windows (even windows of 2 s), on a machine whose speed drifts
+    by 30 % over the run: each on window against the off window after it gives the 10 %
+    back (a comparison of run halves would not), and the settle time leaves out the ticks at
+    each switch on, which carry a burst here."""
+    starts, ms = [], []
+    t = 1000.0
+    while t < 1060.0:
+        drift = 1.0 + 0.3 * (t - 1000.0) / 60.0
+        on = int(t // 2.0) % 2 == 0
+        d = 20.0 * drift / (0.9 if on else 1.0)
+        if on and t - 2.0 * int(t // 2.0) < 0.1:
+            d *= 5.0  # switching on: a burst
+        starts.append(t)
+        ms.append(d)
+        t += d / 1000.0
+    starts.append(t)  # the final tick: a start without a duration
+    means = window_means(starts, ms, 2.0, 0.2)
+    ov = duty_overheads(means)
+    assert len(ov) >= 14
+    assert all(abs(v - 0.1) < 0.01 for v in ov), ov
+    res = analyse({"per_tick_start_monotonic_s": starts, "per_tick_ms": ms}, 2.0, 0.2)
+    assert res["windows_on"] >= 15 and res["mean_tick_ms_on"] > res["mean_tick_ms_off"]
+    # without the settle time the bursts bias every window
+    raw = duty_overheads(window_means(starts, ms, 2.0, 0.0))
+    assert max(abs(v - 0.1) for v in raw) > 0.01

@@ -132,7 +132,14 @@ class _FakeSub:
     """A subscriber with a FifoChannel: try_recv gives the queued samples, then None."""
 
     def __init__(self, key: str, payloads: list[bytes]):
-        self._items = [type("S", (), {"key_expr": key, "payload": _Payload(p)}) for p in payloads]
+        self._key = key
+        self._items = [self._sample(p) for p in payloads]
+
+    def _sample(self, payload: bytes):
+        return type("S", (), {"key_expr": self._key, "payload": _Payload(payload)})
+
+    def push(self, payload: bytes) -> None:
+        self._items.append(self._sample(payload))
 
     def try_recv(self):
         return self._items.pop(0) if self._items else None
@@ -169,3 +176,33 @@ def test_channel_pump_sweeps_channels_in_order_and_drains_on_close():
         ("home/clock", b"c1"),
     ]
     assert bad == ["home/clock"] and pump.handled == 5 and pump.max_backlog == 5
+
+
+def test_duty_cycle_drops_unread_in_off_windows_but_never_the_clock_or_the_end(monkeypatch):
+    from services.viewer import channels
+    from services.viewer.channels import ChannelPump, duty_from_env
+
+    got: list[tuple[str, bytes]] = []
+    pump = ChannelPump(lambda k, e: None, batch_period_s=0.05, duty_s=2.0)
+    sensor, clock = _FakeSub("home/sensor", [b"s1"]), _FakeSub("home/clock", [b"c1"])
+    pump.add(sensor, lambda k, p: got.append((k, p)))
+    pump.add(clock, lambda k, p: got.append((k, p)), always=True)
+    assert not pump.off_window(4.5) and pump.off_window(6.5)  # [4, 6) on, [6, 8) off
+    monkeypatch.setattr(channels.time, "monotonic", lambda: 6.5)
+    pump.put(lambda k, p: got.append((k, p)), "home/hazards/h1", b"reply")
+    assert pump.sweep() == 3
+    assert got == [("home/clock", b"c1")] and pump.dropped == 2 and pump.handled == 1
+    monkeypatch.setattr(channels.time, "monotonic", lambda: 8.5)  # on again
+    sensor.push(b"s2")
+    pump.sweep()
+    assert got[-1] == ("home/sensor", b"s2")
+    monkeypatch.setattr(channels.time, "monotonic", lambda: 10.5)  # off: close handles it all
+    sensor.push(b"s3")
+    pump.close()
+    assert got[-1] == ("home/sensor", b"s3") and pump.dropped == 2
+    # off by default; the benchmark's variable is checked
+    assert not ChannelPump(lambda k, e: None).off_window(6.5)
+    assert duty_from_env({}) == 0.0 and duty_from_env({"NAO_VIEWER_DUTY_S": "3"}) == 3.0
+    for bad in ("x", "0.1", "-3"):
+        with pytest.raises(ValueError, match="NAO_VIEWER_DUTY_S"):
+            duty_from_env({"NAO_VIEWER_DUTY_S": bad})
