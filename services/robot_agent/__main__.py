@@ -38,6 +38,7 @@ from shared.messages import (
     SonarReading,
 )
 from shared.outbox import AlertOutbox
+from shared.priority import lower_session_group
 from shared.profiling import profiled
 from shared.scenario import ScenarioError, load_plan
 from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
@@ -357,6 +358,8 @@ def main(argv: list[str] | None = None) -> int:
         profiled(f"agent-{args.robot_id}"),
         ServiceContext(f"agent-{args.robot_id}", zcfg, alive_key=keys.alive(args.robot_id)) as ctx,
     ):
+        if lower_session_group(cfg.session_nice):
+            log.info("%s: session scheduler group at nice %d", args.robot_id, cfg.session_nice)
         svc = AgentService(ctx, core, out_dir, cfg.alert_resend_s)
         ctx.on_close(svc.close)
         svc.start()

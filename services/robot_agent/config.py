@@ -32,6 +32,12 @@ class AgentConfig:
     alert_resend_s: float = 1.0
     # Keep this far from a known fire; other hazards get half of it.
     fire_margin_m: float = 1.0
+    # Niceness of the agent's session scheduler group when it leads its session (as under
+    # the supervisor; shared.priority), 0 for none. The sim renders every robot's camera in
+    # turn on the lockstep's path while the agents that have their frame already work: at
+    # 5 the sim goes first. 8 robots at 160x120, 3 alternating pairs of 20 sim-s: RTF
+    # 0.705 -> 0.740 (+5 %, every pair faster). The viewer's group is at 10, below it.
+    session_nice: int = 5
     motion: MotionConfig = field(default_factory=MotionConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -51,3 +57,4 @@ class AgentConfig:
         check(self.position_log_period_s > 0, "position_log_period_s", "must be > 0")
         check(self.datalog_period_s > 0, "datalog_period_s", "must be > 0")
         check(self.fire_margin_m >= 0, "fire_margin_m", "must be >= 0")
+        check(0 <= self.session_nice <= 19, "session_nice", "must be within [0, 19]")

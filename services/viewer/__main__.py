@@ -56,6 +56,7 @@ from shared.messages import (
     TruthObjects,
     TruthPose,
 )
+from shared.priority import lower_session_group
 from shared.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
 
@@ -231,23 +232,6 @@ def lower_priority(nice: int, keep: tuple[str, ...] = ZENOH_THREADS) -> list[int
         except OSError:  # the thread ended meanwhile, or not allowed: it runs as it is
             pass
     return done
-
-
-def lower_session_group(nice: int, autogroup: Path = Path("/proc/self/autogroup")) -> bool:
-    """Give this session's scheduler group (Linux autogroup) the niceness ``nice``; True if
-    it was set. With autogroups on (the default on most distributions, and here) the CPU is
-    shared between sessions first, and a thread's niceness only weighs against the threads
-    of its own session. The supervisor starts every service as the leader of a session of
-    its own, so however niced the viewer's threads were, its session took the cores from the
-    sim and the agents with the same weight as each of theirs. Only done when this process
-    leads its session: a viewer started from a shell would lower the shell's whole session."""
-    if nice <= 0 or os.getsid(0) != os.getpid() or not autogroup.is_file():
-        return False
-    try:
-        autogroup.write_text(f"{min(19, nice)}\n")
-    except OSError:  # autogroups off, or not allowed: the threads' niceness still holds
-        return False
-    return True
 
 
 def thread_cpu_s() -> dict[str, float]:

@@ -1,6 +1,7 @@
-"""The viewer's thread priorities: ``lower_priority`` nices every thread, or all but the
+"""Service priorities: the viewer's ``lower_priority`` nices every thread, or all but the
 ones named like Zenoh's when asked to keep them (Linux; run in a child process, whose
-niceness cannot be raised back)."""
+niceness cannot be raised back); ``shared.priority.lower_session_group`` lowers the session's
+scheduler group only when the process leads its session; the agents' setting is validated."""
 
 import json
 import subprocess
@@ -56,7 +57,7 @@ def test_every_thread_is_niced_unless_zenoh_threads_are_kept():
 
 GROUP_CHILD = r"""
 import json, os
-from services.viewer.__main__ import lower_session_group
+from shared.priority import lower_session_group
 
 done = lower_session_group(7)
 print(json.dumps({"done": done, "group": open("/proc/self/autogroup").read().strip()}))
@@ -91,3 +92,13 @@ def test_the_session_group_is_lowered_only_when_the_viewer_leads_its_session():
     inside = _group_child(new_session=False)
     assert not inside["done"]
     assert inside["group"] == Path("/proc/self/autogroup").read_text().strip()
+
+
+def test_the_agents_session_niceness_is_validated():
+    from services.robot_agent.config import AgentConfig
+    from shared.codec import DecodeError
+
+    assert AgentConfig().session_nice == 5
+    for bad in (-1, 20):
+        with pytest.raises(DecodeError, match="session_nice"):
+            AgentConfig(session_nice=bad)
