@@ -92,12 +92,12 @@ class ViewerConfig:
     channel_capacity: int = 4096
     # Niceness added to the viewer's threads once they are up (0-19; Linux), all but Zenoh's
     # (which only copy samples into the queue and must keep reading the socket). The recorder
-    # is not on the lockstep's path: at 10 it yields the cores to the sim and the agents and
-    # catches up in their idle moments (its queue absorbs the difference). SCHED_IDLE was
-    # tried and slowed the sim (the worker holds the GIL the receive threads need). When the
-    # viewer leads its own session (as the supervisor starts it), the session's scheduler
-    # group (Linux autogroup) gets this niceness too: between sessions only that one counts.
-    nice: int = 10
+    # is not on the lockstep's path: it yields the cores to the sim and the agents and
+    # catches up in their idle moments (its queue absorbs the difference). When the viewer
+    # leads its own session (as the supervisor starts it), the session's scheduler group
+    # (Linux autogroup) gets this niceness too: between sessions only that one counts. 15 is
+    # ten below the agents' groups (AgentConfig.session_nice 5): a tenth of their weight.
+    nice: int = 15
     # Zenoh's own threads (receive, transmit, ...) get ``nice`` too. Their copying of ~4.6 MB/s
     # of camera frames at full priority cost the sim half the viewer's overhead: 6 interleaved
     # triples of 40 sim-s gave 8.7 % with them at normal priority, 4.6 % niced, the same
