@@ -16,8 +16,10 @@ from __future__ import annotations
 import math
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import cv2
 import numpy as np
@@ -155,13 +157,37 @@ class _Series:
 
 
 @dataclass
-class _StripRows:
-    """Rows of line strips (trajectory segments, pose shapes) on one entity, buffered for one
-    ``send_columns`` call: Rerun's ``log()`` costs ~0.5 ms of Python per row, a column of
-    ten rows about as much as one row."""
+class _Rows(ABC):
+    """Rows buffered on one entity for one ``send_columns`` call: Rerun's ``log()`` costs
+    ~0.5-1 ms of Python per row, a column call of ten rows about as much as one row.
+    Subclasses hold the rows' values and turn them into columns."""
 
     entity: str
-    when: _Stamps = field(default_factory=_Stamps)
+    when: _Stamps = field(default_factory=_Stamps, init=False)
+
+    def __len__(self) -> int:
+        return len(self.when)
+
+    def send(self, rec: rr.RecordingStream) -> None:
+        if not self.when:
+            return
+        rec.send_columns(self.entity, indexes=self.when.columns(), columns=self._columns())
+        self.when = _Stamps()
+        self._clear()
+
+    @abstractmethod
+    def _columns(self) -> Any:
+        """The buffered rows' component columns."""
+
+    @abstractmethod
+    def _clear(self) -> None:
+        """Forget the buffered rows' values (they were sent)."""
+
+
+@dataclass
+class _StripRows(_Rows):
+    """Line strips (trajectory segments, pose shapes)."""
+
     strips: list = field(default_factory=list)  # every row's strips, one after another
     lengths: list[int] = field(default_factory=list)  # strips per row
 
@@ -170,27 +196,18 @@ class _StripRows:
         self.strips.extend(strips)
         self.lengths.append(len(strips))
 
-    def __len__(self) -> int:
-        return len(self.when)
+    def _columns(self) -> Any:
+        return rr.LineStrips2D.columns(strips=self.strips).partition(self.lengths)
 
-    def send(self, rec: rr.RecordingStream) -> None:
-        if not self.when:
-            return
-        rec.send_columns(
-            self.entity,
-            indexes=self.when.columns(),
-            columns=rr.LineStrips2D.columns(strips=self.strips).partition(self.lengths),
-        )
-        self.when, self.strips, self.lengths = _Stamps(), [], []
+    def _clear(self) -> None:
+        self.strips, self.lengths = [], []
 
 
 @dataclass
-class _BoxRows:
-    """Rows of detection boxes on one entity, buffered for one ``send_columns`` call (a
-    ``Boxes2D`` row cost ~0.6 ms of Python); a row without boxes clears the previous ones."""
+class _BoxRows(_Rows):
+    """Detection boxes (a ``Boxes2D`` row cost ~0.6 ms of Python); a row without boxes clears
+    the previous ones."""
 
-    entity: str
-    when: _Stamps = field(default_factory=_Stamps)
     centers: list[tuple[float, float]] = field(default_factory=list)
     half_sizes: list[tuple[float, float]] = field(default_factory=list)
     labels: list[str] = field(default_factory=list)
@@ -206,55 +223,39 @@ class _BoxRows:
             self.colours.append(DETECTION_COLOURS.get(d.kind, (255, 255, 255)))
         self.lengths.append(len(boxes))
 
-    def __len__(self) -> int:
-        return len(self.when)
+    def _columns(self) -> Any:
+        return rr.Boxes2D.columns(
+            centers=np.asarray(self.centers, dtype=np.float32).reshape(-1, 2),
+            half_sizes=np.asarray(self.half_sizes, dtype=np.float32).reshape(-1, 2),
+            labels=self.labels,
+            colors=np.asarray(self.colours, dtype=np.uint8).reshape(-1, 3),
+        ).partition(self.lengths)
 
-    def send(self, rec: rr.RecordingStream) -> None:
-        if not self.when:
-            return
-        rec.send_columns(
-            self.entity,
-            indexes=self.when.columns(),
-            columns=rr.Boxes2D.columns(
-                centers=np.asarray(self.centers, dtype=np.float32).reshape(-1, 2),
-                half_sizes=np.asarray(self.half_sizes, dtype=np.float32).reshape(-1, 2),
-                labels=self.labels,
-                colors=np.asarray(self.colours, dtype=np.uint8).reshape(-1, 3),
-            ).partition(self.lengths),
-        )
-        self.when, self.lengths = _Stamps(), []
+    def _clear(self) -> None:
+        self.lengths = []
         self.centers, self.half_sizes, self.labels, self.colours = [], [], [], []
 
 
 @dataclass
-class _ImageRows:
-    """Encoded images (JPEG, PNG) of one entity, buffered for one ``send_columns`` call: an
-    ``EncodedImage`` row through ``log()`` cost ~1.1 ms of Python, ten rows as columns
-    ~0.8 ms in all (the blobs are numpy views of the encoder's output, not copied)."""
+class _ImageRows(_Rows):
+    """Encoded images (JPEG, PNG): an ``EncodedImage`` row through ``log()`` cost ~1.1 ms of
+    Python, ten rows as columns ~0.8 ms in all (the blobs are numpy views of the encoder's
+    output, not copied)."""
 
-    entity: str
     media_type: str
-    when: _Stamps = field(default_factory=_Stamps)
     blobs: list[np.ndarray] = field(default_factory=list)
 
     def add(self, tick: int, t_s: float, blob: np.ndarray) -> None:
         self.when.add(tick, t_s)
         self.blobs.append(blob.reshape(-1))
 
-    def __len__(self) -> int:
-        return len(self.when)
-
-    def send(self, rec: rr.RecordingStream) -> None:
-        if not self.when:
-            return
-        rec.send_columns(
-            self.entity,
-            indexes=self.when.columns(),
-            columns=rr.EncodedImage.columns(
-                blob=self.blobs, media_type=[self.media_type] * len(self.blobs)
-            ),
+    def _columns(self) -> Any:
+        return rr.EncodedImage.columns(
+            blob=self.blobs, media_type=[self.media_type] * len(self.blobs)
         )
-        self.when, self.blobs = _Stamps(), []
+
+    def _clear(self) -> None:
+        self.blobs = []
 
 
 @dataclass
