@@ -40,7 +40,10 @@ def test_lockstep_under_the_run_acl(tmp_path, n_robots):
         ]
         agents = [FakeAgent(s, r) for s, r in zip(sessions, ids, strict=True)]
         cfg = tmp_path / "sim.toml"
-        cfg.write_text("[sim]\ncommand_timeout_s = 0.5\n")
+        # The sim's default timeout: an ACL that drops the commands makes every tick time out,
+        # while the fake agents answer from a thread of this (long-lived, busy) test process,
+        # which stalled once for ~0.5 s in a full suite run.
+        cfg.write_text("[sim]\ncommand_timeout_s = 2.0\n")
         proc = start_sim(
             port,
             "--duration",
@@ -59,7 +62,7 @@ def test_lockstep_under_the_run_acl(tmp_path, n_robots):
             str(out),
         )
         try:
-            proc.wait(60)  # at worst 20 timeouts of 0.5 s
+            proc.wait(60)  # at worst 20 timeouts of 2 s
             final = agents[0].final.wait(5)
         finally:
             stop(proc)
