@@ -266,7 +266,7 @@ class SimService:
             "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
             # Wall time of every tick (sense, publish, lockstep wait, step) and when it started
             # on the machine's monotonic clock, which every process shares: lines the ticks
-            # up with what another process did meanwhile (benchmarks/viewer_overhead.py --duty).
+            # up with what another process did meanwhile (benchmarks/viewer_duty.py).
             "per_tick_ms": [round(v, 3) for v in self.tick_ms],
             "per_tick_start_monotonic_s": [round(v, 4) for v in self.tick_start_s],
             "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],

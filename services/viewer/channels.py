@@ -13,7 +13,7 @@ each sample's handler. DecodeError goes to ``on_bad(key, exc)``, anything else i
 a ``trace`` file every sample is also written to it, in handling order (see trace.py).
 Replies to queries (callbacks) come in through :meth:`put`.
 
-For measuring the viewer's cost within one run (``benchmarks/viewer_overhead.py --duty``),
+For measuring the viewer's cost within one run (``benchmarks/viewer_duty.py``),
 ``duty_s`` > 0 makes the pump handle samples only in even windows of that many seconds of the
 monotonic clock (shared by every process on the machine) and drop them unread in odd ones
 (but for subscriptions added with ``always``: the clock, whose final tick ends the run):
@@ -115,47 +115,37 @@ class ChannelPump:
         now_s = time.monotonic() if now_s is None else now_s
         return int(now_s // self._duty_s) % 2 == 1
 
-    def _drop_all(self) -> int:
-        n = 0
-        while True:
-            try:
-                self._q.get_nowait()
-            except queue.Empty:
-                break
-            self.dropped += 1
-            n += 1
-        for sub, handler, always in self._subs:
-            if always:
-                n += self._drain(sub, handler)
-                continue
-            while sub.try_recv() is not None:
-                self.dropped += 1
-                n += 1
-        return n
-
-    def _drain(self, sub: Any, handler: Handler) -> int:
+    def _drain(self, sub: Any, handler: Handler | None) -> int:
+        """Take every sample waiting on ``sub``: handled, or dropped unread (no handler)."""
         n = 0
         while (sample := sub.try_recv()) is not None:
-            self._handle(handler, str(sample.key_expr), sample.payload.to_bytes())
+            if handler is None:
+                self.dropped += 1
+            else:
+                self._handle(handler, str(sample.key_expr), sample.payload.to_bytes())
             n += 1
         return n
 
     def sweep(self, final: bool = False) -> int:
-        """Handle everything waiting now; returns how many samples."""
+        """Handle everything waiting now (in an off window of the duty cycle: drop it, but
+        for the ``always`` subscriptions); returns how many samples."""
         n = 0
         with self._lock:
-            if not final and self.off_window():
-                return self._drop_all()
+            off = not final and self.off_window()
             while True:
                 try:
                     handler, key, payload = self._q.get_nowait()
                 except queue.Empty:
                     break
-                self._handle(handler, key, payload)
+                if off:
+                    self.dropped += 1
+                else:
+                    self._handle(handler, key, payload)
                 n += 1
-            for sub, handler, _ in self._subs:
-                n += self._drain(sub, handler)
-        self.max_backlog = max(self.max_backlog, n)
+            for sub, handler, always in self._subs:
+                n += self._drain(sub, None if off and not always else handler)
+        if not off:
+            self.max_backlog = max(self.max_backlog, n)
         return n
 
     def _run(self) -> None:
