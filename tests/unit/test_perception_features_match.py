@@ -1,5 +1,6 @@
 """FeatureMap matching (sorted-window candidates, array mirror of the map) gives exactly what
-the plain observation x map-point matrix gives, including ties, pruning and reuse rules."""
+the plain observation x map-point matrix gives, including ties, pruning and reuse rules; the
+array pruning drops exactly what a stable sort of the MapPoints would."""
 
 from __future__ import annotations
 
@@ -80,5 +81,39 @@ def test_array_matching_equals_matrix_matching_over_a_walk():
         np.testing.assert_array_equal(
             fm._desc[:n], np.array([p.descriptor for p in fm.points.values()])
         )
+        assert list(fm._sight[:n]) == [p.sightings for p in fm.points.values()]
+        assert list(fm._last[:n]) == [p.last_t_s for p in fm.points.values()]
     assert len(fm.points) <= 400  # pruning ran and the mirror followed it
     assert checked > 2000 and 0.2 * checked < matched < checked  # both outcomes exercised
+
+
+def test_array_pruning_drops_what_a_stable_sort_of_the_points_drops():
+    rng = np.random.default_rng(11)
+    intr = Intrinsics.from_fovy(160, 120, 47.6)
+    fm = FeatureMap(FeatureConfig(max_points=150, merge_radius_m=0.15))
+    base = rng.integers(0, 256, (6, 32), dtype=np.uint8)
+    drops: list[int] = []
+    orig = fm._prune
+    for k in range(40):
+
+        def spy(orig=orig):
+            # The reference: every point after this frame's update, weakest first by a stable
+            # sort on (sightings, last seen), the excess dropped, the rest in map order.
+            extra = len(fm.points) - fm.cfg.max_points
+            weak = sorted(fm.points.values(), key=lambda p: (p.sightings, p.last_t_s))
+            dropped = {p.id for p in weak[: max(extra, 0)]}
+            expected = [pid for pid in fm.points if pid not in dropped]
+            orig()
+            assert list(fm.points) == expected
+            assert list(fm._ids[: fm._n]) == expected
+            assert fm._row == {pid: i for i, pid in enumerate(expected)}
+            np.testing.assert_array_equal(
+                fm._pos[: fm._n], np.array([fm.points[i].xy for i in expected])
+            )
+            drops.append(len(dropped))
+
+        fm._prune = spy
+        uv, desc = _frame(rng, base, n=60)
+        fm.update(0.1 * (k // 3), uv, desc, (0.03 * k, 0.0, 0.0), 0.0, 0.4, intr)  # tied times
+        del fm._prune
+    assert sum(d > 0 for d in drops) > 20  # the cap was hit on most frames

@@ -118,6 +118,8 @@ class FeatureMap:
         self._ids = np.zeros(256, np.int64)
         self._pos = np.zeros((256, 2))
         self._desc = np.zeros((256, 32), np.uint8)
+        self._sight = np.zeros(256, np.int64)  # sightings and last_t_s: what pruning sorts by
+        self._last = np.zeros(256)
         self._row: dict[int, int] = {}
 
     def _append(self, p: MapPoint) -> None:
@@ -126,16 +128,13 @@ class FeatureMap:
             self._ids = np.resize(self._ids, cap)
             self._pos = np.resize(self._pos, (cap, 2))
             self._desc = np.resize(self._desc, (cap, 32))
+            self._sight = np.resize(self._sight, cap)
+            self._last = np.resize(self._last, cap)
         i = self._n
         self._ids[i], self._pos[i], self._desc[i] = p.id, p.xy, p.descriptor
+        self._sight[i], self._last[i] = p.sightings, p.last_t_s
         self._row[p.id] = i
         self._n += 1
-
-    def _rebuild(self) -> None:
-        self._n = 0
-        self._row = {}
-        for p in self.points.values():
-            self._append(p)
 
     def update(
         self,
@@ -168,6 +167,8 @@ class FeatureMap:
             n = np.array([self.points[match_l[j]].sightings + 1 for j in hit], np.float64)
             old = self._pos[rows]
             self._pos[rows] = old + (world[sel[hit]] - old) / n[:, None]
+            self._sight[rows] += 1
+            self._last[rows] = t_s
         for k, pid in zip(sel_l, match_l, strict=True):
             if pid < 0:
                 pid = self._next
@@ -247,12 +248,27 @@ class FeatureMap:
         return out
 
     def _prune(self) -> None:
-        extra = len(self.points) - self.cfg.max_points
-        if extra > 0:
-            weak = sorted(self.points.values(), key=lambda p: (p.sightings, p.last_t_s))[:extra]
-            for p in weak:
-                del self.points[p.id]
-            self._rebuild()
+        """Drop the least seen points (the oldest first among equals) beyond ``max_points``.
+
+        Once the map is full this runs on every frame, so it works on the row arrays: a stable
+        lexsort by (sightings, last_t_s) in row order, which is the points' dict order, picks
+        exactly what a stable sort of the MapPoints would, and the arrays are compacted in
+        place of re-appending every point."""
+        n = self._n
+        extra = n - self.cfg.max_points
+        if extra <= 0:
+            return
+        weak = np.lexsort((self._last[:n], self._sight[:n]))[:extra]
+        for pid in self._ids[weak].tolist():
+            del self.points[pid]
+        keep = np.ones(n, bool)
+        keep[weak] = False
+        for name in ("_ids", "_pos", "_desc", "_sight", "_last"):
+            arr = getattr(self, name)
+            kept = arr[:n][keep]
+            arr[: len(kept)] = kept
+        self._n = n - extra
+        self._row = {pid: i for i, pid in enumerate(self._ids[: self._n].tolist())}
 
     def confirmed(self) -> list[MapPoint]:
         return [p for p in self.points.values() if p.sightings >= self.cfg.confirm_sightings]
