@@ -99,9 +99,14 @@ class CpuSampler:
             except (OSError, UnicodeDecodeError):
                 continue
             m = SERVICE_RE.search(cmd)
-            if m is None:
-                continue  # the supervisor itself (it only watches)
-            name = m.group(1).split(".", 1)[1] + (f":{m.group(2)}" if m.group(2) else "")
+            if m is not None:
+                name = m.group(1).split(".", 1)[1] + (f":{m.group(2)}" if m.group(2) else "")
+            elif "-m deploy.supervisor" in cmd:
+                name = "supervisor"  # the Zenoh router runs inside it: every sample crosses it
+            elif "-m deploy.router" in cmd:
+                name = "router"
+            else:
+                continue
             f = stat[stat.rindex(")") + 2 :].split()
             out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / self._hz
         return out

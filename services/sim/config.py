@@ -42,6 +42,12 @@ class SimConfig:
     )
     fire_flicker_frames: int = 6  # prebuilt flame materials the fire cycles through
     fire_flicker_period_ticks: int = 1  # switch flame material every this many ticks
+    # Mesa llvmpipe's rasterizer threads (LP_NUM_THREADS) unless the environment sets them;
+    # -1 leaves Mesa's default (one per core). 0 rasterizes in the sim's own thread: a camera
+    # image is too small to pay for the hand-off to worker threads, and on 2 cores those
+    # threads compete with the agents. Same pixels; engine alone at 320x240, 2 robots:
+    # render 2.5 -> 2.0 ms, sim CPU 3.9 -> 2.7 ms a tick (benchmarks/sim_speed.py --engine).
+    render_threads: int = 0
     gait: GaitParams = field(default_factory=GaitParams)  # walking oscillation the IMU sees
     sonar: SonarParams = field(default_factory=SonarParams)  # sonar cone and noise
     imu: ImuParams = field(default_factory=ImuParams)  # gyro/accel/angle noise
@@ -85,6 +91,7 @@ class SimConfig:
             "must be >= 3 to flicker without repeating",
         )
         check(self.fire_flicker_period_ticks >= 1, "fire_flicker_period_ticks", "must be >= 1")
+        check(self.render_threads >= -1, "render_threads", "must be >= -1 (-1: Mesa's default)")
 
     @property
     def substeps(self) -> int:

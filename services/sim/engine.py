@@ -10,6 +10,7 @@ resting robot), :meth:`Simulation.apply` stores each robot's command and
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -173,6 +174,9 @@ class Simulation:
         self._imu_period = cfg.substeps // cfg.imu_samples
         for i in range(cfg.imu_samples):  # tick 0's batch: the robots standing still
             self._sample_imu(i, -(cfg.imu_samples - 1 - i) * cfg.dt_s / cfg.imu_samples)
+        if render and cfg.render_threads >= 0:
+            # Read by llvmpipe when the first GL context of the process is made (next line).
+            os.environ.setdefault("LP_NUM_THREADS", str(cfg.render_threads))
         self.renderer = mujoco.Renderer(self.model, cfg.height_px, cfg.width_px) if render else None
         self._flame_seq = flame_sequence(cfg.fire_flicker_frames)
         self._vopt = mujoco.MjvOption()
