@@ -151,7 +151,7 @@ def run(
 ) -> dict:
     sc = load_scenario(scenario)
     w, h = res
-    cfg = SimConfig(width_px=w, height_px=h)
+    cfg = SimConfig(width_px=w, height_px=h, render_helpers=0)  # CPU of this process only
     ids = [r.id for r in sc.robots[:robots]]
     bus = _Bus()
     sim = Simulation(sc, ids, cfg, seed)

@@ -87,29 +87,37 @@ class CpuSampler:
             self._thread.join(5)
 
     def _snapshot(self) -> dict[str, float]:
-        out: dict[str, float] = {}
+        procs: dict[str, tuple[str, str, float]] = {}  # pid -> (parent pid, command, CPU s)
         for pid in os.listdir("/proc"):
             if not pid.isdigit():
                 continue
             try:
                 cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-                if self.marker not in cmd:
-                    continue
                 stat = Path(f"/proc/{pid}/stat").read_text()
             except (OSError, UnicodeDecodeError):
                 continue
-            m = SERVICE_RE.search(cmd)
-            if m is not None:
-                name = m.group(1).split(".", 1)[1] + (f":{m.group(2)}" if m.group(2) else "")
-            elif "-m deploy.supervisor" in cmd:
-                name = "supervisor"  # the Zenoh router runs inside it: every sample crosses it
-            elif "-m deploy.router" in cmd:
-                name = "router"
-            else:
-                continue
             f = stat[stat.rindex(")") + 2 :].split()
-            out[name] = out.get(name, 0.0) + (int(f[11]) + int(f[12])) / self._hz
+            procs[pid] = (f[1], cmd, (int(f[11]) + int(f[12])) / self._hz)
+        names = {pid: self._name(cmd) for pid, (_, cmd, _) in procs.items()}
+        out: dict[str, float] = {}
+        for pid, (ppid, _, cpu) in procs.items():
+            # A service's helper processes (the sim's render helpers) count as the service.
+            name = names[pid] or names.get(ppid)
+            if name:
+                out[name] = out.get(name, 0.0) + cpu
         return out
+
+    def _name(self, cmd: str) -> str | None:
+        if self.marker not in cmd:
+            return None
+        m = SERVICE_RE.search(cmd)
+        if m is not None:
+            return m.group(1).split(".", 1)[1] + (f":{m.group(2)}" if m.group(2) else "")
+        if "-m deploy.supervisor" in cmd:
+            return "supervisor"  # the Zenoh router runs inside it: every sample crosses it
+        if "-m deploy.router" in cmd:
+            return "router"
+        return None
 
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
@@ -204,7 +212,7 @@ def system_run(
         agents = [json.loads(p.read_text()) for p in sorted(out.glob("agent_*_stats.json"))]
     sim_s = st["sim_time_s"]
     cores = cpu.cores()
-    frames = st["render_ms"]["n"]
+    frames = st.get("camera_frames", st["render_ms"]["n"])  # render_ms: the sim's own renders
     rec = {
         "robots": robots,
         "resolution": f"{w}x{h}",
@@ -244,7 +252,7 @@ def engine_run(robots: int, res: tuple[int, int], duration_s: float, scenario: P
 
     sc = load_scenario(scenario)
     w, h = res
-    cfg = SimConfig(width_px=w, height_px=h)
+    cfg = SimConfig(width_px=w, height_px=h, render_helpers=0)  # the sim alone, one process
     sim = Simulation(sc, [r.id for r in sc.robots[:robots]], cfg, seed=1)
     n = round(duration_s / cfg.dt_s)
     c0, t0 = time.process_time(), time.perf_counter()

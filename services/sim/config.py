@@ -48,6 +48,12 @@ class SimConfig:
     # threads compete with the agents. Same pixels; engine alone at 320x240, 2 robots:
     # render 2.5 -> 2.0 ms, sim CPU 3.9 -> 2.7 ms a tick (benchmarks/sim_speed.py --engine).
     render_threads: int = 0
+    # Helper processes that render a share of the robots' cameras while the sim renders the
+    # rest (services.sim.render_pool; same pixels); 0: the sim renders every camera itself.
+    # Only with 2 or more robots. Whole system, alternating pairs, 1 against 0: 2 robots at
+    # 320x240 +8-12 % RTF (3 of 3 pairs), 4 robots +5-13 % (2 of 2); 8 robots at 160x120,
+    # where the agents already fill both cores during the renders, -6 and +12 % (2 pairs).
+    render_helpers: int = 1
     gait: GaitParams = field(default_factory=GaitParams)  # walking oscillation the IMU sees
     sonar: SonarParams = field(default_factory=SonarParams)  # sonar cone and noise
     imu: ImuParams = field(default_factory=ImuParams)  # gyro/accel/angle noise
@@ -92,6 +98,7 @@ class SimConfig:
         )
         check(self.fire_flicker_period_ticks >= 1, "fire_flicker_period_ticks", "must be >= 1")
         check(self.render_threads >= -1, "render_threads", "must be >= -1 (-1: Mesa's default)")
+        check(0 <= self.render_helpers <= 8, "render_helpers", "must be within [0, 8]")
 
     @property
     def substeps(self) -> int:

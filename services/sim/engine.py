@@ -10,14 +10,15 @@ resting robot), :meth:`Simulation.apply` stores each robot's command and
 from __future__ import annotations
 
 import math
-import os
 import time
 from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 
+from services.sim.camera import HeadCameras
 from services.sim.config import SimConfig
+from services.sim.render_pool import RenderPool
 from services.sim.sensors import (
     ImuModel,
     OdometryModel,
@@ -40,7 +41,6 @@ from shared.messages import (
 from shared.robot_model import NAO, NaoGeometry, camera_in_base
 from shared.scenario import Scenario
 
-CULL_GROUP = 5  # geom group that no camera shows: geoms outside a view go there while it renders
 # Acceleration limits of the walking engine: commands ramp instead of jumping.
 ACCEL_LIMIT_MPS2 = 0.8
 TURN_ACCEL_LIMIT_RADPS2 = 4.0
@@ -116,6 +116,9 @@ class Simulation:
     ):
         self.sc, self.cfg, self.geom = scenario, cfg, geom
         self.ids = list(robot_ids)
+        # Helpers start first: they build their world while this process builds its own.
+        helpers = cfg.render_helpers if render and len(self.ids) > 1 else 0
+        self.render_pool = RenderPool(scenario, self.ids, cfg, geom, helpers) if helpers else None
         self.world: World = build_world(
             scenario,
             self.ids,
@@ -174,36 +177,10 @@ class Simulation:
         self._imu_period = cfg.substeps // cfg.imu_samples
         for i in range(cfg.imu_samples):  # tick 0's batch: the robots standing still
             self._sample_imu(i, -(cfg.imu_samples - 1 - i) * cfg.dt_s / cfg.imu_samples)
-        if render and cfg.render_threads >= 0:
-            # Read by llvmpipe when the first GL context of the process is made (next line).
-            os.environ.setdefault("LP_NUM_THREADS", str(cfg.render_threads))
-        self.renderer = mujoco.Renderer(self.model, cfg.height_px, cfg.width_px) if render else None
         self._flame_seq = flame_sequence(cfg.fire_flicker_frames)
-        self._vopt = mujoco.MjvOption()
-        self._vopt.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
-        self._vopt.geomgroup[CULL_GROUP] = 0
-        # View-frustum culling: every rendered geom with a finite bounding sphere (not planes).
-        m = self.model
-        self._cull_geoms = np.array(
-            [
-                g
-                for g in range(m.ngeom)
-                if m.geom_rbound[g] > 0
-                and m.geom_type[g] != mujoco.mjtGeom.mjGEOM_PLANE
-                and self._vopt.geomgroup[m.geom_group[g]]
-            ],
-            dtype=int,
-        )
-        half_v = math.radians(float(m.cam_fovy[self.world.robots[self.ids[0]].camera])) / 2
-        half_h = math.atan(math.tan(half_v) * cfg.width_px / cfg.height_px)
-        self._frustum = (math.cos(half_h), math.sin(half_h), math.cos(half_v), math.sin(half_v))
-        if self.renderer is not None:
-            # The first frame of a GL context costs ~10x a normal one (shader set-up): pay it
-            # here, not in tick 0 (it would show as realtime jitter and in render_ms).
-            self.renderer.update_scene(
-                self.data, camera=self.world.robots[self.ids[0]].camera, scene_option=self._vopt
-            )
-            self.renderer.render()
+        self.cameras = HeadCameras(self.world, self.ids, cfg, self.data) if render else None
+        if self.render_pool is not None:
+            self.render_pool.wait_ready()
         self.step_ms: list[float] = []
         self.render_ms: list[float] = []
 
@@ -348,7 +325,9 @@ class Simulation:
         mujoco.mj_camlight(m, d)
         self._flicker()
         self._sonar_now = k % cfg.sonar_every_ticks == 0
-        self._camera_now = k % cfg.camera_every_ticks == 0 and self.renderer is not None
+        self._camera_now = k % cfg.camera_every_ticks == 0 and self.cameras is not None
+        if self._camera_now and self.render_pool is not None:
+            self.render_pool.submit(m, d, self.world.fire_geoms)
         return (
             ["imu", "odometry"]
             + (["sonar"] if self._sonar_now else [])
@@ -445,44 +424,23 @@ class Simulation:
         return float(q[ri.qpos["head_yaw"]]), float(q[ri.qpos["head_pitch"]])
 
     def outside_view(self, camera: int) -> np.ndarray:
-        """Ids of the geoms whose bounding sphere lies wholly outside a camera's view frustum
-        (behind it or beyond a side plane). Leaving them out of the scene cannot change the
-        image (no shadows, no reflections here) and llvmpipe's cost is about linear in what
-        it draws: the robots in the other half of the house, the furniture behind."""
-        d, m, cand = self.data, self.model, self._cull_geoms
-        v = (d.geom_xpos[cand] - d.cam_xpos[camera]) @ d.cam_xmat[camera].reshape(
-            3, 3
-        )  # camera frame
-        x, y, z = v[:, 0], v[:, 1], v[:, 2]  # the camera looks along -z, y up
-        r = m.geom_rbound[cand]
-        ch, sh, cv, sv = self._frustum
-        out = (
-            (z > r)
-            | (-z * sh - x * ch < -r)
-            | (-z * sh + x * ch < -r)
-            | (-z * sv - y * cv < -r)
-            | (-z * sv + y * cv < -r)
-        )
-        return cand[out]
+        """Ids of the geoms wholly outside a camera's view (HeadCameras.outside_view)."""
+        return self.cameras.outside_view(self.data, camera)
 
     def render(self, rid: str) -> np.ndarray:
         """The head camera image (H, W, 3) uint8 of the current state."""
-        assert self.renderer is not None, "simulation built with render=False"
+        assert self.cameras is not None, "simulation built with render=False"
         t0 = time.perf_counter()
         cam = self.world.robots[rid].camera
-        hidden = self.outside_view(cam)
-        groups = self.model.geom_group[hidden].copy()
-        self.model.geom_group[hidden] = CULL_GROUP  # hidden from this one scene update only
-        try:
-            self.renderer.update_scene(self.data, camera=cam, scene_option=self._vopt)
-        finally:
-            self.model.geom_group[hidden] = groups
-        img = self.renderer.render()
+        img = self.cameras.draw(self.data, cam, self.outside_view(cam))
         self.render_ms.append((time.perf_counter() - t0) * 1e3)
         return img
 
     def _camera_frame(self, rid: str) -> CameraFrame:
-        img = self.render(rid)
+        pool = self.render_pool
+        img = pool.image(rid) if pool is not None and pool.owns(rid) else None
+        if img is None:
+            img = self.render(rid)
         hy, hp = self.head_angles(rid)
         _, t_bc = camera_in_base(hy, hp, self.geom)  # nominal kinematics, not body truth
         return CameraFrame(
@@ -508,6 +466,9 @@ class Simulation:
         return TruthObjects(self.tick, self.t_s, objs)
 
     def close(self) -> None:
-        if self.renderer is not None:
-            self.renderer.close()
-            self.renderer = None
+        if self.render_pool is not None:
+            self.render_pool.close()
+            self.render_pool = None
+        if self.cameras is not None:
+            self.cameras.close()
+            self.cameras = None

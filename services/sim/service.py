@@ -97,6 +97,7 @@ class SimService:
         self.slip_s = 0.0  # realtime: wall time given up by those restarts
         self.trajectories: dict[str, list] = {rid: [] for rid in sim.ids}
         self.final_published = False
+        self.camera_frames = 0
         s = ctx.session
         assert s is not None
         self.pub = {
@@ -138,6 +139,7 @@ class SimService:
             pub[(rid, "sonar")].put(wire.encode(rs.sonar))
         if rs.camera is not None:
             pub[(rid, "camera")].put(rs.camera.encode())
+            self.camera_frames += 1
         self.truth_pub[rid].put(wire.encode(rs.truth))
         t = rs.truth
         self.trajectories[rid].append((t_s, t.x_m, t.y_m, t.z_m, t.theta_rad))
@@ -253,6 +255,13 @@ class SimService:
             "bad_commands": self.ctx.bad_input.total,
             "ignored_commands": self.inbox.ignored,
             "final_tick_published": self.final_published,
+            "camera_frames": self.camera_frames,  # published, whoever rendered them
+            # Robots whose cameras a render helper drew, and helpers lost (their robots then
+            # rendered by the sim itself).
+            "render_helpers": {
+                "robots": [r for r in sim.ids if sim.render_pool and sim.render_pool.owns(r)],
+                "dropped": sim.render_pool.dropped if sim.render_pool else 0,
+            },
             "resolution": [self.cfg.width_px, self.cfg.height_px],
             "step_ms": summary_ms(sim.step_ms),
             "render_ms": summary_ms(sim.render_ms),
@@ -307,6 +316,12 @@ def main(argv: list[str] | None = None) -> int:
     seed = sc.seed if args.seed is None else args.seed
     ids = [r.id for r in sc.robots[:n]]
     sim = Simulation(sc, ids, cfg, seed)
+    if sim.render_pool is not None:
+        log.info(
+            "cameras: the sim renders %s, %d helper process(es) the rest in parallel",
+            ", ".join(sim.render_pool.local),
+            sim.render_pool.helpers,
+        )
     n_ticks = round(args.duration / cfg.dt_s) if args.duration > 0 else None
     with profiled("sim"), ServiceContext("sim", zcfg) as ctx:
         svc = SimService(ctx, sim, cfg, n_ticks, args.realtime, not args.no_wait)
