@@ -17,7 +17,8 @@ and a digest of truth and commands for checking that an optimisation changed no 
         [--json out/sim_speed.json]
 
 Numbers from a machine shared with other work are upper bounds of the cost: the JSON records
-the load average before each run.
+the load average before each run, and ``machine_ref_ms_before``, the thread CPU time of a fixed
+workload (machine_reference_ms): instances of this machine kind differ by 10-20 % and more.
 """
 
 from __future__ import annotations
@@ -146,6 +147,31 @@ class CpuSampler:
         }
 
 
+def machine_reference_ms(repeats: int = 9) -> float:
+    """Thread CPU milliseconds of a fixed single-threaded workload shaped like the system's
+    (ORB features on a textured 320x240 image, a little linear algebra, Python loops over
+    small records), median of ``repeats``: the same code takes 10-20 % longer on some
+    instances of this machine kind than on others, and a record says which kind it got."""
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 256, (240, 320), dtype=np.uint8), (5, 5), 1.5)
+    orb = cv2.ORB_create(nfeatures=150)
+    a = rng.standard_normal((60, 60))
+    times = []
+    for _ in range(repeats + 1):  # the first one warms caches and OpenCV up: not counted
+        t0 = time.thread_time()
+        for _ in range(8):
+            orb.detectAndCompute(img, None)
+        for _ in range(40):
+            a = np.linalg.inv(a @ a.T + 60 * np.eye(60))
+        rows = [{"x": i * 0.1, "y": -i * 0.2} for i in range(20000)]
+        sum(r["x"] * r["y"] for r in rows)
+        times.append((time.thread_time() - t0) * 1e3)
+    return round(float(np.median(times[1:])), 2)
+
+
 def _load_avg() -> float | None:
     try:
         return round(os.getloadavg()[0], 2)
@@ -164,6 +190,7 @@ def system_run(
     """One supervisor run; returns its record."""
     w, h = res
     load = _load_avg()
+    ref_ms = machine_reference_ms()
     with tempfile.TemporaryDirectory(prefix="nao-speed-") as tmp:
         out = (
             (keep / f"r{robots}_{w}x{h}_{'rt' if realtime else 'ls'}")
@@ -223,6 +250,7 @@ def system_run(
         "run_wall_s": round(run_wall, 2),
         "supervisor_exit": proc.returncode,
         "load_avg_1m_before": load,
+        "machine_ref_ms_before": ref_ms,
         "camera_hz": round(frames / max(robots * sim_s, 1e-9), 2),
         "lockstep_timeouts": st["lockstep_timeouts"],
         "agent_sensor_wait_timeouts": sum(a.get("sensor_wait_timeouts", 0) for a in agents),
@@ -299,7 +327,7 @@ def _fmt(v: float | None, spec: str = ".1f") -> str:
 def print_table(rows: list[dict]) -> None:
     print(
         f"{'robots':>6} {'res':>8} {'mode':>8} {'RTF':>6} {'wall s':>7} {'step':>6} {'render':>7} "
-        f"{'publish':>7} {'wait':>6} {'t/outs':>6} {'cam Hz':>6} {'jit p50/p99/max ms':>19} {'cores':>5} {'load':>5}"
+        f"{'publish':>7} {'wait':>6} {'t/outs':>6} {'cam Hz':>6} {'jit p50/p99/max ms':>19} {'cores':>5} {'load':>5} {'ref ms':>6}"
     )
     for r in rows:
         j = r.get("tick_start_error_ms")
@@ -309,7 +337,8 @@ def print_table(rows: list[dict]) -> None:
             f"{r['step_ms']['mean']:>6.2f} {r['render_ms']['mean']:>7.2f} "
             f"{_fmt((r.get('publish_ms') or {}).get('mean'), '.2f'):>7} {_fmt((r.get('wait_ms') or {}).get('mean')):>6} "
             f"{r.get('lockstep_timeouts', 0):>6} {_fmt(r.get('camera_hz')):>6} {jit:>19} "
-            f"{_fmt(r.get('cores_total'), '.2f'):>5} {_fmt(r.get('load_avg_1m_before'), '.1f'):>5}"
+            f"{_fmt(r.get('cores_total'), '.2f'):>5} {_fmt(r.get('load_avg_1m_before'), '.1f'):>5} "
+            f"{_fmt(r.get('machine_ref_ms_before')):>6}"
         )
     for r in rows:
         if r.get("cpu_ms_per_sim_s"):
