@@ -408,15 +408,21 @@ class Explorer:
                 self.waypoints = patrol_waypoints(
                     pg, reachable, cfg.patrol_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
                 )
-            for _ in range(len(self.waypoints)):
-                wp = self.waypoints[self.patrol_index % len(self.waypoints)]
+            # The next waypoint that is reachable and not where the robot already stands. A
+            # robot boxed in at its only reachable waypoint (keep-out zones around it) used to
+            # reach it again on every tick, re-plan at 20 Hz and count a patrol lap each time;
+            # now it stands and scans until the next plan.
+            n = len(self.waypoints)
+            for j in range(n):
+                wp = self.waypoints[(self.patrol_index + j) % n]
                 cell = pg.cell(*wp)
-                if np.isfinite(dist[cell]):
+                if np.isfinite(dist[cell]) and math.dist(wp, pose[:2]) > cfg.waypoint_reach_m:
+                    for _ in range(j):
+                        self._next_waypoint()
                     goal_cell = cell
                     if self.goal is None or self.goal.xy != wp:
                         self.goal = _Goal(wp, "waypoint", t_s)
                     break
-                self._next_waypoint()
             else:
                 self.goal = None
         if goal_cell is not None and self.goal is not None:

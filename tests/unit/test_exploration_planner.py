@@ -138,3 +138,19 @@ def test_compiled_wavefront_matches_the_python_dijkstra():
         for goal in np.argwhere(reached)[:: max(1, int(reached.sum()) // 5)]:
             path = extract_path(parent, cost.shape, tuple(goal))
             assert path[0] == start and path[-1] == tuple(goal)
+
+
+def test_a_robot_boxed_in_at_its_only_waypoint_stands_and_scans():
+    """All of the room but a pocket around the robot is blocked: its patrol has one waypoint,
+    where it stands. It must not 'reach' it again on every tick (a re-plan and a lap each)."""
+    g = _room_grid()
+    pocket = (g.xx - 2.0) ** 2 + (g.yy - 1.5) ** 2 < 0.6**2
+    g.logodds[g.room_mask(ROOM) & ~pocket] = 3.0
+    ex = Explorer(ExplorerConfig(), ROOM)
+    pose = (2.0, 1.5, 0.0)
+    for k in range(60):  # 3 s of 20 Hz ticks
+        ex.step(0.05 * k, pose, g)
+    assert ex.mode == "patrol" and len(ex.waypoints) == 1
+    assert math.dist(ex.waypoints[0], pose[:2]) <= ex.cfg.waypoint_reach_m
+    assert ex.plans <= 3  # the first and the periodic ones (replan_s = 1.5 s), not 60
+    assert ex.patrol_laps == 0 and ex.goal is None
