@@ -35,6 +35,10 @@ class SimConfig:
     max_wz_radps: float = 1.0  # |turn rate| limit
     command_timeout_s: float = 2.0  # lockstep: longest wait for the live agents' commands
     startup_wait_s: float = 30.0  # before tick 0: longest wait for every expected agent
+    # Lockstep: when every agent's liveliness token is gone at once (the router restarting,
+    # or this sim's own link to it lost), the longest wait for them to be back before the
+    # ticks go on without them (as they do for a single dead agent, whose robot stops).
+    reconnect_wait_s: float = 15.0
     truth_objects_period_s: float = 1.0  # truth objects are published this often (sim time)
     progress_period_s: float = 10.0  # a progress line on stdout every this many sim seconds
     collision_gap_s: float = (
@@ -88,6 +92,7 @@ class SimConfig:
         )
         check(self.command_timeout_s > 0, "command_timeout_s", "must be > 0")
         check(self.startup_wait_s >= 0, "startup_wait_s", "must be >= 0")
+        check(self.reconnect_wait_s >= 0, "reconnect_wait_s", "must be >= 0")
         check(self.truth_objects_period_s > 0, "truth_objects_period_s", "must be > 0")
         check(self.progress_period_s > 0, "progress_period_s", "must be > 0")
         check(self.collision_gap_s >= 0, "collision_gap_s", "must be >= 0")

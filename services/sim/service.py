@@ -98,6 +98,8 @@ class SimService:
         self.trajectories: dict[str, list] = {rid: [] for rid in sim.ids}
         self.final_published = False
         self.camera_frames = 0
+        self._outage = False  # lockstep: every agent vanished and we waited once already
+        self.reconnect_waits = 0
         s = ctx.session
         assert s is not None
         self.pub = {
@@ -172,6 +174,8 @@ class SimService:
                     sorted(set(sim.ids) - self.inbox.alive()),
                     cfg.startup_wait_s,
                 )
+        # Nobody came at all: not an outage to wait out again at tick 0.
+        self._outage = self.wait_agents and not self.inbox.alive()
         progress_every = max(1, round(cfg.progress_period_s / cfg.dt_s))
         self.wall_start = anchor = time.monotonic()  # realtime: tick k's slot is anchor + k * dt
         while True:
@@ -188,6 +192,8 @@ class SimService:
                     self.overruns += 1
                     self.slip_s += err
             final = stop.is_set() or (self.n_ticks is not None and k >= self.n_ticks)
+            if not self.realtime and self.wait_agents and not final:
+                self._wait_reconnect()
             self.publish(final)
             t1 = time.perf_counter()
             self.publish_ms.append((t1 - t0) * 1e3)
@@ -225,6 +231,30 @@ class SimService:
             self.tick_ms.append((time.perf_counter() - t0) * 1e3)
         self.wall_s = time.monotonic() - self.wall_start
 
+    def _wait_reconnect(self) -> None:
+        """Every agent gone at once: wait for them to come back, once per outage, so that
+        a router restart does not let the lockstep run on with nobody to answer."""
+        if self.inbox.alive():
+            self._outage = False
+            return
+        if self._outage:
+            return  # waited already: they are really gone, the ticks go on
+        self._outage = True
+        self.reconnect_waits += 1
+        cfg, k = self.cfg, self.sim.tick
+        log.warning(
+            "tick %d: no agent alive, waiting up to %.0f s for them", k, cfg.reconnect_wait_s
+        )
+        t0 = time.monotonic()
+        back = self.inbox.wait_alive(cfg.reconnect_wait_s, self.ctx.stop_event)
+        log.log(
+            logging.INFO if back else logging.WARNING,
+            "tick %d: %s after %.1f s",
+            k,
+            "every agent is back" if back else f"going on with {sorted(self.inbox.alive())}",
+            time.monotonic() - t0,
+        )
+
     def _progress(self) -> None:
         sim = self.sim
         poses = ", ".join(
@@ -256,6 +286,7 @@ class SimService:
             "ignored_commands": self.inbox.ignored,
             "final_tick_published": self.final_published,
             "camera_frames": self.camera_frames,  # published, whoever rendered them
+            "reconnect_waits": self.reconnect_waits,  # outages with every agent gone at once
             # Robots whose cameras a render helper drew, and helpers lost (their robots then
             # rendered by the sim itself).
             "render_helpers": {

@@ -252,9 +252,12 @@ def test_sigkill_router_process_is_restarted_and_everything_reconnects(run_facto
     m = _complete(run)
     assert m["run"]["restarts"]["router"] == 1
     assert all(n == 0 for k, n in m["run"]["restarts"].items() if k != "router")
-    # Agents kept answering ticks after the restart: more than the 6 s before the kill plus
-    # 5 s after it. (While the router is down every liveliness token is gone, so the sim runs
-    # those ticks without waiting for anyone: how many depends on the reconnection time.)
+    # While the router is down every liveliness token is gone: the sim waits for the agents
+    # to be back instead of running the lockstep on with nobody to answer, so they answer
+    # nearly every tick of the run (those in flight at the kill aside).
+    sim = run.json("sim_stats.json")
+    assert sim["reconnect_waits"] == 1, sim["reconnect_waits"]
+    assert "every agent is back" in run.read("logs/sim.log")
     for rid in ("nao1", "nao2"):
         stats = run.json(f"agent_{rid}_stats.json")
-        assert stats["ticks"] >= (6.0 + 5.0) / 0.05, stats
+        assert stats["ticks"] >= 0.9 * DURATION_S / 0.05, stats

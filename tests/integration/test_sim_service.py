@@ -147,6 +147,46 @@ def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router, tmp_path):
     assert stats["lockstep_timeouts"] == 20 and stats["ticks"] == 21
 
 
+def test_every_agent_gone_at_once_is_waited_for_once_then_the_run_goes_on(router, tmp_path):
+    """Both liveliness tokens vanish together (what a router restart looks like from here):
+    the lockstep waits reconnect_wait_s for them, once, and then runs on without them."""
+    port, _ = router
+    cfg = tmp_path / "sim.toml"
+    cfg.write_text("[sim]\nreconnect_wait_s = 1.0\n")
+    out = tmp_path / "gone"
+    with open_client(port) as c:
+        a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
+        proc = start_sim(
+            port,
+            "--duration",
+            "2",
+            "--config",
+            str(cfg),
+            "--resolution",
+            "160x120",
+            "--out-dir",
+            str(out),
+        )
+        try:
+            with a1.cv:
+                assert a1.cv.wait_for(lambda: len(a1.clocks) >= 10, 60)
+            for a in (a1, a2):
+                a.answering.clear()
+                a.token.undeclare()
+            assert a1.final.wait(60)  # the run still reaches its end
+            proc.wait(30)
+        finally:
+            stop(proc)
+            for a in (a1, a2):  # their tokens are gone already: the rest of close()
+                for sub in a.subs:
+                    sub.undeclare()
+                a.pub.undeclare()
+    assert proc.returncode == 0
+    stats = json.loads((out / "sim_stats.json").read_text())
+    assert stats["ticks"] == 41 and stats["reconnect_waits"] == 1
+    assert stats["wall_time_s"] >= 1.0  # the one wait
+
+
 def test_sigterm_stops_cleanly_and_writes_outputs(router, tmp_path):
     port, _ = router
     out = tmp_path / "term"
