@@ -13,7 +13,7 @@ import pytest
 
 from benchmarks.sim_speed import CpuSampler, machine_reference_ms, parse_resolution
 
-RUN = "/tmp/nao-speed-x/run"
+RUN = "runs/nao-speed-x"  # a run folder; the sampler matches it in command lines
 
 
 def test_service_names_from_command_lines(tmp_path):
