@@ -145,8 +145,16 @@ class FakeAgent:
                 self.pub.put(b'{"schema": "nao-home/cmd", "v": 1, "robot_id": 5}')
             self.pub.put(self.command(tick.tick).encode())
 
+    def vanish(self) -> None:
+        """Stop answering and drop the liveliness token, as a dead or cut-off agent does."""
+        self.answering.clear()
+        if self.token is not None:
+            self.token.undeclare()
+            self.token = None
+
     def close(self) -> None:
-        self.token.undeclare()
+        if self.token is not None:
+            self.token.undeclare()
         for s in self.subs:
             s.undeclare()
         self.pub.undeclare()

@@ -50,6 +50,23 @@ class Recorder:
             self.clock.append(ClockTick.decode(s.payload.to_bytes()))
 
 
+def _start_configured(port, tmp_path, config: str, out, duration: str):
+    """The sim at 160x120 with a [sim] config file written from ``config``."""
+    cfg = tmp_path / "sim.toml"
+    cfg.write_text(f"[sim]\n{config}\n")
+    return start_sim(
+        port,
+        "--duration",
+        duration,
+        "--config",
+        str(cfg),
+        "--resolution",
+        "160x120",
+        "--out-dir",
+        str(out),
+    )
+
+
 def _run(port, tmp_path, name, *extra, malformed_at=None, duration="3"):
     out = tmp_path / name
     with open_client(port) as c:
@@ -118,23 +135,11 @@ def test_same_seed_same_truth(router, tmp_path):
 
 def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router, tmp_path):
     port, _ = router
-    cfg = tmp_path / "sim.toml"
-    cfg.write_text("[sim]\ncommand_timeout_s = 0.1\n")
     out = tmp_path / "frozen"
     with open_client(port) as c:
         a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
         a2.answering.clear()  # alive token, but never answers (like a SIGSTOPped process)
-        proc = start_sim(
-            port,
-            "--duration",
-            "1",
-            "--config",
-            str(cfg),
-            "--resolution",
-            "160x120",
-            "--out-dir",
-            str(out),
-        )
+        proc = _start_configured(port, tmp_path, "command_timeout_s = 0.1", out, "1")
         try:
             assert a1.final.wait(60)
             proc.wait(30)
@@ -151,36 +156,21 @@ def test_every_agent_gone_at_once_is_waited_for_once_then_the_run_goes_on(router
     """Both liveliness tokens vanish together (what a router restart looks like from here):
     the lockstep waits reconnect_wait_s for them, once, and then runs on without them."""
     port, _ = router
-    cfg = tmp_path / "sim.toml"
-    cfg.write_text("[sim]\nreconnect_wait_s = 1.0\n")
     out = tmp_path / "gone"
     with open_client(port) as c:
         a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
-        proc = start_sim(
-            port,
-            "--duration",
-            "2",
-            "--config",
-            str(cfg),
-            "--resolution",
-            "160x120",
-            "--out-dir",
-            str(out),
-        )
+        proc = _start_configured(port, tmp_path, "reconnect_wait_s = 1.0", out, "2")
         try:
             with a1.cv:
                 assert a1.cv.wait_for(lambda: len(a1.clocks) >= 10, 60)
-            for a in (a1, a2):
-                a.answering.clear()
-                a.token.undeclare()
+            a1.vanish()
+            a2.vanish()
             assert a1.final.wait(60)  # the run still reaches its end
             proc.wait(30)
         finally:
             stop(proc)
-            for a in (a1, a2):  # their tokens are gone already: the rest of close()
-                for sub in a.subs:
-                    sub.undeclare()
-                a.pub.undeclare()
+            a1.close()
+            a2.close()
     assert proc.returncode == 0
     stats = json.loads((out / "sim_stats.json").read_text())
     assert stats["ticks"] == 41 and stats["reconnect_waits"] == 1
