@@ -1,9 +1,8 @@
 """A faster path for :func:`shared.codec.from_dict` and ``JsonMessage.decode``, same results.
 
 The reference codec walks each value with ``typing.get_origin`` and builds a field path
-string for every list item, also when nothing is wrong: in the viewer ~0.3 s of thread CPU
-per 20 sim seconds (a 1000-point feature map ~7 ms, an IMU batch ~90 us); this path takes
-about half of that (2-3x faster on large messages). Here each dataclass gets a
+string for every list item, also when nothing is wrong; this path is 2-3x faster on large
+messages (measurements: docs/experiments-viewer.md). Here each dataclass gets a
 checker compiled once from its type hints, with the same rules (bool is not int, floats
 finite, no unknown fields, required fields present, ``__post_init__`` run). It never builds
 an error itself: whenever anything does not fit, the input goes to the reference decoder,

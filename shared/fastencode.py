@@ -2,8 +2,8 @@
 ``shared.codec.to_dict`` (a ``dataclasses.is_dataclass`` call per value).
 
 Why: agents encode a command and a pose every tick and their feature map (thousands of points)
-every second; the sim encodes ~5 small messages per robot and tick. With the reference
-encoder that was ~10 % of an agent's CPU. Field names are looked up once per class; lists of
+every second; the sim encodes ~5 small messages per robot and tick (measurements:
+docs/experiments-robot_agent.md). Field names are looked up once per class; lists of
 plain scalars go to ``json`` as they are (tuples and lists give the same JSON array); anything
 that is not a plain scalar, list, tuple or dataclass (a dict, a numpy scalar) goes through
 ``to_dict`` itself, so the output is always the reference's.

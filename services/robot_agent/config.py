@@ -35,8 +35,8 @@ class AgentConfig:
     # Niceness of the agent's session scheduler group when it leads its session (as under
     # the supervisor; shared.priority), 0 for none. The sim renders every robot's camera in
     # turn on the lockstep's path while the agents that have their frame already work: at
-    # 5 the sim goes first. 8 robots at 160x120, 3 alternating pairs of 20 sim-s: RTF
-    # 0.705 -> 0.740 (+5 %, every pair faster). The viewer's group is at 15, below it.
+    # 5 the sim goes first. The viewer's group is at 15, below it. Measurements:
+    # docs/experiments-robot_agent.md.
     session_nice: int = 5
     motion: MotionConfig = field(default_factory=MotionConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)

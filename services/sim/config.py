@@ -49,14 +49,11 @@ class SimConfig:
     # Mesa llvmpipe's rasterizer threads (LP_NUM_THREADS) unless the environment sets them;
     # -1 leaves Mesa's default (one per core). 0 rasterizes in the sim's own thread: a camera
     # image is too small to pay for the hand-off to worker threads, and on 2 cores those
-    # threads compete with the agents. Same pixels; engine alone at 320x240, 2 robots:
-    # render 2.5 -> 2.0 ms, sim CPU 3.9 -> 2.7 ms a tick (benchmarks/sim_speed.py --engine).
+    # threads compete with the agents. Same pixels. Measurements: docs/experiments-sim.md.
     render_threads: int = 0
     # Helper processes that render a share of the robots' cameras while the sim renders the
     # rest (services.sim.render_pool; same pixels); 0: the sim renders every camera itself.
-    # Only with 2 or more robots. Whole system, alternating pairs, 1 against 0: 2 robots at
-    # 320x240 +8-12 % RTF (3 of 3 pairs), 4 robots +5-13 % (2 of 2); 8 robots at 160x120,
-    # where the agents already fill both cores during the renders, -6 and +12 % (2 pairs).
+    # Only with 2 or more robots. Measurements: docs/experiments-sim.md.
     render_helpers: int = 1
     gait: GaitParams = field(default_factory=GaitParams)  # walking oscillation the IMU sees
     sonar: SonarParams = field(default_factory=SonarParams)  # sonar cone and noise

@@ -1,6 +1,6 @@
 """Fast JSON encoding of the sim's messages (IMU, odometry, sonar, truth, clock): the same
 bytes as ``msg.encode()``, from :mod:`shared.fastencode` (the generic recursive ``to_dict``
-cost ~3 ms of an 8-robot tick in the profile).
+was a visible part of an 8-robot tick; measurements: docs/experiments-sim.md).
 """
 
 from __future__ import annotations

@@ -3,10 +3,10 @@ system at once in the viewer, instead of after its default 1 s purge delay.
 
 Imported for its effect, before ``rerun``: mimalloc reads ``MIMALLOC_PURGE_DELAY`` when the
 library loads. Why: with the file streamed without footer (``ViewerConfig.stream_footer``) the
-viewer's Python heap and glibc's heap are flat over a long run, but its RSS still grew ~0.6-0.8
-MB per sim-minute in a paced replay: pages mimalloc had freed yet kept, as Rerun's threads keep
-allocating every few milliseconds. With a purge delay of 0 the same replay is flat (0.04 MB per
-sim-minute), for no measurable CPU. An environment that sets the variable keeps its own value.
+viewer's Python heap and glibc's heap are flat over a long run, but its RSS still grew: pages
+mimalloc had freed yet kept, as Rerun's threads keep allocating every few milliseconds. With a
+purge delay of 0 it is flat, for no measurable CPU. An environment that sets the variable keeps
+its own value. Measurements: docs/experiments-viewer.md.
 """
 
 from __future__ import annotations

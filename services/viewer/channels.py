@@ -3,9 +3,8 @@
 Zenoh's receive threads push each sample into a Rust-side channel of its subscriber, without
 running Python: they never wait for the GIL. With a Python callback per sample they did, and
 the worker (niced, see ``lower_priority``) holding the GIL could stall them; the router then
-held back the sim's reliable publishers behind the viewer. A run measured the difference: the
-viewer subscribed to everything with callbacks that dropped each sample cost the sim 0.7 %,
-the same viewer doing its work ~10 %.
+held back the sim's reliable publishers behind the viewer (measurements:
+docs/experiments-viewer.md).
 
 Every ``batch_period_s`` the worker sweeps the channels in the order they were added (the
 clock's last, so a final tick is handled after what came before it in that sweep) and runs

@@ -99,10 +99,9 @@ class ViewerConfig:
     # ten below the agents' groups (AgentConfig.session_nice 5): a tenth of their weight.
     nice: int = 15
     # Zenoh's own threads (receive, transmit, ...) get ``nice`` too. Their copying of ~4.6 MB/s
-    # of camera frames at full priority cost the sim half the viewer's overhead: 6 interleaved
-    # triples of 40 sim-s gave 8.7 % with them at normal priority, 4.6 % niced, the same
-    # backlog (65-91 samples per sweep) and no lockstep timeouts. False keeps them at normal
-    # priority, for a machine so loaded that a niced socket reader would hold up the router.
+    # of camera frames at full priority cost the sim half the viewer's overhead
+    # (docs/experiments-viewer.md). False keeps them at normal priority, for a machine so
+    # loaded that a niced socket reader would hold up the router.
     nice_zenoh_threads: bool = True
     # Longest wait for the recording to reach the file when stopping.
     flush_timeout_s: float = 10.0

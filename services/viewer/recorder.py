@@ -6,9 +6,10 @@ it logs; per-robot buffers (trajectory segments, IMU/sonar columns) sit under on
 Wall time is Rerun's own ``log_time`` timeline (when the viewer logged a row); the columns
 sent with ``send_columns`` carry it explicitly.
 
-Camera frames are JPEG-encoded with OpenCV (~0.3 ms; Rerun's ``Image.compress`` took ~20 ms
-here), Laplacian edge images are computed from the frame with the agent's own pure function
-and stored as PNG (binary images compress ~20x); both are sent as columns, ten rows a call.
+Camera frames are JPEG-encoded with OpenCV (much faster here than Rerun's ``Image.compress``),
+Laplacian edge images are computed from the frame with the agent's own pure function and
+stored as PNG; both are sent as columns, ten rows a call. Measurements:
+docs/experiments-viewer.md.
 """
 
 from __future__ import annotations

@@ -3,8 +3,8 @@ a complete one.
 
 ``rerun rrd optimize --continue-on-error`` reads what can be read and writes a complete file;
 the rerun CLI ships inside rerun-sdk, so it is run as ``python -m rerun`` of this interpreter.
-``optimize_rrd`` merges the many small chunks a live recording writes (each ~2 KB of
-headers) into few large ones: ~15-40 % smaller, and faster to open.
+``optimize_rrd`` merges the many small chunks a live recording writes (each with its own
+headers) into few large ones: smaller, and faster to open (docs/experiments-viewer.md).
 """
 
 from __future__ import annotations

@@ -35,17 +35,15 @@ from .sonar_map import EDGE, PERP, SonarMap, SonarUpdateConfig
 class FeatureSlamConfig:
     """How camera features enter the EKF."""
 
-    # Sightings fed to the EKF per camera frame (bounds the per-frame cost; 6 of 12 kept the
-    # accuracy in replayed sim runs at a quarter of the cost).
+    # Sightings fed to the EKF per camera frame (bounds the per-frame cost).
     max_per_frame: int = 6
     # Landmarks kept in the state (bounds the O(n^2) update).
     max_landmarks: int = 40
     # Feature-map sightings a point needs before the EKF uses it (perception's confirmation).
     min_point_sightings: int = 2
-    # Range std: constant part and the part growing with range^2 (camera pitch error).
-    # Measured spread of a point's sightings (slam_sim.py --replay --noise, 400 s trace):
-    # 0.034 m at 1.1 m, 0.058 m at 2-2.9 m; 0.03 r^2 (0.15 m at 2 m) made the filter
-    # under-confident. Kept above the spread: a point's own bias is not in it.
+    # Range std: constant part and the part growing with range^2 (camera pitch error), kept
+    # above the measured spread of a point's sightings, since a point's own bias is not in
+    # it (docs/experiments-robot_agent.md).
     range_std_m: float = 0.03
     range_std_per_m2: float = 0.012
     # Bearing std of a floor point (pixel noise, head yaw error).
@@ -66,16 +64,15 @@ class FeatureSlamConfig:
     # estimated as a state instead of white noise, which under-covers a correlated error).
     lateral_noise_frac: float = 0.05
     # Per-step fractions shrink with the step size: a rate-invariant random walk per sqrt(m)
-    # walked and per sqrt(rad) turned on top (the sim's slip is white per step: 0.01 was
-    # 8x its variance per metre and the filter under-confident; NEES on replays).
+    # walked and per sqrt(rad) turned on top (the sim's slip is white per step).
     trans_std_per_sqrt_m: float = 0.002
     rot_std_per_sqrt_rad: float = 0.002
     rot_per_m_rad: float = 0.005
     heading_drift_std_rad_per_m: float = 0.025
     # Inertial unit yaw: white noise (sim: 0.002 rad) around theta + b, with the offset b
     # drifting (sim: ~3e-4 rad/s, random walk 5e-4 rad/sqrt(s)); a drifting offset fused as an
-    # absolute yaw at 20 Hz made the filter overconfident in heading. With the sonar the
-    # sim's own values keep the heading NEES near 1 per component (0.003 / 7e-4: 0.3-0.6).
+    # absolute yaw at 20 Hz made the filter overconfident in heading. The defaults are the
+    # sim's own values (docs/experiments-robot_agent.md).
     imu_yaw_white_std_rad: float = 0.002
     imu_yaw_drift_std_radps: float = 5e-4
     imu_yaw_walk_rad_per_sqrt_s: float = 5e-4

@@ -6,8 +6,8 @@ consecutive frames, reports it gone. Per frame and known hazard:
 
 - *in view*: its floor point projects inside the image, ``border_px`` away from every edge
   (the detector drops blobs cut by the bottom border), in front of the camera, within the
-  class's reliable detection range (measured: plates are found up to ~2.9 m, bottles and
-  fire to ~3.8 m, so the limits stay below) and beyond ``min_range_m``;
+  class's reliable detection range (the limits stay below the measured ranges:
+  docs/experiments-robot_agent.md) and beyond ``min_range_m``;
 - *not hidden*: the sight line (camera to hazard, minus the object's own radius) crosses no
   planned wall and no planned furniture footprint grown by ``occluder_margin_m`` (the plan
   is what the agent knows; a moved piece may stand a little off), and no sonar echo in the

@@ -53,9 +53,8 @@ class PerceptionConfig:
     fire_weight_entropy: float = 0.15
     fire_weight_flicker: float = 0.15
     fire_min_score: float = 0.55  # decision threshold on the weighted score (0..1)
-    # Texture statistics need pixels: smaller red blobs are skipped. A red cushion piece of 97 px
-    # (split by a table leg, 4 m away) scored 0.85 in a rendered view; whole blobs of the
-    # cushion at 4 m have 300-380 px (scores 0.24-0.29) and the fire at 4 m 400-450 px.
+    # Texture statistics need pixels: smaller red blobs are skipped (a 97 px piece of the red
+    # cushion scored as fire; the fire at 4 m is 400-450 px; docs/experiments-robot_agent.md).
     fire_min_area_px: int = 200
     flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
     # --- shape analysis -----------------------------------------------------------------------
@@ -73,10 +72,8 @@ class PerceptionConfig:
     )
     # --- locating on the floor ----------------------------------------------------------------
     pixel_sigma_px: float = 2.0  # contact-point noise (blob edges, mask threshold)
-    # Gait pitch oscillation the head angles do not report. 0.02 (its amplitude) gave located
-    # objects a NEES of 0.93, median 0.37 (chi2(2): 2.0 and 1.39, so the variance was ~2x too
-    # large); 0.01 with the roll below gives 1.4, median 0.69, 96 % under the 95 % quantile
-    # (benchmarks/registry_replay.py, default home, 2 robots, 90 s).
+    # Gait pitch oscillation the head angles do not report: half its amplitude (0.02 made the
+    # located objects' NEES ~2x too small; docs/experiments-robot_agent.md).
     head_pitch_sigma_rad: float = 0.01
     head_yaw_sigma_rad: float = 0.01  # head yaw encoder and gait sway
     # Body roll (gait sway) rotates the image about its centre; not reported by the encoders.
