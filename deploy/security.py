@@ -5,9 +5,10 @@ run (files readable by the owner only). The router's access control denies by de
 allows each user exactly its own keys, built from :mod:`shared.keys`:
 
 - the sim alone publishes sensors, the clock and ground truth; it reads the commands;
-- an agent publishes only ``home/robot/<id>/{cmd,pose,map,log,alert}``, reads only its own
-  sensors, the clock, the merged hazards, its acknowledgements and the other robots' pose
-  estimates (to mask their bodies out of its detections), never ``home/truth/**``;
+- an agent publishes only ``home/robot/<id>/{cmd,pose,map,grid,detections,log,alert}``,
+  reads only its own sensors, the clock, the merged hazards, its acknowledgements and the
+  other robots' pose estimates (to mask their bodies out of its detections), never
+  ``home/truth/**``;
 - the registry alone publishes ``home/hazards/**`` and the acknowledgements;
 - the viewer and the operator only read; the supervisor (when the router is a process of
   its own) reads the clock and the liveliness tokens.

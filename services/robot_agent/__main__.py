@@ -2,7 +2,9 @@
 
 Zenoh callbacks only decode and enqueue; one main thread runs the :class:`AgentCore`, so
 the algorithms never see concurrency. The agent subscribes to its own sensors, the clock,
-the registry's merged hazards and its alert acknowledgements — never to ``home/truth/**``.
+the registry's merged hazards, its alert acknowledgements and the other robots' pose
+estimates — never to ``home/truth/**``. Keys, rates, the pipeline and the config:
+services/robot_agent/README.md.
 """
 
 from __future__ import annotations
