@@ -5,8 +5,13 @@ No Zenoh here: alerts in, hazards out, so gating and lifecycle are testable on s
 Model. A *track* is one robot's running estimate of one object, named by
 ``(robot_id, alert_id)``; its latest alert (highest ``seq``) is its whole contribution, so a
 re-published track replaces what it said before instead of counting twice. A hazard is a set of
-tracks. Its position is the information-form (inverse-covariance weighted) fusion of its
-tracks' latest positions; its observation count is the sum of their ``observations``.
+tracks. Its position is the fusion of its tracks' latest positions as independent Gaussian
+estimates, recomputed from them at each change (a track's new alert must replace its old one,
+so it cannot be a running filter): filterpy's Kalman measurement update (H = I) folds them in,
+the first as the prior; equal to the information-form (inverse-covariance weighted) mean to
+~1e-14 m. Its observation count is the sum of their ``observations``. filterpy costs ~20 us
+more per alert than plain-float 2x2 algebra with 2 tracks per hazard (thread CPU), inside the
+200 us of the 5000 alerts/s target; the gate, run against every hazard, keeps plain floats.
 
 Gating. A new track joins the nearest hazard of the same type whose squared Mahalanobis
 distance, with the sum of both covariances plus a small floor, is within ``gate_chi2``; else
@@ -37,15 +42,19 @@ import math
 from dataclasses import dataclass, fields, replace
 from typing import Literal
 
+import numpy as np
+from filterpy.kalman import update as kf_update
+
 from shared.codec import check
 from shared.messages import Alert, Hazard
 
 Outcome = Literal["new", "updated", "duplicate", "ignored"]
 Mat2 = tuple[float, float, float, float]  # row-major 2x2 (a, b, c, d)
+_H = np.eye(2)  # an alert measures the hazard's position itself
 
 
-# 2x2 algebra in plain floats: ~20x faster than numpy on matrices this small, and the
-# registry does it for every alert.
+# 2x2 algebra in plain floats for the gate: ~20x faster than numpy on matrices this small,
+# and the registry gates every new track against every hazard of its type.
 def _inv2(m: Mat2) -> Mat2:
     a, b, c, d = m
     det = a * d - b * c
@@ -280,6 +289,16 @@ class HazardFusion:
         )
         return hid
 
+    def _fuse(self, alerts: list[Alert]) -> tuple[np.ndarray, np.ndarray]:
+        """Fused position (2,) and covariance (2, 2) of independent track estimates."""
+        first = alerts[0]
+        xy = np.array([first.x_m, first.y_m])
+        P = np.array(self._floor(first.cov)).reshape(2, 2)
+        for a in alerts[1:]:
+            z = np.array([a.x_m, a.y_m])
+            xy, P = kf_update(xy, P, z, np.array(self._floor(a.cov)).reshape(2, 2), _H)
+        return xy, P
+
     def _refresh(self, entry: _Entry, alert: Alert | None, reopen: bool = False) -> None:
         """Recompute the fused estimate of ``entry`` from its tracks; bump its revision."""
         h = entry.f
@@ -287,19 +306,13 @@ class HazardFusion:
         if not alerts:  # its only track left: nothing supports it any more
             entry.update(state="cleared", info="retracted: its track changed type")
             return
-        info: Mat2 = (0.0, 0.0, 0.0, 0.0)
-        vx = vy = 0.0
+        xy, P = self._fuse(alerts)
+        sym = 0.5 * float(P[0, 1] + P[1, 0])  # exactly symmetric on the wire
+        cov = [float(P[0, 0]), sym, sym, float(P[1, 1])]
+        x, y = float(xy[0]), float(xy[1])
         miss = 1.0
         for a in alerts:
-            w = _inv2(self._floor(a.cov))  # information matrix of this track
-            info = _add2(info, w)
-            vx += w[0] * a.x_m + w[1] * a.y_m
-            vy += w[2] * a.x_m + w[3] * a.y_m
             miss *= 1.0 - a.confidence
-        ca, cb, cc, cd = _inv2(info)
-        sym = 0.5 * (cb + cc)  # exactly symmetric on the wire
-        cov = [ca, sym, sym, cd]
-        x, y = ca * vx + cb * vy, cc * vx + cd * vy
         robots = sorted({a.robot_id for a in alerts})
         obs = sum(a.observations for a in alerts)
         state = h["state"]

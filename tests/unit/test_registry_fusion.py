@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -222,3 +224,20 @@ def test_gone_alert_fields_are_validated():
         gone("r1", "bad id!", since=1.0, t=2.0)
     a = gone("r1", "fire-1", since=1.0, t=2.0)
     assert Alert.decode(a.encode()) == a
+
+
+def test_fused_position_is_the_information_form_mean_with_correlated_covariances():
+    # filterpy's Kalman update folds the tracks in; the result is the information form's.
+    covs = [[0.02, 0.006, 0.006, 0.01], [0.005, -0.002, -0.002, 0.03], [0.04, 0.0, 0.0, 0.04]]
+    xys = [(1.0, 2.0), (1.05, 1.97), (0.98, 2.06)]
+    f = HazardFusion(FusionParams(gate_chi2=100.0))
+    for k, ((x, y), c) in enumerate(zip(xys, covs, strict=True)):
+        f.ingest(replace(alert(f"r{k}", x=x, y=y), cov=c))
+    [h] = f.hazards()
+    floor = FusionParams().cov_floor_m2 * np.eye(2)
+    ws = [np.linalg.inv(np.reshape(c, (2, 2)) + floor) for c in covs]
+    P = np.linalg.inv(sum(ws))
+    xy = P @ sum(w @ np.array(z) for w, z in zip(ws, xys, strict=True))
+    assert np.allclose([h.x_m, h.y_m], xy, rtol=0, atol=1e-12)
+    assert np.allclose(cov_matrix(h.cov), P, rtol=0, atol=1e-12)
+    assert h.cov[1] == h.cov[2]
