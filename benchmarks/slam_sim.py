@@ -18,7 +18,9 @@ the environment every agent estimator writes its inputs to DIR; then
     python benchmarks/slam_sim.py --analyse RUN --replay DIR [--set max_per_frame=6 ...]
 
 feeds them to a fresh AgentEstimator (FeatureSlamConfig fields overridden by ``--set``) and
-reports ATE of its 1 Hz history, NEES and ms/frame; ``--noise`` also prints the feature
+reports ATE of its 1 Hz history, NEES and ms/frame, next to the pose-only filterpy EKF
+(estimator.pose_ekf: odometry and inertial yaw, no map) on the same inputs as a second
+baseline after dead reckoning; ``--noise`` also prints the feature
 sightings' range/bearing error against range (world points from truth, by point id), the
 data behind the range-noise model. ``--sonar`` fuses the traced sonar readings against the
 run's plan (scenario.toml in RUN; without it the replay ignores them, as the filter did
@@ -180,6 +182,42 @@ def replay(trace: list, overrides: dict, sonar_map=None):
     return est
 
 
+def replay_pose_ekf(trace: list, overrides: dict) -> np.ndarray:
+    """The pose-only filterpy EKF (estimator.pose_ekf.PoseEkf: odometry, the inertial yaw as
+    an absolute heading, no map) over the same trace: the baseline that shows what the map
+    (features, sonar) adds. History rows as AgentEstimator's, sampled at the same frame times."""
+    from services.robot_agent.estimator.pose_ekf import EkfConfig, PoseEkf
+
+    ekf_ov = {k.partition(".")[2]: v for k, v in overrides.items() if k.startswith("ekf.")}
+    _, x, y, th, std = trace[0]
+    if "pose_std" in overrides:
+        std = [float(v) for v in overrides["pose_std"].split(",")]
+    ekf = PoseEkf(_typed(EkfConfig, ekf_ov), x, y, th, pose_std=tuple(std))
+    hist, next_t = [], -1.0
+    for rec in trace[1:]:
+        if rec[0] == "odom":
+            ekf.predict_odometry(rec[1], rec[2], rec[3], dt_s=rec[4] or 0.0)
+        elif rec[0] == "yaw":
+            ekf.update_yaw(rec[1], rec[2])
+        elif rec[0] == "feat" and rec[1] >= next_t:
+            next_t = rec[1] + 1.0
+            P = ekf.cov
+            cov = (P[0, 0], P[0, 1], P[1, 1], P[0, 2], P[1, 2], P[2, 2])
+            hist.append([round(rec[1], 3), *ekf.pose, *cov])
+    return np.asarray(hist, float).reshape(-1, 10)
+
+
+def _ate(hist: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """RMSE and max of the position error of history rows against the nearest truth sample."""
+    err = []
+    for h in hist:
+        k = int(np.argmin(np.abs(truth[:, 0] - h[0])))
+        err.append(math.hypot(h[1] - truth[k, 1], h[2] - truth[k, 2]))
+    if not err:
+        return float("nan"), float("nan")
+    return float(np.sqrt(np.mean(np.square(err)))), float(np.max(err))
+
+
 def sonar_noise(trace: list, truth: np.ndarray, sonar_map) -> dict:
     """Each sonar reading against the plan's prediction from the true pose (the data behind
     the sonar noise model and gating): per case (perp/edge/vertex) and range bin the robust
@@ -306,15 +344,15 @@ def replay_all(
         rep = est.report()
         hist = np.asarray(rep["history"], float)
         avg, n, (lo, hi) = nees(hist, truth)
-        err = []
-        for h in hist:
-            k = int(np.argmin(np.abs(truth[:, 0] - h[0])))
-            err.append(math.hypot(h[1] - truth[k, 1], h[2] - truth[k, 2]))
+        ate, max_err = _ate(hist, truth)
         steps = np.hypot(np.diff(truth[:, 1]), np.diff(truth[:, 2]))
+        base = replay_pose_ekf(trace, overrides)
+        b_ate, b_max = _ate(base, truth)
+        b_avg, _, b_bounds = nees(base, truth)
         row = {
-            "ate_rmse_m": float(np.sqrt(np.mean(np.square(err)))) if err else float("nan"),
-            "max_error_m": float(np.max(err)) if err else float("nan"),
-            "distance_m": float(np.sum(steps[truth[1:, 0] <= hist[-1, 0]])) if err else 0.0,
+            "ate_rmse_m": ate,
+            "max_error_m": max_err,
+            "distance_m": float(np.sum(steps[truth[1:, 0] <= hist[-1, 0]])) if len(hist) else 0.0,
             "nees_avg": avg,
             "nees_samples": n,
             "nees_95_bounds": [lo, hi],
@@ -324,6 +362,12 @@ def replay_all(
             "sonar": rep.get("sonar"),
             "frames": rep["frames"],
             "calibration": rep["calibration"],
+            "pose_ekf": {
+                "ate_rmse_m": b_ate,
+                "max_error_m": b_max,
+                "nees_avg": b_avg,
+                "nees_95_bounds": list(b_bounds),
+            },
         }
         if noise:
             row["feature_noise"] = feature_noise(trace, truth)
@@ -380,6 +424,11 @@ def main(argv=None) -> int:
                 f"{r['nees_avg']:6.2f} {b[0]:6.2f}-{b[1]:<6.2f} "
                 f"{c['mean']:9.3f} {c['p95']:6.3f} {r['frame_cpu_ms']['mean']:6.3f} "
                 f"{r['landmarks']:4d}  " + " ".join(f"{v:.4f}" for v in r["calibration"])
+            )
+            pb = r["pose_ekf"]
+            print(
+                f"        pose-only filterpy EKF: ATE {pb['ate_rmse_m']:.3f} max "
+                f"{pb['max_error_m']:.3f} NEES {pb['nees_avg']:.2f}"
             )
             if args.sonar and r.get("sonar"):
                 print("        sonar " + " ".join(f"{k}={v}" for k, v in r["sonar"].items()))

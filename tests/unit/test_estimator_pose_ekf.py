@@ -88,3 +88,30 @@ def test_config_validation():
         EkfConfig(yaw_meas_std_rad=0.0)
     with pytest.raises(DecodeError):
         EkfConfig(trans_noise_frac=-1.0)
+
+
+def test_pose_only_baseline_replays_a_trace_at_the_frame_history_times():
+    """benchmarks/slam_sim.py --replay runs PoseEkf on the agent's traced inputs."""
+    from benchmarks.slam_sim import replay_pose_ekf
+
+    trace = [["init", 1.0, 2.0, 0.0, [0.02, 0.02, 0.01]]]
+    pose, truth = (1.0, 2.0, 0.0), {}
+    for k in range(60):  # 3 s at 20 Hz: walk and turn, yaw from the truth, a frame every 0.1 s
+        t = round(0.05 * (k + 1), 3)
+        trace.append(["odom", 0.01, 0.0, 0.01, 0.0, t])
+        pose = compose_odometry(*pose, 0.01, 0.0, 0.01)
+        trace.append(["yaw", pose[2], 0.02])
+        if k % 2 == 1:
+            trace.append(["feat", t, []])
+            truth[t] = pose
+    hist = replay_pose_ekf(trace, {})
+    assert hist.shape == (3, 10)
+    assert np.allclose(hist[:, 0], [0.1, 1.1, 2.1])
+    # Noise-free inputs: the filter follows the motion model exactly.
+    assert np.allclose(hist[:, 1:4], [truth[t] for t in (0.1, 1.1, 2.1)], atol=1e-9)
+    P = hist[-1]
+    cov = np.array([[P[4], P[5], P[7]], [P[5], P[6], P[8]], [P[7], P[8], P[9]]])
+    assert _spd(cov)
+    # Overrides of the pose EKF's config reach it (more heading noise per turn: more variance).
+    loose = replay_pose_ekf(trace, {"ekf.rot_noise_frac": "0.5"})
+    assert loose[-1, 9] > P[9]

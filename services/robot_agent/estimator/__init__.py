@@ -1,7 +1,8 @@
 """State estimation for the robot agent: pure numpy code, no zenoh, rerun or mujoco.
 
 - :class:`PoseEkf` / :class:`EkfConfig`: pose EKF (filterpy based) fusing odometry, inertial
-  yaw and range-bearing sightings of known landmarks.
+  yaw and range-bearing sightings of known landmarks; the pose-only baseline of
+  ``benchmarks/slam_sim.py --replay``. The agent runs ``agent.AgentEstimator`` (EKF-SLAM).
 """
 
 from .geometry import compose_odometry, wrap_angle

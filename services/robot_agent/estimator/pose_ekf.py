@@ -6,6 +6,12 @@ symmetrisation after every step so the covariance stays symmetric positive defin
 
 Inputs: odometry increments in the robot frame, an absolute world yaw (the agent passes the
 inertial unit's yaw plus its start offset), and range-bearing sightings of known landmarks.
+
+The agent runs :class:`~.agent.AgentEstimator` (EKF-SLAM); this filter is its pose-only
+baseline on the agent's traced inputs (``benchmarks/slam_sim.py --replay``; default home, 60 s,
+2 robots: ATE 0.014-0.028 m and NEES 33-40, over-confident as it takes the drifting inertial
+yaw as absolute, vs the agent's 0.006-0.010 m, NEES 2.5-3.1, and dead reckoning's 0.85-0.93 m).
+:class:`EkfConfig` is shared: its noise fractions and floors also feed AgentEstimator.
 """
 
 from __future__ import annotations
