@@ -9,9 +9,9 @@ tracks. Its position is the fusion of its tracks' latest positions as independen
 estimates, recomputed from them at each change (a track's new alert must replace its old one,
 so it cannot be a running filter): filterpy's Kalman measurement update (H = I) folds them in,
 the first as the prior; equal to the information-form (inverse-covariance weighted) mean to
-~1e-14 m. Its observation count is the sum of their ``observations``. filterpy costs ~20 us
-more per alert than plain-float 2x2 algebra with 2 tracks per hazard (thread CPU), inside the
-200 us of the 5000 alerts/s target; the gate, run against every hazard, keeps plain floats.
+~1e-14 m. Its observation count is the sum of their ``observations``. filterpy costs 20-30 us
+more per alert than plain-float 2x2 algebra with 2 tracks per hazard (~100 us with 5; thread
+CPU), inside the 200 us of the 5000 alerts/s target; the gate, run per hazard, keeps floats.
 
 Gating. A new track joins the nearest hazard of the same type whose squared Mahalanobis
 distance, with the sum of both covariances plus a small floor, is within ``gate_chi2``; else

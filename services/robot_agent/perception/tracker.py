@@ -25,6 +25,10 @@ produced, once per object. Afterwards it is re-published (seq + 1) with growing 
 at most every ``track_republish_s`` while new evidence arrives. red_object and toy tracks
 never produce TrackEvents: red objects only print their console line, toys are kept for
 placement validation (:meth:`HazardTracker.tracks`).
+
+Not filterpy: its Kalman update would give x and S^-1 (independent frames) but G still needs
+each W_i^-1, so it only adds cost (46-77 vs 36-39 us thread CPU per frame update, and 1e-15 m
+differences that the in-process digest would see).
 """
 
 from __future__ import annotations
