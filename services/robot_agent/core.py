@@ -8,37 +8,43 @@ messages and publishes what it returns; tests drive it directly with synthetic m
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
+from services.robot_agent import safety
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import compose_odometry
 from services.robot_agent.estimator.agent import AgentEstimator
 from services.robot_agent.estimator.sonar_map import SonarMap
 from services.robot_agent.exploration import Explorer
+from services.robot_agent.frame_pipeline import (
+    AbsenceStage,
+    Console,
+    FeatureStage,
+    FloorStage,
+    FrameContext,
+    FrameStages,
+    HazardStage,
+    ObstacleStage,
+    PlacementStage,
+    TeammateStage,
+    TrackStage,
+)
 from services.robot_agent.mapping import FloorObjects, OccupancyGrid
 from services.robot_agent.motion import MotionController
 from services.robot_agent.perception import (
     AbsenceMonitor,
+    Detection,
     FeatureExtractor,
     FeatureMap,
     HazardDetector,
     HazardTracker,
-    PlacementEvent,
     PlacementValidator,
-    SeenBox,
-    WatchedHazard,
-    console_level,
-    floor_boundary,
-    laplacian_edges,
-    locate_full,
 )
 from services.robot_agent.perception.obstacles import ObstacleDetector
 from services.robot_agent.perception.teammates import TeammateMask
 from shared.messages import (
-    HAZARD_TYPES,
     Alert,
     CameraFrame,
     ClockTick,
@@ -51,7 +57,7 @@ from shared.messages import (
     SonarReading,
     cov_list,
 )
-from shared.robot_model import NAO, Intrinsics
+from shared.robot_model import NAO
 from shared.scenario import Plan
 
 
@@ -114,7 +120,7 @@ class AgentCore:
         self.explorer = None
         self.room_name: str | None = None
         mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
-        if mine:
+        if mine and plan is not None:
             self.room_name = mine[0].room
             room = next(r for r in plan.rooms if r.name == mine[0].room)
             self.explorer = Explorer(cfg.explorer, room.bounds_m)
@@ -131,19 +137,31 @@ class AgentCore:
         self.tracker = HazardTracker(cfg.perception, robot_id)
         # The other robots' published poses: their coloured bodies are not hazards.
         self.teammates = TeammateMask(robot_id, cfg.teammates)
-        self.teammate_detections = 0
-        self._teammate_logged: dict[str, float] = {}
         self.features = FeatureExtractor()
         self.feature_map = FeatureMap()
         self.placement = PlacementValidator(plan) if plan is not None else None
-        self._placement_alerts = 0
-        # Toy track id -> [alert id, seq, last publication t_s, observations then, info].
-        self._misplaced: dict[int, list] = {}
         # Known hazards in view but not detected: "gone" reports (the registry's "cleared").
         self.absence = AbsenceMonitor(plan, cfg.absence)
-        self._gone_reports = 0
+        # The camera frame's stages over these components (frame_pipeline: the order there).
+        mates = TeammateStage(self.teammates)
+        self.stages = FrameStages(
+            teammates=mates,
+            hazards=HazardStage(self.detector, mates),
+            absence=AbsenceStage(robot_id, self.absence, self.teammates),
+            tracks=TrackStage(robot_id, self.tracker),
+            features=FeatureStage(self.features, self.feature_map),
+            floor=FloorStage(self.detector, self.grid),
+            obstacles=ObstacleStage(
+                self.obstacles, self.floor_objects, self.detector, self.teammates
+            ),
+            placement=None
+            if self.placement is None
+            else PlacementStage(
+                robot_id, self.placement, self.tracker, cfg.perception.track_republish_s
+            ),
+        )
         self.last_edges: np.ndarray | None = None
-        self.last_detections: list = []
+        self.last_detections: list[Detection] = []
         self.sync = TickSync()
         self.start_yaw_rad = start_yaw_rad
         self.dead_reckoning = (float(start_xy[0]), float(start_xy[1]), float(start_yaw_rad))
@@ -194,253 +212,48 @@ class AgentCore:
         self.sync.mark(msg.tick, "sonar")
 
     def on_camera(self, frame: CameraFrame) -> list[Alert]:
-        """One frame: hazards (Algorithm 2), features (Algorithm 1), Laplacian edges and the
-        placement checks against the plan. Returns the alerts to publish."""
+        """One frame through the stages of :mod:`services.robot_agent.frame_pipeline`, in
+        their order: hazards (Algorithm 2), absence, tracks, features (Algorithm 1), floor
+        edges, obstacles and the placement checks against the plan. Returns the alerts to
+        publish."""
         self.sync.mark(frame.tick, "camera")
         self.frames += 1
-        h, w = frame.image.shape[:2]
-        intr = Intrinsics.from_fovy(w, h, frame.fovy_deg)
-        pose = tuple(float(v) for v in self.ekf.pose)
-        yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
-        observations = []
-        seen = []
-        mates = self.teammates.boxes(frame.t_s, pose, yaw, pitch, intr)
-        self.last_detections = []
-        for det in self.detector.detect(frame.image, frame.t_s):
-            loc = locate_full(det, pose, yaw, pitch, intr, self.ekf.cov)
-            mate = self.teammates.explains(
-                det.bbox, None if loc is None else tuple(loc.xy), frame.t_s, mates
-            )
-            if mate is not None:
-                self._teammate_seen(mate, det.kind, frame.t_s)
-                continue
-            self.last_detections.append(det)
-            if loc is not None:
-                observations.append((det.kind, loc))  # split covariance: see the tracker
-            seen.append(SeenBox(det.kind, det.bbox, None if loc is None else tuple(loc.xy)))
-        self.floor_objects.observe(frame.t_s, [(k, loc.xy) for k, loc in observations])
-        alerts = self._gone_alerts(frame, pose, intr, seen)
-        events = self.tracker.update(frame.t_s, observations)
-        # The tracker's console holds every line of this update, the red-object one included.
-        for line in self.tracker.console:
-            self._pending_logs.append((console_level(line), line))
-            self._pending_info.append(line)
-        for ev in events:
-            if ev.hazard_type not in HAZARD_TYPES:
-                continue  # e.g. a red object that texture analysis says is not fire
-            if ev.retract:  # the registry clears the hazard this track fed
-                alerts.append(
-                    replace(
-                        self._alert(
-                            frame,
-                            ev.alert_id,
-                            ev.seq,
-                            ev.hazard_type,
-                            ev.xy,
-                            ev.cov,
-                            0.0,
-                            ev.observations,
-                            info=ev.console[0],
-                        ),
-                        status="gone",
-                    )
-                )
-                continue
-            alerts.append(
-                self._alert(
-                    frame,
-                    ev.alert_id,
-                    ev.seq,
-                    ev.hazard_type,
-                    ev.xy,
-                    ev.cov,
-                    ev.confidence,
-                    ev.observations,
-                )
-            )
-        gray = cv2.cvtColor(frame.image, cv2.COLOR_RGB2GRAY)
-        uv, desc = self.features.extract(gray)
-        if len(uv):
-            feats = self.feature_map.update(frame.t_s, uv, desc, pose, yaw, pitch, intr)
-            self._pending_info.extend(self.feature_map.console)
-            self.ekf.observe_features(frame.t_s, feats)
-        self.last_edges = laplacian_edges(gray)
-        self.last_boundary = floor_boundary(
-            self.last_edges, yaw, pitch, intr, image=frame.image, floor=self.detector.floor
-        )
-        if self.grid is not None:
-            self.grid.update_camera(pose, *self.last_boundary, frame.t_s)
+        st = self.stages
+        ctx = FrameContext.of(frame, self.ekf.pose, self.ekf.cov)
+        hazards = st.hazards.run(ctx)
+        self.last_detections = list(hazards.detections)
+        self._say(hazards.console)
+        self.floor_objects.observe(frame.t_s, hazards.sightings())
+        gone = st.absence.run(ctx, hazards.seen, self.known_hazards, self.sonar)
+        self._say(gone.console)
+        tracked = st.tracks.run(ctx, hazards.observations)
+        self._say(tracked.console)
+        alerts = [*gone.alerts, *tracked.alerts]
+        self._say(st.features.run(ctx, self.ekf))
+        floor = st.floor.run(ctx)
+        self.last_edges, self.last_boundary = floor.edges, floor.boundary
         if self.cfg.obstacles.enabled:
-            self._observe_obstacles(frame, pose, intr, mates, observations)
-        if self.placement is not None:
-            alerts += self._placement(frame, pose, intr)
+            self._say(st.obstacles.run(ctx, hazards, self.known_hazards))
+        if st.placement is not None:
+            placed = st.placement.run(ctx, floor.obstacles, self.ekf.cov)
+            self._say(placed.console)
+            alerts += placed.alerts
         return alerts
 
-    def _observe_obstacles(self, frame: CameraFrame, pose, intr: Intrinsics, mates, obs) -> None:
-        """Unplanned low obstacles of this frame (after floor_boundary learnt its floor colours)
-        become floor objects; hazard detections, known objects and teammates are excluded."""
-        known = [tuple(loc.xy) for _, loc in obs]
-        known += [(o.x_m, o.y_m) for o in self.floor_objects.objects() if o.kind != "obstacle"]
-        known += [(h.x_m, h.y_m) for h in self.known_hazards.values()]
-        boxes = [d.bbox for d in self.last_detections] + list(mates.values())
-        floor = self.detector.floor
-        yaw, pitch = frame.head_yaw_rad, frame.head_pitch_rad
-        blobs = self.obstacles.find(
-            frame.image, floor.lut, pose, yaw, pitch, intr, boxes, known, floor.rows_px
-        )
-        mate = self.teammates.explains
-        blobs = [b for b in blobs if mate(b.bbox, b.xy, frame.t_s, mates) is None]
-        found = self.obstacles.update(frame.t_s, blobs)
-        self.floor_objects.observe(frame.t_s, [("obstacle", xy) for xy in found])
-        for x, y in self.obstacles.new_obstacles:
-            line = f"Unplanned obstacle on the floor at ({x:.2f}, {y:.2f}): keeping clear of it"
-            self._pending_logs.append(("INFO", line))
-            self._pending_info.append(line)
+    def _say(self, console: Console) -> None:
+        """A stage's lines, for the next tick's console and data log."""
+        self._pending_logs.extend(console.logs)
+        self._pending_info.extend(console.info)
+
+    @property
+    def teammate_detections(self) -> int:
+        """Hazard detections a teammate's body explained, so far."""
+        return self.stages.teammates.detections
 
     def on_teammate_pose(self, msg: PoseEstimate) -> None:
         """Another robot's own pose estimate (home/robot/<id>/pose)."""
         c = msg.cov
         self.teammates.update(msg.robot_id, msg.t_s, msg.x_m, msg.y_m, [c[0], c[1], c[3], c[4]])
-
-    def _teammate_seen(self, mate: str, kind: str, t_s: float) -> None:
-        self.teammate_detections += 1
-        if t_s - self._teammate_logged.get(mate, -1e9) >= 30.0:  # a line, not one per frame
-            self._teammate_logged[mate] = t_s
-            line = f"Teammate {mate} in view: a {kind} detection on its body is not a hazard"
-            self._pending_logs.append(("INFO", line))
-            self._pending_info.append(line)
-
-    def _gone_alerts(self, frame: CameraFrame, pose, intr: Intrinsics, seen) -> list[Alert]:
-        """Known hazards in view and not detected for many frames: "gone" alerts."""
-        watched = [
-            WatchedHazard(h.hazard_id, h.hazard_type, (h.x_m, h.y_m), h.last_seen_t_s)
-            for h in self.known_hazards.values()
-        ]
-        reports = self.absence.update(
-            frame.t_s,
-            pose,
-            frame.head_yaw_rad,
-            frame.head_pitch_rad,
-            intr,
-            watched,
-            seen,
-            self.sonar,
-            occluders=list(self.teammates.discs(frame.t_s).values()),
-        )
-        alerts = []
-        for r in reports:
-            self._gone_reports += 1
-            hz = self.known_hazards[r.hazard_id]
-            line = (
-                f"{r.hazard_type.capitalize()} hazard {r.hazard_id} at ({r.xy[0]:.2f}, "
-                f"{r.xy[1]:.2f}) not seen in {r.missed_frames} frames: reported gone"
-            )
-            self._pending_logs.append(("INFO", line))
-            self._pending_info.append(line)
-            alerts.append(
-                Alert(
-                    robot_id=self.robot_id,
-                    alert_id=f"{self.robot_id}-g{self._gone_reports}",
-                    seq=0,
-                    tick=frame.tick,
-                    t_s=frame.t_s,
-                    hazard_type=r.hazard_type,
-                    x_m=float(r.xy[0]),
-                    y_m=float(r.xy[1]),
-                    cov=list(hz.cov),
-                    confidence=1.0,
-                    observations=r.missed_frames,
-                    status="gone",
-                    info=line,
-                    hazard_id=r.hazard_id,
-                    missed_since_t_s=r.missed_since_t_s,
-                )
-            )
-        return alerts
-
-    def _placement(self, frame: CameraFrame, pose, intr: Intrinsics) -> list[Alert]:
-        """Misplaced objects (tracked toys far from their planned place) and misaligned
-        furniture (obstacle outlines from the edge image fitted against the plan)."""
-        events: list[PlacementEvent] = []
-        alerts = []
-        for tr in self.tracker.tracks("toy", confirmed_only=True):
-            pub = self._misplaced.get(tr.track_id)
-            if pub is None:
-                ev = self.placement.check_object("toy", tr.xy)
-                if ev is not None:
-                    events.append(ev)
-                    self._placement_alerts += 1
-                    pub = [f"{self.robot_id}-p{self._placement_alerts}", -1, -math.inf, 0, ev.info]
-                    self._misplaced[tr.track_id] = pub
-            # Like a hazard track: re-published (seq + 1) with the track's fused position and
-            # covariance as evidence grows, at most every track_republish_s.
-            if (
-                pub is not None
-                and tr.observations > pub[3]
-                and (pub[1] < 0 or frame.t_s - pub[2] >= self.cfg.perception.track_republish_s)
-            ):
-                pub[1] += 1
-                pub[2], pub[3] = frame.t_s, tr.observations
-                alerts.append(
-                    self._alert(
-                        frame,
-                        pub[0],
-                        pub[1],
-                        "misplaced_object",
-                        tr.xy,
-                        tr.cov,
-                        0.7,
-                        tr.observations,
-                        info=pub[4],
-                    )
-                )
-        obst, _free = self.last_boundary
-        if len(obst):
-            x, y, th = pose
-            c, s = math.cos(th), math.sin(th)
-            world = np.column_stack(
-                [x + c * obst[:, 0] - s * obst[:, 1], y + s * obst[:, 0] + c * obst[:, 1]]
-            )
-            events += self.placement.add_obstacle_points(world)
-        for ev in events:
-            self._pending_logs.append((console_level(ev.console), ev.console))
-            self._pending_info.append(ev.info)
-            if ev.hazard_type == "misplaced_object":
-                continue  # its alert is the toy track's (above)
-            self._placement_alerts += 1
-            cov = np.diag([0.15**2, 0.15**2]) + self.ekf.cov[:2, :2]
-            alerts.append(
-                self._alert(
-                    frame,
-                    f"{self.robot_id}-p{self._placement_alerts}",
-                    0,
-                    ev.hazard_type,
-                    ev.xy,
-                    cov,
-                    0.7,
-                    1,
-                    info=ev.info,
-                )
-            )
-        return alerts
-
-    def _alert(
-        self, frame, alert_id, seq, hazard_type, xy, cov, confidence, observations, info=""
-    ) -> Alert:
-        return Alert(
-            robot_id=self.robot_id,
-            alert_id=alert_id,
-            seq=int(seq),
-            tick=frame.tick,
-            t_s=frame.t_s,
-            hazard_type=hazard_type,
-            x_m=float(xy[0]),
-            y_m=float(xy[1]),
-            cov=cov_list(cov),
-            confidence=float(confidence),
-            observations=int(observations),
-            info=info,
-        )
 
     def on_hazard(self, hz: Hazard) -> str | None:
         """A merged hazard from the registry (any robot's): keep it in the map, steer clear."""
@@ -459,69 +272,54 @@ class AgentCore:
     # --- control ------------------------------------------------------------------------------
     def _hazard_virtual_sonar(self) -> tuple[float | None, float | None]:
         """Known hazards inside the margin act as obstacles in the sonar cone they fall in."""
-        left, right = self.sonar
         x, y, th = (float(v) for v in self.ekf.pose)
-        obstacle = self.cfg.motion.obstacle_distance_m
-        for hz in self.known_hazards.values():
-            margin = (
-                self.cfg.fire_margin_m if hz.hazard_type == "fire" else 0.5 * self.cfg.fire_margin_m
-            )
-            if hz.hazard_type in ("misaligned_furniture", "misplaced_object"):
-                continue
-            dx, dy = hz.x_m - x, hz.y_m - y
-            d = math.hypot(dx, dy)
-            bearing = wrap(math.atan2(dy, dx) - th)
-            if d > margin + obstacle or abs(bearing) > math.radians(55):
-                continue
-            virtual = max(0.0, d - margin + obstacle)
-            if bearing >= 0:
-                left = virtual if left is None else min(left, virtual)
-            else:
-                right = virtual if right is None else min(right, virtual)
-        return left, right
+        return safety.hazard_virtual_sonar(
+            self.sonar,
+            (x, y, th),
+            self.known_hazards.values(),
+            self.cfg.motion.obstacle_distance_m,
+            self.cfg.fire_margin_m,
+        )
 
     def keep_out_discs(self) -> list[tuple[float, float, float]]:
         """(x, y, radius) zones the planner keeps the robot's centre out of: known hazards
         (fire with the fire margin) and this robot's own tracked floor objects, which the
         sonar (0.3 m up) cannot see."""
-        ecfg = self.explorer.cfg
-        discs = []
-        for hz in self.known_hazards.values():
-            if hz.hazard_type == "misaligned_furniture":
-                continue  # its position is the furniture's centre: the grid has the furniture
-            margin = self.cfg.fire_margin_m if hz.hazard_type == "fire" else ecfg.hazard_margin_m
-            discs.append((hz.x_m, hz.y_m, margin))
+        explorer = self.explorer
+        assert explorer is not None, "keep-out discs are the planner's (a plan's robot)"
         objs = self.floor_objects.objects(confirmed_only=True)
         if len(objs) != self._confirmed_objects:
             self._confirmed_objects = len(objs)
-            self.explorer.request_replan()  # a new object may be on the planned path
-        for o in objs:
-            margin = self.cfg.fire_margin_m if o.kind == "fire" else ecfg.object_margin_m
-            margin = max(margin, self.floor_objects.contact_radius_m(o) + 0.03)
-            discs.append((o.x_m, o.y_m, margin))
-        return discs
+            explorer.request_replan()  # a new object may be on the planned path
+        return safety.keep_out_discs(
+            self.known_hazards.values(),
+            [(o.kind, o.x_m, o.y_m, self.floor_objects.contact_radius_m(o)) for o in objs],
+            self.cfg.fire_margin_m,
+            explorer.cfg.hazard_margin_m,
+            explorer.cfg.object_margin_m,
+        )
 
-    def _object_virtual_sonar(self, left, right, driven: bool):
-        """Every located floor object (tentative ones too) as a virtual echo in the corridor
-        the body sweeps walking on, merged with the (real or hazard-virtual) readings."""
-        objs = [
-            (o.x_m, o.y_m, self.floor_objects.contact_radius_m(o))
-            for o in self.floor_objects.objects()
-        ]
-        # The tracker's fused positions too: either position being right must stop the walk.
-        fo = self.floor_objects.cfg
-        for tr in self.tracker.tracks(confirmed_only=True):
-            r = fo.red_radius_m if tr.kind in ("fire", "red_object") else fo.object_radius_m
-            objs.append(
-                (float(tr.xy[0]), float(tr.xy[1]), NAO.body_radius_m + r + fo.safety_margin_m)
-            )
+    def _object_virtual_sonar(
+        self, left: float | None, right: float | None, driven: bool
+    ) -> tuple[float | None, float | None]:
+        """Every located floor object (tentative ones too) and confirmed hazard track as a
+        virtual echo in the corridor the body sweeps walking on, merged with the (real or
+        hazard-virtual) readings."""
+        fo = self.floor_objects
+        objs = safety.object_discs(
+            [(o.x_m, o.y_m, fo.contact_radius_m(o)) for o in fo.objects()],
+            [
+                (tr.kind, float(tr.xy[0]), float(tr.xy[1]))
+                for tr in self.tracker.tracks(confirmed_only=True)
+            ],
+            fo.cfg,
+        )
         if not objs:
             return left, right
-        pose = tuple(float(v) for v in self.ekf.pose)
-        vl, vr = self.motion.object_ranges(pose, objs, driven)
-        left = vl if left is None else (left if vl is None else min(left, vl))
-        right = vr if right is None else (right if vr is None else min(right, vr))
-        return left, right
+        x, y, th = (float(v) for v in self.ekf.pose)
+        return safety.nearer_ranges(
+            (left, right), self.motion.object_ranges((x, y, th), objs, driven)
+        )
 
     def _plan_drive(self, t: float) -> tuple[float, float, float] | None:
         """The explorer's wanted (vx, wz, head yaw); the motion layer may override it."""
