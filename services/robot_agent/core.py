@@ -1,7 +1,9 @@
 """The agent's brain without transport: sensors in, command, pose, alerts and console lines out.
 
-:class:`AgentCore` owns the EKF, the perception pipeline, the hazard tracker, the motion
-controller and the knowledge of other robots' hazards. The service module feeds it decoded
+:class:`AgentCore` owns the EKF, the perception components, the hazard tracker, the motion
+controller and the knowledge of other robots' hazards, and wires them: a camera frame runs
+through the stages of :mod:`services.robot_agent.frame_pipeline`, the virtual sonar echoes and
+keep-out discs are :mod:`services.robot_agent.safety`'s. The service module feeds it decoded
 messages and publishes what it returns; tests drive it directly with synthetic messages.
 """
 

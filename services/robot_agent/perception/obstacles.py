@@ -47,6 +47,7 @@ those four robot runs nor in 90 s of the default home (2 robots). About 2-3 ms C
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -364,6 +365,207 @@ class RoomFloorColours:
         return self._luts.get(room, np.zeros(4096, bool))
 
 
+# --- the steps of ObstacleDetector.find (numbered as in the module docstring) --------------
+# find() runs the cheap tests first: the image-extent part of step 2 and the box part of
+# step 5 before any projection, then 2, 3 (surface), 1 (faint), 4, 3 (footprints), 5. A
+# dropped blob is counted under the first reason (FrameStats), so this order is kept.
+def band_room(
+    plan: PlanFootprints,
+    pose: tuple[float, float, float],
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    size: tuple[int, int],
+    band_rows_px: int,
+) -> tuple[bool, int | None]:
+    """Step 1's floor memory: (ok, room) of the floor the bottom band shows. The band's
+    corners must all be in one room (a band across a doorway mixes two floors: not ok)."""
+    h, w = size
+    rooms: set[int | None] = set()
+    for u, v in ((0.0, h), (w, h), (0.0, h - band_rows_px), (w, h - band_rows_px)):
+        q = floor_point(u, v, pose, head_yaw, head_pitch, intr)
+        rooms.add(None if q is None else plan.room_of(q))
+    if len(rooms) > 1 or None in rooms and plan.rooms:
+        return False, None
+    return True, rooms.pop()
+
+
+def image_row(depression_rad: float, head_pitch: float, intr: Intrinsics) -> float:
+    """Image row (centre column) of a ray this far below the horizontal."""
+    return intr.cy + intr.fy * math.tan(max(-1.5, min(depression_rad - head_pitch, 1.5)))
+
+
+def cut_rows(
+    cam_z: float, head_pitch: float, intr: Intrinsics, cfg: ObstacleConfig
+) -> tuple[float, int]:
+    """Step 2's reach in the image: ``v_far``, the row above which the floor (centre column:
+    the nearest along any row) is beyond the range even from the camera, which is at most a
+    head's length off the base; and ``v0``, the row a blob reaching it is taller than
+    ``max_height_m`` within the range: the mask is cut there (what touches the cut is tall)."""
+    reach = cfg.max_range_m + 0.15
+    v_far = image_row(math.atan2(cam_z, reach), head_pitch, intr)
+    v0 = max(0, int(image_row(math.atan2(cam_z - cfg.max_height_m, reach), head_pitch, intr)) - 2)
+    return v_far, v0
+
+
+@dataclass(frozen=True, eq=False)
+class NotFloor:
+    """Step 1 on the cut image: its coarse colours, the floor's colours grown by the margin,
+    and the connected components of the opened not-floor mask (cv2's n, labels, stats)."""
+
+    keys: np.ndarray
+    near_floor: np.ndarray
+    n: int
+    labels: np.ndarray
+    stats: np.ndarray
+
+
+def not_floor_blobs(
+    rgb_cut: np.ndarray, lut: np.ndarray, kernel: np.ndarray, colour_margin_levels: int
+) -> NotFloor:
+    """Step 1, *not floor*: pixels whose coarse colour is not among the floor's colours
+    (``lut``), opened (``kernel``) to drop grout lines and speckles, grouped into blobs."""
+    keys = colour_keys(rgb_cut)
+    mask = (~lut[keys]).astype(np.uint8)
+    near_floor = grow_colours(lut, colour_margin_levels)
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+    n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    return NotFloor(keys, near_floor, n, labels, st)
+
+
+def faint(blob_keys: np.ndarray, near_floor: np.ndarray, min_strong_frac: float) -> bool:
+    """Step 1, strongly not floor: fewer than ``min_strong_frac`` of the blob's pixels beyond
+    the floor's colours grown by the margin (an inset, the far floor's shading)."""
+    return bool((~near_floor[blob_keys]).mean() < min_strong_frac)
+
+
+def contact_in_image(top_in_cut: int, bottom: int, h: int, v_far: float) -> str | None:
+    """Step 2 in the image (why not, or None): its floor contact is below the image ("cut"),
+    it goes up out of the image or the cut ("tall"), its bottom is beyond the range."""
+    if bottom >= h:
+        return "cut"
+    if top_in_cut <= 0:
+        return "tall"
+    if bottom < v_far:
+        return "range"
+    return None
+
+
+@dataclass(frozen=True, eq=False)
+class Contact:
+    """Step 2's measure of a blob: where it meets the floor, its height and width there."""
+
+    px: tuple[float, float]  # (u, v): the bottom edge of its lowest pixel row
+    xy: np.ndarray  # that point on the floor, world frame
+    height_m: float  # the blob's top above the floor at the contact's distance
+    width_m: float  # its width on the floor at that distance
+
+
+def low_and_compact(
+    sub: np.ndarray,
+    box: Box,
+    pose: tuple[float, float, float],
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    cam: np.ndarray,
+    cfg: ObstacleConfig,
+) -> Contact | str:
+    """Step 2, *low and compact* (or why not): the blob's lowest pixel projected onto the
+    floor (``sub``: its mask in ``box``; ``cam``: the camera's world position); the ray
+    through its top pixel, followed to the contact's distance, gives its height there."""
+    x, ya, bw, _ = box
+    rows = np.nonzero(sub.any(axis=1))[0]
+    v_low = int(rows[-1])
+    us = np.nonzero(sub[max(0, v_low - 1) : v_low + 1].any(axis=0))[0]
+    u_c = x + 0.5 * (us[0] + us[-1]) + 0.5
+    v_c = ya + v_low + 1.0  # the bottom edge of the lowest pixel row
+    contact = floor_point(u_c, v_c, pose, head_yaw, head_pitch, intr)
+    if contact is None:
+        return "horizon"
+    dist = float(np.hypot(*(contact - cam[:2])))
+    if math.dist(contact, pose[:2]) > cfg.max_range_m:
+        return "range"
+    # Height of the blob's top at the contact's distance from the camera.
+    tops = np.nonzero(sub[int(rows[0])])[0]
+    o, d = pixel_ray_world(x + tops.mean() + 0.5, ya + rows[0], pose, head_yaw, head_pitch, intr)
+    height = float(o[2] + d[2] * dist / max(1e-9, float(np.hypot(d[0], d[1]))))
+    if height > cfg.max_height_m:
+        return "tall"
+    left = floor_point(x, v_c, pose, head_yaw, head_pitch, intr)
+    right = floor_point(x + bw, v_c, pose, head_yaw, head_pitch, intr)
+    width = float(np.hypot(*(right - left))) if left is not None and right is not None else math.inf
+    if width > cfg.max_width_m:
+        return "wide"
+    return Contact((u_c, v_c), contact, height, width)
+
+
+def on_planned_surface(
+    plan: PlanFootprints,
+    contact_px: tuple[float, float],
+    pose: tuple[float, float, float],
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    margin_m: float,
+) -> bool:
+    """Step 3, *not in the plan*, by the view: the ray to the contact passes through a
+    planned wall or piece of furniture: a mark on its face."""
+    o, d = pixel_ray_world(contact_px[0], contact_px[1] - 0.5, pose, head_yaw, head_pitch, intr)
+    return plan.ray_blocked(o, d, 0.98 * (o[2] / -d[2]), margin_m)
+
+
+def blob_colours(rgb: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
+    """(n, 3) mean colour of each connected component, in 16 levels per channel (from every
+    other row and column: a mean needs no more, at a quarter of the cost)."""
+    lab = labels[::2, ::2].ravel()
+    count = np.maximum(np.bincount(lab, minlength=n), 1)
+    flat = rgb[::2, ::2].reshape(-1, 3)
+    return (
+        np.stack([np.bincount(lab, flat[:, c], minlength=n) / count for c in range(3)], axis=1)
+        / 16.0
+    )
+
+
+def floor_pattern(
+    colours: np.ndarray, stats: np.ndarray, i: int, min_area_px: int, count: int
+) -> bool:
+    """Step 4, *not a pattern*: blob ``i`` has ``count`` others of its mean colour (within a
+    level, each of ``min_area_px`` and not touching the cut) in view."""
+    like = np.abs(colours[1:] - colours[i]).max(axis=1) <= 1.0
+    like &= (stats[1:, cv2.CC_STAT_AREA] >= min_area_px) & (stats[1:, 1] > 0)
+    return int(like.sum()) - 1 >= count
+
+
+def on_explained_box(box: Box, boxes: Sequence[Box]) -> bool:
+    """Step 5, *not someone else's*, in the image: on a hazard detection or a teammate."""
+    return any(_overlap(box, b) >= 0.3 for b in boxes)
+
+
+def hazard_coloured(
+    rgb: np.ndarray, box: Box, sub: np.ndarray, hsv_ranges: tuple, min_frac: float
+) -> bool:
+    """Step 5 by colour: ``min_frac`` of the blob's pixels in a hazard class's HSV ranges."""
+    x, ya, bw, bh = box
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgb[ya : ya + bh, x : x + bw]), cv2.COLOR_RGB2HSV)
+    return bool(_in_ranges(hsv, hsv_ranges)[sub].mean() >= min_frac)
+
+
+def object_centre(
+    contact: np.ndarray, pose: tuple[float, float, float], offset_m: float
+) -> np.ndarray:
+    """The object's centre: the contact pixel is its front edge, the centre is behind it."""
+    c = contact - pose[:2]
+    return contact + offset_m * c / max(1e-9, float(np.hypot(*c)))
+
+
+def near_explained_xy(
+    centre: np.ndarray, exclude_xy: Sequence[tuple[float, float]], near_m: float
+) -> bool:
+    """Step 5 on the floor: this near an object already located in this frame."""
+    return any(math.dist(centre, q) <= near_m for q in exclude_xy)
+
+
 class ObstacleDetector:
     """Per-frame blobs (:meth:`find`) and the confirmed obstacles of this frame (:meth:`update`)."""
 
@@ -403,8 +605,8 @@ class ObstacleDetector:
         head_yaw: float,
         head_pitch: float,
         intr: Intrinsics,
-        exclude_boxes: list[Box] = (),
-        exclude_xy: list[tuple[float, float]] = (),
+        exclude_boxes: Sequence[Box] = (),
+        exclude_xy: Sequence[tuple[float, float]] = (),
         band_rows_px: int = 24,
     ) -> list[ObstacleBlob]:
         """This frame's low, compact, unplanned not-floor blobs. ``exclude_boxes``: image boxes
@@ -413,147 +615,79 @@ class ObstacleDetector:
         bottom rows the floor's colours are learnt from (FloorColours.rows_px)."""
         cfg = self.cfg
         stats = self.stats = FrameStats()
-        pose = tuple(float(a) for a in pose)
+        x0, y0, th0 = (float(a) for a in pose)
+        p = (x0, y0, th0)
         h, w = rgb.shape[:2]
-        # The room whose floor the colours were learnt on: the band's corners must all be in
-        # one room (a band across a doorway mixes two floors: this frame says nothing).
-        rooms = set()
-        for u, v in ((0.0, h), (w, h), (0.0, h - band_rows_px), (w, h - band_rows_px)):
-            q = floor_point(u, v, pose, head_yaw, head_pitch, intr)
-            rooms.add(None if q is None else self.plan.room_of(q))
-        if len(rooms) > 1 or None in rooms and self.plan.rooms:
+        ok, room = band_room(self.plan, p, head_yaw, head_pitch, intr, (h, w), band_rows_px)
+        if not ok:
             stats.drop("mixed_floor")
             return []
-        room = rooms.pop()
-        self.rooms.update(rgb, room, pose, head_yaw, band_rows_px)
+        self.rooms.update(rgb, room, p, head_yaw, band_rows_px)
         if self.rooms.views(room) < cfg.warmup_views:
-            stats.drop("warmup")  # this room's floor is not known well enough yet
+            stats.drop("warmup")  # step 6: this room's floor is not known well enough yet
             return []
-        cam = pixel_ray_world(intr.cx, intr.cy, pose, head_yaw, head_pitch, intr)[0]
-        # The row above which the floor (centre column: the nearest along any row) is beyond
-        # the range even from the camera, which is at most a head's length off the base; and
-        # the row a blob reaching it is taller than max_height_m within the range: the mask
-        # is cut there (what touches the cut is tall).
-        reach = cfg.max_range_m + 0.15
-        v_far = self._row(math.atan2(cam[2], reach), head_pitch, intr)
-        v0 = max(
-            0, int(self._row(math.atan2(cam[2] - cfg.max_height_m, reach), head_pitch, intr)) - 2
-        )
+        cam = pixel_ray_world(intr.cx, intr.cy, p, head_yaw, head_pitch, intr)[0]
+        v_far, v0 = cut_rows(cam[2], head_pitch, intr, cfg)
         if v0 >= h - 1:
             return []
         lut = np.asarray(floor_lut, bool) | self.rooms.lut(room)
-        keys = colour_keys(rgb[v0:])
-        mask = (~lut[keys]).astype(np.uint8)
-        near_floor = grow_colours(lut, cfg.colour_margin_levels)
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, self._kernel)
-        n, labels, st, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        nf = not_floor_blobs(rgb[v0:], lut, self._kernel, cfg.colour_margin_levels)
         out: list[ObstacleBlob] = []
         colours = None  # mean colour (16 levels per channel) of every blob, when first needed
-        for i in range(1, n):
-            x, y, bw, bh, area = (int(v) for v in st[i])
+        for i in range(1, nf.n):
+            x, y, bw, bh, area = (int(v) for v in nf.stats[i])
             if area < cfg.min_area_px:
                 continue
             stats.blobs += 1
             ya = y + v0  # image row of the blob's top (y: in the cut mask)
             box = (x, ya, bw, bh)
-            if ya + bh >= h:
-                stats.drop("cut")  # its floor contact is below the image
-                continue
-            if y <= 0:
-                stats.drop("tall")  # goes up out of the image or the cut
-                continue
-            if ya + bh < v_far:
-                stats.drop("range")
-                continue
-            if any(_overlap(box, b) >= 0.3 for b in exclude_boxes):
-                stats.drop("excluded_box")
-                continue
-            sub = labels[y : y + bh, x : x + bw] == i
-            rows = np.nonzero(sub.any(axis=1))[0]
-            v_low = int(rows[-1])
-            us = np.nonzero(sub[max(0, v_low - 1) : v_low + 1].any(axis=0))[0]
-            u_c = x + 0.5 * (us[0] + us[-1]) + 0.5
-            v_c = ya + v_low + 1.0  # the bottom edge of the lowest pixel row
-            contact = floor_point(u_c, v_c, pose, head_yaw, head_pitch, intr)
-            if contact is None:
-                stats.drop("horizon")
-                continue
-            dist = float(np.hypot(*(contact - cam[:2])))
-            if math.dist(contact, pose[:2]) > cfg.max_range_m:
-                stats.drop("range")
-                continue
-            # Height of the blob's top at the contact's distance from the camera.
-            tops = np.nonzero(sub[int(rows[0])])[0]
-            o, d = pixel_ray_world(
-                x + tops.mean() + 0.5, ya + rows[0], pose, head_yaw, head_pitch, intr
-            )
-            height = float(o[2] + d[2] * dist / max(1e-9, float(np.hypot(d[0], d[1]))))
-            if height > cfg.max_height_m:
-                stats.drop("tall")
-                continue
-            left = floor_point(x, v_c, pose, head_yaw, head_pitch, intr)
-            right = floor_point(x + bw, v_c, pose, head_yaw, head_pitch, intr)
-            width = (
-                float(np.hypot(*(right - left)))
-                if left is not None and right is not None
-                else math.inf
-            )
-            if width > cfg.max_width_m:
-                stats.drop("wide")
-                continue
-            o, d = pixel_ray_world(u_c, v_c - 0.5, pose, head_yaw, head_pitch, intr)
-            if self.plan.ray_blocked(o, d, 0.98 * (o[2] / -d[2]), cfg.surface_margin_m):
-                stats.drop("plan_surface")  # a mark on a planned wall or piece's face
-                continue
-            if (~near_floor[keys[y : y + bh, x : x + bw][sub]]).mean() < cfg.min_strong_frac:
-                stats.drop("faint")  # nearly floor-coloured: an inset, the far floor's shading
-                continue
-            if colours is None:
-                colours = self._blob_colours(rgb[v0:], labels, n)
-            like = np.abs(colours[1:] - colours[i]).max(axis=1) <= 1.0
-            like &= (st[1:, cv2.CC_STAT_AREA] >= cfg.pattern_min_area_px) & (st[1:, 1] > 0)
-            if int(like.sum()) - 1 >= cfg.pattern_count:
-                stats.drop("pattern")  # one of several alike: a floor pattern not yet learnt
-                continue
-            why = self.plan.explains(contact, cfg.plan_margin_m, cfg.wall_plan_margin_m, room)
+            why = contact_in_image(y, ya + bh, h, v_far)
+            if why is None and on_explained_box(box, exclude_boxes):
+                why = "excluded_box"
             if why is not None:
                 stats.drop(why)
                 continue
-            hsv = cv2.cvtColor(
-                np.ascontiguousarray(rgb[ya : ya + bh, x : x + bw]), cv2.COLOR_RGB2HSV
-            )
-            if _in_ranges(hsv, self._hazard_hsv)[sub].mean() >= cfg.hazard_colour_frac:
+            sub = nf.labels[y : y + bh, x : x + bw] == i
+            low = low_and_compact(sub, box, p, head_yaw, head_pitch, intr, cam, cfg)
+            if isinstance(low, str):
+                stats.drop(low)
+                continue
+            if on_planned_surface(
+                self.plan, low.px, p, head_yaw, head_pitch, intr, cfg.surface_margin_m
+            ):
+                stats.drop("plan_surface")  # a mark on a planned wall or piece's face
+                continue
+            if faint(nf.keys[y : y + bh, x : x + bw][sub], nf.near_floor, cfg.min_strong_frac):
+                stats.drop("faint")  # nearly floor-coloured: an inset, the far floor's shading
+                continue
+            if colours is None:
+                colours = blob_colours(rgb[v0:], nf.labels, nf.n)
+            if floor_pattern(colours, nf.stats, i, cfg.pattern_min_area_px, cfg.pattern_count):
+                stats.drop("pattern")  # one of several alike: a floor pattern not yet learnt
+                continue
+            why = self.plan.explains(low.xy, cfg.plan_margin_m, cfg.wall_plan_margin_m, room)
+            if why is not None:
+                stats.drop(why)
+                continue
+            if hazard_coloured(rgb, box, sub, self._hazard_hsv, cfg.hazard_colour_frac):
                 stats.drop("hazard_colour")
                 continue
-            c = contact - pose[:2]
-            centre = contact + cfg.centre_offset_m * c / max(1e-9, float(np.hypot(*c)))
-            if any(math.dist(centre, q) <= cfg.hazard_near_m for q in exclude_xy):
+            centre = object_centre(low.xy, p, cfg.centre_offset_m)
+            if near_explained_xy(centre, exclude_xy, cfg.hazard_near_m):
                 stats.drop("excluded_xy")
                 continue
             out.append(
                 ObstacleBlob(
-                    box, (u_c, v_c), (float(centre[0]), float(centre[1])), height, width, area
+                    box,
+                    low.px,
+                    (float(centre[0]), float(centre[1])),
+                    low.height_m,
+                    low.width_m,
+                    area,
                 )
             )
         self.last_blobs = out
         return out
-
-    @staticmethod
-    def _blob_colours(rgb: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
-        """(n, 3) mean colour of each connected component, in 16 levels per channel (from
-        every other row and column: a mean needs no more, at a quarter of the cost)."""
-        lab = labels[::2, ::2].ravel()
-        count = np.maximum(np.bincount(lab, minlength=n), 1)
-        flat = rgb[::2, ::2].reshape(-1, 3)
-        return (
-            np.stack([np.bincount(lab, flat[:, c], minlength=n) / count for c in range(3)], axis=1)
-            / 16.0
-        )
-
-    @staticmethod
-    def _row(depression_rad: float, head_pitch: float, intr: Intrinsics) -> float:
-        """Image row (centre column) of a ray this far below the horizontal."""
-        return intr.cy + intr.fy * math.tan(max(-1.5, min(depression_rad - head_pitch, 1.5)))
 
     def update(self, t_s: float, blobs: list[ObstacleBlob]) -> list[tuple[float, float]]:
         """Fold one frame's blobs into the candidates; the floor positions of the confirmed
