@@ -1,0 +1,186 @@
+"""The camera frame's stages (frame_pipeline) and the safety geometry (safety) in isolation,
+on synthetic inputs: alerts from tracker events (a retraction as "gone"), the misplaced toy's
+republish cadence, the teammate line's cadence, virtual sonar and keep-out discs."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.robot_agent import safety
+from services.robot_agent.frame_pipeline import (
+    Console,
+    FrameContext,
+    MisplacedPublication,
+    PlacementStage,
+    TeammateStage,
+    make_alert,
+    robot_to_world,
+    track_alert,
+)
+from services.robot_agent.mapping.objects import FloorObjectsConfig
+from services.robot_agent.perception import PlacementEvent, Track, TrackEvent
+from services.robot_agent.perception.teammates import TeammateMask
+from shared.messages import CameraFrame, Hazard
+from shared.robot_model import NAO
+
+
+def camera_frame(tick: int, t_s: float) -> CameraFrame:
+    img = np.zeros((24, 32, 3), np.uint8)
+    return CameraFrame("nao1", tick, t_s, 0.0, 0.38, NAO.fovy_deg(32, 24), (0.05, 0.0, 0.52), img)
+
+
+def event(kind="fire", seq=0, retract=False, console=()):
+    return TrackEvent(
+        alert_id="nao1-3",
+        seq=seq,
+        hazard_type=kind,
+        xy=(1.5, 2.5),
+        cov=np.diag([0.01, 0.02]),
+        confidence=0.8,
+        observations=6,
+        is_new=seq == 0,
+        console=console,
+        t_s=4.0,
+        retract=retract,
+    )
+
+
+# --- tracks -----------------------------------------------------------------------------
+def test_a_track_event_becomes_a_seen_alert_of_its_frame():
+    a = track_alert("nao1", camera_frame(80, 4.0), event(seq=2))
+    assert a is not None
+    assert (a.robot_id, a.alert_id, a.seq, a.tick, a.t_s) == ("nao1", "nao1-3", 2, 80, 4.0)
+    assert (a.hazard_type, a.x_m, a.y_m, a.status) == ("fire", 1.5, 2.5, "seen")
+    assert a.cov == [0.01, 0.0, 0.0, 0.02] and a.confidence == 0.8 and a.observations == 6
+
+
+def test_a_retraction_withdraws_the_alert_and_a_red_object_gives_none():
+    line = "Fire hazard nao1-3 withdrawn: texture analysis says red object"
+    a = track_alert("nao1", camera_frame(90, 4.5), event(seq=3, retract=True, console=(line,)))
+    assert a is not None
+    assert (a.alert_id, a.seq, a.status) == ("nao1-3", 3, "gone")
+    assert a.confidence == 0.0 and a.info == line
+    assert track_alert("nao1", camera_frame(90, 4.5), event(kind="red_object")) is None
+
+
+def test_make_alert_symmetrises_the_covariance():
+    a = make_alert(
+        "nao1",
+        camera_frame(1, 0.05),
+        "nao1-p1",
+        0,
+        "misplaced_object",
+        (1, 2),
+        np.array([[1.0, 0.2], [0.0, 1.0]]),
+        0.7,
+        1,
+        info="x",
+    )
+    assert a.cov == [1.0, 0.1, 0.1, 1.0] and a.info == "x"
+
+
+# --- placement --------------------------------------------------------------------------
+def test_misplaced_publication_waits_for_new_evidence_and_the_period():
+    pub = MisplacedPublication("nao1-p1", "toy far from its place")
+    assert pub.due(1.0, 3, 2.0)  # never published: now
+    assert pub.publish(1.0, 3) == 0
+    assert not pub.due(1.5, 3, 2.0)  # no new observation
+    assert not pub.due(2.5, 4, 2.0)  # new evidence, but within the period
+    assert pub.due(3.0, 4, 2.0)
+    assert pub.publish(3.0, 4) == 1 and (pub.last_t_s, pub.observations) == (3.0, 4)
+
+
+class FakeTracker:
+    def __init__(self, tracks):
+        self._tracks = tracks
+
+    def tracks(self, kind=None, confirmed_only=False):
+        return [t for t in self._tracks if kind is None or t.kind == kind]
+
+
+class FakeValidator:
+    """Every toy is misplaced (once checked); no furniture evidence."""
+
+    def __init__(self):
+        self.checked = 0
+
+    def check_object(self, kind, xy):
+        self.checked += 1
+        return PlacementEvent("misplaced_object", kind, tuple(xy), "toy misplaced", "WARNING: toy")
+
+    def add_obstacle_points(self, world):
+        return []
+
+
+def test_the_misplaced_toy_is_checked_once_and_republished_as_evidence_grows():
+    toy = Track(7, "toy", np.array([3.0, 1.0]), np.eye(2) * 0.01, 0.0, 0.0, {"toy": 3})
+    validator = FakeValidator()
+    stage = PlacementStage("nao1", validator, FakeTracker([toy]), republish_s=2.0)
+    none = np.zeros((0, 2))
+
+    def run(tick, t_s):
+        ctx = FrameContext.of(camera_frame(tick, t_s), np.zeros(3), np.eye(3) * 1e-4)
+        return stage.run(ctx, none, np.eye(3) * 1e-4)
+
+    first = run(20, 1.0)
+    assert [(a.alert_id, a.seq, a.info) for a in first.alerts] == [("nao1-p1", 0, "toy misplaced")]
+    assert first.console == Console((("WARNING", "WARNING: toy"),), ("toy misplaced",))
+    assert not run(30, 1.5).alerts  # no new evidence
+    toy.counts["toy"] = 5
+    assert not run(40, 2.0).alerts  # new evidence within the period
+    later = run(60, 3.0)
+    assert [(a.alert_id, a.seq, a.observations) for a in later.alerts] == [("nao1-p1", 1, 5)]
+    assert later.console == Console() and validator.checked == 1
+
+
+def test_robot_points_turn_into_the_world_frame():
+    pts = np.array([[1.0, 0.0], [0.0, 2.0]])
+    world = robot_to_world((1.0, 1.0, math.pi / 2), pts)
+    assert world == pytest.approx(np.array([[1.0, 2.0], [-1.0, 1.0]]))
+
+
+# --- teammates --------------------------------------------------------------------------
+def test_a_teammate_detection_is_counted_and_logged_every_30_s():
+    stage = TeammateStage(TeammateMask("nao1"))
+    assert stage.seen("nao2", "fire", 1.0) == [
+        ("INFO", "Teammate nao2 in view: a fire detection on its body is not a hazard")
+    ]
+    assert stage.seen("nao2", "fire", 20.0) == []
+    assert len(stage.seen("nao3", "plate", 20.0)) == 1
+    assert len(stage.seen("nao2", "fire", 31.0)) == 1
+    assert stage.detections == 4
+
+
+# --- safety -----------------------------------------------------------------------------
+def hazard(kind, x, y):
+    return Hazard(
+        f"{kind}-1", kind, "confirmed", x, y, [0.01, 0, 0, 0.01], 0.9, 3, ["nao1"], 0.0, 1.0
+    )
+
+
+def test_a_hazard_ahead_left_shortens_the_left_sonar_only():
+    fire = hazard("fire", 1.2, 0.3)  # 1.24 m away, 14 deg left
+    left, right = safety.hazard_virtual_sonar((None, 2.0), (0.0, 0.0, 0.0), [fire], 0.55, 1.0)
+    assert left == pytest.approx(math.hypot(1.2, 0.3) - 1.0 + 0.55) and right == 2.0
+    # Behind the robot, beyond the margin, or not in the way: no echo.
+    far = [hazard("fire", -1.0, 0.0), hazard("plate", 3.0, 0.0), hazard("misplaced_object", 0.5, 0)]
+    assert safety.hazard_virtual_sonar((None, None), (0, 0, 0), far, 0.55, 1.0) == (None, None)
+
+
+def test_keep_out_discs_use_each_kind_s_margin_and_never_less_than_contact():
+    hz = [hazard("fire", 1, 1), hazard("plate", 2, 2), hazard("misaligned_furniture", 3, 3)]
+    objs = [("fire", 4.0, 4.0, 0.3), ("obstacle", 5.0, 5.0, 0.4), ("bottle", 6.0, 6.0, 0.1)]
+    discs = safety.keep_out_discs(hz, objs, 1.0, 0.45, 0.25)
+    want = [(1, 1, 1.0), (2, 2, 0.45), (4, 4, 1.0), (5, 5, 0.43), (6, 6, 0.25)]
+    assert np.array(discs) == pytest.approx(np.array(want, float))
+
+
+def test_object_discs_and_the_nearer_ranges():
+    cfg = FloorObjectsConfig()
+    discs = safety.object_discs([(1.0, 1.0, 0.4)], [("fire", 2.0, 0.0), ("plate", 0.0, 2.0)], cfg)
+    r = NAO.body_radius_m + cfg.red_radius_m + cfg.safety_margin_m
+    assert discs[:2] == [(1.0, 1.0, 0.4), (2.0, 0.0, r)]
+    assert discs[2][2] == NAO.body_radius_m + cfg.object_radius_m + cfg.safety_margin_m
+    assert safety.nearer_ranges((None, 1.0), (0.5, None)) == (0.5, 1.0)
+    assert safety.nearer_ranges((0.4, 1.0), (0.5, 0.7)) == (0.4, 0.7)
