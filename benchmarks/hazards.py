@@ -4,7 +4,7 @@ position error of the registry's hazards against each scenario's ground truth.
 For each seed a home is generated (services.sim.generator.generate), written as TOML, and the
 whole system is run through the supervisor as a subprocess (router, registry, agents, sim;
 no viewer). The registry's final hazards (``hazards.json`` of the run folder) are scored with
-deploy.metrics.hazard_metrics (greedy nearest matching by type within 0.5 m).
+evaluation.metrics.hazard_metrics (greedy nearest matching by type within 0.5 m).
 
 Fire/red confusions (the paper's texture test, judged on the registry's output):
 * ``red_as_fire``: a registry fire hazard within 0.5 m of a red non-fire object (red_box)
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.metrics import HAZARD_MATCH_RADIUS_M, hazard_metrics
+from evaluation.metrics import HAZARD_MATCH_RADIUS_M, hazard_metrics
 from services.sim.generator import generate
 from shared.scenario import Scenario, load_scenario
 

@@ -14,7 +14,7 @@ import os
 import sys
 from pathlib import Path
 
-from services.robot_agent.estimator import mrclam
+from evaluation.mrclam import runner as mrclam
 
 
 def default_dataset() -> Path:

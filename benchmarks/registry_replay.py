@@ -7,7 +7,7 @@ It measures what the distributed run cannot see without reading ground truth ins
   (their alerts) and of the registry's final hazards, against the scenario's true object
   positions (2 degrees of freedom: a consistent estimate has mean NEES ~2 and ~95 % of the
   values below 5.99);
-- registry duplicates: ``deploy.metrics.hazard_metrics`` (two hazards within 0.5 m of one
+- registry duplicates: ``evaluation.metrics.hazard_metrics`` (two hazards within 0.5 m of one
   true object) and ``same_object_duplicates`` (hazards of one type whose nearest true object
   within 1.0 m is the same: also catches a second hazard that is 0.5-1.0 m off);
 - clears: hazards cleared by "gone" alerts, and among them those that are true hazards
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from deploy.metrics import hazard_metrics
+from evaluation.metrics import hazard_metrics
 from services.hazard_registry.fusion import HazardFusion
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore

@@ -42,7 +42,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from shared.evaluation import effective_samples, nees_bounds, nees_series
+from evaluation.trajectory import effective_samples, nees_bounds, nees_series
 
 
 def free_port() -> int:
@@ -60,7 +60,7 @@ def read_tum(path: Path) -> np.ndarray:
 
 def nees(history: np.ndarray, truth: np.ndarray) -> tuple[float, int, tuple[float, float]]:
     """Average NEES of (x, y, theta), sample count and the 95 % bounds of the average for the
-    series' effective number of independent samples (shared.evaluation.effective_samples)."""
+    series' effective number of independent samples (evaluation.trajectory.effective_samples)."""
     errs, covs = [], []
     for t, x, y, th, pxx, pxy, pyy, pxt, pyt, ptt in history:
         k = int(np.argmin(np.abs(truth[:, 0] - t)))

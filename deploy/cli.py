@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
 
         return gen_main(rest[1:])
     if cmd == "mrclam":
-        from services.robot_agent.estimator.mrclam import main as mrclam_main
+        from evaluation.mrclam.runner import main as mrclam_main
 
         return mrclam_main(rest)
     if cmd == "status":

@@ -10,7 +10,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from deploy import metrics as run_metrics
+from evaluation import metrics as run_metrics
 from shared.scenario import Scenario
 
 
@@ -54,7 +54,7 @@ def finish_run(sup, scenario: Scenario, ok: bool, wall_s: float) -> dict:
     }
     (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     try:
-        from services.viewer.report import make_report
+        from evaluation.report import make_report
 
         make_report(run_dir, scenario, metrics)
     except Exception as exc:  # noqa: BLE001 - a failed plot must not hide the metrics

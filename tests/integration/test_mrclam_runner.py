@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.robot_agent.estimator import mrclam
-from services.robot_agent.estimator.mrclam_data import load_dataset
+from evaluation.mrclam import runner as mrclam
+from evaluation.mrclam.data import load_dataset
 
 
 def _dataset() -> Path:
@@ -110,8 +110,8 @@ def test_cooperative_mode_uses_robot_sightings(tmp_path):
 
 
 def test_team_gtsam_runs_on_a_slice():
-    from services.robot_agent.estimator.gtsam_batch import gtsam_team
-    from services.robot_agent.estimator.mrclam_team import team_ekf_slam
+    from evaluation.mrclam.gtsam_batch import gtsam_team
+    from evaluation.mrclam.team import team_ekf_slam
 
     data = load_dataset(_dataset())
     logs = {n: mrclam.slice_log(log, 0.0, 60.0) for n, log in data.robots.items()}
@@ -130,7 +130,7 @@ def test_team_ekf_meets_the_issue_targets_on_dataset_6():
     # Issue 9, known correspondences, whole logs, no alignment: every robot <= 0.20 m,
     # mean <= 0.15 m, >= 100x faster than real time (the whole team's CPU time against
     # one log's duration). Measured: 0.121/0.138/0.150/0.176/0.142 m, ~250x.
-    from services.robot_agent.estimator.mrclam_team import team_ekf_slam
+    from evaluation.mrclam.team import team_ekf_slam
 
     data = load_dataset(_dataset())
     cfgs = {n: mrclam.mrclam_config(True) for n in data.robots}
@@ -147,7 +147,7 @@ def test_team_ekf_with_unknown_correspondences_on_dataset_6():
     # 0.157 m (mean 0.154), 13 landmarks for 15 (tight clusters); single-robot mean 1.33 m.
     from dataclasses import replace
 
-    from services.robot_agent.estimator.mrclam_team import team_ekf_slam
+    from evaluation.mrclam.team import team_ekf_slam
 
     data = load_dataset(_dataset())
     cfgs = {n: replace(mrclam.mrclam_config(False), **mrclam.TEAM_RANGE_MODEL) for n in data.robots}
@@ -191,7 +191,7 @@ def test_runner_refuses_a_bad_lag(capsys):
 def test_range_noise_grows_with_range():
     # Far sightings are noisier (Dataset 6: robust spread 0.03-0.07 m at 1-2 m, 0.1-0.3 m
     # at 3-9 m), so the runner's range std must grow with range.
-    from services.robot_agent.estimator.mrclam_runs import MrclamConfig, measurement_cov
+    from evaluation.mrclam.runs import MrclamConfig, measurement_cov
 
     cfg = MrclamConfig()
     near, far = measurement_cov(cfg, 1.0), measurement_cov(cfg, 6.0)
@@ -202,8 +202,8 @@ def test_range_noise_grows_with_range():
 def test_gtsam_optimum_does_not_depend_on_its_start():
     # Started from the EKF's trajectory and map instead of dead reckoning, LM must reach
     # the same cost (the GTSAM reference is the optimum of its cost, not a local minimum).
-    from services.robot_agent.estimator.gtsam_batch import gtsam_batch
-    from services.robot_agent.estimator.mrclam_runs import MrclamConfig, ekf_slam
+    from evaluation.mrclam.gtsam_batch import gtsam_batch
+    from evaluation.mrclam.runs import MrclamConfig, ekf_slam
 
     log = mrclam.slice_log(load_dataset(_dataset(), [1]).robots[1], 0.0, 120.0)
     cfg, scfg = MrclamConfig(), mrclam.slam_config(True)

@@ -9,9 +9,9 @@ import math
 import numpy as np
 from scipy.optimize import minimize
 
+from evaluation.mrclam.data import RobotLog
+from evaluation.mrclam.runs import MrclamConfig, estimate_lag
 from services.robot_agent.estimator.geometry import range_bearing, wrap
-from services.robot_agent.estimator.mrclam_data import RobotLog
-from services.robot_agent.estimator.mrclam_runs import MrclamConfig, estimate_lag
 from services.robot_agent.estimator.slam import NR, EkfSlam, SlamConfig
 
 LMS = np.array(

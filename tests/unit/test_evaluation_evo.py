@@ -7,7 +7,7 @@ import copy
 import numpy as np
 import pytest
 
-from shared import evaluation as ev
+from evaluation import trajectory as ev
 
 evo_file_interface = pytest.importorskip("evo.tools.file_interface")
 evo_metrics = pytest.importorskip("evo.core.metrics")

@@ -1,4 +1,4 @@
-"""shared.evaluation on synthetic trajectories with known answers."""
+"""evaluation.trajectory on synthetic trajectories with known answers."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from shared import evaluation as ev
+from evaluation import trajectory as ev
 
 
 def _circle(n=400, r=2.0):

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from services.robot_agent.mapping import GridConfig, OccupancyGrid, grid_scores
+from evaluation.coverage import grid_scores
+from services.robot_agent.mapping import GridConfig, OccupancyGrid
 from shared.codec import DecodeError
 from shared.messages import GRID_UNKNOWN
 from shared.messages import OccupancyGrid as GridMessage

@@ -1,4 +1,4 @@
-"""NEES of a run's pose estimate from its TUM and covariance logs (deploy.metrics.nees_metrics):
+"""NEES of a run's pose estimate from its TUM and covariance logs (evaluation.metrics.nees_metrics):
 errors drawn from the logged covariance are consistent; a 10x inflated covariance is not."""
 
 from __future__ import annotations
@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deploy.metrics import nees_metrics
+from evaluation.metrics import nees_metrics
+from evaluation.trajectory import nees_bounds, write_tum
 from services.robot_agent.__main__ import COV_LOG_HEADER
-from shared.evaluation import nees_bounds, write_tum
 
 
 def _write_run(tmp_path, scale: float, seed: int = 3):

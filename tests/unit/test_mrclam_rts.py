@@ -1,4 +1,4 @@
-"""RTS backward pass (mrclam_rts) against the closed-form batch solution of a linear
+"""RTS backward pass (evaluation.mrclam.rts) against the closed-form batch solution of a linear
 Gaussian problem: the smoothed means and covariances must be the posterior of all states
 given all measurements, also when the state is augmented midway (non-square F) and some
 entries have no process noise."""
@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.robot_agent.estimator.mrclam_rts import BlockTransition, rts_smooth
+from evaluation.mrclam.rts import BlockTransition, rts_smooth
 
 K = 14  # instants 0..K-1
 AUG_AT = 6  # the state grows from 3 to 5 entries at this instant

@@ -9,7 +9,7 @@ import json
 import numpy as np
 from test_mrclam_team import LANDMARKS, _logs
 
-from services.robot_agent.estimator import mrclam
+from evaluation.mrclam import runner as mrclam
 
 FIELDS = ("ate_rmse_m", "max_error_m", "final_error_m", "path_length_m", "runtime_s")
 

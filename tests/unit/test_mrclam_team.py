@@ -1,4 +1,4 @@
-"""Team EKF-SLAM (mrclam_team) on synthetic MR.CLAM-like logs: two robots, six landmarks,
+"""Team EKF-SLAM (evaluation.mrclam.team) on synthetic MR.CLAM-like logs: two robots, six landmarks,
 commands followed 0.18 s late at 0.9x speed and 0.95x turn rate."""
 
 from __future__ import annotations
@@ -7,10 +7,10 @@ import math
 
 import numpy as np
 
-from services.robot_agent.estimator.mrclam import slam_config
-from services.robot_agent.estimator.mrclam_data import RobotLog
-from services.robot_agent.estimator.mrclam_runs import MrclamConfig
-from services.robot_agent.estimator.mrclam_team import command_runs, team_ekf_slam
+from evaluation.mrclam.data import RobotLog
+from evaluation.mrclam.runner import slam_config
+from evaluation.mrclam.runs import MrclamConfig
+from evaluation.mrclam.team import command_runs, team_ekf_slam
 
 LANDMARKS = {6: (0.0, 0.0), 7: (4.0, 0.0), 8: (4.0, 4.0), 9: (0.0, 4.0), 10: (2.0, -1), 11: (5, 2)}
 T0, DT, DURATION, LAG = 1000.0, 0.02, 120.0, 0.18
@@ -147,7 +147,7 @@ def test_landmark_random_walk_widens_the_pose_covariance_only():
 
 
 def test_gtsam_team_with_landmark_walk_and_covariances():
-    from services.robot_agent.estimator.gtsam_batch import gtsam_team
+    from evaluation.mrclam.gtsam_batch import gtsam_team
 
     logs = _logs()
     cfgs = {n: MrclamConfig(lag_s=LAG, range_std_m=0.05, range_std_per_m=0.0) for n in logs}
@@ -163,7 +163,7 @@ def test_gtsam_team_with_landmark_walk_and_covariances():
 
 
 def test_rts_smoothing_lowers_the_error_of_the_team_filter():
-    from services.robot_agent.estimator.mrclam_team import team_ekf_slam_rts
+    from evaluation.mrclam.team import team_ekf_slam_rts
 
     logs = _logs()
     cfgs = {n: MrclamConfig(lag_s=LAG, range_std_m=0.05, range_std_per_m=0.0) for n in logs}

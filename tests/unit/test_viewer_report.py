@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from matplotlib import image as mpimg
 
-from services.viewer import report
-from services.viewer.report import make_report, read_features, read_grid, read_hazards, read_tum
+from evaluation import report
+from evaluation.report import make_report, read_features, read_grid, read_hazards, read_tum
 from shared.messages import Hazard
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
 

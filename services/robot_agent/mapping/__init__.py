@@ -3,7 +3,6 @@ floor evidence, seeded with the plan's expected layout. Pure numpy: no zenoh or 
 
 from .grid import GridConfig, OccupancyGrid, grid_bounds_for_plan
 from .objects import FloorObject, FloorObjects, FloorObjectsConfig
-from .truth import grid_scores, room_truth_mask, truth_occupancy
 
 __all__ = [
     "FloorObject",
@@ -12,7 +11,4 @@ __all__ = [
     "GridConfig",
     "OccupancyGrid",
     "grid_bounds_for_plan",
-    "grid_scores",
-    "room_truth_mask",
-    "truth_occupancy",
 ]

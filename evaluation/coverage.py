@@ -1,4 +1,4 @@
-"""Ground-truth rasters of a scenario and grid scores, for EVALUATION only (deploy/metrics.py
+"""Ground-truth rasters of a scenario and grid scores, for EVALUATION only (evaluation/metrics.py
 and benchmarks): the agent never calls this (it never sees the scenario, only the plan).
 
 Definitions (documented in metrics.json as well):
@@ -22,7 +22,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from .grid import _polygon_mask, segment_distance
+from services.robot_agent.mapping.grid import _polygon_mask, segment_distance
 
 
 def truth_occupancy(scenario, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:

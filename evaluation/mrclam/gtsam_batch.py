@@ -19,8 +19,10 @@ import time
 import gtsam
 import numpy as np
 
-from .mrclam_data import RobotLog
-from .mrclam_runs import (
+from services.robot_agent.estimator.slam import SlamConfig
+
+from .data import RobotLog
+from .runs import (
     N_ROBOTS,
     MrclamConfig,
     Trajectory,
@@ -29,7 +31,6 @@ from .mrclam_runs import (
     segments,
     usable_measurements,
 )
-from .slam import SlamConfig
 
 
 def gtsam_batch(
@@ -203,7 +204,7 @@ def gtsam_team(
     landmark_rw_m2_per_s: float = 0.0,
     landmark_epoch_s: float = 2.0,
 ) -> dict[int, Trajectory]:
-    """Batch counterpart of the team EKF (mrclam_team): every robot's odometry chain, the
+    """Batch counterpart of the team EKF (team.py): every robot's odometry chain, the
     shared landmarks and the robot-to-robot sightings in one graph, solved at once.
     ``calibrations``: per robot (k_v, k_w, turn bias while moving), e.g. the team EKF's
     final estimates, applied to the commands (the bias is rad/s added while moving).

@@ -1,12 +1,12 @@
 """``nao-home mrclam DATASET_DIR --robot N ... --correspondences known|unknown --json OUT``.
 
 Runs dead reckoning, range-bearing EKF-SLAM (landmarks not given) and GTSAM batch smoothing
-(with --cooperative also the team EKF-SLAM of mrclam_team.py, its RTS smoothing and its
+(with --cooperative also the team EKF-SLAM of team.py, its RTS smoothing and its
 GTSAM counterpart) on MR.CLAM robot logs and reports, per robot and method, ATE RMSE (no
 alignment: every method starts at the ground-truth pose of the first odometry record), max
 and final error, path length, runtime and, for methods with covariances, position NEES.
 Ground truth is used only for that start pose and for scoring.
-See mrclam_runs.py for the time-lag and calibration choices.
+See runs.py for the time-lag and calibration choices.
 """
 
 from __future__ import annotations
@@ -19,12 +19,12 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import evaluation as ev
+from evaluation import trajectory as ev
+from services.robot_agent.estimator.slam import SlamConfig
 
-from .mrclam_data import RobotLog, load_dataset
-from .mrclam_runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
-from .mrclam_team import team_ekf_slam_rts
-from .slam import SlamConfig
+from .data import RobotLog, load_dataset
+from .runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
+from .team import team_ekf_slam_rts
 
 METHODS = ("ekf", "ekf_calibrated", "dead_reckoning", "gtsam")
 # How each method is described in reports.

@@ -3,7 +3,7 @@ scenario's ground-truth list, registry duplicates, and the sim's own statistics.
 
 Evaluation may read ground truth (the sim's TUM files and the scenario's hazard list); the
 agents never do. Localization precision is 1 − ATE RMSE / distance travelled (see
-:func:`shared.evaluation.localization_precision`).
+:func:`evaluation.trajectory.localization_precision`).
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import evaluation as ev
+from evaluation import trajectory as ev
 from shared.scenario import Scenario
 
 HAZARD_MATCH_RADIUS_M = 0.5  # a registry hazard within this of a true one of its type is a hit
@@ -92,7 +92,7 @@ def nees_metrics(est_path: Path, cov_path: Path, truth_path: Path) -> dict:
         "nees_pose": float(pose.mean()),
         "nees_position": float(position.mean()),
         # the samples are correlated over tens of seconds: the interval is the chi-square one
-        # for the series' effective number of independent samples (shared.evaluation)
+        # for the series' effective number of independent samples (evaluation.trajectory)
         "nees_effective_samples": round(n_pose, 1),
         "nees_pose_bounds_95": [round(b, 3) for b in ev.nees_bounds(3, n_pose)],
         "nees_position_bounds_95": [round(b, 3) for b in ev.nees_bounds(2, n_pos)],
@@ -175,12 +175,12 @@ def coverage_metrics(
     grid_path: Path, scenario: Scenario, robot_id: str, duration_s: float | None = None
 ) -> dict:
     """Coverage and occupancy accuracy of one agent's grid_<id>.npz against the scenario's
-    true floor plan (definitions in services.robot_agent.mapping.truth): ``coverage`` is the
+    true floor plan (definitions in evaluation.coverage): ``coverage`` is the
     fraction of the robot's room's free floor (room minus actual furniture, objects and walls)
     that its grid holds as observed free (camera, sonar and the body's own footprint);
     ``time_to_90_coverage_s`` and ``coverage_over_time`` use the first time each cell became
     free; ``occupancy_accuracy`` is the cell accuracy over the grid's observed cells."""
-    from services.robot_agent.mapping import grid_scores
+    from evaluation.coverage import grid_scores
 
     try:
         room = scenario.robot(robot_id).room

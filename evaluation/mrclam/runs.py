@@ -32,11 +32,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from services.robot_agent.estimator.geometry import range_bearing, wrap
+from services.robot_agent.estimator.slam import EkfSlam, SlamConfig
 from shared.codec import check
 
-from .geometry import range_bearing, wrap
-from .mrclam_data import RobotLog
-from .slam import EkfSlam, SlamConfig
+from .data import RobotLog
 
 N_ROBOTS = 5  # subjects 1-5 are robots in every MR.CLAM data set
 
@@ -65,7 +65,7 @@ class MrclamConfig:
     coop_cov_inflation: float = 2.0
     # Prior mean of the odometry heading drift per metre (the filter's state c).
     heading_drift_rad_per_m: float = 0.0
-    # Team EKF (mrclam_team): prior std of each robot's turn-rate bias while moving (rad/s);
+    # Team EKF (team.py): prior std of each robot's turn-rate bias while moving (rad/s);
     # a generic bound (0.01 rad/s is 9 rad over a 15-minute log), not a measured value.
     turn_bias_std_radps: float = 0.01
     # Resampling period of trajectories before evaluation.

@@ -31,9 +31,11 @@ import time
 
 import numpy as np
 
-from .mrclam_data import RobotLog
-from .mrclam_rts import BlockTransition, rts_smooth
-from .mrclam_runs import (
+from services.robot_agent.estimator.slam import SlamConfig
+
+from .data import RobotLog
+from .rts import BlockTransition, rts_smooth
+from .runs import (
     N_ROBOTS,
     MrclamConfig,
     Trajectory,
@@ -42,7 +44,6 @@ from .mrclam_runs import (
     segments,
     usable_measurements,
 )
-from .slam import SlamConfig
 
 NB = 6  # per-robot block: x, y, theta, k_v, k_w, bias
 _EYE = np.eye(NB)  # copied, not rebuilt: np.eye costs more than a copy in the motion loop
