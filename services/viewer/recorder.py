@@ -25,7 +25,6 @@ import cv2
 import numpy as np
 import rerun as rr
 
-from services.robot_agent.perception.edges import laplacian_edges
 from services.viewer import entities as ent
 from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
@@ -49,6 +48,7 @@ from shared.messages import (
     cov_matrix,
 )
 from shared.scenario import Scenario
+from shared.vision import laplacian_edges
 
 BLUE_SHADES = [(30, 90, 230), (0, 160, 210), (90, 60, 200), (20, 40, 140)]
 GREEN = (20, 170, 40)

@@ -10,7 +10,6 @@ import numpy as np
 import rerun as rr
 import rerun.chunk as rrc
 
-from services.robot_agent.perception.edges import laplacian_edges
 from services.viewer import entities as ent
 from services.viewer.blueprint import build_blueprint
 from services.viewer.config import ViewerConfig
@@ -25,6 +24,7 @@ from shared.messages import (
     OccupancyGrid,
 )
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from shared.vision import laplacian_edges
 
 
 def _record(path, fn, **cfg):

@@ -1,6 +1,6 @@
 """Laplacian edge detection and the floor/obstacle evidence it gives the occupancy map.
 
-``laplacian_edges``: Gaussian blur (suppresses pixel noise and fine texture) then the
+``laplacian_edges`` (shared.vision, re-exported here): Gaussian blur (suppresses pixel noise and fine texture) then the
 absolute Laplacian, thresholded: 255 on edges, 0 elsewhere (the paper's edge images).
 
 ``floor_boundary``: per image column, scanning up from the bottom row, the first edge pixel
@@ -17,28 +17,22 @@ from __future__ import annotations
 
 from functools import lru_cache
 
-import cv2
 import numpy as np
 
 from shared.robot_model import Intrinsics
+from shared.vision import (
+    colour_keys,
+    laplacian_edges,  # noqa: F401 - re-exported: perception's edge step
+)
 
 from .features import pixels_to_robot_floor
-
-
-def laplacian_edges(gray: np.ndarray, threshold: int = 30, blur_px: int = 5) -> np.ndarray:
-    if gray.ndim == 3:
-        gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
-    g = cv2.GaussianBlur(gray, (blur_px, blur_px), 0) if blur_px > 1 else gray
-    lap = cv2.convertScaleAbs(cv2.Laplacian(g, cv2.CV_16S, ksize=3))
-    # lap >= threshold -> 255 (uint8 values: "> threshold - 1" is the same test)
-    return cv2.threshold(lap, threshold - 1, 255, cv2.THRESH_BINARY)[1]
 
 
 def floor_colours(rgb: np.ndarray, rows_px: int = 24, min_frac: float = 0.004) -> np.ndarray:
     """Lookup table (4096,) bool: the coarse colours (4 bits per channel) of the floor, learnt
     from the image's bottom ``rows_px`` rows (the floor just in front of the feet), widened
     by one level per channel so that a lighting gradient across the floor stays "floor"."""
-    band = _colour_keys(rgb[-rows_px:])
+    band = colour_keys(rgb[-rows_px:])
     return _widen(np.bincount(band.ravel(), minlength=4096) >= max(1, min_frac * band.size))
 
 
@@ -53,7 +47,7 @@ class FloorColours:
         self.lut = np.zeros(4096, bool)
 
     def update(self, rgb: np.ndarray) -> np.ndarray:
-        band = _colour_keys(rgb[-self.rows_px :])
+        band = colour_keys(rgb[-self.rows_px :])
         self._hist *= self.decay
         self._hist += np.bincount(band.ravel(), minlength=4096)
         self.lut = _widen(self._hist >= self.min_frac * self._hist.sum())
@@ -72,13 +66,6 @@ def _widen(seen: np.ndarray) -> np.ndarray:
     wide[:, :, 1:] |= seen[:, :, :-1]
     wide[:, :, :-1] |= seen[:, :, 1:]
     return wide.ravel()
-
-
-def _colour_keys(rgb: np.ndarray) -> np.ndarray:
-    """Coarse colour (4 bits per channel) of each pixel, 0..4095 (uint16: 4x less to move
-    than int32, and a strided view needs no copy)."""
-    q = rgb >> 4
-    return (q[..., 0].astype(np.uint16) << 8) | (q[..., 1].astype(np.uint16) << 4) | q[..., 2]
 
 
 @lru_cache(maxsize=8)
@@ -130,7 +117,7 @@ def floor_boundary(
         hit = (e > 0) & (density >= min_density)
     else:
         lut = floor.update(image) if floor is not None else floor_colours(image)
-        other = (~lut[_colour_keys(image[:, c0::column_step_px])]).astype(np.float32)
+        other = (~lut[colour_keys(image[:, c0::column_step_px])]).astype(np.float32)
         cs = np.vstack([np.zeros((1, len(cols)), np.float32), np.cumsum(other, axis=0)])
         above = (cs[1:] - cs[top]) / np.maximum(1, np.arange(h) + 1 - top)[:, None]
         is_edge = e > 0

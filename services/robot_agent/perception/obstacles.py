@@ -55,6 +55,7 @@ import numpy as np
 from shared.codec import check
 from shared.robot_model import Intrinsics, pixel_ray_world
 from shared.scenario import Plan
+from shared.vision import colour_keys
 
 from .config import PerceptionConfig
 from .locate import floor_point
@@ -153,13 +154,6 @@ class FrameStats:
 
     def drop(self, reason: str) -> None:
         self.reasons[reason] = self.reasons.get(reason, 0) + 1
-
-
-def colour_keys(rgb: np.ndarray) -> np.ndarray:
-    """Coarse colour of each pixel (4 bits per channel, 0..4095): the index of
-    :attr:`FloorColours.lut` (the same packing as perception.edges)."""
-    q = rgb >> 4
-    return (q[..., 0].astype(np.uint16) << 8) | (q[..., 1].astype(np.uint16) << 4) | q[..., 2]
 
 
 class PlanFootprints:
