@@ -22,7 +22,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from services.robot_agent.mapping.grid import _polygon_mask, segment_distance
+from shared.geometry import polygon_mask, segment_distance
 
 
 def truth_occupancy(scenario, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
@@ -30,7 +30,7 @@ def truth_occupancy(scenario, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
     for w in scenario.walls:
         occ |= segment_distance(xx, yy, w.start_m, w.end_m) <= w.thickness_m / 2
     for f in scenario.furniture:
-        occ |= _polygon_mask(xx, yy, f.footprint())
+        occ |= polygon_mask(xx, yy, f.footprint())
     for o in scenario.objects:
         occ |= np.hypot(xx - o.center_m[0], yy - o.center_m[1]) <= o.radius_m
     in_room = np.zeros(xx.shape, bool)

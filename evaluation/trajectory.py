@@ -11,9 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def _wrap(a):
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+from shared.geometry import wrap_angle
 
 
 def associate(t_est, t_gt, max_dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -167,7 +165,7 @@ def nees_series(errors, covs) -> np.ndarray:
     if e.ndim == 1:
         e = e[:, None]
     if e.shape[1] == 3:
-        e[:, 2] = _wrap(e[:, 2])
+        e[:, 2] = wrap_angle(e[:, 2])
     P = np.asarray(covs, dtype=float).reshape(len(e), e.shape[1], e.shape[1])
     return np.sum(e * np.linalg.solve(P, e[:, :, None])[:, :, 0], axis=1)
 

@@ -17,6 +17,7 @@ from typing import Literal
 
 from shared import keys
 from shared.codec import DecodeError, check, from_dict, to_dict
+from shared.geometry import inside_polygon, point_segment_distance
 
 SCHEMA_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -267,24 +268,6 @@ class Plan:
         return dump_toml({"schema_version": SCHEMA_VERSION, **to_dict(self)})
 
 
-def _dist_point_segment(p: Vec2, a: Vec2, b: Vec2) -> float:
-    ax, ay = a
-    bx, by = b
-    px, py = p
-    dx, dy = bx - ax, by - ay
-    t = max(0.0, min(1.0, ((px - ax) * dx + (py - ay) * dy) / (dx * dx + dy * dy)))
-    return math.hypot(px - ax - t * dx, py - ay - t * dy)
-
-
-def _inside_polygon(p: Vec2, poly: list[Vec2]) -> bool:
-    x, y = p
-    inside = False
-    for (x1, y1), (x2, y2) in zip(poly, poly[1:] + poly[:1], strict=True):
-        if (y1 > y) != (y2 > y) and x < x1 + (y - y1) * (x2 - x1) / (y2 - y1):
-            inside = not inside
-    return inside
-
-
 def _validate(sc: Scenario) -> None:
     """Cross-field checks; raises DecodeError(field, reason)."""
     check(
@@ -324,7 +307,7 @@ def _validate(sc: Scenario) -> None:
         )
         for f in sc.furniture:
             check(
-                not _inside_polygon(o.center_m, f.footprint()),
+                not inside_polygon(o.center_m, f.footprint()),
                 f"objects[{i}].center_m",
                 f"{o.name!r} overlaps furniture {f.name!r}",
             )
@@ -344,13 +327,13 @@ def _validate(sc: Scenario) -> None:
                 f.yaw_deg,
             )
             check(
-                not _inside_polygon(r.start_m, inflated.footprint()),
+                not inside_polygon(r.start_m, inflated.footprint()),
                 f"robots[{i}].start_m",
                 f"{r.id!r} starts within 0.25 m of furniture {f.name!r}",
             )
         for w in sc.walls:
             check(
-                _dist_point_segment(r.start_m, w.start_m, w.end_m) > 0.25,
+                point_segment_distance(r.start_m, w.start_m, w.end_m) > 0.25,
                 f"robots[{i}].start_m",
                 f"{r.id!r} starts within 0.25 m of a wall",
             )

@@ -22,6 +22,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy.linalg import lapack
 
+from shared.geometry import wrap_angle
+
 
 def _spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A^-1 B for a symmetric positive definite A: Cholesky, triangular inverse and two
@@ -35,10 +37,6 @@ def _spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     if info != 0:
         return np.linalg.solve(A, B)
     return Li.T @ (Li @ B)
-
-
-def _wrap(a):
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 class BlockTransition:
@@ -111,11 +109,11 @@ def rts_smooth(
         d = xs - x_pred[k + 1]
         if angles is not None:
             a = angles[angles < len(d)]
-            d[a] = _wrap(d[a])
+            d[a] = wrap_angle(d[a])
         xs = x_post[k] + C @ d
         if angles is not None:
             a = angles[angles < len(xs)]
-            xs[a] = _wrap(xs[a])
+            xs[a] = wrap_angle(xs[a])
         Ps = P + C @ (Ps - P_pred) @ C.T
         Ps = 0.5 * (Ps + Ps.T)
         if keep is not None:

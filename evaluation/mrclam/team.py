@@ -32,6 +32,7 @@ import time
 import numpy as np
 
 from services.robot_agent.estimator.slam import SlamConfig
+from shared.geometry import wrap, wrap_angle
 
 from .data import RobotLog
 from .rts import BlockTransition, rts_smooth
@@ -55,10 +56,6 @@ def command_runs(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, n
     ts, v, w = segments(log, lag_s)
     keep = np.r_[True, (v[1:] != v[:-1]) | (w[1:] != w[:-1])]
     return np.r_[ts[keep], ts[-1] + 0.015], v[keep], w[keep]
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class _Robot:
@@ -210,7 +207,7 @@ class TeamEkf:
         c, sn = math.cos(th + half), math.sin(th + half)
         x[b] += d * c
         x[b + 1] += d * sn
-        x[b + 2] = _wrap(th + a)
+        x[b + 2] = wrap(th + a)
         F = _EYE.copy()
         F[0, 2], F[1, 2] = -d * sn, d * c
         F[0, 3], F[1, 3] = v * dt * sk * c, v * dt * sk * sn
@@ -308,7 +305,7 @@ class TeamEkf:
         dx, dy = x[j] - x[b], x[j + 1] - x[b + 1]
         q = max(dx * dx + dy * dy, 1e-12)
         rr = math.sqrt(q)
-        y = np.array([rng - rr, _wrap(brg - (math.atan2(dy, dx) - x[b + 2]))])
+        y = np.array([rng - rr, wrap(brg - (math.atan2(dy, dx) - x[b + 2]))])
         idx = np.array([b, b + 1, b + 2, j, j + 1])
         H = np.array(
             [[-dx / rr, -dy / rr, 0.0, dx / rr, dy / rr], [dy / q, -dx / q, -1.0, -dy / q, dx / q]]
@@ -330,7 +327,7 @@ class TeamEkf:
         K = C @ np.linalg.inv(S)
         self.x += K @ y
         for r in self.robots.values():
-            x[r.base + 2] = _wrap(x[r.base + 2])
+            x[r.base + 2] = wrap(x[r.base + 2])
         # Joseph form (I - KH) P (I - KH)^T + K R K^T, expanded for the sparse H.
         KC = K @ C.T
         P += K @ S @ K.T - KC - KC.T
@@ -482,7 +479,7 @@ def smooth(ekf: TeamEkf, filtered: dict[int, Trajectory]) -> dict[int, np.ndarra
         last = np.r_[first[1:] - 1, n_inst - 1]
         dl = xs[last, i] - post[last]
         dr = xs[first, i] - pred[first]
-        dl[:, 2], dr[:, 2] = _wrap_arr(dl[:, 2]), _wrap_arr(dr[:, 2])
+        dl[:, 2], dr[:, 2] = wrap_angle(dl[:, 2]), wrap_angle(dr[:, 2])
         tr = filtered[n]
         t = tr.t
         j = np.clip(np.searchsorted(tu, t, side="right") - 1, 0, len(tu) - 1)
@@ -498,13 +495,9 @@ def smooth(ekf: TeamEkf, filtered: dict[int, Trajectory]) -> dict[int, np.ndarra
             cs[last[j], i],
         )
         est = np.column_stack([tr.x, tr.y, tr.theta]) + d
-        est[:, 2] = _wrap_arr(est[:, 2])
+        est[:, 2] = wrap_angle(est[:, 2])
         out[n] = np.column_stack([t, est, c])
     return out
-
-
-def _wrap_arr(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2.0 * np.pi) - np.pi
 
 
 def team_ekf_slam_rts(

@@ -37,6 +37,7 @@ from services.robot_agent.perception import (
 )
 from services.robot_agent.perception.obstacles import ObstacleDetector
 from services.robot_agent.perception.teammates import TeammateMask
+from shared.geometry import relative_pose, wrap
 from shared.messages import (
     HAZARD_TYPES,
     Alert,
@@ -53,19 +54,6 @@ from shared.messages import (
 )
 from shared.robot_model import NAO, Intrinsics
 from shared.scenario import Plan
-
-
-def relative_pose(
-    a: tuple[float, float, float], b: tuple[float, float, float]
-) -> tuple[float, float, float]:
-    """The motion from pose ``a`` to pose ``b`` in ``a``'s frame (an odometry increment)."""
-    c, s = math.cos(a[2]), math.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return c * dx + s * dy, -s * dx + c * dy, wrap(b[2] - a[2])
-
-
-def wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 @dataclass

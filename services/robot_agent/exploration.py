@@ -26,6 +26,7 @@ from scipy.sparse.csgraph import dijkstra
 
 from services.robot_agent.mapping.objects import FloorObjectsConfig
 from shared.codec import check
+from shared.geometry import wrap
 
 
 @dataclass(frozen=True)
@@ -308,10 +309,6 @@ def patrol_waypoints(
     return tour
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
 @dataclass
 class _Goal:
     xy: tuple[float, float]
@@ -444,7 +441,7 @@ class Explorer:
             timed_out = t_s - self.goal.t0_s > cfg.goal_timeout_s
             if remaining <= reach and self.goal.kind == "frontier" and not timed_out:
                 # Near a frontier: face it so that the camera sees it, then it is done.
-                err = _wrap(math.atan2(self.goal.xy[1] - y, self.goal.xy[0] - x) - th)
+                err = wrap(math.atan2(self.goal.xy[1] - y, self.goal.xy[0] - x) - th)
                 if abs(err) > cfg.face_tolerance_rad and math.dist((x, y), self.goal.xy) > 0.05:
                     wz = math.copysign(cfg.turn_rate_radps, err)
                     return Drive(0.0, wz, 0.0, self.mode, self.goal.xy)
@@ -473,7 +470,7 @@ class Explorer:
                 None if self.goal is None else self.goal.xy,
             )
         lx, ly = _lookahead(self.goal.path, (x, y), cfg.lookahead_m)
-        err = _wrap(math.atan2(ly - y, lx - x) - th)
+        err = wrap(math.atan2(ly - y, lx - x) - th)
         wz = max(-cfg.turn_rate_radps, min(cfg.turn_rate_radps, 2.0 * err))
         if abs(err) > cfg.turn_in_place_rad:
             return Drive(0.0, wz, 0.0, self.mode, self.goal.xy)

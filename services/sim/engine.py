@@ -23,11 +23,10 @@ from services.sim.sensors import (
     ImuModel,
     OdometryModel,
     SonarModel,
-    increment_in_frame,
     sonar_directions,
-    wrap_angle,
 )
 from services.sim.world import ROBOT_JOINTS, SONAR_GEOMGROUP, World, build_world
+from shared.geometry import relative_pose, wrap
 from shared.messages import (
     CameraFrame,
     ImuBatch,
@@ -191,7 +190,7 @@ class Simulation:
 
     def truth_pose(self, rid: str) -> tuple[float, float, float]:
         q, ri = self.data.qpos, self.world.robots[rid]
-        return float(q[ri.qpos["x"]]), float(q[ri.qpos["y"]]), wrap_angle(float(q[ri.qpos["yaw"]]))
+        return float(q[ri.qpos["x"]]), float(q[ri.qpos["y"]]), wrap(float(q[ri.qpos["yaw"]]))
 
     def place(
         self,
@@ -355,7 +354,7 @@ class Simulation:
             p,
             yw,
         )
-        inc = increment_in_frame(*st.prev_pose, x, y, th)
+        inc = relative_pose(st.prev_pose, (x, y, th))
         st.prev_pose = (x, y, th)
         odo = self._odo[rid]
         ox, oy, oth = odo.step(*inc)

@@ -14,10 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.codec import check
-
-
-def wrap_angle(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+from shared.geometry import compose_odometry, wrap
 
 
 @dataclass(frozen=True)
@@ -167,7 +164,7 @@ class ImuModel:
         return (
             float(roll + n[0]),
             float(pitch + n[1]),
-            float(wrap_angle(yaw + self.yaw_error + n[2])),
+            float(wrap(yaw + self.yaw_error + n[2])),
         )
 
 
@@ -196,17 +193,6 @@ class OdometryModel:
             + z[2] * self.p.turn_slip_sigma_frac * abs(dtheta)
             + self.drift * dist
         )
-        c, s = math.cos(self.theta), math.sin(self.theta)
-        self.x = float(self.x + c * ox - s * oy)
-        self.y = float(self.y + s * ox + c * oy)
-        self.theta = float(wrap_angle(self.theta + oth))
+        x, y, th = compose_odometry(self.x, self.y, self.theta, ox, oy, oth)
+        self.x, self.y, self.theta = float(x), float(y), float(th)
         return float(ox), float(oy), float(oth)
-
-
-def increment_in_frame(
-    x0: float, y0: float, th0: float, x1: float, y1: float, th1: float
-) -> tuple[float, float, float]:
-    """Pose change from (x0, y0, th0) to (x1, y1, th1) in the frame of the first pose."""
-    c, s = math.cos(th0), math.sin(th0)
-    ddx, ddy = x1 - x0, y1 - y0
-    return c * ddx + s * ddy, -s * ddx + c * ddy, wrap_angle(th1 - th0)

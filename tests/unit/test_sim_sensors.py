@@ -17,8 +17,8 @@ from services.sim.sensors import (  # noqa: E402
     OdometryParams,
     SonarModel,
     SonarParams,
-    increment_in_frame,
 )
+from shared.geometry import relative_pose  # noqa: E402
 from shared.messages import MotionCommand  # noqa: E402
 from shared.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
 
@@ -107,9 +107,7 @@ def test_odometry_model_scale_error():
         model.step(0.01, 0.0, 0.0)
     assert model.x == pytest.approx(model.scale * 1.0, rel=1e-9)
     assert model.scale != 1.0
-    assert increment_in_frame(1, 1, math.pi / 2, 1, 2, math.pi / 2) == pytest.approx(
-        (1.0, 0.0, 0.0)
-    )
+    assert relative_pose((1, 1, math.pi / 2), (1, 2, math.pi / 2)) == pytest.approx((1.0, 0.0, 0.0))
 
 
 def test_imu_sees_gravity_at_rest_and_the_gait_when_walking(scenario):

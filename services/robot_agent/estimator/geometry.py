@@ -1,5 +1,5 @@
-"""Planar geometry shared by every estimator: angle wrapping, odometry composition, and the
-range-bearing observation model with its Jacobians.
+"""Planar geometry of the estimators: the odometry and range-bearing observation models' Jacobians
+(angle wrapping and odometry composition are shared.geometry's, re-exported here).
 
 Conventions (shared/messages.py): world x east, y north, yaw counter-clockwise from +x;
 robot frame x forward, y left. An odometry increment (dx, dy, dtheta) is expressed in the
@@ -12,21 +12,16 @@ import math
 
 import numpy as np
 
+from shared.geometry import compose_odometry, wrap, wrap_angle
 
-def wrap_angle(a):
-    """Angle(s) wrapped into [-pi, pi)."""
-    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def wrap(a: float) -> float:
-    """Scalar wrap into [-pi, pi) without numpy overhead (hot path)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def compose_odometry(x: float, y: float, th: float, dx: float, dy: float, dth: float):
-    """Pose after applying a robot-frame increment; returns (x, y, theta) with theta wrapped."""
-    c, s = math.cos(th), math.sin(th)
-    return x + c * dx - s * dy, y + s * dx + c * dy, wrap(th + dth)
+__all__ = [
+    "compose_odometry",
+    "landmark_from_range_bearing",
+    "odometry_jacobians",
+    "range_bearing",
+    "wrap",
+    "wrap_angle",
+]
 
 
 def odometry_jacobians(th: float, dx: float, dy: float) -> tuple[np.ndarray, np.ndarray]:

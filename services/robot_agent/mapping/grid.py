@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.codec import check
+from shared.geometry import polygon_mask, segment_distance
 from shared.robot_model import NAO
 
 
@@ -85,26 +86,6 @@ class GridConfig:
 def grid_bounds_for_plan(plan, margin_m: float) -> tuple[float, float, float, float]:
     xs0, ys0, xs1, ys1 = zip(*(r.bounds_m for r in plan.rooms), strict=True)
     return min(xs0) - margin_m, min(ys0) - margin_m, max(xs1) + margin_m, max(ys1) + margin_m
-
-
-def _polygon_mask(xx: np.ndarray, yy: np.ndarray, poly) -> np.ndarray:
-    """Cells whose centre is inside a convex/simple polygon (even-odd rule)."""
-    inside = np.zeros(xx.shape, bool)
-    pts = list(poly)
-    for (x1, y1), (x2, y2) in zip(pts, pts[1:] + pts[:1], strict=True):
-        if y1 == y2:
-            continue
-        cross = ((y1 > yy) != (y2 > yy)) & (xx < x1 + (yy - y1) * (x2 - x1) / (y2 - y1))
-        inside ^= cross
-    return inside
-
-
-def segment_distance(xx: np.ndarray, yy: np.ndarray, a, b) -> np.ndarray:
-    ax, ay = a
-    bx, by = b
-    dx, dy = bx - ax, by - ay
-    t = np.clip(((xx - ax) * dx + (yy - ay) * dy) / (dx * dx + dy * dy), 0.0, 1.0)
-    return np.hypot(xx - ax - t * dx, yy - ay - t * dy)
 
 
 _HALF_DIAG = 0.7072  # a cell's half diagonal in cells, rounded up (sqrt(2) / 2 = 0.70711)
@@ -209,7 +190,7 @@ class OccupancyGrid:
                 (f.center_m[0] + cs * dx - sn * dy, f.center_m[1] + sn * dx + cs * dy)
                 for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
             ]
-            m = _polygon_mask(self.xx, self.yy, poly) & (prior == 0)
+            m = polygon_mask(self.xx, self.yy, poly) & (prior == 0)
             prior[m] = c.prior_furniture
         # Outside every room (behind the outer walls) is not floor.
         in_room = np.zeros(self.logodds.shape, bool)
