@@ -43,6 +43,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from evaluation.trajectory import effective_samples, nees_bounds, nees_series
+from shared import tum as shared_tum
 
 
 def free_port() -> int:
@@ -53,9 +54,7 @@ def free_port() -> int:
 
 def read_tum(path: Path) -> np.ndarray:
     """(N, 4) t, x, y, yaw of a planar TUM file."""
-    d = np.loadtxt(path, ndmin=2)
-    yaw = 2.0 * np.arctan2(d[:, 6], d[:, 7])
-    return np.column_stack([d[:, 0], d[:, 1], d[:, 2], yaw])
+    return np.column_stack(shared_tum.read_tum(path))
 
 
 def nees(history: np.ndarray, truth: np.ndarray) -> tuple[float, int, tuple[float, float]]:

@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from services.viewer.home import home_geometry  # noqa: E402
+from shared import tum as shared_tum  # noqa: E402
 from shared.codec import DecodeError  # noqa: E402
 from shared.messages import Hazard  # noqa: E402
 from shared.scenario import Scenario  # noqa: E402
@@ -97,14 +98,12 @@ def read_tum(path: Path) -> Trajectory | None:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # an empty file is "no trajectory", not a warning
-            a = np.loadtxt(path, comments="#", ndmin=2, dtype=float)
+            t, x, y, yaw = shared_tum.read_tum(path)
     except ValueError:
         return None
-    if a.size == 0 or a.shape[1] < 8:
+    if t.size == 0:
         return None
-    qx, qy, qz, qw = a[:, 4], a[:, 5], a[:, 6], a[:, 7]
-    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-    return Trajectory(a[:, 0], a[:, 1:3], yaw)
+    return Trajectory(t, np.column_stack([x, y]), yaw)
 
 
 def read_features(path: Path) -> np.ndarray:

@@ -7,11 +7,11 @@ Pure numpy. Trajectories are arrays: ``xy`` (N, 2) or poses (N, 3) as (x, y, the
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from shared.geometry import wrap_angle
+from shared.tum import read_tum, write_tum  # re-exported: evaluation reads runs' TUM files
 
 
 def associate(t_est, t_gt, max_dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -202,27 +202,6 @@ def nees_bounds(k: int, n: float, confidence: float = 0.95) -> tuple[float, floa
 
     a = (1.0 - confidence) / 2.0
     return float(chi2.ppf(a, k * n) / n), float(chi2.ppf(1.0 - a, k * n) / n)
-
-
-def write_tum(path, t, x, y, theta, z=0.0) -> None:
-    """Write a TUM trajectory: ``timestamp tx ty tz qx qy qz qw`` (yaw-only quaternion)."""
-    t = np.asarray(t, float)
-    n = len(t)
-    x, y, th = (np.broadcast_to(np.asarray(v, float), (n,)) for v in (x, y, theta))
-    zz = np.broadcast_to(np.asarray(z, float), (n,))
-    data = np.column_stack([t, x, y, zz, np.zeros(n), np.zeros(n), np.sin(th / 2), np.cos(th / 2)])
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, data, fmt="%.9f", header="timestamp tx ty tz qx qy qz qw")
-
-
-def read_tum(path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Read a TUM trajectory; returns (t, x, y, theta) with theta the yaw of the quaternion."""
-    d = np.loadtxt(path, comments="#", ndmin=2)
-    if d.shape[1] != 8:
-        raise ValueError(f"{path}: TUM rows need 8 columns, got {d.shape[1]}")
-    qx, qy, qz, qw = d[:, 4], d[:, 5], d[:, 6], d[:, 7]
-    yaw = np.arctan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
-    return d[:, 0], d[:, 1], d[:, 2], yaw
 
 
 __all__ = [

@@ -42,6 +42,7 @@ from shared.priority import lower_session_group
 from shared.profiling import profiled
 from shared.scenario import ScenarioError, load_plan
 from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
+from shared.tum import tum_line
 
 log = logging.getLogger("nao_home.agent")
 
@@ -254,8 +255,8 @@ class AgentService:
             self.pub_pose.put(fastencode.encode(out.pose))
             if self._tum:
                 p = out.pose
-                _tum_line(self._tum, p.t_s, p.x_m, p.y_m, p.theta_rad)
-                _tum_line(self._odom_tum, p.t_s, *self.core.dead_reckoning)
+                self._tum.write(tum_line(p.t_s, p.x_m, p.y_m, p.theta_rad))
+                self._odom_tum.write(tum_line(p.t_s, *self.core.dead_reckoning))
                 c = p.cov
                 self._cov_log.write(
                     f"{p.t_s:.3f},{c[0]:.6e},{c[1]:.6e},{c[2]:.6e},{c[4]:.6e},{c[5]:.6e},{c[8]:.6e}\n"
@@ -326,12 +327,6 @@ class AgentService:
 
 # Columns of <robot>_est_cov.csv: the upper triangle of the (x, y, theta) covariance.
 COV_LOG_HEADER = "t_s,xx,xy,xt,yy,yt,tt"
-
-
-def _tum_line(f, t_s: float, x: float, y: float, theta: float) -> None:
-    f.write(
-        f"{t_s:.3f} {x:.5f} {y:.5f} 0 0 0 {math.sin(theta / 2):.6f} {math.cos(theta / 2):.6f}\n"
-    )
 
 
 def main(argv: list[str] | None = None) -> int:

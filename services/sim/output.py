@@ -3,19 +3,11 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-
-def tum_line(t: float, x: float, y: float, z: float, yaw: float) -> str:
-    """``t x y z qx qy qz qw`` (a rotation about z only)."""
-    return f"{t:.6f} {x:.6f} {y:.6f} {z:.6f} 0 0 {math.sin(yaw / 2):.9f} {math.cos(yaw / 2):.9f}"
-
-
-def write_tum(path: Path, rows: list[tuple[float, float, float, float, float]]) -> None:
-    path.write_text("".join(tum_line(*r) + "\n" for r in rows))
+from shared.tum import write_tum
 
 
 def summary_ms(values: list[float]) -> dict[str, float]:
@@ -50,5 +42,6 @@ def jitter_ms(errors_ms: list[float], late_ms: float = 5.0) -> dict[str, float]:
 def write_outputs(out_dir: Path, trajectories: dict[str, list], stats: dict) -> None:
     out_dir.mkdir(parents=True, exist_ok=True)
     for rid, rows in trajectories.items():
-        write_tum(out_dir / f"truth_{rid}.tum", rows)
+        a = np.asarray(rows, float).reshape(-1, 5)  # rows of (t, x, y, z, yaw)
+        write_tum(out_dir / f"truth_{rid}.tum", a[:, 0], a[:, 1], a[:, 2], a[:, 4], z=a[:, 3])
     (out_dir / "sim_stats.json").write_text(json.dumps(stats, indent=1))
