@@ -111,13 +111,14 @@ def object_clearance(run_dir: Path, rid: str) -> dict | None:
 
     from shared.robot_model import NAO
     from shared.scenario import load_scenario
+    from shared.tum import read_tum
 
     sc = load_scenario(run_dir / "scenario.toml")
-    t = np.loadtxt(truth, ndmin=2)
+    _, x, y, _ = read_tum(truth)
     gaps = {
         o.name: round(
             float(
-                np.hypot(t[:, 1] - o.center_m[0], t[:, 2] - o.center_m[1]).min()
+                np.hypot(x - o.center_m[0], y - o.center_m[1]).min()
                 - NAO.body_radius_m
                 - o.radius_m
             ),
