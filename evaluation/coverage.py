@@ -1,4 +1,4 @@
-"""Ground-truth rasters of a scenario and grid scores, for EVALUATION only (deploy/metrics.py
+"""Ground-truth rasters of a scenario and grid scores, for EVALUATION only (evaluation/metrics.py
 and benchmarks): the agent never calls this (it never sees the scenario, only the plan).
 
 Definitions (documented in metrics.json as well):
@@ -22,7 +22,7 @@ import math
 import numpy as np
 from scipy import ndimage
 
-from .grid import _polygon_mask, segment_distance
+from shared.geometry import polygon_mask, segment_distance
 
 
 def truth_occupancy(scenario, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
@@ -30,7 +30,7 @@ def truth_occupancy(scenario, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
     for w in scenario.walls:
         occ |= segment_distance(xx, yy, w.start_m, w.end_m) <= w.thickness_m / 2
     for f in scenario.furniture:
-        occ |= _polygon_mask(xx, yy, f.footprint())
+        occ |= polygon_mask(xx, yy, f.footprint())
     for o in scenario.objects:
         occ |= np.hypot(xx - o.center_m[0], yy - o.center_m[1]) <= o.radius_m
     in_room = np.zeros(xx.shape, bool)
