@@ -18,8 +18,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
-from services.robot_agent.estimator.geometry import wrap
 from services.robot_agent.mapping.objects import FloorObjectsConfig
+from shared.geometry import wrap
 from shared.messages import Hazard
 from shared.robot_model import NAO
 
