@@ -27,8 +27,8 @@ from shared.geometry import wrap_angle
 
 def _spd_solve(A: np.ndarray, B: np.ndarray) -> np.ndarray:
     """A^-1 B for a symmetric positive definite A: Cholesky, triangular inverse and two
-    products (measured: 20 % less time for the whole Dataset 6 pass than LU's solve at
-    n = 60); LU if A is not numerically positive definite."""
+    products (cheaper than LU here: docs/experiments-evaluation.md); LU if A is not
+    numerically positive definite."""
     try:
         L = np.linalg.cholesky(A)
     except np.linalg.LinAlgError:

@@ -10,18 +10,8 @@ Every method starts from the ground-truth pose at the first odometry record (the
 convention: the world frame is Vicon's), so errors are reported without any alignment.
 Only landmark sightings (subjects > 5) are used unless ``others`` is given (cooperative).
 
-What limits the accuracy (Dataset 6, measured against ground truth for diagnosis only):
-- Turn scale: the heading change over 5 s windows is 0.92-0.96x the commanded one (plus
-  -0.002..-0.005 rad/s while moving); the data README's 0.72-0.85x is an instantaneous-rate
-  regression, attenuated by the response transient. The online k_w (0.91-0.95) agrees
-  with the integrated ratio, so a 0.85 prior would be wrong, and constant calibration is not
-  the bottleneck: EKF-SLAM given the ground-truth-fitted constants still scores 0.48 m mean.
-- Odometry heading noise after calibration: 0.055 rad per 5 s, 0.125 rad per 20 s
-  (~0.028 rad/sqrt(s)), i.e. ~0.15 rad over a 20-55 s stretch without landmarks.
-- Range error: biased per landmark and robot (up to 0.28 m), spread growing with range.
-- An EKF given the TRUE landmark map scores 0.236 m mean (0.201 m with the fitted constants);
-  the SLAM maps have the right shape (0.07-0.14 m after a rigid fit) but are rotated by
-  0.02-0.16 rad, a frame set by the first minute's heading error.
+What limits the accuracy on real logs (turn scale, heading noise, biased ranges, the map's
+frame): docs/experiments-evaluation.md.
 """
 
 from __future__ import annotations
@@ -48,9 +38,8 @@ class MrclamConfig:
     # Delay between a logged command and the robot's motion (platform property, see module doc).
     lag_s: float = 0.18
     # Range std of a sighting at zero range; with the next term 0.15 m at 2 m, 0.30 m at 5 m.
-    # Measured on Dataset 6 against ground truth (diagnosis only): the robust spread of the
-    # range error grows from 0.03-0.07 m at 1-2 m to 0.1-0.3 m at 3-9 m, where 3-12 % of the
-    # rows are > 0.5 m off; a flat 0.2 m trusted far sightings too much.
+    # Range noise grows with range (docs/experiments-evaluation.md): a flat value trusts far
+    # sightings too much.
     range_std_m: float = 0.05
     # Extra range std per metre of range (far sightings are noisier).
     range_std_per_m: float = 0.05

@@ -34,14 +34,7 @@ lies within the plan margin of a planned piece, shares its colour with two other
 view, or lies in another room than the floor under the robot's feet (until it walks in).
 Nothing is found in the robot's first 10 distinct views of a room. Pure numpy/OpenCV.
 
-Measured (whole system, 150 s, generated homes, the same code with the detector off / on;
-collisions and contacts from sim_stats.json, attributed from truth poses): seed 1 nao1
-collisions 2 -> 0 (all with the book before), contact ticks 23 -> 0, coverage 0.993 ->
-0.985; seed 3 book collisions 3 -> 0 (157 -> 0 book contact ticks), coverage 0.983 ->
-0.969, but the changed patrol route later touched the red cushion once (38 ticks; a red
-object, the hazard detector's, avoided by the existing keep-out). No false obstacle in
-those four robot runs nor in 90 s of the default home (2 robots). About 2-3 ms CPU per
-320x240 frame (an upper bound: measured on the loaded 2-core machine).
+Measurements: docs/experiments-robot_agent.md.
 """
 
 from __future__ import annotations
