@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -23,15 +22,10 @@ import time
 from pathlib import Path
 
 from services.sim.generator import generate
+from shared.net import free_port
 from shared.scenario import DEFAULT_SCENARIO
 
 FIELDS = ("coverage", "time_to_90_coverage_s", "occupancy_accuracy", "collisions", "distance_m")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -35,15 +34,10 @@ import numpy as np
 
 from deploy.metrics import HAZARD_MATCH_RADIUS_M, hazard_metrics
 from services.sim.generator import generate
+from shared.net import free_port
 from shared.scenario import Scenario, load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -1,6 +1,6 @@
 """Per-frame cost of the camera pipeline at 320x240: hazard detection, FAST+ORB features,
 feature-map update and Laplacian edges + floor boundary. Frames are painted by
-perception.synthetic (objects over a textured floor), so the numbers are reproducible.
+tests.support.synthetic (objects over a textured floor), so the numbers are reproducible.
 
     PYTHONPATH=. python benchmarks/perception.py [--frames 200] [--json OUT]
 """
@@ -21,7 +21,7 @@ from services.robot_agent.perception import (
     floor_boundary,
     laplacian_edges,
 )
-from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
+from tests.support.synthetic import Thing, default_intrinsics, paint
 
 TARGET_MS = 15.0  # budget for detect + features + edges per frame
 

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from services.hazard_registry.harness import RegistryProcess, free_port, open_client, open_router
 from shared import keys
 from shared.messages import Alert, AlertAck, Hazard
+from tests.support.registry_harness import RegistryProcess, free_port, open_client, open_router
 
 KINDS = ("fire", "bottle", "plate", "misplaced_object")
 

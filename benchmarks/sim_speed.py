@@ -27,7 +27,6 @@ import argparse
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import tempfile
@@ -42,16 +41,11 @@ sys.path.insert(0, str(REPO))
 
 from services.sim.config import SimConfig  # noqa: E402
 from services.sim.output import summary_ms  # noqa: E402
+from shared.net import free_port  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 
 BIG_HOME = REPO / "scenarios" / "big_home.toml"
 SERVICE_RE = re.compile(r"-m (services\.\w+)(?: --robot-id (\S+))?")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def parse_resolution(text: str) -> tuple[int, int]:

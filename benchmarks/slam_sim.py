@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import subprocess
 import sys
 from dataclasses import fields, replace
@@ -43,12 +42,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from shared.evaluation import effective_samples, nees_bounds, nees_series
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from shared.net import free_port
 
 
 def read_tum(path: Path) -> np.ndarray:

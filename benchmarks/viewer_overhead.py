@@ -24,20 +24,15 @@ import argparse
 import json
 import os
 import re
-import socket
 import statistics
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+from shared.net import free_port
+
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 _CPU = re.compile(
@@ -73,7 +68,7 @@ def run_once(
         "--out",
         str(out),
         "--router-endpoint",
-        f"tcp/127.0.0.1:{_free_port()}",
+        f"tcp/127.0.0.1:{free_port()}",
         "--no-progress",
     ]
     if not viewer:

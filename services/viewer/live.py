@@ -16,6 +16,8 @@ import socket
 import time
 from pathlib import Path
 
+from shared.net import free_port
+
 LOOPBACK = "127.0.0.1"
 LOOPBACK_HEX = "0100007F"  # 127.0.0.1 as /proc/net/tcp writes it
 URL_FILE = "live_url.txt"
@@ -23,12 +25,6 @@ URL_FILE = "live_url.txt"
 
 class LiveError(RuntimeError):
     """The live server did not come up (port taken, or not bound to loopback only)."""
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind((LOOPBACK, 0))
-        return s.getsockname()[1]
 
 
 def listening_addresses(port: int) -> list[str]:

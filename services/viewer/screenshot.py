@@ -18,23 +18,18 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
+
+from shared.net import free_port
 
 DEFAULT_SIZE = (1600, 900)
 
 
 class ScreenshotError(RuntimeError):
     """No screenshot: no renderer, the viewer did not start, or it did not answer in time."""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _connect(url: str, proc: subprocess.Popen, deadline: float):
@@ -80,7 +75,7 @@ def take_screenshot(
     rrd, png = Path(rrd).resolve(), Path(png).resolve()
     if not rrd.is_file():
         raise ScreenshotError(f"{rrd}: no recording")
-    port = _free_port()
+    port = free_port()
     cmd = [
         sys.executable,
         "-m",

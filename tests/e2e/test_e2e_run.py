@@ -12,7 +12,7 @@ import pytest
 import rerun.chunk as rrc
 
 from services.viewer import entities as ent
-from tests.procs import REPO, child_env, free_port, processes_mentioning
+from tests.support.procs import REPO, child_env, free_port, processes_mentioning
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 

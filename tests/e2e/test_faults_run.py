@@ -23,7 +23,7 @@ import pytest
 import zenoh
 
 from shared import keys
-from tests.procs import REPO, child_env, free_port, processes_mentioning
+from tests.support.procs import REPO, child_env, free_port, processes_mentioning
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 

@@ -22,7 +22,8 @@ import pytest
 
 from deploy.security import make_run_security
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
-from tests.procs import REPO, child_env, free_port, processes_mentioning
+from tests.support import require
+from tests.support.procs import REPO, child_env, free_port, processes_mentioning
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -76,15 +77,14 @@ class Namespaces:
 
 @pytest.fixture(scope="module")
 def netns():
-    if os.geteuid() != 0:
-        pytest.skip("network namespaces need root")
+    require(os.geteuid() == 0, "network namespaces need root")
     nets = Namespaces()
     try:
         nets.up()
     except (subprocess.CalledProcessError, FileNotFoundError) as exc:
         nets.down()
         msg = getattr(exc, "stderr", "") or exc
-        pytest.skip(f"ip netns is not usable here: {msg}")
+        require(False, f"ip netns is not usable here: {msg}")
     try:
         yield nets
     finally:

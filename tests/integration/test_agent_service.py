@@ -8,7 +8,6 @@ import threading
 import numpy as np
 import pytest
 
-from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
 from shared import keys
 from shared.messages import (
     Alert,
@@ -22,7 +21,9 @@ from shared.messages import (
 )
 from shared.robot_model import NAO
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
-from tests.procs import free_port, spawn, stop, zenoh_client, zenoh_router
+from tests.support.procs import free_port, spawn, stop
+from tests.support.router import zenoh_client, zenoh_router
+from tests.support.synthetic import Thing, default_intrinsics, paint
 
 pytestmark = pytest.mark.integration
 DT = 0.05

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from shared.scenario import DEFAULT_SCENARIO
-from tests.procs import REPO, child_env
+from tests.support.procs import REPO, child_env
 
 pytestmark = pytest.mark.integration
 

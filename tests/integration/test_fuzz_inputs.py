@@ -44,7 +44,8 @@ from shared.messages import (
     TruthPose,
 )
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
-from tests.procs import free_port, spawn, stop, zenoh_client, zenoh_router
+from tests.support.procs import free_port, spawn, stop
+from tests.support.router import zenoh_client, zenoh_router
 
 pytestmark = pytest.mark.integration
 slow = pytest.mark.slow  # 1,000 payloads per key through a real process: tens of seconds

@@ -14,13 +14,13 @@ import pytest
 
 from services.robot_agent.estimator import mrclam
 from services.robot_agent.estimator.mrclam_data import load_dataset
+from tests.support import require
 
 
 def _dataset() -> Path:
     env = os.environ.get("NAO_HOME_MRCLAM_DIR")
     p = Path(env) if env else Path(__file__).resolve().parents[2].parent / "shared/datasets/mrclam6"
-    if not p.is_dir():
-        pytest.skip(f"MR.CLAM data set not found at {p} (set NAO_HOME_MRCLAM_DIR)")
+    require(p.is_dir(), f"MR.CLAM data set not found at {p} (set NAO_HOME_MRCLAM_DIR)")
     return p
 
 

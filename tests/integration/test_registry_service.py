@@ -9,10 +9,10 @@ import time
 
 import pytest
 
-from services.hazard_registry.harness import RegistryProcess, free_port, open_client, open_router
 from shared import keys
 from shared.messages import Alert, AlertAck, Hazard
 from shared.outbox import AlertOutbox
+from tests.support.registry_harness import RegistryProcess, free_port, open_client, open_router
 
 pytestmark = pytest.mark.integration
 

@@ -16,9 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from services.hazard_registry.harness import RegistryProcess, free_port, open_client, open_router
 from shared import keys
 from shared.messages import Alert, Hazard
+from tests.support import require
+from tests.support.registry_harness import RegistryProcess, free_port, open_client, open_router
 
 pytestmark = pytest.mark.integration
 
@@ -37,8 +38,8 @@ def cli_args(port: int) -> list[str]:
     ]
 
 
-@pytest.mark.skipif(CLI is None, reason="zenoh-cli (the `zenoh` command) is not installed")
 def test_zenoh_cli_subscribes_and_queries_hazards(tmp_path):
+    require(CLI is not None, "zenoh-cli (the `zenoh` command) is not installed")
     port = free_port()
     router = open_router(port)
     s = open_client(port)

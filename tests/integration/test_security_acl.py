@@ -19,7 +19,8 @@ import pytest
 import zenoh
 
 from shared import keys
-from tests.procs import free_port, secured_router
+from tests.support.procs import free_port
+from tests.support.router import secured_router
 
 pytestmark = pytest.mark.integration
 

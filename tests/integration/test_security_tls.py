@@ -27,7 +27,8 @@ from shared import keys
 from shared.config import ZenohConfig
 from shared.session import open_session
 from tests.integration.test_security_acl import Inbox, _settle
-from tests.procs import REPO, child_env, free_port, secured_router
+from tests.support.procs import REPO, child_env, free_port
+from tests.support.router import secured_router
 
 pytestmark = pytest.mark.integration
 

@@ -14,11 +14,10 @@ import json
 import pytest
 import zenoh
 
-from services.sim.fake_agent import FakeAgent, free_port, start_sim, stop
+from deploy import router as router_mod
+from deploy import security
 from shared.scenario import REPO_ROOT, load_scenario
-
-security = pytest.importorskip("deploy.security", reason="deploy.security is not available")
-router_mod = pytest.importorskip("deploy.router", reason="deploy.router is not available")
+from tests.support.fake_agent import FakeAgent, free_port, start_sim, stop
 
 pytestmark = pytest.mark.integration
 

@@ -9,18 +9,11 @@ import time
 
 import pytest
 
-from services.sim.fake_agent import FakeAgent, free_port, open_client, open_router, start_sim, stop
 from shared import keys
 from shared.messages import CameraFrame, ClockTick, TruthObjects, TruthPose
+from tests.support.fake_agent import FakeAgent, open_client, start_sim, stop
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture
-def router():
-    port = free_port()
-    with open_router(port) as r:
-        yield port, r
 
 
 class Recorder:
@@ -85,8 +78,8 @@ def _run(port, tmp_path, name, *extra, malformed_at=None, duration="3"):
     return proc, out, agents, rec
 
 
-def test_lockstep_run_sensors_truth_malformed_and_final_tick(router, tmp_path):
-    port, _ = router
+def test_lockstep_run_sensors_truth_malformed_and_final_tick(router_port, tmp_path):
+    port = router_port
     proc, out, agents, rec = _run(port, tmp_path, "a", malformed_at=5)
     assert proc.returncode == 0, proc.stderr.read()
     n = 60  # 3 s at 20 Hz: ticks 0..60
@@ -123,8 +116,8 @@ def test_lockstep_run_sensors_truth_malformed_and_final_tick(router, tmp_path):
     assert 1.2 < x_end < 1.5
 
 
-def test_same_seed_same_truth(router, tmp_path):
-    port, _ = router
+def test_same_seed_same_truth(router_port, tmp_path):
+    port = router_port
     runs = [_run(port, tmp_path, name, "--resolution", "160x120") for name in ("r1", "r2")]
     for proc, *_ in runs:
         assert proc.returncode == 0
@@ -133,8 +126,8 @@ def test_same_seed_same_truth(router, tmp_path):
         assert a == b and len(a.splitlines()) == 61
 
 
-def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router, tmp_path):
-    port, _ = router
+def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router_port, tmp_path):
+    port = router_port
     out = tmp_path / "frozen"
     with open_client(port) as c:
         a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
@@ -152,10 +145,10 @@ def test_frozen_agent_costs_timeouts_not_a_frozen_sim(router, tmp_path):
     assert stats["lockstep_timeouts"] == 20 and stats["ticks"] == 21
 
 
-def test_every_agent_gone_at_once_is_waited_for_once_then_the_run_goes_on(router, tmp_path):
+def test_every_agent_gone_at_once_is_waited_for_once_then_the_run_goes_on(router_port, tmp_path):
     """Both liveliness tokens vanish together (what a router restart looks like from here):
     the lockstep waits reconnect_wait_s for them, once, and then runs on without them."""
-    port, _ = router
+    port = router_port
     out = tmp_path / "gone"
     with open_client(port) as c:
         a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
@@ -177,8 +170,8 @@ def test_every_agent_gone_at_once_is_waited_for_once_then_the_run_goes_on(router
     assert stats["wall_time_s"] >= 1.0  # the one wait
 
 
-def test_sigterm_stops_cleanly_and_writes_outputs(router, tmp_path):
-    port, _ = router
+def test_sigterm_stops_cleanly_and_writes_outputs(router_port, tmp_path):
+    port = router_port
     out = tmp_path / "term"
     with open_client(port) as c:
         a1, a2 = FakeAgent(c, "nao1"), FakeAgent(c, "nao2")
@@ -201,8 +194,8 @@ def test_sigterm_stops_cleanly_and_writes_outputs(router, tmp_path):
     assert stats["ticks"] >= 10 and (out / "truth_nao2.tum").is_file()
 
 
-def test_too_many_robots_is_refused(router):
-    port, _ = router
+def test_too_many_robots_is_refused(router_port):
+    port = router_port
     proc = start_sim(port, "--robots", "3")
     try:
         assert proc.wait(60) == 2
@@ -211,8 +204,8 @@ def test_too_many_robots_is_refused(router):
         stop(proc)
 
 
-def test_realtime_paces_to_the_wall_clock(router, tmp_path):
-    port, _ = router
+def test_realtime_paces_to_the_wall_clock(router_port, tmp_path):
+    port = router_port
     proc, out, agents, _ = _run(
         port, tmp_path, "rt", "--realtime", "--resolution", "160x120", duration="1.5"
     )

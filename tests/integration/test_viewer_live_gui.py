@@ -15,14 +15,15 @@ import time
 import pytest
 
 from services.viewer import live
+from shared.net import free_port
 from tests.integration.test_viewer_service import (  # noqa: F401 - fixtures used by name
     TICKS,
     Viewer,
-    _free_port,
     _publish_run,
     client,
     router,
 )
+from tests.support import require
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ICDS = "/usr/share/vulkan/icd.d/*.json"
@@ -41,9 +42,8 @@ def _state(control: str, gui: subprocess.Popen, deadline: float):
 
 
 def test_headless_rerun_viewer_follows_the_live_stream(router, client, tmp_path):  # noqa: F811
-    if not glob.glob(ICDS):
-        pytest.skip("no Vulkan driver (apt-get install mesa-vulkan-drivers)")
-    port, control_port = _free_port(), _free_port()
+    require(glob.glob(ICDS), "no Vulkan driver (apt-get install mesa-vulkan-drivers)")
+    port, control_port = free_port(), free_port()
     v = Viewer(client, router, tmp_path / "live.rrd", ("--live", "--live-port", str(port)))
     gui = None
     try:

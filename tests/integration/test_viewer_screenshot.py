@@ -17,14 +17,14 @@ from services.viewer.recorder import Recorder
 from services.viewer.screenshot import ScreenshotError, take_screenshot
 from shared.messages import CameraFrame, PoseEstimate
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from tests.support import require
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 ICDS = "/usr/share/vulkan/icd.d/*.json"
 
 
 def test_headless_screenshot_shows_the_recording(tmp_path):
-    if not glob.glob(ICDS):
-        pytest.skip("no Vulkan driver (apt-get install mesa-vulkan-drivers)")
+    require(glob.glob(ICDS), "no Vulkan driver (apt-get install mesa-vulkan-drivers)")
     scenario = load_scenario(DEFAULT_SCENARIO)
     path = tmp_path / "s.rrd"
     rec = rr.RecordingStream("nao-home-test", recording_id="shot")

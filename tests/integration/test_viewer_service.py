@@ -6,7 +6,6 @@ Rerun client (the ``rerun`` CLI connecting to it and saving what it receives).""
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
@@ -43,6 +42,7 @@ from shared.messages import (
     SonarReading,
     TruthPose,
 )
+from shared.net import free_port
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]
@@ -52,35 +52,14 @@ DT = 0.05
 COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _config(mode: str, endpoint: str) -> zenoh.Config:
-    c = zenoh.Config()
-    c.insert_json5("mode", json.dumps(mode))
-    c.insert_json5(
-        "listen/endpoints" if mode == "router" else "connect/endpoints", json.dumps([endpoint])
-    )
-    if mode == "router":
-        c.insert_json5("connect/endpoints", "[]")
-    c.insert_json5("scouting/multicast/enabled", "false")
-    return c
+@pytest.fixture
+def router(router_endpoint):
+    return router_endpoint
 
 
 @pytest.fixture
-def router():
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    with zenoh.open(_config("router", endpoint)):
-        yield endpoint
-
-
-@pytest.fixture
-def client(router):
-    with zenoh.open(_config("client", router)) as s:
-        yield s
+def client(router_client):
+    return router_client
 
 
 class Viewer:
@@ -387,7 +366,7 @@ def _connected_to(port: int) -> bool:
 
 def test_live_stream_on_loopback_reaches_a_connected_rerun_client(router, client, tmp_path):
     out, got = tmp_path / "live.rrd", tmp_path / "received.rrd"
-    port = _free_port()
+    port = free_port()
     v = Viewer(client, router, out, ("--live", "--live-port", str(port)))
     reader = None
     try:
@@ -411,7 +390,7 @@ def test_live_stream_on_loopback_reaches_a_connected_rerun_client(router, client
                 "--bind",
                 "127.0.0.1",
                 "--port",
-                str(_free_port()),
+                str(free_port()),
             ],
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,

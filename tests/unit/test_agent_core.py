@@ -7,7 +7,6 @@ import pytest
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore, TickSync
-from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
 from shared.messages import (
     CameraFrame,
     ClockTick,
@@ -17,6 +16,7 @@ from shared.messages import (
     SonarReading,
 )
 from shared.robot_model import NAO
+from tests.support.synthetic import Thing, default_intrinsics, paint
 
 DT = 0.05
 

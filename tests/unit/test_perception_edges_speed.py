@@ -13,7 +13,7 @@ from services.robot_agent.perception.edges import (
     laplacian_edges,
 )
 from services.robot_agent.perception.features import pixels_to_robot_floor
-from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
+from tests.support.synthetic import Thing, default_intrinsics, paint
 
 
 def ref_edges(gray, threshold=30, blur_px=5):

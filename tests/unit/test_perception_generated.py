@@ -12,6 +12,8 @@ import os
 import numpy as np
 import pytest
 
+from tests.support import require
+
 pytest.importorskip("mujoco")
 engine = pytest.importorskip("services.sim.engine")
 
@@ -43,7 +45,7 @@ def homes():
             try:
                 made[seed] = (sc, engine.Simulation(sc, ["nao1"], SimConfig(), 0))
             except Exception as exc:  # no EGL here
-                pytest.skip(f"cannot render: {exc}")
+                require(False, f"cannot render: {exc}")
         return made[seed]
 
     yield get

@@ -14,8 +14,8 @@ from services.robot_agent.perception import (
     PerceptionConfig,
     locate,
 )
-from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
 from shared.codec import DecodeError
+from tests.support.synthetic import Thing, default_intrinsics, paint
 
 INTR = default_intrinsics()
 POSE = (1.0, 1.0, 0.0)

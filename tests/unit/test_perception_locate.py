@@ -19,6 +19,7 @@ from services.robot_agent.perception import (
     locate_full,
 )
 from shared.robot_model import NAO, Intrinsics
+from tests.support import require
 
 INTR = Intrinsics.from_fovy(320, 240, NAO.fovy_deg(320, 240))
 POSE = (1.0, 2.0, 0.3)
@@ -185,7 +186,7 @@ def test_nees_of_located_objects_against_sim_truth():
         w = world_mod.build_world(sc, ["nao1"])
         renderer = mujoco.Renderer(w.model, 240, 320)
     except Exception as exc:  # no EGL on this machine
-        pytest.skip(f"cannot render: {exc}")
+        require(False, f"cannot render: {exc}")
     kinds = {"bottle": "bottle", "plate": "plate", "toy": "toy"}
     objs = [o for o in sc.objects if o.kind in kinds]
     data = mujoco.MjData(w.model)

@@ -13,9 +13,9 @@ from services.robot_agent.perception import (
     floor_boundary,
     laplacian_edges,
 )
-from services.robot_agent.perception.synthetic import default_intrinsics
 from shared.robot_model import project_world_point
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from tests.support.synthetic import default_intrinsics
 
 INTR = default_intrinsics()
 PITCH = 0.4

@@ -22,6 +22,7 @@ from services.robot_agent.perception.obstacles import (
 from shared.codec import DecodeError
 from shared.robot_model import NAO, Intrinsics
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from tests.support import require
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 INTR = Intrinsics.from_fovy(320, 240, NAO.fovy_deg(320, 240))
@@ -148,7 +149,7 @@ def _home(seed: int):
         w = world_mod.build_world(sc, ["nao1", "nao2"])
         renderer = mujoco.Renderer(w.model, 240, 320)
     except Exception as exc:  # no EGL on this machine
-        pytest.skip(f"cannot render: {exc}")
+        require(False, f"cannot render: {exc}")
     yield sc, w, renderer, mujoco.MjData(w.model)
     renderer.close()
 

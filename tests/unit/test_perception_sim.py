@@ -11,6 +11,8 @@ import os
 import numpy as np
 import pytest
 
+from tests.support import require
+
 mujoco = pytest.importorskip("mujoco")
 world_mod = pytest.importorskip("services.sim.world")
 
@@ -44,7 +46,7 @@ def sim():
         w = world_mod.build_world(sc, ["nao1"])
         renderer = mujoco.Renderer(w.model, 240, 320)
     except Exception as exc:  # no EGL on this machine
-        pytest.skip(f"cannot render: {exc}")
+        require(False, f"cannot render: {exc}")
     data = mujoco.MjData(w.model)
     objects = {o.name: o for o in sc.objects}
     yield w, renderer, data, objects

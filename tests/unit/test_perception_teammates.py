@@ -14,6 +14,7 @@ from services.robot_agent.perception.absence import _hidden_by_discs
 from services.robot_agent.perception.teammates import TeammateConfig, TeammateMask
 from shared.codec import DecodeError
 from shared.robot_model import NAO, Intrinsics
+from tests.support import require
 
 INTR = Intrinsics.from_fovy(320, 240, NAO.fovy_deg(320, 240))
 POSE = (0.0, 0.0, 0.0)
@@ -96,7 +97,7 @@ def two_robot_world():
         w = world_mod.build_world(sc, ["nao1", "nao2"])
         renderer = mujoco.Renderer(w.model, 240, 320)
     except Exception as exc:  # no EGL on this machine
-        pytest.skip(f"cannot render: {exc}")
+        require(False, f"cannot render: {exc}")
     yield w, renderer, mujoco.MjData(w.model)
     renderer.close()
 

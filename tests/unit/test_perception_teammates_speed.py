@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from services.robot_agent.perception.synthetic import default_intrinsics
 from services.robot_agent.perception.teammates import TeammateMask
 from shared.robot_model import project_world_point
+from tests.support.synthetic import default_intrinsics
 
 
 def reference_boxes(m: TeammateMask, t_s, pose, head_yaw, head_pitch, intr):

@@ -11,10 +11,10 @@ import numpy as np
 from services.hazard_registry.fusion import FusionParams, HazardFusion, _mahalanobis2
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
-from services.robot_agent.perception.synthetic import Thing, default_intrinsics, paint
 from shared.messages import Alert, CameraFrame, Hazard, ImuBatch, OdometryIncrement
 from shared.robot_model import NAO
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from tests.support.synthetic import Thing, default_intrinsics, paint
 
 DT = 0.05
 TOY = (4.9, 2.4)  # the default home's toy; the plan puts it at (0.75, 1.6)

@@ -5,10 +5,7 @@ MotionCommand once it has all the tick's sensors (as the lockstep protocol asks)
 
 from __future__ import annotations
 
-import json
 import os
-import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -26,30 +23,12 @@ from shared.messages import (
     OdometryIncrement,
     SonarReading,
 )
+from tests.support.procs import free_port, stop
+from tests.support.router import open_client, open_router
+
+__all__ = ["FakeAgent", "free_port", "open_client", "open_router", "start_sim", "stop"]
 
 REPO = Path(__file__).resolve().parents[2]  # the checkout holding services/ and shared/
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def open_router(port: int) -> zenoh.Session:
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps("router"))
-    cfg.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(cfg)
-
-
-def open_client(port: int) -> zenoh.Session:
-    cfg = zenoh.Config()
-    cfg.insert_json5("mode", json.dumps("client"))
-    cfg.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    cfg.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(cfg)
 
 
 def start_sim(port: int, *args: str) -> subprocess.Popen:
@@ -63,16 +42,6 @@ def start_sim(port: int, *args: str) -> subprocess.Popen:
         start_new_session=True,
         text=True,
     )
-
-
-def stop(proc: subprocess.Popen, timeout_s: float = 10.0) -> None:
-    if proc.poll() is None:
-        os.killpg(proc.pid, signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait()
 
 
 DECODERS = {

@@ -1,23 +1,21 @@
-"""Test helpers for real processes: a free loopback port, an in-process Zenoh router, and
-services started in their own process group and stopped with a signal."""
+"""Test helpers for real processes: the environment of a child, services started with
+``python -m`` in their own process group and stopped with a signal, a free loopback port, and
+a look at what is still running."""
 
 from __future__ import annotations
 
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from shared.net import free_port
 
+__all__ = ["REPO", "child_env", "free_port", "processes_mentioning", "spawn", "stop"]
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def child_env() -> dict[str, str]:
@@ -71,54 +69,3 @@ def processes_mentioning(text: str) -> list[int]:
         if text in cmd:
             pids.append(int(d.name))
     return pids
-
-
-@contextlib.contextmanager
-def zenoh_router(port: int):
-    """An in-process router on 127.0.0.1:<port>, multicast scouting off."""
-    from deploy.router import open_router
-
-    router = open_router([f"tcp/127.0.0.1:{port}"])
-    try:
-        yield router
-    finally:
-        router.close()
-
-
-@contextlib.contextmanager
-def zenoh_client(port: int):
-    from shared.config import ZenohConfig
-    from shared.session import open_session
-
-    session = open_session(ZenohConfig(connect=[f"tcp/127.0.0.1:{port}"]))
-    try:
-        yield session
-    finally:
-        session.close()
-
-
-@contextlib.contextmanager
-def secured_router(tmp_path: Path, robots: list[str], endpoint: str, tls=None):
-    """A router with a run's credentials and access control on ``endpoint`` (tcp/ or, with
-    ``tls`` certificates, tls/); yields (security, session(user), endpoint), where
-    ``session(user)`` opens (once) a client logged in as that service's user."""
-    import zenoh
-
-    from deploy.router import open_router
-    from deploy.security import make_run_security
-
-    sec = make_run_security(tmp_path / "secrets", tmp_path, robots, endpoint, tls)
-    router = open_router([endpoint], str(sec.router_config))
-    sessions: dict[str, zenoh.Session] = {}
-
-    def session(user: str) -> zenoh.Session:
-        if user not in sessions:
-            sessions[user] = zenoh.open(zenoh.Config.from_file(str(sec.client_configs[user])))
-        return sessions[user]
-
-    try:
-        yield sec, session, endpoint
-    finally:
-        for s in sessions.values():
-            s.close()
-        router.close()

@@ -5,10 +5,8 @@ process group, stopped with SIGTERM. Waits on liveliness, never on sleeps.
 
 from __future__ import annotations
 
-import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -18,31 +16,12 @@ import zenoh
 
 from services.hazard_registry.service import SERVICE
 from shared import keys
+from tests.support.procs import free_port
+from tests.support.router import open_client, open_router
+
+__all__ = ["RegistryProcess", "free_port", "open_client", "open_router"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _config(mode: str, endpoint: str) -> zenoh.Config:
-    zc = zenoh.Config()
-    zc.insert_json5("mode", json.dumps(mode))
-    key = "listen/endpoints" if mode == "router" else "connect/endpoints"
-    zc.insert_json5(key, json.dumps([endpoint]))
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    return zc
-
-
-def open_router(port: int) -> zenoh.Session:
-    return zenoh.open(_config("router", f"tcp/127.0.0.1:{port}"))
-
-
-def open_client(port: int) -> zenoh.Session:
-    return zenoh.open(_config("client", f"tcp/127.0.0.1:{port}"))
 
 
 class RegistryProcess:
