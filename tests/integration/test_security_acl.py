@@ -131,6 +131,23 @@ def test_agent_subscribed_to_truth_receives_nothing_while_the_viewer_does(run):
     assert spy_truth.got == []
 
 
+def test_agent_reads_its_own_robots_sensors_and_not_another_robots(run):
+    _, session, _ = run
+    spy = Inbox(session("agent-nao1"), keys.sensors_of("nao2"))
+    own = Inbox(session("agent-nao1"), keys.sensors_of("nao1"))
+    nao2 = Inbox(session("agent-nao2"), keys.sensors_of("nao2"))
+    sim = session("sim")
+    _settle(sim, keys.sensor("nao1", "camera"), own)  # nao1's own sensors do arrive
+    _settle(sim, keys.sensor("nao2", "camera"), nao2)  # and nao2's reach nao2
+    for i in range(20):
+        for kind in ("imu", "sonar", "odometry", "camera"):
+            sim.put(keys.sensor("nao2", kind), f"nao2-{kind}-{i}".encode())
+    sim.put(keys.sensor("nao1", "camera"), b"sentinel")
+    assert own.wait_for(keys.sensor("nao1", "camera"), b"sentinel")
+    assert nao2.wait_for(keys.sensor("nao2", "camera"), b"nao2-camera-19")
+    assert spy.got == []
+
+
 def test_agent_cannot_command_or_alert_for_another_robot(run):
     _, session, _ = run
     sim_cmd2 = Inbox(session("sim"), keys.cmd("nao2"))
