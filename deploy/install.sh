@@ -13,6 +13,11 @@ if ! ldconfig -p 2>/dev/null | grep -q "libEGL.so.1"; then
     (apt-get update -qq && apt-get install -y -qq libegl1 libgl1-mesa-dri libegl-mesa0) >/dev/null
   fi
 fi
+# The report's headless Rerun screenshot needs a Vulkan driver (Mesa's software one); best
+# effort and quiet: without it the run still completes, its report has no screenshot.
+if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then
+  (apt-get update -qq && apt-get install -y -qq mesa-vulkan-drivers) >/dev/null 2>&1 || true
+fi
 
 if [ ! -x "$venv/bin/python" ]; then
   "$py" -m venv "$venv"
