@@ -41,6 +41,7 @@ def _floor_image(pose, marks, rng):
 def test_feature_map_merges_repeated_sightings_in_world_coordinates():
     rng = np.random.default_rng(0)
     marks = [(2.0 + 0.4 * i, 0.6 + 0.5 * j) for i in range(3) for j in range(3)]
+    corners = [(mx + dx, my + dy) for mx, my in marks for dx in (0, 0.06) for dy in (0, 0.06)]
     fx, fm = FeatureExtractor(), FeatureMap()
     lines = []
     for k in range(6):  # walk forward 5 cm per frame
@@ -49,11 +50,19 @@ def test_feature_map_merges_repeated_sightings_in_world_coordinates():
         assert len(uv) >= 9
         obs = fm.update(0.1 * k, uv, desc, pose, 0.0, PITCH, INTR)
         lines += fm.console
-        assert all(0.2 <= o.range_m <= 3.0 for o in obs)
+        # Range and bearing put the points on the markers' corners. (A range bound would
+        # not do: update() drops points outside [min_range_m, max_range_m] itself.)
+        seen = [
+            (
+                pose[0] + o.range_m * math.cos(pose[2] + o.bearing_rad),
+                pose[1] + o.range_m * math.sin(pose[2] + o.bearing_rad),
+            )
+            for o in obs
+        ]
+        assert seen and np.median([min(math.dist(p, c) for c in corners) for p in seen]) < 0.05
     conf = fm.confirmed()
     assert 9 <= len(conf) <= 9 * 4 + 6  # each marker's corners, not one point per frame
     assert len(fm.points) < 6 * 9 * 4  # sightings were merged
-    corners = [(mx + dx, my + dy) for mx, my in marks for dx in (0, 0.06) for dy in (0, 0.06)]
     errs = [min(math.dist(p.xy, c) for c in corners) for p in conf]
     assert np.median(errs) < 0.05
     assert lines and all(line.startswith("New feature detected at (") for line in lines)
