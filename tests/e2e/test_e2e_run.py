@@ -1,4 +1,6 @@
-"""End to end: the supervisor runs the real services for 40 sim seconds on the default home."""
+"""End to end: the supervisor runs the real services for 120 sim seconds (the README's main
+run) on the default home, and the numbers the README advertises hold: ATE RMSE <= 5 cm per
+robot, hazard precision and recall >= 0.85."""
 
 from __future__ import annotations
 
@@ -16,7 +18,11 @@ from tests.support.procs import REPO, child_env, free_port, processes_mentioning
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-DURATION_S = 40
+DURATION_S = 120  # at 40 s the robots have not seen every hazard yet (recall 6/7)
+ATE_MAX_M = 0.05
+HAZARD_PRECISION_MIN = HAZARD_RECALL_MIN = 0.85
+# Well inside the 0.5 m match radius (deploy.metrics.HAZARD_MATCH_RADIUS_M), so it can fail.
+HAZARD_MEDIAN_ERROR_MAX_M = 0.25
 
 
 @pytest.fixture(scope="module")
@@ -81,17 +87,19 @@ def test_both_robots_moved_and_no_service_died(run_dir):
     for rid in ("nao1", "nao2"):
         r = m["robots"][rid]
         assert r["distance_m"] > 1.0, r
-        assert r["ate_rmse_m"] < 1.0, r
+        assert r["ate_rmse_m"] <= ATE_MAX_M, r
         assert "final_error_m" in r
         # The pose covariance is logged beside the estimate, so the NEES is in metrics.json.
         assert r["nees_samples"] >= 30 and r["nees_pose"] > 0, r
 
 
-def test_registry_found_a_true_hazard(run_dir):
+def test_registry_finds_the_hazards_precisely(run_dir):
     m = json.loads((run_dir / "metrics.json").read_text())
     hz = m["hazards"]
     assert hz["matched"] >= 1, hz
-    assert all(x["error_m"] <= 0.5 for x in hz["matches"])
+    assert hz["precision"] >= HAZARD_PRECISION_MIN, hz
+    assert hz["recall"] >= HAZARD_RECALL_MIN, hz
+    assert hz["median_position_error_m"] <= HAZARD_MEDIAN_ERROR_MAX_M, hz
     assert m["hazards_registered"], "metrics.json lists the hazards registered"
 
 
