@@ -35,7 +35,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import subprocess
 import sys
 from dataclasses import fields, replace
@@ -46,12 +45,7 @@ import numpy as np
 
 from evaluation.trajectory import effective_samples, nees_bounds, nees_series
 from shared import tum as shared_tum
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from shared.net import free_port
 
 
 def read_tum(path: Path) -> np.ndarray:

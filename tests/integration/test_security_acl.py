@@ -19,7 +19,8 @@ import pytest
 import zenoh
 
 from shared import keys
-from tests.procs import free_port, secured_router
+from tests.support.procs import free_port
+from tests.support.router import secured_router
 
 pytestmark = pytest.mark.integration
 
@@ -128,6 +129,23 @@ def test_agent_subscribed_to_truth_receives_nothing_while_the_viewer_does(run):
     assert viewer.wait_for(keys.truth_pose("nao1"), b"truth-49")
     assert viewer.wait_for(keys.truth_objects(), b"objects-49")
     assert spy_truth.got == []
+
+
+def test_agent_reads_its_own_robots_sensors_and_not_another_robots(run):
+    _, session, _ = run
+    spy = Inbox(session("agent-nao1"), keys.sensors_of("nao2"))
+    own = Inbox(session("agent-nao1"), keys.sensors_of("nao1"))
+    nao2 = Inbox(session("agent-nao2"), keys.sensors_of("nao2"))
+    sim = session("sim")
+    _settle(sim, keys.sensor("nao1", "camera"), own)  # nao1's own sensors do arrive
+    _settle(sim, keys.sensor("nao2", "camera"), nao2)  # and nao2's reach nao2
+    for i in range(20):
+        for kind in ("imu", "sonar", "odometry", "camera"):
+            sim.put(keys.sensor("nao2", kind), f"nao2-{kind}-{i}".encode())
+    sim.put(keys.sensor("nao1", "camera"), b"sentinel")
+    assert own.wait_for(keys.sensor("nao1", "camera"), b"sentinel")
+    assert nao2.wait_for(keys.sensor("nao2", "camera"), b"nao2-camera-19")
+    assert spy.got == []
 
 
 def test_agent_cannot_command_or_alert_for_another_robot(run):
