@@ -22,7 +22,10 @@ def main(argv: list[str] | None = None) -> int:
         return run_main(rest)
     if cmd == "scenario":
         if not rest or rest[0] != "generate":
-            print("usage: nao-home scenario generate --seed N --out FILE", file=sys.stderr)
+            print(
+                "usage: nao-home scenario generate --seed N [--rooms R] [--robots K] --out FILE",
+                file=sys.stderr,
+            )
             return 2
         from services.sim.generator import main as gen_main
 

@@ -35,15 +35,13 @@ def truth_occupancy(scenario, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
         occ |= np.hypot(xx - o.center_m[0], yy - o.center_m[1]) <= o.radius_m
     in_room = np.zeros(xx.shape, bool)
     for r in scenario.rooms:
-        x0, y0, x1, y1 = r.bounds_m
-        in_room |= (xx >= x0) & (xx <= x1) & (yy >= y0) & (yy <= y1)
+        in_room |= r.mask(xx, yy)
     return occ | ~in_room
 
 
 def room_truth_mask(scenario, room_name: str, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
     """The room's free floor (eroded by one cell)."""
-    x0, y0, x1, y1 = scenario.room(room_name).bounds_m
-    room = (xx >= x0) & (xx <= x1) & (yy >= y0) & (yy <= y1)
+    room = scenario.room(room_name).mask(xx, yy)
     free = room & ~truth_occupancy(scenario, xx, yy)
     return ndimage.binary_erosion(free, iterations=1)
 
@@ -71,8 +69,9 @@ def grid_scores(
     occ = seen & (logodds >= known_logodds)
     n_floor = int(floor.sum())
     coverage = float((free & floor).sum() / n_floor) if n_floor else None
-    x0, y0, x1, y1 = scenario.room(room_name).bounds_m
-    near = (xx >= x0 - 0.1) & (xx <= x1 + 0.1) & (yy >= y0 - 0.1) & (yy <= y1 + 0.1)
+    near = np.zeros(xx.shape, bool)
+    for x0, y0, x1, y1 in scenario.room(room_name).rects:
+        near |= (xx >= x0 - 0.1) & (xx <= x1 + 0.1) & (yy >= y0 - 0.1) & (yy <= y1 + 0.1)
     edge = ndimage.binary_dilation(truth_occ) & ~truth_occ  # free cells touching an obstacle
     judged = near & (free | occ) & ~edge
     correct = judged & (occ == truth_occ)

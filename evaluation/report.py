@@ -151,7 +151,8 @@ def _draw_home(ax, scenario: Scenario) -> None:
                 (x0, y0), x1 - x0, y1 - y0, facecolor="#f4f4f4", edgecolor="none", zorder=0
             )
         )
-        ax.text(x0 + 0.1, y1 - 0.1, name, fontsize=8, color="#909090", va="top", zorder=1)
+        if name:
+            ax.text(x0 + 0.1, y1 - 0.1, name, fontsize=8, color="#909090", va="top", zorder=1)
     for w, width in zip(g.walls, g.wall_widths_m, strict=True):
         ax.plot(
             w[:, 0],

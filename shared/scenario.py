@@ -13,11 +13,14 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Literal, get_args
+
+import numpy as np
 
 from shared import keys
 from shared.codec import DecodeError, check, from_dict, to_dict
-from shared.geometry import inside_polygon, point_segment_distance
+from shared.geometry import inside_polygon, point_segment_distance, polygon_mask
+from shared.robot_model import NAO
 
 SCHEMA_VERSION = 1
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -39,8 +42,13 @@ Texture = Literal[
 ObjectKind = Literal["fire", "bottle", "plate", "red_box", "toy", "book"]
 FurnitureKind = Literal["sofa", "table", "shelf", "bed", "counter", "chair", "cabinet"]
 HazardKind = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
+RoomKind = Literal[
+    "living", "kitchen", "bedroom", "study", "bathroom", "hallway", "dining", "other"
+]
+ROOM_KINDS: tuple[str, ...] = get_args(RoomKind)
 Vec2 = tuple[float, float]
 Vec3 = tuple[float, float, float]
+Rect = tuple[float, float, float, float]  # x_min, y_min, x_max, y_max
 
 
 class ScenarioError(ValueError):
@@ -51,26 +59,127 @@ class ScenarioError(ValueError):
         super().__init__(f"{source}: {field}: {reason}")
 
 
+def _rect_ok(r: Rect) -> bool:
+    return r[2] > r[0] and r[3] > r[1]
+
+
+def kind_from_name(name: str) -> str:
+    """A room's kind from its name: ``"bedroom-2"`` -> ``"bedroom"``, ``"hall"`` ->
+    ``"hallway"``; a name that names no kind gives ``"other"``."""
+    base = name.lower().rstrip("0123456789").rstrip("-_ ")
+    aliases = {"hall": "hallway", "corridor": "hallway", "bath": "bathroom", "office": "study"}
+    base = aliases.get(base, base)
+    return base if base in ROOM_KINDS else "other"
+
+
 @dataclass(frozen=True)
 class Room:
+    """A room's floor: ``bounds_m`` joined with the optional ``extra_bounds_m`` rectangles
+    (an L-shaped room is two rectangles sharing part of an edge)."""
+
     name: str
-    bounds_m: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max
+    bounds_m: Rect
     floor_texture: Texture = "wood"
+    extra_bounds_m: list[Rect] = field(default_factory=list)
+    kind: RoomKind | None = None  # None: from the name (kind_from_name)
 
     def __post_init__(self) -> None:
-        x0, y0, x1, y1 = self.bounds_m
         check(
-            x1 > x0 and y1 > y0, "bounds_m", "must be [x_min, y_min, x_max, y_max] with max > min"
+            _rect_ok(self.bounds_m),
+            "bounds_m",
+            "must be [x_min, y_min, x_max, y_max] with max > min",
+        )
+        for i, r in enumerate(self.extra_bounds_m):
+            check(
+                _rect_ok(r),
+                f"extra_bounds_m[{i}]",
+                "must be [x_min, y_min, x_max, y_max] with max > min",
+            )
+        rects = self.rects
+        for i, r in enumerate(self.extra_bounds_m):
+            for k, o in enumerate(rects):
+                check(
+                    k == i + 1 or _overlap_area(r, o) < 1e-9,
+                    f"extra_bounds_m[{i}]",
+                    "overlaps another of the room's rectangles",
+                )
+            touches = any(k != i + 1 and _rects_touch(r, o) for k, o in enumerate(rects))
+            check(
+                touches,
+                f"extra_bounds_m[{i}]",
+                "must share an edge with another of the room's rectangles",
+            )
+
+    @property
+    def rects(self) -> list[Rect]:
+        """The floor rectangles: ``bounds_m`` first, then ``extra_bounds_m``."""
+        return [tuple(self.bounds_m), *(tuple(r) for r in self.extra_bounds_m)]  # type: ignore[misc]
+
+    @property
+    def room_kind(self) -> str:
+        """``kind`` when given, else derived from the name."""
+        return self.kind if self.kind is not None else kind_from_name(self.name)
+
+    @property
+    def box_m(self) -> Rect:
+        """The bounding box of all the room's rectangles."""
+        r = self.rects
+        return (
+            min(a[0] for a in r),
+            min(a[1] for a in r),
+            max(a[2] for a in r),
+            max(a[3] for a in r),
         )
 
+    def _in_union(self, x: float, y: float) -> bool:
+        return any(x0 <= x <= x1 and y0 <= y <= y1 for x0, y0, x1, y1 in self.rects)
+
     def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
-        x0, y0, x1, y1 = self.bounds_m
-        return x0 + margin <= x <= x1 - margin and y0 + margin <= y <= y1 - margin
+        """Whether (x, y) is on the room's floor, ``margin`` clear of its outline (the square
+        of half-side ``margin`` around the point lies in the union of the rectangles)."""
+        if not self.extra_bounds_m:
+            x0, y0, x1, y1 = self.bounds_m
+            return x0 + margin <= x <= x1 - margin and y0 + margin <= y <= y1 - margin
+        if margin <= 0.0:
+            return self._in_union(x, y)
+        m = margin
+        pts = [(x + dx, y + dy) for dx in (-m, 0.0, m) for dy in (-m, 0.0, m)]
+        return all(self._in_union(*p) for p in pts)
+
+    def mask(self, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
+        """Boolean mask of the grid points (xx, yy) on the room's floor (edges included)."""
+        m = np.zeros(np.shape(xx), bool)
+        for x0, y0, x1, y1 in self.rects:
+            m |= (xx >= x0) & (xx <= x1) & (yy >= y0) & (yy <= y1)
+        return m
 
     @property
     def area_m2(self) -> float:
-        x0, y0, x1, y1 = self.bounds_m
-        return (x1 - x0) * (y1 - y0)
+        return sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1 in self.rects)
+
+
+def _overlap_area(a: Rect, b: Rect) -> float:
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    return max(w, 0.0) * max(h, 0.0)
+
+
+def _rects_touch(a: Rect, b: Rect) -> bool:
+    """Whether two rectangles share a piece of edge (not just a corner)."""
+    w = min(a[2], b[2]) - max(a[0], b[0])
+    h = min(a[3], b[3]) - max(a[1], b[1])
+    return (abs(w) < 1e-9 and h > 1e-6) or (abs(h) < 1e-9 and w > 1e-6)
+
+
+def home_bounds(rooms: list[Room]) -> Rect:
+    """The bounding box of every room's rectangles."""
+    boxes = [r.box_m for r in rooms]
+    return (
+        min(b[0] for b in boxes),
+        min(b[1] for b in boxes),
+        max(b[2] for b in boxes),
+        max(b[3] for b in boxes),
+    )
 
 
 @dataclass(frozen=True)
@@ -207,6 +316,11 @@ class Scenario:
                 return r
         return None
 
+    @property
+    def home_bounds_m(self) -> Rect:
+        """Bounding box of the home's floor (all rooms' rectangles)."""
+        return home_bounds(self.rooms)
+
     def robot(self, robot_id: str) -> RobotStart:
         for r in self.robots:
             if r.id == robot_id:
@@ -263,6 +377,24 @@ class Plan:
     furniture: list[PlanFurniture]
     objects: list[PlanObject]
     robots: list[RobotStart]
+
+    def room(self, name: str) -> Room:
+        for r in self.rooms:
+            if r.name == name:
+                return r
+        raise KeyError(name)
+
+    def room_at(self, x: float, y: float) -> Room | None:
+        """The room whose floor holds (x, y) (L-shapes included), or None."""
+        for r in self.rooms:
+            if r.contains(x, y):
+                return r
+        return None
+
+    @property
+    def home_bounds_m(self) -> Rect:
+        """Bounding box of the home's floor (all rooms' rectangles)."""
+        return home_bounds(self.rooms)
 
     def to_toml(self) -> str:
         return dump_toml({"schema_version": SCHEMA_VERSION, **to_dict(self)})
@@ -365,10 +497,120 @@ def _validate(sc: Scenario) -> None:
             )
 
 
+REACH_RES_M = 0.05  # raster cell of the reachability check
+REACH_DISC_M = NAO.body_radius_m + 0.04  # the robot disc that must pass every door
+HAZARD_REACH_M = 0.6  # a hazard is reachable when the robot's centre gets this close
+
+
+def _box_mask(xx: np.ndarray, yy: np.ndarray, w: Wall) -> np.ndarray:
+    """Cells inside a wall's box (the sim's: the segment grown by half the thickness all
+    round, square ends)."""
+    (ax, ay), (bx, by) = w.start_m, w.end_m
+    length = math.hypot(bx - ax, by - ay)
+    ux, uy = (bx - ax) / length, (by - ay) / length
+    dx, dy = xx - (ax + bx) / 2, yy - (ay + by) / 2
+    half = w.thickness_m / 2
+    return (np.abs(dx * ux + dy * uy) <= length / 2 + half) & (np.abs(-dx * uy + dy * ux) <= half)
+
+
+def free_space(sc: Scenario, res_m: float = REACH_RES_M, disc_m: float = REACH_DISC_M):
+    """Where the centre of a robot disc of radius ``disc_m`` may be: a boolean raster over the
+    home (cell centres ``xx``, ``yy``) of floor cells at least ``disc_m`` from every wall box,
+    furniture footprint (where it actually stands), object and the outside of every room.
+    Returns (free, xx, yy, room_index) with room_index -1 outside every room."""
+    from scipy import ndimage
+
+    x0, y0, x1, y1 = sc.home_bounds_m
+    pad = 2 * res_m
+    xs = np.arange(x0 - pad + res_m / 2, x1 + pad, res_m)
+    ys = np.arange(y0 - pad + res_m / 2, y1 + pad, res_m)
+    xx, yy = np.meshgrid(xs, ys)  # rows: y, columns: x
+    label = np.full(xx.shape, -1, np.int32)
+    for i, r in enumerate(sc.rooms):
+        label[r.mask(xx, yy) & (label < 0)] = i
+    blocked = label < 0
+    for w in sc.walls:
+        blocked |= _box_mask(xx, yy, w)
+    for f in sc.furniture:
+        blocked |= polygon_mask(xx, yy, f.footprint())
+    for o in sc.objects:
+        blocked |= np.hypot(xx - o.center_m[0], yy - o.center_m[1]) <= o.radius_m
+    clearance = ndimage.distance_transform_edt(~blocked) * res_m
+    return clearance > disc_m, xx, yy, label
+
+
+def _validate_reach(sc: Scenario) -> None:
+    """Every room reachable through doors by a robot disc from every other room, every robot
+    start on that connected floor, every hazard within HAZARD_REACH_M of it."""
+    from scipy import ndimage
+
+    free, xx, yy, label = free_space(sc)
+    comp, n = ndimage.label(free)
+    res = xx[0, 1] - xx[0, 0]
+    x_org, y_org = xx[0, 0] - res / 2, yy[0, 0] - res / 2
+
+    def cell(p: Vec2) -> tuple[int, int]:
+        j = int(np.clip((p[0] - x_org) / res, 0, free.shape[1] - 1))
+        i = int(np.clip((p[1] - y_org) / res, 0, free.shape[0] - 1))
+        return i, j
+
+    per_room = [set(np.unique(comp[(label == k) & free]).tolist()) for k in range(len(sc.rooms))]
+    for k, s in enumerate(per_room):
+        check(
+            bool(s),
+            f"rooms[{k}]",
+            f"room {sc.rooms[k].name!r} has no floor a robot disc of radius "
+            f"{REACH_DISC_M:.2f} m fits on",
+        )
+    # The home's connected floor: the component of the first robot's start.
+    starts = []
+    for i, r in enumerate(sc.robots):
+        near = np.hypot(xx - r.start_m[0], yy - r.start_m[1]) <= 0.15
+        ids = set(np.unique(comp[near & free]).tolist()) - {0}
+        check(
+            bool(ids),
+            f"robots[{i}].start_m",
+            f"{r.id!r} at {r.start_m} has no room for a robot disc of radius {REACH_DISC_M:.2f} m",
+        )
+        starts.append(ids)
+    main = min(starts[0])
+    for k, s in enumerate(per_room):
+        check(
+            main in s,
+            f"rooms[{k}]",
+            f"room {sc.rooms[k].name!r} is not reachable through doors from "
+            f"{sc.robots[0].id!r}'s start by a robot disc of radius {REACH_DISC_M:.2f} m "
+            "(a door blocked or missing?)",
+        )
+    for i, ids in enumerate(starts):
+        check(
+            main in ids,
+            f"robots[{i}].start_m",
+            f"{sc.robots[i].id!r} cannot drive to {sc.robots[0].id!r}'s start "
+            "(a door blocked or missing?)",
+        )
+    reach = comp == main
+    furniture = {f.name: f for f in sc.furniture}
+    for i, h in enumerate(sc.hazards):
+        src = furniture.get(h.source)
+        if src is not None:  # furniture: the robot gets close to its footprint
+            fp = polygon_mask(xx, yy, src.footprint())
+            dist = ndimage.distance_transform_edt(~fp) * res
+        else:
+            dist = np.hypot(xx - h.position_m[0], yy - h.position_m[1])
+        check(
+            bool((reach & (dist <= HAZARD_REACH_M)).any()),
+            f"hazards[{i}].position_m",
+            f"{h.id!r} at {h.position_m} cannot be reached within {HAZARD_REACH_M} m by a "
+            f"robot disc of radius {REACH_DISC_M:.2f} m from the robots' starts",
+        )
+
+
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:
     try:
         sc = from_dict(Scenario, data)
         _validate(sc)
+        _validate_reach(sc)
     except DecodeError as exc:
         raise ScenarioError(source, exc.field, exc.reason) from None
     return sc
@@ -410,7 +652,8 @@ def _toml_value(v) -> str:
 
 
 def dump_toml(data: dict) -> str:
-    """Write a dict of scalars, arrays of scalars and arrays of flat tables (None is omitted)."""
+    """Write a dict of scalars, arrays of scalars and arrays of flat tables (None and empty
+    arrays are omitted)."""
     lines, tables = [], []
     for k, v in data.items():
         if v is None:
@@ -424,5 +667,9 @@ def dump_toml(data: dict) -> str:
     for k, rows in tables:
         for row in rows:
             lines.append(f"\n[[{k}]]")
-            lines.extend(f"{rk} = {_toml_value(rv)}" for rk, rv in row.items() if rv is not None)
+            lines.extend(
+                f"{rk} = {_toml_value(rv)}"
+                for rk, rv in row.items()
+                if rv is not None and not (isinstance(rv, list) and not rv)
+            )
     return "\n".join(lines) + "\n"

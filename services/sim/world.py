@@ -142,15 +142,17 @@ def _add_home(spec: mujoco.MjSpec, sc: Scenario, mats: _Materials) -> None:
     wb = spec.worldbody
 
     for room in sc.rooms:
-        x0, y0, x1, y1 = room.bounds_m
-        g = wb.add_geom(
-            name=f"floor/{room.name}",
-            type=mujoco.mjtGeom.mjGEOM_PLANE,
-            pos=[(x0 + x1) / 2, (y0 + y1) / 2, 0.0],
-            size=[(x1 - x0) / 2, (y1 - y0) / 2, 0.5],
-        )
-        _static(g, mats.material(room.floor_texture, repeat=(1 / TILE_M, 1 / TILE_M), uniform=True))
-        g.contype, g.conaffinity = 0, 0
+        for k, (x0, y0, x1, y1) in enumerate(room.rects):  # an L-shaped room: two planes
+            g = wb.add_geom(
+                name=f"floor/{room.name}" + (f"/{k}" if k else ""),
+                type=mujoco.mjtGeom.mjGEOM_PLANE,
+                pos=[(x0 + x1) / 2, (y0 + y1) / 2, 0.0],
+                size=[(x1 - x0) / 2, (y1 - y0) / 2, 0.5],
+            )
+            _static(
+                g, mats.material(room.floor_texture, repeat=(1 / TILE_M, 1 / TILE_M), uniform=True)
+            )
+            g.contype, g.conaffinity = 0, 0
     for i, w in enumerate(sc.walls):
         (ax, ay), (bx, by) = w.start_m, w.end_m
         length = math.hypot(bx - ax, by - ay)
@@ -447,8 +449,8 @@ def build_spec(
     mats = _Materials(spec)
     _add_home(spec, sc, mats)
     flames = _add_objects(spec, sc, flicker_frames, mats)
-    xs = [v for r in sc.rooms for v in (r.bounds_m[0], r.bounds_m[2])]
-    ys = [v for r in sc.rooms for v in (r.bounds_m[1], r.bounds_m[3])]
+    hx0, hy0, hx1, hy1 = sc.home_bounds_m
+    xs, ys = [hx0, hx1], [hy0, hy1]
     for dx, dy in ((0.3, 0.2), (-0.2, -0.3)):  # two directional lights, no shadows
         spec.worldbody.add_light(
             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL,

@@ -16,7 +16,7 @@ class HomeGeometry:
     wall_widths_m: list[float]
     furniture: list[np.ndarray]  # (5, 2) closed footprint per piece
     furniture_labels: list[str]
-    rooms: list[tuple[str, tuple[float, float, float, float]]]
+    rooms: list[tuple[str, tuple[float, float, float, float]]]  # (name or "", rectangle)
     doors: list[tuple[str, tuple[float, float]]]
 
     def bounds(self, margin_m: float = 0.3) -> tuple[float, float, float, float]:
@@ -43,6 +43,11 @@ def home_geometry(scenario: Scenario) -> HomeGeometry:
         wall_widths_m=[w.thickness_m for w in scenario.walls],
         furniture=furniture,
         furniture_labels=labels,
-        rooms=[(r.name, r.bounds_m) for r in scenario.rooms],
+        # One entry per floor rectangle (an L-shaped room has two; the name labels the first).
+        rooms=[
+            (r.name if k == 0 else "", rect)
+            for r in scenario.rooms
+            for k, rect in enumerate(r.rects)
+        ],
         doors=[(d.name, d.center_m) for d in scenario.doors],
     )

@@ -84,7 +84,7 @@ class GridConfig:
 
 
 def grid_bounds_for_plan(plan, margin_m: float) -> tuple[float, float, float, float]:
-    xs0, ys0, xs1, ys1 = zip(*(r.bounds_m for r in plan.rooms), strict=True)
+    xs0, ys0, xs1, ys1 = zip(*(b for r in plan.rooms for b in r.rects), strict=True)
     return min(xs0) - margin_m, min(ys0) - margin_m, max(xs1) + margin_m, max(ys1) + margin_m
 
 
@@ -195,8 +195,8 @@ class OccupancyGrid:
         # Outside every room (behind the outer walls) is not floor.
         in_room = np.zeros(self.logodds.shape, bool)
         for r in plan.rooms:
-            x0, y0, x1, y1 = r.bounds_m
-            in_room |= (self.xx >= x0) & (self.xx <= x1) & (self.yy >= y0) & (self.yy <= y1)
+            for x0, y0, x1, y1 in r.rects:  # an L-shaped room is two rectangles
+                in_room |= (self.xx >= x0) & (self.xx <= x1) & (self.yy >= y0) & (self.yy <= y1)
         prior[~in_room] = c.prior_wall
         self.logodds += prior
         self.prior_occ |= prior > 0

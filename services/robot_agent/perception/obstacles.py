@@ -158,7 +158,10 @@ class PlanFootprints:
         walls = [] if plan is None else plan.walls
         furniture = [] if plan is None else plan.furniture
         doors = [] if plan is None else plan.doors
-        self.rooms = [] if plan is None else [tuple(r.bounds_m) for r in plan.rooms]
+        rooms = [] if plan is None else plan.rooms
+        self.rooms = [r.name for r in rooms]
+        # (room index, rectangle) per floor rectangle: an L-shaped room has two.
+        self._rects = [(i, tuple(b)) for i, r in enumerate(rooms) for b in r.rects]
         self._wa = np.array([w.start_m for w in walls], float).reshape(-1, 2)
         self._wd = np.array([w.end_m for w in walls], float).reshape(-1, 2) - self._wa
         self._wn = np.maximum((self._wd**2).sum(axis=1), 1e-12)
@@ -251,7 +254,7 @@ class PlanFootprints:
 
     def room_of(self, xy) -> int | None:
         """Index of the plan room holding floor point ``xy`` (None: outside every room)."""
-        for i, (x0, y0, x1, y1) in enumerate(self.rooms):
+        for i, (x0, y0, x1, y1) in self._rects:
             if x0 <= xy[0] <= x1 and y0 <= xy[1] <= y1:
                 return i
         return None
@@ -259,7 +262,7 @@ class PlanFootprints:
     def near_other_room(self, p, room: int, margin_m: float) -> bool:
         """Whether ``p`` is within ``margin_m`` of a room other than ``room`` (a doorway's
         threshold: the other floor seen through the door starts there)."""
-        for i, (x0, y0, x1, y1) in enumerate(self.rooms):
+        for i, (x0, y0, x1, y1) in self._rects:
             if (
                 i != room
                 and math.hypot(max(x0 - p[0], 0.0, p[0] - x1), max(y0 - p[1], 0.0, p[1] - y1))
