@@ -46,8 +46,8 @@ ROOM_W_M = (2.6, 6.0)  # a room's width along its row
 ROW_DEPTH_M = (3.0, 5.0)
 HALL_W_M = (1.3, 1.6)
 MAX_W_M = 14.0
-L_MIN_DEPTH_M = 4.2  # a row this deep may hold an L-shaped room
-L_PROB = 0.6
+L_MIN_DEPTH_M = 4.0  # a row this deep may hold an L-shaped room (arm >= 1.4 m)
+L_PROB = 0.75
 EXTRA_DOOR_PROB = 0.25
 DOOR_CELLS = (18, 19, 20, 21, 22)  # 0.90-1.10 m
 DOOR_END_CELLS = 7  # a door starts at least 0.35 m from the end of the shared wall
@@ -154,7 +154,7 @@ def _layout(rng: np.random.Generator, n_rooms: int) -> _Layout | None:
         if len(row_rooms) >= 2 and depth * RES_M >= L_MIN_DEPTH_M and rng.random() < L_PROB:
             k = int(rng.integers(len(row_rooms) - 1))
             a, b = (k, k + 1) if rng.random() < 0.5 else (k + 1, k)
-            near = _cells(rng.uniform(2.6, depth * RES_M - 1.5))
+            near = _cells(rng.uniform(2.6, depth * RES_M - 1.4))
             bx0, _, bx1, _ = row_rooms[b][0]
             if row == 0:  # the far side of the south row is south (low y)
                 far, rest = (bx0, ya, bx1, yb - near), (bx0, yb - near, bx1, yb)

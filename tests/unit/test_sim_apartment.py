@@ -41,10 +41,10 @@ def test_apartments_load_validate_and_fit(homes, rooms, seed):
     assert x1 - x0 <= 14.0 + 1e-6 and y1 - y0 <= 12.0 + 1e-6
     for r in sc.rooms:
         if r.room_kind != "hallway":
-            bx0, by0, bx1, by1 = r.bounds_m  # an L's main rectangle; its arm is >= 1.5 m
+            bx0, by0, bx1, by1 = r.bounds_m  # an L's main rectangle; its arm is >= 1.4 m
             assert 2.5 <= bx1 - bx0 <= 6.0 + 1e-6 and 2.5 <= by1 - by0 <= 6.0 + 1e-6, r
             for ax0, ay0, ax1, ay1 in r.extra_bounds_m:
-                assert min(ax1 - ax0, ay1 - ay0) >= 1.5 - 1e-6, r
+                assert min(ax1 - ax0, ay1 - ay0) >= 1.4 - 1e-6, r
     assert all(0.9 - 1e-6 <= d.width_m <= 1.1 + 1e-6 for d in sc.doors)
     assert len(sc.doors) >= rooms - 1
     # Furniture by room kind.
