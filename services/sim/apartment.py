@@ -78,7 +78,7 @@ FURNITURE_BY_KIND: dict[str, list[tuple]] = {
         ("shelf", "shelf", ((0.8, 1.2), (0.3, 0.4), (1.2, 1.8)), "wood", True, 1.0),
     ],
     "dining": [
-        ("dining-table", "table", ((1.2, 1.6), (0.8, 0.9), (0.7, 0.8)), "wood", False, 1.0),
+        ("table", "table", ((1.2, 1.6), (0.8, 0.9), (0.7, 0.8)), "wood", False, 1.0),
         ("sideboard", "cabinet", ((1.0, 1.6), (0.4, 0.5), (0.8, 0.9)), "oak", True, 1.0),
     ],
     "bathroom": [
