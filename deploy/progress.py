@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
 
 class RunProgress:
@@ -15,7 +15,7 @@ class RunProgress:
         self.enabled = enabled
         self.tty = sys.stdout.isatty()
         self._progress: Progress | None = None
-        self._task = None
+        self._task = TaskID(0)  # the bar's task, set with the bar in start()
         self._next_pct = 10
         self._t_s = 0.0
         self._wall0 = time.monotonic()

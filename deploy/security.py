@@ -24,6 +24,7 @@ import os
 import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from deploy.tls import TlsFiles
 from shared import keys
@@ -133,7 +134,7 @@ def acl(all_roles: list[Role]) -> dict:
     """The router's ``access_control`` table: default deny, one policy per user."""
     rules, subjects, policies = [], [], []
     for r in all_roles:
-        mine = []
+        mine: list[str] = []
 
         def add(
             name: str, flows: list[str], messages: list[str], exprs: list[str], r=r, mine=mine
@@ -210,7 +211,7 @@ def make_run_security(
     dictionary = secrets_dir / "credentials.txt"
     _private_write(dictionary, "".join(f"{u}:{p}\n" for u, p in passwords.items()))
     router_pw = secrets.token_urlsafe(24)
-    router = {
+    router: dict[str, Any] = {
         "mode": "router",
         "transport": {
             "auth": {
@@ -229,7 +230,7 @@ def make_run_security(
     _private_write(router_path, json.dumps(router, indent=2))
     clients = {}
     for user, pw in passwords.items():
-        cfg = {
+        cfg: dict[str, Any] = {
             "mode": "client",
             "connect": {"endpoints": [endpoint]},
             "scouting": {"multicast": {"enabled": False}},

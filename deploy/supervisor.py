@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
+from typing import IO
 
 import zenoh
 
@@ -104,13 +105,17 @@ class Child:
     critical_exit_ok: bool = False  # the sim's exit 0 means "run complete"
     proc: subprocess.Popen | None = None
     restarts: int = 0
-    log_file: object = None
+    log_file: IO[str] | None = None
     exit_codes: list[int] = field(default_factory=list)
     finished: bool = False  # exited 0 on its own: done, not to be restarted
     ever_ready: bool = False  # its token has been seen since the last (re)start
     restarting: bool = False  # crashed, waiting for its backoff or its token
     state: str = "starting"  # last state written to status.json
     stopped: bool = False  # stopped by the supervisor at the end of the run
+
+    @property
+    def pid(self) -> int | None:
+        return self.proc.pid if self.proc is not None else None
 
 
 class Liveliness:
@@ -338,9 +343,7 @@ class Supervisor:
             )
         router = self.children[0]
         self._spawn(router)
-        zfile = (
-            str(self.security.client_configs["supervisor"]) if self.security is not None else None
-        )
+        zfile = str(self.security.client_configs["supervisor"]) if self.security is not None else ""
         return open_session(
             ZenohConfig(connect=[self.endpoint], config_file=zfile),
             timeout_s=self.cfg.ready_timeout_s,
@@ -355,7 +358,7 @@ class Supervisor:
             if not live.wait(router.ready_key, self.cfg.ready_timeout_s, router.proc):
                 raise RuntimeError(f"the router did not start; see {router.log_path}")
             router.ever_ready = True
-            self.note(f"router ready (pid {router.proc.pid})")
+            self.note(f"router ready (pid {router.pid})")
         last = [c for c in self.children if c.name == "sim"]
         for group in (first, last):
             for child in group:
@@ -367,7 +370,7 @@ class Supervisor:
                         f"{child.name} did not become ready (exit code {code}); see {child.log_path}"
                     )
                 child.ever_ready = True
-                self.note(f"{child.name} ready (pid {child.proc.pid})")
+                self.note(f"{child.name} ready (pid {child.pid})")
 
     def note(self, text: str) -> None:
         self.events.append(text)
@@ -409,11 +412,12 @@ class Supervisor:
                 child.restarting, child.ever_ready = True, False
                 if self.stop_event.wait(delay):
                     return False
-                child.log_file.close()
+                if child.log_file is not None:
+                    child.log_file.close()
                 self._spawn(child)
                 if live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc):
                     child.ever_ready = True
-                    self.note(f"{child.name} ready again (pid {child.proc.pid})")
+                    self.note(f"{child.name} ready again (pid {child.pid})")
                 child.restarting = False
         return False
 
@@ -434,16 +438,16 @@ class Supervisor:
             if state != c.state:
                 if state == "frozen":
                     self.note(
-                        f"{c.name} frozen: process {c.proc.pid} lives but its liveliness "
-                        "token is gone"
+                        f"{c.name} frozen: process {c.pid} lives but its liveliness token is gone"
                     )
                 elif c.state == "frozen" and state == "ok":
                     self.note(f"{c.name} responsive again")
                 c.state = state
             if running:
+                assert c.proc is not None
                 self.shm_files |= health.shm_files_of(c.proc.pid)
             services[c.name] = {
-                "pid": c.proc.pid if c.proc is not None else None,
+                "pid": c.pid,
                 "running": running,
                 "alive": c.ready_key in alive,
                 "state": state,
@@ -502,6 +506,7 @@ class Supervisor:
             except subprocess.TimeoutExpired:
                 self.note(f"{child.name} ignored SIGTERM; killing it")
                 self._signal(child, signal.SIGKILL)
+                assert child.proc is not None  # the timeout came from its wait()
                 child.proc.wait(5)
             child.stopped = True
             if child.log_file:

@@ -11,4 +11,6 @@ if ! dpkg -s mesa-vulkan-drivers >/dev/null 2>&1 && command -v apt-get >/dev/nul
 fi
 ruff check shared services deploy tests benchmarks
 ruff format --check shared services deploy tests benchmarks
+# Static types (basic mode, [tool.mypy] in pyproject.toml); evaluation/ once it exists.
+python -m mypy shared services deploy $([ -d evaluation ] && echo evaluation)
 exec python -m pytest -q "$@"

@@ -102,7 +102,7 @@ def _coerce(tp: Any, value: Any, path: str) -> Any:
         return {
             _coerce(k_t, k, path): _coerce(v_t, v, _join(path, str(k))) for k, v in value.items()
         }
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return from_dict(tp, value, path)
     raise DecodeError(path, f"unsupported field type {tp!r}")
 
@@ -112,7 +112,8 @@ def from_dict(cls: type[T], data: Any, path: str = "") -> T:
     if not isinstance(data, dict):
         raise DecodeError(path, f"expected a table/object, got {type(data).__name__}")
     hints = _hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    # T is any dataclass, a bound typing cannot spell for the JsonMessage mixins that call this.
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
     unknown = sorted(set(data) - set(fields))
     if unknown:
         raise DecodeError(

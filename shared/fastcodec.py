@@ -19,11 +19,15 @@ import json
 import math
 import types
 from collections.abc import Callable
-from typing import Any, Literal, TypeVar, Union, get_args, get_origin
+from typing import TYPE_CHECKING, Any, Literal, TypeVar, Union, get_args, get_origin
 
 from shared.codec import _hints, from_dict
 
+if TYPE_CHECKING:
+    from shared.messages import JsonMessage
+
 T = TypeVar("T")
+M = TypeVar("M", bound="JsonMessage")
 _isfinite = math.isfinite
 
 
@@ -142,7 +146,7 @@ def _build(tp: Any) -> Callable[[Any], Any]:
             return {kf(k): vf(x) for k, x in v.items()}
 
         return mapping
-    if dataclasses.is_dataclass(tp):
+    if isinstance(tp, type) and dataclasses.is_dataclass(tp):
         return _build_dataclass(tp)
 
     def unsupported(v: Any) -> Any:
@@ -187,7 +191,7 @@ def from_dict_fast(cls: type[T], data: Any) -> T:
         return from_dict(cls, data)
 
 
-def decode(cls: type[T], payload: bytes | bytearray | memoryview) -> T:
+def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
     """``cls.decode(payload)`` for a JSON message class: the same value or the same error."""
     try:
         obj = json.loads(bytes(payload).decode("utf-8"))

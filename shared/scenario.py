@@ -294,21 +294,21 @@ def _validate(sc: Scenario) -> None:
     )
     check(len(sc.rooms) >= 1, "rooms", "at least one room is required")
     check(len(sc.robots) >= 1, "robots", "at least one robot start is required")
-    for name, items in (
-        ("rooms", sc.rooms),
-        ("furniture", sc.furniture),
-        ("objects", sc.objects),
-        ("robots", [type("R", (), {"name": r.id}) for r in sc.robots]),
-        ("hazards", [type("H", (), {"name": h.id}) for h in sc.hazards]),
+    for name, names in (
+        ("rooms", [r.name for r in sc.rooms]),
+        ("furniture", [f.name for f in sc.furniture]),
+        ("objects", [o.name for o in sc.objects]),
+        ("robots", [r.id for r in sc.robots]),
+        ("hazards", [h.id for h in sc.hazards]),
     ):
         seen: set[str] = set()
-        for i, it in enumerate(items):
-            check(it.name not in seen, f"{name}[{i}]", f"duplicate name {it.name!r}")
-            seen.add(it.name)
+        for i, it in enumerate(names):
+            check(it not in seen, f"{name}[{i}]", f"duplicate name {it!r}")
+            seen.add(it)
     room_names = {r.name for r in sc.rooms}
     for i, d in enumerate(sc.doors):
-        for r in d.rooms:
-            check(r in room_names, f"doors[{i}].rooms", f"unknown room {r!r}")
+        for door_room in d.rooms:
+            check(door_room in room_names, f"doors[{i}].rooms", f"unknown room {door_room!r}")
     for i, f in enumerate(sc.furniture):
         for j, corner in enumerate(f.footprint()):
             check(

@@ -22,7 +22,7 @@ import zenoh
 from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, ZenohConfig, load, with_overrides
-from shared.messages import JSON_ENCODING, LogLine
+from shared.messages import JSON_ENCODING, LogLevel, LogLine
 
 log = logging.getLogger("nao_home.session")
 
@@ -118,8 +118,8 @@ class ServiceContext:
         self._alive_key = alive_key or keys.service_alive(name)
         self._closers: list[Callable[[], None]] = []
         self.session: zenoh.Session | None = None
-        self._token = None
-        self._log_pub = None
+        self._token: zenoh.LivelinessToken | None = None
+        self._log_pub: zenoh.Publisher | None = None
 
     def __enter__(self) -> ServiceContext:
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -161,7 +161,9 @@ class ServiceContext:
             key_expr, zenoh.handlers.Callback(_cb, indirect=False)
         )
 
-    def publisher(self, key_expr: str, encoding: str = JSON_ENCODING, reliable: bool = True):
+    def publisher(
+        self, key_expr: str, encoding: str = JSON_ENCODING, reliable: bool = True
+    ) -> zenoh.Publisher:
         assert self.session is not None
         return self.session.declare_publisher(
             key_expr,
@@ -172,7 +174,7 @@ class ServiceContext:
             else zenoh.CongestionControl.DROP,
         )
 
-    def console(self, key_expr: str, tick: int, t_s: float, level: str, text: str) -> None:
+    def console(self, key_expr: str, tick: int, t_s: float, level: LogLevel, text: str) -> None:
         """Print a console line and publish it as a LogLine on ``key_expr``."""
         print(text, flush=True)
         assert self.session is not None

@@ -164,7 +164,11 @@ class Registry:
                     tracks[(a.robot_id, a.alert_id)] = (t, a, payload)
                 for hid in ids:
                     changed[hid] = a
-            hazards = {hid: self.fusion.hazard(hid) for hid in changed}
+            hazards: dict[str, Hazard] = {}
+            for hid in changed:
+                h = self.fusion.hazard(hid)
+                assert h is not None  # apply() named it: the fusion holds it
+                hazards[hid] = h
             bodies = {hid: h.encode() for hid, h in hazards.items()}
             # The stored body is the received payload when the track holds that very alert
             # (no re-encoding); a "gone" alert changed the track, so that one is encoded.

@@ -16,6 +16,7 @@ import queue
 import sys
 import time
 from pathlib import Path
+from typing import IO, cast
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
@@ -31,6 +32,7 @@ from shared.messages import (
     FrameDetections,
     Hazard,
     ImuBatch,
+    LogLevel,
     LogLine,
     OccupancyGrid,
     OdometryIncrement,
@@ -80,10 +82,10 @@ class AgentService:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()  # C queue: less per-message overhead
         self.outbox = AlertOutbox(core.robot_id, first_backoff_s=resend_s)
         self.out_dir = out_dir
-        self._datalog = None
-        self._tum = None
-        self._odom_tum = None
-        self._cov_log = None
+        self._datalog: tuple[IO[str], csv.DictWriter[str]] | None = None
+        self._tum: IO[str] | None = None
+        self._odom_tum: IO[str] | None = None
+        self._cov_log: IO[str] | None = None
         self._clock: ClockTick | None = None
         self._clock_wall = 0.0
         self.ticks = 0
@@ -133,7 +135,8 @@ class AgentService:
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             ckpt = self.checkpoint_path()
-            resumed = ckpt is not None and ckpt.is_file()
+            assert ckpt is not None  # there is an out_dir
+            resumed = ckpt.is_file()
             if resumed:
                 # A restart after a crash: resume from the last checkpoint, append to the logs.
                 state = json.loads(ckpt.read_text())
@@ -180,7 +183,7 @@ class AgentService:
         if self.out_dir is not None:
             (self.out_dir / f"agent_{self.rid}_stats.json").write_text(json.dumps(stats, indent=2))
 
-    def console(self, tick: int, t_s: float, level: str, text: str) -> None:
+    def console(self, tick: int, t_s: float, level: LogLevel, text: str) -> None:
         print(f"[{self.rid}] {text}", flush=True)
         self.pub_log.put(fastencode.encode(LogLine(self.rid, tick, t_s, level, text)))
 
@@ -215,10 +218,10 @@ class AgentService:
             for alert in core.on_camera(msg):
                 self.outbox.add(alert, time.monotonic())
                 self.pub_alert.put(alert.encode())
-            boxes = [
-                DetectionBox(d.kind, *(float(v) for v in d.bbox), float(d.score))
-                for d in core.last_detections
-            ]
+            boxes = []
+            for d in core.last_detections:
+                x, y, w, h = (float(v) for v in d.bbox)
+                boxes.append(DetectionBox(d.kind, x, y, w, h, float(d.score)))
             self.pub_det.put(fastencode.encode(FrameDetections(self.rid, msg.tick, msg.t_s, boxes)))
         elif kind == "hazard":
             line = core.on_hazard(msg)
@@ -252,7 +255,7 @@ class AgentService:
         self.ticks += 1
         if out.pose is not None:
             self.pub_pose.put(fastencode.encode(out.pose))
-            if self._tum:
+            if self._tum is not None and self._cov_log is not None:  # opened together
                 p = out.pose
                 _tum_line(self._tum, p.t_s, p.x_m, p.y_m, p.theta_rad)
                 _tum_line(self._odom_tum, p.t_s, *self.core.dead_reckoning)
@@ -261,7 +264,8 @@ class AgentService:
                     f"{p.t_s:.3f},{c[0]:.6e},{c[1]:.6e},{c[2]:.6e},{c[4]:.6e},{c[5]:.6e},{c[8]:.6e}\n"
                 )
         for level, text in out.logs:
-            self.console(clock.tick, clock.t_s, level, text)
+            # The core's levels are LogLevel strings (tracker.console_level, "INFO").
+            self.console(clock.tick, clock.t_s, cast(LogLevel, level), text)
         if self._datalog:
             for row in out.datalog:
                 self._datalog[1].writerow(row)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,7 +112,7 @@ class PlanGrid:
         iy = min(max(int((y - self.origin[1]) / self.res), 0), h - 1)
         return iy, ix
 
-    def center(self, iy: int, ix: int) -> tuple[float, float]:
+    def center(self, iy: int | np.integer, ix: int | np.integer) -> tuple[float, float]:
         return (self.origin[0] + (ix + 0.5) * self.res, self.origin[1] + (iy + 0.5) * self.res)
 
 
@@ -123,8 +124,8 @@ def pool_grid(
     room_bounds,
     plan_res: float,
     cfg: ExplorerConfig,
-    discs: list[tuple[float, float, float]] = (),
-    soft_discs: list[tuple[float, float, float]] = (),
+    discs: Sequence[tuple[float, float, float]] = (),
+    soft_discs: Sequence[tuple[float, float, float]] = (),
 ) -> PlanGrid:
     """Pool the occupancy grid's cells inside ``room_bounds`` into planning cells.
 
@@ -141,7 +142,7 @@ def pool_grid(
     part = logodds[iy0 : iy0 + ny * f, ix0 : ix0 + nx * f]
     sub[: part.shape[0], : part.shape[1]] = part
     blocks = sub.reshape(ny, f, nx, f).swapaxes(1, 2).reshape(ny, nx, f * f)
-    occ = (blocks >= known).any(axis=2)
+    occ = np.asarray((blocks >= known).any(axis=2))  # an array (the stubs allow a scalar)
     free = ~occ & ((blocks <= -known).sum(axis=2) * 2 >= f * f)
     unknown = ~occ & ~free
     pres = res * f
@@ -426,8 +427,8 @@ class Explorer:
             else:
                 self.goal = None
         if goal_cell is not None and self.goal is not None:
-            cells = extract_path(parent, dist.shape, goal_cell)
-            self.goal.path = [pg.center(*c) for c in cells]
+            path_cells = extract_path(parent, dist.shape, goal_cell)
+            self.goal.path = [pg.center(*c) for c in path_cells]
 
     def _next_waypoint(self) -> None:
         self.patrol_index += 1

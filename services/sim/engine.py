@@ -425,6 +425,7 @@ class Simulation:
 
     def outside_view(self, camera: int) -> np.ndarray:
         """Ids of the geoms wholly outside a camera's view (HeadCameras.outside_view)."""
+        assert self.cameras is not None, "simulation built with render=False"
         return self.cameras.outside_view(self.data, camera)
 
     def render(self, rid: str) -> np.ndarray:

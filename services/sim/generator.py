@@ -15,6 +15,7 @@ import math
 import sys
 from collections import deque
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -23,18 +24,23 @@ from shared.robot_model import NAO
 from shared.scenario import (
     Door,
     Furniture,
+    FurnitureKind,
     HazardTruth,
+    ObjectKind,
     RobotStart,
     Room,
     Scenario,
     SceneObject,
+    Texture,
     Wall,
     parse_scenario,
 )
 
 RES_M = 0.05  # grid cell
 REACH_M = 0.6  # a hazard counts as reachable when the robot's centre gets this close
-FURNITURE = [  # (room, name, kind, size range (l, w, h), texture, against a wall)
+_Range = tuple[float, float]
+# (room, name, kind, size range (l, w, h), texture, against a wall)
+FURNITURE: list[tuple[str, str, FurnitureKind, tuple[_Range, _Range, _Range], Texture, bool]] = [
     ("living", "sofa", "sofa", ((1.6, 2.2), (0.7, 0.9), (0.7, 0.9)), "fabric", True),
     ("living", "coffee-table", "table", ((0.9, 1.3), (0.5, 0.7), (0.4, 0.5)), "oak", False),
     ("living", "bookshelf", "shelf", ((0.9, 1.4), (0.3, 0.45), (1.0, 1.6)), "oak", True),
@@ -42,7 +48,7 @@ FURNITURE = [  # (room, name, kind, size range (l, w, h), texture, against a wal
     ("kitchen", "dining-table", "table", ((1.1, 1.5), (0.7, 0.9), (0.7, 0.8)), "wood", False),
     ("kitchen", "cabinet", "cabinet", ((0.6, 1.0), (0.4, 0.5), (0.8, 1.2)), "metal", True),
 ]
-OBJECTS = [
+OBJECTS: list[tuple[str, ObjectKind]] = [
     ("fire-1", "fire"),
     ("red-cushion", "red_box"),
     ("bottle-1", "bottle"),
@@ -127,7 +133,9 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     door_y = round(float(rng.uniform(1.0 + door_w / 2, depth - 1.0 - door_w / 2)), 3)
     rooms = [
         Room(
-            "living", (0.0, 0.0, round(wl, 2), round(depth, 2)), str(rng.choice(["wood", "carpet"]))
+            "living",
+            (0.0, 0.0, round(wl, 2), round(depth, 2)),
+            cast(Texture, str(rng.choice(["wood", "carpet"]))),
         ),
         Room("kitchen", (round(wl, 2), 0.0, round(wl + wk, 2), round(depth, 2)), "tiles"),
     ]
@@ -139,7 +147,7 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     keep_clear = grid.disc(wl, door_y, 1.0)  # the door and its approach
     occupied = wall_mask.copy()
     furniture: list[Furniture] = []
-    for room_name, name, kind, sizes, tex, against_wall in FURNITURE:
+    for room_name, name, furniture_kind, sizes, tex, against_wall in FURNITURE:
         room = rooms[0] if room_name == "living" else rooms[1]
         rx0, ry0, rx1, ry1 = room.bounds_m
         for _ in range(60):
@@ -164,7 +172,7 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
             if (clear & (occupied & ~wall_mask)).any() or (fp & (wall_mask | keep_clear)).any():
                 continue
             cx, cy = round(float(cx), 3), round(float(cy), 3)
-            f = Furniture(name, kind, (cx, cy), (lx, ly, lz), yaw, tex)
+            f = Furniture(name, furniture_kind, (cx, cy), (lx, ly, lz), yaw, tex)
             if all(room.contains(*c) for c in f.footprint()):
                 furniture.append(f)
                 occupied |= fp

@@ -19,6 +19,7 @@ import signal
 import sys
 import time
 from pathlib import Path
+from typing import Literal
 
 import zenoh
 
@@ -156,7 +157,7 @@ class SimService:
         period = max(1, round(self.cfg.truth_objects_period_s / self.cfg.dt_s))
         if k % period == 0:
             self.objects_pub.put(sim.truth_objects().encode())
-        mode = "realtime" if self.realtime else "lockstep"
+        mode: Literal["lockstep", "realtime"] = "realtime" if self.realtime else "lockstep"
         self.clock_pub.put(
             wire.encode(ClockTick(k, t_s, self.cfg.dt_s, mode, list(sim.ids), kinds, final))
         )
@@ -356,9 +357,14 @@ def main(argv: list[str] | None = None) -> int:
     n_ticks = round(args.duration / cfg.dt_s) if args.duration > 0 else None
     with profiled("sim"), ServiceContext("sim", zcfg) as ctx:
         svc = SimService(ctx, sim, cfg, n_ticks, args.realtime, not args.no_wait)
+
         # ServiceContext's handler sets the stop event; also wake the lockstep wait at once.
+        def _on_signal(*_: object) -> None:
+            ctx.stop_event.set()
+            svc.inbox.wake()
+
         for sig in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(sig, lambda *_: (ctx.stop_event.set(), svc.inbox.wake()))
+            signal.signal(sig, _on_signal)
         ctx.on_close(svc.close)
         try:
             svc.run()

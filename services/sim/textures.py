@@ -45,7 +45,7 @@ def _fbm(
     return out / total
 
 
-def _to_rgb(base: np.ndarray, shade: np.ndarray) -> np.ndarray:
+def _to_rgb(base: np.ndarray | tuple[int, int, int], shade: np.ndarray) -> np.ndarray:
     """base colour (3,) in 0..255 times a shade field (H, W) around 1."""
     img = np.asarray(base, float)[None, None, :] * shade[:, :, None]
     return np.clip(img, 0, 255).astype(np.uint8)

@@ -13,11 +13,17 @@ the plan y-up (a view never applies its origin's own transform).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import rerun as rr
 import rerun.blueprint as rrb
 
 from services.viewer import entities as ent
 from services.viewer.config import FEATURE_DELTA_WINDOW_S
+
+if TYPE_CHECKING:
+    from rerun.blueprint.api import VisualizerLike
+    from rerun.encodings import EntityPathLike
 
 _TIMELINES = ("sim_time", "tick")
 TICK_S = 0.05  # the lockstep control tick
@@ -78,7 +84,7 @@ def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
         f"- /{ent.odom_path(rid)}",
     ]
     contents += [f"+ /{ent.alerts(o)}" for o in robot_ids if o != rid]  # collaboration
-    overrides = {p: _history() for p in ent.paths(rid)}
+    overrides: dict[EntityPathLike, VisualizerLike] = {p: _history() for p in ent.paths(rid)}
     overrides[ent.features_new(rid)] = _recent(FEATURE_DELTA_WINDOW_S)
     overrides[ent.HAZARDS] = _no_labels()  # the robots' own alert labels say it here
     return rrb.Spatial2DView(
@@ -93,7 +99,8 @@ def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
 
 def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
     contents = [f"+ /{ent.HOME}/**", f"+ /{ent.HAZARDS}/**", f"+ /{ent.TRUTH_OBJECTS}"]
-    overrides = {ent.TRUTH_OBJECTS: _no_labels()}  # the registry's hazard labels say it here
+    # The registry's hazard labels say it here.
+    overrides: dict[EntityPathLike, VisualizerLike] = {ent.TRUTH_OBJECTS: _no_labels()}
     for rid in robot_ids:
         contents += [
             f"+ /{ent.est_path(rid)}",

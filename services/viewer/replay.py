@@ -26,6 +26,7 @@ import pstats
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from dataclasses import asdict, fields, replace
 from pathlib import Path
 
@@ -213,7 +214,11 @@ def _overrides(items: list[str]) -> dict:
         name, _, value = item.partition("=")
         if name not in types:
             raise SystemExit(f"replay: no config field {name!r}")
-        cast = {"int": int, "float": float, "bool": lambda v: v.lower() in ("1", "true")}
+        cast: dict[str, Callable[[str], object]] = {
+            "int": int,
+            "float": float,
+            "bool": lambda v: v.lower() in ("1", "true"),
+        }
         out[name] = cast.get(str(types[name]), str)(value)
     return out
 

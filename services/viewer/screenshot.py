@@ -139,7 +139,7 @@ def take_screenshot(
             except ProcessLookupError:
                 pass
             proc.wait(5)
-        if out is not subprocess.DEVNULL:
+        if not isinstance(out, int):  # a file, not subprocess.DEVNULL
             out.close()
 
 

@@ -279,6 +279,8 @@ class AgentEstimator(EkfSlam):
         y = z - pred.range_m - float(pred.H @ dx)
         nis = self._update(np.arange(3), H, np.array([y]), np.array([[sd * sd]]), sc.gate_chi2)
         grp = int(sonar_map.group[pred.face])
+        # Sized for this map by the caller before any reading.
+        assert self._sonar_groups is not None and self._sonar_out is not None
         counts = self._sonar_groups[grp]
         counts[int(nis > sc.gate_chi2)] += 1
         if nis > sc.gate_chi2:
@@ -306,7 +308,8 @@ class AgentEstimator(EkfSlam):
         self._sonar_streak = 0
         return 1
 
-    def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:
+    # No dt_s: the offset model counts its own IMU periods.
+    def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:  # type: ignore[override]
         """The inertial unit's anchored yaw, through the offset model (its own white std;
         the caller's ``std_rad`` is recorded but not used: it was meant for an absolute yaw)."""
         self._log("yaw", yaw_rad, std_rad)
@@ -493,7 +496,7 @@ def _spread(obs, n: int):
     bins: dict[int, list] = {}
     for o in sorted(obs, key=lambda o: o.range_m):
         bins.setdefault(int(math.floor(o.bearing_rad / 0.1)), []).append(o)
-    out = []
+    out: list = []
     while len(out) < n and any(bins.values()):
         for k in sorted(bins):
             if bins[k] and len(out) < n:

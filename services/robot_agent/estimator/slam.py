@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from scipy.linalg import blas
@@ -677,4 +678,4 @@ class EkfSlam:
                 self._next_key += 1
                 ok = self._add(k, r, b, R, t)
                 out[i] = self._count(ObserveResult("new" if ok else "full", k if ok else None))
-        return out
+        return cast("list[ObserveResult]", out)  # every slot is filled by now

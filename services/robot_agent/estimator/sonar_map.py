@@ -156,7 +156,9 @@ class SonarMap:
     def from_plan(cls, plan, geom: NaoGeometry = NAO) -> SonarMap:
         """Walls as rectangles (their thickness, capped at both ends as built) and furniture
         taller than the sonar at its planned pose."""
-        faces, kinds, groups = [], [], []
+        faces: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (a, b, outward normal)
+        kinds: list[str] = []
+        groups: list[str] = []
         for w in plan.walls:
             (ax, ay), (bx, by) = w.start_m, w.end_m
             if w.height_m < geom.sonar_height_m:
@@ -200,7 +202,7 @@ class SonarMap:
         code_hi = np.full((k, m), 3)
         # Inside the cone: cross(u0, p - o) >= 0 and cross(u1, p - o) <= 0 (width < 180 deg);
         # each is linear in s along the face: c + s * g.
-        for col, sign, code in ((0, 1.0, 1), (1, -1.0, 2)):
+        for col, sign, edge_code in ((0, 1.0, 1), (1, -1.0, 2)):
             ux, uy = np.cos(a[:, col])[:, None], np.sin(a[:, col])[:, None]
             c = sign * (ux * AO[:, 1] - uy * AO[:, 0])
             g = sign * (ux * self.D[:, 1] - uy * self.D[:, 0])
@@ -208,10 +210,10 @@ class SonarMap:
                 s0 = -c / g
             new_lo = (g > 0) & (s0 > lo)  # c + s g >= 0  <=>  s >= s0
             lo = np.where(new_lo, s0, lo)
-            code_lo = np.where(new_lo, code, code_lo)
+            code_lo = np.where(new_lo, edge_code, code_lo)
             new_hi = (g < 0) & (s0 < hi)  # s <= s0
             hi = np.where(new_hi, s0, hi)
-            code_hi = np.where(new_hi, code, code_hi)
+            code_hi = np.where(new_hi, edge_code, code_hi)
             lo = np.where((g == 0) & (c < 0), np.inf, lo)  # parallel and outside
         facing = np.sum(self.N * (o - self.A), axis=1) > 0.0  # back faces are never nearest
         ok = facing & (lo <= hi)

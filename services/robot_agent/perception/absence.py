@@ -31,6 +31,7 @@ Pure: pose, head angles, intrinsics, detections and hazards in, reports out. No 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -211,7 +212,7 @@ class AbsenceMonitor:
             for f in plan.furniture:
                 self._rects.append(
                     (
-                        tuple(f.center_m),
+                        (f.center_m[0], f.center_m[1]),
                         (f.size_m[0] / 2 + m, f.size_m[1] / 2 + m),
                         math.radians(f.yaw_deg),
                     )
@@ -299,7 +300,7 @@ class AbsenceMonitor:
         hazards: list[WatchedHazard],
         detections: list[SeenBox],
         sonar: tuple[float | None, float | None] = (None, None),
-        occluders: list[tuple[tuple[float, float], float]] = (),
+        occluders: Sequence[tuple[tuple[float, float], float]] = (),
     ) -> list[GoneReport]:
         """``occluders``: floor discs (centre, radius) that block the view, e.g. teammates."""
         cfg = self.cfg

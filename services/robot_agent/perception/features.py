@@ -54,8 +54,8 @@ _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)  # bits 
 class FeatureExtractor:
     def __init__(self, cfg: FeatureConfig | None = None):
         self.cfg = cfg or FeatureConfig()
-        self._fast = cv2.FastFeatureDetector_create(self.cfg.fast_threshold, True)
-        self._orb = cv2.ORB_create(nfeatures=self.cfg.max_keypoints, edgeThreshold=15, patchSize=15)
+        self._fast = cv2.FastFeatureDetector.create(self.cfg.fast_threshold, True)
+        self._orb = cv2.ORB.create(nfeatures=self.cfg.max_keypoints, edgeThreshold=15, patchSize=15)
 
     def extract(self, rgb_or_gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(uv (N, 2) float32, descriptors (N, 32) uint8) of the strongest FAST corners."""

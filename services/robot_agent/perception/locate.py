@@ -72,7 +72,8 @@ def floor_point(
 ) -> np.ndarray | None:
     """World (x, y) where the ray through pixel (u, v) meets the plane z = ``height_m`` (the
     floor by default), pushed ``offset_m`` away from the camera; None above that plane's horizon."""
-    o, d = pixel_ray_world(u, v, tuple(float(a) for a in pose_xyt), head_yaw, head_pitch, intr)
+    x, y, th = (float(a) for a in pose_xyt)
+    o, d = pixel_ray_world(u, v, (x, y, th), head_yaw, head_pitch, intr)
     if d[2] >= -1e-6 or o[2] <= height_m:
         return None
     p = (o + (height_m - o[2]) / d[2] * d)[:2]

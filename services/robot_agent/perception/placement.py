@@ -202,7 +202,9 @@ class PlacementValidator:
         if ev.against_wall or n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
             return None  # the grid search costs ~tens of ms: run it as evidence grows
         ev.judged_n = n
-        centre, yaw, n_best, n_plan = self.fit(f.name)
+        fitted = self.fit(f.name)
+        assert fitted is not None  # n >= furniture_min_points: there are points to fit
+        centre, yaw, n_best, n_plan = fitted
         dyaw = abs((yaw - f.yaw_deg + 90.0) % 180.0 - 90.0)
         if (
             dyaw <= cfg.yaw_tol_deg

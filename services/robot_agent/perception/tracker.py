@@ -162,7 +162,8 @@ class HazardTracker:
                 if d2 <= cfg.track_gate_chi2:
                     pairs.append((d2, i, tr))
         pairs.sort(key=lambda p: p[0])
-        used_obs, used_tr, out = set(), set(), []
+        used_obs, used_tr = set(), set()
+        out: list[tuple[int, Track | None]] = []
         for _, i, tr in pairs:
             if i in used_obs or tr.track_id in used_tr:
                 continue
