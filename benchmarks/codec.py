@@ -20,8 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared import fastcodec, fastencode  # noqa: E402
-from shared.messages import (  # noqa: E402
+from shared import fastcodec, fastencode
+from shared.messages import (
     ClockTick,
     FeatureMap,
     ImuBatch,

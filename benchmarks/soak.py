@@ -13,6 +13,7 @@ unacknowledged alerts, the registry's rejected alerts). Writes ``soak.json`` in 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -188,10 +189,8 @@ def main(argv: list[str] | None = None) -> int:
             rrd = out / "recording.rrd"
             if running and rrd.is_file():
                 rrd_mb.append((t_sim, rrd.stat().st_size / 1e6))
-            try:
+            with contextlib.suppress(subprocess.TimeoutExpired):
                 sup.wait(a.sample_s)
-            except subprocess.TimeoutExpired:
-                pass
     except KeyboardInterrupt:
         os.killpg(sup.pid, signal.SIGINT)
         sup.wait(120)

@@ -19,6 +19,7 @@ its segments behind).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -78,10 +79,8 @@ def remove_stale_shm(paths: set[str]) -> list[str]:
     existing = {p for p in paths if os.path.exists(p)}
     stale = sorted(existing - _mapped_anywhere(existing))
     for p in stale:
-        try:
+        with contextlib.suppress(FileNotFoundError):
             os.unlink(p)
-        except FileNotFoundError:
-            pass
     return stale
 
 

@@ -17,6 +17,7 @@ With ``--tls`` the router listens on ``tls/`` only and every client trusts the r
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import subprocess
@@ -329,10 +330,8 @@ class Supervisor:
 
     def _signal(self, child: Child, sig: int) -> None:
         if child.proc is not None and child.proc.poll() is None:
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(child.proc.pid, sig)
-            except ProcessLookupError:
-                pass
 
     def open_session(self) -> zenoh.Session:
         """The supervisor's session: the router itself, or a client of the router process."""

@@ -152,7 +152,7 @@ class ServiceContext:
                 handler(key, sample.payload.to_bytes())
             except DecodeError as exc:
                 self.bad_input.record(key, exc)
-            except Exception:  # noqa: BLE001 - a service must outlive one bad callback
+            except Exception:  # logged: a service must outlive one bad callback
                 log.exception("%s: handler for %s failed", self.name, key)
 
         if indirect:
@@ -191,7 +191,7 @@ class ServiceContext:
         for fn in reversed(self._closers):
             try:
                 fn()
-            except Exception:  # noqa: BLE001 - closing must reach the session
+            except Exception:  # logged: closing must reach the session
                 log.exception("%s: closing failed", self.name)
         if self._token is not None:
             self._token.undeclare()

@@ -128,7 +128,7 @@ class Registry:
             if batch:
                 try:
                     self.process(batch)
-                except Exception:  # noqa: BLE001 - unacked alerts will be resent
+                except Exception:  # logged; unacked alerts will be resent
                     log.exception("registry: batch of %d alerts failed", len(batch))
             if done:
                 return

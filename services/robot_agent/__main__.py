@@ -229,9 +229,8 @@ class AgentService:
                 self.console(self._clock.tick, self._clock.t_s, "INFO", line)
         elif kind == "teammate":
             core.on_teammate_pose(msg)
-        elif kind == "ack":
-            if msg.robot_id == self.rid:
-                self.outbox.ack(msg)
+        elif kind == "ack" and msg.robot_id == self.rid:  # the last branch: nothing falls through
+            self.outbox.ack(msg)
 
     def _resend(self) -> None:
         for alert in self.outbox.due(time.monotonic()):

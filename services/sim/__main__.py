@@ -5,7 +5,7 @@ import os
 # Offscreen rendering: EGL (Mesa) is the backend that works headless here; a caller may override.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from services.sim.service import main  # noqa: E402 - after the GL backend is chosen
+from services.sim.service import main  # after the GL backend is chosen
 
 if __name__ == "__main__":
     raise SystemExit(main())

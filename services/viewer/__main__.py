@@ -293,7 +293,7 @@ def _query_hazards(ctx: ServiceContext, handle: Callable[[str, bytes], None]) ->
                 handle(str(sample.key_expr), sample.payload.to_bytes())
         except DecodeError as exc:
             ctx.bad_input.record(keys.hazards_all(), exc)
-        except Exception:  # noqa: BLE001 - a reply must not kill the session's thread
+        except Exception:  # logged: a reply must not kill the session's thread
             log.exception("viewer: hazard reply failed")
 
     assert ctx.session is not None

@@ -91,7 +91,7 @@ class ChannelPump:
         """CPU seconds the worker thread has used (0 where the platform cannot tell)."""
         tid = self._thread.native_id
         try:
-            text = open(f"/proc/self/task/{tid}/stat").read()  # noqa: SIM115, PTH123
+            text = open(f"/proc/self/task/{tid}/stat").read()  # noqa: SIM115
         except (OSError, TypeError):
             return 0.0
         f = text[text.rindex(")") + 2 :].split()
@@ -104,7 +104,7 @@ class ChannelPump:
             handler(key, payload)
         except DecodeError as exc:
             self._on_bad(key, exc)
-        except Exception:  # noqa: BLE001 - the viewer must outlive one bad message
+        except Exception:  # logged: the viewer must outlive one bad message
             log.exception("viewer: handler for %s failed", key)
         self.handled += 1
 

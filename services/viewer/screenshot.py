@@ -16,6 +16,7 @@ failure is a :class:`ScreenshotError`, never a crash of the caller.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import socket
@@ -134,10 +135,8 @@ def take_screenshot(
             os.killpg(proc.pid, signal.SIGTERM)
             proc.wait(5)
         except (ProcessLookupError, subprocess.TimeoutExpired):
-            try:
+            with contextlib.suppress(ProcessLookupError):
                 os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
             proc.wait(5)
         if not isinstance(out, int):  # a file, not subprocess.DEVNULL
             out.close()

@@ -12,9 +12,11 @@ test waits for its log line "malformed message #1000 on <key>" (``shared.session
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import signal
+import subprocess
 import time
 from pathlib import Path
 
@@ -191,10 +193,8 @@ def _wait_log(log: Path, lines: list[str], proc, timeout_s: float = 120.0) -> No
         if all(ln in text for ln in lines):
             return
         assert proc.poll() is None, f"service died:\n{text[-3000:]}"
-        try:
+        with contextlib.suppress(subprocess.TimeoutExpired):  # still running, as it should
             proc.wait(0.2)
-        except Exception:  # noqa: BLE001 - TimeoutExpired: still running, as it should
-            pass
     missing = [ln for ln in lines if ln not in log.read_text(errors="replace")]
     pytest.fail(f"not all malformed messages were counted: missing {missing}")
 

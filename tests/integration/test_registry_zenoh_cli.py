@@ -3,6 +3,7 @@ hazards, both as a subscriber of home/hazards/** and through a query, and gets v
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import queue
@@ -62,10 +63,8 @@ def test_zenoh_cli_subscribes_and_queries_hazards(tmp_path):
             a = Alert("r1", "r1-1", seq, 1, 0.1, "fire", 1.0, 2.0, [0.01, 0, 0, 0.01], 0.9, seq + 1)
             s.put(keys.alert("r1"), a.encode())
             seq += 1
-            try:
+            with contextlib.suppress(queue.Empty):
                 line = lines.get(timeout=0.3)
-            except queue.Empty:
-                pass
         assert line is not None, sub.stderr.read() if sub.poll() is not None else "no output"
         h = Hazard.from_json_dict(json.loads(line))
         assert h.hazard_id == "fire-1" and h.hazard_type == "fire"

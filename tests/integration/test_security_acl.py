@@ -149,7 +149,7 @@ def test_agent_cannot_command_or_alert_for_another_robot(run):
     assert sim_cmd1.wait_for(keys.cmd("nao1"), b"sentinel")
     assert registry.wait_for(keys.alert("nao1"), b"sentinel")
     assert len(sim_cmd2.got) == n2, sim_cmd2.got[n2:]
-    assert keys.alert("nao2") not in registry.keys()
+    assert keys.alert("nao2") not in registry.keys()  # noqa: SIM118 - an Inbox, no dict
 
 
 def test_operator_reads_everything_and_publishes_nothing(run):
@@ -213,7 +213,7 @@ def test_client_without_valid_credentials_is_refused(run, user, password):
         s.put(keys.hazard("h_intruder"), b"x")  # only reached if open wrongly succeeded
         s.close()
     _settle(session("hazard_registry"), keys.hazard("h_ok"), inbox)
-    assert keys.hazard("h_intruder") not in inbox.keys()
+    assert keys.hazard("h_intruder") not in inbox.keys()  # noqa: SIM118 - an Inbox, no dict
     # The same user with the right password (from its own file) is let in.
     good = json.loads(sec.client_configs["viewer"].read_text())
     assert good["transport"]["auth"]["usrpwd"]["password"] != "wrong-password"

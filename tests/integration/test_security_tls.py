@@ -139,7 +139,7 @@ def test_authenticated_clients_exchange_samples_and_the_acl_still_holds(run):
     agent.put(keys.hazard("h_forged"), b"forged")
     agent.put(keys.pose("nao1"), b"sentinel")  # same link, after the forged one
     assert viewer_pose.wait_for(keys.pose("nao1"), b"sentinel")
-    assert keys.hazard("h_forged") not in viewer.keys()
+    assert keys.hazard("h_forged") not in viewer.keys()  # noqa: SIM118 - an Inbox, no dict
 
 
 def test_operator_config_and_nao_home_status_follow_the_run(run):

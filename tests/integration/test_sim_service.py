@@ -221,7 +221,7 @@ def test_realtime_paces_to_the_wall_clock(router, tmp_path):
     assert stats["mode"] == "realtime" and agents[0].clocks[0].mode == "realtime"
     # Never faster than the wall clock; slower only when the (shared) machine cannot keep up:
     # a realtime sim over a tick late restarts its schedule instead of bursting to catch up.
-    assert 1.4 <= stats["wall_time_s"] and 0.5 <= stats["real_time_factor"] <= 1.08
+    assert stats["wall_time_s"] >= 1.4 and 0.5 <= stats["real_time_factor"] <= 1.08
     j = stats["tick_start_error_ms"]  # tick start vs its wall-clock slot
     assert j["n"] == stats["ticks"] and j["p50"] <= j["p99"] <= j["max"]
     errs = stats["per_tick_start_error_ms"]  # over a tick (50 ms) behind = an overrun

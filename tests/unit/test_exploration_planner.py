@@ -59,7 +59,7 @@ def test_frontiers_are_free_cells_next_to_unknown_in_the_room():
     clusters = frontier_clusters(pg, np.isfinite(dist), 3)
     assert len(clusters) == 1
     xs = [pg.center(*c)[0] for c in clusters[0]]
-    assert 1.8 < min(xs) and max(xs) < 2.1
+    assert min(xs) > 1.8 and max(xs) < 2.1
 
 
 def test_explorer_heads_for_the_frontier_then_patrols_a_covered_room():

@@ -112,10 +112,8 @@ def test_flat_apply_equals_the_row_column_apply():
         n = int(rng.integers(0, 300))
         ix = rng.integers(-5, fast.width + 5, n)
         iy = rng.integers(-5, fast.height + 5, n)
-        if k % 2:
-            delta = float(rng.uniform(-1, 1))  # scalar (free rays, sonar, footprint)
-        else:
-            delta = rng.uniform(-1, 1, n)  # per point, duplicates with different values
+        # A scalar (free rays, sonar, footprint), or one per point (duplicates, different values).
+        delta = float(rng.uniform(-1, 1)) if k % 2 else rng.uniform(-1, 1, n)
         fast.t_s = ref.t_s = 0.1 * k
         fast._apply(ix, iy, delta, count=bool(k % 5))
         reference_apply(ref, ix, iy, delta, count=bool(k % 5))

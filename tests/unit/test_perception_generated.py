@@ -42,7 +42,7 @@ def homes():
             sc = generate(seed)
             try:
                 made[seed] = (sc, engine.Simulation(sc, ["nao1"], SimConfig(), 0))
-            except Exception as exc:  # no EGL here
+            except Exception as exc:  # noqa: BLE001 - no EGL here: any render failure skips
                 pytest.skip(f"cannot render: {exc}")
         return made[seed]
 

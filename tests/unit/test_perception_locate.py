@@ -184,7 +184,7 @@ def test_nees_of_located_objects_against_sim_truth():
     try:
         w = world_mod.build_world(sc, ["nao1"])
         renderer = mujoco.Renderer(w.model, 240, 320)
-    except Exception as exc:  # no EGL on this machine
+    except Exception as exc:  # noqa: BLE001 - no EGL on this machine: any failure skips
         pytest.skip(f"cannot render: {exc}")
     kinds = {"bottle": "bottle", "plate": "plate", "toy": "toy"}
     objs = [o for o in sc.objects if o.kind in kinds]

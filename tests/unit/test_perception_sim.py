@@ -43,7 +43,7 @@ def sim():
     try:
         w = world_mod.build_world(sc, ["nao1"])
         renderer = mujoco.Renderer(w.model, 240, 320)
-    except Exception as exc:  # no EGL on this machine
+    except Exception as exc:  # noqa: BLE001 - no EGL on this machine: any failure skips
         pytest.skip(f"cannot render: {exc}")
     data = mujoco.MjData(w.model)
     objects = {o.name: o for o in sc.objects}

@@ -95,7 +95,7 @@ def two_robot_world():
     try:
         w = world_mod.build_world(sc, ["nao1", "nao2"])
         renderer = mujoco.Renderer(w.model, 240, 320)
-    except Exception as exc:  # no EGL on this machine
+    except Exception as exc:  # noqa: BLE001 - no EGL on this machine: any failure skips
         pytest.skip(f"cannot render: {exc}")
     yield w, renderer, mujoco.MjData(w.model)
     renderer.close()

@@ -8,13 +8,13 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import mujoco
+import numpy as np
+import pytest
 
-from services.sim.world import build_spec  # noqa: E402
-from shared.robot_model import NAO, Intrinsics, project_world_point  # noqa: E402
-from shared.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from services.sim.world import build_spec
+from shared.robot_model import NAO, Intrinsics, project_world_point
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
 W, H = 320, 240
 ROBOT = "nao1"

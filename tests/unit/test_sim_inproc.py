@@ -8,7 +8,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from benchmarks import sim_inproc  # noqa: E402
+from benchmarks import sim_inproc
 
 
 def test_inproc_loop_is_deterministic_and_measures_each_component(tmp_path):

@@ -8,10 +8,10 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from services.sim.config import SimConfig  # noqa: E402
-from services.sim.engine import Simulation  # noqa: E402
-from shared.messages import MotionCommand  # noqa: E402
-from shared.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from services.sim.config import SimConfig
+from services.sim.engine import Simulation
+from shared.messages import MotionCommand
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
 
 def _frames(robots: int, helpers: int, ticks: int = 10, kill_at: int | None = None):

@@ -7,20 +7,20 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-from services.sim.config import SimConfig  # noqa: E402
-from services.sim.engine import Simulation  # noqa: E402
-from services.sim.sensors import (  # noqa: E402
+from services.sim.config import SimConfig
+from services.sim.engine import Simulation
+from services.sim.sensors import (
     OdometryModel,
     OdometryParams,
     SonarModel,
     SonarParams,
     increment_in_frame,
 )
-from shared.messages import MotionCommand  # noqa: E402
-from shared.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from shared.messages import MotionCommand
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -8,15 +8,15 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import numpy as np
+import pytest
 
-from services.sim import wire  # noqa: E402
-from services.sim.config import SimConfig  # noqa: E402
-from services.sim.engine import Simulation  # noqa: E402
-from services.sim.output import jitter_ms  # noqa: E402
-from shared.messages import ClockTick, MotionCommand, TruthObject, TruthObjects  # noqa: E402
-from shared.scenario import REPO_ROOT, load_scenario  # noqa: E402
+from services.sim import wire
+from services.sim.config import SimConfig
+from services.sim.engine import Simulation
+from services.sim.output import jitter_ms
+from shared.messages import ClockTick, MotionCommand, TruthObject, TruthObjects
+from shared.scenario import REPO_ROOT, load_scenario
 
 BIG_HOME = REPO_ROOT / "scenarios" / "big_home.toml"
 

@@ -8,19 +8,19 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import cv2  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import cv2
+import mujoco
+import numpy as np
+import pytest
 
-from services.sim import textures  # noqa: E402
-from services.sim.config import SimConfig  # noqa: E402
-from services.sim.engine import Simulation  # noqa: E402
-from services.sim.world import build_world  # noqa: E402
-from shared.codec import DecodeError  # noqa: E402
-from shared.messages import MotionCommand  # noqa: E402
-from shared.robot_model import NAO, Intrinsics, project_world_point  # noqa: E402
-from shared.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from services.sim import textures
+from services.sim.config import SimConfig
+from services.sim.engine import Simulation
+from services.sim.world import build_world
+from shared.codec import DecodeError
+from shared.messages import MotionCommand
+from shared.robot_model import NAO, Intrinsics, project_world_point
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
 
 @pytest.fixture(scope="module")

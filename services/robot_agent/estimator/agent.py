@@ -174,7 +174,7 @@ class AgentEstimator(EkfSlam):
         self._trace = None
         tdir = os.environ.get("NAO_ESTIMATOR_TRACE")
         if tdir:
-            self._trace = open(
+            self._trace = open(  # noqa: SIM115 - kept open for the estimator's life
                 os.path.join(tdir, f"trace_{os.getpid()}_{id(self)}.jsonl"), "w", buffering=1
             )
             self._log("init", x_m, y_m, theta_rad, list(pose_std))

@@ -645,7 +645,8 @@ class EkfSlam:
             vague = np.isnan(D)  # may be that landmark, cannot tell: blocks, never matches
             D = np.where(vague, -1.0, D)
             big = 1e6
-            rows, cols = linear_sum_assignment(np.where((D <= cfg.gate_chi2) & ~vague, D, big))
+            gated = np.where((D <= cfg.gate_chi2) & ~vague, D, big)  # noqa: SIM300 - D: a matrix
+            rows, cols = linear_sum_assignment(gated)
             match = {
                 int(i): int(j)
                 for i, j in zip(rows, cols, strict=True)
