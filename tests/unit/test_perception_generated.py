@@ -44,7 +44,7 @@ def homes():
             sc = generate(seed)
             try:
                 made[seed] = (sc, engine.Simulation(sc, ["nao1"], SimConfig(), 0))
-            except Exception as exc:  # no EGL here
+            except Exception as exc:  # noqa: BLE001 - any render failure is "cannot render"
                 require(False, f"cannot render: {exc}")
         return made[seed]
 
