@@ -268,7 +268,6 @@ def system_run(
 def engine_run(robots: int, res: tuple[int, int], duration_s: float, scenario: Path) -> dict:
     """The Simulation alone, scripted commands, encoding included (what the sim process pays
     per tick without Zenoh)."""
-    from services.sim import wire
     from services.sim.engine import Simulation
     from shared.messages import MotionCommand
 
@@ -282,7 +281,7 @@ def engine_run(robots: int, res: tuple[int, int], duration_s: float, scenario: P
         for rs in sim.sense().robots.values():
             for m in (rs.imu, rs.odometry, rs.truth, rs.sonar):
                 if m is not None:
-                    wire.encode(m)
+                    m.encode()
             if rs.camera is not None:
                 rs.camera.encode()
         for rid in sim.ids:

@@ -1,17 +1,23 @@
-"""Strict conversion between plain JSON-like values and typed, frozen dataclasses.
+"""Strict conversion between plain values and typed messages, configs and scenarios, on msgspec.
 
-Every message, config and scenario is a dataclass; this module turns a decoded JSON or TOML
-mapping into one, checking each field's type and refusing unknown fields, so that bad input
-fails with the *path* of the field and the reason instead of a crash deep in a service.
+msgspec checks every field's type on decode (bool is not an int, JSON cannot carry NaN or
+infinity, enumerations are ``Literal``s, ``__post_init__`` runs); this module keeps the
+project's error shape on top of it: :class:`DecodeError` with a dotted field path such as
+``robots[1].id`` and a reason, so services can count and log bad input and go on.
+
+msgspec refuses unknown fields only on Structs (the messages); configs and scenarios are
+plain dataclasses owned by their services, so :func:`from_dict` also refuses keys that no
+field takes and TOML's ``nan``/``inf``, walking the *data* next to the converted result.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import types
-import typing
-from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+import re
+from typing import Any, TypeVar
+
+import msgspec
 
 T = TypeVar("T")
 
@@ -25,125 +31,78 @@ class DecodeError(ValueError):
         super().__init__(f"{field or '<root>'}: {reason}" if field else reason)
 
 
-_HINTS_CACHE: dict[type, dict[str, Any]] = {}
-
-
-def _hints(cls: type) -> dict[str, Any]:
-    hints = _HINTS_CACHE.get(cls)
-    if hints is None:
-        hints = get_type_hints(cls)
-        _HINTS_CACHE[cls] = hints
-    return hints
-
-
 def _join(path: str, name: str) -> str:
-    return f"{path}.{name}" if path else name
+    if not name:
+        return path
+    return f"{path}.{name}" if path and not name.startswith("[") else f"{path}{name}"
 
 
-def _coerce(tp: Any, value: Any, path: str) -> Any:
-    origin = get_origin(tp)
-    if tp is Any:
-        return value
-    if origin in (Union, types.UnionType):
-        args = get_args(tp)
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        for arg in args:
-            if arg is type(None):
-                continue
-            try:
-                return _coerce(arg, value, path)
-            except DecodeError as exc:
-                errors.append(exc.reason)
-        raise DecodeError(path, " or ".join(errors) or "invalid value")
-    if origin is Literal:
-        allowed = get_args(tp)
-        if value not in allowed:
-            raise DecodeError(path, f"must be one of {list(allowed)}, got {value!r}")
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise DecodeError(path, f"expected a boolean, got {type(value).__name__}")
-        return value
-    if tp is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise DecodeError(path, f"expected an integer, got {type(value).__name__}")
-        return value
-    if tp is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise DecodeError(path, f"expected a number, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise DecodeError(path, "must be a finite number")
-        return value
-    if tp is str:
-        if not isinstance(value, str):
-            raise DecodeError(path, f"expected a string, got {type(value).__name__}")
-        return value
-    if origin in (tuple, list):
-        if not isinstance(value, list | tuple):
-            raise DecodeError(path, f"expected a list, got {type(value).__name__}")
-        args = get_args(tp)
-        if origin is tuple and args and args[-1] is not Ellipsis:
-            if len(value) != len(args):
-                raise DecodeError(path, f"expected {len(args)} items, got {len(value)}")
-            return tuple(
-                _coerce(a, v, f"{path}[{i}]")
-                for i, (a, v) in enumerate(zip(args, value, strict=True))
-            )
-        item_t = args[0] if args else Any
-        items = [_coerce(item_t, v, f"{path}[{i}]") for i, v in enumerate(value)]
-        return tuple(items) if origin is tuple else items
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise DecodeError(path, f"expected a table, got {type(value).__name__}")
-        k_t, v_t = get_args(tp) or (Any, Any)
-        return {
-            _coerce(k_t, k, path): _coerce(v_t, v, _join(path, str(k))) for k, v in value.items()
-        }
-    if dataclasses.is_dataclass(tp):
-        return from_dict(tp, value, path)
-    raise DecodeError(path, f"unsupported field type {tp!r}")
+_AT = re.compile(r"^(.*?)(?: - at `\$(.*)`)?$", re.S)
+_FIELD = re.compile(r"^Object (missing required|contains unknown) field `(.*)`$", re.S)
+_WORDS = {  # msgspec's words -> the project's (what the config and scenario tests look for)
+    "Expected `float`": "expected a number",
+    "Invalid enum value": "must be one of the allowed values, got",
+    "Number out of range": "must be a finite number",
+}
+
+
+def translate(exc: msgspec.ValidationError, path: str = "") -> DecodeError:
+    """msgspec's error (``... - at `$.robots[1].id` ``) as a :class:`DecodeError`."""
+    text, at = _AT.match(str(exc)).groups()
+    where = _join(path, (at or "").lstrip("."))
+    cause = exc.__cause__
+    if isinstance(cause, DecodeError):  # a __post_init__ check: its own field, below ``where``
+        return DecodeError(_join(where, cause.field), cause.reason)
+    if isinstance(cause, ValueError | TypeError):
+        return DecodeError(where, str(cause))
+    m = _FIELD.match(text)
+    if m:
+        return DecodeError(_join(where, m[2]), f"{m[1].replace('contains ', '')} field")
+    for theirs, ours in _WORDS.items():
+        text = text.replace(theirs, ours)
+    return DecodeError(where, text.replace("`", ""))
+
+
+def _check_data(data: Any, obj: Any, path: str) -> None:
+    """Refuse what msgspec lets through for dataclasses: unknown keys, non-finite floats."""
+    if type(data) is float and not math.isfinite(data):
+        raise DecodeError(path, "must be a finite number")
+    if isinstance(data, dict):
+        if dataclasses.is_dataclass(obj):
+            names = {f.name for f in dataclasses.fields(obj)}
+            for k in (k for k in data if k not in names):
+                allowed = ", ".join(sorted(names))
+                raise DecodeError(_join(path, str(k)), f"unknown field (allowed: {allowed})")
+        for k, v in data.items():
+            sub = obj.get(k) if isinstance(obj, dict) else getattr(obj, str(k), None)
+            _check_data(v, sub, _join(path, str(k)))
+    elif isinstance(data, list | tuple) and isinstance(obj, list | tuple):
+        for i, (d, o) in enumerate(zip(data, obj, strict=False)):
+            _check_data(d, o, f"{path}[{i}]")
 
 
 def from_dict(cls: type[T], data: Any, path: str = "") -> T:
-    """Build ``cls`` from a mapping, checking every field; raises :class:`DecodeError`."""
-    if not isinstance(data, dict):
-        raise DecodeError(path, f"expected a table/object, got {type(data).__name__}")
-    hints = _hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields))
-    if unknown:
-        raise DecodeError(
-            _join(path, unknown[0]), f"unknown field (allowed: {', '.join(sorted(fields))})"
-        )
-    kwargs = {}
-    for name, f in fields.items():
-        if name not in data:
-            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-                raise DecodeError(_join(path, name), "missing required field")
-            continue
-        kwargs[name] = _coerce(hints[name], data[name], _join(path, name))
+    """Build ``cls`` (a dataclass or Struct) from plain values; raises :class:`DecodeError`."""
     try:
-        return cls(**kwargs)
-    except DecodeError as exc:
-        if path and not exc.field.startswith(path):
-            raise DecodeError(_join(path, exc.field), exc.reason) from None
-        raise
-    except (TypeError, ValueError) as exc:
-        raise DecodeError(path, str(exc)) from None
+        obj = msgspec.convert(data, cls)
+    except msgspec.ValidationError as exc:
+        raise translate(exc, path) from None
+    _check_data(data, obj, path)
+    return obj
+
+
+def plain_number(obj: Any) -> Any:
+    # numpy scalars (a float64 from an estimator) encode as the Python number they hold
+    if isinstance(obj, float):
+        return float(obj)
+    if isinstance(obj, int):
+        return int(obj)
+    raise TypeError(f"cannot encode {type(obj).__name__}")
 
 
 def to_dict(obj: Any) -> Any:
-    """Plain JSON-able form of a dataclass (tuples become lists)."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
-    if isinstance(obj, list | tuple):
-        return [to_dict(v) for v in obj]
-    if isinstance(obj, dict):
-        return {str(k): to_dict(v) for k, v in obj.items()}
-    return obj
+    """Plain JSON-able form of a dataclass or Struct (tuples become lists)."""
+    return msgspec.to_builtins(obj, enc_hook=plain_number)
 
 
 def check(condition: bool, field: str, reason: str) -> None:
@@ -152,4 +111,4 @@ def check(condition: bool, field: str, reason: str) -> None:
         raise DecodeError(field, reason)
 
 
-__all__ = ["DecodeError", "check", "from_dict", "to_dict", "typing"]
+__all__ = ["DecodeError", "check", "from_dict", "to_dict", "translate"]

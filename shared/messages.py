@@ -7,7 +7,8 @@ Camera frames are a compact binary: a fixed little-endian header then raw RGB by
 
 Every JSON object carries ``"schema": "<name>"`` and ``"v": <version>``. ``decode``
 refuses what does not fit with :class:`shared.codec.DecodeError` (never another exception),
-so services can count and log bad input and go on.
+so services can count and log bad input and go on. msgspec Structs: msgspec checks each field
+(bool is not int, no NaN, no unknown fields, ``Literal``s, ``__post_init__``) and encodes them.
 
 Frames: world frame is the home's plan frame (x east, y north, metres, yaw counter-clockwise
 from +x in radians). Robot frame: x forward, y left.
@@ -17,28 +18,22 @@ from __future__ import annotations
 
 import base64
 import binascii
-import json
 import math
 import struct
 from dataclasses import dataclass, field
-from typing import ClassVar, Literal, TypeVar
+from typing import ClassVar, Literal, TypeVar, Union, get_args
 
+import msgspec
 import numpy as np
 
 from shared import keys
-from shared.codec import DecodeError, check, from_dict, to_dict
+from shared.codec import DecodeError, check, plain_number, to_dict, translate
 
 JSON_ENCODING = "application/json"
 CAMERA_ENCODING = "application/octet-stream;nao-home/camera/1"
 
 HazardType = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
-HAZARD_TYPES: tuple[str, ...] = (
-    "fire",
-    "bottle",
-    "plate",
-    "misplaced_object",
-    "misaligned_furniture",
-)
+HAZARD_TYPES: tuple[str, ...] = get_args(HazardType)
 LogLevel = Literal["DEBUG", "INFO", "WARNING", "ERROR"]
 
 M = TypeVar("M", bound="JsonMessage")
@@ -65,59 +60,84 @@ def _robot(robot_id: str) -> None:
     check(keys.valid_id(robot_id), "robot_id", "must be 1-64 letters, digits, '_' or '-'")
 
 
-class JsonMessage:
-    """Mixin: ``encode()`` to UTF-8 JSON bytes with schema and version; ``decode()`` back."""
+class JsonMessage(
+    msgspec.Struct, frozen=True, forbid_unknown_fields=True, tag_field="schema", kw_only=True
+):
+    """Base of the JSON messages: ``encode()`` to UTF-8 JSON bytes with schema and version,
+    ``decode()`` back. msgspec writes and checks the schema name (the tag) and the fields;
+    ``v`` is the last field (keyword-only, so constructors stay positional)."""
 
-    SCHEMA: ClassVar[str]
+    SCHEMA: ClassVar[str]  # the tag, set below for every subclass
     VERSION: ClassVar[int] = 1
     ENCODING: ClassVar[str] = JSON_ENCODING
+    v: Literal[1] = 1  # schema version: every JSON message is at version 1
 
     def to_json_dict(self) -> dict:
-        return {"schema": self.SCHEMA, "v": self.VERSION, **to_dict(self)}
+        obj = to_dict(self)  # the tag first, "v" last
+        return {"schema": obj.pop("schema"), "v": obj.pop("v"), **obj}
 
     def encode(self) -> bytes:
-        return json.dumps(self.to_json_dict(), separators=(",", ":"), allow_nan=False).encode()
+        # Today's layout, byte for byte in the keys: '{"schema":..,"v":1,<fields>}' (msgspec
+        # puts the tag first and the keyword-only "v" last: move it).
+        out = _ENCODER.encode(self)
+        head = _HEADS[type(self)]
+        body = head + out[len(head) - 6 : -7] + b"}"
+        if b"null" in out:  # NaN and infinity encode as null: a DecodeError (ValueError) here
+            type(self).decode(body)  # refuses them, as json.dumps(allow_nan=False) did
+        return body
 
     @classmethod
     def from_json_dict(cls: type[M], obj: object) -> M:
-        if not isinstance(obj, dict):
-            raise DecodeError("", f"{cls.SCHEMA}: expected a JSON object")
-        obj = dict(obj)
-        schema, version = obj.pop("schema", None), obj.pop("v", None)
-        if schema != cls.SCHEMA:
-            raise DecodeError("schema", f"expected {cls.SCHEMA!r}, got {schema!r}")
-        if version != cls.VERSION:
-            raise DecodeError(
-                "v",
-                f"{cls.SCHEMA}: unsupported schema version {version!r} (expected {cls.VERSION})",
-            )
-        return from_dict(cls, obj)
+        try:
+            raw = _ENCODER.encode(obj)
+        except (TypeError, OverflowError) as exc:
+            raise DecodeError("", f"{cls.SCHEMA}: not a JSON object ({exc})") from None
+        return cls.decode(raw)
 
     @classmethod
     def decode(cls: type[M], payload: bytes | bytearray | memoryview) -> M:
+        dec = _DECODERS.get(cls) or _DECODERS.setdefault(cls, _decoder(cls))
         try:
-            obj = json.loads(bytes(payload).decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise DecodeError(
-                "", f"{cls.SCHEMA}: not valid UTF-8 JSON ({exc.__class__.__name__})"
-            ) from None
-        return cls.from_json_dict(obj)
+            msg = dec.decode(payload)
+        except msgspec.ValidationError as exc:
+            err = translate(exc)
+            raise DecodeError(err.field, f"{cls.SCHEMA}: {err.reason}") from None
+        except (msgspec.DecodeError, RecursionError) as exc:
+            raise DecodeError("", f"{cls.SCHEMA}: not valid UTF-8 JSON ({exc})") from None
+        if type(msg) is not cls:
+            raise DecodeError("schema", f"expected {cls.SCHEMA!r}, got {msg.SCHEMA!r}")
+        # "v" has a default for the constructors but is required on the wire: a bytes scan (a
+        # "v" only in a string or written with escapes is not told apart from the key).
+        if b'"v"' not in bytes(payload):  # bytes(b) of bytes is b itself, no copy
+            raise DecodeError("v", f"{cls.SCHEMA}: missing schema version (expected {cls.VERSION})")
+        return msg
+
+
+class _NoMessage(JsonMessage, tag=""):
+    """Second member of each decoder's union: makes msgspec require the "schema" key."""
+
+
+_ENCODER = msgspec.json.Encoder(enc_hook=plain_number)
+_DECODERS: dict[type, msgspec.json.Decoder] = {}
+_HEADS: dict[type, bytes] = {}  # b'{"schema":"<tag>","v":1,' per class
+
+
+def _decoder(cls: type) -> msgspec.json.Decoder:
+    return msgspec.json.Decoder(Union[cls, _NoMessage])  # noqa: UP007 - a runtime union
 
 
 # --- simulation -------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ClockTick(JsonMessage):
+class ClockTick(JsonMessage, tag="nao-home/clock"):
     """Sim → all, once per control tick. In lockstep the sim then waits for every live agent's command."""
 
-    SCHEMA: ClassVar[str] = "nao-home/clock"
     tick: int
     t_s: float
     dt_s: float
     mode: Literal["lockstep", "realtime"] = "lockstep"
-    robots: list[str] = field(default_factory=list)
+    robots: list[str] = msgspec.field(default_factory=list)
     # Sensor kinds published for this tick (before this message): an agent waits for all of
     # them before it answers, since Zenoh orders samples per key, not across keys.
-    sensors: list[str] = field(default_factory=list)
+    sensors: list[str] = msgspec.field(default_factory=list)
     final: bool = False  # the last tick of the run: no command is expected
 
     def __post_init__(self) -> None:
@@ -125,12 +145,10 @@ class ClockTick(JsonMessage):
         check(self.dt_s > 0, "dt_s", "must be > 0")
 
 
-@dataclass(frozen=True)
-class ImuBatch(JsonMessage):
+class ImuBatch(JsonMessage, tag="nao-home/imu"):
     """Sim → agent: the IMU samples of one control tick (gyro, accelerometer) plus the
     inertial unit's derived angles (``inertial unit`` in Webots) at the tick's end."""
 
-    SCHEMA: ClassVar[str] = "nao-home/imu"
     robot_id: str
     tick: int
     t_s: float
@@ -148,12 +166,10 @@ class ImuBatch(JsonMessage):
         check(len(self.accel_mps2) == n, "accel_mps2", f"must have {n} samples like sample_t_s")
 
 
-@dataclass(frozen=True)
-class SonarReading(JsonMessage):
+class SonarReading(JsonMessage, tag="nao-home/sonar"):
     """Sim → agent: minimum range in each chest sonar cone (``Sonar/Left``, ``Sonar/Right``);
     ``None`` when nothing echoes within range (or the reading dropped out)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/sonar"
     robot_id: str
     tick: int
     t_s: float
@@ -169,13 +185,11 @@ class SonarReading(JsonMessage):
             check(v is None or v >= 0.0, name, "must be >= 0 or null")
 
 
-@dataclass(frozen=True)
-class OdometryIncrement(JsonMessage):
+class OdometryIncrement(JsonMessage, tag="nao-home/odometry"):
     """Sim → agent: the walking engine's own motion estimate for one tick, in the robot frame
     at the tick's start (x forward, y left), plus its integrated odometry pose. It carries
     scale error, slip and heading drift: it is *not* ground truth."""
 
-    SCHEMA: ClassVar[str] = "nao-home/odometry"
     robot_id: str
     tick: int
     t_s: float
@@ -190,11 +204,9 @@ class OdometryIncrement(JsonMessage):
         _robot(self.robot_id)
 
 
-@dataclass(frozen=True)
-class TruthPose(JsonMessage):
+class TruthPose(JsonMessage, tag="nao-home/truth-pose"):
     """Sim → viewer/evaluation only (``home/truth/**``; agents are denied)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/truth-pose"
     robot_id: str
     tick: int
     t_s: float
@@ -208,8 +220,7 @@ class TruthPose(JsonMessage):
         _robot(self.robot_id)
 
 
-@dataclass(frozen=True)
-class TruthObject:
+class TruthObject(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     name: str
     kind: str
     x_m: float
@@ -217,9 +228,7 @@ class TruthObject:
     yaw_rad: float
 
 
-@dataclass(frozen=True)
-class TruthObjects(JsonMessage):
-    SCHEMA: ClassVar[str] = "nao-home/truth-objects"
+class TruthObjects(JsonMessage, tag="nao-home/truth-objects"):
     tick: int
     t_s: float
     objects: list[TruthObject]
@@ -229,12 +238,10 @@ class TruthObjects(JsonMessage):
 MotionAction = Literal["Forwards", "TurnLeft", "TurnRight", "Stop", "Scan", "Backwards", "Goto"]
 
 
-@dataclass(frozen=True)
-class MotionCommand(JsonMessage):
+class MotionCommand(JsonMessage, tag="nao-home/cmd"):
     """Agent → sim, one per tick: body velocity in the robot frame and head joint targets.
     ``action`` names the paper's motion primitive (NAO motion-file words)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/cmd"
     robot_id: str
     tick: int
     action: MotionAction
@@ -248,11 +255,9 @@ class MotionCommand(JsonMessage):
         _robot(self.robot_id)
 
 
-@dataclass(frozen=True)
-class PoseEstimate(JsonMessage):
+class PoseEstimate(JsonMessage, tag="nao-home/pose"):
     """Agent → all: the EKF's pose with its 3x3 covariance (row-major, x, y, theta)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/pose"
     robot_id: str
     tick: int
     t_s: float
@@ -267,32 +272,28 @@ class PoseEstimate(JsonMessage):
         _cov(self.cov, 3, "cov")
 
 
-@dataclass(frozen=True)
-class MapPoint:
+class MapPoint(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     id: int
     x_m: float
     y_m: float
     observations: int = 1
 
 
-@dataclass(frozen=True)
-class FeatureMap(JsonMessage):
+class FeatureMap(JsonMessage, tag="nao-home/map"):
     """Agent → all: its feature map (landmarks shared with the estimator) and the hazards it
     holds (its own and the other robots', through the registry)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/map"
     robot_id: str
     tick: int
     t_s: float
     points: list[MapPoint]
-    hazard_ids: list[str] = field(default_factory=list)
+    hazard_ids: list[str] = msgspec.field(default_factory=list)
 
     def __post_init__(self) -> None:
         _robot(self.robot_id)
 
 
-@dataclass(frozen=True)
-class DetectionBox:
+class DetectionBox(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     kind: str  # fire | red_object | bottle | plate | toy
     x_px: float
     y_px: float
@@ -301,11 +302,9 @@ class DetectionBox:
     score: float
 
 
-@dataclass(frozen=True)
-class FrameDetections(JsonMessage):
+class FrameDetections(JsonMessage, tag="nao-home/detections"):
     """Agent → viewer: what perception found in one camera frame (pixels, row 0 at the top)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/detections"
     robot_id: str
     tick: int
     t_s: float
@@ -318,8 +317,7 @@ class FrameDetections(JsonMessage):
 GRID_UNKNOWN = 255  # OccupancyGrid cell value of a never observed cell
 
 
-@dataclass(frozen=True)
-class OccupancyGrid(JsonMessage):
+class OccupancyGrid(JsonMessage, tag="nao-home/grid"):
     """Agent → viewer: its occupancy grid over the plan (published every few seconds).
 
     ``cells_b64``: base64 of ``width*height`` uint8, row-major, row 0 at ``origin_y_m``
@@ -328,7 +326,6 @@ class OccupancyGrid(JsonMessage):
     (0 free, 127 unsure, 254 occupied), 255 = never observed (``GRID_UNKNOWN``).
     ``mode``: the explorer's mode (explore, patrol, idle); ``room``: the room it covers."""
 
-    SCHEMA: ClassVar[str] = "nao-home/grid"
     robot_id: str
     tick: int
     t_s: float
@@ -337,7 +334,7 @@ class OccupancyGrid(JsonMessage):
     resolution_m: float
     width: int
     height: int
-    cells_b64: str = field(repr=False)
+    cells_b64: str
     mode: str = ""
     room: str = ""
 
@@ -391,11 +388,9 @@ class OccupancyGrid(JsonMessage):
         return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width)
 
 
-@dataclass(frozen=True)
-class LogLine(JsonMessage):
+class LogLine(JsonMessage, tag="nao-home/log"):
     """A console line, in the reference paper's words where it has them."""
 
-    SCHEMA: ClassVar[str] = "nao-home/log"
     source: str
     tick: int
     t_s: float
@@ -403,15 +398,13 @@ class LogLine(JsonMessage):
     text: str
 
 
-@dataclass(frozen=True)
-class Alert(JsonMessage):
+class Alert(JsonMessage, tag="nao-home/alert"):
     """Agent → registry: one tracked observation of a hazard (not one per frame).
 
     ``alert_id`` is unique per robot and object track (``<robot>-<n>``); ``seq`` grows each
     time the robot re-publishes the track with more evidence. Position in the world frame,
     metres, with a 2x2 covariance (row-major)."""
 
-    SCHEMA: ClassVar[str] = "nao-home/alert"
     robot_id: str
     alert_id: str
     seq: int
@@ -445,11 +438,9 @@ class Alert(JsonMessage):
         _cov(self.cov, 2, "cov")
 
 
-@dataclass(frozen=True)
-class Hazard(JsonMessage):
+class Hazard(JsonMessage, tag="nao-home/hazard"):
     """Registry → all (``home/hazards/<hazard_id>``): one physical hazard, merged over robots."""
 
-    SCHEMA: ClassVar[str] = "nao-home/hazard"
     hazard_id: str
     hazard_type: HazardType
     state: Literal["tentative", "confirmed", "cleared"]
@@ -471,13 +462,16 @@ class Hazard(JsonMessage):
         _cov(self.cov, 2, "cov")
 
 
-@dataclass(frozen=True)
-class AlertAck(JsonMessage):
+class AlertAck(JsonMessage, tag="nao-home/alert-ack"):
     """Registry → agent: these alerts (``alert_id``, ``seq``) are stored durably."""
 
-    SCHEMA: ClassVar[str] = "nao-home/alert-ack"
     robot_id: str
     acked: list[tuple[str, int]]
+
+
+for _cls in JsonMessage.__subclasses__():
+    _cls.SCHEMA = _cls.__struct_config__.tag
+    _HEADS[_cls] = b'{"schema":%s,"v":%d,' % (msgspec.json.encode(_cls.SCHEMA), _cls.VERSION)
 
 
 # --- camera (binary) -------------------------------------------------------------------------

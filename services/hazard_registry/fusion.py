@@ -39,9 +39,10 @@ does not).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 from typing import Literal
 
+import msgspec
 import numpy as np
 from filterpy.kalman import update as kf_update
 
@@ -105,7 +106,7 @@ class Track:
     hazard_id: str
 
 
-_HAZARD_FIELDS = tuple(f.name for f in fields(Hazard))
+_HAZARD_FIELDS = tuple(f.name for f in msgspec.structs.fields(Hazard) if f.name != "v")
 
 
 class _Entry:
@@ -234,7 +235,7 @@ class HazardFusion:
         if track is not None:
             hid = track.hazard_id
             # Keep the track's last position ("gone" carries no position evidence), new seq.
-            track.alert = replace(track.alert, seq=alert.seq)
+            track.alert = msgspec.structs.replace(track.alert, seq=alert.seq)
         else:
             hid = self._gate(alert)
             if hid is None or alert.robot_id not in self._entries[hid].f["robots"]:

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
-from shared import fastcodec, fastencode, keys
+from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
 from shared.messages import (
@@ -109,26 +109,24 @@ class AgentService:
             msg = (
                 CameraFrame.decode(payload)
                 if kind == "camera"
-                else fastcodec.decode(_SENSOR_TYPES[kind], payload)
+                else _SENSOR_TYPES[kind].decode(payload)
             )
             if msg.robot_id != rid:
                 raise DecodeError("robot_id", f"{msg.robot_id!r} on {rid}'s key")
             self.inbox.put((kind, msg))
 
         ctx.subscribe(keys.sensors_of(rid), on_sensor)
-        ctx.subscribe(
-            keys.clock(), lambda k, p: self.inbox.put(("clock", fastcodec.decode(ClockTick, p)))
-        )
+        ctx.subscribe(keys.clock(), lambda k, p: self.inbox.put(("clock", ClockTick.decode(p))))
         ctx.subscribe(
             keys.hazards_all(),
-            lambda k, p: self.inbox.put(("hazard", fastcodec.decode(Hazard, p))),
+            lambda k, p: self.inbox.put(("hazard", Hazard.decode(p))),
         )
         ctx.subscribe(
             keys.hazard_ack(rid), lambda k, p: self.inbox.put(("ack", AlertAck.decode(p)))
         )
 
         def on_pose(key: str, payload: bytes) -> None:
-            msg = fastcodec.decode(PoseEstimate, payload)
+            msg = PoseEstimate.decode(payload)
             if msg.robot_id != rid:  # our own pose comes back too: not a teammate
                 self.inbox.put(("teammate", msg))
 
@@ -185,7 +183,7 @@ class AgentService:
 
     def console(self, tick: int, t_s: float, level: str, text: str) -> None:
         print(f"[{self.rid}] {text}", flush=True)
-        self.pub_log.put(fastencode.encode(LogLine(self.rid, tick, t_s, level, text)))
+        self.pub_log.put(LogLine(self.rid, tick, t_s, level, text).encode())
 
     # --- main loop -------------------------------------------------------------------------
     def run(self) -> None:
@@ -222,7 +220,7 @@ class AgentService:
                 DetectionBox(d.kind, *(float(v) for v in d.bbox), float(d.score))
                 for d in core.last_detections
             ]
-            self.pub_det.put(fastencode.encode(FrameDetections(self.rid, msg.tick, msg.t_s, boxes)))
+            self.pub_det.put(FrameDetections(self.rid, msg.tick, msg.t_s, boxes).encode())
         elif kind == "hazard":
             line = core.on_hazard(msg)
             if line and self._clock is not None:
@@ -250,11 +248,11 @@ class AgentService:
                 "%s: tick %d answered without all sensors after %.2fs", self.rid, clock.tick, waited
             )
         out = self.core.tick(clock)
-        self.pub_cmd.put(fastencode.encode(out.command))
+        self.pub_cmd.put(out.command.encode())
         self._clock = None
         self.ticks += 1
         if out.pose is not None:
-            self.pub_pose.put(fastencode.encode(out.pose))
+            self.pub_pose.put(out.pose.encode())
             if self._tum:
                 p = out.pose
                 self._tum.write(tum_line(p.t_s, p.x_m, p.y_m, p.theta_rad))
@@ -291,9 +289,9 @@ class AgentService:
     def publish_map(self, clock: ClockTick) -> None:
         points = self.core.map_points()
         self.pub_map.put(
-            fastencode.encode(
-                FeatureMap(self.rid, clock.tick, clock.t_s, points, sorted(self.core.known_hazards))
-            )
+            FeatureMap(
+                self.rid, clock.tick, clock.t_s, points, sorted(self.core.known_hazards)
+            ).encode()
         )
 
     def publish_grid(self, clock: ClockTick) -> None:
@@ -310,7 +308,7 @@ class AgentService:
             mode="" if ex is None else ex.mode,
             room=self.core.room_name or "",
         )
-        self.pub_grid.put(fastencode.encode(msg))
+        self.pub_grid.put(msg.encode())
 
     def write_grid(self) -> None:
         """grid_<id>.npz in the run folder: log-odds, observation counts, first-free times."""

@@ -24,10 +24,11 @@ the perception components they wrap are shared with the core. No transport here.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import cast
 
 import cv2
+import msgspec
 import numpy as np
 
 from services.robot_agent.estimator.agent import AgentEstimator
@@ -293,7 +294,7 @@ def track_alert(robot_id: str, frame: CameraFrame, ev: TrackEvent) -> Alert | No
             ev.observations,
             info=ev.console[0],
         )
-        return replace(alert, status="gone")
+        return msgspec.structs.replace(alert, status="gone")
     return make_alert(
         robot_id,
         frame,

@@ -22,12 +22,11 @@ from pathlib import Path
 
 import zenoh
 
-from services.sim import wire
 from services.sim.config import SimConfig
 from services.sim.engine import RobotSensors, Simulation
 from services.sim.lockstep import CommandInbox
 from services.sim.output import jitter_ms, summary_ms, write_outputs
-from shared import fastcodec, keys
+from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load, with_overrides
 from shared.messages import CAMERA_ENCODING, ClockTick, MotionCommand
@@ -122,7 +121,7 @@ class SimService:
 
     # --- callbacks --------------------------------------------------------------------------
     def _on_cmd(self, key: str, payload: bytes) -> None:
-        cmd = fastcodec.decode(MotionCommand, payload)
+        cmd = MotionCommand.decode(payload)
         if keys.robot_of(key) != cmd.robot_id:
             raise DecodeError("robot_id", f"command for {cmd.robot_id!r} arrived on {key}")
         self.inbox.put(cmd)
@@ -135,14 +134,14 @@ class SimService:
     # --- loop ------------------------------------------------------------------------------
     def publish_robot(self, rid: str, rs: RobotSensors, t_s: float) -> None:
         pub = self.pub
-        pub[(rid, "imu")].put(wire.encode(rs.imu))
-        pub[(rid, "odometry")].put(wire.encode(rs.odometry))
+        pub[(rid, "imu")].put(rs.imu.encode())
+        pub[(rid, "odometry")].put(rs.odometry.encode())
         if rs.sonar is not None:
-            pub[(rid, "sonar")].put(wire.encode(rs.sonar))
+            pub[(rid, "sonar")].put(rs.sonar.encode())
         if rs.camera is not None:
             pub[(rid, "camera")].put(rs.camera.encode())
             self.camera_frames += 1
-        self.truth_pub[rid].put(wire.encode(rs.truth))
+        self.truth_pub[rid].put(rs.truth.encode())
         t = rs.truth
         self.trajectories[rid].append((t_s, t.x_m, t.y_m, t.z_m, t.theta_rad))
 
@@ -158,7 +157,7 @@ class SimService:
             self.objects_pub.put(sim.truth_objects().encode())
         mode = "realtime" if self.realtime else "lockstep"
         self.clock_pub.put(
-            wire.encode(ClockTick(k, t_s, self.cfg.dt_s, mode, list(sim.ids), kinds, final))
+            ClockTick(k, t_s, self.cfg.dt_s, mode, list(sim.ids), kinds, final).encode()
         )
         self.final_published = final
 

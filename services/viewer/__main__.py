@@ -37,7 +37,7 @@ from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
 from services.viewer.recorder import Recorder
 from services.viewer.repair import RepairError, optimize_rrd
-from shared import fastcodec, keys
+from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
 from shared.messages import (
@@ -145,11 +145,8 @@ def _same(field: str, from_key: str | None, in_msg: str) -> None:
 
 
 def decode(cls, payload: bytes):
-    """The message in ``payload``: JSON ones by the compiled decoder (same values and errors
-    as ``cls.decode``, about twice as fast: decoding was ~a quarter of the worker's CPU)."""
-    if cls is CameraFrame:
-        return CameraFrame.decode(payload)
-    return fastcodec.decode(cls, payload)
+    """The message in ``payload`` (``cls.decode``: msgspec for JSON, the binary camera frame)."""
+    return cls.decode(payload)
 
 
 def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:

@@ -74,7 +74,7 @@ _WRONG = st.one_of(
 
 
 def _fields(cls) -> list[str]:
-    return list(cls.__dataclass_fields__)
+    return [n for n in cls.__struct_fields__ if n != "v"]
 
 
 def _near_valid(cls) -> st.SearchStrategy[bytes]:

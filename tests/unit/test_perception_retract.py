@@ -44,7 +44,7 @@ def test_a_real_fire_with_a_few_misread_frames_stays():
 
 
 def test_the_registry_clears_the_hazard_of_a_withdrawn_track():
-    from dataclasses import replace
+    from msgspec.structs import replace
 
     from shared.messages import Alert
 

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from services.hazard_registry.fusion import FusionParams, HazardFusion
 from shared.codec import DecodeError

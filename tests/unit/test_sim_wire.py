@@ -1,9 +1,10 @@
-"""The sim's fast paths: the fast JSON encoder gives the same bytes as ``encode()``, the
+"""The sim's fast paths: its messages encode (msgspec) to the JSON the json module wrote, the
 vectorised control and batched IMU keep the run deterministic, tick jitter statistics, and the
 eight-start scenario builds and senses every robot."""
 
 from __future__ import annotations
 
+import json
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -11,7 +12,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from services.sim import wire  # noqa: E402
 from services.sim.config import SimConfig  # noqa: E402
 from services.sim.engine import Simulation  # noqa: E402
 from services.sim.output import jitter_ms  # noqa: E402
@@ -41,18 +41,27 @@ def _drive(sim: Simulation, ticks: int) -> list:
     return out
 
 
-def test_fast_encoding_is_byte_identical():
+def _same_as_json_module(m) -> None:
+    """msgspec's bytes parse to what ``json.dumps`` wrote before (keys in the same order,
+    floats of the same value) and decode back to an equal message, every float exact."""
+    raw = m.encode()
+    ref = json.dumps(m.to_json_dict(), separators=(",", ":"), allow_nan=False)
+    assert list(json.loads(raw).items()) == list(json.loads(ref).items())
+    back = type(m).decode(raw)
+    assert back == m and back.encode() == raw
+
+
+def test_sim_messages_encode_like_the_json_module_and_round_trip():
     sim = Simulation(load_scenario(BIG_HOME), ["nao1", "nao2"], SimConfig(), seed=4, render=False)
     for ts in _drive(sim, 6):
         for rs in ts.robots.values():
             msgs = [rs.imu, rs.odometry, rs.truth] + ([rs.sonar] if rs.sonar else [])
             for m in msgs:
-                assert wire.encode(m) == m.encode()
-                assert type(m).decode(wire.encode(m)) == m
-    clock = ClockTick(3, 0.15, 0.05, "lockstep", ["nao1"], ["imu", "odometry"], final=True)
-    assert wire.encode(clock) == clock.encode()
-    nested = TruthObjects(2, 0.1, [TruthObject("sofa", "sofa", 1.0, 2.0, 0.5)])
-    assert wire.encode(nested) == nested.encode()  # falls back for nested dataclasses
+                _same_as_json_module(m)
+    _same_as_json_module(
+        ClockTick(3, 0.15, 0.05, "lockstep", ["nao1"], ["imu", "odometry"], final=True)
+    )
+    _same_as_json_module(TruthObjects(2, 0.1, [TruthObject("sofa", "sofa", 1.0, 2.0, 0.5)]))
 
 
 def test_eight_robots_sense_move_and_repeat_bit_for_bit():

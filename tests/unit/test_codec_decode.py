@@ -1,7 +1,7 @@
-"""shared.fastcodec (the viewer's decoder) gives exactly what the reference codec gives: the
-same message for valid payloads, the same DecodeError text for corrupted ones (a leaf
-replaced by a value of another type, a field dropped or added, wrong schema or version,
-broken JSON), and it is faster on the viewer's biggest message."""
+"""``Message.decode`` (msgspec) keeps the codec's rules: valid payloads decode to the same
+message; a corrupted one (a leaf replaced by a value of another type, a field dropped or added,
+wrong schema or version, broken JSON) either still fits the schema and decodes to exactly what
+it says, or is refused with a DecodeError (never another exception) naming the field."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from shared import fastcodec
 from shared.codec import DecodeError
 from shared.messages import (
     Alert,
@@ -101,59 +100,95 @@ def _set(obj, path, value):
     return obj
 
 
-def _same(cls, payload: bytes) -> None:
-    fast = _outcome(fastcodec.decode, cls, payload)
-    ref = _outcome(lambda c, p: c.decode(p), cls, payload)
-    assert fast == ref, payload
+FIELDS = {cls: set(cls.__struct_fields__) | {"schema"} for cls in map(type, VALID)}
+
+
+def _refused(cls, payload: bytes) -> DecodeError | None:
+    try:
+        msg = cls.decode(payload)
+    except DecodeError as exc:
+        return exc
+    # accepted: it holds exactly what the payload says (ints of float fields as floats), and
+    # the defaults of the optional fields the payload left out
+    out = json.loads(msg.encode(), parse_int=float)
+    assert all(out[k] == v for k, v in json.loads(payload, parse_int=float).items()), payload
+    return None
 
 
 @pytest.mark.parametrize("msg", VALID, ids=lambda m: type(m).__name__)
 def test_valid_messages_decode_to_the_same_value(msg):
     payload = msg.encode()
-    assert fastcodec.decode(type(msg), payload) == type(msg).decode(payload) == msg
+    assert type(msg).decode(payload) == msg
+    assert type(msg).from_json_dict(json.loads(payload)) == msg
 
 
 @settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.data())
-def test_corrupted_messages_give_the_reference_outcome(data):
+def test_corrupted_messages_are_refused_naming_the_field(data):
     msg = data.draw(st.sampled_from(VALID))
     cls, obj = type(msg), msg.to_json_dict()
     how = data.draw(st.sampled_from(["replace", "replace", "drop", "add", "raw"]))
+    key = None
     if how == "replace":
         path = data.draw(st.sampled_from(list(_paths(obj))))
         obj = _set(obj, path, data.draw(WRONG))
     elif how == "drop":
-        obj.pop(data.draw(st.sampled_from(sorted(obj))))
+        key = data.draw(st.sampled_from(sorted(obj)))
+        obj.pop(key)
     elif how == "add":
-        obj[data.draw(st.text(min_size=1, max_size=5))] = data.draw(WRONG)
+        key = data.draw(st.text(min_size=1, max_size=5))
+        obj[key] = data.draw(WRONG)
     payload = json.dumps(obj).encode()
     if how == "raw":
         cut = data.draw(st.integers(0, len(payload)))
         payload = payload[:cut] + data.draw(st.binary(max_size=3))
-    _same(cls, payload)
+    err = _refused(cls, payload)
+    if err is None:
+        return
+    if how == "add" and key not in FIELDS[cls] | {"v"}:
+        assert err.field == key and "unknown field" in err.reason
+        return
+    top = err.field.split(".")[0].split("[")[0]
+    assert top == "" or top in FIELDS[cls], (err.field, payload)
+    if how == "drop" and key in ("schema", "v"):
+        assert err.field in (key, "robot_id", "tick", "source", "hazard_id"), err
 
 
-def test_the_schema_version_and_the_number_rules_are_the_references():
+def test_the_schema_version_and_the_number_rules():
     base = PoseEstimate("nao1", 3, 0.15, 1.0, 2.0, 0.3, COV3, 0.5).to_json_dict()
-    for change in (
-        {"v": True},
-        {"v": 1.0},
-        {"v": 2},
-        {"schema": "nao-home/imu"},
-        {"tick": True},
-        {"tick": 3.0},
-        {"x_m": 1},
-        {"x_m": 1e400},
-        {"x_m": True},
+    for change, field in (
+        ({"v": True}, "v"),
+        ({"v": 1.0}, "v"),
+        ({"v": 2}, "v"),
+        ({"schema": "nao-home/imu"}, "schema"),
+        ({"tick": True}, "tick"),
+        ({"tick": 3.0}, "tick"),
+        ({"x_m": True}, "x_m"),
+        ({"x_m": "1"}, "x_m"),
+        ({"cov": COV3[:-1]}, "cov"),
+        ({"extra": 1}, "extra"),
     ):
-        _same(PoseEstimate, json.dumps({**base, **change}).encode())
-    _same(PoseEstimate, b"\xff\xfe{}")
-    _same(PoseEstimate, '{"schema": "nao-home/pose"}'.encode("utf-16"))
+        with pytest.raises(DecodeError) as err:
+            PoseEstimate.decode(json.dumps({**base, **change}).encode())
+        assert err.value.field == field, (change, err.value)
+    ok = PoseEstimate.decode(json.dumps({**base, "x_m": 1}).encode())
+    assert ok.x_m == 1.0 and type(ok.x_m) is float  # an integer is a number
+    no_v = {k: v for k, v in base.items() if k != "v"}
+    for payload, field in (
+        (json.dumps(no_v).encode(), "v"),
+        (json.dumps(base).replace('"x_m": 1.0', '"x_m": 1e400').encode(), "x_m"),
+        (json.dumps({k: v for k, v in base.items() if k != "schema"}).encode(), "schema"),
+        (b"\xff\xfe{}", ""),
+        ('{"schema": "nao-home/pose"}'.encode("utf-16"), ""),
+        (b'{"schema": "nao-home/pose", "v": 1, "x_m": NaN}', ""),
+    ):
+        with pytest.raises(DecodeError) as err:
+            PoseEstimate.decode(payload)
+        assert err.value.field == field, (payload, err.value)
 
 
 def test_a_large_feature_map_decodes_to_the_same_message():
-    # The viewer's biggest message; its speed against the reference codec is measured in
+    # The viewer's biggest message; its speed against the old codecs is measured in
     # benchmarks/codec.py (a timed assertion here failed on a loaded CI machine).
-    msg = FeatureMap("nao1", 3, 0.15, [MapPoint(i, 0.01 * i, 1.0) for i in range(1000)])
-    payload = msg.encode()
-    assert fastcodec.decode(FeatureMap, payload) == msg == FeatureMap.decode(payload)
+    msg = FeatureMap("nao1", 3, 0.15, [MapPoint(i, 0.01 * i, 1.0) for i in range(3000)])
+    assert FeatureMap.decode(msg.encode()) == msg

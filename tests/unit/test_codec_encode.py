@@ -1,14 +1,17 @@
-"""shared.fastencode.encode gives byte for byte what ``JsonMessage.encode()`` gives, for every
-message type, nested dataclasses, numpy scalars, tuples, and the refusals (NaN)."""
+"""``JsonMessage.encode()`` (msgspec) writes what the json module wrote before, for every message
+type, nested structs, numpy scalars and tuples: the same keys in the same order ("schema" and
+"v" first), numbers of the same value, and it decodes back to an equal message with every float
+exact. Non-finite numbers are refused (ValueError), as ``json.dumps(allow_nan=False)`` did."""
 
 from __future__ import annotations
+
+import json
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from shared import fastencode
 from shared.messages import (
     Alert,
     AlertAck,
@@ -29,6 +32,16 @@ from shared.messages import (
     TruthObjects,
     TruthPose,
 )
+
+
+def _same(msg) -> None:
+    raw = msg.encode()
+    ref = json.dumps(msg.to_json_dict(), separators=(",", ":"), allow_nan=False)
+    assert list(json.loads(raw).items()) == list(json.loads(ref).items())
+    assert raw.startswith(b'{"schema":"%s","v":1,' % msg.SCHEMA.encode())
+    back = type(msg).decode(raw)
+    assert back == msg and json.loads(back.encode()) == json.loads(raw)
+
 
 COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
 MESSAGES = [
@@ -66,8 +79,8 @@ MESSAGES = [
 
 
 @pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
-def test_same_bytes_as_the_reference(msg):
-    assert fastencode.encode(msg) == msg.encode()
+def test_same_json_as_the_json_module(msg):
+    _same(msg)
 
 
 @settings(max_examples=200, deadline=None)
@@ -85,12 +98,21 @@ def test_same_bytes_as_the_reference(msg):
 )
 def test_feature_maps_of_any_content(points, hazards):
     msg = FeatureMap("nao1", 1, 0.05, [MapPoint(*p) for p in points], hazards)
-    assert fastencode.encode(msg) == msg.encode()
+    _same(msg)
 
 
-def test_non_finite_numbers_are_refused_like_the_reference():
-    msg = TruthObjects(3, 0.15, [TruthObject("b1", "bottle", float("nan"), 2.0, 0.1)])
-    with pytest.raises(ValueError):
-        msg.encode()
-    with pytest.raises(ValueError):
-        fastencode.encode(msg)
+def test_non_finite_numbers_are_refused():
+    for bad in (float("nan"), float("inf"), np.float64("-inf")):
+        msg = TruthObjects(3, 0.15, [TruthObject("b1", "bottle", bad, 2.0, 0.1)])
+        with pytest.raises(ValueError, match="x_m"):
+            msg.encode()
+    # a null that is a value (no sonar echo) is not a non-finite number
+    assert SonarReading.decode(SonarReading("nao1", 4, 0.2, None, None).encode()).left_m is None
+
+
+def test_floats_round_trip_exactly():
+    for x in (0.1, 1e-05, 2.5e-05, 1e16, 1e22, 5e-324, 1.7976931348623157e308, -0.0, 1 / 3):
+        m = TruthPose("nao1", 3, x, x, -x, x, x)
+        back = TruthPose.decode(m.encode())
+        assert [back.t_s, back.x_m, back.y_m, back.z_m] == [x, x, -x, x]
+        assert json.loads(m.encode())["x_m"] == json.loads(json.dumps(x))
