@@ -4,8 +4,8 @@
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/install.sh"
 cd "$repo"
-ruff check shared services deploy tests benchmarks
-ruff format --check shared services deploy tests benchmarks
-# Static types (basic mode, [tool.mypy] in pyproject.toml); evaluation/ once it exists.
-python -m mypy shared services deploy $([ -d evaluation ] && echo evaluation)
+ruff check shared services deploy evaluation tests benchmarks
+ruff format --check shared services deploy evaluation tests benchmarks
+# Static types (basic mode, [tool.mypy] in pyproject.toml).
+python -m mypy shared services deploy evaluation
 exec python -m pytest -q "$@"

@@ -113,6 +113,7 @@ def position_nees(tr: Trajectory, t: np.ndarray, err: np.ndarray) -> dict:
     """Average position NEES (2 dof: 2 for a consistent estimate) of the errors ``err`` at
     times ``t``, the covariance interpolated between the trajectory's records, with the 95 %
     chi-square interval for the series' effective number of independent samples."""
+    assert tr.cov_xy is not None  # only called for methods with covariances
     c = np.column_stack([np.interp(t, tr.t, tr.cov_xy[:, k]) for k in range(3)])
     cov = np.stack([c[:, 0], c[:, 1], c[:, 1], c[:, 2]], axis=1).reshape(-1, 2, 2)
     series = ev.nees_series(err, cov)

@@ -154,9 +154,12 @@ def ekf_slam(
         scales, factor = first.extra["calibration"], 0.25
     ts, v, w = segments(log, cfg.lag_s)
     meas = usable_measurements(log, cfg, cooperative=others is not None)
+    x0, y0, th0 = initial_pose(log, log.odom[0, 0])
     ekf = EkfSlam(
         scfg,
-        *initial_pose(log, log.odom[0, 0]),
+        x0,
+        y0,
+        th0,
         scales=scales,
         scale_std_factor=factor,
         heading_drift_rad_per_m=cfg.heading_drift_rad_per_m,
@@ -263,6 +266,7 @@ def _observe_robot(
         return None
     k = min(int(np.searchsorted(other.t, t)), len(other.t) - 1)
     xy = np.array([other.x[k], other.y[k]])
+    assert other.cov_xy is not None  # a teammate's track always carries its covariance
     cxx, cxy, cyy = other.cov_xy[k] * cfg.coop_cov_inflation
     _, _, Hl = range_bearing(ekf.pose, xy)
     R = measurement_cov(cfg, r) + Hl @ np.array([[cxx, cxy], [cxy, cyy]]) @ Hl.T
