@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -87,7 +88,7 @@ def nees_metrics(est_path: Path, cov_path: Path, truth_path: Path) -> dict:
     pose = ev.nees_series(err, P)
     position = ev.nees_series(err[:, :2], P[:, :2, :2])
     n_pose, n_pos = ev.effective_samples(pose), ev.effective_samples(position)
-    out = {
+    out: dict[str, Any] = {
         "nees_samples": n,
         "nees_pose": float(pose.mean()),
         "nees_position": float(position.mean()),

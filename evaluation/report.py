@@ -26,15 +26,15 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")  # headless: no display on a supervisor's machine
-import matplotlib.pyplot as plt  # noqa: E402 - the backend must be chosen first
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+from matplotlib.lines import Line2D
 
-from services.viewer.home import home_geometry  # noqa: E402
-from shared import tum as shared_tum  # noqa: E402
-from shared.codec import DecodeError  # noqa: E402
-from shared.messages import Hazard  # noqa: E402
-from shared.scenario import Scenario  # noqa: E402
+from services.viewer.home import home_geometry
+from shared import tum as shared_tum
+from shared.codec import DecodeError
+from shared.messages import Hazard
+from shared.scenario import Scenario
 
 EST_COLOUR = "#1050e0"  # estimated trajectory: blue, as in the paper
 TRUTH_COLOUR = "#808080"  # ground truth: dashed grey

@@ -39,9 +39,10 @@ does not).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
-from typing import Literal
+from dataclasses import dataclass
+from typing import Any, Literal
 
+import msgspec
 import numpy as np
 from filterpy.kalman import update as kf_update
 
@@ -105,7 +106,7 @@ class Track:
     hazard_id: str
 
 
-_HAZARD_FIELDS = tuple(f.name for f in fields(Hazard))
+_HAZARD_FIELDS = tuple(f.name for f in msgspec.structs.fields(Hazard) if f.name != "v")
 
 
 class _Entry:
@@ -117,16 +118,19 @@ class _Entry:
     __slots__ = ("f", "tracks", "_cache")
 
     def __init__(self, hazard: Hazard | None = None, **values):
-        self.f = {n: getattr(hazard, n) for n in _HAZARD_FIELDS} if hazard else values
+        self.f: dict[str, Any] = (
+            {n: getattr(hazard, n) for n in _HAZARD_FIELDS} if hazard else values
+        )
         self._cache = hazard
         self.tracks: set[tuple[str, str]] = set()
 
     @property
     def hazard(self) -> Hazard:
         if self._cache is None:
-            self._cache = Hazard(
-                **{k: list(v) if isinstance(v, list) else v for k, v in self.f.items()}
-            )
+            fields: dict[str, Any] = {
+                k: list(v) if isinstance(v, list) else v for k, v in self.f.items()
+            }
+            self._cache = Hazard(**fields)
         return self._cache
 
     def update(self, **changes) -> None:
@@ -208,10 +212,9 @@ class HazardFusion:
             del self._tracks[key]
             self._refresh(entry, None)
             left = (track.hazard_id,)
-        hid = self._gate(alert)
-        is_new = hid is None
-        if is_new:
-            hid = self._new_hazard(alert)
+        gated = self._gate(alert)
+        is_new = gated is None
+        hid = self._new_hazard(alert) if gated is None else gated
         entry = self._entries[hid]
         entry.tracks.add(key)
         self._tracks[key] = Track(alert, hid)
@@ -234,11 +237,12 @@ class HazardFusion:
         if track is not None:
             hid = track.hazard_id
             # Keep the track's last position ("gone" carries no position evidence), new seq.
-            track.alert = replace(track.alert, seq=alert.seq)
+            track.alert = msgspec.structs.replace(track.alert, seq=alert.seq)
         else:
-            hid = self._gate(alert)
-            if hid is None or alert.robot_id not in self._entries[hid].f["robots"]:
+            gated = self._gate(alert)
+            if gated is None or alert.robot_id not in self._entries[gated].f["robots"]:
                 return "ignored", ()  # only a robot that saw it may clear it
+            hid = gated
         entry = self._entries[hid]
         entry.update(
             state="cleared",

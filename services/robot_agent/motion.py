@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 from shared.codec import check
+from shared.messages import MotionAction
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ class Mode(Enum):
 
 @dataclass(frozen=True)
 class Command:
-    action: str  # NAO motion words: Forwards, TurnLeft, TurnRight, Stop, Scan
+    action: MotionAction  # NAO motion words: Forwards, TurnLeft, TurnRight, Stop, Scan
     vx_mps: float
     wz_radps: float
     head_yaw_rad: float
@@ -188,7 +189,7 @@ class MotionController:
             if elapsed > cfg.max_turn_s:
                 self._turn_sign = -self._turn_sign
                 self._mode_t0 = t_s
-            action = "TurnLeft" if self._turn_sign > 0 else "TurnRight"
+            action: MotionAction = "TurnLeft" if self._turn_sign > 0 else "TurnRight"
             return Command(action, 0.0, self._turn_sign * cfg.turn_rate_radps, 0.0, pitch)
         if self.mode is Mode.SCAN:
             if elapsed >= cfg.scan_duration_s:
@@ -207,11 +208,12 @@ class MotionController:
         if drive is not None:
             vx = max(0.0, min(cfg.max_drive_speed_mps, drive[0]))
             wz = max(-cfg.max_drive_turn_radps, min(cfg.max_drive_turn_radps, drive[1]))
+            drive_action: MotionAction
             if vx > 0.0:
-                action = "Forwards"
+                drive_action = "Forwards"
             elif wz != 0.0:
-                action = "TurnLeft" if wz > 0 else "TurnRight"
+                drive_action = "TurnLeft" if wz > 0 else "TurnRight"
             else:
-                action = "Stop"
-            return Command(action, vx, wz, drive[2], pitch)
+                drive_action = "Stop"
+            return Command(drive_action, vx, wz, drive[2], pitch)
         return Command("Forwards", cfg.forward_speed_mps, steer_bias_radps, 0.0, pitch)

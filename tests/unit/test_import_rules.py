@@ -58,9 +58,8 @@ def violations(path: Path, root: Path = ROOT) -> list[str]:
                 bad.append(f"{where} (a service imports another service)")
             if top(mod, 1) in ("evaluation", "deploy"):
                 bad.append(f"{where} (services never import {top(mod, 1)})")
-        elif parts[0] == "shared":
-            if top(mod, 1) in ("services", "deploy", "evaluation"):
-                bad.append(f"{where} (shared imports no service, deploy or evaluation)")
+        elif parts[0] == "shared" and top(mod, 1) in ("services", "deploy", "evaluation"):
+            bad.append(f"{where} (shared imports no service, deploy or evaluation)")
     return bad
 
 

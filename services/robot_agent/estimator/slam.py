@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 from scipy.linalg import blas
@@ -644,7 +645,8 @@ class EkfSlam:
             vague = np.isnan(D)  # may be that landmark, cannot tell: blocks, never matches
             D = np.where(vague, -1.0, D)
             big = 1e6
-            rows, cols = linear_sum_assignment(np.where((D <= cfg.gate_chi2) & ~vague, D, big))
+            gated = np.where((D <= cfg.gate_chi2) & ~vague, D, big)  # noqa: SIM300 - D: a matrix
+            rows, cols = linear_sum_assignment(gated)
             match = {
                 int(i): int(j)
                 for i, j in zip(rows, cols, strict=True)
@@ -677,4 +679,4 @@ class EkfSlam:
                 self._next_key += 1
                 ok = self._add(k, r, b, R, t)
                 out[i] = self._count(ObserveResult("new" if ok else "full", k if ok else None))
-        return out
+        return cast("list[ObserveResult]", out)  # every slot is filled by now

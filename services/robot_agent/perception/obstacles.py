@@ -310,7 +310,7 @@ def grow_colours(lut: np.ndarray, levels: int) -> np.ndarray:
 def _in_ranges(hsv: np.ndarray, ranges) -> np.ndarray:
     m = np.zeros(hsv.shape[:2], np.uint8)
     for h0, h1, s0, s1, v0, v1 in ranges:
-        m |= cv2.inRange(hsv, (h0, s0, v0), (h1, s1, v1))
+        m |= np.asarray(cv2.inRange(hsv, (h0, s0, v0), (h1, s1, v1)), np.uint8)
     return m > 0
 
 
