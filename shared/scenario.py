@@ -113,7 +113,7 @@ class Room:
     @property
     def rects(self) -> list[Rect]:
         """The floor rectangles: ``bounds_m`` first, then ``extra_bounds_m``."""
-        return [tuple(self.bounds_m), *(tuple(r) for r in self.extra_bounds_m)]  # type: ignore[misc]
+        return [self.bounds_m, *self.extra_bounds_m]
 
     @property
     def room_kind(self) -> str:

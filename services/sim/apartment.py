@@ -281,11 +281,10 @@ def _walls(lay: _Layout, edges, doors) -> list[Wall]:
         for k0, k1, a, _ in _runs(lo, hi, openings.get((orient, line))):
             if orient == "v":
                 start, end = (_m(line), _m(k0)), (_m(line), _m(k1))
-                tex = "brick" if a < 0 else "plaster"
+                walls.append(Wall(start, end, texture="brick" if a < 0 else "plaster"))
             else:
                 start, end = (_m(k0), _m(line)), (_m(k1), _m(line))
-                tex = "wallpaper" if a < 0 else "plaster"
-            walls.append(Wall(start, end, texture=tex))
+                walls.append(Wall(start, end, texture="wallpaper" if a < 0 else "plaster"))
     return walls
 
 
@@ -371,7 +370,8 @@ def _try_generate(
     doors_c = _doors(rng, lay, edges)
     if doors_c is None:
         return None
-    names, count = [], {}
+    names: list[str] = []
+    count: dict[str, int] = {}
     for k in lay.kinds:
         count[k] = count.get(k, 0) + 1
         names.append(k if count[k] == 1 else f"{k}-{count[k]}")
@@ -472,7 +472,7 @@ def _try_generate(
     # Robot starts in any rooms (several may share one), clear of everything, >= 1 m apart.
     robots: list[RobotStart] = []
     inflate = NAO.body_radius_m + 0.1
-    for k in range(n_robots):
+    for n in range(n_robots):
         for _ in range(400):
             room = rooms[int(rng.integers(len(rooms)))]
             rects = room.rects
@@ -488,7 +488,7 @@ def _try_generate(
             ):
                 robots.append(
                     RobotStart(
-                        f"nao{k + 1}",
+                        f"nao{n + 1}",
                         room.name,
                         (round(float(x), 3), round(float(y), 3)),
                         round(float(rng.uniform(-180, 180)), 1),
@@ -498,7 +498,7 @@ def _try_generate(
         else:
             return None
     hazards = [
-        HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)  # type: ignore[arg-type]
+        HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
         for o in objects
         if o.kind in ("fire", "bottle", "plate")
     ]

@@ -10,11 +10,11 @@ import tomllib
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-import pytest  # noqa: E402
+import pytest
 
-from services.sim import apartment  # noqa: E402
-from services.sim.generator import main  # noqa: E402
-from shared.scenario import REPO_ROOT, load_scenario, parse_scenario  # noqa: E402
+from services.sim import apartment
+from services.sim.generator import main
+from shared.scenario import REPO_ROOT, load_scenario, parse_scenario
 
 CASES = [(rooms, seed) for rooms in range(3, 11) for seed in (0, 1)]
 
