@@ -171,6 +171,16 @@ def _rects_touch(a: Rect, b: Rect) -> bool:
     return (abs(w) < 1e-9 and h > 1e-6) or (abs(h) < 1e-9 and w > 1e-6)
 
 
+def door_graph(rooms: list[Room], doors: list[Door]) -> dict[str, list[tuple[Door, str]]]:
+    """Per room name: the (door, room on its other side) pairs (every room has an entry)."""
+    graph: dict[str, list[tuple[Door, str]]] = {r.name: [] for r in rooms}
+    for d in doors:
+        a, b = d.rooms
+        graph.setdefault(a, []).append((d, b))
+        graph.setdefault(b, []).append((d, a))
+    return graph
+
+
 def home_bounds(rooms: list[Room]) -> Rect:
     """The bounding box of every room's rectangles."""
     boxes = [r.box_m for r in rooms]
@@ -321,6 +331,10 @@ class Scenario:
         """Bounding box of the home's floor (all rooms' rectangles)."""
         return home_bounds(self.rooms)
 
+    def door_graph(self) -> dict[str, list[tuple[Door, str]]]:
+        """Per room name: the (door, room on its other side) pairs."""
+        return door_graph(self.rooms, self.doors)
+
     def robot(self, robot_id: str) -> RobotStart:
         for r in self.robots:
             if r.id == robot_id:
@@ -395,6 +409,10 @@ class Plan:
     def home_bounds_m(self) -> Rect:
         """Bounding box of the home's floor (all rooms' rectangles)."""
         return home_bounds(self.rooms)
+
+    def door_graph(self) -> dict[str, list[tuple[Door, str]]]:
+        """Per room name: the (door, room on its other side) pairs."""
+        return door_graph(self.rooms, self.doors)
 
     def to_toml(self) -> str:
         return dump_toml({"schema_version": SCHEMA_VERSION, **to_dict(self)})

@@ -1,9 +1,9 @@
 """Seeded random apartments of 2 to 10 rooms: ``generate(seed, rooms, robots) -> Scenario``
 (``nao-home scenario generate --seed N --rooms R --robots K --out FILE``).
 
-The plan: two rows of rooms (south and north) cut at random widths (2.6-6 m), with a
-hallway between them when the home has 5 rooms or more (the hallway is one of the
-``rooms``). A row may hold an L-shaped room: its neighbour's far part joins it. Everything
+The plan: two rows of rooms cut at random widths (2.6-6 m), with a hallway between them
+when the home has 5 rooms or more (the hallway is one of the ``rooms``); the rows run
+east-west, or north-south in half the homes that fit in 12 m that way. A row may hold an L-shaped room: its neighbour's far part joins it. Everything
 is laid out on a 5 cm raster labelled by room; walls are the raster edges where the label
 changes (outer walls where a room meets the outside), cut for doors. Doors (0.9-1.1 m)
 join neighbouring rooms: a random spanning tree of the rooms that share enough wall
@@ -46,6 +46,7 @@ ROOM_W_M = (2.6, 6.0)  # a room's width along its row
 ROW_DEPTH_M = (3.0, 5.0)
 HALL_W_M = (1.3, 1.6)
 MAX_W_M = 14.0
+MAX_TRANSPOSED_H_M = 12.0  # half the homes are turned by 90 deg when they fit in 12 m
 L_MIN_DEPTH_M = 4.0  # a row this deep may hold an L-shaped room (arm >= 1.4 m)
 L_PROB = 0.75
 EXTRA_DOOR_PROB = 0.25
@@ -182,6 +183,9 @@ def _layout(rng: np.random.Generator, n_rooms: int) -> _Layout | None:
         rooms.append([(0, depths[0], width, depths[0] + hall)])
         kinds.append("hallway")
     height = depths[0] + hall + depths[1]
+    if width * RES_M <= MAX_TRANSPOSED_H_M and rng.random() < 0.5:  # rows run north-south
+        rooms = [[(y0, x0, y1, x1) for x0, y0, x1, y1 in rs] for rs in rooms]
+        width, height = height, width
     return _Layout(rooms, [str(k) for k in kinds], width, height, hallway)
 
 

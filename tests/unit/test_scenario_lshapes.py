@@ -77,3 +77,16 @@ def test_viewer_draws_every_rectangle(sc):
     x0, y0, x1, y1 = g.bounds(0.0)
     hx0, hy0, hx1, hy1 = sc.home_bounds_m
     assert x0 <= hx0 and y0 <= hy0 and x1 >= hx1 and y1 >= hy1
+
+
+def test_door_graph_joins_every_room(sc):
+    g = sc.plan().door_graph()
+    assert set(g) == {r.name for r in sc.rooms}
+    seen, todo = set(), [sc.rooms[0].name]
+    while todo:
+        r = todo.pop()
+        if r not in seen:
+            seen.add(r)
+            todo += [other for _, other in g[r]]
+    assert seen == set(g)
+    assert sum(len(v) for v in g.values()) == 2 * len(sc.doors)
