@@ -547,12 +547,26 @@ def free_space(sc: Scenario, res_m: float = REACH_RES_M, disc_m: float = REACH_D
     for i, r in enumerate(sc.rooms):
         label[r.mask(xx, yy) & (label < 0)] = i
     blocked = label < 0
+
+    def window(pts) -> tuple[slice, slice]:  # the raster rows and columns around some points
+        p = np.asarray(pts, float)
+        (ax, ay), (bx, by) = p.min(axis=0) - 2 * res_m, p.max(axis=0) + 2 * res_m
+        j0, j1 = np.searchsorted(xs, [ax, bx])
+        i0, i1 = np.searchsorted(ys, [ay, by])
+        return slice(int(i0), int(i1)), slice(int(j0), int(j1))
+
     for w in sc.walls:
-        blocked |= _box_mask(xx, yy, w)
+        half = w.thickness_m / 2
+        ends = np.array([w.start_m, w.end_m], float)
+        win = window(np.vstack([ends - half, ends + half]))
+        blocked[win] |= _box_mask(xx[win], yy[win], w)
     for f in sc.furniture:
-        blocked |= polygon_mask(xx, yy, f.footprint())
+        win = window(f.footprint())
+        blocked[win] |= polygon_mask(xx[win], yy[win], f.footprint())
     for o in sc.objects:
-        blocked |= np.hypot(xx - o.center_m[0], yy - o.center_m[1]) <= o.radius_m
+        (cx, cy), r = o.center_m, o.radius_m
+        win = window([(cx - r, cy - r), (cx + r, cy + r)])
+        blocked[win] |= np.hypot(xx[win] - cx, yy[win] - cy) <= r
     clearance = ndimage.distance_transform_edt(~blocked) * res_m
     return clearance > disc_m, xx, yy, label
 
