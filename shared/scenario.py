@@ -564,9 +564,9 @@ def free_space(sc: Scenario, res_m: float = REACH_RES_M, disc_m: float = REACH_D
         win = window(f.footprint())
         blocked[win] |= polygon_mask(xx[win], yy[win], f.footprint())
     for o in sc.objects:
-        (cx, cy), r = o.center_m, o.radius_m
-        win = window([(cx - r, cy - r), (cx + r, cy + r)])
-        blocked[win] |= np.hypot(xx[win] - cx, yy[win] - cy) <= r
+        (cx, cy), rad = o.center_m, o.radius_m
+        win = window([(cx - rad, cy - rad), (cx + rad, cy + rad)])
+        blocked[win] |= np.hypot(xx[win] - cx, yy[win] - cy) <= rad
     clearance = ndimage.distance_transform_edt(~blocked) * res_m
     return clearance > disc_m, xx, yy, label
 
