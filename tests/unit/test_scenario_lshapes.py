@@ -90,3 +90,14 @@ def test_door_graph_joins_every_room(sc):
             todo += [other for _, other in g[r]]
     assert seen == set(g)
     assert sum(len(v) for v in g.values()) == 2 * len(sc.doors)
+
+
+def test_plan_keeps_the_l_shape(sc, lroom, tmp_path):
+    from shared.scenario import load_plan
+
+    p = tmp_path / "plan.toml"
+    p.write_text(sc.plan("nao1").to_toml())
+    plan = load_plan(p)
+    assert plan == sc.plan("nao1")
+    assert plan.room(lroom.name).rects == lroom.rects
+    assert plan.room(lroom.name).room_kind == lroom.room_kind
