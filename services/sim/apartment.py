@@ -75,7 +75,9 @@ FURNITURE_BY_KIND: dict[str, list[tuple]] = {
     ],
     "study": [
         ("desk", "table", ((1.0, 1.6), (0.6, 0.8), (0.72, 0.76)), "oak", True, 1.0),
-        ("chair", "chair", ((0.45, 0.5), (0.45, 0.5), (0.8, 0.9)), "fabric", False, 1.0),
+        # Against a wall: a free-standing square chair is a misalignment false alarm waiting
+        # to happen (the outline fit cannot tell 48 deg from 90 deg on a square).
+        ("chair", "chair", ((0.45, 0.5), (0.45, 0.5), (0.8, 0.9)), "fabric", True, 1.0),
         ("shelf", "shelf", ((0.8, 1.2), (0.3, 0.4), (1.2, 1.8)), "wood", True, 1.0),
     ],
     "dining": [
