@@ -10,6 +10,7 @@ allows each user exactly its own keys, built from :mod:`shared.keys`:
   other robots' pose estimates (to mask their bodies out of its detections), never
   ``home/truth/**``;
 - the registry alone publishes ``home/hazards/**`` and the acknowledgements;
+- the team map reads every robot's grid and pose and alone publishes and answers ``home/map``;
 - the viewer and the operator only read; the supervisor (when the router is a process of
   its own) reads the clock and the liveliness tokens.
 
@@ -52,6 +53,7 @@ VIEWER_READS = [
     keys.service_log_all(),
     keys.alert_all(),
     keys.hazards_all(),
+    keys.team_map(),
     keys.truth_all(),
     keys.clock(),
     keys.sensors_all(),
@@ -98,12 +100,19 @@ def roles(robot_ids: list[str]) -> list[Role]:
         tokens=[keys.service_alive("hazard_registry")],
         queryables=[keys.hazards_all()],
     )
+    team_map = Role(
+        "team_map",
+        publish=[keys.team_map(), keys.service_log("team_map")],
+        subscribe=[keys.grid_all(), keys.pose_all()],
+        tokens=[keys.service_alive("team_map")],
+        queryables=[keys.team_map()],
+    )
     viewer = Role(
         "viewer",
         subscribe=VIEWER_READS,
         tokens=[keys.service_alive("viewer")],
         watch=[keys.alive_all(), keys.service_alive_all()],
-        queries=[keys.hazards_all()],
+        queries=[keys.hazards_all(), keys.team_map()],
     )
     operator = Role(
         "operator",
@@ -117,7 +126,7 @@ def roles(robot_ids: list[str]) -> list[Role]:
         subscribe=[keys.clock()],
         watch=[keys.alive_all(), keys.service_alive_all()],
     )
-    return [sim, *agents, registry, viewer, operator, supervisor]
+    return [sim, *agents, registry, team_map, viewer, operator, supervisor]
 
 
 def _rule(rid: str, flows: list[str], messages: list[str], key_exprs: list[str]) -> dict:

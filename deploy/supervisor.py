@@ -1,8 +1,8 @@
 """The process supervisor: ``python -m deploy.supervisor`` / ``nao-home run``.
 
 It opens the Zenoh router, writes the run folder (each agent's plan, the scenario), starts
-the services as real subprocesses in their own process groups in order — registry, viewer,
-agents, sim — waiting for each one's liveliness token (never a sleep), restarts a service
+the services as real subprocesses in their own process groups in order — registry, team
+map, viewer, agents, sim — waiting for each one's liveliness token (never a sleep), restarts a service
 that crashes (with backoff, up to a limit), shows progress from the sim clock, and on the
 sim's end, Ctrl-C or SIGTERM stops everything in order and writes metrics and the report.
 
@@ -66,6 +66,8 @@ class SupervisorConfig:
     # Seconds each service gets to exit after SIGTERM before SIGKILL.
     stop_timeout_s: float = 15.0
     viewer: bool = True
+    # The team map service (merged occupancy map on home/map, snapshots in <run>/team_map/).
+    team_map: bool = True
     live: bool = False
     # Per-run credentials and default-deny access control on the router (off: --insecure).
     secure: bool = True
@@ -232,6 +234,15 @@ class Supervisor:
                 self.run_dir / "logs" / "hazard_registry.log",
             )
         )
+        if self.cfg.team_map:
+            self.children.append(
+                Child(
+                    "team_map",
+                    py + ["services.team_map", "--out-dir", d] + zargs_for("team_map"),
+                    keys.service_alive("team_map"),
+                    self.run_dir / "logs" / "team_map.log",
+                )
+            )
         if self.cfg.viewer:
             viewer_argv = (
                 py
@@ -486,11 +497,12 @@ class Supervisor:
         return wait
 
     def stop_all(self) -> None:
-        """Stop in order: the sim first (no more ticks), then agents, registry, viewer, and
-        the router (when it is a process) last."""
+        """Stop in order: the sim first (no more ticks), then agents, the team map (after the
+        agents' last grids), registry, viewer, and the router (when it is a process) last."""
         self.stopping = True
         order = [c for c in self.children if c.name == "sim"]
         order += [c for c in self.children if c.name.startswith("agent-")]
+        order += [c for c in self.children if c.name == "team_map"]
         order += [c for c in self.children if c.name == "hazard_registry"]
         order += [c for c in self.children if c.name == "viewer"]
         order += [c for c in self.children if c.name == ROUTER_SERVICE]
@@ -599,6 +611,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--router-endpoint", default=d.router_endpoint, help="router listen endpoint")
     p.add_argument("--resolution", default=d.resolution, help="camera WxH (default %(default)s)")
     p.add_argument("--no-viewer", action="store_true", help="run without the Rerun recorder")
+    p.add_argument("--no-team-map", action="store_true", help="run without the merged-map service")
     p.add_argument(
         "--live", action="store_true", help="also serve the recording to Rerun viewers on 127.0.0.1"
     )
@@ -637,6 +650,7 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         router_endpoint=a.router_endpoint,
         resolution=a.resolution,
         viewer=not a.no_viewer,
+        team_map=not a.no_team_map,
         live=a.live,
         progress=not a.no_progress,
         secure=not a.insecure,

@@ -13,6 +13,7 @@ Layout::
     home/robot/<id>/alert                       hazard observations (agent)
     home/robot/<id>/alive                       liveliness token (agent)
     home/hazards/<hazard_id>                    merged hazards (registry; queryable on home/hazards/**)
+    home/map                                    the team's merged occupancy map (team_map; queryable)
     home/service/<name>/alive                   liveliness of sim, registry, viewer
     home/service/<name>/log                     console lines of a service
     home/truth/robot/<id>/pose                  ground truth (sim -> viewer, evaluation only)
@@ -150,6 +151,13 @@ def hazard_ack(robot_id: str) -> str:
 
 def hazard_ack_all() -> str:
     return f"{ROOT}/registry/ack/*"
+
+
+# --- team map ------------------------------------------------------------------------------
+def team_map() -> str:
+    """The robots' occupancy grids merged in the world frame (shared.messages.MergedMap),
+    published by the team_map service every few seconds and answered on queries."""
+    return f"{ROOT}/map"
 
 
 # --- services --------------------------------------------------------------------------------

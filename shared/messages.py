@@ -579,3 +579,95 @@ def cov_list(matrix: np.ndarray) -> list[float]:
     m = np.asarray(matrix, dtype=float)
     m = 0.5 * (m + m.T)
     return [float(v) for v in m.ravel()]
+
+
+# --- team map (appended for issue #17) --------------------------------------------------------
+MERGED_MAP_CELLS = "zlib+base64;uint8;p254;255=unknown"  # MergedMap.cells_encoding
+
+
+@dataclass(frozen=True)
+class MergedMap(JsonMessage):
+    """team_map → all (``home/map``, also answered on queries): the robots' occupancy grids
+    merged in the world (plan) frame.
+
+    Cells as :class:`OccupancyGrid`'s (``width*height`` uint8, row-major, row 0 at
+    ``origin_y_m`` (south), column 0 at ``origin_x_m`` (west); value = round(254 * P(occupied)),
+    255 = observed by no robot), zlib-compressed then base64 (``cells_zb64``; the encoding is
+    named in ``cells_encoding``). ``robots``: the contributing robots, each with its weight in
+    the merge (``weights``, from its position covariance) and the sim time of its grid
+    (``grid_t_s``). ``t_s``: the newest contributing grid's sim time."""
+
+    SCHEMA: ClassVar[str] = "nao-home/merged-map"
+    t_s: float
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+    width: int
+    height: int
+    cells_zb64: str = field(repr=False)
+    robots: list[str] = field(default_factory=list)
+    weights: list[float] = field(default_factory=list)
+    grid_t_s: list[float] = field(default_factory=list)
+    observed_cells: int = 0
+    cells_encoding: str = MERGED_MAP_CELLS
+
+    def __post_init__(self) -> None:
+        _finite(self.t_s, "t_s")
+        _finite(self.origin_x_m, "origin_x_m")
+        _finite(self.origin_y_m, "origin_y_m")
+        check(
+            self.resolution_m > 0 and math.isfinite(self.resolution_m),
+            "resolution_m",
+            "must be > 0",
+        )
+        check(0 < self.width <= 8192 and 0 < self.height <= 8192, "width", "must be in 1..8192")
+        check(self.cells_encoding == MERGED_MAP_CELLS, "cells_encoding", "unknown encoding")
+        for rid in self.robots:
+            _robot(rid)
+        n = len(self.robots)
+        check(len(self.weights) == n, "weights", "must have one weight per robot")
+        check(len(self.grid_t_s) == n, "grid_t_s", "must have one time per robot")
+        check(all(0.0 <= w <= 1.0 for w in self.weights), "weights", "must be within [0, 1]")
+        check(self.observed_cells >= 0, "observed_cells", "must be >= 0")
+
+    @classmethod
+    def from_cells(
+        cls,
+        t_s: float,
+        origin: tuple[float, float],
+        resolution_m: float,
+        cells: np.ndarray,
+        robots: list[str] | None = None,
+        weights: list[float] | None = None,
+        grid_t_s: list[float] | None = None,
+        level: int = 6,
+    ) -> MergedMap:
+        import zlib
+
+        cells = np.ascontiguousarray(cells, dtype=np.uint8)
+        h, w = cells.shape
+        return cls(
+            float(t_s),
+            float(origin[0]),
+            float(origin[1]),
+            float(resolution_m),
+            w,
+            h,
+            base64.b64encode(zlib.compress(cells.tobytes(), level)).decode(),
+            list(robots or []),
+            [float(x) for x in (weights or [])],
+            [float(x) for x in (grid_t_s or [])],
+            int((cells != GRID_UNKNOWN).sum()),
+        )
+
+    def cells(self) -> np.ndarray:
+        """(height, width) uint8, row 0 = south. Raises DecodeError on a corrupt payload."""
+        import zlib
+
+        try:
+            raw = zlib.decompress(base64.b64decode(self.cells_zb64, validate=True))
+        except (binascii.Error, ValueError, zlib.error):
+            raise DecodeError("cells_zb64", "not valid zlib+base64") from None
+        if len(raw) != self.width * self.height:
+            raise DecodeError("cells_zb64", f"holds {len(raw)} cells, expected width*height")
+        return np.frombuffer(raw, dtype=np.uint8).reshape(self.height, self.width)

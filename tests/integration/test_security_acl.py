@@ -207,6 +207,45 @@ def test_operator_reads_everything_and_publishes_nothing(run):
     qbl.undeclare()
 
 
+def test_team_map_reads_grids_and_poses_and_alone_publishes_the_map(run):
+    _, session, _ = run
+    tm = session("team_map")
+    grids = Inbox(tm, keys.grid_all())
+    poses = Inbox(tm, keys.pose_all())
+    viewer = Inbox(session("viewer"), keys.team_map())
+    operator = Inbox(session("operator"), keys.team_map())
+    registry_view = Inbox(session("viewer"), keys.hazards_all())
+    agent_pose = Inbox(session("viewer"), keys.pose_all())
+    agent = session("agent-nao1")
+    _settle(agent, keys.grid("nao1"), grids)  # it reads the robots' grids and poses
+    _settle(agent, keys.pose("nao1"), poses)
+    _settle(tm, keys.team_map(), viewer)  # and its map reaches the viewer and the operator
+    assert operator.wait_for(keys.team_map())
+    _settle(agent, keys.pose("nao1"), agent_pose)
+    _settle(session("hazard_registry"), keys.hazard("h_ok"), registry_view)
+
+    def on_query(q: zenoh.Query) -> None:
+        q.reply(keys.team_map(), b"latest")
+
+    qbl = tm.declare_queryable(keys.team_map(), on_query)
+    for i in range(20):
+        agent.put(keys.team_map(), f"agent-map-{i}".encode())  # an agent may not forge it
+        tm.put(keys.hazard("h_tm"), f"tm-hazard-{i}".encode())  # nor the map service hazards
+        tm.put(keys.pose("nao1"), f"tm-pose-{i}".encode())
+    replies = [r for r in session("operator").get(keys.team_map(), timeout=10.0) if r.ok]
+    assert [r.ok.payload.to_bytes() for r in replies] == [b"latest"]
+    agent.put(keys.pose("nao1"), b"sentinel")
+    tm.put(keys.team_map(), b"sentinel")
+    session("hazard_registry").put(keys.hazard("h_ok"), b"sentinel")
+    assert viewer.wait_for(keys.team_map(), b"sentinel")
+    assert agent_pose.wait_for(keys.pose("nao1"), b"sentinel")
+    assert registry_view.wait_for(keys.hazard("h_ok"), b"sentinel")
+    assert not [p for _, p in viewer.got if p.startswith(b"agent-map")], viewer.got
+    assert keys.hazard("h_tm") not in registry_view.keys()
+    assert not [p for _, p in agent_pose.got if p.startswith(b"tm-pose")]
+    qbl.undeclare()
+
+
 def _client(ep: str, user: str | None, password: str | None) -> zenoh.Config:
     cfg = {
         "mode": "client",
