@@ -61,6 +61,9 @@ class SupervisorConfig:
     ready_timeout_s: float = 60.0
     # Restarts per service before the run is given up.
     max_restarts: int = 3
+    # An agent that crashes past max_restarts is left dead and the run goes on with its
+    # teammates (team benchmarks kill one on purpose), while at least one agent lives.
+    lose_agents: bool = False
     # First restart delay; doubled each time.
     restart_backoff_s: float = 0.5
     # Seconds each service gets to exit after SIGTERM before SIGKILL.
@@ -170,6 +173,7 @@ class Supervisor:
         self.stopping = False
         self.final_seen = False  # the sim's final tick was seen: services end on their own
         self.shm_files: set[str] = set()  # /dev/shm files the run's processes mapped
+        self.lost: dict[str, float] = {}  # robot id -> sim time its agent was given up
         # The router's endpoint as clients dial it: tcp/H:P becomes tls/H:P in a TLS run.
         self.endpoint = tls_endpoint(cfg.router_endpoint) if cfg.tls else cfg.router_endpoint
 
@@ -407,6 +411,8 @@ class Supervisor:
                     self.note(f"{child.name} finished")
                     continue
                 child.exit_codes.append(code)
+                if child.restarts >= self.cfg.max_restarts and self._lose(child, code):
+                    continue
                 if child.restarts >= self.cfg.max_restarts:
                     self.note(
                         f"{child.name} exited with {code}; restart limit reached, stopping the run"
@@ -427,6 +433,27 @@ class Supervisor:
                     self.note(f"{child.name} ready again (pid {child.proc.pid})")
                 child.restarting = False
         return False
+
+    def _lose(self, child: Child, code: int) -> bool:
+        """With ``lose_agents``, give up a crashed agent and go on (True) while another
+        agent still runs; the loss goes to ``lost_robots.json`` for the metrics."""
+        if not (self.cfg.lose_agents and child.name.startswith("agent-")):
+            return False
+        others = [
+            c
+            for c in self.children
+            if c.name.startswith("agent-") and c is not child and not c.finished
+        ]
+        if not others:
+            return False
+        child.finished = True
+        rid = child.name.removeprefix("agent-")
+        self.lost[rid] = round(self.sim_t_s, 2)
+        health.write_json_atomic(self.run_dir / "lost_robots.json", self.lost)
+        self.note(
+            f"{child.name} exited with {code}; lost at sim t={self.sim_t_s:.1f} s, run goes on"
+        )
+        return True
 
     # --- health -----------------------------------------------------------------------------
     def status(self, live: Liveliness | None, phase: str) -> dict:
@@ -628,6 +655,11 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--max-restarts", type=int, default=d.max_restarts, help="restarts per service")
     p.add_argument(
+        "--lose-agents",
+        action="store_true",
+        help="an agent that crashes past --max-restarts is left dead; its teammates go on",
+    )
+    p.add_argument(
         "--tls",
         action="store_true",
         help="TLS links: the router listens on tls/ only, clients trust a local CA made per run",
@@ -656,6 +688,7 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         secure=not a.insecure,
         router_process=a.router_process,
         max_restarts=a.max_restarts,
+        lose_agents=a.lose_agents,
         tls=a.tls or a.tls_dir is not None,
         tls_dir=a.tls_dir,
     )

@@ -228,6 +228,20 @@ def compute(run_dir: Path, scenario: Scenario, robot_ids: list[str]) -> dict:
     metrics["hazards_registered"] = hazards
     if sim_stats:
         metrics["sim"] = sim_stats
+    from evaluation import team
+
+    try:
+        metrics["team"] = team.compute(
+            run_dir,
+            scenario,
+            robot_ids,
+            sim_stats,
+            hazards,
+            metrics["hazards"]["matches"],
+            lost=_json(run_dir / "lost_robots.json"),
+        )
+    except (OSError, KeyError, ValueError) as exc:
+        metrics["team"] = {"error": f"team metrics: {exc}"}
     return metrics
 
 

@@ -74,6 +74,12 @@ class _RobotState:
     free_ticks: int = 10**9  # ticks since the last contact
     collisions: int = 0
     contact_ticks: int = 0
+    # The same count split by what was touched: another robot (0) or anything else (1), each
+    # with its own contact state and gap (a robot-robot contact while already touching a wall
+    # is still a robot-robot collision).
+    by_kind: list[int] = field(default_factory=lambda: [0, 0])
+    kind_in_contact: list[bool] = field(default_factory=lambda: [False, False])
+    kind_free_ticks: list[int] = field(default_factory=lambda: [10**9, 10**9])
 
 
 def flame_sequence(n: int, length: int = 64) -> list[int]:
@@ -217,6 +223,14 @@ class Simulation:
     def collisions(self) -> dict[str, int]:
         return {rid: st.collisions for rid, st in self.state.items()}
 
+    def robot_collisions(self) -> dict[str, int]:
+        """Collisions of each robot with another robot (each contact counts for both)."""
+        return {rid: st.by_kind[0] for rid, st in self.state.items()}
+
+    def other_collisions(self) -> dict[str, int]:
+        """Collisions of each robot with walls, furniture and objects."""
+        return {rid: st.by_kind[1] for rid, st in self.state.items()}
+
     # --- commands ---------------------------------------------------------------------------
     def apply(self, rid: str, cmd: MotionCommand) -> None:
         """Store a command (clamped to the NAO's limits); it holds until the next one."""
@@ -248,17 +262,24 @@ class Simulation:
         m, d, cfg = self.model, self.data, self.cfg
         ts = cfg.physics_timestep_s
         dv = np.array([ACCEL_LIMIT_MPS2, ACCEL_LIMIT_MPS2, TURN_ACCEL_LIMIT_RADPS2]) * ts
-        touched = np.zeros(len(self.ids), dtype=bool)
+        touched_by = np.zeros((len(self.ids), 2), dtype=bool)  # robot, other
         self._imu_t = []
         for j in range(cfg.substeps):
             self._control(dv, ts)
             mujoco.mj_step(m, d)
             if d.ncon:
-                touched |= self._touching()
+                touched_by |= self._touching()
             if (j + 1) % self._imu_period == 0:
                 self._sample_imu((j + 1) // self._imu_period - 1, self.t_s + (j + 1) * ts)
+        touched = touched_by.any(axis=1)
         for i, rid in enumerate(self.ids):
             st = self.state[rid]
+            for k in (0, 1):
+                hit = bool(touched_by[i, k])
+                if hit and not st.kind_in_contact[k] and st.kind_free_ticks[k] * cfg.dt_s >= cfg.collision_gap_s:
+                    st.by_kind[k] += 1
+                st.kind_free_ticks[k] = 0 if hit else st.kind_free_ticks[k] + 1
+                st.kind_in_contact[k] = hit
             # A collision is a contact after at least collision_gap_s without one (a bounce
             # against the same wall is one collision, not many).
             if touched[i] and not st.in_contact and st.free_ticks * cfg.dt_s >= cfg.collision_gap_s:
@@ -289,15 +310,18 @@ class Simulation:
         d.ctrl[a["pitch"]] = gait.pitch_rad * amp * np.sin(ph)
 
     def _touching(self) -> np.ndarray:
-        """Which robots have a contact with anything but themselves right now."""
-        out = np.zeros(len(self.ids), dtype=bool)
+        """(robots, 2) bool: which robots touch another robot (column 0) or anything else
+        but themselves (column 1) right now."""
+        out = np.zeros((len(self.ids), 2), dtype=bool)
         pairs = self.data.contact.geom[: self.data.ncon]
         r = self._geom_robot[pairs]
         for a, b in r:
-            if a >= 0 and a != b:
-                out[a] = True
-            if b >= 0 and a != b:
-                out[b] = True
+            if a == b:
+                continue
+            if a >= 0:
+                out[a, 0 if b >= 0 else 1] = True
+            if b >= 0:
+                out[b, 0 if a >= 0 else 1] = True
         return out
 
     def _sample_imu(self, i: int, t: float) -> None:

@@ -281,6 +281,8 @@ class SimService:
             "robots": list(sim.ids),
             "lockstep_timeouts": self.timeouts,
             "collisions": sim.collisions(),
+            "robot_collisions": sim.robot_collisions(),  # with another robot (both count it)
+            "other_collisions": sim.other_collisions(),  # with walls, furniture, objects
             "contact_ticks": {rid: st.contact_ticks for rid, st in sim.state.items()},
             "bad_commands": self.ctx.bad_input.total,
             "ignored_commands": self.inbox.ignored,

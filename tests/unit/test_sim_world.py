@@ -118,6 +118,7 @@ def test_walking_into_a_wall_counts_one_collision(scenario):
         sim.advance()
     x, y, _ = sim.truth_pose("nao1")
     assert sim.collisions()["nao1"] == 1
+    assert sim.other_collisions()["nao1"] == 1 and sim.robot_collisions()["nao1"] == 0
     assert y == pytest.approx(0.05 + NAO.body_radius_m, abs=0.02)  # stopped by the wall
 
 
@@ -131,6 +132,8 @@ def test_robots_collide_with_each_other(scenario):
             sim.apply(rid, MotionCommand(rid, k, "Forwards", vx_mps=0.2))
         sim.advance()
     assert sim.collisions() == {"nao1": 1, "nao2": 1}
+    assert sim.robot_collisions() == {"nao1": 1, "nao2": 1}  # told apart from walls
+    assert sim.other_collisions() == {"nao1": 0, "nao2": 0}
     assert (
         math.dist(sim.truth_pose("nao1")[:2], sim.truth_pose("nao2")[:2])
         > 2 * NAO.body_radius_m - 0.02
