@@ -391,6 +391,120 @@ def _plot(
     return path
 
 
+def read_team_map(run_dir: Path) -> dict | None:
+    """The team map's last snapshot (``team_map/map_final.npz`` or the newest), or None."""
+    from evaluation.team import load_snapshot, snapshot_paths
+
+    paths = snapshot_paths(run_dir)
+    if not paths:
+        return None
+    try:
+        return load_snapshot(paths[-1])
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def _plot_team_map(path: Path, scenario: Scenario, snap: dict, team: dict) -> Path:
+    """``team_map.png``: left, the merged occupancy map (the team map service's, robots
+    weighted by their position covariance); right, which robot observed each cell first
+    (``first_free_s``; hatched grey: seen by more than one robot) and coverage over time."""
+    lo, res = snap["logodds"], float(snap["resolution"])
+    ox, oy = (float(v) for v in snap["origin"])
+    h, w = lo.shape
+    extent = (ox, ox + w * res, oy, oy + h * res)
+    observed = snap.get("observed")
+    if observed is None:
+        observed = np.isfinite(snap["first_free_s"]).any(axis=0) | (lo != 0)
+    p = np.where(observed, 1.0 / (1.0 + np.exp(-np.clip(lo, -30, 30))), np.nan)
+    robots = [str(r) for r in snap["robots"]]
+    ff = snap["first_free_s"]
+    fig = plt.figure(figsize=(15, 7.5), dpi=100)
+    try:
+        grid = fig.add_gridspec(2, 2, height_ratios=[3, 1])
+        ax1 = fig.add_subplot(grid[0, 0])
+        _draw_home(ax1, scenario)
+        ax1.imshow(
+            np.ma.masked_invalid(p),
+            origin="lower",
+            extent=extent,
+            cmap="Greys",
+            vmin=0.0,
+            vmax=1.0,
+            alpha=0.75,
+            interpolation="nearest",
+            zorder=1,
+        )
+        cov = team.get("coverage")
+        ax1.set_title(
+            f"Team map ({len(robots)} robots, t={float(snap['t_s']):.0f} s): "
+            f"coverage {_fmt(cov)}, t95 {_fmt(team.get('time_to_95_coverage_s'))} s"
+        )
+        ax2 = fig.add_subplot(grid[0, 1])
+        _draw_home(ax2, scenario)
+        if len(robots):
+            t_any = ff.min(axis=0)
+            first = np.where(np.isfinite(t_any), ff.argmin(axis=0).astype(float), np.nan)
+            colours = [MERGED_COLOURS[i % len(MERGED_COLOURS)] for i in range(len(robots))]
+            if len(robots) > len(MERGED_COLOURS):
+                cmap = plt.get_cmap("tab10")
+                colours = [cmap(i % 10) for i in range(len(robots))]
+            from matplotlib.colors import ListedColormap
+
+            ax2.imshow(
+                np.ma.masked_invalid(first),
+                origin="lower",
+                extent=extent,
+                cmap=ListedColormap(colours),
+                vmin=-0.5,
+                vmax=len(robots) - 0.5,
+                alpha=0.6,
+                interpolation="nearest",
+                zorder=1,
+            )
+            multi = (np.isfinite(ff).sum(axis=0) >= 2).astype(float)
+            ax2.imshow(
+                np.ma.masked_equal(multi, 0.0),
+                origin="lower",
+                extent=extent,
+                cmap=ListedColormap(["#303030"]),
+                alpha=0.35,
+                interpolation="nearest",
+                zorder=1,
+            )
+            ax2.legend(
+                handles=[
+                    plt.Rectangle((0, 0), 1, 1, facecolor=c, alpha=0.6, label=r)
+                    for r, c in zip(robots, colours, strict=True)
+                ]
+                + [plt.Rectangle((0, 0), 1, 1, facecolor="#303030", alpha=0.35, label="2+")],
+                loc="upper left",
+                bbox_to_anchor=(1.01, 1.0),
+                fontsize=7,
+            )
+        ax2.set_title(f"first to see each cell (redundant {_fmt(team.get('redundant_coverage'))})")
+        ax3 = fig.add_subplot(grid[1, :])
+        series = [[0.0, 0.0], *(team.get("coverage_over_time") or [])]
+        if series:
+            ts, cs = zip(*[(a, b) for a, b in series if b is not None], strict=True)
+            ax3.plot(ts, cs, color=EST_COLOUR)
+        ax3.axhline(0.95, color="#909090", linestyle="--", linewidth=0.8)
+        ax3.set_ylim(0, 1.02)
+        ax3.set_xlabel("sim time (s)")
+        ax3.set_ylabel("home coverage")
+        fig.tight_layout()
+        fig.savefig(path)
+    finally:
+        plt.close(fig)
+    return path
+
+
+TEAM_ROWS = [
+    ("coverage", "whole-home coverage"),
+    ("time_to_95_coverage_s", "time to 95 % coverage (s)"),
+    ("redundant_coverage", "redundant coverage"),
+]
+
+
 def _fmt(v) -> str:
     if v is None:
         return "–"
@@ -449,6 +563,20 @@ def _markdown(
     hz = metrics.get("hazards", {})
     lines += ["", "## Hazards", "", "| metric | value |", "|---|---|"]
     lines += [f"| {h} | {_fmt(hz.get(k))} |" for k, h in HAZARD_ROWS]
+    team = metrics.get("team", {})
+    if team and "coverage" in team:
+        lines += ["", "## Team", "", "| metric | value |", "|---|---|"]
+        lines += [f"| {h} | {_fmt(team.get(k))} |" for k, h in TEAM_ROWS]
+        patrol = team.get("patrol", {})
+        lines.append(
+            f"| longest room unseen (s, {patrol.get('window', '-')}) "
+            f"| {_fmt(patrol.get('longest_room_unseen_s'))} |"
+        )
+        col = team.get("collisions", {})
+        lines.append(f"| robot-robot collisions | {_fmt(col.get('robot_robot_collisions'))} |")
+        lines.append(f"| other collisions | {_fmt(col.get('other_collisions'))} |")
+        for rid, share in (team.get("share_of_covered") or {}).items():
+            lines.append(f"| share of covered area, {rid} | {_fmt(share)} |")
     run = metrics.get("run", {})
     if run:
         lines += ["", "## Run", "", "| metric | value |", "|---|---|"]
@@ -500,7 +628,8 @@ def _screenshot(run_dir: Path, wanted: bool | None) -> Path | None:
 def make_report(
     run_dir: Path, scenario: Scenario, metrics: dict, screenshot: bool | None = None
 ) -> list[Path]:
-    """Write ``slam_<id>.png`` per robot, ``slam_merged.png``, optionally ``screenshot.png``
+    """Write ``slam_<id>.png`` per robot, ``slam_merged.png``, ``team_map.png`` (when the run
+    has team map snapshots), optionally ``screenshot.png``
     (``screenshot``: None follows ``$NAO_HOME_SCREENSHOT``, default on) and ``report.md``
     into ``run_dir``; returns their paths (PNGs first, report.md last)."""
     run_dir = Path(run_dir)
@@ -543,6 +672,16 @@ def make_report(
             truth_hazards=True,
         )
     )
+    snap = read_team_map(run_dir)
+    if snap is not None:
+        try:
+            pngs.append(
+                _plot_team_map(
+                    run_dir / "team_map.png", scenario, snap, metrics.get("team", {}) or {}
+                )
+            )
+        except (KeyError, ValueError) as exc:
+            log.warning("report: no team map picture: %s", exc)
     shot = _screenshot(run_dir, screenshot)
     md = run_dir / "report.md"
     md.write_text(_markdown(scenario, metrics, ids, pngs, shot))

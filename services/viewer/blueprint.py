@@ -92,7 +92,12 @@ def _robot_map(rid: str, robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
 
 
 def _merged_map(robot_ids: list[str], bounds_m) -> rrb.Spatial2DView:
-    contents = [f"+ /{ent.HOME}/**", f"+ /{ent.HAZARDS}/**", f"+ /{ent.TRUTH_OBJECTS}"]
+    contents = [
+        f"+ /{ent.HOME}/**",
+        f"+ /{ent.TEAM_MAP}",
+        f"+ /{ent.HAZARDS}/**",
+        f"+ /{ent.TRUTH_OBJECTS}",
+    ]
     overrides = {ent.TRUTH_OBJECTS: _no_labels()}  # the registry's hazard labels say it here
     for rid in robot_ids:
         contents += [

@@ -7,6 +7,7 @@ from __future__ import annotations
 WORLD = "world"
 HOME = "world/home"
 HAZARDS = "world/hazards"  # the registry's merged hazards
+TEAM_MAP = "world/team_map"  # the team map service's merged occupancy map (home/map)
 TRUTH_OBJECTS = "world/truth/objects"
 LOGS = "logs"
 SIM = "sim"

@@ -40,6 +40,7 @@ from shared.messages import (
     Hazard,
     ImuBatch,
     LogLine,
+    MergedMap,
     OccupancyGrid,
     OdometryIncrement,
     PoseEstimate,
@@ -336,6 +337,10 @@ class Recorder:
         self._lock = threading.Lock()
         self._robots: dict[str, _Robot] = {}
         self._hazards: dict[str, Hazard] = {}
+        # the team map: newest merged map not logged yet (rate limit) and when one was logged
+        self._team_map_lock = threading.Lock()  # not self._lock: _count takes that one
+        self._pending_team_map: MergedMap | None = None
+        self._team_map_logged_t_s = -math.inf
         self._hazard_rev: dict[str, int] = {}
         self._last_objects: tuple | None = None
         self._closed = False
@@ -694,7 +699,24 @@ class Recorder:
             self._log_grid(msg)
 
     def _log_grid(self, msg: OccupancyGrid) -> None:
-        cells = msg.cells()
+        self._at(msg.tick, msg.t_s)
+        if self._log_cells(
+            ent.grid(msg.robot_id), msg.cells(), msg.origin_x_m, msg.origin_y_m, msg.resolution_m
+        ):
+            self._count("grid_rows")
+
+    def _log_cells(
+        self,
+        path: str,
+        cells: np.ndarray,
+        origin_x_m: float,
+        origin_y_m: float,
+        resolution_m: float,
+        opacity: float = 0.9,
+        draw_order: float = -20.0,
+    ) -> bool:
+        """uint8 P(occupied) cells (255 unknown) as an RGBA PNG placed in metres: free cells
+        light, occupied dark, never observed transparent (at the time set by the caller)."""
         p = cells.astype(np.float32) / 254.0
         grey = np.where(
             cells == GRID_UNKNOWN,
@@ -705,25 +727,50 @@ class Recorder:
         rgba = np.dstack([grey, grey, grey, alpha.astype(np.uint8)])
         ok, png = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
         if not ok:
-            return
-        self._at(msg.tick, msg.t_s)
-        path = ent.grid(msg.robot_id)
+            return False
         # pixel (col, row) -> world (x0 + res*col, y0 + res*row); row 0 is south: y up after
         # the world's flip
         self.rec.log(
             path,
-            rr.Transform3D(
-                translation=[msg.origin_x_m, msg.origin_y_m, 0.0], scale=msg.resolution_m
-            ),
+            rr.Transform3D(translation=[origin_x_m, origin_y_m, 0.0], scale=resolution_m),
         )
         # an explicit opacity: with one image in a view Rerun draws it opaque (alpha ignored)
         self.rec.log(
             path,
             rr.EncodedImage(
-                contents=png.tobytes(), media_type="image/png", opacity=0.9, draw_order=-20.0
+                contents=png.tobytes(),
+                media_type="image/png",
+                opacity=opacity,
+                draw_order=draw_order,
             ),
         )
-        self._count("grid_rows")
+        return True
+
+    def team_map(self, msg: MergedMap) -> None:
+        """The team map service's merged map (``world/team_map``), under the robots' grids in
+        the merged view. Rate-limited as the grids; the newest one is logged at stop."""
+        self._count("team_map")
+        with self._team_map_lock:
+            if msg.t_s - self._team_map_logged_t_s < self.cfg.map_every_s:
+                self._pending_team_map = msg
+                return
+            self._pending_team_map, self._team_map_logged_t_s = None, msg.t_s
+            self._log_team_map(msg)
+
+    def _log_team_map(self, msg: MergedMap) -> None:
+        # The service has no tick of its own: the map is placed at its sim time only.
+        self.rec.reset_time()
+        self.rec.set_time("sim_time", duration=msg.t_s)
+        if self._log_cells(
+            ent.TEAM_MAP,
+            msg.cells(),
+            msg.origin_x_m,
+            msg.origin_y_m,
+            msg.resolution_m,
+            opacity=0.8,
+            draw_order=-25.0,
+        ):
+            self._count("team_map_rows")
 
     def imu(self, msg: ImuBatch) -> None:
         r = self._robot(msg.robot_id)
@@ -774,6 +821,10 @@ class Recorder:
         """Send what the per-robot buffers still hold (partial segments and columns)."""
         with self._lock:
             robots = dict(self._robots)
+        with self._team_map_lock:
+            if self._pending_team_map is not None:
+                self._log_team_map(self._pending_team_map)
+                self._pending_team_map = None
         for rid, r in robots.items():
             with r.lock:
                 if r.unlogged_pose is not None:  # the run's last pose is drawn

@@ -15,7 +15,7 @@ from services.viewer.config import ViewerConfig
 from services.viewer.recorder import Recorder
 from services.viewer.repair import RepairError, optimize_rrd, repair_rrd
 from shared.codec import DecodeError
-from shared.messages import CameraFrame, Hazard, PoseEstimate, SonarReading
+from shared.messages import CameraFrame, Hazard, MergedMap, PoseEstimate, SonarReading
 from shared.scenario import DEFAULT_SCENARIO, load_scenario
 
 COV3 = [0.01, 0, 0, 0, 0.01, 0, 0, 0, 0.002]
@@ -86,6 +86,27 @@ def test_sonar_gaps_are_dropped_and_hazards_cleared(tmp_path):
     labels = [row for c in hz for row in c.to_record_batch().column("Points2D:labels").to_pylist()]
     assert labels[-1] == ["plate (tentative)"]  # h1 cleared, its stale revision ignored
     assert len(labels) == 3
+
+
+def test_team_map_is_logged_rate_limited_and_its_newest_at_close(tmp_path):
+    path = tmp_path / "tm.rrd"
+    cells = np.full((20, 30), 255, np.uint8)
+    cells[5:10, 5:10] = 10
+
+    def run(r):
+        for t in (0.0, 1.0, 2.0):  # within map_every_s: the last one waits for the close
+            r.team_map(MergedMap.from_cells(t, (-0.5, 0.25), 0.05, cells, ["nao1"], [1.0], [t]))
+
+    r = _record(path, run)
+    assert r.counts["team_map"] == 3 and r.counts["team_map_rows"] == 2
+    images = [
+        row
+        for c in _chunks(path, f"/{ent.TEAM_MAP}")
+        if "EncodedImage:blob" in c.to_record_batch().schema.names
+        for row in c.to_record_batch().column("EncodedImage:blob").to_pylist()
+        if row
+    ]
+    assert len(images) == 2
 
 
 def test_camera_every_n(tmp_path):

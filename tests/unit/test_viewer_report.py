@@ -176,3 +176,31 @@ def test_bad_grid_file_is_no_grid(tmp_path):
     assert read_grid(tmp_path / "g.npz") is None
     np.savez(tmp_path / "h.npz", logodds=np.zeros((3, 3)))  # no origin/resolution
     assert read_grid(tmp_path / "h.npz") is None
+
+
+def test_report_draws_the_team_map(tmp_path, scenario):
+    run = _run_dir(tmp_path)
+    shape = (54, 114)
+    lo = np.zeros(shape, np.float32)
+    lo[:, :60], lo[:, 60:] = -2.0, -1.0
+    ff = np.full((2,) + shape, np.inf, np.float32)
+    ff[0][:, :60], ff[1][:, 50:] = 4.0, 6.0
+    (run / "team_map").mkdir()
+    np.savez_compressed(
+        run / "team_map" / "map_final.npz",
+        t_s=np.asarray(40.0),
+        origin=np.asarray([-0.2, -0.2]),
+        resolution=np.asarray(0.1),
+        logodds=lo,
+        observed=np.ones(shape, bool),
+        robots=np.asarray(["nao1", "nao2"]),
+        first_free_s=ff,
+    )
+    team = {"coverage": 0.97, "time_to_95_coverage_s": 6.0, "redundant_coverage": 0.08}
+    team["coverage_over_time"] = [[10.0, 0.97]]
+    out = make_report(run, scenario, {"team": team}, screenshot=False)
+    assert "team_map.png" in [p.name for p in out]
+    img = mpimg.imread(run / "team_map.png")[:, :, :3]
+    assert img.shape[1] > 1000 and img.std() > 0.05
+    md = (run / "report.md").read_text()
+    assert "| time to 95 % coverage (s) | 6.000 |" in md and "![team_map](team_map.png)" in md
