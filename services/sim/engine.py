@@ -276,7 +276,11 @@ class Simulation:
             st = self.state[rid]
             for k in (0, 1):
                 hit = bool(touched_by[i, k])
-                if hit and not st.kind_in_contact[k] and st.kind_free_ticks[k] * cfg.dt_s >= cfg.collision_gap_s:
+                if (
+                    hit
+                    and not st.kind_in_contact[k]
+                    and st.kind_free_ticks[k] * cfg.dt_s >= cfg.collision_gap_s
+                ):
                     st.by_kind[k] += 1
                 st.kind_free_ticks[k] = 0 if hit else st.kind_free_ticks[k] + 1
                 st.kind_in_contact[k] = hit
