@@ -246,6 +246,21 @@ def test_registry_counts_every_malformed_alert(tmp_path):
 
 
 @slow
+def test_team_map_counts_malformed_grids_and_poses(tmp_path):
+    plan = [(keys.grid(RID), OccupancyGrid), (keys.pose(RID), PoseEstimate)]
+    code, log = _run_service(
+        tmp_path,
+        ["services.team_map", "--out-dir", str(tmp_path)],
+        keys.service_alive("team_map"),
+        plan,
+    )
+    assert code == 0, log[-3000:]
+    stats = json.loads((tmp_path / "team_map" / "team_map_stats.json").read_text())
+    assert stats["rejected"] >= 2 * N_PER_KEY and stats["merges"] == 0, stats
+    assert "Traceback" not in log, log[-3000:]
+
+
+@slow
 def test_sim_counts_every_malformed_command(tmp_path):
     plan = [(keys.cmd(RID), MotionCommand)]
     code, log = _run_service(
