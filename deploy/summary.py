@@ -89,6 +89,16 @@ def finish_run(sup, scenario: Scenario, ok: bool, wall_s: float) -> dict:
         f"median position error {_fmt(hz['median_position_error_m'], ' m')}, "
         f"duplicates {hz['registry_duplicates']}"
     )
+    team = metrics.get("team") or {}
+    if "coverage" in team:
+        col = team.get("collisions", {})
+        console.print(
+            f"team: whole-home coverage {_fmt(team['coverage'])}, time to 95 % "
+            f"{_fmt(team.get('time_to_95_coverage_s'), ' s', 1)}, redundant "
+            f"{_fmt(team.get('redundant_coverage'))}, robot-robot collisions "
+            f"{_fmt(col.get('robot_robot_collisions'))}, other collisions "
+            f"{_fmt(col.get('other_collisions'))}"
+        )
     run = metrics["run"]
     console.print(
         f"sim {run['sim_time_s']} s in {run['wall_time_s']} s wall "
