@@ -13,6 +13,7 @@ import logging
 import math
 import os
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -120,8 +121,6 @@ class TeamMap:
                 log.exception("team_map: merge failed")
 
     def merge_and_publish(self, publish: bool = True) -> Merged | None:
-        import time
-
         t0 = time.perf_counter()
         with self._lock:
             m = self.merger.merge()
