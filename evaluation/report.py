@@ -437,7 +437,7 @@ def _plot_team_map(path: Path, scenario: Scenario, snap: dict, team: dict) -> Pa
         cov = team.get("coverage")
         ax1.set_title(
             f"Team map ({len(robots)} robots, t={float(snap['t_s']):.0f} s): "
-            f"coverage {_fmt(cov)}, t95 {_fmt(team.get('time_to_95_coverage_s'))} s"
+            f"coverage {_fmt(cov)}, time to 95 % {_fmt(team.get('time_to_95_coverage_s'))} s"
         )
         ax2 = fig.add_subplot(grid[0, 1])
         _draw_home(ax2, scenario)
