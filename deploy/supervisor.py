@@ -1,8 +1,8 @@
 """The process supervisor: ``python -m deploy.supervisor`` / ``nao-home run``.
 
 It opens the Zenoh router, writes the run folder (each agent's plan, the scenario), starts
-the services as real subprocesses in their own process groups in order — registry, viewer,
-agents, sim — waiting for each one's liveliness token (never a sleep), restarts a service
+the services as real subprocesses in their own process groups in order — registry, team
+map, viewer, agents, sim — waiting for each one's liveliness token (never a sleep), restarts a service
 that crashes (with backoff, up to a limit), shows progress from the sim clock, and on the
 sim's end, Ctrl-C or SIGTERM stops everything in order and writes metrics and the report.
 
@@ -63,11 +63,16 @@ class SupervisorConfig:
     ready_timeout_s: float = 60.0
     # Restarts per service before the run is given up.
     max_restarts: int = 3
+    # An agent that crashes past max_restarts is left dead and the run goes on with its
+    # teammates (team benchmarks kill one on purpose), while at least one agent lives.
+    lose_agents: bool = False
     # First restart delay; doubled each time.
     restart_backoff_s: float = 0.5
     # Seconds each service gets to exit after SIGTERM before SIGKILL.
     stop_timeout_s: float = 15.0
     viewer: bool = True
+    # The team map service (merged occupancy map on home/map, snapshots in <run>/team_map/).
+    team_map: bool = True
     live: bool = False
     # Per-run credentials and default-deny access control on the router (off: --insecure).
     secure: bool = True
@@ -174,6 +179,7 @@ class Supervisor:
         self.stopping = False
         self.final_seen = False  # the sim's final tick was seen: services end on their own
         self.shm_files: set[str] = set()  # /dev/shm files the run's processes mapped
+        self.lost: dict[str, float] = {}  # robot id -> sim time its agent was given up
         # The router's endpoint as clients dial it: tcp/H:P becomes tls/H:P in a TLS run.
         self.endpoint = tls_endpoint(cfg.router_endpoint) if cfg.tls else cfg.router_endpoint
 
@@ -238,6 +244,15 @@ class Supervisor:
                 self.run_dir / "logs" / "hazard_registry.log",
             )
         )
+        if self.cfg.team_map:
+            self.children.append(
+                Child(
+                    "team_map",
+                    py + ["services.team_map", "--out-dir", d] + zargs_for("team_map"),
+                    keys.service_alive("team_map"),
+                    self.run_dir / "logs" / "team_map.log",
+                )
+            )
         if self.cfg.viewer:
             viewer_argv = (
                 py
@@ -398,6 +413,8 @@ class Supervisor:
                     self.note(f"{child.name} finished")
                     continue
                 child.exit_codes.append(code)
+                if child.restarts >= self.cfg.max_restarts and self._lose(child, code):
+                    continue
                 if child.restarts >= self.cfg.max_restarts:
                     self.note(
                         f"{child.name} exited with {code}; restart limit reached, stopping the run"
@@ -419,6 +436,27 @@ class Supervisor:
                     self.note(f"{child.name} ready again (pid {child.pid})")
                 child.restarting = False
         return False
+
+    def _lose(self, child: Child, code: int) -> bool:
+        """With ``lose_agents``, give up a crashed agent and go on (True) while another
+        agent still runs; the loss goes to ``lost_robots.json`` for the metrics."""
+        if not (self.cfg.lose_agents and child.name.startswith("agent-")):
+            return False
+        others = [
+            c
+            for c in self.children
+            if c.name.startswith("agent-") and c is not child and not c.finished
+        ]
+        if not others:
+            return False
+        child.finished = True
+        rid = child.name.removeprefix("agent-")
+        self.lost[rid] = round(self.sim_t_s, 2)
+        health.write_json_atomic(self.run_dir / "lost_robots.json", self.lost)
+        self.note(
+            f"{child.name} exited with {code}; lost at sim t={self.sim_t_s:.1f} s, run goes on"
+        )
+        return True
 
     # --- health -----------------------------------------------------------------------------
     def status(self, live: Liveliness | None, phase: str) -> dict:
@@ -489,11 +527,12 @@ class Supervisor:
         return wait
 
     def stop_all(self) -> None:
-        """Stop in order: the sim first (no more ticks), then agents, registry, viewer, and
-        the router (when it is a process) last."""
+        """Stop in order: the sim first (no more ticks), then agents, the team map (after the
+        agents' last grids), registry, viewer, and the router (when it is a process) last."""
         self.stopping = True
         order = [c for c in self.children if c.name == "sim"]
         order += [c for c in self.children if c.name.startswith("agent-")]
+        order += [c for c in self.children if c.name == "team_map"]
         order += [c for c in self.children if c.name == "hazard_registry"]
         order += [c for c in self.children if c.name == "viewer"]
         order += [c for c in self.children if c.name == ROUTER_SERVICE]
@@ -603,6 +642,7 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--router-endpoint", default=d.router_endpoint, help="router listen endpoint")
     p.add_argument("--resolution", default=d.resolution, help="camera WxH (default %(default)s)")
     p.add_argument("--no-viewer", action="store_true", help="run without the Rerun recorder")
+    p.add_argument("--no-team-map", action="store_true", help="run without the merged-map service")
     p.add_argument(
         "--live", action="store_true", help="also serve the recording to Rerun viewers on 127.0.0.1"
     )
@@ -618,6 +658,11 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         help="run the router as a child process (restarted if it crashes)",
     )
     p.add_argument("--max-restarts", type=int, default=d.max_restarts, help="restarts per service")
+    p.add_argument(
+        "--lose-agents",
+        action="store_true",
+        help="an agent that crashes past --max-restarts is left dead; its teammates go on",
+    )
     p.add_argument(
         "--tls",
         action="store_true",
@@ -641,11 +686,13 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         router_endpoint=a.router_endpoint,
         resolution=a.resolution,
         viewer=not a.no_viewer,
+        team_map=not a.no_team_map,
         live=a.live,
         progress=not a.no_progress,
         secure=not a.insecure,
         router_process=a.router_process,
         max_restarts=a.max_restarts,
+        lose_agents=a.lose_agents,
         tls=a.tls or a.tls_dir is not None,
         tls_dir=a.tls_dir,
     )
