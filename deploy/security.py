@@ -5,10 +5,12 @@ run (files readable by the owner only). The router's access control denies by de
 allows each user exactly its own keys, built from :mod:`shared.keys`:
 
 - the sim alone publishes sensors, the clock and ground truth; it reads the commands;
-- an agent publishes only ``home/robot/<id>/{cmd,pose,map,grid,detections,log,alert}``,
-  reads only its own sensors, the clock, the merged hazards, its acknowledgements and the
-  other robots' pose estimates (to mask their bodies out of its detections), never
-  ``home/truth/**``;
+- an agent publishes only ``home/robot/<id>/{cmd,pose,map,grid,detections,log,alert}`` and
+  its team messages ``home/robot/<id>/team/{claim,coverage}``, reads only its own sensors,
+  the clock, the merged hazards, its acknowledgements, the other robots' pose estimates (to
+  mask their bodies out of its detections and give way in doors) and team messages
+  ``home/robot/*/team/**``, watches the robots' liveliness tokens (a dead teammate's claim
+  is released), never ``home/truth/**``;
 - the registry alone publishes ``home/hazards/**`` and the acknowledgements;
 - the viewer and the operator only read; the supervisor (when the router is a process of
   its own) reads the clock and the liveliness tokens.
@@ -78,6 +80,8 @@ def roles(robot_ids: list[str]) -> list[Role]:
                 keys.detections(rid),
                 keys.log(rid),
                 keys.alert(rid),
+                keys.team_claim(rid),
+                keys.team_coverage(rid),
             ],
             subscribe=[
                 keys.sensors_of(rid),
@@ -85,8 +89,10 @@ def roles(robot_ids: list[str]) -> list[Role]:
                 keys.hazards_all(),
                 keys.hazard_ack(rid),
                 keys.pose_all(),  # teammates' bodies are masked out of the hazard detections
+                keys.team_all(),  # teammates' claims and coverage summaries
             ],
             tokens=[keys.alive(rid)],
+            watch=[keys.alive_all()],  # a teammate's claim is released when its token goes
             queries=[keys.hazards_all()],
         )
         for rid in robot_ids

@@ -12,6 +12,7 @@ Layout::
     home/robot/<id>/grid                        occupancy grid (agent)
     home/robot/<id>/alert                       hazard observations (agent)
     home/robot/<id>/alive                       liveliness token (agent)
+    home/robot/<id>/team/{claim,coverage}       team protocol: goal claim, coverage summary (agent)
     home/hazards/<hazard_id>                    merged hazards (registry; queryable on home/hazards/**)
     home/service/<name>/alive                   liveliness of sim, registry, viewer
     home/service/<name>/log                     console lines of a service
@@ -127,6 +128,29 @@ def alive(robot_id: str) -> str:
 
 def alive_all() -> str:
     return f"{ROOT}/robot/*/alive"
+
+
+def team_claim(robot_id: str) -> str:
+    """The agent's current goal claim (shared.messages.TeamClaim), ~1 Hz and on change."""
+    return f"{robot_root(robot_id)}/team/claim"
+
+
+def team_claim_all() -> str:
+    return f"{ROOT}/robot/*/team/claim"
+
+
+def team_coverage(robot_id: str) -> str:
+    """The agent's coarse coverage summary (shared.messages.TeamCoverage), every few seconds."""
+    return f"{robot_root(robot_id)}/team/coverage"
+
+
+def team_coverage_all() -> str:
+    return f"{ROOT}/robot/*/team/coverage"
+
+
+def team_all() -> str:
+    """Every robot's team messages (what an agent reads of its teammates)."""
+    return f"{ROOT}/robot/*/team/**"
 
 
 def agent_outputs(robot_id: str) -> str:

@@ -579,3 +579,64 @@ def cov_list(matrix: np.ndarray) -> list[float]:
     m = np.asarray(matrix, dtype=float)
     m = 0.5 * (m + m.T)
     return [float(v) for v in m.ravel()]
+
+
+# --- team protocol (issue #17): claims and coverage summaries between agents --------------
+TEAM_PATH_MAX = 8  # points of a claim's path (the start of the route, for yielding)
+
+
+@dataclass(frozen=True)
+class TeamClaim(JsonMessage):
+    """Agent → teammates (``home/robot/<id>/team/claim``), ~1 Hz and whenever the goal
+    changes: what this robot is going for. ``mode`` explore: a frontier goal at
+    (``goal_x_m``, ``goal_y_m``); patrol: a visit of room ``goal_room``; idle: no goal (the
+    goal fields are ignored). ``cost_m``: the planner's path cost to the goal in metres
+    (path length weighted by clearance; the claim with the lower cost wins, then the lower
+    robot id). ``path``: the first points of the planned route (<= 8, world frame), which
+    lower-priority teammates keep out of in doors."""
+
+    SCHEMA: ClassVar[str] = "nao-home/team-claim"
+    robot_id: str
+    tick: int
+    t_s: float
+    mode: Literal["explore", "patrol", "idle"]
+    goal_x_m: float = 0.0
+    goal_y_m: float = 0.0
+    goal_room: str = ""
+    cost_m: float = 0.0
+    path: list[tuple[float, float]] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        check(self.cost_m >= 0.0, "cost_m", "must be >= 0")
+        check(len(self.path) <= TEAM_PATH_MAX, "path", f"must hold <= {TEAM_PATH_MAX} points")
+
+
+@dataclass(frozen=True)
+class TeamCoverage(JsonMessage):
+    """Agent → teammates (``home/robot/<id>/team/coverage``), every few seconds: the cells
+    this robot has observed, on a coarse grid (row 0 at ``origin_y_m``, column 0 at
+    ``origin_x_m``, ``resolution_m`` a cell): ``seen_b64`` = base64(zlib(numpy.packbits of the
+    row-major ``height*width`` booleans)). ``room_names`` / ``room_seen_s``: the sim time
+    this robot last stood in each room (-1: never)."""
+
+    SCHEMA: ClassVar[str] = "nao-home/team-coverage"
+    robot_id: str
+    tick: int
+    t_s: float
+    origin_x_m: float
+    origin_y_m: float
+    resolution_m: float
+    width: int
+    height: int
+    seen_b64: str = field(repr=False)
+    room_names: list[str] = field(default_factory=list)
+    room_seen_s: list[float] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        _robot(self.robot_id)
+        _finite(self.origin_x_m, "origin_x_m")
+        _finite(self.origin_y_m, "origin_y_m")
+        check(self.resolution_m > 0, "resolution_m", "must be > 0")
+        check(0 < self.width <= 4096 and 0 < self.height <= 4096, "width", "must be in 1..4096")
+        check(len(self.room_names) == len(self.room_seen_s), "room_seen_s", "one per room name")

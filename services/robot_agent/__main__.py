@@ -19,8 +19,11 @@ import sys
 import time
 from pathlib import Path
 
+import zenoh
+
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.core import AgentCore
+from services.robot_agent.team import decode_seen
 from shared import fastcodec, fastencode, keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
@@ -38,6 +41,8 @@ from shared.messages import (
     OdometryIncrement,
     PoseEstimate,
     SonarReading,
+    TeamClaim,
+    TeamCoverage,
 )
 from shared.outbox import AlertOutbox
 from shared.priority import lower_session_group
@@ -103,6 +108,9 @@ class AgentService:
         self.pub_log = ctx.publisher(keys.log(rid))
         self.pub_det = ctx.publisher(keys.detections(rid), reliable=False)
         self.pub_grid = ctx.publisher(keys.grid(rid))
+        self.pub_claim = ctx.publisher(keys.team_claim(rid))
+        self.pub_coverage = ctx.publisher(keys.team_coverage(rid))
+        self.team_bytes = {"claim": 0, "coverage": 0, "claims": 0, "coverages": 0}
 
         def on_sensor(key: str, payload: bytes) -> None:
             kind = key.rsplit("/", 1)[-1]
@@ -133,6 +141,40 @@ class AgentService:
                 self.inbox.put(("teammate", msg))
 
         ctx.subscribe(keys.pose_all(), on_pose)
+
+        # The team protocol: teammates' claims and coverage summaries, and their liveliness
+        # (a dead robot's claim is released when its token goes away).
+        def on_team(key: str, payload: bytes) -> None:
+            kind = key.rsplit("/", 1)[-1]
+            sender = keys.robot_of(key)
+            if sender == rid:
+                return
+            msg = (
+                fastcodec.decode(TeamClaim, payload)
+                if kind == "claim"
+                else fastcodec.decode(TeamCoverage, payload)
+            )
+            if msg.robot_id != sender:
+                raise DecodeError("robot_id", f"{msg.robot_id!r} on {sender}'s key")
+            if isinstance(msg, TeamCoverage):
+                try:  # the packed cells must fit the stated shape (else: bad input, dropped)
+                    decode_seen(msg.seen_b64, msg.height, msg.width)
+                except ValueError as exc:
+                    raise DecodeError("seen_b64", str(exc)) from None
+            self.inbox.put((f"team_{kind}", msg))
+
+        ctx.subscribe(keys.team_claim_all(), on_team)
+        ctx.subscribe(keys.team_coverage_all(), on_team)
+
+        def on_alive(sample) -> None:
+            other = keys.robot_of(str(sample.key_expr))
+            if other is not None and other != rid:
+                self.inbox.put(("alive", (other, sample.kind == zenoh.SampleKind.PUT)))
+
+        assert ctx.session is not None
+        self._alive_sub = ctx.session.liveliness().declare_subscriber(
+            keys.alive_all(), on_alive, history=True
+        )
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             ckpt = self.checkpoint_path()
@@ -179,6 +221,16 @@ class AgentService:
                 "patrol_laps": ex.patrol_laps,
                 "plans": ex.plans,
                 "obstacle_stops": self.core.motion.obstacle_stops,
+                "plan_time_mean_ms": round(1000 * ex.plan_time_s / max(1, ex.plans), 2),
+                "plan_time_max_ms": round(1000 * ex.plan_time_max_s, 2),
+            }
+            t_end = self.core._now
+            stats["team"] = {
+                **self.core.team_stats(),
+                "bytes_sent": dict(self.team_bytes),
+                "bytes_per_s": round(
+                    (self.team_bytes["claim"] + self.team_bytes["coverage"]) / max(t_end, 1e-9), 1
+                ),
             }
         if self.out_dir is not None:
             (self.out_dir / f"agent_{self.rid}_stats.json").write_text(json.dumps(stats, indent=2))
@@ -229,6 +281,14 @@ class AgentService:
                 self.console(self._clock.tick, self._clock.t_s, "INFO", line)
         elif kind == "teammate":
             core.on_teammate_pose(msg)
+        elif kind == "team_claim":
+            core.on_team_claim(msg)
+        elif kind == "team_coverage":
+            core.on_team_coverage(msg)
+        elif kind == "alive":
+            line = core.on_teammate_alive(*msg)
+            if line and self._clock is not None:
+                self.console(self._clock.tick, self._clock.t_s, "INFO", line)
         elif kind == "ack":
             if msg.robot_id == self.rid:
                 self.outbox.ack(msg)
@@ -265,6 +325,16 @@ class AgentService:
                 )
         for level, text in out.logs:
             self.console(clock.tick, clock.t_s, level, text)
+        if out.claim is not None:
+            body = out.claim.encode()
+            self.pub_claim.put(body)
+            self.team_bytes["claim"] += len(body)
+            self.team_bytes["claims"] += 1
+        if out.coverage is not None:
+            body = out.coverage.encode()
+            self.pub_coverage.put(body)
+            self.team_bytes["coverage"] += len(body)
+            self.team_bytes["coverages"] += 1
         if self._datalog:
             for row in out.datalog:
                 self._datalog[1].writerow(row)

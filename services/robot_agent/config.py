@@ -11,6 +11,7 @@ from services.robot_agent.motion import MotionConfig
 from services.robot_agent.perception import AbsenceConfig, PerceptionConfig
 from services.robot_agent.perception.obstacles import ObstacleConfig
 from services.robot_agent.perception.teammates import TeammateConfig
+from services.robot_agent.team import TeamConfig
 from shared.codec import check
 
 
@@ -50,6 +51,8 @@ class AgentConfig:
     teammates: TeammateConfig = field(default_factory=TeammateConfig)
     # Unplanned low obstacles seen by the camera (perception.obstacles): kept clear of.
     obstacles: ObstacleConfig = field(default_factory=ObstacleConfig)
+    # The team protocol (team.py): claims, coverage summaries, yielding in doors.
+    team: TeamConfig = field(default_factory=TeamConfig)
 
     def __post_init__(self) -> None:
         check(self.sensor_wait_timeout_s > 0, "sensor_wait_timeout_s", "must be > 0")

@@ -15,11 +15,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.robot_agent import safety
+from services.robot_agent import team as teamlib
 from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import compose_odometry
 from services.robot_agent.estimator.agent import AgentEstimator
 from services.robot_agent.estimator.sonar_map import SonarMap
-from services.robot_agent.exploration import Explorer
+from services.robot_agent.exploration import Explorer, plan_bounds, room_at
 from services.robot_agent.frame_pipeline import (
     AbsenceStage,
     Console,
@@ -58,6 +59,8 @@ from shared.messages import (
     OdometryIncrement,
     PoseEstimate,
     SonarReading,
+    TeamClaim,
+    TeamCoverage,
     cov_list,
 )
 from shared.robot_model import NAO
@@ -70,6 +73,8 @@ class TickOutput:
     pose: PoseEstimate | None
     logs: list[tuple[str, str]] = field(default_factory=list)  # (level, text)
     datalog: list[dict] = field(default_factory=list)
+    claim: TeamClaim | None = None  # to publish on home/robot/<id>/team/claim
+    coverage: TeamCoverage | None = None  # to publish on home/robot/<id>/team/coverage
 
 
 class TickSync:
@@ -105,15 +110,31 @@ class AgentCore:
         self.sonar_map = SonarMap.from_plan(plan) if plan is not None else None
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
         # Occupancy grid over the plan (seeded with its layout) and the frontier explorer of
-        # this robot's own room above Algorithm 3; without a plan the agent only wanders.
+        # the whole home above Algorithm 3; without a plan the agent only wanders.
         self.grid = OccupancyGrid.for_plan(plan, cfg.grid) if plan is not None else None
         self.explorer = None
         self.room_name: str | None = None
+        # The team: teammates' claims, coverage and poses (team.py); doors for yielding.
+        self.team = teamlib.TeamState(
+            robot_id, cfg.team, [r.name for r in plan.rooms] if plan is not None else []
+        )
+        self.doors = [tuple(d.center_m) for d in plan.doors] if plan is not None else []
         mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
         if mine and plan is not None:
             self.room_name = mine[0].room
-            room = next(r for r in plan.rooms if r.name == mine[0].room)
-            self.explorer = Explorer(cfg.explorer, room.bounds_m)
+            self.explorer = Explorer(cfg.explorer, plan_bounds(plan.rooms), plan.rooms)
+            if cfg.team.enabled:
+                self.explorer.team = self.team
+        self._last_claim: TeamClaim | None = None
+        self._next_claim_s = 0.0
+        self._next_coverage_s = 0.0
+        # Yielding in doors: to whom, since when, the route wanted before it, statistics.
+        self._yield_to: str | None = None
+        self._yield_t0 = 0.0
+        self._yield_path: list[tuple[float, float]] = []
+        self._yield_goal: tuple[str, tuple[float, float]] | None = None
+        self._yield_cooldown: dict[str, float] = {}
+        self.yield_stats = {"yields": 0, "wait_total_s": 0.0, "wait_max_s": 0.0, "timeouts": 0}
         # Low floor objects located by the camera (the sonar cannot see them): keep-out discs
         # for the planner and virtual sonar echoes for the safety layer.
         self.floor_objects = FloorObjects(cfg.explorer.floor_objects)
@@ -169,6 +190,7 @@ class AgentCore:
         self._pending_logs: list[tuple[str, str]] = []
         self.last_cmd = MotionCommand(robot_id, 0, "Stop")
         self.frames = 0
+        self._now = 0.0
 
     # --- sensors ------------------------------------------------------------------------------
     def on_odometry(self, msg: OdometryIncrement) -> None:
@@ -244,6 +266,177 @@ class AgentCore:
         """Another robot's own pose estimate (home/robot/<id>/pose)."""
         c = msg.cov
         self.teammates.update(msg.robot_id, msg.t_s, msg.x_m, msg.y_m, [c[0], c[1], c[3], c[4]])
+        self.team.on_pose(msg.robot_id, msg.t_s, msg.x_m, msg.y_m)
+        if self.plan is not None:
+            here = room_at(self.plan.rooms, msg.x_m, msg.y_m)
+            if here is not None:
+                self.team.saw_room(here, msg.t_s)
+
+    # --- team ---------------------------------------------------------------------------------
+    def on_team_claim(self, msg: TeamClaim) -> None:
+        """A teammate's claim: re-plan when it moved, or when it beats mine."""
+        if not self.cfg.team.enabled or self.explorer is None:
+            return
+        changed = self.team.on_claim(msg)
+        if self.team.my_claim_loses(msg.t_s, self._last_claim) == msg.robot_id or changed:
+            self.explorer.request_replan()
+
+    def on_team_coverage(self, msg: TeamCoverage) -> None:
+        if self.cfg.team.enabled:
+            self.team.on_coverage(msg)
+
+    def on_teammate_alive(self, robot_id: str, alive: bool) -> str | None:
+        """A teammate's liveliness token came or went; its claim is released at once."""
+        had = robot_id in self.team.mates and self.team.mates[robot_id].claim is not None
+        self.team.on_alive(robot_id, alive)
+        if not alive and self.explorer is not None:
+            self.explorer.request_replan()
+            if self._yield_to == robot_id:
+                self._end_yield(self._yield_t0, timed_out=False)
+            if had:
+                return f"Teammate {robot_id} lost (liveliness) - its claim is released"
+        return None
+
+    def _claim(self, tick: int, t: float) -> TeamClaim:
+        ex = self.explorer
+        assert ex is not None
+        goal = ex.goal
+        if goal is None or goal.kind == "yield":
+            if self._last_claim is not None and self._yield_to is not None:
+                # Giving way: the goal is only pending; keep claiming it.
+                c = self._last_claim
+                return teamlib.make_claim(
+                    self.robot_id,
+                    tick,
+                    t,
+                    c.mode,
+                    (c.goal_x_m, c.goal_y_m),
+                    c.goal_room,
+                    c.cost_m,
+                    [tuple(p) for p in c.path],
+                )
+            return teamlib.make_claim(self.robot_id, tick, t, "idle", None, "", 0.0, [])
+        pose = (float(self.ekf.pose[0]), float(self.ekf.pose[1]))
+        path = goal.path[teamlib_nearest(goal.path, pose) :]
+        return teamlib.make_claim(
+            self.robot_id, tick, t, ex.mode, goal.xy, goal.room, goal.cost_m, path
+        )
+
+    def _team_outputs(self, clock: ClockTick) -> tuple[TeamClaim | None, TeamCoverage | None]:
+        if not self.cfg.team.enabled or self.explorer is None or self.grid is None:
+            return None, None
+        t, cfg = clock.t_s, self.cfg.team
+        claim = self._claim(clock.tick, t)
+        last = self._last_claim
+        changed = (
+            last is None
+            or last.mode != claim.mode
+            or last.goal_room != claim.goal_room
+            or math.dist((last.goal_x_m, last.goal_y_m), (claim.goal_x_m, claim.goal_y_m)) > 0.3
+        )
+        out_claim = None
+        if changed or t >= self._next_claim_s:
+            self._next_claim_s = t + cfg.claim_period_s
+            self._last_claim = out_claim = claim
+        cov = None
+        if t >= self._next_coverage_s:
+            self._next_coverage_s = t + cfg.coverage_period_s
+            g = self.grid
+            cov = teamlib.coverage_message(
+                self.robot_id,
+                clock.tick,
+                t,
+                g.origin,
+                g.res,
+                g.observed_known(),
+                cfg.coverage_resolution_m,
+                self.explorer.room_seen,
+            )
+        return out_claim, cov
+
+    def _teammate_discs(self, t: float, radius: float) -> list[tuple[float, float, float]]:
+        if self.plan is None:
+            return []
+        return [(x, y, radius) for _, x, y in self.team.mate_poses(t)]
+
+    def _update_yield(self, t: float) -> None:
+        """The door rule (team.must_yield): give way to a higher-priority teammate."""
+        ex = self.explorer
+        if ex is None or not self.cfg.team.enabled:
+            return
+        cfg = self.cfg.team
+        me = (float(self.ekf.pose[0]), float(self.ekf.pose[1]))
+        if self._yield_to is None:
+            path = ex.goal.path if ex.goal is not None and ex.goal.kind != "yield" else []
+            path = path[teamlib_nearest(path, me) :] if path else []
+            for rid, x, y in self.team.mate_poses(t):
+                if t < self._yield_cooldown.get(rid, -1.0):
+                    continue
+                door = teamlib.must_yield(
+                    self.robot_id,
+                    me,
+                    path,
+                    rid,
+                    (x, y),
+                    self.team.mate_path(rid, t),
+                    self.doors,
+                    cfg,
+                )
+                if door is not None:
+                    self._yield_to, self._yield_t0, self._yield_path = rid, t, list(path)
+                    g = ex.goal
+                    self._yield_goal = None if g is None else (g.kind, g.xy)
+                    self.yield_stats["yields"] += 1
+                    self._pending_logs.append(
+                        (
+                            "INFO",
+                            f"Yielding to {rid} at the door ({door[0]:.2f}, {door[1]:.2f})",
+                        )
+                    )
+                    break
+        if self._yield_to is None:
+            return
+        rid = self._yield_to
+        mate = next(((x, y) for r, x, y in self.team.mate_poses(t) if r == rid), None)
+        waited = t - self._yield_t0
+        if mate is None:
+            self._end_yield(t, timed_out=False)
+            return
+        path = self._yield_path[teamlib_nearest(self._yield_path, me) :] if self._yield_path else []
+        still = teamlib.must_yield(
+            self.robot_id, me, path, rid, mate, self.team.mate_path(rid, t), self.doors, cfg
+        )
+        if waited > cfg.yield_timeout_s:
+            self._end_yield(t, timed_out=True)
+            return
+        if still is None and waited > 1.0:
+            self._end_yield(t, timed_out=False)
+            return
+        ex.set_yield(teamlib.yield_discs(mate, self.team.mate_path(rid, t), cfg))
+
+    def _end_yield(self, t: float, timed_out: bool) -> None:
+        ex = self.explorer
+        rid = self._yield_to
+        waited = max(0.0, t - self._yield_t0)
+        st = self.yield_stats
+        st["wait_total_s"] = round(st["wait_total_s"] + waited, 2)
+        st["wait_max_s"] = round(max(st["wait_max_s"], waited), 2)
+        if timed_out:
+            st["timeouts"] += 1
+            if rid is not None:
+                self._yield_cooldown[rid] = t + self.cfg.team.yield_cooldown_s
+            if (
+                ex is not None
+                and self._yield_goal is not None
+                and self._yield_goal[0] == "frontier"
+            ):
+                ex.blacklist.append(self._yield_goal[1])
+            self._pending_logs.append(
+                ("INFO", f"Gave way to {rid} for {waited:.0f} s - re-planning elsewhere")
+            )
+        self._yield_to, self._yield_goal, self._yield_path = None, None, []
+        if ex is not None:
+            ex.set_yield(None)
 
     def on_hazard(self, hz: Hazard) -> str | None:
         """A merged hazard from the registry (any robot's): keep it in the map, steer clear."""
@@ -281,13 +474,15 @@ class AgentCore:
         if len(objs) != self._confirmed_objects:
             self._confirmed_objects = len(objs)
             explorer.request_replan()  # a new object may be on the planned path
-        return safety.keep_out_discs(
+        discs = safety.keep_out_discs(
             self.known_hazards.values(),
             [(o.kind, o.x_m, o.y_m, self.floor_objects.contact_radius_m(o)) for o in objs],
             self.cfg.fire_margin_m,
             explorer.cfg.hazard_margin_m,
             explorer.cfg.object_margin_m,
         )
+        # Teammates' bodies (fresh poses) are keep-out discs too.
+        return discs + self._teammate_discs(self._now, self.cfg.team.body_keepout_m)
 
     def _object_virtual_sonar(
         self, left: float | None, right: float | None, driven: bool
@@ -304,6 +499,8 @@ class AgentCore:
             ],
             fo.cfg,
         )
+        # Teammates are virtual sonar obstacles too (their published poses).
+        objs += self._teammate_discs(self._now, self.cfg.team.body_contact_m)
         if not objs:
             return left, right
         x, y, th = (float(v) for v in self.ekf.pose)
@@ -320,12 +517,14 @@ class AgentCore:
         if self.motion.obstacle_stops != self._obstacle_stops:
             self._obstacle_stops = self.motion.obstacle_stops
             self.explorer.request_replan()  # the sonar saw something the plan did not know
+        self._update_yield(t)
         d = self.explorer.step(t, pose, self.grid, self.keep_out_discs())
         self._pending_logs.extend(("INFO", e) for e in self.explorer.events)
         return (d.vx_mps, d.wz_radps, d.head_yaw_rad)
 
     def tick(self, clock: ClockTick) -> TickOutput:
         t = clock.t_s
+        self._now = t
         left, right = self._hazard_virtual_sonar()
         drive = self._plan_drive(t)
         left, right = self._object_virtual_sonar(left, right, drive is not None)
@@ -382,7 +581,8 @@ class AgentCore:
                 cov_list(self.ekf.cov),
                 round(self.distance_m, 4),
             )
-        return TickOutput(self.last_cmd, pose, logs, datalog)
+        claim, coverage = self._team_outputs(clock)
+        return TickOutput(self.last_cmd, pose, logs, datalog, claim, coverage)
 
     # --- crash recovery --------------------------------------------------------------------
     def checkpoint(self) -> dict:
@@ -418,5 +618,28 @@ class AgentCore:
             for p in self.feature_map.confirmed()
         ]
 
+    def team_stats(self) -> dict:
+        """Yields and waits (for the benchmark's "no robot waits > 30 s") and rooms entered."""
+        ex = self.explorer
+        st = dict(self.yield_stats)
+        if self._yield_to is not None:  # a yield still in progress at the end counts too
+            st["wait_max_s"] = round(max(st["wait_max_s"], self._now - self._yield_t0), 2)
+        return {
+            **st,
+            "rooms_entered": sorted(ex.rooms_entered) if ex is not None else [],
+            "room_visits": ex.room_visits if ex is not None else 0,
+            "claims_released": list(self.team.released),
+            "received": dict(self.team.received),
+        }
+
     def pose_array(self) -> np.ndarray:
         return np.asarray(self.ekf.pose, dtype=float)
+
+
+def teamlib_nearest(path, xy) -> int:
+    """Index of the path point nearest to ``xy`` (0 for an empty path)."""
+    if not path:
+        return 0
+    return min(
+        range(len(path)), key=lambda i: (path[i][0] - xy[0]) ** 2 + (path[i][1] - xy[1]) ** 2
+    )

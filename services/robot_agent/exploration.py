@@ -1,23 +1,38 @@
-"""Frontier exploration of the robot's own room, then a patrol that revisits it.
+"""Frontier exploration of the whole home, then a patrol that revisits every room.
 
 Above Algorithm 3 (which stays the reactive safety layer in :mod:`motion`): every
 ``replan_s`` the occupancy grid is pooled to a coarse planning grid, each cell gets its
 clearance from mapped obstacles (Euclidean distance transform) and from known hazards (fire
 with the larger margin), and a Dijkstra wavefront runs from the robot over the room's
-traversable cells. Exploring: the goal is the nearest frontier cluster (known-free cells
-next to unknown ones in the room), weighed by its size; a goal reached or not reached in
-time is blacklisted so that an unobservable gap cannot trap the robot. When no frontier is
-left the room counts as covered and the robot patrols: waypoints with the most clearance on
-a lattice through the free space, visited in a nearest-neighbour loop, each leg re-planned
-on the current grid; a new frontier sends it back to exploring. A pure-pursuit follower turns
-the path into NAO-like velocities (walk <= 0.2 m/s, turn <= 1 rad/s). Pure numpy/scipy.
+traversable cells. The planning grid spans the bounding box of all the plan's rooms; the grid
+is seeded with the plan's walls, so doors are the only passages between rooms. Exploring:
+the goal is the nearest frontier cluster (known-free cells next to unknown ones), weighed by
+its size; cells a teammate has seen count as known (:mod:`team`), and a cluster a teammate
+claimed with a better (cost, id) costs ``claim_penalty_m`` more; a goal reached or not
+reached in time is blacklisted so that an unobservable gap cannot trap the robot. When no
+frontier is left the home counts as covered and the robot patrols room by room: the next
+room is the one unseen longest (by this robot or a teammate), less a travel-time weight, a
+room overdue (unseen longer than ``patrol_overdue_s``) first, among the rooms no teammate
+claimed with a better (cost, id); a visit walks that room's lattice waypoints (most
+clearance per block), each leg re-planned on the current grid. A new frontier sends it back
+to exploring. A pure-pursuit follower turns the path into NAO-like velocities (walk <= 0.2
+m/s, turn <= 1 rad/s). Pure numpy/scipy.
+
+Patrol bound: with rooms ``R`` (those this robot patrols), each visit takes at most ``V``
+(travel from anywhere plus the room's waypoint tour), a room is unseen for at most
+``patrol_overdue_s + 2 V``: once overdue it is the next room chosen (the most overdue
+first), after the visit in progress. ``patrol_overdue_s`` must exceed ``(R - 1) V`` for the
+cost weighting to matter (else the patrol is plain oldest-first round robin).
 """
 
 from __future__ import annotations
 
 import heapq
 import math
+import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
@@ -27,6 +42,10 @@ from scipy.sparse.csgraph import dijkstra
 from services.robot_agent.mapping.objects import FloorObjectsConfig
 from shared.codec import check
 from shared.geometry import wrap
+
+if TYPE_CHECKING:
+    from services.robot_agent.team import TeamState
+    from shared.scenario import Room
 
 
 @dataclass(frozen=True)
@@ -66,6 +85,12 @@ class ExplorerConfig:
     # Patrol lattice spacing and the clearance a waypoint needs.
     patrol_spacing_m: float = 1.2
     patrol_clearance_m: float = 0.45
+    # A room visit walks the room's waypoints on this (coarser) lattice.
+    patrol_room_spacing_m: float = 2.2
+    # Room choice: age (s unseen) minus this weight x travel time (path cost / speed).
+    patrol_travel_weight: float = 0.5
+    # A room unseen longer than this is visited next (oldest first), whatever the travel.
+    patrol_overdue_s: float = 240.0
     # Head yaw sway while walking (widens the camera's sweep), amplitude and period.
     head_sway_rad: float = 0.35
     head_sway_period_s: float = 6.0
@@ -312,17 +337,49 @@ def patrol_waypoints(
 @dataclass
 class _Goal:
     xy: tuple[float, float]
-    kind: str  # "frontier" or "waypoint"
+    kind: str  # "frontier", "waypoint" or "yield" (backing out of a teammate's way)
     t0_s: float
     path: list[tuple[float, float]] = field(default_factory=list)
+    cost_m: float = 0.0  # planner's path cost (metres, weighted by clearance)
+    room: str = ""  # patrol: the room visited
+
+
+def room_mask(room: Room, xx: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """Which points (arrays of x, y) lie in ``room``: the one place the agent asks a room's
+    shape (rectangles today; an L-shaped room's union of rectangles at merge)."""
+    x0, y0, x1, y1 = room.bounds_m
+    return (xx >= x0) & (xx <= x1) & (yy >= y0) & (yy <= y1)
+
+
+def room_at(rooms: Sequence[Room], x: float, y: float) -> str | None:
+    """The name of the room (x, y) lies in, or None (a wall, a door's gap)."""
+    for r in rooms:
+        if bool(room_mask(r, np.asarray(x), np.asarray(y))):
+            return r.name
+    return None
+
+
+def plan_bounds(rooms: Sequence[Room]) -> tuple[float, float, float, float]:
+    """The bounding box of all the rooms: the explorer's planning area."""
+    xs0, ys0, xs1, ys1 = zip(*(r.bounds_m for r in rooms), strict=True)
+    return min(xs0), min(ys0), max(xs1), max(ys1)
 
 
 class Explorer:
-    """Call :meth:`step` every control tick; it re-plans on its own schedule."""
+    """Call :meth:`step` every control tick; it re-plans on its own schedule.
 
-    def __init__(self, cfg: ExplorerConfig, room_bounds: tuple[float, float, float, float]):
+    ``bounds``: the planning area (the bounding box of all rooms for a whole-home robot);
+    ``rooms``: the plan's rooms, for the room-by-room patrol (none: one lattice loop)."""
+
+    def __init__(
+        self,
+        cfg: ExplorerConfig,
+        bounds: tuple[float, float, float, float],
+        rooms: Sequence[Room] = (),
+    ):
         self.cfg = cfg
-        self.room_bounds = room_bounds
+        self.room_bounds = bounds  # the planning area (name kept: tests and tools read it)
+        self.rooms = list(rooms)
         self.mode = "explore"
         self.goal: _Goal | None = None
         self.blacklist: list[tuple[float, float]] = []
@@ -334,17 +391,64 @@ class Explorer:
         self.events: list[str] = []
         self.covered_at_s: float | None = None
         self.plans = 0
+        self.plan_time_s = 0.0  # wall time spent planning (perf_counter)
+        self.plan_time_max_s = 0.0
+        # Room patrol: each room's waypoints, the visit in progress, last-seen times.
+        self.room_points: dict[str, list[tuple[float, float]]] = {}
+        self.visit_room: str | None = None
+        self.visit_points: list[tuple[float, float]] = []
+        self.room_visits = 0
+        self.room_seen: dict[str, float] = {r.name: -1.0 for r in self.rooms}
+        self.rooms_entered: set[str] = set()
+        self.team: TeamState | None = None
+        # Yielding: keep-out discs of a teammate's corridor (None: not yielding).
+        self.yield_discs: list[tuple[float, float, float]] | None = None
 
     def request_replan(self) -> None:
         self._force = True
+
+    def abandon_goal(self) -> None:
+        """Drop the current goal (blacklisted if a frontier) and re-plan."""
+        if self.goal is not None and self.goal.kind == "frontier":
+            self.blacklist.append(self.goal.xy)
+        if self.goal is not None and self.goal.kind == "waypoint":
+            self.visit_points = self.visit_points[1:]
+        self.goal = None
+        self._force = True
+
+    def set_yield(self, discs: list[tuple[float, float, float]] | None) -> None:
+        if (discs is None) != (self.yield_discs is None):
+            self._force = True
+            if discs is not None and self.goal is not None and self.goal.kind != "yield":
+                self.goal = None
+        self.yield_discs = discs
 
     def _blacklisted(self, xy) -> bool:
         r = self.cfg.blacklist_radius_m
         return any(math.dist(xy, b) < r for b in self.blacklist)
 
+    def _seen_age(self, name: str, t_s: float) -> float:
+        seen = self.room_seen.get(name, -1.0)
+        if self.team is not None:
+            seen = max(seen, self.team.room_seen.get(name, -1.0))
+        return t_s - seen if seen >= 0 else 1e6
+
     def plan(self, t_s: float, pose, grid, discs) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._plan(t_s, pose, grid, discs)
+        finally:
+            dt = time.perf_counter() - t0
+            self.plan_time_s += dt
+            self.plan_time_max_s = max(self.plan_time_max_s, dt)
+
+    def _plan(self, t_s: float, pose, grid, discs) -> None:
         cfg = self.cfg
         self.plans += 1
+        discs = list(discs)
+        yielding = self.yield_discs is not None
+        if yielding:
+            discs += self.yield_discs or []
         # A robot already inside a keep-out zone (an object found close by) walks out of it:
         # that zone is passable at a rising cost, never a goal (it does not shrink: a zone
         # that shrank to where the robot stands let it creep in further at every re-plan).
@@ -364,11 +468,30 @@ class Explorer:
         start = pg.cell(pose[0], pose[1])
         dist, parent = wavefront(pg.cost, start)
         reachable = np.isfinite(dist)
+        if yielding:
+            self._plan_yield(t_s, pose, pg, dist, parent, inside)
+            return
         goal_cell = None
+        # Cells a teammate has seen are not unknown for the frontier search.
+        search = pg
+        if self.team is not None:
+            seen = self.team.seen_on(pg.origin, pg.res, pg.occ.shape)
+            if seen is not None:
+                search = PlanGrid(
+                    pg.origin,
+                    pg.res,
+                    pg.occ,
+                    pg.free,
+                    pg.unknown & ~seen,
+                    pg.cost,
+                    pg.clearance_m,
+                    pg.keepout,
+                )
         # Hysteresis: a patrolling robot goes back to exploring only for a real frontier.
         min_cells = cfg.frontier_min_cells * (2 if self.mode == "patrol" else 1)
-        clusters = frontier_clusters(pg, reachable, min_cells)
+        clusters = frontier_clusters(search, reachable, min_cells)
         best = None
+        penalty = self.team.cfg.claim_penalty_m if self.team is not None else 0.0
         for cells in clusters:
             d = dist[cells[:, 0], cells[:, 1]]
             order = np.argsort(d)
@@ -376,14 +499,18 @@ class Explorer:
                 xy = pg.center(*cells[i])
                 if self._blacklisted(xy):
                     continue
-                score = d[i] * pg.res - 0.05 * len(cells) * pg.res / 0.1
+                cost_m = float(d[i] * pg.res)
+                score = cost_m - 0.05 * len(cells) * pg.res / 0.1
+                if self.team is not None and self.team.goal_taken(t_s, xy, cost_m) is not None:
+                    score += penalty
                 if best is None or score < best[0]:
-                    best = (score, tuple(cells[i]), xy)
+                    best = (score, tuple(cells[i]), xy, cost_m)
                 break
         if best is not None:
             if self.mode != "explore":
                 self.events.append("New frontier found - exploring again")
             self.mode = "explore"
+            self.visit_room, self.visit_points = None, []
             goal_cell = best[1]
             if (
                 self.goal is None
@@ -391,42 +518,144 @@ class Explorer:
                 or math.dist(self.goal.xy, best[2]) > 0.3
             ):
                 self.goal = _Goal(best[2], "frontier", t_s)
+            self.goal.cost_m = best[3]
+            self.goal.room = room_at(self.rooms, *best[2]) or ""
         else:
             if self.mode == "explore":
                 self.covered_at_s = t_s if self.covered_at_s is None else self.covered_at_s
-                self.events.append("Room covered - no frontier left, starting the patrol route")
-                self.waypoints = patrol_waypoints(
-                    pg, reachable, cfg.patrol_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
-                )
-                self.patrol_index = 0
+                self.events.append("Home covered - no frontier left, starting the patrol route")
+                self.room_points = {}
+                self.visit_room, self.visit_points = None, []
                 self.goal = None
             self.mode = "patrol"
-            if not self.waypoints:
-                self.waypoints = patrol_waypoints(
-                    pg, reachable, cfg.patrol_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
-                )
-            # The next waypoint that is reachable and not where the robot already stands. A
-            # robot boxed in at its only reachable waypoint (keep-out zones around it) used to
-            # reach it again on every tick, re-plan at 20 Hz and count a patrol lap each time;
-            # now it stands and scans until the next plan.
-            n = len(self.waypoints)
-            for j in range(n):
-                wp = self.waypoints[(self.patrol_index + j) % n]
-                cell = pg.cell(*wp)
-                if np.isfinite(dist[cell]) and math.dist(wp, pose[:2]) > cfg.waypoint_reach_m:
-                    for _ in range(j):
-                        self._next_waypoint()
-                    goal_cell = cell
-                    if self.goal is None or self.goal.xy != wp:
-                        self.goal = _Goal(wp, "waypoint", t_s)
-                    break
-            else:
-                self.goal = None
+            goal_cell = self._plan_patrol(t_s, pose, pg, dist, reachable)
         if goal_cell is not None and self.goal is not None:
             cells = extract_path(parent, dist.shape, goal_cell)
             self.goal.path = [pg.center(*c) for c in cells]
 
+    def _plan_yield(self, t_s, pose, pg: PlanGrid, dist, parent, inside) -> None:
+        """Back out of the teammate's corridor: to the nearest reachable cell outside every
+        yield disc with the wanted clearance; already outside, stand and wait."""
+        if not inside:
+            self.goal = None
+            return
+        ok = np.isfinite(dist) & (pg.clearance_m >= self.cfg.clearance_m)
+        if pg.keepout is not None:
+            ok &= ~pg.keepout
+        if not ok.any():
+            self.goal = None
+            return
+        d = np.where(ok, dist, np.inf)
+        cell = np.unravel_index(int(np.argmin(d)), d.shape)
+        xy = pg.center(*cell)
+        self.goal = _Goal(xy, "yield", t_s, cost_m=float(d[cell] * pg.res))
+        self.goal.path = [pg.center(*c) for c in extract_path(parent, dist.shape, cell)]
+
+    def _room_waypoints(self, pg: PlanGrid, reachable, pose) -> None:
+        cfg = self.cfg
+        xs = pg.origin[0] + (np.arange(pg.occ.shape[1]) + 0.5) * pg.res
+        ys = pg.origin[1] + (np.arange(pg.occ.shape[0]) + 0.5) * pg.res
+        xx, yy = np.meshgrid(xs, ys)
+        for room in self.rooms:
+            inroom = reachable & room_mask(room, xx, yy)
+            pts = patrol_waypoints(
+                pg, inroom, cfg.patrol_room_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
+            )
+            if pts:
+                self.room_points[room.name] = pts
+
+    def _plan_patrol(self, t_s, pose, pg: PlanGrid, dist, reachable):
+        cfg = self.cfg
+        if not self.rooms:
+            return self._plan_loop(t_s, pose, pg, dist, reachable)
+        if not self.room_points:
+            self._room_waypoints(pg, reachable, pose)
+        # Drop the visit's waypoints that are reached or unreachable now.
+        while self.visit_points and (
+            not np.isfinite(dist[pg.cell(*self.visit_points[0])])
+            or math.dist(self.visit_points[0], pose[:2]) <= cfg.waypoint_reach_m
+        ):
+            self.visit_points.pop(0)
+        if not self.visit_points:
+            if self.visit_room is not None:
+                self.room_visits += 1
+                self.patrol_laps = self.room_visits // max(1, len(self.room_points))
+            self.visit_room = self._next_room(t_s, pose, pg, dist)
+            if self.visit_room is None:
+                self.goal = None
+                return None
+            self.visit_points = list(self.room_points[self.visit_room])
+            # Start the tour at the room's waypoint nearest to the robot.
+            j = min(
+                range(len(self.visit_points)),
+                key=lambda i: dist[pg.cell(*self.visit_points[i])],
+            )
+            self.visit_points = self.visit_points[j:] + self.visit_points[:j]
+            self.events.append(f"Patrol: visiting the {self.visit_room}")
+        wp = self.visit_points[0]
+        cell = pg.cell(*wp)
+        if not np.isfinite(dist[cell]):
+            self.goal = None
+            return None
+        if self.goal is None or self.goal.xy != wp:
+            self.goal = _Goal(wp, "waypoint", t_s)
+        self.goal.cost_m = float(dist[cell] * pg.res)
+        self.goal.room = self.visit_room or ""
+        return cell
+
+    def _next_room(self, t_s, pose, pg: PlanGrid, dist) -> str | None:
+        cfg = self.cfg
+        cands = []
+        for name, pts in self.room_points.items():
+            c = min(float(dist[pg.cell(*p)]) for p in pts)
+            if not math.isfinite(c):
+                continue
+            cost_m = c * pg.res
+            age = self._seen_age(name, t_s)
+            taken = self.team is not None and self.team.room_taken(t_s, name, cost_m) is not None
+            overdue = age > cfg.patrol_overdue_s
+            score = age if overdue else age - cfg.patrol_travel_weight * cost_m / cfg.speed_mps
+            cands.append((taken, not overdue, -score, name))
+        if not cands:
+            return None
+        cands.sort()
+        # The room the robot stands in is seen already: not the next one when another exists.
+        here = room_at(self.rooms, pose[0], pose[1])
+        for c in cands:
+            if c[3] != here or len(cands) == 1:
+                return c[3]
+        return cands[0][3]
+
+    def _plan_loop(self, t_s, pose, pg: PlanGrid, dist, reachable):
+        """No rooms known: one lattice loop through the whole area (the old patrol)."""
+        cfg = self.cfg
+        if not self.waypoints:
+            self.waypoints = patrol_waypoints(
+                pg, reachable, cfg.patrol_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
+            )
+        # The next waypoint that is reachable and not where the robot already stands. A
+        # robot boxed in at its only reachable waypoint (keep-out zones around it) used to
+        # reach it again on every tick, re-plan at 20 Hz and count a patrol lap each time;
+        # now it stands and scans until the next plan.
+        n = len(self.waypoints)
+        for j in range(n):
+            wp = self.waypoints[(self.patrol_index + j) % n]
+            cell = pg.cell(*wp)
+            if np.isfinite(dist[cell]) and math.dist(wp, pose[:2]) > cfg.waypoint_reach_m:
+                for _ in range(j):
+                    self._next_waypoint()
+                if self.goal is None or self.goal.xy != wp:
+                    self.goal = _Goal(wp, "waypoint", t_s)
+                self.goal.cost_m = float(dist[cell] * pg.res)
+                return cell
+        self.goal = None
+        return None
+
     def _next_waypoint(self) -> None:
+        if self.rooms:
+            if self.visit_points:
+                self.visit_points.pop(0)
+            return
         self.patrol_index += 1
         if self.waypoints and self.patrol_index % len(self.waypoints) == 0:
             self.patrol_laps += 1
@@ -435,9 +664,16 @@ class Explorer:
         cfg = self.cfg
         self.events = []
         x, y, th = pose
+        here = room_at(self.rooms, x, y) if self.rooms else None
+        if here is not None:
+            self.room_seen[here] = t_s
+            if here not in self.rooms_entered:
+                self.rooms_entered.add(here)
         if self.goal is not None:
             remaining = _path_remaining(self.goal.path, (x, y))
-            reach = cfg.frontier_reach_m if self.goal.kind == "frontier" else cfg.waypoint_reach_m
+            reach = {"frontier": cfg.frontier_reach_m, "yield": 0.1}.get(
+                self.goal.kind, cfg.waypoint_reach_m
+            )
             timed_out = t_s - self.goal.t0_s > cfg.goal_timeout_s
             if remaining <= reach and self.goal.kind == "frontier" and not timed_out:
                 # Near a frontier: face it so that the camera sees it, then it is done.
@@ -448,7 +684,7 @@ class Explorer:
             if remaining <= reach or timed_out:
                 if self.goal.kind == "frontier":
                     self.blacklist.append(self.goal.xy)
-                else:
+                elif self.goal.kind == "waypoint":
                     self._next_waypoint()
                 if timed_out:
                     self.events.append(
@@ -461,6 +697,8 @@ class Explorer:
             self._next_plan_s = t_s + cfg.replan_s
             self.plan(t_s, pose, grid, discs)
         sway = cfg.head_sway_rad * math.sin(2 * math.pi * t_s / cfg.head_sway_period_s)
+        if self.yield_discs is not None and (self.goal is None or len(self.goal.path) < 2):
+            return Drive(0.0, 0.0, sway, self.mode, None)  # give way: stand still, look
         if self.goal is None or len(self.goal.path) < 2:
             return Drive(
                 0.0,
