@@ -97,6 +97,7 @@ class AgentService:
         self.ticks = 0
         self.sensor_timeouts = 0
         self._last_map_t = -1e9
+        self._last_tick = (0, 0.0)
 
     # --- wiring ---------------------------------------------------------------------------
     def start(self) -> None:
@@ -260,6 +261,7 @@ class AgentService:
                 # A new tick arrived before the old one was answered: answer the old one now.
                 self._maybe_answer(force=True)
             self._clock, self._clock_wall = msg, time.monotonic()
+            self._last_tick = (msg.tick, msg.t_s)
         elif kind == "odometry":
             core.on_odometry(msg)
         elif kind == "imu":
@@ -282,16 +284,19 @@ class AgentService:
         elif kind == "teammate":
             core.on_teammate_pose(msg)
         elif kind == "team_claim":
-            core.on_team_claim(msg)
+            self._say(core.on_team_claim(msg))
         elif kind == "team_coverage":
             core.on_team_coverage(msg)
         elif kind == "alive":
-            line = core.on_teammate_alive(*msg)
-            if line and self._clock is not None:
-                self.console(self._clock.tick, self._clock.t_s, "INFO", line)
+            self._say(core.on_teammate_alive(*msg))
         elif kind == "ack":
             if msg.robot_id == self.rid:
                 self.outbox.ack(msg)
+
+    def _say(self, line: str | None) -> None:
+        """A console line between ticks, stamped with the last tick seen."""
+        if line:
+            self.console(self._last_tick[0], self._last_tick[1], "INFO", line)
 
     def _resend(self) -> None:
         for alert in self.outbox.due(time.monotonic()):

@@ -273,13 +273,19 @@ class AgentCore:
                 self.team.saw_room(here, msg.t_s)
 
     # --- team ---------------------------------------------------------------------------------
-    def on_team_claim(self, msg: TeamClaim) -> None:
-        """A teammate's claim: re-plan when it moved, or when it beats mine."""
+    def on_team_claim(self, msg: TeamClaim) -> str | None:
+        """A teammate's claim: re-plan when it moved, or when it beats mine. Returns a
+        console line the first time this teammate is heard of (or heard again)."""
         if not self.cfg.team.enabled or self.explorer is None:
-            return
+            return None
+        m = self.team.mates.get(msg.robot_id)
+        first = m is None or m.claim is None
         changed = self.team.on_claim(msg)
         if self.team.my_claim_loses(msg.t_s, self._last_claim) == msg.robot_id or changed:
             self.explorer.request_replan()
+        if first and msg.robot_id != self.robot_id:
+            return f"Teammate {msg.robot_id} claims: {msg.mode} ({msg.goal_x_m:.2f}, {msg.goal_y_m:.2f})"
+        return None
 
     def on_team_coverage(self, msg: TeamCoverage) -> None:
         if self.cfg.team.enabled:

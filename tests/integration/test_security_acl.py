@@ -235,3 +235,32 @@ def test_client_without_valid_credentials_is_refused(run, user, password):
     # The same user with the right password (from its own file) is let in.
     good = json.loads(sec.client_configs["viewer"].read_text())
     assert good["transport"]["auth"]["usrpwd"]["password"] != "wrong-password"
+
+
+def test_agents_read_teammates_team_keys_and_publish_only_their_own(run):
+    _, session, _ = run
+    nao2_team = Inbox(session("agent-nao2"), keys.team_all())
+    nao1 = session("agent-nao1")
+    _settle(nao1, keys.team_claim("nao1"), nao2_team)  # nao1's claims reach nao2
+    _settle(nao1, keys.team_coverage("nao1"), nao2_team)
+    for i in range(20):
+        nao1.put(keys.team_claim("nao2"), f"forged-claim-{i}".encode())
+        nao1.put(keys.team_coverage("nao2"), f"forged-coverage-{i}".encode())
+    nao1.put(keys.team_claim("nao1"), b"sentinel")
+    assert nao2_team.wait_for(keys.team_claim("nao1"), b"sentinel")
+    assert keys.team_claim("nao2") not in nao2_team.keys()
+    assert keys.team_coverage("nao2") not in nao2_team.keys()
+    # The agent watches liveliness: nao2 sees nao1's token (a dead teammate's claim is
+    # released when it goes).
+    seen = threading.Event()
+    token = nao1.liveliness().declare_token(keys.alive("nao1"))
+    sub = (
+        session("agent-nao2")
+        .liveliness()
+        .declare_subscriber(keys.alive_all(), lambda s: seen.set(), history=True)
+    )
+    try:
+        assert seen.wait(10)
+    finally:
+        del sub
+        token.undeclare()
