@@ -308,10 +308,13 @@ def patrol_waypoints(
     spacing_m: float,
     clearance_m: float,
     start_xy: tuple[float, float],
+    known_free: bool = True,
 ) -> list[tuple[float, float]]:
     """One waypoint per lattice block (the known-free reachable cell of most clearance, if it
-    has ``clearance_m``), ordered as a nearest-neighbour loop from ``start_xy``."""
-    ok = pg.free & reachable & (pg.clearance_m >= clearance_m)
+    has ``clearance_m``), ordered as a nearest-neighbour loop from ``start_xy``.
+    ``known_free=False``: any reachable cell not occupied will do (a room only a teammate
+    has seen is unknown in this robot's grid)."""
+    ok = (pg.free if known_free else ~pg.occ) & reachable & (pg.clearance_m >= clearance_m)
     if pg.keepout is not None:
         ok &= ~pg.keepout
     k = max(1, int(round(spacing_m / pg.res)))
@@ -559,7 +562,12 @@ class Explorer:
         for room in self.rooms:
             inroom = reachable & room_mask(room, xx, yy)
             pts = patrol_waypoints(
-                pg, inroom, cfg.patrol_room_spacing_m, cfg.patrol_clearance_m, (pose[0], pose[1])
+                pg,
+                inroom,
+                cfg.patrol_room_spacing_m,
+                cfg.patrol_clearance_m,
+                (pose[0], pose[1]),
+                known_free=False,
             )
             if pts:
                 self.room_points[room.name] = pts
@@ -580,6 +588,9 @@ class Explorer:
             if self.visit_room is not None:
                 self.room_visits += 1
                 self.patrol_laps = self.room_visits // max(1, len(self.room_points))
+            # The rooms' waypoints anew for each choice: the grid has changed since.
+            self.room_points = {}
+            self._room_waypoints(pg, reachable, pose)
             self.visit_room = self._next_room(t_s, pose, pg, dist)
             if self.visit_room is None:
                 self.goal = None

@@ -168,3 +168,16 @@ def test_whole_home_plan_time_on_a_14_by_12_m_home():
         times.append(time.perf_counter() - t0)
     print(f"whole-home plan (14 x 12 m at 0.1 m, {140 * 120} cells): {1000 * min(times):.1f} ms")
     assert min(times) < 1.0  # measured ~40-60 ms on this 2-core machine; replan_s is 1.5 s
+
+
+def test_patrol_reaches_a_room_only_a_teammate_has_seen():
+    g = _home(known=("A", "C"))  # B is unknown in this robot's own grid
+    team = TeamState("nao1", TeamConfig(), [r.name for r in ROOMS])
+    team.on_coverage(
+        coverage_message("nao2", 1, 1.0, g.origin, g.res, g.room_mask(B.bounds_m), 0.2, {"B": 1.0})
+    )
+    ex = _explorer(team)
+    ex.room_seen = {"A": 50.0, "B": -1.0, "C": 45.0}
+    ex.step(60.0, (1.0, 1.5, 0.0), g)
+    assert ex.mode == "patrol" and ex.visit_room == "B"  # seen at 1 s: the oldest
+    assert room_at(ROOMS, *ex.goal.xy) == "B"
