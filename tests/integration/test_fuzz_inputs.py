@@ -40,6 +40,8 @@ from shared.messages import (
     OdometryIncrement,
     PoseEstimate,
     SonarReading,
+    TeamClaim,
+    TeamCoverage,
     TruthObjects,
     TruthPose,
 )
@@ -284,6 +286,8 @@ def test_agent_counts_malformed_input_on_each_of_its_keys(tmp_path):
         (keys.hazard("fuzz"), Hazard),
         (keys.hazard_ack(RID), AlertAck),
         (keys.pose("nao2"), PoseEstimate),  # a teammate's pose
+        (keys.team_claim("nao2"), TeamClaim),  # a teammate's claim
+        (keys.team_coverage("nao2"), TeamCoverage),  # a teammate's coverage summary
     ]
     code, log = _run_service(
         tmp_path,
