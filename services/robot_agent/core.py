@@ -323,7 +323,7 @@ class AgentCore:
                 )
             return teamlib.make_claim(self.robot_id, tick, t, "idle", None, "", 0.0, [])
         pose = (float(self.ekf.pose[0]), float(self.ekf.pose[1]))
-        path = goal.path[teamlib_nearest(goal.path, pose) :]
+        path = goal.path[_nearest_index(goal.path, pose) :]
         return teamlib.make_claim(
             self.robot_id, tick, t, ex.mode, goal.xy, goal.room, goal.cost_m, path
         )
@@ -374,7 +374,7 @@ class AgentCore:
         me = (float(self.ekf.pose[0]), float(self.ekf.pose[1]))
         if self._yield_to is None:
             path = ex.goal.path if ex.goal is not None and ex.goal.kind != "yield" else []
-            path = path[teamlib_nearest(path, me) :] if path else []
+            path = path[_nearest_index(path, me) :] if path else []
             for rid, x, y in self.team.mate_poses(t):
                 if t < self._yield_cooldown.get(rid, -1.0):
                     continue
@@ -408,7 +408,7 @@ class AgentCore:
         if mate is None:
             self._end_yield(t, timed_out=False)
             return
-        path = self._yield_path[teamlib_nearest(self._yield_path, me) :] if self._yield_path else []
+        path = self._yield_path[_nearest_index(self._yield_path, me) :] if self._yield_path else []
         still = teamlib.must_yield(
             self.robot_id, me, path, rid, mate, self.team.mate_path(rid, t), self.doors, cfg
         )
@@ -642,7 +642,7 @@ class AgentCore:
         return np.asarray(self.ekf.pose, dtype=float)
 
 
-def teamlib_nearest(path, xy) -> int:
+def _nearest_index(path, xy) -> int:
     """Index of the path point nearest to ``xy`` (0 for an empty path)."""
     if not path:
         return 0
