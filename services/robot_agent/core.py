@@ -118,7 +118,9 @@ class AgentCore:
         self.team = teamlib.TeamState(
             robot_id, cfg.team, [r.name for r in plan.rooms] if plan is not None else []
         )
-        self.doors = [tuple(d.center_m) for d in plan.doors] if plan is not None else []
+        self.doors: list[tuple[float, float]] = (
+            [(d.center_m[0], d.center_m[1]) for d in plan.doors] if plan is not None else []
+        )
         mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
         if mine and plan is not None:
             self.room_name = mine[0].room
@@ -319,7 +321,7 @@ class AgentCore:
                     (c.goal_x_m, c.goal_y_m),
                     c.goal_room,
                     c.cost_m,
-                    [tuple(p) for p in c.path],
+                    [(p[0], p[1]) for p in c.path],
                 )
             return teamlib.make_claim(self.robot_id, tick, t, "idle", None, "", 0.0, [])
         pose = (float(self.ekf.pose[0]), float(self.ekf.pose[1]))

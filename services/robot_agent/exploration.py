@@ -549,7 +549,8 @@ class Explorer:
             self.goal = None
             return
         d = np.where(ok, dist, np.inf)
-        cell = np.unravel_index(int(np.argmin(d)), d.shape)
+        iy, ix = np.unravel_index(int(np.argmin(d)), d.shape)
+        cell = (int(iy), int(ix))
         xy = pg.center(*cell)
         self.goal = _Goal(xy, "yield", t_s, cost_m=float(d[cell] * pg.res))
         self.goal.path = [pg.center(*c) for c in extract_path(parent, dist.shape, cell)]
@@ -616,7 +617,7 @@ class Explorer:
 
     def _next_room(self, t_s, pose, pg: PlanGrid, dist) -> str | None:
         cfg = self.cfg
-        cands = []
+        cands: list[tuple[bool, bool, float, str]] = []
         for name, pts in self.room_points.items():
             c = min(float(dist[pg.cell(*p)]) for p in pts)
             if not math.isfinite(c):
@@ -632,9 +633,9 @@ class Explorer:
         cands.sort()
         # The room the robot stands in is seen already: not the next one when another exists.
         here = room_at(self.rooms, pose[0], pose[1])
-        for c in cands:
-            if c[3] != here or len(cands) == 1:
-                return c[3]
+        for cand in cands:
+            if cand[3] != here or len(cands) == 1:
+                return cand[3]
         return cands[0][3]
 
     def _plan_loop(self, t_s, pose, pg: PlanGrid, dist, reachable):

@@ -99,7 +99,7 @@ def pool_seen(observed: np.ndarray, factor: int) -> np.ndarray:
     nh, nw = -(-h // factor), -(-w // factor)
     pad = np.zeros((nh * factor, nw * factor), bool)
     pad[:h, :w] = observed
-    return pad.reshape(nh, factor, nw, factor).any(axis=(1, 3))
+    return np.asarray(pad.reshape(nh, factor, nw, factor).any(axis=(1, 3)))
 
 
 def encode_seen(mask: np.ndarray) -> str:
