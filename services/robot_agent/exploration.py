@@ -475,7 +475,9 @@ class Explorer:
             self._plan_yield(t_s, pose, pg, dist, parent, inside)
             return
         goal_cell = None
-        # Cells a teammate has seen are not unknown for the frontier search.
+        # Cells a teammate has seen are known for the frontier search: not unknown, and free
+        # where this robot's grid has no obstacle (the frontier of the team's knowledge runs
+        # through cells only the teammate has seen).
         search = pg
         if self.team is not None:
             seen = self.team.seen_on(pg.origin, pg.res, pg.occ.shape)
@@ -484,7 +486,7 @@ class Explorer:
                     pg.origin,
                     pg.res,
                     pg.occ,
-                    pg.free,
+                    pg.free | (seen & ~pg.occ),
                     pg.unknown & ~seen,
                     pg.cost,
                     pg.clearance_m,

@@ -181,3 +181,23 @@ def test_patrol_reaches_a_room_only_a_teammate_has_seen():
     ex.step(60.0, (1.0, 1.5, 0.0), g)
     assert ex.mode == "patrol" and ex.visit_room == "B"  # seen at 1 s: the oldest
     assert room_at(ROOMS, *ex.goal.xy) == "B"
+
+
+def test_the_frontier_runs_through_cells_only_a_teammate_has_seen():
+    """Two robots in one room: nao1 has seen the east half of A, this robot only the west
+    part; B and C are unknown to both. The frontier at B's door lies in nao1's half: still
+    a frontier for this robot (a teammate-seen cell is known free here), not "covered"."""
+    g = _home(known=())
+    west = g.room_mask((0.0, 0.0, 1.5, 3.0)) & (g.logodds < 1.0)
+    g.logodds[west] = -2.0
+    g.observed[west] = 1
+    team = TeamState("nao2", TeamConfig(), [r.name for r in ROOMS])
+    team.on_coverage(
+        coverage_message(
+            "nao1", 1, 1.0, g.origin, g.res, g.room_mask((1.4, 0.0, 4.0, 3.0)), 0.2, {"A": 1.0}
+        )
+    )
+    ex = _explorer(team)
+    ex.step(2.0, (0.8, 1.5, 0.0), g)
+    assert ex.mode == "explore" and ex.goal is not None
+    assert ex.goal.xy[0] > 3.5 or ex.goal.xy[1] > 2.5  # at a door of A
