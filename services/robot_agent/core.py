@@ -193,6 +193,7 @@ class AgentCore:
         self.last_cmd = MotionCommand(robot_id, 0, "Stop")
         self.frames = 0
         self._now = 0.0
+        self.sonar_teammate_skips = 0  # sonar readings a teammate explained (not fused)
 
     # --- sensors ------------------------------------------------------------------------------
     def on_odometry(self, msg: OdometryIncrement) -> None:
@@ -219,10 +220,23 @@ class AgentCore:
 
     def on_sonar(self, msg: SonarReading) -> None:
         self.sonar = (msg.left_m, msg.right_m)
-        self.ekf.update_sonar(msg.t_s, msg.left_m, msg.right_m, self.sonar_map)
-        if self.grid is not None:
+        # An echo a teammate's body may explain is neither a wall for the pose estimate nor
+        # an obstacle for the grid (the safety layer still gets it, in self.sonar).
+        pose = (float(self.ekf.pose[0]), float(self.ekf.pose[1]), float(self.ekf.pose[2]))
+        mates = [(x, y) for _, x, y in self.team.mate_poses(msg.t_s)]
+        left, right = (
+            safety.teammate_explained(self.sonar, pose, mates, NAO.body_radius_m)
+            if mates
+            else self.sonar
+        )
+        masked = (left, right) != self.sonar
+        if masked:
+            self.sonar_teammate_skips += 1
+        self.ekf.update_sonar(msg.t_s, left, right, self.sonar_map)
+        # (a masked side would read "no echo": free cone; the grid skips the whole reading)
+        if self.grid is not None and not masked:
             pose = tuple(float(v) for v in self.ekf.pose)
-            self.grid.update_sonar(pose, msg.left_m, msg.right_m, msg.t_s)
+            self.grid.update_sonar(pose, left, right, msg.t_s)
         self.sync.mark(msg.tick, "sonar")
 
     def on_camera(self, frame: CameraFrame) -> list[Alert]:
@@ -638,6 +652,7 @@ class AgentCore:
             "room_visits": ex.room_visits if ex is not None else 0,
             "claims_released": list(self.team.released),
             "received": dict(self.team.received),
+            "sonar_teammate_skips": self.sonar_teammate_skips,
         }
 
     def pose_array(self) -> np.ndarray:

@@ -99,6 +99,33 @@ def object_discs(
     return discs
 
 
+def teammate_explained(
+    sonar: Ranges,
+    pose: tuple[float, float, float],
+    mates: Iterable[tuple[float, float]],
+    body_radius_m: float,
+    margin_m: float = 0.3,
+) -> Ranges:
+    """The readings a teammate's body may explain set to None: a teammate (x, y) in a cone's
+    span and no farther than the reading plus its body and a margin. The plan's walls do not
+    explain such an echo: fused into the pose estimate or the grid it would pull the pose
+    towards a wall and paint a phantom obstacle. (The safety layer keeps the real reading:
+    the teammate is in the way.)"""
+    left, right = sonar
+    x, y, th = pose
+    for mx, my in mates:
+        d = math.hypot(mx - x, my - y) - body_radius_m
+        bearing = wrap(math.atan2(my - y, mx - x) - th)
+        if abs(bearing) > _HALF_CONE_RAD + 0.2:
+            continue
+        # Each cone spans its side of the axis and a little of the other.
+        if left is not None and bearing >= -0.2 and d <= left + margin_m:
+            left = None
+        if right is not None and bearing <= 0.2 and d <= right + margin_m:
+            right = None
+    return left, right
+
+
 def nearer_ranges(readings: Ranges, virtual: Ranges) -> Ranges:
     """Each side's nearer of a (real or hazard-virtual) reading and a virtual echo."""
     (left, right), (vl, vr) = readings, virtual

@@ -105,3 +105,22 @@ def test_claims_and_coverage_are_published_on_schedule():
     # 5 s: a claim at least every second (more on goal changes), a summary every 4 s.
     assert 5 <= claims <= 20 and covs == 2
     assert core._last_claim is not None and core._last_claim.robot_id == "nao1"
+
+
+def test_a_sonar_echo_a_teammate_explains_is_not_fused():
+    from services.robot_agent import safety
+
+    pose = (0.0, 0.0, 0.0)
+    # A teammate 0.8 m ahead, a bit to the left: the left cone's 0.6 m echo is its body.
+    assert safety.teammate_explained((0.6, 2.0), pose, [(0.8, 0.2)], 0.16) == (None, 2.0)
+    assert safety.teammate_explained((0.6, 0.62), pose, [(0.8, 0.0)], 0.16) == (None, None)
+    # Behind, or beyond the echo: the reading stands.
+    assert safety.teammate_explained((0.6, 0.6), pose, [(-0.8, 0.0)], 0.16) == (0.6, 0.6)
+    assert safety.teammate_explained((0.6, 0.6), pose, [(2.0, 0.0)], 0.16) == (0.6, 0.6)
+    # Wired: the EKF and the grid skip it, the safety layer still sees it.
+    core = _core("nao2", (9.0, 1.0), math.pi)
+    core.on_teammate_pose(PoseEstimate("nao1", 0, 0.0, 8.2, 1.0, 0.0, COV))
+    observed = core.grid.observed.sum()
+    core.on_sonar(SonarReading("nao2", 0, 0.0, 0.6, 0.6, 0.25, 2.55))
+    assert core.sonar == (0.6, 0.6) and core.sonar_teammate_skips == 1
+    assert core.grid.observed.sum() == observed
