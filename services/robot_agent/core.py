@@ -258,7 +258,9 @@ class AgentCore:
         self._say(tracked.console)
         alerts = [*gone.alerts, *tracked.alerts]
         self._say(st.features.run(ctx, self.ekf))
+        held = self._hold_teammate_cells(frame.t_s)
         floor = st.floor.run(ctx)
+        self._restore_cells(held)
         self.last_edges, self.last_boundary = floor.edges, floor.boundary
         if self.cfg.obstacles.enabled:
             self._say(st.obstacles.run(ctx, hazards, self.known_hazards))
@@ -267,6 +269,30 @@ class AgentCore:
             self._say(placed.console)
             alerts += placed.alerts
         return alerts
+
+    def _hold_teammate_cells(self, t_s: float) -> list:
+        """The grid cells under teammates' bodies, as they are before a camera frame: the
+        frame's evidence there is undone (a teammate's feet read as an obstacle base, and
+        painted into a door they blocked it for good after the teammate had gone)."""
+        g = self.grid
+        if g is None:
+            return []
+        r = NAO.body_radius_m + 0.15
+        held = []
+        for _, x, y in self.team.mate_poses(t_s):
+            ix0, iy0 = g.cell_of(x - r, y - r)
+            ix1, iy1 = g.cell_of(x + r, y + r)
+            sl = (slice(max(iy0, 0), max(iy1 + 1, 0)), slice(max(ix0, 0), max(ix1 + 1, 0)))
+            held.append((sl, g.logodds[sl].copy(), g.observed[sl].copy()))
+        return held
+
+    def _restore_cells(self, held: list) -> None:
+        g = self.grid
+        if g is None:
+            return
+        for sl, lo, obs in held:
+            g.logodds[sl] = lo
+            g.observed[sl] = obs
 
     def _say(self, console: Console) -> None:
         """A stage's lines, for the next tick's console and data log."""

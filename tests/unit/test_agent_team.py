@@ -124,3 +124,20 @@ def test_a_sonar_echo_a_teammate_explains_is_not_fused():
     core.on_sonar(SonarReading("nao2", 0, 0.0, 0.6, 0.6, 0.25, 2.55))
     assert core.sonar == (0.6, 0.6) and core.sonar_teammate_skips == 1
     assert core.grid.observed.sum() == observed
+
+
+def test_camera_evidence_under_a_teammate_is_undone():
+    core = _core("nao2", (9.0, 1.0), math.pi)
+    core.on_teammate_pose(PoseEstimate("nao1", 0, 0.0, 8.0, 1.0, 0.0, COV))
+    g = core.grid
+    held = core._hold_teammate_cells(0.0)
+    ix, iy = g.cell_of(8.0, 1.0)
+    before = float(g.logodds[iy, ix])
+    g.logodds[iy, ix] = 3.0  # the frame painted the teammate's feet as an obstacle
+    g.logodds[g.cell_of(9.0, 3.0)[1], g.cell_of(9.0, 3.0)[0]] = 3.0  # elsewhere: kept
+    core._restore_cells(held)
+    assert g.logodds[iy, ix] == before
+    assert g.logodds[g.cell_of(9.0, 3.0)[1], g.cell_of(9.0, 3.0)[0]] == 3.0
+    # A teammate at the grid's edge: the slices stay inside.
+    core.on_teammate_pose(PoseEstimate("nao1", 1, 0.05, -0.2, -0.2, 0.0, COV))
+    core._restore_cells(core._hold_teammate_cells(0.05))
