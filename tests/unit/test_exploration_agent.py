@@ -27,14 +27,14 @@ def _tick(core, k, left=None, right=None):
     return core.tick(ClockTick(k, t, DT, sensors=["imu", "odometry", "sonar"]))
 
 
-def test_agent_explores_its_room_with_the_grid():
+def test_agent_explores_the_home_with_the_grid():
     core = _core()
     assert core.explorer is not None and core.room_name == "living"
     out = _tick(core, 0, 1.8, None)
     assert core.grid.observed.sum() > 0  # sonar cone and footprint
     assert core.explorer.mode == "explore" and core.explorer.goal is not None
     gx, gy = core.explorer.goal.xy
-    assert 0.0 < gx < 6.0 and 0.0 < gy < 5.0  # its own room only
+    assert 0.0 < gx < 11.0 and 0.0 < gy < 5.0  # in the home (the whole home is planned)
     assert out.command.action in ("Forwards", "TurnLeft", "TurnRight")
     assert out.command.vx_mps <= 0.2 and abs(out.command.wz_radps) <= 1.0
 
