@@ -93,6 +93,13 @@ class PerceptionConfig:
     # --- tracking -----------------------------------------------------------------------------
     track_gate_chi2: float = 13.8  # Mahalanobis gate, chi-square 2 dof at 99.9 %
     track_gate_max_m: float = 0.8  # never associate farther than this, whatever the covariance
+    # ... except along a far detection's viewing ray: there the hard gate widens to the
+    # observation's own chi-square extent (sqrt(track_gate_chi2) x its largest sigma), up to
+    # this. At 4-4.5 m the floor point's range sigma is 0.3-0.45 m (gait pitch), and a red blob
+    # located as fire (contact plane 6 cm up, 0.17 m offset) lands ~0.3 m nearer than the same
+    # blob as red_object: with 0.8 m, a few fire-read frames of the red cushion opened their own
+    # track 0.83 m from the cushion's and were announced as a fire (e2e run, #17).
+    track_gate_ray_max_m: float = 1.6
     # Track covariance floor: detection biases the location model does not have (the contact
     # pixel is not exactly the footprint's front edge); the shared pose error is modelled.
     track_min_sigma_m: float = 0.05
@@ -133,9 +140,11 @@ class PerceptionConfig:
             "noise sigmas must be positive",
         )
         check(
-            self.track_gate_chi2 > 0 and self.track_gate_max_m > 0,
+            self.track_gate_chi2 > 0
+            and self.track_gate_max_m > 0
+            and self.track_gate_ray_max_m >= self.track_gate_max_m,
             "track_gate_chi2",
-            "gates must be positive",
+            "gates must be positive (and the ray gate >= track_gate_max_m)",
         )
         check(self.track_confirm_observations >= 1, "track_confirm_observations", "must be >= 1")
         check(

@@ -33,6 +33,7 @@ differences that the in-process digest would see).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -151,15 +152,26 @@ class HazardTracker:
         cov = np.asarray(cov, float)
         return kind, np.asarray(xy, float), cov, cov, np.zeros((2, 3))
 
+    def _hard_gate(self, cov: np.ndarray) -> float:
+        """The distance gate of one observation: ``track_gate_max_m``, widened to the
+        observation's own chi-square extent along its longest axis (a far floor point's viewing
+        ray) up to ``track_gate_ray_max_m``; across the ray the Mahalanobis gate still rules."""
+        cfg = self.cfg
+        a, b, d = float(cov[0, 0]), 0.5 * float(cov[0, 1] + cov[1, 0]), float(cov[1, 1])
+        big = 0.5 * (a + d) + math.sqrt(0.25 * (a - d) ** 2 + b * b)
+        extent = math.sqrt(cfg.track_gate_chi2 * max(big, 0.0))
+        return min(max(cfg.track_gate_max_m, extent), cfg.track_gate_ray_max_m)
+
     def _associate(self, observations) -> list[tuple[int, Track | None]]:
         cfg = self.cfg
         pairs = []
         for i, (kind, xy, cov, _w, _l) in enumerate(observations):
+            gate_m = self._hard_gate(cov)
             for tr in self._tracks:
                 if tr.family != _FAMILY[kind]:
                     continue
                 d = np.asarray(xy) - tr.xy
-                if float(np.hypot(*d)) > cfg.track_gate_max_m:
+                if float(np.hypot(*d)) > gate_m:
                     continue
                 s = tr.cov + self._floor(cov)
                 d2 = float(d @ np.linalg.solve(s, d))
