@@ -170,7 +170,12 @@ class AgentCore:
             placement=None
             if self.placement is None
             else PlacementStage(
-                robot_id, self.placement, self.tracker, cfg.perception.track_republish_s
+                robot_id,
+                self.placement,
+                self.tracker,
+                cfg.perception.track_republish_s,
+                teammates=self.teammates,
+                floor=self.detector.floor,
             ),
         )
         self.last_edges: np.ndarray | None = None

@@ -38,6 +38,7 @@ from services.robot_agent.perception import (
     Detection,
     FeatureExtractor,
     FeatureMap,
+    FloorColours,
     HazardDetector,
     HazardTracker,
     Location,
@@ -460,7 +461,14 @@ def robot_to_world(pose: tuple[float, float, float], pts: np.ndarray) -> np.ndar
 
 class PlacementStage:
     """Misplaced objects (tracked toys far from their planned place) and misaligned
-    furniture (obstacle outlines from the edge image fitted against the plan)."""
+    furniture (obstacle outlines from the edge image fitted against the plan).
+
+    Not furniture evidence: boundary points inside a teammate's body disc (a robot standing
+    beside a table adds an outline that rotates the fit), and the boundary of frames taken
+    before the floor's colours are learnt (``FloorColours.learnt``): on the kitchen's tiles
+    the first frames' dark inset squares are "not floor", and in the e2e run of #17 42 of the
+    dining table's 65 points came from nao2's first five frames, 0.4 m in front of the table,
+    and were fitted as a table turned by 35-40 deg."""
 
     furniture_std_m = 0.15  # a fitted outline's centre error, on top of the pose's
 
@@ -470,17 +478,39 @@ class PlacementStage:
         validator: PlacementValidator,
         tracker: HazardTracker,
         republish_s: float,
+        teammates: TeammateMask | None = None,
+        floor: FloorColours | None = None,
     ) -> None:
         self.robot_id = robot_id
         self.validator = validator
         self.tracker = tracker
         self.republish_s = republish_s
+        self.teammates = teammates
+        self.floor = floor
+        self.dropped_points = 0  # boundary points kept out of the furniture evidence
         self.alerts = 0  # placement alert ids so far
         self.misplaced: dict[int, MisplacedPublication] = {}  # by toy track id
 
     def _next_id(self) -> str:
         self.alerts += 1
         return f"{self.robot_id}-p{self.alerts}"
+
+    def furniture_points(self, ctx: FrameContext, obstacles_robot: np.ndarray) -> np.ndarray:
+        """The frame's boundary points (robot frame) that are furniture evidence, in the world
+        frame: none before the floor is learnt, none inside a teammate's body disc."""
+        if not len(obstacles_robot):
+            return np.zeros((0, 2))
+        if self.floor is not None and not self.floor.learnt:
+            self.dropped_points += len(obstacles_robot)
+            return np.zeros((0, 2))
+        pts = robot_to_world(ctx.pose, obstacles_robot)
+        if self.teammates is not None:
+            keep = np.ones(len(pts), bool)
+            for (cx, cy), r in self.teammates.discs(ctx.t_s).values():
+                keep &= np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) > r
+            self.dropped_points += int((~keep).sum())
+            pts = pts[keep]
+        return pts
 
     def run(
         self, ctx: FrameContext, obstacles_robot: np.ndarray, pose_cov: np.ndarray
@@ -514,8 +544,9 @@ class PlacementStage:
                         info=pub.info,
                     )
                 )
-        if len(obstacles_robot):
-            events += self.validator.add_obstacle_points(robot_to_world(ctx.pose, obstacles_robot))
+        pts = self.furniture_points(ctx, obstacles_robot)
+        if len(pts):
+            events += self.validator.add_obstacle_points(pts)
         logs: list[Line] = []
         info: list[str] = []
         for ev in events:

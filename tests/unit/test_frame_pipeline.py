@@ -184,3 +184,112 @@ def test_object_discs_and_the_nearer_ranges():
     assert discs[2][2] == NAO.body_radius_m + cfg.object_radius_m + cfg.safety_margin_m
     assert safety.nearer_ranges((None, 1.0), (0.5, None)) == (0.5, 1.0)
     assert safety.nearer_ranges((0.4, 1.0), (0.5, 0.7)) == (0.4, 0.7)
+
+
+# --- placement evidence -------------------------------------------------------------------
+class RecordingValidator(FakeValidator):
+    def __init__(self):
+        super().__init__()
+        self.points = []
+
+    def add_obstacle_points(self, world):
+        self.points.append(np.asarray(world))
+        return []
+
+
+class LearntFloor:
+    def __init__(self, learnt):
+        self.learnt = learnt
+
+
+def _placement_run(stage, pts, t_s=5.0):
+    ctx = FrameContext.of(camera_frame(50, t_s), np.zeros(3), np.eye(3) * 1e-4)
+    return stage.run(ctx, np.asarray(pts, float), np.eye(3) * 1e-4)
+
+
+def test_boundary_points_on_a_teammate_are_not_furniture_evidence():
+    """A teammate standing beside the dining table: the boundary points on its body (inside
+    its disc, TeammateMask.discs) do not reach the furniture fit; the table's edge does."""
+    mask = TeammateMask("nao1")
+    mask.update("nao2", 5.0, 8.0, 1.75, [1e-4, 0.0, 0.0, 1e-4])
+    validator = RecordingValidator()
+    stage = PlacementStage(
+        "nao1", validator, FakeTracker([]), republish_s=2.0, teammates=mask, floor=None
+    )
+    body = [(8.0 + 0.15 * math.cos(a), 1.75 + 0.15 * math.sin(a)) for a in (0.5, 1.0, 1.5)]
+    table = [(8.3, 2.0), (8.6, 2.0), (8.9, 2.0)]
+    _placement_run(stage, body + table)  # pose (0, 0, 0): robot frame = world frame
+    assert np.vstack(validator.points) == pytest.approx(np.array(table))
+    assert stage.dropped_points == 3
+    # An old teammate pose (beyond max_age_s) says nothing: every point is evidence.
+    _placement_run(stage, body, t_s=5.0 + mask.cfg.max_age_s + 0.5)
+    assert len(validator.points[-1]) == 3
+
+
+def test_no_furniture_evidence_before_the_floor_colours_are_learnt():
+    from services.robot_agent.perception import FloorColours
+
+    floor = FloorColours()
+    img = np.full((24, 32, 3), 128, np.uint8)
+    for _ in range(49):
+        floor.update(img)
+    assert not floor.learnt
+    floor.update(img)
+    assert floor.learnt  # after 1 / (1 - decay) = 50 frames
+
+    validator = RecordingValidator()
+    unlearnt = LearntFloor(False)
+    stage = PlacementStage("nao1", validator, FakeTracker([]), republish_s=2.0, floor=unlearnt)
+    _placement_run(stage, [(8.45, 1.55), (8.3, 2.0)])
+    assert validator.points == [] and stage.dropped_points == 2
+    unlearnt.learnt = True
+    _placement_run(stage, [(8.45, 1.55), (8.3, 2.0)])
+    assert len(validator.points) == 1
+
+
+# nao2's boundary points near the dining table in #17's e2e run (in-process replay): its first
+# five frames (t 0.0-0.4 s, the floor's colours not yet learnt, the head still rising) and
+# four at t 6.0-6.3 s; most lie 0.35-0.5 m in front of the table's south edge (y = 2.0).
+FIRST_FRAMES = [
+    [(8.45, 1.52), (8.45, 1.55), (8.49, 1.56), (8.53, 1.57), (8.51, 1.6), (8.51, 1.63)]
+    + [(8.22, 1.96), (8.27, 1.96), (8.32, 1.96), (8.37, 1.97), (8.41, 1.97), (8.45, 1.97)]
+    + [(8.51, 1.96)],
+    [(8.5, 1.56), (8.54, 1.57), (8.52, 1.6), (8.52, 1.63), (8.23, 1.96), (8.28, 1.96)]
+    + [(8.33, 1.96), (8.41, 1.96), (8.45, 1.96), (8.49, 1.96), (8.53, 1.96)],
+    [(8.42, 1.55), (8.44, 1.56), (8.48, 1.58), (8.46, 1.61), (8.46, 1.63), (8.2, 2.0)]
+    + [(8.25, 2.0)],
+    [(8.38, 1.54), (8.4, 1.56), (8.41, 1.58), (8.43, 1.6), (8.43, 1.62), (8.43, 1.65)],
+    [(8.44, 1.54), (8.43, 1.56), (8.49, 1.56), (8.5, 1.58), (8.48, 1.61)],
+]
+LATER_FRAMES = [
+    [(8.54, 1.5)],
+    [(8.46, 1.51), (8.48, 1.53), (8.51, 1.54), (8.55, 1.56), (8.52, 1.58), (8.52, 1.61)]
+    + [(8.5, 1.64)],
+    [(8.38, 1.54), (8.4, 1.56), (8.4, 1.59), (8.42, 1.61), (8.42, 1.63), (8.41, 1.66)],
+    [(8.38, 1.55), (8.41, 1.57), (8.43, 1.59), (8.4, 1.62), (8.4, 1.65), (8.13, 2.03)]
+    + [(8.19, 2.03), (8.25, 2.03), (8.3, 2.04)],
+]
+
+
+def test_the_e2e_dining_table_false_alarm_needs_the_unlearnt_frames():
+    from services.robot_agent.perception import PlacementValidator
+    from shared.scenario import DEFAULT_SCENARIO, load_scenario
+
+    plan = load_scenario(DEFAULT_SCENARIO).plan()
+
+    def events(frames, learnt_from):
+        floor = LearntFloor(False)
+        stage = PlacementStage(
+            "nao2", PlacementValidator(plan), FakeTracker([]), republish_s=2.0, floor=floor
+        )
+        out = []
+        for i, pts in enumerate(frames):
+            floor.learnt = i >= learnt_from
+            out += [a.info for a in _placement_run(stage, pts).alerts]
+        return out
+
+    frames = FIRST_FRAMES + LATER_FRAMES
+    # Every frame as evidence: the table "turned" by 35-40 deg (the e2e report).
+    assert [i.split(":")[0] for i in events(frames, 0)] == ["dining-table"]
+    # Without the frames taken before the floor was learnt: not enough evidence to judge.
+    assert events(frames, len(FIRST_FRAMES)) == []

@@ -45,8 +45,16 @@ class FloorColours:
         self.rows_px, self.decay, self.min_frac = rows_px, decay, min_frac
         self._hist = np.zeros(4096)
         self.lut = np.zeros(4096, bool)
+        self.frames = 0  # frames learnt from
+
+    @property
+    def learnt(self) -> bool:
+        """The histogram spans its full memory (~``1 / (1 - decay)`` frames): before that a
+        patterned floor's colours are not all in it, and its texture passes as obstacles."""
+        return self.frames >= round(1.0 / max(1.0 - self.decay, 1e-9))
 
     def update(self, rgb: np.ndarray) -> np.ndarray:
+        self.frames += 1
         band = colour_keys(rgb[-self.rows_px :])
         self._hist *= self.decay
         self._hist += np.bincount(band.ravel(), minlength=4096)
