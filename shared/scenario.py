@@ -300,19 +300,12 @@ class HazardTruth:
     source: str  # the object or furniture it comes from
 
 
-@dataclass(frozen=True)
-class Scenario:
-    schema_version: int
-    name: str
+class _HomeLayout:
+    """Room look-ups shared by :class:`Scenario` and :class:`Plan` (both hold ``rooms`` and
+    ``doors``)."""
+
     rooms: list[Room]
-    walls: list[Wall]
-    robots: list[RobotStart]
-    doors: list[Door] = field(default_factory=list)
-    furniture: list[Furniture] = field(default_factory=list)
-    objects: list[SceneObject] = field(default_factory=list)
-    hazards: list[HazardTruth] = field(default_factory=list)
-    description: str = ""
-    seed: int = 0  # default noise seed (the run's --seed overrides it)
+    doors: list[Door]
 
     def room(self, name: str) -> Room:
         for r in self.rooms:
@@ -321,6 +314,7 @@ class Scenario:
         raise KeyError(name)
 
     def room_at(self, x: float, y: float) -> Room | None:
+        """The room whose floor holds (x, y) (L-shapes included), or None."""
         for r in self.rooms:
             if r.contains(x, y):
                 return r
@@ -334,6 +328,21 @@ class Scenario:
     def door_graph(self) -> dict[str, list[tuple[Door, str]]]:
         """Per room name: the (door, room on its other side) pairs."""
         return door_graph(self.rooms, self.doors)
+
+
+@dataclass(frozen=True)
+class Scenario(_HomeLayout):
+    schema_version: int
+    name: str
+    rooms: list[Room]
+    walls: list[Wall]
+    robots: list[RobotStart]
+    doors: list[Door] = field(default_factory=list)
+    furniture: list[Furniture] = field(default_factory=list)
+    objects: list[SceneObject] = field(default_factory=list)
+    hazards: list[HazardTruth] = field(default_factory=list)
+    description: str = ""
+    seed: int = 0  # default noise seed (the run's --seed overrides it)
 
     def robot(self, robot_id: str) -> RobotStart:
         for r in self.robots:
@@ -381,7 +390,7 @@ class PlanObject:
 
 
 @dataclass(frozen=True)
-class Plan:
+class Plan(_HomeLayout):
     """The home as it should be: all an agent knows before it looks."""
 
     name: str
@@ -391,28 +400,6 @@ class Plan:
     furniture: list[PlanFurniture]
     objects: list[PlanObject]
     robots: list[RobotStart]
-
-    def room(self, name: str) -> Room:
-        for r in self.rooms:
-            if r.name == name:
-                return r
-        raise KeyError(name)
-
-    def room_at(self, x: float, y: float) -> Room | None:
-        """The room whose floor holds (x, y) (L-shapes included), or None."""
-        for r in self.rooms:
-            if r.contains(x, y):
-                return r
-        return None
-
-    @property
-    def home_bounds_m(self) -> Rect:
-        """Bounding box of the home's floor (all rooms' rectangles)."""
-        return home_bounds(self.rooms)
-
-    def door_graph(self) -> dict[str, list[tuple[Door, str]]]:
-        """Per room name: the (door, room on its other side) pairs."""
-        return door_graph(self.rooms, self.doors)
 
     def to_toml(self) -> str:
         return dump_toml({"schema_version": SCHEMA_VERSION, **to_dict(self)})

@@ -24,13 +24,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.generator import RES_M, _Grid, _wall_mask
+from services.sim.generator import RES_M, _Grid, _wall_mask, truth_hazards
 from shared.codec import to_dict
 from shared.robot_model import NAO
 from shared.scenario import (
     Door,
     Furniture,
-    HazardTruth,
     RobotStart,
     Room,
     Scenario,
@@ -503,19 +502,7 @@ def _try_generate(
                 break
         else:
             return None
-    hazards = [
-        HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
-        for o in objects
-        if o.kind in ("fire", "bottle", "plate")
-    ]
-    hazards += [
-        HazardTruth(f"h-{o.name}", "misplaced_object", o.center_m, o.name)
-        for o in objects
-        if o.expected_center_m is not None
-    ]
-    hazards.append(
-        HazardTruth(f"h-{moved.name}", "misaligned_furniture", moved.center_m, moved.name)
-    )
+    hazards = truth_hazards(objects, moved)
     kinds = ", ".join(r.name for r in rooms)
     sc = Scenario(
         1,

@@ -253,19 +253,7 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
                 break
         else:
             return None
-    hazards = [
-        HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
-        for o in objects
-        if o.kind in ("fire", "bottle", "plate")
-    ]
-    hazards += [
-        HazardTruth(f"h-{o.name}", "misplaced_object", o.center_m, o.name)
-        for o in objects
-        if o.expected_center_m is not None
-    ]
-    hazards.append(
-        HazardTruth(f"h-{moved.name}", "misaligned_furniture", moved.center_m, moved.name)
-    )
+    hazards = truth_hazards(objects, moved)
     # Reachability: the robot disc (inflated obstacles) reaches within REACH_M of each hazard.
     blocked = occupied | obj_mask
     radius_cells = int(math.ceil(inflate / RES_M))
@@ -290,6 +278,25 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
         seed,
     )
     return parse_scenario(to_dict(sc), f"generated-{seed}")  # the loader's own validation
+
+
+def truth_hazards(objects: list[SceneObject], moved: Furniture) -> list[HazardTruth]:
+    """The ground-truth hazards of a generated home: fires, bottles and plates where they lie,
+    the objects away from their expected place, and the one misaligned piece of furniture."""
+    hazards = [
+        HazardTruth(f"h-{o.name}", o.kind, o.center_m, o.name)
+        for o in objects
+        if o.kind in ("fire", "bottle", "plate")
+    ]
+    hazards += [
+        HazardTruth(f"h-{o.name}", "misplaced_object", o.center_m, o.name)
+        for o in objects
+        if o.expected_center_m is not None
+    ]
+    hazards.append(
+        HazardTruth(f"h-{moved.name}", "misaligned_furniture", moved.center_m, moved.name)
+    )
+    return hazards
 
 
 def _dilate(mask: np.ndarray, r: int) -> np.ndarray:
