@@ -6,8 +6,7 @@ scenarios/big_home.toml), then one full run (``python -m deploy.supervisor``, se
 lockstep) per robot count K. From each run's metrics.json (``team`` section, evaluation/team.py):
 time to 95 % whole-home coverage and the speedup against one robot (same seed), redundant
 coverage, hazard precision/recall, robot-robot and other collisions, the longest yield wait
-an agent reported (``agent_<id>_stats.json``, any number under a key naming both "yield" and
-"wait"), the sim's real-time factor, and ``machine_ref_ms`` (benchmarks/sim_speed.py's fixed
+an agent reported (``agent_<id>_stats.json``: ``team.wait_max_s``), the sim's real-time factor, and ``machine_ref_ms`` (benchmarks/sim_speed.py's fixed
 workload) before the runs.
 
 ``--kill-at FRACTION`` adds, per seed and K >= 2, a run in which one agent (the last robot) is
@@ -52,25 +51,16 @@ BIG_HOME = REPO / "scenarios" / "big_home.toml"
 
 # --- analysis (pure, tested on synthetic data) ------------------------------------------------
 def max_yield_wait_s(agent_stats: list[dict]) -> float | None:
-    """The largest number under any key naming both "yield" and "wait" (nested anywhere)."""
-    best: float | None = None
-
-    def walk(obj, key: str = "") -> None:
-        nonlocal best
-        if isinstance(obj, dict):
-            for k, v in obj.items():
-                walk(v, str(k))
-        elif isinstance(obj, list):
-            for v in obj:
-                walk(v, key)
-        elif isinstance(obj, (int, float)) and not isinstance(obj, bool):
-            k = key.lower()
-            if "yield" in k and "wait" in k and math.isfinite(obj):
-                best = float(obj) if best is None else max(best, float(obj))
-
-    for s in agent_stats:
-        walk(s)
-    return best
+    """The longest a robot waited for a teammate at a door: the largest ``team.wait_max_s``
+    of the agents' stats files (None when no agent wrote one)."""
+    waits = [
+        float(w)
+        for s in agent_stats
+        if isinstance(s.get("team"), dict)
+        for w in [s["team"].get("wait_max_s")]
+        if isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
+    ]
+    return max(waits) if waits else None
 
 
 def record_from_metrics(metrics: dict, agent_stats: list[dict] | None = None) -> dict:

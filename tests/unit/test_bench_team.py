@@ -7,13 +7,14 @@ import pytest
 from benchmarks import team as bench
 
 
-def test_max_yield_wait_finds_nested_numbers():
+def test_max_yield_wait_reads_the_agents_team_block():
     stats = [
-        {"robot_id": "nao1", "team": {"yields": 3, "max_yield_wait_s": 4.5}},
-        {"robot_id": "nao2", "yield_waits_s": [1.0, 12.25], "wait_s": 99.0, "flag": True},
+        {"robot_id": "nao1", "team": {"yields": 3, "wait_max_s": 4.5}},
+        {"robot_id": "nao2", "team": {"yields": 5, "wait_max_s": 30.05, "wait_total_s": 99.0}},
+        {"robot_id": "nao3", "team": {"wait_max_s": True}},
     ]
-    assert bench.max_yield_wait_s(stats) == 12.25
-    assert bench.max_yield_wait_s([{"waits": 3}]) is None
+    assert bench.max_yield_wait_s(stats) == 30.05
+    assert bench.max_yield_wait_s([{"waits": 3}, {"team": {}}]) is None
 
 
 def _metrics(t95, red=0.1, rr=0, other=1):
@@ -36,7 +37,9 @@ def test_records_speedups_and_summary():
     rows = []
     for seed, (t1, t2, t4) in {1: (300.0, 160.0, 100.0), 2: (400.0, 210.0, None)}.items():
         for k, t in ((1, t1), (2, t2), (4, t4)):
-            r = bench.record_from_metrics(_metrics(t, rr=int(k == 4)), [{"max_yield_wait_s": k}])
+            r = bench.record_from_metrics(
+                _metrics(t, rr=int(k == 4)), [{"team": {"wait_max_s": k}}]
+            )
             r.update(robots=k, seed=seed)
             rows.append(r)
     kill = bench.record_from_metrics(_metrics(None), [])
