@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim.generator import RES_M, _Grid, _wall_mask, truth_hazards
+from services.sim.generator import RES_M, _Grid, _wall_mask, misaligned, truth_hazards
 from shared.codec import to_dict
 from shared.robot_model import NAO
 from shared.scenario import (
@@ -413,17 +413,7 @@ def _try_generate(
         return None
     i = int(rng.choice(tables))
     f = furniture[i]
-    turn = round(float(rng.choice([-1, 1]) * rng.uniform(15, 30)), 1)
-    moved = Furniture(
-        f.name,
-        f.kind,
-        f.center_m,
-        f.size_m,
-        f.yaw_deg + turn,
-        f.texture,
-        expected_center_m=f.center_m,
-        expected_yaw_deg=f.yaw_deg,
-    )
+    moved = misaligned(f, rng)
     occupied |= grid.rect(
         *moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg)
     )

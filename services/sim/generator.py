@@ -183,17 +183,7 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     movable = [i for i, f in enumerate(furniture) if f.kind == "table"]
     i = int(rng.choice(movable))
     f = furniture[i]
-    turn = round(float(rng.choice([-1, 1]) * rng.uniform(15, 30)), 1)
-    moved = Furniture(
-        f.name,
-        f.kind,
-        f.center_m,
-        f.size_m,
-        f.yaw_deg + turn,
-        f.texture,
-        expected_center_m=f.center_m,
-        expected_yaw_deg=f.yaw_deg,
-    )
+    moved = misaligned(f, rng)
     occupied |= grid.rect(
         *moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg)
     )
@@ -278,6 +268,21 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
         seed,
     )
     return parse_scenario(to_dict(sc), f"generated-{seed}")  # the loader's own validation
+
+
+def misaligned(f: Furniture, rng: np.random.Generator) -> Furniture:
+    """``f`` turned 15-30 degrees either way in place; the plan keeps its old pose."""
+    turn = round(float(rng.choice([-1, 1]) * rng.uniform(15, 30)), 1)
+    return Furniture(
+        f.name,
+        f.kind,
+        f.center_m,
+        f.size_m,
+        f.yaw_deg + turn,
+        f.texture,
+        expected_center_m=f.center_m,
+        expected_yaw_deg=f.yaw_deg,
+    )
 
 
 def truth_hazards(objects: list[SceneObject], moved: Furniture) -> list[HazardTruth]:
