@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from services.viewer.segments import finished_segments
+
 REPO = Path(__file__).resolve().parents[1]
 ERROR_RE = re.compile(r"\b(ERROR|CRITICAL|Traceback)\b")
 
@@ -164,16 +166,28 @@ def lost(run: Path) -> dict:
     }
 
 
+def recording_files(rrd: Path) -> list[Path]:
+    """The recording's kept segments and its current file (services/viewer/segments.py)."""
+    return [*finished_segments(rrd), *([rrd] if rrd.is_file() else [])]
+
+
 def recording_growth(rrd: Path, sizes: list[tuple[float, float]]) -> dict | None:
-    """Final size, growth rate (least squares, MB per sim-minute) and the size the recording
-    had when the sim passed 600 s (the issue's 10-minute mark)."""
-    if not rrd.is_file() or len(sizes) < 2:
+    """Final size of every kept segment together, growth rate (least squares, MB per
+    sim-minute; it stops growing once the retention deletes old segments), the size at the
+    sim's 600 s (the issue's 10-minute mark) and the segments kept."""
+    files = recording_files(rrd)
+    if not files or len(sizes) < 2:
         return None
     t, mb = np.array(sizes).T
     at600 = [m for ts, m in sizes if ts >= 600.0]
+    half = t >= t[-1] / 2
     return {
-        "final_mb": round(rrd.stat().st_size / 1e6, 1),
+        "final_mb": round(sum(f.stat().st_size for f in files) / 1e6, 1),
+        "files": len(files),
         "mb_per_sim_min": round(float(np.polyfit(t / 60.0, mb, 1)[0]), 2),
+        "mb_per_sim_min_last_half": (
+            round(float(np.polyfit(t[half] / 60.0, mb[half], 1)[0]), 2) if half.sum() >= 2 else None
+        ),
         "mb_at_600_s": round(at600[0], 1) if at600 else None,
     }
 
@@ -187,6 +201,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=17480, help="router port on 127.0.0.1")
     p.add_argument("--sample-s", type=float, default=5.0, help="wall seconds between samples")
     p.add_argument("--no-viewer", action="store_true", help="run without the recorder")
+    p.add_argument(
+        "--segment-s", type=float, help="recording segment length in sim-s (default: the run's)"
+    )
     a = p.parse_args(argv)
     if a.sim_hours is not None:
         a.sim_minutes = 60.0 * a.sim_hours
@@ -207,6 +224,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     if a.no_viewer:
         cmd.append("--no-viewer")
+    if a.segment_s is not None:
+        cmd += ["--recording-segment-s", f"{a.segment_s:g}"]
     env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     out.mkdir(parents=True, exist_ok=True)
     with open(out.parent / f"{out.name}.supervisor.out", "w") as log:
@@ -238,9 +257,9 @@ def main(argv: list[str] | None = None) -> int:
             db = [out / f"registry.sqlite{x}" for x in ("", "-wal")]
             if running and db[0].is_file():
                 db_mb.append((t_sim, sum(f.stat().st_size for f in db if f.is_file()) / 1e6))
-            rrd = out / "recording.rrd"
-            if running and rrd.is_file():
-                rrd_mb.append((t_sim, rrd.stat().st_size / 1e6))
+            rrds = recording_files(out / "recording.rrd")
+            if running and rrds:
+                rrd_mb.append((t_sim, sum(f.stat().st_size for f in rrds) / 1e6))
             with contextlib.suppress(subprocess.TimeoutExpired):
                 sup.wait(a.sample_s)
     except KeyboardInterrupt:

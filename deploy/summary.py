@@ -40,6 +40,12 @@ def finish_run(sup, scenario: Scenario, ok: bool, wall_s: float) -> dict:
             sup.note("recording.rrd repaired after the viewer did not stop cleanly")
         except RepairError as exc:
             sup.note(f"recording.rrd could not be repaired: {exc}")
+    if viewer is not None:
+        from services.viewer.config import COMPACT_S_PER_MB
+        from services.viewer.segments import finish_segments
+
+        for f in finish_segments(rrd, 3 * COMPACT_S_PER_MB):
+            sup.note(f"{f.name} kept without footer (could not be compacted)")
     metrics = run_metrics.compute(run_dir, scenario, sup.robot_ids)
     metrics["run"] = {
         "complete": ok,

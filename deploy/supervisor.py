@@ -28,11 +28,11 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import IO
 
 import zenoh
 
 from deploy import status as health
+from deploy.logs import RotatingLog, pipe_into
 from deploy.router import ROUTER_SERVICE, open_router
 from deploy.security import make_run_security
 from deploy.tls import TlsError, TlsFiles, hosts_for, make_ca, tls_endpoint
@@ -90,6 +90,14 @@ class SupervisorConfig:
     tls: bool = False
     # Folder with ca.pem, router.pem, router.key to reuse; None makes them per run.
     tls_dir: str | None = None
+    # A service's log (logs/<name>.log) is rotated past this size to <name>.log.1 ... (the
+    # supervisor writes every log itself, cut at line ends: deploy/logs.py).
+    log_max_mb: float = 20.0
+    # Rotated logs kept per service (the oldest deleted beyond): 5 x 20 MB at most each.
+    log_keep: int = 5
+    # The viewer cuts its recording every this many sim-seconds (recording.seg-NNNN.rrd, the
+    # newest in recording.rrd; services/viewer/segments.py); 0: one file.
+    recording_segment_s: float = 3600.0
 
     def __post_init__(self) -> None:
         check(self.duration_s >= 0, "duration_s", "must be >= 0 (0: until stopped)")
@@ -97,6 +105,13 @@ class SupervisorConfig:
         check(self.max_restarts >= 0, "max_restarts", "must be >= 0")
         check(self.restart_backoff_s >= 0, "restart_backoff_s", "must be >= 0")
         check(self.status_period_s > 0, "status_period_s", "must be > 0")
+        check(self.log_max_mb >= 0.002, "log_max_mb", "must be >= 0.002 (2 KB)")
+        check(self.log_keep >= 1, "log_keep", "must be >= 1")
+        check(
+            self.recording_segment_s == 0 or self.recording_segment_s >= 10,
+            "recording_segment_s",
+            "must be 0 (one file) or >= 10",
+        )
         check(not self.tls or self.secure, "tls", "TLS runs keep authentication on (no --insecure)")
         check(self.tls_dir is None or self.tls, "tls_dir", "only with tls")
         scheme = self.router_endpoint.partition("/")[0]
@@ -116,7 +131,8 @@ class Child:
     critical_exit_ok: bool = False  # the sim's exit 0 means "run complete"
     proc: subprocess.Popen | None = None
     restarts: int = 0
-    log_file: IO[str] | None = None
+    log: RotatingLog | None = None  # kept over restarts
+    log_thread: threading.Thread | None = None  # copies the child's output into log
     exit_codes: list[int] = field(default_factory=list)
     finished: bool = False  # exited 0 on its own: done, not to be restarted
     ever_ready: bool = False  # its token has been seen since the last (re)start
@@ -270,6 +286,8 @@ class Supervisor:
                     str(self.run_dir / "recording.rrd"),
                     "--scenario",
                     str(self.run_dir / "scenario.toml"),
+                    "--segment-s",
+                    f"{self.cfg.recording_segment_s:g}",
                 ]
                 + zargs_for("viewer")
             )
@@ -345,20 +363,36 @@ class Supervisor:
 
     # --- processes ------------------------------------------------------------------------
     def _spawn(self, child: Child) -> None:
-        child.log_file = open(child.log_path, "a")  # noqa: SIM115 - closed in stop()
+        if child.log is None:
+            child.log = RotatingLog(
+                child.log_path, int(self.cfg.log_max_mb * 1e6), self.cfg.log_keep
+            )
+        self._drain_log(child, 1.0)  # a crashed child's last lines are in before the new one's
+        out, child.log_thread = pipe_into(child.log)
         env = dict(os.environ)
         env.setdefault("MUJOCO_GL", "egl")
         env["PYTHONPATH"] = str(REPO_ROOT) + os.pathsep + env.get("PYTHONPATH", "")
         env["PYTHONUNBUFFERED"] = "1"
-        child.proc = subprocess.Popen(
-            child.argv,
-            stdout=child.log_file,
-            stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL,
-            cwd=REPO_ROOT,
-            env=env,
-            start_new_session=True,
-        )
+        try:
+            child.proc = subprocess.Popen(
+                child.argv,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                cwd=REPO_ROOT,
+                env=env,
+                start_new_session=True,
+            )
+        finally:
+            os.close(out)  # the child has its copy: the pipe ends when the child's is closed
+
+    @staticmethod
+    def _drain_log(child: Child, timeout_s: float) -> None:
+        """Wait (up to ``timeout_s``) for the copy of a child's output to reach its log: the
+        pipe ends when the child and everything it started have closed it."""
+        if child.log_thread is not None:
+            child.log_thread.join(timeout_s)
+            child.log_thread = None
 
     def _signal(self, child: Child, sig: int) -> None:
         if child.proc is not None and child.proc.poll() is None:
@@ -445,8 +479,6 @@ class Supervisor:
                 child.restarting, child.ever_ready = True, False
                 if self.stop_event.wait(delay):
                     return self.cfg.duration_s == 0
-                if child.log_file is not None:
-                    child.log_file.close()
                 self._spawn(child)
                 if live.wait(child.ready_key, self.cfg.ready_timeout_s, child.proc):
                     child.ever_ready = True
@@ -568,8 +600,9 @@ class Supervisor:
                 except subprocess.TimeoutExpired:  # go on: the services after it must stop too
                     self.note(f"{child.name} (pid {child.pid}) still exits after SIGKILL")
             child.stopped = True
-            if child.log_file:
-                child.log_file.close()
+            self._drain_log(child, 2.0)
+            if child.log is not None:
+                child.log.close()
 
 
 def run(cfg: SupervisorConfig) -> int:
@@ -718,6 +751,19 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="reuse ca.pem, router.pem, router.key from DIR (deploy/tls_make_ca.sh); implies --tls",
     )
+    p.add_argument(
+        "--recording-segment-s",
+        type=float,
+        default=d.recording_segment_s,
+        metavar="SIM_S",
+        help="cut the recording every SIM_S sim-seconds (default %(default)g; 0: one file)",
+    )
+    p.add_argument(
+        "--log-max-mb",
+        type=float,
+        default=d.log_max_mb,
+        help="rotate a service's log past this size (default %(default)g MB)",
+    )
 
 
 def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
@@ -742,6 +788,8 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         lose_agents=a.lose_agents,
         tls=a.tls or a.tls_dir is not None,
         tls_dir=a.tls_dir,
+        recording_segment_s=a.recording_segment_s,
+        log_max_mb=a.log_max_mb,
     )
 
 

@@ -283,15 +283,21 @@ def _hazards_from_json(out: _Out, final: list[dict]) -> None:
 
 
 def _from_recording(out: _Out, run_dir: Path, final: list[dict]) -> bool:
-    """Camera frames, console lines and hazard changes from ``recording.rrd``; False when
-    there is no recording."""
+    """Camera frames, console lines and hazard changes from ``recording.rrd`` (and the
+    segments before it, oldest first, on a run long enough to have them); False when there
+    is no recording."""
+    from services.viewer.segments import finished_segments
+
     rrd = run_dir / "recording.rrd"
     if not rrd.is_file():
         return False
     import pyarrow as pa
     import rerun.chunk as rrc
 
-    for ch in rrc.RrdReader(rrd).stream().to_chunks():
+    chunks = (
+        ch for f in [*finished_segments(rrd), rrd] for ch in rrc.RrdReader(f).stream().to_chunks()
+    )
+    for ch in chunks:
         path = ch.entity_path.strip("/")
         parts = path.split("/")
         b = ch.to_record_batch()

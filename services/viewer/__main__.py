@@ -38,6 +38,7 @@ from services.viewer.config import ViewerConfig
 from services.viewer.home import home_geometry
 from services.viewer.recorder import Recorder
 from services.viewer.repair import RepairError, optimize_rrd
+from services.viewer.segments import Segmenter
 from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load
@@ -84,6 +85,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument(
         "--scenario", metavar="FILE", help="scenario whose walls and furniture are drawn"
+    )
+    p.add_argument(
+        "--segment-s",
+        type=float,
+        metavar="SIM_S",
+        help="cut the recording every SIM_S sim-seconds (default 3600; 0: one file)",
     )
     add_zenoh_args(p)
     return p.parse_args(argv)
@@ -251,15 +258,27 @@ def thread_cpu_s() -> dict[str, float]:
 
 
 def _clock_handler(
-    ctx: ServiceContext, recorder: Recorder, pump: ChannelPump
+    ctx: ServiceContext, recorder: Recorder, pump: ChannelPump, segmenter: Segmenter
 ) -> Callable[[str, bytes], None]:
-    """Record the clock; on the final tick say what was recorded (the supervisor and the
-    tests read this line to know the viewer has seen the whole run)."""
+    """Record the clock, cutting the recording where a segment ends; on the final tick say
+    what was recorded (the supervisor and the tests read this line to know the viewer has
+    seen the whole run)."""
 
     first: list[float] = []  # CPU seconds when the first tick came: startup apart
 
     def h(_key: str, payload: bytes) -> None:
         msg = decode(ClockTick, payload)
+        if not msg.final and segmenter.due(msg.t_s):
+            t0 = time.monotonic()
+            done = segmenter.cut(msg.t_s)
+            ctx.console(
+                keys.service_log(NAME),
+                msg.tick,
+                msg.t_s,
+                "INFO",
+                f"viewer: recording segment {done.name} finished at sim {msg.t_s:.0f} s "
+                f"({time.monotonic() - t0:.2f} s to cut); recording on in {segmenter.out_path.name}",
+            )
         recorder.clock(msg)
         if not first:
             first.append(time.process_time())
@@ -328,6 +347,44 @@ def watch_disk(ctx: ServiceContext, cfg: ViewerConfig, recorder: Recorder, pump)
     return False
 
 
+def _segmenter(
+    cfg: ViewerConfig,
+    recorder: Recorder,
+    recording_id: str | None,
+    live_url: str | None,
+    bounds_m: tuple[float, float, float, float] | None,
+) -> Segmenter:
+    """The recording's segmenter: each new segment is a new stream with the same recording
+    id on the same file (and, with ``--live``, a new live server on the same port: a viewer
+    reconnects to the same URL; a late one gets the current segment)."""
+    state = {"live_url": live_url}
+
+    def open_next() -> None:
+        url = state["live_url"]
+        port = live.port_of(url) if url else cfg.live_port
+        seg_cfg = replace(
+            cfg, recording_id=recording_id or "", live=url is not None, live_port=port
+        )
+        rec, new_url = open_recording(seg_cfg, recorder.blueprint_robots, bounds_m)
+        if url is not None and new_url is None:
+            live.url_file(cfg.out_path).unlink(missing_ok=True)
+        state["live_url"] = new_url
+        recorder.restart_on(rec)
+
+    return Segmenter(
+        cfg.out_path,
+        cfg.segment_sim_s,
+        cfg.segment_keep,
+        cfg.segment_keep_mb,
+        close_current=recorder.end_stream,
+        open_next=open_next,
+        # in the background, unhurried: ten times what the stop allows for the same size
+        compact_timeout_s=lambda p: (
+            10.0 * (cfg.optimize_timeout_s + cfg.optimize_timeout_s_per_mb * p.stat().st_size / 1e6)
+        ),
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     setup_logging(args.log_level)
@@ -339,6 +396,7 @@ def main(argv: list[str] | None = None) -> int:
             live=args.live or cfg.live,
             live_port=cfg.live_port if args.live_port is None else args.live_port,
             scenario_path=args.scenario or cfg.scenario_path,
+            segment_sim_s=cfg.segment_sim_s if args.segment_s is None else args.segment_s,
         )
         zcfg = zenoh_config_from_args(args)
         scenario = load_scenario(cfg.scenario_path or DEFAULT_SCENARIO)
@@ -346,10 +404,10 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ScenarioError, DecodeError, ValueError) as exc:
         print(f"viewer: {exc}", file=sys.stderr)
         return 2
-    rec, live_url = open_recording(
-        cfg, [r.id for r in scenario.robots], home_geometry(scenario).bounds()
-    )
+    bounds = home_geometry(scenario).bounds()
+    rec, live_url = open_recording(cfg, [r.id for r in scenario.robots], bounds)
     recorder = Recorder(rec, cfg, scenario)
+    segmenter = _segmenter(cfg, recorder, rec.get_recording_id(), live_url, bounds)
     ctx = ServiceContext(NAME, zcfg)
     disk_full = False
     try:
@@ -367,7 +425,7 @@ def main(argv: list[str] | None = None) -> int:
                     duty_s,
                 )
             table = handlers(recorder)
-            table[keys.clock()] = _clock_handler(ctx, recorder, pump)
+            table[keys.clock()] = _clock_handler(ctx, recorder, pump, segmenter)
             # Sweep order: sensors first (a camera frame before the agent's boxes for it, which
             # follow it on the wire), the clock last (a final tick after what came before it).
             order = [keys.sensors_all()] + [
@@ -397,6 +455,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
             disk_full = watch_disk(ctx, cfg, recorder, pump)
     finally:
+        segmenter.stop()  # a segment's compaction under way: the supervisor finishes it
         recorder.close()  # also when the router never answered: the file is still finished
         if live_url is not None:  # the server is gone with the stream: no stale URL
             live.url_file(cfg.out_path).unlink(missing_ok=True)

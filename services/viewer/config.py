@@ -111,6 +111,14 @@ class ViewerConfig:
     min_free_mb: float = 200.0
     # How often the free space is looked at (s).
     disk_check_s: float = 2.0
+    # The recording is cut into segments of this many sim-seconds (one hour: a 10-minute run
+    # is one file): the newest is ``out_path``, finished ones ``<stem>.seg-NNNN.rrd``, each
+    # valid on its own, all one recording id (services/viewer/segments.py). 0: one file.
+    segment_sim_s: float = 3600.0
+    # Finished segments kept, oldest deleted first (24: a day of hourly segments); 0: all.
+    segment_keep: int = 24
+    # ... and at most this many MB of them together (a two-robot hour is ~350 MB); 0: any.
+    segment_keep_mb: float = 10000.0
 
     @property
     def rows_per_send(self) -> int:
@@ -123,6 +131,13 @@ class ViewerConfig:
         check(1 <= self.jpeg_quality <= 100, "jpeg_quality", "must be within [1, 100]")
         check(self.min_free_mb >= 0, "min_free_mb", "must be >= 0")
         check(self.disk_check_s > 0, "disk_check_s", "must be > 0")
+        check(
+            self.segment_sim_s == 0 or self.segment_sim_s >= 10,
+            "segment_sim_s",
+            "must be 0 (one file) or >= 10",
+        )
+        check(self.segment_keep >= 0, "segment_keep", "must be >= 0 (0: keep all)")
+        check(self.segment_keep_mb >= 0, "segment_keep_mb", "must be >= 0 (0: any size)")
         check(self.camera_every_n >= 1, "camera_every_n", "must be >= 1")
         check(self.edges_every_n >= 0, "edges_every_n", "must be >= 0")
         check(self.pose_every_n >= 1, "pose_every_n", "must be >= 1")

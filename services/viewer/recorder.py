@@ -347,6 +347,7 @@ class Recorder:
         self.counts: dict[str, int] = {}
         self._blueprint_robots = sorted(r.id for r in scenario.robots) if scenario else []
         self._bounds = home_geometry(scenario).bounds() if scenario else None
+        self._scenario = scenario
         if scenario is not None:
             self.log_home(scenario)
 
@@ -383,6 +384,12 @@ class Recorder:
     def _at(self, tick: int, t_s: float) -> None:
         self.rec.set_time("tick", sequence=int(tick))
         self.rec.set_time("sim_time", duration=float(t_s))
+
+    @property
+    def blueprint_robots(self) -> list[str]:
+        """The robots the blueprint shows (the scenario's and any other seen since)."""
+        with self._lock:
+            return list(self._blueprint_robots)
 
     @property
     def robot_ids(self) -> list[str]:
@@ -565,19 +572,22 @@ class Recorder:
             else:
                 self._hazards[msg.hazard_id] = msg
             hs = sorted(self._hazards.values(), key=lambda h: h.hazard_id)
-            # The registry has no tick of its own: place the batch at its sim time only.
-            self.rec.reset_time()
-            self.rec.set_time("sim_time", duration=msg.last_seen_t_s)
-            self.rec.log(
-                ent.HAZARDS,
-                rr.Points2D(
-                    [(h.x_m, h.y_m) for h in hs],
-                    radii=[0.12 if h.state == "confirmed" else 0.08 for h in hs],
-                    colors=[HAZARD_COLOURS[h.hazard_type] for h in hs],
-                    labels=[f"{h.hazard_type} ({h.state})" for h in hs],
-                ),
-            )
+            self._log_hazards(hs, msg.last_seen_t_s)
         self._count("hazard")
+
+    def _log_hazards(self, hs: list[Hazard], t_s: float) -> None:
+        # The registry has no tick of its own: place the batch at its sim time only.
+        self.rec.reset_time()
+        self.rec.set_time("sim_time", duration=t_s)
+        self.rec.log(
+            ent.HAZARDS,
+            rr.Points2D(
+                [(h.x_m, h.y_m) for h in hs],
+                radii=[0.12 if h.state == "confirmed" else 0.08 for h in hs],
+                colors=[HAZARD_COLOURS[h.hazard_type] for h in hs],
+                labels=[f"{h.hazard_type} ({h.state})" for h in hs],
+            ),
+        )
 
     def log_line(self, entity: str, msg: LogLine) -> None:
         self._at(msg.tick, msg.t_s)
@@ -852,6 +862,33 @@ class Recorder:
                 if len(r.sonar):
                     self._send_series(r.sonar, lambda side, rid=rid: ent.sonar(rid, side))
                     r.sonar = _Series()
+
+    def end_stream(self) -> None:
+        """End the current segment: buffers sent, the stream flushed and disconnected (its
+        file is complete); :meth:`restart_on` gives the recorder its next stream."""
+        self.flush_buffers()
+        self.rec.flush(timeout_sec=self.cfg.flush_timeout_s)
+        self.rec.disconnect()
+
+    def restart_on(self, rec: rr.RecordingStream) -> None:
+        """Go on recording on ``rec`` (a new segment's stream), which gets what makes it
+        valid on its own: the home, each robot's styles, the hazards as they stand; the next
+        feature map, grid and pose of each robot are drawn in full."""
+        with self._lock:
+            self.rec = rec
+            robots = dict(self._robots)
+            hazards = sorted(self._hazards.values(), key=lambda h: h.hazard_id)
+        if self._scenario is not None:
+            self.log_home(self._scenario)
+        for rid, r in robots.items():
+            self._log_robot_static(rid, r)
+            with r.lock:
+                if r.boxes is not None:
+                    rec.log(r.boxes.entity, rr.Boxes2D.from_fields(radii=1.0), static=True)
+                r.map_logged_t_s = r.map_full_t_s = r.grid_logged_t_s = -math.inf
+                r.map_drawn = {}
+        if hazards:
+            self._log_hazards(hazards, max(h.last_seen_t_s for h in hazards))
 
     def close(self) -> None:
         """Flush buffers and the stream, then disconnect so the file gets its footer."""

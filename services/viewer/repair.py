@@ -9,14 +9,20 @@ headers) into few large ones: smaller, and faster to open (docs/experiments-view
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 
 class RepairError(RuntimeError):
     """The recording could not be repaired (nothing readable, or the CLI failed)."""
+
+
+_running: set[subprocess.Popen] = set()  # compactions under way (kill_running ends them)
+_running_lock = threading.Lock()
 
 
 def _optimize(src: Path, dst: Path, timeout_s: float, continue_on_error: bool):
@@ -25,15 +31,37 @@ def _optimize(src: Path, dst: Path, timeout_s: float, continue_on_error: bool):
         cmd.insert(5, "--continue-on-error")
     # No usage data leaves a supervisor's machine.
     env = {**os.environ, "RERUN_ANALYTICS": "0"}
-    return subprocess.run(
+    proc = subprocess.Popen(
         cmd,
-        capture_output=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
         text=True,
-        timeout=timeout_s,
         env=env,
         stdin=subprocess.DEVNULL,
-        check=False,
     )
+    with _running_lock:
+        _running.add(proc)
+    try:
+        out, err = proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        raise
+    finally:
+        with _running_lock:
+            _running.discard(proc)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def kill_running() -> int:
+    """Kill every compaction this process has under way (its output file is dropped, the
+    input left as it was). Returns how many were killed."""
+    with _running_lock:
+        procs = list(_running)
+    for p in procs:
+        with contextlib.suppress(ProcessLookupError):
+            p.kill()
+    return len(procs)
 
 
 def _rewrite(src: Path, what: str, suffix: str, timeout_s: float, continue_on_error: bool) -> Path:

@@ -34,7 +34,7 @@ WALL_LIMIT_S = 900  # the machine is shared: sim time may run far slower than wa
 class SupervisedRun:
     """``python -m deploy.supervisor`` in its own process group, and its status.json."""
 
-    def __init__(self, out: Path, *extra: str):
+    def __init__(self, out: Path, *extra: str, viewer: bool = False):
         self.out = out
         self.port = free_port()
         cmd = [
@@ -50,7 +50,7 @@ class SupervisedRun:
             "--router-endpoint",
             f"tcp/127.0.0.1:{self.port}",
             "--no-progress",
-            "--no-viewer",
+            *([] if viewer else ["--no-viewer"]),
             *extra,
         ]
         self.log = open(out.parent / f"{out.name}.out", "w")  # noqa: SIM115 - closed in finish
@@ -125,8 +125,8 @@ class SupervisedRun:
 def run_factory(tmp_path):
     runs: list[SupervisedRun] = []
 
-    def make(*extra: str) -> SupervisedRun:
-        r = SupervisedRun(tmp_path / f"run{len(runs)}", *extra)
+    def make(*extra: str, viewer: bool = False) -> SupervisedRun:
+        r = SupervisedRun(tmp_path / f"run{len(runs)}", *extra, viewer=viewer)
         runs.append(r)
         return r
 

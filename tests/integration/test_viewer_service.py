@@ -481,3 +481,46 @@ def test_recording_stops_whole_when_its_disk_fills_and_the_viewer_goes_on(router
     # The file is readable and holds what came before the stop (the home), nothing after.
     assert rows.get(f"/{ent.HOME}/walls") == 1
     assert rows.get(f"/{ent.camera('nao1')}", 0) == 0
+
+
+def test_viewer_cuts_its_recording_into_whole_segments(router, client, tmp_path):
+    """``--segment-s 10`` over 24 sim-seconds: two finished segments and the current file,
+    each passing ``rerun rrd verify`` with the home in it, one recording id, every pose drawn."""
+    out = tmp_path / "recording.rrd"
+    v = Viewer(client, router, out, ("--segment-s", "10"))
+    xs = [round(0.1 * k, 3) for k in range(49)]
+    try:
+        assert v.ready.wait(30), "viewer never announced its liveliness"
+        pub = client.declare_publisher(
+            keys.pose("nao1"), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        clock = client.declare_publisher(
+            keys.clock(), congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        for k, x in enumerate(xs):
+            t = 0.5 * k
+            pub.put(PoseEstimate("nao1", k, t, x, 1.0, 0.0, COV3).encode())
+            clock.put(ClockTick(k, t, 0.5, robots=["nao1"]).encode())
+        clock.put(ClockTick(len(xs), 0.5 * len(xs), 0.5, robots=["nao1"], final=True).encode())
+        assert v.done.wait(30), "viewer never saw the final tick"
+        v.signal(signal.SIGTERM)
+        rc, output = v.wait_exit(60)
+    finally:
+        v.cleanup()
+    assert rc == 0, output
+    files = [tmp_path / f"recording.seg-{i:04d}.rrd" for i in (0, 1)] + [out]
+    ids, drawn = set(), set()
+    for f in files:
+        verify = subprocess.run(
+            [sys.executable, "-m", "rerun", "rrd", "verify", str(f)],
+            capture_output=True,
+            text=True,
+            env={**os.environ, "RERUN_ANALYTICS": "0"},
+        )
+        assert verify.returncode == 0, (f.name, verify.stderr)
+        assert _rows(f)[f"/{ent.HOME}/walls"] == 1, f.name
+        ids |= {r.recording_id for r in rrc.RrdReader(f).recordings()}
+        for row in _column(f, f"/{ent.est_path('nao1')}", "LineStrips2D:strips"):
+            drawn |= {round(p[0], 3) for strip in row for p in strip}
+    assert len(ids) == 1
+    assert drawn == set(xs)
