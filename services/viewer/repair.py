@@ -18,7 +18,12 @@ from pathlib import Path
 
 
 class RepairError(RuntimeError):
-    """The recording could not be repaired (nothing readable, or the CLI failed)."""
+    """The recording could not be repaired (nothing readable, or the CLI failed);
+    ``killed``: the CLI was ended by a signal (a stop), not by what it read."""
+
+    def __init__(self, message: str, killed: bool = False):
+        super().__init__(message)
+        self.killed = killed
 
 
 _running: set[subprocess.Popen] = set()  # compactions under way (kill_running ends them)
@@ -77,7 +82,8 @@ def _rewrite(src: Path, what: str, suffix: str, timeout_s: float, continue_on_er
     if res.returncode != 0 or not tmp.is_file() or tmp.stat().st_size == 0:
         tmp.unlink(missing_ok=True)
         raise RepairError(
-            f"{src}: rerun rrd optimize failed ({res.returncode}): {res.stderr.strip()[-500:]}"
+            f"{src}: rerun rrd optimize failed ({res.returncode}): {res.stderr.strip()[-500:]}",
+            killed=res.returncode < 0,
         )
     return tmp
 

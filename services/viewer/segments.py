@@ -114,7 +114,9 @@ class Segmenter:
         try:
             finish_segment(done, self._timeout_of(done), self._stopping)
         except RepairError as exc:
-            if not self._stopping.is_set():
+            if exc.killed or self._stopping.is_set():
+                log.info("viewer: segment %s left for the supervisor to compact", done.name)
+            else:
                 log.error("viewer: segment %s kept as written: %s", done.name, exc)
 
     def join(self, timeout_s: float) -> None:
@@ -138,8 +140,8 @@ def finish_segment(path: Path, timeout_s: float, stopping: threading.Event | Non
     try:
         optimize_rrd(path, timeout_s)
     except RepairError as exc:
-        if stopping is not None and stopping.is_set():
-            raise
+        if exc.killed or (stopping is not None and stopping.is_set()):
+            raise  # stopped, not broken: finished after the run (finish_segments)
         log.warning("viewer: segment %s not compacted (%s); repairing it", path.name, exc)
         repair_rrd(path, timeout_s)
         path.with_name(path.name + ".damaged").unlink(missing_ok=True)

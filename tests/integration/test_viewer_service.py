@@ -26,6 +26,7 @@ from services.viewer import entities as ent
 from services.viewer import live, repair_rrd
 from services.viewer.__main__ import ZENOH_THREADS
 from services.viewer.config import ViewerConfig
+from services.viewer.segments import finish_segments
 from shared import keys
 from shared.messages import (
     Alert,
@@ -508,6 +509,8 @@ def test_viewer_cuts_its_recording_into_whole_segments(router, client, tmp_path)
     finally:
         v.cleanup()
     assert rc == 0, output
+    # a compaction the stop ended is finished after the run, as the supervisor does
+    assert finish_segments(out, 1.0) == []
     files = [tmp_path / f"recording.seg-{i:04d}.rrd" for i in (0, 1)] + [out]
     ids, drawn = set(), set()
     for f in files:
