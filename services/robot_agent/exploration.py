@@ -56,6 +56,15 @@ class ExplorerConfig:
     robot_radius_m: float = 0.16
     # Wanted clearance from mapped obstacles; cells below it cost much more.
     clearance_m: float = 0.32
+    # Hard clearance: cells nearer than this to a mapped obstacle are impassable, so that
+    # the planner keeps out of gaps narrower than about twice the sonar guard (0.32 m while
+    # driven): in such a gap the sides read at the guard distance, every way out trips it,
+    # and no heading reads the turn's clear distance (the seed-32 kitchen wedge). A robot
+    # already inside one leaves by the cheapest way out (``escape_radius_m``).
+    hard_clearance_m: float = 0.30
+    # A robot standing on cells below the hard clearance may cross those it stands in,
+    # this far from it (its way out), never a goal.
+    escape_radius_m: float = 1.5
     # Paths prefer this much room (a soft cost below it).
     comfort_m: float = 0.6
     # Margin around tracked floor objects the sonar cannot see (plates, bottles, toys).
@@ -137,6 +146,12 @@ class ExplorerConfig:
         check(0.0 < self.speed_mps <= 0.2, "speed_mps", "must be in (0, 0.2] m/s (NAO walk)")
         check(0.0 < self.turn_rate_radps <= 1.0, "turn_rate_radps", "must be in (0, 1] rad/s")
         check(self.clearance_m >= self.robot_radius_m, "clearance_m", "must be >= robot_radius_m")
+        check(
+            self.robot_radius_m <= self.hard_clearance_m <= self.clearance_m,
+            "hard_clearance_m",
+            "must be within [robot_radius_m, clearance_m]",
+        )
+        check(self.escape_radius_m > 0, "escape_radius_m", "must be > 0")
         check(self.replan_s > 0, "replan_s", "must be > 0")
         check(self.frontier_min_cells >= 1, "frontier_min_cells", "must be >= 1")
         check(self.relaxed_contact_pad_m >= 0, "relaxed_contact_pad_m", "must be >= 0")
@@ -166,6 +181,7 @@ class PlanGrid:
     cost: np.ndarray  # step cost multiplier, inf = blocked
     clearance_m: np.ndarray
     keepout: np.ndarray | None = None  # cells inside a keep-out disc (never a goal)
+    pocket: np.ndarray | None = None  # narrow cells passable only as the way out (no goal)
 
     def cell(self, x: float, y: float) -> tuple[int, int]:
         h, w = self.occ.shape
@@ -188,12 +204,15 @@ def pool_grid(
     discs: Sequence[tuple[float, float, float]] = (),
     soft_discs: Sequence[tuple[float, float, float]] = (),
     weak: tuple[np.ndarray, float] | None = None,
+    escape_from: tuple[float, float] | None = None,
 ) -> PlanGrid:
     """Pool the occupancy grid's cells inside ``room_bounds`` into planning cells.
 
     ``discs``: (x, y, radius) keep-out zones (hazards, tracked objects). ``soft_discs``: the
     zones the robot is already inside: passable at a cost rising towards their centre (the
-    way out is the cheapest path), but never a goal."""
+    way out is the cheapest path), but never a goal. ``escape_from``: the robot's position;
+    cells below the hard clearance are impassable except the narrow pocket it stands in
+    (see :func:`narrow_pocket`)."""
     f = max(1, int(round(plan_res / res)))
     x0, y0, x1, y1 = room_bounds
     ix0 = max(int(math.floor((x0 - origin[0]) / res)), 0)
@@ -232,6 +251,19 @@ def pool_grid(
     cost = np.where(unknown, cost * 1.3, cost)
     cost = np.where(soft, cost * cfg.weak_cost, cost)
     cost = np.where(clear < cfg.robot_radius_m + 0.02, np.inf, cost)
+    narrow = np.isfinite(cost) & (clear < cfg.hard_clearance_m)
+    pocket = np.zeros(occ.shape, bool)
+    if escape_from is not None and narrow.any():
+        ex, ey = escape_from
+        near = np.hypot(xx - ex, yy - ey) <= cfg.escape_radius_m
+        h, w = occ.shape
+        cell = (
+            min(max(int((ey - org[1]) / pres), 0), h - 1),
+            min(max(int((ex - org[0]) / pres), 0), w - 1),
+        )
+        if narrow[cell] or not np.isfinite(cost[cell]):
+            pocket = narrow_pocket(narrow & near, cell)
+    cost = np.where(narrow & ~pocket, np.inf, cost)
     keepout = np.zeros(occ.shape, bool)
     for hx, hy, r in discs:
         inside = np.hypot(xx - hx, yy - hy) < r
@@ -245,7 +277,18 @@ def pool_grid(
         # A cell blocked only by clearance stays passable inside the zone: the way out of it
         # may lead past a wall the robot is already near.
         cost = np.where(inside & np.isfinite(cost), cost * escape, cost)
-    return PlanGrid(org, pres, occ, free, unknown, cost.astype(float), clear, keepout)
+    return PlanGrid(org, pres, occ, free, unknown, cost.astype(float), clear, keepout, pocket)
+
+
+def narrow_pocket(narrow: np.ndarray, cell: tuple[int, int]) -> np.ndarray:
+    """The 8-connected region of ``narrow`` cells the robot at ``cell`` stands in (or
+    touches: the caller asks only when its own cell is narrow or blocked outright): its way
+    out of a gap."""
+    labels, _ = ndimage.label(narrow, structure=np.ones((3, 3), bool))
+    iy, ix = cell
+    around = labels[max(iy - 1, 0) : iy + 2, max(ix - 1, 0) : ix + 2]
+    ids = np.unique(around[around > 0]) if not labels[iy, ix] else [labels[iy, ix]]
+    return np.isin(labels, ids) if len(ids) else np.zeros(narrow.shape, bool)
 
 
 _NEIGH = [
@@ -498,6 +541,7 @@ class Explorer:
         self.inspected: list[str] = []
         self._views: dict[str, list[float]] = {}  # bearings (from the piece) of its views
         self.relaxed_plans = 0  # plans made on the relaxed grid (a room out of reach)
+        self.escape_plans = 0  # plans made standing in a gap below the hard clearance
         self._stops: list[tuple[float, float, float]] = []  # recent obstacle stops (t, x, y)
         self.stuck_spots: list[tuple[float, float, float]] = []  # (x, y, until t_s)
         self.stuck_found = 0
@@ -547,12 +591,13 @@ class Explorer:
         )
         self.abandon_goal()
 
-    def _pool(self, t_s: float, args: tuple, hard, inside, weak=None) -> PlanGrid:
-        """The planning grid, with the live stuck spots' cells costing more."""
+    def _pool(self, t_s: float, args: tuple, hard, inside, weak=None, xy=None) -> PlanGrid:
+        """The planning grid (the robot at ``xy`` may leave the narrow pocket it stands
+        in), with the live stuck spots' cells costing more."""
         cfg = self.cfg
         logodds, origin, res, known, bounds = args
         pg = pool_grid(
-            logodds, origin, res, known, bounds, cfg.plan_resolution_m, cfg, hard, inside, weak
+            logodds, origin, res, known, bounds, cfg.plan_resolution_m, cfg, hard, inside, weak, xy
         )
         spots = [p for p in self.stuck_spots if p[2] > t_s]
         if spots:
@@ -668,7 +713,8 @@ class Explorer:
         inside = [d for d in discs if math.dist(pose[:2], d[:2]) < d[2]]
         hard = [d for d in discs if math.dist(pose[:2], d[:2]) >= d[2]]
         args = (grid.logodds, grid.origin, grid.res, grid.cfg.known_logodds, self.room_bounds)
-        pg = self._pool(t_s, args, hard, inside)
+        xy = (float(pose[0]), float(pose[1]))
+        pg = self._pool(t_s, args, hard, inside, xy=xy)
         start = pg.cell(pose[0], pose[1])
         dist, parent = wavefront(pg.cost, start)
         if self.rooms and not yielding:
@@ -684,10 +730,14 @@ class Explorer:
                     rd = list(relaxed_discs)
                     inside = [d for d in rd if math.dist(pose[:2], d[:2]) < d[2]]
                     hard = [d for d in rd if math.dist(pose[:2], d[:2]) >= d[2]]
-                pg = self._pool(t_s, args, hard, inside, weak)
+                pg = self._pool(t_s, args, hard, inside, weak, xy)
                 dist, parent = wavefront(pg.cost, start)
                 self.relaxed_plans += 1
+        # The narrow pocket the robot stands in is its way out, never a goal.
         reachable = np.isfinite(dist)
+        if pg.pocket is not None and pg.pocket.any():
+            reachable &= ~pg.pocket
+            self.escape_plans += 1
         if yielding:
             self._plan_yield(t_s, pose, pg, dist, parent, inside)
             return

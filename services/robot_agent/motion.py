@@ -51,6 +51,14 @@ class MotionConfig:
     # Obstacle / clear distances while a planner drives (its paths keep their own clearance).
     guarded_obstacle_distance_m: float = 0.32
     guarded_clear_distance_m: float = 0.5
+    # Narrow escape, while driven: a turn that has not found the clear distance within
+    # ``narrow_after_s`` follows the planner's turn and ends once the planner would walk on
+    # (its path ahead) and both cones read at least the guarded obstacle distance plus
+    # ``narrow_resume_m``. Between two walls ~0.3 m to the sides no heading reads 0.5 m (a
+    # 55 deg ray meets a side wall at ~0.38 m), so the turn alone never ended. The stop
+    # threshold itself is unchanged: the cones still stop the walk at the guard distance.
+    narrow_after_s: float = 3.0
+    narrow_resume_m: float = 0.04
     # Upper limits of a planner's drive (NAO: walk <= 0.2 m/s, turn <= 1 rad/s).
     max_drive_speed_mps: float = 0.2
     max_drive_turn_radps: float = 1.0
@@ -69,6 +77,8 @@ class MotionConfig:
             "guarded_clear_distance_m",
             "must be >= guarded_obstacle_distance_m",
         )
+        check(self.narrow_after_s > 0, "narrow_after_s", "must be > 0")
+        check(self.narrow_resume_m >= 0, "narrow_resume_m", "must be >= 0")
 
 
 class Mode(Enum):
@@ -132,9 +142,11 @@ class MotionController:
         self.step_count = 0
         self.turn_after_obstacle = False
         self._mode_t0 = 0.0
+        self._turn_t0 = 0.0  # start of the current turn (``_mode_t0`` restarts on a flip)
         self._turn_sign = 1.0
         self.events: list[str] = []  # console lines produced by the last step
         self.obstacle_stops = 0
+        self.narrow_resumes = 0  # turns ended by the narrow escape
 
     def object_ranges(self, pose, objects, driven: bool) -> tuple[float | None, float | None]:
         """:func:`corridor_ranges` at this controller's obstacle distance (the guarded one
@@ -179,10 +191,20 @@ class MotionController:
             if elapsed < cfg.stop_duration_s:
                 return Command("Stop", 0.0, 0.0, 0.0, pitch)
             self._enter(Mode.TURN, t_s)
+            self._turn_t0 = t_s
             elapsed = 0.0
         if self.mode is Mode.TURN:
-            if nearest >= clear_m and elapsed > 0.2:
+            narrow = drive is not None and t_s - self._turn_t0 >= cfg.narrow_after_s
+            if narrow and drive is not None and drive[0] <= 0.0 and drive[1] != 0.0:
+                self._turn_sign = 1.0 if drive[1] > 0 else -1.0  # towards the planned path
+                self._mode_t0 = t_s  # following the planner: no flip after max_turn_s
+            resume = narrow and drive is not None and drive[0] > 0.0
+            resume = resume and nearest >= obstacle_m + cfg.narrow_resume_m
+            if (nearest >= clear_m or resume) and elapsed > 0.2:
                 # Resume Forwards and clear the flag (Algorithm 3, lines 6-8).
+                if nearest < clear_m:
+                    self.narrow_resumes += 1
+                    self.events.append("Narrow passage - walking on along the planned path")
                 self.turn_after_obstacle = False
                 self._enter(Mode.FORWARD, t_s)
                 return Command("Forwards", cfg.forward_speed_mps, 0.0, 0.0, pitch)
