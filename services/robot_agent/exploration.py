@@ -62,6 +62,10 @@ class ExplorerConfig:
     # and no heading reads the turn's clear distance (the seed-32 kitchen wedge). A robot
     # already inside one leaves by the cheapest way out (``escape_radius_m``).
     hard_clearance_m: float = 0.30
+    # A cell below the hard clearance is in a gap (impassable) only if no cell with it is
+    # within (hard clearance - its clearance) + this many planning cells: beside a single
+    # wall a step off the wall is that near.
+    gap_tolerance_cells: float = 1.5
     # A robot standing on cells below the hard clearance may cross those it stands in,
     # this far from it (its way out), never a goal.
     escape_radius_m: float = 1.5
@@ -152,6 +156,7 @@ class ExplorerConfig:
             "must be within [robot_radius_m, clearance_m]",
         )
         check(self.escape_radius_m > 0, "escape_radius_m", "must be > 0")
+        check(self.gap_tolerance_cells >= 0, "gap_tolerance_cells", "must be >= 0")
         check(self.replan_s > 0, "replan_s", "must be > 0")
         check(self.frontier_min_cells >= 1, "frontier_min_cells", "must be >= 1")
         check(self.relaxed_contact_pad_m >= 0, "relaxed_contact_pad_m", "must be >= 0")
@@ -251,7 +256,13 @@ def pool_grid(
     cost = np.where(unknown, cost * 1.3, cost)
     cost = np.where(soft, cost * cfg.weak_cost, cost)
     cost = np.where(clear < cfg.robot_radius_m + 0.02, np.inf, cost)
-    narrow = np.isfinite(cost) & (clear < cfg.hard_clearance_m)
+    # A gap, not the side of one wall: below the hard clearance and farther from a cell with
+    # it than stepping straight off the wall would be (near one wall the sonar guard may
+    # stop the walk, but turning away clears; only between two it never does).
+    wide = clear >= cfg.hard_clearance_m
+    to_wide = ndimage.distance_transform_edt(~wide) * pres if wide.any() else np.inf
+    off_wall = cfg.hard_clearance_m - clear + cfg.gap_tolerance_cells * pres
+    narrow = np.isfinite(cost) & ~wide & (to_wide > off_wall)
     pocket = np.zeros(occ.shape, bool)
     if escape_from is not None and narrow.any():
         ex, ey = escape_from

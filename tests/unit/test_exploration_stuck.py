@@ -13,10 +13,9 @@ from tests.support.three_rooms import home as _home
 # Room A (west) and room B (east), a 1 m door at x = 4, y in [1, 2]; room C north of A with
 # a door at y = 3, x in [1.5, 2.5].
 DOOR_AB = (4.0, 1.5)
-# An object in the door's south half: a 0.41 m disc leaves no cell of the door passable,
-# its contact disc (0.38 m + 0.01) leaves the row 0.40 m from it (y = 1.6, the last row
-# with the hard clearance from the north jamb).
-BOOK = (4.0, 1.2)
+# An object near the door's south jamb: a 0.41 m disc leaves no cell of the door passable,
+# its contact disc (0.38 m + 0.01) leaves the northmost row (0.40 m from it).
+BOOK = (4.0, 1.3)
 
 
 def _explorer() -> Explorer:
