@@ -40,6 +40,10 @@ class AgentConfig:
     # 5 the sim goes first. The viewer's group is at 15, below it. Measurements:
     # docs/experiments-robot_agent.md.
     session_nice: int = 5
+    # The placement check's furniture evidence (the floor boundary's obstacle points) is fed
+    # to the validator once every this many camera frames, the frames' points together: the
+    # same points in the same order, one call (walls, pieces, a judgement) instead of N.
+    furniture_batch_frames: int = 2
     motion: MotionConfig = field(default_factory=MotionConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
@@ -64,3 +68,4 @@ class AgentConfig:
         check(self.datalog_period_s > 0, "datalog_period_s", "must be > 0")
         check(self.fire_margin_m >= 0, "fire_margin_m", "must be >= 0")
         check(0 <= self.session_nice <= 19, "session_nice", "must be within [0, 19]")
+        check(self.furniture_batch_frames >= 1, "furniture_batch_frames", "must be >= 1")

@@ -184,6 +184,7 @@ class AgentCore:
                 cfg.perception.track_republish_s,
                 teammates=self.teammates,
                 floor=self.detector.floor,
+                batch_frames=cfg.furniture_batch_frames,
             ),
         )
         self.last_edges: np.ndarray | None = None

@@ -12,8 +12,12 @@ part of the result: each stage may learn what a later one uses):
    feature update.
 5. :class:`FloorStage`: Laplacian edges, the floor boundary (which learns the floor's
    colours) and the occupancy grid's camera rays.
-6. :class:`ObstacleStage`: unplanned low obstacles (uses the floor colours just learnt).
-7. :class:`PlacementStage`: misplaced objects and misaligned furniture against the plan.
+6. :class:`ObstacleStage`: unplanned low obstacles (uses the floor colours just learnt), on
+   every ``ObstacleConfig.every_frames``-th frame.
+7. :class:`PlacementStage`: misplaced objects and misaligned furniture against the plan (the
+   furniture evidence of ``AgentConfig.furniture_batch_frames`` frames fed at once).
+
+Per-frame CPU of each stage: benchmarks/frame_budget.py.
 
 Every stage takes a :class:`FrameContext` (the frame, the pose and covariance at its start,
 the head angles and intrinsics) and returns a frozen result with its alerts and its console
@@ -422,11 +426,20 @@ class ObstacleStage:
         teammates: TeammateMask,
     ) -> None:
         self.obstacles = obstacles
+        self.frames = 0  # frames seen (the detector runs on every cfg.every_frames-th)
         self.floor_objects = floor_objects
         self.detector = detector
         self.teammates = teammates
 
     def run(self, ctx: FrameContext, hazards: HazardResult, known: dict[str, Hazard]) -> Console:
+        self.frames += 1
+        if self.frames % self.obstacles.cfg.every_frames:
+            # A skipped frame still teaches the room's floor memory (the warm-up counts views).
+            floor = self.detector.floor
+            self.obstacles.learn_floor(
+                ctx.frame.image, ctx.pose, ctx.head_yaw, ctx.head_pitch, ctx.intr, floor.rows_px
+            )
+            return Console()
         known_xy = [(loc.xy[0], loc.xy[1]) for _, loc in hazards.observations]
         known_xy += [(o.x_m, o.y_m) for o in self.floor_objects.objects() if o.kind != "obstacle"]
         known_xy += [(h.x_m, h.y_m) for h in known.values()]
@@ -510,8 +523,13 @@ class PlacementStage:
         republish_s: float,
         teammates: TeammateMask | None = None,
         floor: FloorColours | None = None,
+        batch_frames: int = 1,
     ) -> None:
         self.robot_id = robot_id
+        # Furniture points are fed to the validator every ``batch_frames`` frames, together.
+        self.batch_frames = batch_frames
+        self._pending: list[np.ndarray] = []
+        self._pending_frames = 0
         self.validator = validator
         self.tracker = tracker
         self.republish_s = republish_s
@@ -576,7 +594,12 @@ class PlacementStage:
                 )
         pts = self.furniture_points(ctx, obstacles_robot)
         if len(pts):
-            events += self.validator.add_obstacle_points(pts)
+            self._pending.append(pts)
+        self._pending_frames += 1
+        if self._pending_frames >= self.batch_frames:
+            if self._pending:
+                events += self.validator.add_obstacle_points(np.vstack(self._pending))
+            self._pending, self._pending_frames = [], 0
         logs: list[Line] = []
         info: list[str] = []
         for ev in events:

@@ -62,6 +62,10 @@ class ObstacleConfig:
     """Thresholds of the unplanned-obstacle detector (see the module docstring)."""
 
     enabled: bool = True  # off: the agent skips the detector
+    # Run the detector on every Nth camera frame (1: every frame). At 10 Hz and N=2 a book
+    # still gets its confirm_frames sightings within confirm_window_s; it halves the
+    # detector's ~0.6-1.2 ms a frame (benchmarks/frame_budget.py).
+    every_frames: int = 2
     open_px: int = 3  # opening kernel on the not-floor mask: drops 1-2 px lines and speckles
     min_area_px: int = 40  # smaller blobs are noise (a 0.2 m book at 2.5 m is ~150 px)
     max_range_m: float = 2.0  # farther contact points are not used (range error grows ~r^2)
@@ -96,6 +100,7 @@ class ObstacleConfig:
 
     def __post_init__(self) -> None:
         check(self.open_px >= 1, "open_px", "must be >= 1")
+        check(self.every_frames >= 1, "every_frames", "must be >= 1")
         check(self.min_area_px >= 1, "min_area_px", "must be >= 1")
         check(self.colour_margin_levels >= 0, "colour_margin_levels", "must be >= 0")
         check(self.pattern_count >= 1, "pattern_count", "must be >= 1")
@@ -587,6 +592,20 @@ class ObstacleDetector:
         self.confirmed_count = 0  # distinct obstacles confirmed so far
         self._reported: list[tuple[float, float]] = []
 
+    def learn_floor(
+        self, rgb: np.ndarray, pose, head_yaw: float, head_pitch: float, intr, band_rows_px: int
+    ) -> int | None | bool:
+        """Step 1's room memory only (what a frame the detector skips still teaches): the
+        band's room (None: no room), or False when the band spans two floors."""
+        p = (float(pose[0]), float(pose[1]), float(pose[2]))
+        ok, room = band_room(
+            self.plan, p, head_yaw, head_pitch, intr, rgb.shape[:2], band_rows_px
+        )
+        if not ok:
+            return False
+        self.rooms.update(rgb, room, p, head_yaw, band_rows_px)
+        return room
+
     def find(
         self,
         rgb: np.ndarray,
@@ -608,11 +627,10 @@ class ObstacleDetector:
         x0, y0, th0 = (float(a) for a in pose)
         p = (x0, y0, th0)
         h, w = rgb.shape[:2]
-        ok, room = band_room(self.plan, p, head_yaw, head_pitch, intr, (h, w), band_rows_px)
-        if not ok:
+        room = self.learn_floor(rgb, p, head_yaw, head_pitch, intr, band_rows_px)
+        if room is False:
             stats.drop("mixed_floor")
             return []
-        self.rooms.update(rgb, room, p, head_yaw, band_rows_px)
         if self.rooms.views(room) < cfg.warmup_views:
             stats.drop("warmup")  # step 6: this room's floor is not known well enough yet
             return []

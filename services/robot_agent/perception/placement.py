@@ -202,16 +202,27 @@ class PlacementValidator:
         )
         best = (f.center_m, f.yaw_deg, plan_in)
         shifts = np.arange(-cfg.search_shift_m, cfg.search_shift_m + 1e-9, cfg.search_shift_step_m)
+        # Every (dx, dy) centre of one yaw at once, in the loop's order (dx outer, dy inner):
+        # the same arithmetic per point as _rect_distance, so the same counts and the same
+        # first best (strictly more inliers) as one call per centre.
+        cx = (f.center_m[0] + shifts)[:, None].repeat(len(shifts), 1).ravel()
+        cy = (f.center_m[1] + shifts)[None, :].repeat(len(shifts), 0).ravel()
+        dxs = pts[None, :, 0] - cx[:, None]  # (centres, points)
+        dys = pts[None, :, 1] - cy[:, None]
+        hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
         for dyaw in np.arange(
             -cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg
         ):
             yaw = math.radians(f.yaw_deg + dyaw)
-            for dx in shifts:
-                for dy in shifts:
-                    c = (f.center_m[0] + dx, f.center_m[1] + dy)
-                    n = int((_rect_distance(pts, c, f.size_m[:2], yaw) <= cfg.outline_tol_m).sum())
-                    if n > best[2]:
-                        best = (c, f.yaw_deg + float(dyaw), n)
+            c, s = math.cos(yaw), math.sin(yaw)
+            qx = np.abs(dxs * c + dys * s) - hx
+            qy = np.abs(-dxs * s + dys * c) - hy
+            outside = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
+            inside = np.minimum(np.maximum(qx, qy), 0.0)
+            counts = (np.abs(outside + inside) <= cfg.outline_tol_m).sum(1)
+            k = int(np.argmax(counts))  # the first of the largest count
+            if counts[k] > best[2]:
+                best = ((float(cx[k]), float(cy[k])), f.yaw_deg + float(dyaw), int(counts[k]))
         return best[0], best[1], best[2], plan_in
 
     def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
