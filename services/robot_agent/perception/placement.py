@@ -53,6 +53,9 @@ class PlacementConfig:
     # with these points a 0.3 m shift is within the noise of floor-texture alignments.
     search_shift_m: float = 0.1
     search_shift_step_m: float = 0.05
+    # Evidence kept per piece (the oldest frames' points go first): memory and the fit's
+    # cost stay bounded on a long patrol; a judgement needs far fewer points.
+    max_points_per_piece: int = 6000
 
     def __post_init__(self) -> None:
         check(self.furniture_min_points >= 3, "furniture_min_points", "must be >= 3")
@@ -60,6 +63,11 @@ class PlacementConfig:
             self.outline_tol_m > 0 and self.search_yaw_step_deg > 0, "outline_tol_m", "must be > 0"
         )
         check(self.search_shift_step_m > 0, "search_shift_step_m", "must be > 0")
+        check(
+            self.max_points_per_piece >= self.furniture_min_points,
+            "max_points_per_piece",
+            "must be >= furniture_min_points",
+        )
         check(0.0 <= self.min_explained_frac <= 1.0, "min_explained_frac", "must be within [0, 1]")
 
 
@@ -96,6 +104,7 @@ class _FurnitureEvidence:
     plan: PlanFurniture
     points: list[np.ndarray] = field(default_factory=list)
     reported: bool = False
+    n: int = 0  # points held (sum of the arrays' lengths)
     judged_n: int = 0  # evidence size at the last fit (refit only when it grew by half)
     against_wall: bool = False  # see PlacementConfig.wall_contact_m
 
@@ -181,6 +190,9 @@ class PlacementValidator:
             mine = pts[(d <= cfg.furniture_margin_m) | inside]
             if len(mine):
                 ev.points.append(mine)
+                ev.n += len(mine)
+                while ev.n > cfg.max_points_per_piece and len(ev.points) > 1:
+                    ev.n -= len(ev.points.pop(0))
             if not ev.reported:
                 e = self._judge(ev)
                 if e is not None:
@@ -227,7 +239,7 @@ class PlacementValidator:
 
     def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
         cfg, f = self.cfg, ev.plan
-        n = sum(len(p) for p in ev.points)
+        n = ev.n
         if ev.against_wall or n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
             return None  # the grid search costs ~tens of ms: run it as evidence grows
         ev.judged_n = n

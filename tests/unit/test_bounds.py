@@ -1,0 +1,96 @@
+"""What an agent keeps does not grow with the length of the run (issue #22, item 2): one test
+per bound, on synthetic data standing for a long patrol (many more frames than any bound)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.robot_agent.mapping import FloorObjects, OccupancyGrid
+from services.robot_agent.perception import FeatureConfig, FeatureMap, HazardTracker
+from services.robot_agent.perception.config import PerceptionConfig
+from services.robot_agent.perception.placement import PlacementConfig, PlacementValidator
+from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from tests.support.synthetic import default_intrinsics
+
+INTR = default_intrinsics()
+
+
+def test_the_feature_map_and_its_arrays_stay_within_max_points():
+    cfg = FeatureConfig(max_points=150)
+    fm = FeatureMap(cfg)
+    rng = np.random.default_rng(0)
+    for k in range(300):  # every frame new texture: 40 new points a frame, 12 000 in all
+        uv = np.column_stack([rng.uniform(0, 320, 40), rng.uniform(150, 240, 40)])
+        desc = rng.integers(0, 256, (40, 32), dtype=np.uint8)
+        pose = (0.04 * k, 0.0, 0.0)  # a 12 m walk
+        fm.update(0.1 * k, uv.astype(np.float32), desc, pose, 0.0, 0.4, INTR)
+        assert len(fm.points) <= cfg.max_points
+    assert len(fm.points) == cfg.max_points
+    # The row arrays grow by doubling up to the cap and then stay (no growth with time).
+    assert len(fm._ids) <= 2 * (cfg.max_points + 40)
+    assert fm._n == len(fm.points)
+
+
+def test_the_occupancy_grid_is_the_plans_size_whatever_it_sees():
+    g = OccupancyGrid.for_plan(load_scenario(DEFAULT_SCENARIO).plan())
+    shape = g.logodds.shape
+    rng = np.random.default_rng(1)
+    for k in range(100):
+        pose = (rng.uniform(0.5, 5.5), rng.uniform(0.5, 4.5), rng.uniform(-math.pi, math.pi))
+        ends = rng.uniform(-4, 4, (40, 2))  # far beyond the walls too
+        g.update_camera(pose, ends[:10], ends, 0.1 * k)
+        g.update_sonar(pose, float(rng.uniform(0.3, 2.5)), None, 0.1 * k)
+    assert g.logodds.shape == g.observed.shape == g.free_since_s.shape == shape
+    assert int(g.observed.max()) <= 65000  # a saturating counter, not a growing one
+
+
+def test_placement_evidence_is_capped_per_piece():
+    plan = load_scenario(DEFAULT_SCENARIO).plan()
+    cfg = PlacementConfig(max_points_per_piece=500)
+    v = PlacementValidator(plan, cfg)
+    free = [f for f in plan.furniture if not v._furniture[f.name].against_wall]
+    f = (free or plan.furniture)[0]
+    rng = np.random.default_rng(2)
+    for _ in range(400):  # 400 frames of 10 boundary points on the piece's planned outline
+        t = rng.uniform(-0.5, 0.5, 10)
+        pts = np.column_stack(
+            [f.center_m[0] + t * f.size_m[0], f.center_m[1] + 0.5 * f.size_m[1] * np.ones(10)]
+        )
+        v.add_obstacle_points(pts)
+    ev = v._furniture[f.name]
+    held = sum(len(p) for p in ev.points)
+    assert held == ev.n and 0 < held <= cfg.max_points_per_piece
+    assert v.fit(f.name) is not None  # still judged on what it holds
+
+
+def test_one_frame_noise_leaves_no_tracks_behind():
+    cfg = PerceptionConfig()
+    tr = HazardTracker(cfg, "nao1")
+    cov = np.diag([0.01, 0.01])
+    for k in range(1000):  # a false detection somewhere new on every frame, 100 s
+        tr.update(0.1 * k, [("bottle", _place(k), cov)])
+    # Only the tentative tracks of the last confirm window are kept.
+    window = cfg.track_confirm_window_s
+    assert len(tr.tracks()) <= window / 0.1 + 2
+    # A real object seen on every frame for as long is one track, not one per frame.
+    for k in range(1000, 1500):
+        tr.update(0.1 * k, [("bottle", np.array([3.0, 3.0]), cov)])
+    assert len([t for t in tr.tracks() if math.dist(t.xy, (3.0, 3.0)) < 0.5]) == 1
+
+
+def test_tentative_floor_objects_are_forgotten():
+    fo = FloorObjects()
+    for k in range(2000):
+        fo.observe(0.1 * k, [("bottle", tuple(_place(k)))])
+    assert len(fo.objects()) <= fo.cfg.tentative_s / 0.1 + 2
+    assert fo.objects(confirmed_only=True) == []
+    for k in range(2000, 4000):
+        fo.observe(0.1 * k, [("bottle", (3.0, 3.0))])
+    assert len(fo.objects(confirmed_only=True)) == 1
+
+
+def _place(k: int) -> np.ndarray:
+    """A new place for every k, 1 m from any other (beyond every merge radius)."""
+    return np.array([10.0 + k % 40, 10.0 + k // 40], float)
