@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -91,7 +92,7 @@ def measure(res: tuple[int, int], robots: int, duration_s: float) -> dict:
     finally:
         for cls, attr, fn in saved:
             setattr(cls, attr, fn)
-    out = {"inproc": rec, "stages_ms": {}}
+    out = {"inproc": rec, "stages_ms": {}, "pipeline_file": fp.__file__}
     n = len(times["on_camera"])
     for name in ("on_camera", *STAGES, *PARTS):
         a = np.array(times.get(name) or [0.0])
@@ -107,6 +108,17 @@ def measure(res: tuple[int, int], robots: int, duration_s: float) -> dict:
     return out
 
 
+def _ref_ms(repo: Path) -> float:
+    """machine_ref_ms of this checkout's sim_speed, in a child process: importing it here
+    would import this checkout's project modules before ``--code``'s."""
+    prog = "from benchmarks.sim_speed import machine_reference_ms as m; print(m())"
+    env = dict(os.environ, PYTHONPATH=str(repo))
+    out = subprocess.run(
+        [sys.executable, "-c", prog], cwd=repo, env=env, capture_output=True, text=True, check=True
+    )
+    return float(out.stdout.split()[-1])
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--resolution", nargs="+", default=["160x120", "320x240"])
@@ -115,15 +127,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--code", type=Path, default=None, help="import the project from here")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    code = (args.code or Path(__file__).resolve().parents[1]).resolve()
+    here = Path(__file__).resolve().parents[1]
+    code = (args.code or here).resolve()
+    ref_ms = _ref_ms(here)
     sys.path.insert(0, str(code))
-    # machine_ref_ms always from this checkout's sim_speed (same workload for old and new).
-    here = Path(__file__).resolve().parent
-    sys.path.insert(0, str(here))
-    from sim_speed import machine_reference_ms  # type: ignore[import-not-found]
-
-    sys.path.remove(str(here))
-    ref_ms = machine_reference_ms()
     load = os.getloadavg()[0]
     rows = {}
     with tempfile.TemporaryDirectory(prefix="nao-frames-"):
@@ -139,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f"{s['p50']:>13.2f} {s['per_frame']:>9.2f}")
         print(f"{name:<10} " + " ".join(cells))
     for text, r in rows.items():
-        print(f"{text}: digest {r['inproc']['digest']}, target p50 <= {TARGET_MS.get(text)} ms")
+        print(f"{text}: digest {r['inproc']['digest']}, target p50 <= {TARGET_MS.get(text)} ms; {r['pipeline_file']}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         doc = {"code": str(code), "machine_ref_ms": ref_ms, "load_avg_1m": load, "rows": rows}
