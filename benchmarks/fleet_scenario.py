@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import argparse
 import math
-from dataclasses import replace
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -41,9 +41,12 @@ def with_starts(sc: Scenario, n: int, spacing_m: float = 0.85, clear_m: float = 
     taken = [r.start_m for r in starts]
     avoid = [o.center_m for o in sc.objects] + [h.position_m for h in sc.hazards]
     cands: list[list[tuple[float, float]]] = []
-    for k, room in enumerate(sc.rooms):
+    for k in range(len(sc.rooms)):
         iy, ix = np.nonzero(ok & (label == k))
-        pts = [(round(float(xx[i, j]), 2), round(float(yy[i, j]), 2)) for i, j in zip(iy, ix)]
+        pts = [
+            (round(float(xx[i, j]), 2), round(float(yy[i, j]), 2))
+            for i, j in zip(iy, ix, strict=True)
+        ]
         # Deterministic order: from the room's middle outwards.
         if pts:
             cx, cy = np.mean([p[0] for p in pts]), np.mean([p[1] for p in pts])

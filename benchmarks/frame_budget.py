@@ -37,7 +37,10 @@ PARTS = {
     "boundary": ("services.robot_agent.frame_pipeline", "floor_boundary"),
     "grid_camera": ("services.robot_agent.mapping.grid", "OccupancyGrid.update_camera"),
     "blobs": ("services.robot_agent.perception.obstacles", "ObstacleDetector.find"),
-    "furniture": ("services.robot_agent.perception.placement", "PlacementValidator.add_obstacle_points"),
+    "furniture": (
+        "services.robot_agent.perception.placement",
+        "PlacementValidator.add_obstacle_points",
+    ),
 }
 
 
@@ -146,7 +149,9 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f"{s['p50']:>13.2f} {s['per_frame']:>9.2f}")
         print(f"{name:<10} " + " ".join(cells))
     for text, r in rows.items():
-        print(f"{text}: digest {r['inproc']['digest']}, target p50 <= {TARGET_MS.get(text)} ms; {r['pipeline_file']}")
+        print(
+            f"{text}: digest {r['inproc']['digest']}, target p50 <= {TARGET_MS.get(text)} ms; {r['pipeline_file']}"
+        )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         doc = {"code": str(code), "machine_ref_ms": ref_ms, "load_avg_1m": load, "rows": rows}

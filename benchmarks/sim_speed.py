@@ -45,6 +45,7 @@ from shared.net import free_port  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 
 BIG_HOME = REPO / "scenarios" / "big_home.toml"
+FLEET_HOME = REPO / "scenarios" / "fleet_32.toml"  # benchmarks/fleet_scenario.py
 SERVICE_RE = re.compile(r"-m (services\.\w+)(?: --robot-id (\S+))?")
 
 
@@ -65,6 +66,11 @@ class CpuSampler:
         self.marker, self.sim_log, self.period_s = marker, sim_log, period_s
         self.start: dict[str, float] | None = None
         self.end: dict[str, float] = {}
+        # Resident memory (MB) per service over the window: first, last and largest sample.
+        self.rss_first: dict[str, float] = {}
+        self.rss_last: dict[str, float] = {}
+        self.rss_max: dict[str, float] = {}
+        self._page_mb = (os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096) / 1e6
         self.t_start = self.t_end = 0.0
         self._stop = threading.Event()
         self._hz = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
@@ -82,7 +88,12 @@ class CpuSampler:
             self._thread.join(5)
 
     def _snapshot(self) -> dict[str, float]:
-        procs: dict[str, tuple[str, str, float]] = {}  # pid -> (parent pid, command, CPU s)
+        """CPU seconds per service now."""
+        return self._sample()[0]
+
+    def _sample(self) -> tuple[dict[str, float], dict[str, float]]:
+        """(CPU s, RSS MB) per service."""
+        procs: dict[str, tuple[str, str, float, float]] = {}  # pid -> (ppid, cmd, CPU s, MB)
         for pid in os.listdir("/proc"):
             if not pid.isdigit():
                 continue
@@ -92,15 +103,18 @@ class CpuSampler:
             except (OSError, UnicodeDecodeError):
                 continue
             f = stat[stat.rindex(")") + 2 :].split()
-            procs[pid] = (f[1], cmd, (int(f[11]) + int(f[12])) / self._hz)
-        names = {pid: self._name(cmd) for pid, (_, cmd, _) in procs.items()}
+            rss_mb = int(f[21]) * self._page_mb  # field 24 of stat: resident pages
+            procs[pid] = (f[1], cmd, (int(f[11]) + int(f[12])) / self._hz, rss_mb)
+        names = {pid: self._name(cmd) for pid, (_, cmd, _, _) in procs.items()}
         out: dict[str, float] = {}
-        for pid, (ppid, _, cpu) in procs.items():
+        rss: dict[str, float] = {}
+        for pid, (ppid, _, cpu, mb) in procs.items():
             # A service's helper processes (the sim's render helpers) count as the service.
             name = names[pid] or names.get(ppid)
             if name:
                 out[name] = out.get(name, 0.0) + cpu
-        return out
+                rss[name] = rss.get(name, 0.0) + mb
+        return out, rss
 
     def _name(self, cmd: str) -> str | None:
         if self.marker not in cmd:
@@ -116,7 +130,7 @@ class CpuSampler:
 
     def _run(self) -> None:
         while not self._stop.wait(self.period_s):
-            snap = self._snapshot()
+            snap, rss = self._sample()
             if self.start is None:
                 try:
                     ready = "all agents alive" in self.sim_log.read_text()
@@ -124,12 +138,28 @@ class CpuSampler:
                     ready = False
                 if ready and "sim" in snap:
                     self.start, self.t_start = snap, time.monotonic()
+                    self.rss_first = dict(rss)
             elif "sim" in snap:
+                self.rss_last = dict(rss)
+                for k, v in rss.items():
+                    self.rss_max[k] = max(v, self.rss_max.get(k, 0.0))
+
                 # CPU times only grow: keep a service whose /proc read failed this time.
                 self.end = {k: max(v, snap.get(k, 0.0)) for k, v in self.end.items()} | {
                     k: v for k, v in snap.items() if v > self.end.get(k, -1.0)
                 }
                 self.t_end = time.monotonic()
+
+    def memory_mb(self) -> dict[str, dict[str, float]]:
+        """Per service: resident MB when the window opened, at its end, and the largest."""
+        return {
+            k: {
+                "first": round(self.rss_first.get(k, 0.0), 1),
+                "last": round(self.rss_last.get(k, 0.0), 1),
+                "max": round(v, 1),
+            }
+            for k, v in sorted(self.rss_max.items())
+        }
 
     def cores(self) -> dict[str, float]:
         """Cores used per service over the window (CPU seconds / wall seconds)."""
@@ -259,9 +289,13 @@ def system_run(
         "cores": cores,
         "cores_total": round(sum(cores.values()), 3) if cores else None,
     }
+    rec["memory_mb"] = cpu.memory_mb()
     if cores and rec["rtf"] > 0:
         # CPU milliseconds each service spends per simulated second.
         rec["cpu_ms_per_sim_s"] = {k: round(1e3 * v / rec["rtf"], 1) for k, v in cores.items()}
+        agents = [v for k, v in rec["cpu_ms_per_sim_s"].items() if k.startswith("robot_agent")]
+        if agents:
+            rec["agent_cpu_ms_per_robot_per_sim_s"] = round(sum(agents) / len(agents), 1)
     return rec
 
 
@@ -339,6 +373,84 @@ def print_table(rows: list[dict]) -> None:
             print(
                 f"  cpu ms per sim s, {r['robots']} robots {r['resolution']} {r['mode']}: {parts}"
             )
+    print_scaling(rows)
+
+
+def scaling_row(r: dict) -> dict:
+    """The scaling curve's columns of one record: CPU ms per sim second (the agents' per
+    robot), the router's traffic and the largest resident memory per kind of process."""
+    cpu = r.get("cpu_ms_per_sim_s") or {}
+    mem = r.get("memory_mb") or {}
+    agents_mb = [v["max"] for k, v in mem.items() if k.startswith("robot_agent")]
+    n = r["robots"]
+    return {
+        "robots": n,
+        "resolution": r["resolution"],
+        "rtf": r["rtf"],
+        "agent_ms": r.get("agent_cpu_ms_per_robot_per_sim_s"),
+        "sim_ms": cpu.get("sim"),
+        "sim_ms_per_robot": None if cpu.get("sim") is None else round(cpu["sim"] / n, 1),
+        "viewer_ms": cpu.get("viewer"),
+        "registry_ms": cpu.get("hazard_registry"),
+        "router_ms": cpu.get("supervisor"),
+        "agent_mb_max": max(agents_mb) if agents_mb else None,
+        "sim_mb_max": (mem.get("sim") or {}).get("max"),
+        "viewer_mb_max": (mem.get("viewer") or {}).get("max"),
+        "router_mb_max": (mem.get("supervisor") or {}).get("max"),
+    }
+
+
+def print_scaling(rows: list[dict]) -> None:
+    """CPU per robot by service, router traffic and memory, per configuration."""
+    rows = [scaling_row(r) for r in rows if r["mode"] == "lockstep" and r.get("cpu_ms_per_sim_s")]
+    if not rows:
+        return
+    print(
+        f"{'robots':>6} {'res':>8} {'RTF':>6} | CPU ms per sim s: {'agent/robot':>11} "
+        f"{'sim':>6} {'sim/robot':>9} {'viewer':>6} {'router':>6} | max MB: {'agent':>5} {'sim':>5} {'viewer':>6} {'router':>6}"
+    )
+    for c in rows:
+        print(
+            f"{c['robots']:>6} {c['resolution']:>8} {c['rtf']:>6.2f} | {'':17} "
+            f"{_fmt(c['agent_ms']):>11} {_fmt(c['sim_ms']):>6} {_fmt(c['sim_ms_per_robot']):>9} "
+            f"{_fmt(c['viewer_ms']):>6} {_fmt(c['router_ms']):>6} | "
+            f"{'':7} {_fmt(c['agent_mb_max'], '.0f'):>5} {_fmt(c['sim_mb_max'], '.0f'):>5} "
+            f"{_fmt(c['viewer_mb_max'], '.0f'):>6} {_fmt(c['router_mb_max'], '.0f'):>6}"
+        )
+
+
+def plot(rows: list[dict], path: Path, title: str) -> bool:
+    """RTF and CPU per robot per sim second against the robot count, one line per
+    resolution; False when matplotlib is not installed."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return False
+    rows = [scaling_row(r) for r in rows if r["mode"] == "lockstep" and r.get("cpu_ms_per_sim_s")]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for res in sorted({c["resolution"] for c in rows}):
+        sel = sorted((c for c in rows if c["resolution"] == res), key=lambda c: c["robots"])
+        n = [c["robots"] for c in sel]
+        a.plot(n, [c["rtf"] for c in sel], "o-", label=res)
+        b.plot(n, [c["agent_ms"] for c in sel], "o-", label=f"agent, {res}")
+        b.plot(n, [c["sim_ms_per_robot"] for c in sel], "s--", label=f"sim / robot, {res}")
+    a.axhline(1.0, color="grey", lw=0.8)
+    a.set(xscale="log", yscale="log", xlabel="robots", ylabel="real-time factor")
+    b.set(xscale="log", xlabel="robots", ylabel="CPU ms per robot per sim second")
+    for ax in (a, b):
+        ax.set_xticks(sorted({c["robots"] for c in rows}))
+        ax.get_xaxis().set_major_formatter(matplotlib.ticker.ScalarFormatter())
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return True
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -379,9 +491,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--json", type=Path, default=Path("out/sim_speed.json"), help="write the records here"
     )
+    p.add_argument("--plot", type=Path, default=None, help="write the scaling curve PNG here")
     args = p.parse_args(argv)
     robot_counts = args.robots or [1, 2, 4, 8]
     resolutions = args.resolution or [(160, 120), (320, 240)]
+    if args.scenario == BIG_HOME and max(robot_counts) > len(load_scenario(BIG_HOME).robots):
+        args.scenario = FLEET_HOME  # the big home has 8 starts; the fleet apartment 32
     args.scenario = args.scenario.resolve()
     starts = len(load_scenario(args.scenario).robots)
     if max(robot_counts) > starts or min(robot_counts) < 1:
@@ -435,6 +550,18 @@ def main(argv: list[str] | None = None) -> int:
         )
     )
     print(f"wrote {args.json}")
+    if args.plot:
+        refs = [r["machine_ref_ms_before"] for r in system if r.get("machine_ref_ms_before")]
+        loads = [r["load_avg_1m_before"] for r in system if r.get("load_avg_1m_before")]
+        title = (
+            f"{args.scenario.name}, lockstep, camera 10 Hz, {args.duration:.0f} sim-s per run; "
+            f"machine_ref_ms {min(refs, default=0):.0f}-{max(refs, default=0):.0f}, "
+            f"load average {min(loads, default=0):.1f}-{max(loads, default=0):.1f}"
+        )
+        if plot(rows, args.plot, title):
+            print(f"wrote {args.plot}")
+        else:
+            print("matplotlib is not installed: no plot")
     return 0
 
 

@@ -598,9 +598,7 @@ class ObstacleDetector:
         """Step 1's room memory only (what a frame the detector skips still teaches): the
         band's room (None: no room), or False when the band spans two floors."""
         p = (float(pose[0]), float(pose[1]), float(pose[2]))
-        ok, room = band_room(
-            self.plan, p, head_yaw, head_pitch, intr, rgb.shape[:2], band_rows_px
-        )
+        ok, room = band_room(self.plan, p, head_yaw, head_pitch, intr, rgb.shape[:2], band_rows_px)
         if not ok:
             return False
         self.rooms.update(rgb, room, p, head_yaw, band_rows_px)
