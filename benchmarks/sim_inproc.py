@@ -52,6 +52,8 @@ class _Bus:
         self.handlers: dict[str, list] = defaultdict(list)
         self.queue: list[tuple[str, bytes]] = []
         self.bytes = 0
+        self.puts = 0  # publications (what a router receives)
+        self.deliveries = 0  # publication x matching subscriber (what it sends on)
 
     def route(self, key: str) -> list:
         out = []
@@ -82,6 +84,7 @@ class _Pub:
     def put(self, payload: bytes) -> None:
         self.bus.queue.append((self.key, payload))
         self.bus.bytes += len(payload)
+        self.bus.puts += 1
 
     def undeclare(self) -> None:
         pass
@@ -186,6 +189,7 @@ def run(
         while bus.queue:
             key, payload = bus.queue.pop(0)
             for handler, ctx in bus.route(key):
+                bus.deliveries += 1
                 clock.switch(ctx.name)
                 handler(key, payload)
                 if isinstance(ctx.owner, AgentService):
@@ -220,6 +224,9 @@ def run(
         "rtf": round(sim_s / wall, 3),
         "cpu_ms_per_sim_s": {k: round(1e3 * v / sim_s, 1) for k, v in sorted(clock.cpu.items())},
         "bus_kb_per_sim_s": round(bus.bytes / 1e3 / sim_s, 1),
+        # Sim and agents only (no registry, viewer, team map): a floor of the router's load.
+        "bus_msgs_per_sim_s": round(bus.puts / sim_s, 1),
+        "bus_deliveries_per_sim_s": round(bus.deliveries / sim_s, 1),
         "camera_frames": {rid: a.core.frames for rid, a in agents.items()},
         "digest": digest.hexdigest()[:16],
     }

@@ -529,7 +529,9 @@ def main(argv: list[str] | None = None) -> int:
             parts = ", ".join(f"{k} {v:.0f}" for k, v in r["cpu_ms_per_sim_s"].items())
             print(
                 f"  in process (no Zenoh), {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.2f}, "
-                f"cpu ms per sim s: {parts}; digest {r['digest']}"
+                f"cpu ms per sim s: {parts}; digest {r['digest']}; messages per sim s "
+                f"{r.get('bus_msgs_per_sim_s')} published, {r.get('bus_deliveries_per_sim_s')} "
+                f"delivered, {r['bus_kb_per_sim_s']} kB"
             )
         if r["mode"] == "engine":
             print(
