@@ -90,6 +90,11 @@ class SupervisorConfig:
     tls: bool = False
     # Folder with ca.pem, router.pem, router.key to reuse; None makes them per run.
     tls_dir: str | None = None
+    # Robot ids whose agents run on other machines: their plan and credentials are written
+    # as for any agent, but they are not started here (the commands to run are printed); the
+    # sim waits for their liveliness tokens like for any agent. Needs a router endpoint the
+    # other machines can reach (not 127.0.0.1).
+    remote_agents: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         check(self.duration_s >= 0, "duration_s", "must be >= 0 (0: until stopped)")
@@ -99,6 +104,12 @@ class SupervisorConfig:
         check(self.status_period_s > 0, "status_period_s", "must be > 0")
         check(not self.tls or self.secure, "tls", "TLS runs keep authentication on (no --insecure)")
         check(self.tls_dir is None or self.tls, "tls_dir", "only with tls")
+        host = self.router_endpoint.partition("/")[2].rpartition(":")[0]
+        check(
+            not self.remote_agents or host not in ("127.0.0.1", "localhost", "[::1]"),
+            "remote_agents",
+            "agents on other machines need a router endpoint they can reach (--router-endpoint)",
+        )
         scheme = self.router_endpoint.partition("/")[0]
         check(
             scheme in ("tcp", "tls") if self.tls else scheme != "tls",
@@ -187,8 +198,24 @@ class Supervisor:
         self.lost: dict[str, float] = {}  # robot id -> sim time its agent was given up
         # The router's endpoint as clients dial it: tcp/H:P becomes tls/H:P in a TLS run.
         self.endpoint = tls_endpoint(cfg.router_endpoint) if cfg.tls else cfg.router_endpoint
+        self.remote_commands: dict[str, str] = {}  # robot id -> what to run on its machine
 
     # --- setup ---------------------------------------------------------------------------
+    def _remote_command(self, rid: str, zargs: list[str]) -> str:
+        """The command line for an agent on another machine, with the files it names (copy
+        them there first: its plan, its credentials and, with TLS, the CA they point to)."""
+        files = [self.run_dir / f"plan_{rid}.toml"]
+        argv = ["python", "-m", "services.robot_agent", "--robot-id", rid]
+        argv += ["--plan", f"plan_{rid}.toml", "--out-dir", "."]
+        for i, a in enumerate(zargs):
+            if i and zargs[i - 1] == "--zenoh-config":
+                files.append(Path(a))
+                a = Path(a).name
+            argv.append(a)
+        if self.tls is not None:
+            files.append(Path(self.tls.ca_cert))
+        return " ".join(argv) + "   # needs " + ", ".join(str(f) for f in files)
+
     def prepare(self):
         scenario = load_scenario(self.cfg.scenario)
         if self.cfg.robots > len(scenario.robots):
@@ -199,6 +226,11 @@ class Supervisor:
             )
         self.scenario = scenario
         self.robot_ids = [r.id for r in scenario.robots[: self.cfg.robots]]
+        unknown = sorted(set(self.cfg.remote_agents) - set(self.robot_ids))
+        if unknown:
+            raise ScenarioError(
+                self.cfg.scenario, "remote_agents", f"{unknown} are not among {self.robot_ids}"
+            )
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "logs").mkdir(exist_ok=True)
         (self.run_dir / "scenario.toml").write_text(scenario.to_toml())
@@ -286,6 +318,9 @@ class Supervisor:
         if self.cfg.web:
             self.children.append(self._web_child(zargs_for("web")))
         for rid in self.robot_ids:
+            if rid in self.cfg.remote_agents:
+                self.remote_commands[rid] = self._remote_command(rid, zargs_for(f"agent-{rid}"))
+                continue
             self.children.append(
                 Child(
                     f"agent-{rid}",
@@ -585,6 +620,8 @@ def run(cfg: SupervisorConfig) -> int:
     except TlsError as exc:
         print(f"nao-home: TLS: {exc}", file=sys.stderr)
         return 2
+    for rid, cmd in sup.remote_commands.items():
+        print(f"nao-home: agent {rid} runs elsewhere; on its machine: {cmd}", flush=True)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: sup.stop_event.set())
     wall_start = time.monotonic()
@@ -714,6 +751,13 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         help="TLS links: the router listens on tls/ only, clients trust a local CA made per run",
     )
     p.add_argument(
+        "--remote-agents",
+        metavar="IDS",
+        default="",
+        help="comma-separated robot ids whose agents run on other machines (not started here; "
+        "their commands are printed); needs a --router-endpoint they can reach",
+    )
+    p.add_argument(
         "--tls-dir",
         metavar="DIR",
         help="reuse ca.pem, router.pem, router.key from DIR (deploy/tls_make_ca.sh); implies --tls",
@@ -742,6 +786,7 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         lose_agents=a.lose_agents,
         tls=a.tls or a.tls_dir is not None,
         tls_dir=a.tls_dir,
+        remote_agents=tuple(x for x in (a.remote_agents or "").split(",") if x),
     )
 
 

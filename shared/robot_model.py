@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -62,10 +63,23 @@ R_HEAD_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 def camera_in_base(
     head_yaw: float, head_pitch: float, geom: NaoGeometry = NAO
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(R, t): the optical frame's rotation and origin in the robot base frame."""
+    """(R, t): the optical frame's rotation and origin in the robot base frame (read-only
+    arrays: one camera frame asks for the same head angles a dozen times, the result is
+    cached). The key keeps the sign of a zero angle, which a product's zeros inherit."""
+    yaw, pitch = float(head_yaw), float(head_pitch)
+    return _camera_in_base(yaw, math.copysign(1.0, yaw), pitch, math.copysign(1.0, pitch), geom)
+
+
+@lru_cache(maxsize=64)
+def _camera_in_base(
+    head_yaw: float, _ys: float, head_pitch: float, _ps: float, geom: NaoGeometry
+) -> tuple[np.ndarray, np.ndarray]:
     r_head = head_rotation(head_yaw, head_pitch)
     t = np.array([0.0, 0.0, geom.head_pivot_height_m]) + r_head @ np.asarray(geom.camera_offset_m)
-    return r_head @ R_HEAD_OPTICAL, t
+    r = r_head @ R_HEAD_OPTICAL
+    r.flags.writeable = False
+    t.flags.writeable = False
+    return r, t
 
 
 @dataclass(frozen=True)

@@ -104,6 +104,7 @@ class OccupancyGrid:
         self.observed = np.zeros((self.height, self.width), np.uint16)
         self.free_since_s = np.full((self.height, self.width), np.inf, np.float32)
         self.prior_occ = np.zeros((self.height, self.width), bool)  # planned walls/furniture
+        self._mark = np.zeros(self.height * self.width, bool)  # _apply's scratch (all False)
         self.t_s = 0.0
         xs = self.origin[0] + (np.arange(self.width) + 0.5) * res
         ys = self.origin[1] + (np.arange(self.height) + 0.5) * res
@@ -158,8 +159,13 @@ class OccupancyGrid:
             return
         lin = iy[ok] * self.width + ix[ok]
         if np.ndim(delta) == 0:
-            # One value for all: which duplicate of a cell counts does not matter (no argsort).
-            lin = np.unique(lin)
+            # One value for all: which duplicate of a cell counts does not matter. The distinct
+            # cells, sorted as np.unique gives them, from a scratch mask over the grid: ~10x
+            # cheaper than np.unique's hashing for the few thousand cells of a camera frame.
+            mark = self._mark
+            mark[lin] = True
+            lin = np.flatnonzero(mark)
+            mark[lin] = False
             d = np.float32(delta)
         else:
             lin, first = np.unique(lin, return_index=True)
