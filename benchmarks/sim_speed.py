@@ -453,6 +453,19 @@ def plot(rows: list[dict], path: Path, title: str) -> bool:
     return True
 
 
+def _write(path: Path, args: argparse.Namespace, rows: list[dict], failed: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "python": sys.version.split()[0],
+        "cpus": os.cpu_count(),
+        "duration_s": args.duration,
+        "scenario": str(args.scenario),
+        "records": rows,
+        "failed": failed,
+    }
+    path.write_text(json.dumps(doc, indent=1))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument(
@@ -486,6 +499,12 @@ def main(argv: list[str] | None = None) -> int:
         "(benchmarks/sim_inproc.py: CPU per component, a digest of the results)",
     )
     p.add_argument(
+        "--inproc-max-robots",
+        type=int,
+        default=8,
+        help="--inproc only up to this many robots (default %(default)s: it is one process)",
+    )
+    p.add_argument(
         "--keep", type=Path, default=None, help="keep the run folders under this directory"
     )
     p.add_argument(
@@ -504,18 +523,29 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration <= 0:
         p.error("--duration must be > 0")
     rows: list[dict] = []
+    failed: list[dict] = []
     for res in resolutions:
         for n in robot_counts:
             modes = [False, True] if args.realtime else [False]
             for rt in modes:
-                rows.append(system_run(n, res, args.duration, args.scenario, rt, args.keep))
+                try:
+                    rows.append(system_run(n, res, args.duration, args.scenario, rt, args.keep))
+                except (RuntimeError, subprocess.TimeoutExpired) as exc:
+                    # One configuration that did not run (a start-up timeout on a loaded
+                    # machine) is reported, and the others still are.
+                    failed.append(
+                        {"robots": n, "resolution": f"{res[0]}x{res[1]}", "error": str(exc)[-800:]}
+                    )
+                    print(f"... {n} robots {res[0]}x{res[1]}: FAILED {str(exc)[:300]}", flush=True)
+                    continue
                 r = rows[-1]
                 print(
                     f"... {n} robots {r['resolution']} {r['mode']}: rtf {r['rtf']:.2f}", flush=True
                 )
+                _write(args.json, args, rows, failed)  # what ran so far, if a later one hangs
             if args.engine:
                 rows.append(engine_run(n, res, args.duration, args.scenario))
-            if args.inproc:
+            if args.inproc and n <= args.inproc_max_robots:
                 from benchmarks import sim_inproc
 
                 with tempfile.TemporaryDirectory(prefix="nao-inproc-") as tmp:
@@ -538,19 +568,7 @@ def main(argv: list[str] | None = None) -> int:
                 f"  engine only, {r['robots']} robots {r['resolution']}: rtf {r['rtf']:.1f}, "
                 f"{r['cpu_ms_per_tick']:.2f} CPU ms/tick, render {r['render_ms']['mean']:.2f} ms"
             )
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(
-        json.dumps(
-            {
-                "python": sys.version.split()[0],
-                "cpus": os.cpu_count(),
-                "duration_s": args.duration,
-                "scenario": str(args.scenario),
-                "records": rows,
-            },
-            indent=1,
-        )
-    )
+    _write(args.json, args, rows, failed)
     print(f"wrote {args.json}")
     if args.plot:
         refs = [r["machine_ref_ms_before"] for r in system if r.get("machine_ref_ms_before")]
