@@ -90,12 +90,45 @@ def measure(res: tuple[int, int], robots: int, duration_s: float) -> dict:
             setattr(obj, attr, _timed(getattr(obj, attr), times[name]))
     saved.append((core_mod.AgentCore, "on_camera", core_mod.AgentCore.on_camera))
     core_mod.AgentCore.on_camera = _timed(core_mod.AgentCore.on_camera, times["on_camera"])
+    # What the agents computed, to compare old and new code by results as well as by cost:
+    # the EKF's position error against the sim's truth after every step, and what they found.
+    from services.sim.engine import Simulation
+
+    cores: list = []
+    err2: dict[str, list[float]] = defaultdict(list)
+    init, advance = core_mod.AgentCore.__init__, Simulation.advance
+
+    def init_and_keep(self, *a, **k):
+        init(self, *a, **k)
+        cores.append(self)
+
+    def advance_and_score(sim, *a, **k):
+        out = advance(sim, *a, **k)
+        for c in cores:
+            t = sim.truth_pose(c.robot_id)
+            x, y = (float(v) for v in c.ekf.pose[:2])
+            err2[c.robot_id].append((x - float(t[0])) ** 2 + (y - float(t[1])) ** 2)
+        return out
+
+    saved += [(core_mod.AgentCore, "__init__", init), (Simulation, "advance", advance)]
+    core_mod.AgentCore.__init__ = init_and_keep
+    Simulation.advance = advance_and_score
     try:
         rec = sim_inproc.run(robots, res, duration_s, sim_inproc.BIG_HOME)
     finally:
         for cls, attr, fn in saved:
             setattr(cls, attr, fn)
-    out = {"inproc": rec, "stages_ms": {}, "pipeline_file": fp.__file__}
+    results = {
+        c.robot_id: {
+            "ekf_rmse_m": round(float(np.sqrt(np.mean(err2[c.robot_id]))), 4),
+            "hazard_tracks": len(c.tracker.tracks(confirmed_only=True)),
+            "obstacles": c.obstacles.confirmed_count,
+            "feature_points": len(c.feature_map.points),
+            "grid_known_cells": int(c.grid.observed_known().sum()) if c.grid is not None else 0,
+        }
+        for c in cores
+    }
+    out = {"inproc": rec, "results": results, "stages_ms": {}, "pipeline_file": fp.__file__}
     n = len(times["on_camera"])
     for name in ("on_camera", *STAGES, *PARTS):
         a = np.array(times.get(name) or [0.0])
@@ -149,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f"{s['p50']:>13.2f} {s['per_frame']:>9.2f}")
         print(f"{name:<10} " + " ".join(cells))
     for text, r in rows.items():
+        for rid, v in r["results"].items():
+            print(f"{text} {rid}: " + ", ".join(f"{k} {x}" for k, x in v.items()))
         print(
             f"{text}: digest {r['inproc']['digest']}, target p50 <= {TARGET_MS.get(text)} ms; {r['pipeline_file']}"
         )
