@@ -94,3 +94,32 @@ def test_tentative_floor_objects_are_forgotten():
 def _place(k: int) -> np.ndarray:
     """A new place for every k, 1 m from any other (beyond every merge radius)."""
     return np.array([10.0 + k % 40, 10.0 + k // 40], float)
+
+
+def test_teammates_out_of_view_cost_no_projection_and_change_no_box():
+    """A fleet's teammates mostly stand out of view: the mask projects the rims of those that
+    may reach the image only, and finds exactly the boxes of projecting every one."""
+    from services.robot_agent.perception.teammates import TeammateMask
+
+    rng = np.random.default_rng(5)
+    for trial in range(20):
+        mask = TeammateMask("nao1")
+        for k in range(31):
+            xy = rng.uniform(-6, 6, 2)
+            mask.update(f"nao{k + 2}", 1.0, float(xy[0]), float(xy[1]), [0.01, 0, 0, 0.01])
+        pose = (0.0, 0.0, float(rng.uniform(-math.pi, math.pi)))
+        yaw, pitch = float(rng.uniform(-0.6, 0.6)), float(rng.uniform(0.0, 0.5))
+        got = mask.boxes(1.2, pose, yaw, pitch, INTR)
+        projected = len(mask._in_view(mask.discs(1.2), *_camera(pose, yaw, pitch), INTR))
+        mask._in_view = lambda d, *a: d  # project every teammate
+        assert mask.boxes(1.2, pose, yaw, pitch, INTR) == got, trial
+        assert len(got) <= projected < 31  # some out of view, none in view skipped
+
+
+def _camera(pose, yaw, pitch):
+    """(R, t) of the optical frame in the world, as TeammateMask.boxes computes them."""
+    from shared.robot_model import base_to_world, camera_in_base
+
+    r_wb, t_wb = base_to_world(*pose)
+    r_bc, t_bc = camera_in_base(yaw, pitch)
+    return r_wb @ r_bc, r_wb @ t_bc + t_wb

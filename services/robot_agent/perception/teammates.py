@@ -112,7 +112,7 @@ class TeammateMask:
         r_bc, t_bc = camera_in_base(head_yaw, head_pitch, self.geom)
         r_wc, t_wc = r_wb @ r_bc, r_wb @ t_bc + t_wb
         z = np.repeat([0.0, self.geom.height_m], n)
-        for rid, ((cx, cy), r) in discs.items():
+        for rid, ((cx, cy), r) in self._in_view(discs, r_wc, t_wc, intr).items():
             p = np.column_stack(
                 [np.tile(cx + r * ring[:, 0], 2), np.tile(cy + r * ring[:, 1], 2), z]
             )
@@ -129,6 +129,34 @@ class TeammateMask:
                 continue  # outside the image
             out[rid] = (int(x0), int(y0), int(math.ceil(x1 - x0)), int(math.ceil(y1 - y0)))
         return out
+
+    def _in_view(self, discs, r_wc: np.ndarray, t_wc: np.ndarray, intr: Intrinsics) -> dict:
+        """The discs whose body cylinder may reach into the image: a cylinder whose bounding
+        sphere lies wholly behind the camera or beyond one of the image's four side planes
+        would give no box (all its points fail the tests in ``boxes``), so it is skipped
+        without projecting its rim. With a whole fleet in the home most teammates are out of
+        view: this keeps the per-frame cost of the others to one small product."""
+        if len(discs) < 2:
+            return discs
+        h = self.geom.height_m
+        ids = list(discs)
+        c = np.array([[discs[i][0][0], discs[i][0][1], 0.5 * h] for i in ids])
+        rad = np.array([math.hypot(discs[i][1], 0.5 * h) for i in ids]) * (1 + 1e-9) + 1e-6
+        pc = (c - t_wc) @ r_wc  # centres in the optical frame
+        keep = pc[:, 2] + rad > 0.05
+        # Side planes through the optical centre at the image's edge pixels (u = 0, u = W - 1,
+        # v = 0, v = H - 1): outside beyond the sphere's radius means every point is outside.
+        for k, edge, f, cen in (
+            (0, 0.0, intr.fx, intr.cx),
+            (0, intr.width - 1.0, intr.fx, intr.cx),
+            (1, 0.0, intr.fy, intr.cy),
+            (1, intr.height - 1.0, intr.fy, intr.cy),
+        ):
+            a = (edge - cen) / f  # x/z (or y/z) of the edge
+            sign = 1.0 if edge > cen else -1.0  # outside: beyond the edge, away from the centre
+            dist = sign * (pc[:, k] - a * pc[:, 2]) / math.sqrt(1.0 + a * a)
+            keep &= dist <= rad
+        return {i: discs[i] for i, ok in zip(ids, keep.tolist(), strict=True) if ok}
 
     def explains(
         self,
