@@ -287,9 +287,38 @@ class RobotStart:
     room: str
     start_m: Vec2
     start_yaw_deg: float = 0.0
+    # The robot was put down by hand: its start is known to decimetres, not centimetres
+    # (the agent then starts with its own wide prior). Written by the run for a realism
+    # profile with a start error; never the error itself.
+    start_rough: bool = False
+    # The robot's camera calibration file: radial distortion coefficients (normalised image
+    # coordinates) as a calibration measured them, the agent undistorts with them.
+    camera_k1: float = 0.0
+    camera_k2: float = 0.0
 
     def __post_init__(self) -> None:
         check(keys.valid_id(self.id), "id", "must be 1-64 letters, digits, '_' or '-'")
+        for name in ("camera_k1", "camera_k2"):
+            v = getattr(self, name)
+            check(math.isfinite(v) and abs(v) <= 0.5, name, "must be within [-0.5, 0.5]")
+
+
+@dataclass(frozen=True)
+class RealismParam:
+    """One override of the run's realism profile (services/sim/realism.py), e.g.
+    ``param = "camera.read_noise_dn"``, ``value = 3.0``."""
+
+    param: str
+    value: float
+
+    def __post_init__(self) -> None:
+        group, dot, name = self.param.partition(".")
+        check(
+            bool(dot) and group.isidentifier() and name.isidentifier(),
+            "param",
+            f"{self.param!r} is not GROUP.FIELD like 'camera.read_noise_dn'",
+        )
+        check(math.isfinite(self.value), "value", "must be a finite number")
 
 
 @dataclass(frozen=True)
@@ -343,6 +372,10 @@ class Scenario(_HomeLayout):
     hazards: list[HazardTruth] = field(default_factory=list)
     description: str = ""
     seed: int = 0  # default noise seed (the run's --seed overrides it)
+    # Realism profile (ideal, nao, harsh; "" leaves it to the run's --realism) and single
+    # overrides of its values; the sim checks the names against its profile.
+    realism_profile: Literal["", "ideal", "nao", "harsh"] = ""
+    realism: list[RealismParam] = field(default_factory=list)
 
     def robot(self, robot_id: str) -> RobotStart:
         for r in self.robots:

@@ -18,6 +18,16 @@ import numpy as np
 
 from services.sim.camera import HeadCameras
 from services.sim.config import SimConfig
+from services.sim.imaging import CameraDegrader
+from services.sim.output import summary_ms
+from services.sim.realism import (
+    HeadRealism,
+    Realism,
+    StartRealism,
+    plain_surfaces,
+    robot_rng,
+)
+from services.sim.realism_sensors import HeadEncoders, OdometryFaults, SonarEchoes, start_offset
 from services.sim.render_pool import RenderPool
 from services.sim.sensors import (
     ImuModel,
@@ -118,7 +128,11 @@ class Simulation:
         seed: int,
         render: bool = True,
         geom: NaoGeometry = NAO,
+        realism: Realism | None = None,
     ):
+        self.realism = realism = realism or Realism()
+        # Repainted surfaces are part of the world (the render helpers build it too).
+        scenario = plain_surfaces(scenario, realism.surfaces.plain_frac, seed)
         self.sc, self.cfg, self.geom = scenario, cfg, geom
         self.ids = list(robot_ids)
         # Helpers start first: they build their world while this process builds its own.
@@ -160,6 +174,11 @@ class Simulation:
         self._imu_raw = np.zeros((n, cfg.imu_samples, 6))
         self._imu_t: list[float] = []
         self._sonar, self._imu, self._odo = {}, {}, {}
+        self._echoes: dict[str, SonarEchoes] = {}
+        self._head_enc: dict[str, HeadEncoders] = {}
+        self._degrade: dict[str, CameraDegrader] = {}
+        self._drop_rng = np.random.default_rng(np.random.SeedSequence([seed, 1999]))
+        self.dropped_frames = 0
         for i, rid in enumerate(self.ids):
             ri = self.world.robots[rid]
             mk = lambda k, i=i: np.random.default_rng(np.random.SeedSequence([seed, i, k]))  # noqa: E731
@@ -168,9 +187,35 @@ class Simulation:
             )
             self._imu[rid] = ImuModel(cfg.imu, mk(1))
             self._odo[rid] = OdometryModel(cfg.odometry, ri.start, mk(2))
-            self.data.qpos[ri.qpos["x"]], self.data.qpos[ri.qpos["y"]] = ri.start[0], ri.start[1]
-            self.data.qpos[ri.qpos["yaw"]] = ri.start[2]
-            self.state[rid].prev_pose = ri.start
+            # Realism: its own generators per robot, the models above draw as before.
+            ox, oy, oyaw = start_offset(realism.start, robot_rng(seed, i, 0))
+            true_start = (
+                (ri.start[0] + ox, ri.start[1] + oy, wrap(ri.start[2] + oyaw))
+                if realism.start != StartRealism()
+                else ri.start
+            )
+            if realism.odometry.active:
+                self._odo[rid].faults = OdometryFaults(
+                    realism.odometry, cfg.dt_s, robot_rng(seed, i, 1)
+                )
+            if realism.sonar.active:
+                self._echoes[rid] = SonarEchoes(
+                    realism.sonar, cfg.sonar.rays_per_cone, robot_rng(seed, i, 2)
+                )
+            if realism.head != HeadRealism():
+                self._head_enc[rid] = HeadEncoders(realism.head, robot_rng(seed, i, 3))
+            if realism.camera.active:
+                self._degrade[rid] = CameraDegrader(
+                    realism.camera,
+                    cfg.width_px,
+                    cfg.height_px,
+                    geom.fovy_deg(cfg.width_px, cfg.height_px),
+                    robot_rng(seed, i, 4),
+                )
+            q = self.data.qpos
+            q[ri.qpos["x"]], q[ri.qpos["y"]] = true_start[0], true_start[1]
+            q[ri.qpos["yaw"]] = true_start[2]
+            self.state[rid].prev_pose = true_start
         self._geom_robot = np.full(self.model.ngeom, -1, dtype=int)
         for i, rid in enumerate(self.ids):
             self._geom_robot[list(self.world.robots[rid].geoms)] = i
@@ -188,6 +233,7 @@ class Simulation:
             self.render_pool.wait_ready()
         self.step_ms: list[float] = []
         self.render_ms: list[float] = []
+        self.degrade_ms: list[float] = []  # the camera realism chain, per frame
 
     # --- time -----------------------------------------------------------------------------
     @property
@@ -219,6 +265,17 @@ class Simulation:
         odo = self._odo[rid]
         odo.x, odo.y, odo.theta = x, y, yaw
         mujoco.mj_forward(self.model, self.data)
+
+    def realism_stats(self) -> dict:
+        """What the realism profile did in this run (evaluation reads it; agents never do)."""
+        faults = {rid: o.faults for rid, o in self._odo.items() if o.faults is not None}
+        return {
+            "profile": self.realism.name,
+            "dropped_camera_ticks": self.dropped_frames,
+            "slip_bursts": {rid: f.bursts for rid, f in faults.items()},
+            "stumbles": {rid: f.stumbles for rid, f in faults.items()},
+            "degrade_ms": summary_ms(self.degrade_ms),
+        }
 
     def collisions(self) -> dict[str, int]:
         return {rid: st.collisions for rid, st in self.state.items()}
@@ -353,6 +410,12 @@ class Simulation:
         self._flicker()
         self._sonar_now = k % cfg.sonar_every_ticks == 0
         self._camera_now = k % cfg.camera_every_ticks == 0 and self.cameras is not None
+        # A lost frame is lost for every robot of the tick (the clock lists the sensor kinds
+        # of all robots at once: no agent waits for a frame that never comes).
+        drop = self.realism.camera.drop_prob
+        if self._camera_now and drop > 0 and self._drop_rng.random() < drop:
+            self._camera_now = False
+            self.dropped_frames += 1
         if self._camera_now and self.render_pool is not None:
             self.render_pool.submit(m, d, self.world.fire_geoms)
         return (
@@ -434,15 +497,15 @@ class Simulation:
 
     def _sonar_reading(self, rid: str, x: float, y: float, th: float) -> SonarReading:
         rays = self.sonar_ranges(rid, x, y, th)
-        model = self._sonar[rid]
+        model, g = self._sonar[rid], self.geom
+        echoes = self._echoes.get(rid)
+        if echoes is not None:
+            rays = {side: echoes.visible(self._cones[side], d) for side, d in rays.items()}
+        left, right = model.measure(rays["left"]), model.measure(rays["right"])
+        if echoes is not None:
+            left, right = echoes.pair(left, right, g.sonar_min_range_m, g.sonar_max_range_m)
         return SonarReading(
-            rid,
-            self.tick,
-            self.t_s,
-            model.measure(rays["left"]),
-            model.measure(rays["right"]),
-            self.geom.sonar_min_range_m,
-            self.geom.sonar_max_range_m,
+            rid, self.tick, self.t_s, left, right, g.sonar_min_range_m, g.sonar_max_range_m
         )
 
     def head_angles(self, rid: str) -> tuple[float, float]:
@@ -469,7 +532,18 @@ class Simulation:
         img = pool.image(rid) if pool is not None and pool.owns(rid) else None
         if img is None:
             img = self.render(rid)
+        deg = self._degrade.get(rid)
+        if deg is not None:
+            t0 = time.perf_counter()
+            vel = np.zeros(6)  # the camera's angular and linear velocity in its own frame
+            cam = self.world.robots[rid].camera
+            mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_CAMERA, cam, vel, 1)
+            img = deg.apply(img, self.t_s, deg.blur_px(vel[:3], vel[3:]))
+            self.degrade_ms.append((time.perf_counter() - t0) * 1e3)
         hy, hp = self.head_angles(rid)
+        enc = self._head_enc.get(rid)
+        if enc is not None:
+            hy, hp = enc.read(hy, hp)
         _, t_bc = camera_in_base(hy, hp, self.geom)  # nominal kinematics, not body truth
         return CameraFrame(
             rid,

@@ -181,6 +181,9 @@ class OdometryModel:
         self.turn_scale = 1.0 + rng.normal(0, params.turn_scale_sigma)
         self.drift = params.heading_drift_rad_per_m * (1.0 if rng.random() < 0.5 else -1.0)
         self.x, self.y, self.theta = (float(v) for v in start)
+        # Realism (services/sim/realism_sensors.OdometryFaults): slip bursts and stumbles on
+        # the reported increment before it is integrated; None in the ideal profile.
+        self.faults = None
 
     def step(self, dx: float, dy: float, dtheta: float) -> tuple[float, float, float]:
         """True increment (robot frame at the step's start) → reported increment; updates the pose."""
@@ -193,6 +196,8 @@ class OdometryModel:
             + z[2] * self.p.turn_slip_sigma_frac * abs(dtheta)
             + self.drift * dist
         )
+        if self.faults is not None:
+            ox, oy, oth = self.faults.apply(ox, oy, oth, dist > 1e-6 or abs(dtheta) > 1e-6)
         x, y, th = compose_odometry(self.x, self.y, self.theta, ox, oy, oth)
         self.x, self.y, self.theta = float(x), float(y), float(th)
         return float(ox), float(oy), float(oth)

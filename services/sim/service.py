@@ -27,6 +27,7 @@ from services.sim.config import SimConfig
 from services.sim.engine import RobotSensors, Simulation
 from services.sim.lockstep import CommandInbox
 from services.sim.output import jitter_ms, summary_ms, write_outputs
+from services.sim.realism import PROFILES, for_scenario
 from shared import keys
 from shared.codec import DecodeError
 from shared.config import ConfigError, load, with_overrides
@@ -59,6 +60,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--resolution", default=None, help="camera WxH (default 320x240)")
     p.add_argument(
         "--no-wait", action="store_true", help="start at once, without waiting for agents"
+    )
+    p.add_argument(
+        "--realism",
+        choices=sorted(PROFILES),
+        default=None,
+        help="realism profile (default: the scenario's, else ideal; services/sim/realism.py)",
     )
     add_zenoh_args(p)
     return p.parse_args(argv)
@@ -300,6 +307,7 @@ class SimService:
                 "dropped": sim.render_pool.dropped if sim.render_pool else 0,
             },
             "resolution": [self.cfg.width_px, self.cfg.height_px],
+            "realism": sim.realism_stats(),
             "step_ms": summary_ms(sim.step_ms),
             "render_ms": summary_ms(sim.render_ms),
             "tick_ms": summary_ms(self.tick_ms),
@@ -337,6 +345,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = with_overrides(cfg, width_px=w, height_px=h)
         zcfg = zenoh_config_from_args(args)
         sc = load_scenario(args.scenario)
+        realism = for_scenario(sc, args.realism, args.scenario)
     except (ConfigError, ScenarioError, DecodeError) as exc:
         print(f"sim: {exc}", file=sys.stderr)
         return 2
@@ -352,7 +361,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     seed = sc.seed if args.seed is None else args.seed
     ids = [r.id for r in sc.robots[:n]]
-    sim = Simulation(sc, ids, cfg, seed)
+    sim = Simulation(sc, ids, cfg, seed, realism=realism)
+    log.info("realism profile %s", realism.name)
     if sim.render_pool is not None:
         log.info(
             "cameras: the sim renders %s, %d helper process(es) the rest in parallel",
