@@ -25,7 +25,7 @@ import subprocess
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime
 from pathlib import Path
 from typing import IO
@@ -36,12 +36,20 @@ from deploy import status as health
 from deploy.router import ROUTER_SERVICE, open_router
 from deploy.security import make_run_security
 from deploy.tls import TlsError, TlsFiles, hosts_for, make_ca, tls_endpoint
+from services.sim.realism import PROFILES, Realism, calibration, for_scenario, start_is_rough
 from services.viewer.config import COMPACT_S_PER_MB
 from shared import keys
 from shared.codec import DecodeError, check
 from shared.config import DEFAULT_ROUTER_ENDPOINT, ZenohConfig
 from shared.messages import ClockTick
-from shared.scenario import DEFAULT_SCENARIO, REPO_ROOT, ScenarioError, load_scenario
+from shared.scenario import (
+    DEFAULT_SCENARIO,
+    REPO_ROOT,
+    Plan,
+    Scenario,
+    ScenarioError,
+    load_scenario,
+)
 from shared.session import open_session
 
 
@@ -54,6 +62,9 @@ class SupervisorConfig:
     scenario: str = str(DEFAULT_SCENARIO)
     # Noise seed; None takes the scenario's own.
     seed: int | None = None
+    # Realism profile of the sim (ideal, nao, harsh: services/sim/realism.py); None takes the
+    # scenario's own (realism_profile), else ideal.
+    realism: str | None = None
     # Run folder; None makes runs/<timestamp>.
     out: str | None = None
     realtime: bool = False
@@ -105,6 +116,19 @@ class SupervisorConfig:
             "router_endpoint",
             "--tls takes a tcp/ or tls/ endpoint" if self.tls else "a tls/ endpoint needs --tls",
         )
+
+
+def agent_plan(sc: Scenario, rid: str, realism: Realism, seed: int, index: int) -> Plan:
+    """What agent ``rid`` is given: the plan, and on its start entry what the robot's owner
+    knows under the realism profile: its camera calibration file (true distortion plus a
+    calibration error) and whether it was put down by hand. Never the sim's noise values."""
+    plan = sc.plan(rid)
+    k1, k2 = calibration(realism, seed, index)
+    rough = start_is_rough(realism)
+    if not (k1 or k2 or rough):
+        return plan
+    robots = [replace(r, start_rough=rough, camera_k1=k1, camera_k2=k2) for r in plan.robots]
+    return replace(plan, robots=robots)
 
 
 @dataclass
@@ -197,14 +221,17 @@ class Supervisor:
                 "robots",
                 f"{self.cfg.robots} robots asked for, the scenario has {len(scenario.robots)} starts",
             )
+        realism = for_scenario(scenario, self.cfg.realism, self.cfg.scenario)
         self.scenario = scenario
         self.robot_ids = [r.id for r in scenario.robots[: self.cfg.robots]]
         self.run_dir.mkdir(parents=True, exist_ok=True)
         (self.run_dir / "logs").mkdir(exist_ok=True)
         (self.run_dir / "scenario.toml").write_text(scenario.to_toml())
-        for rid in self.robot_ids:
-            (self.run_dir / f"plan_{rid}.toml").write_text(scenario.plan(rid).to_toml())
         seed = self.cfg.seed if self.cfg.seed is not None else scenario.seed
+        for i, rid in enumerate(self.robot_ids):
+            (self.run_dir / f"plan_{rid}.toml").write_text(
+                agent_plan(scenario, rid, realism, seed, i).to_toml()
+            )
         self.security = None
         self.tls = None
         if self.cfg.tls:
@@ -320,6 +347,8 @@ class Supervisor:
                 d,
                 "--resolution",
                 self.cfg.resolution,
+                "--realism",
+                realism.name,
             ]
             + zargs_for("sim")
         )
@@ -678,6 +707,12 @@ def add_run_args(p: argparse.ArgumentParser) -> None:
         "--scenario", default=d.scenario, help="scenario TOML (default: the default home)"
     )
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the scenario's)")
+    p.add_argument(
+        "--realism",
+        choices=sorted(PROFILES),
+        default=None,
+        help="sim realism profile (default: the scenario's, else ideal)",
+    )
     p.add_argument("--out", default=None, help="run folder (default runs/<timestamp>)")
     p.add_argument("--realtime", action="store_true", help="pace the sim to the wall clock")
     p.add_argument("--router-endpoint", default=d.router_endpoint, help="router listen endpoint")
@@ -726,6 +761,7 @@ def config_from_args(a: argparse.Namespace) -> SupervisorConfig:
         robots=a.robots,
         scenario=a.scenario,
         seed=a.seed,
+        realism=a.realism,
         out=a.out,
         realtime=a.realtime,
         router_endpoint=a.router_endpoint,

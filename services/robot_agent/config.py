@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from services.robot_agent.estimator import EkfConfig
+from services.robot_agent.estimator.agent import FeatureSlamConfig
 from services.robot_agent.estimator.coop import CoopConfig
 from services.robot_agent.exploration import ExplorerConfig
 from services.robot_agent.mapping import GridConfig
@@ -42,6 +43,9 @@ class AgentConfig:
     session_nice: int = 5
     motion: MotionConfig = field(default_factory=MotionConfig)
     ekf: EkfConfig = field(default_factory=EkfConfig)
+    # The SLAM estimator's own noise model, start prior and noise adaptation
+    # (estimator/agent.py FeatureSlamConfig; the robot_agent README's estimator table).
+    estimator: FeatureSlamConfig = field(default_factory=FeatureSlamConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     # Occupancy grid (sonar cones, camera floor rays) and the frontier/patrol planner above it.
     grid: GridConfig = field(default_factory=GridConfig)

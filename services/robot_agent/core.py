@@ -47,6 +47,7 @@ from services.robot_agent.perception import (
 )
 from services.robot_agent.perception.obstacles import ObstacleDetector
 from services.robot_agent.perception.teammates import TeammateMask
+from services.robot_agent.perception.undistort import Undistorter
 from shared.geometry import relative_pose, wrap
 from shared.messages import (
     Alert,
@@ -105,7 +106,24 @@ class AgentCore:
         self.plan = plan
         self.cfg = cfg
         # EKF-SLAM: odometry + inertial yaw + camera floor features as landmarks.
-        self.ekf = AgentEstimator(cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad)
+        mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
+        start = mine[0] if mine else None
+        fc = cfg.estimator
+        # Put down by hand (the plan says so): the agent's own wide start prior.
+        pose_std = (
+            (fc.rough_start_std_m, fc.rough_start_std_m, fc.rough_start_yaw_std_rad)
+            if start is not None and start.start_rough
+            else (fc.start_std_m, fc.start_std_m, fc.start_yaw_std_rad)
+        )
+        self.ekf = AgentEstimator(
+            cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad, pose_std=pose_std, features=fc
+        )
+        # The robot's camera calibration file (plan): frames are undistorted with it.
+        self.undistort = (
+            Undistorter(start.camera_k1, start.camera_k2)
+            if start is not None and (start.camera_k1 or start.camera_k2)
+            else None
+        )
         # The plan's walls and furniture faces: what the sonar cones should echo from.
         self.sonar_map = SonarMap.from_plan(plan) if plan is not None else None
         self.motion = MotionController(cfg.motion, NAO.sonar_max_range_m)
@@ -259,6 +277,8 @@ class AgentCore:
         publish."""
         self.sync.mark(frame.tick, "camera")
         self.frames += 1
+        if self.undistort is not None:
+            frame = self.undistort.frame(frame)
         st = self.stages
         ctx = FrameContext.of(frame, self.ekf.pose, self.ekf.cov)
         hazards = st.hazards.run(ctx)
@@ -672,7 +692,9 @@ class AgentCore:
     def restore(self, state: dict) -> None:
         x, y, th = state["pose"]
         std = np.sqrt(np.maximum(np.diag(np.asarray(state["cov"], float).reshape(3, 3)), 1e-12))
-        self.ekf = AgentEstimator(self.cfg.ekf, x, y, th, pose_std=tuple(std))
+        self.ekf = AgentEstimator(
+            self.cfg.ekf, x, y, th, pose_std=tuple(std), features=self.cfg.estimator
+        )
         self._imu_yaw_offset = state.get("imu_yaw_offset")
         self.dead_reckoning = tuple(state.get("dead_reckoning", (x, y, th)))
         self.distance_m = float(state.get("distance_m", 0.0))

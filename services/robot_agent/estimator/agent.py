@@ -28,6 +28,7 @@ import numpy as np
 
 from shared.codec import check
 
+from .adaptive import NoiseAdapter
 from .association import JointModel, jcbb
 from .pose_ekf import EkfConfig
 from .slam import IB, EkfSlam, SlamConfig
@@ -63,28 +64,49 @@ class FeatureSlamConfig:
     # compatible at this probability (chi-square of the stacked innovation, the Huber-weighted
     # noise): a wrong match one gate passes is refuted by the others (association.jcbb).
     joint_gate_prob: float = 0.999
-    # Odometry scale states: initial stds (the sim's odometry has a few % scale error).
+    # The agent's own noise model. These are the agent's defaults, chosen for a walking NAO
+    # and tuned on tuning seeds of the ideal sim (docs/experiments-robot_agent.md); they are
+    # not read from the simulator, and under the realism profiles the true noise differs
+    # from them (the adaptation below copes). Odometry scale states: initial stds (a
+    # walking engine's stride scale is off by a few %).
     speed_scale_std: float = 0.08
     turn_scale_std: float = 0.08
-    # Odometry noise calibrated to the sim's walking model (services/sim/sensors.py
-    # OdometryParams: 5 % per-step slip on both axes, a per-robot heading drift of 0.02 rad/m
-    # estimated as a state instead of white noise, which under-covers a correlated error).
+    # Per-step lateral slip (fraction of the step); a per-robot heading drift per metre is
+    # estimated as a state instead of white noise, which under-covers a correlated error.
     lateral_noise_frac: float = 0.05
     # Per-step fractions shrink with the step size: a rate-invariant random walk per sqrt(m)
-    # walked and per sqrt(rad) turned on top (the sim's slip is white per step).
+    # walked and per sqrt(rad) turned on top.
     trans_std_per_sqrt_m: float = 0.002
     rot_std_per_sqrt_rad: float = 0.002
     rot_per_m_rad: float = 0.005
     heading_drift_std_rad_per_m: float = 0.025
-    # Inertial unit yaw: white noise (sim: 0.002 rad) around theta + b, with the offset b
-    # drifting (sim: ~3e-4 rad/s, random walk 5e-4 rad/sqrt(s)); a drifting offset fused as an
-    # absolute yaw at 20 Hz made the filter overconfident in heading. The defaults are the
-    # sim's own values (docs/experiments-robot_agent.md).
+    # Inertial unit yaw: white noise around theta + b, with the offset b drifting (a rate
+    # state and a random walk); a drifting offset fused as an absolute yaw at 20 Hz made the
+    # filter overconfident in heading (docs/experiments-robot_agent.md).
     imu_yaw_white_std_rad: float = 0.002
     imu_yaw_drift_std_radps: float = 5e-4
     imu_yaw_walk_rad_per_sqrt_s: float = 5e-4
     # Initial std of the offset beyond the start heading's own uncertainty (anchoring noise).
     imu_yaw_offset_std_rad: float = 0.004
+    # Start prior: the plan's start pose to within these stds (a robot placed on a mark),
+    # or, when the plan says the robot was put down by hand (start_rough), these wider ones.
+    start_std_m: float = 0.02
+    start_yaw_std_rad: float = 0.01
+    rough_start_std_m: float = 0.3
+    rough_start_yaw_std_rad: float = 0.1
+    # Noise adaptation (estimator/adaptive.py): the mean NIS of the accepted landmark
+    # sightings over adapt_window of them, divided by its expectation (2), above adapt_high
+    # (below adapt_low) scales the odometry process noise up (down) by adapt_step, within
+    # [q_scale_min, q_scale_max]; inside the band nothing changes. 0 adapt_window: off.
+    # adapt_low is 0 (never down): the sighting noise above is deliberately conservative
+    # (the ideal sim's ratio is ~0.3), so a small NIS is no evidence of too much odometry
+    # noise; too little of it (a slipping robot) shows as a large one.
+    adapt_window: int = 150
+    adapt_high: float = 1.6
+    adapt_low: float = 0.0
+    adapt_step: float = 1.25
+    q_scale_min: float = 0.5
+    q_scale_max: float = 4.0
     # Time between inertial readings (lockstep: one per 20 Hz tick).
     imu_period_s: float = 0.05
 
@@ -94,6 +116,13 @@ class FeatureSlamConfig:
         for name in ("range_std_m", "bearing_std_rad", "max_range_m", "gate_chi2"):
             check(getattr(self, name) > 0, name, "must be > 0")
         check(0.0 < self.joint_gate_prob < 1.0, "joint_gate_prob", "must be in (0, 1)")
+        for name in ("start_std_m", "start_yaw_std_rad", "rough_start_std_m"):
+            check(getattr(self, name) > 0, name, "must be > 0")
+        check(self.rough_start_yaw_std_rad > 0, "rough_start_yaw_std_rad", "must be > 0")
+        check(self.adapt_window >= 0, "adapt_window", "must be >= 0 (0: off)")
+        check(0 <= self.adapt_low < 1 < self.adapt_high, "adapt_low", "need 0 <= low < 1 < high")
+        check(self.adapt_step > 1, "adapt_step", "must be > 1")
+        check(0 < self.q_scale_min <= 1 <= self.q_scale_max, "q_scale_min", "need min <= 1 <= max")
 
 
 def slam_config(ekf: EkfConfig, fc: FeatureSlamConfig) -> SlamConfig:
@@ -148,6 +177,11 @@ class AgentEstimator(EkfSlam):
             P[IB, IB] += P[2, 2]
             P[2, IB] = P[IB, 2] = -P[2, 2]
         self._n_odom = self._n_yaw = 0  # increments / yaws received (paired by order)
+        fc = self.fcfg
+        self.adapter = NoiseAdapter(
+            2, fc.adapt_window, fc.adapt_low, fc.adapt_high, fc.adapt_step,
+            fc.q_scale_min, fc.q_scale_max,
+        )  # fmt: skip
         self._pending_yaw: float | None = None
         self._odom_t: float | None = None  # time stamp of the last increment (if given)
         self._pending_sonar: tuple | None = None
@@ -388,6 +422,11 @@ class AgentEstimator(EkfSlam):
             "landmarks": len(self.info),
             "confirmed": len(self.landmarks()),
             "calibration": list(self.calibration),
+            "noise_adaptation": {
+                "q_scale": self.adapter.scale,
+                "ups": self.adapter.ups,
+                "downs": self.adapter.downs,
+            },
             "frame_cost_ms": {
                 "mean": float(c.mean()) if len(c) else 0.0,
                 "p95": float(np.percentile(c, 95)) if len(c) else 0.0,
@@ -445,6 +484,8 @@ class AgentEstimator(EkfSlam):
                 if not self.info[j].confirmed and self.info[j].rejects >= cfg.reinit_rejects:
                     redo.append(o)  # a bad first sighting: start again from this one
                 continue
+            if self.adapter.add(nis):
+                self.q_scale = self.adapter.scale
             if cfg.huber_chi2 > 0.0 and nis > cfg.huber_chi2:
                 R = R * math.sqrt(nis / cfg.huber_chi2)
             rows.append(idx[3:])

@@ -228,6 +228,9 @@ class EkfSlam:
         # landmark), the failure monitor, the consider-only mode of a lost filter.
         self.co_seen: set[tuple[int, int]] = set()
         self.monitor = FailureMonitor(cfg.monitor)
+        # Multiplies the pose part of the odometry process noise (1: as configured); set by an
+        # adaptive caller (AgentEstimator's NoiseAdapter).
+        self.q_scale = 1.0
         self.merges: list[tuple[int, int]] = []  # (kept key, merged key)
 
     # -- read-out ---------------------------------------------------------------------------
@@ -329,6 +332,8 @@ class EkfSlam:
             for i in (4, 5):
                 if P[i, i] > 0:
                     Q[i, i] = q
+        if self.q_scale != 1.0:  # the agent's noise adaptation (estimator/adaptive.py)
+            Q[:3, :3] *= self.q_scale
         P[:NR, :NR] = F @ P[:NR, :NR] @ F.T + Q
         if n > NR:
             P[:NR, NR:n] = F @ P[:NR, NR:n]
