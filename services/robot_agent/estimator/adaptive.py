@@ -15,6 +15,7 @@ by a factor of 2, not to chase noise.
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 
@@ -42,7 +43,7 @@ class NoiseAdapter:
 
     def add(self, nis: float) -> bool:
         """One accepted innovation's NIS; True when the scale changed."""
-        if not self.enabled or not nis == nis:  # off, or NaN
+        if not self.enabled or math.isnan(nis):
             return False
         self._nis.append(float(nis))
         if len(self._nis) < self.window:

@@ -101,8 +101,8 @@ class FeatureSlamConfig:
     # adapt_low is 0 (never down): the sighting noise above is deliberately conservative
     # (the ideal sim's ratio is ~0.3), so a small NIS is no evidence of too much odometry
     # noise; too little of it (a slipping robot) shows as a large one.
-    adapt_window: int = 150
-    adapt_high: float = 1.6
+    adapt_window: int = 100
+    adapt_high: float = 1.25
     adapt_low: float = 0.0
     adapt_step: float = 1.25
     q_scale_min: float = 0.5
