@@ -116,12 +116,15 @@ def _load_trace(path: Path) -> list:
 
 
 def _truth_for(init: list, run: Path) -> tuple[str, np.ndarray] | None:
-    """The robot whose truth starts at the trace's initial pose."""
+    """The robot whose truth starts nearest the trace's initial pose (within 0.5 m: under a
+    realism profile a robot is put down some decimetres off its planned start)."""
+    best = None
     for tp in sorted(run.glob("truth_*.tum")):
         tr = read_tum(tp)
-        if math.hypot(tr[0, 1] - init[1], tr[0, 2] - init[2]) < 0.05:
-            return tp.stem[len("truth_") :], tr
-    return None
+        d = math.hypot(tr[0, 1] - init[1], tr[0, 2] - init[2])
+        if d < 0.5 and (best is None or d < best[0]):
+            best = (d, tp.stem[len("truth_") :], tr)
+    return (best[1], best[2]) if best is not None else None
 
 
 def _typed(cls, overrides: dict):
