@@ -14,6 +14,11 @@ error, coverage) and sim_stats.json (RTF, collisions, what the profile did).
     PYTHONPATH=. MUJOCO_GL=egl python benchmarks/realism.py --profiles ideal nao harsh \\
         --seeds 11 12 --duration 180 --json out/realism.json
 
+``--variant NAME=PROFILE:GROUP.FIELD=V,...`` adds a row: a profile with single values
+overridden through the scenario's ``[[realism]]`` rows (an ablation, e.g.
+``nao_exact_start=nao:start.xy_std_m=0,start.yaw_std_deg=0``). ``--reuse`` keeps the run
+folders of --work that already hold a metrics.json (only the missing runs are made).
+
 Seeds: 1-10 are the tuning seeds of the other benchmarks and of this issue's diagnostics
 (the default home too); report on others (11 and up). ``--rescore --work DIR`` re-reads the
 run folders of an earlier run.
@@ -38,7 +43,18 @@ sys.path.insert(0, str(REPO))
 from benchmarks.hazards import aggregate, run_system, score  # noqa: E402
 from benchmarks.slam_sim import analyse  # noqa: E402
 from services.sim.generator import generate  # noqa: E402
-from shared.scenario import load_scenario  # noqa: E402
+from shared.scenario import RealismParam, load_scenario  # noqa: E402
+
+
+def parse_variant(text: str) -> tuple[str, str, list[RealismParam]]:
+    """``NAME=PROFILE:GROUP.FIELD=V,...`` -> (name, profile, override rows)."""
+    name, _, rest = text.partition("=")
+    prof, _, sets = rest.partition(":")
+    rows = []
+    for item in filter(None, sets.split(",")):
+        k, _, v = item.partition("=")
+        rows.append(RealismParam(k.strip(), float(v)))
+    return name.strip(), prof.strip(), rows
 
 
 def run_record(run: Path) -> dict:
@@ -134,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=180.0, help="sim seconds per run")
     p.add_argument("--work", default="", help="folder for scenarios and run folders")
     p.add_argument("--rescore", action="store_true", help="score the runs already in --work")
+    p.add_argument("--reuse", action="store_true", help="keep finished runs of --work")
+    p.add_argument("--variant", action="append", default=[], help="NAME=PROFILE:G.F=V,...")
     p.add_argument("--json", default="")
     a = p.parse_args(argv)
     if "ideal" not in a.profiles:
@@ -145,13 +163,16 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     per_run: dict[str, dict] = {}
     summary: dict[str, dict] = {}
-    for prof in a.profiles:
+    rows = [(prof, prof, []) for prof in a.profiles] + [parse_variant(v) for v in a.variant]
+    for label, prof, overrides in rows:
         records, scores = [], []
         for seed in a.seeds:
-            name = f"{prof}_seed{seed}"
+            name = f"{label}_seed{seed}"
             path, run = work / f"{name}.toml", work / f"run_{name}"
-            if not a.rescore:
-                path.write_text(replace(generate(seed), realism_profile=prof).to_toml())
+            done = a.rescore or (a.reuse and (run / "metrics.json").is_file())
+            if not done:
+                sc = replace(generate(seed), realism_profile=prof, realism=overrides)
+                path.write_text(sc.to_toml())
                 print(f"[{name}] {a.duration:.0f} sim s ...", flush=True)
                 info = run_system(path, run, a.duration, timeout_s=120 + 30 * a.duration)
             else:
@@ -166,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
             per_run[name] = rec
             records.append(rec)
             scores.append(hz)
-        summary[prof] = summarize(records, scores)
+        summary[label] = summarize(records, scores)
     print()
     print(table(summary))
     print(f"machine_ref_ms {ref_ms:.1f}")

@@ -114,7 +114,9 @@ def jpeg(img: np.ndarray, quality: int) -> np.ndarray:
     """Round trip through JPEG at ``quality`` (RGB in, RGB out)."""
     ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
     assert ok, "cv2.imencode failed"
-    return cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1].copy()
+    dec = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+    assert dec is not None, "cv2.imdecode failed"
+    return dec[..., ::-1].copy()
 
 
 def ae_awb_target(img: np.ndarray, target_dn: float) -> np.ndarray:

@@ -69,17 +69,19 @@ class SonarEchoes:
         self, left: float | None, right: float | None, min_m: float, max_m: float
     ) -> tuple[float | None, float | None]:
         """Cross-talk (a side hears the other's echo first), ghosts, the blind zone."""
-        p, true, out = self.p, (left, right), [left, right]
+        p, true = self.p, (left, right)
+        out: list[float | None] = [left, right]
         u = self.rng.random(4)
         g = self.rng.uniform(min_m, max_m, 2)
         for k in (0, 1):
-            other = true[1 - k]
+            other, mine = true[1 - k], out[k]
             if u[k] < p.crosstalk_prob and other is not None:
-                out[k] = other if out[k] is None else min(out[k], other)
+                mine = other if mine is None else min(mine, other)
             if u[2 + k] < p.ghost_prob:
-                out[k] = float(g[k])
-            if out[k] is not None and out[k] < p.blind_zone_m:
-                out[k] = None  # too close: NAO reports no distance
+                mine = float(g[k])
+            if mine is not None and mine < p.blind_zone_m:
+                mine = None  # too close: NAO reports no distance
+            out[k] = mine
         return out[0], out[1]
 
 

@@ -10,10 +10,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from shared.codec import check
+
+if TYPE_CHECKING:
+    from services.sim.realism_sensors import OdometryFaults
 from shared.geometry import compose_odometry, wrap
 
 
@@ -183,7 +187,7 @@ class OdometryModel:
         self.x, self.y, self.theta = (float(v) for v in start)
         # Realism (services/sim/realism_sensors.OdometryFaults): slip bursts and stumbles on
         # the reported increment before it is integrated; None in the ideal profile.
-        self.faults = None
+        self.faults: OdometryFaults | None = None
 
     def step(self, dx: float, dy: float, dtheta: float) -> tuple[float, float, float]:
         """True increment (robot frame at the step's start) → reported increment; updates the pose."""

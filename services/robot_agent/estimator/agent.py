@@ -101,6 +101,14 @@ class FeatureSlamConfig:
     # adapt_low is 0 (never down): the sighting noise above is deliberately conservative
     # (the ideal sim's ratio is ~0.3), so a small NIS is no evidence of too much odometry
     # noise; too little of it (a slipping robot) shows as a large one.
+    # A wide start prior (a robot put down by hand) makes EKF-SLAM inconsistent: landmarks
+    # mapped from a pose known to decimetres and degrees give the heading spurious
+    # information (the linearisation), and the pose then locks onto a wrong heading. So no
+    # landmark is mapped until the pose is first within these stds (the sonar against the
+    # plan's walls fixes it), or hold_mapping_max_s has passed. Never held again later.
+    map_start_std_m: float = 0.06
+    map_start_yaw_std_rad: float = 0.03
+    hold_mapping_max_s: float = 30.0
     adapt_window: int = 100
     adapt_high: float = 1.25
     adapt_low: float = 0.0
@@ -120,6 +128,8 @@ class FeatureSlamConfig:
             check(getattr(self, name) > 0, name, "must be > 0")
         check(self.rough_start_yaw_std_rad > 0, "rough_start_yaw_std_rad", "must be > 0")
         check(self.adapt_window >= 0, "adapt_window", "must be >= 0 (0: off)")
+        for name in ("map_start_std_m", "map_start_yaw_std_rad", "hold_mapping_max_s"):
+            check(getattr(self, name) > 0, name, "must be > 0")
         check(0 <= self.adapt_low < 1 < self.adapt_high, "adapt_low", "need 0 <= low < 1 < high")
         check(self.adapt_step > 1, "adapt_step", "must be > 1")
         check(0 < self.q_scale_min <= 1 <= self.q_scale_max, "q_scale_min", "need min <= 1 <= max")
@@ -207,7 +217,10 @@ class AgentEstimator(EkfSlam):
             "accepted": 0,
             "evicted": 0,
             "joint_rejected": 0,
+            "held": 0,  # frames before mapping started (a wide start prior)
         }
+        self._mapping_since: float | None = None  # when landmark mapping started
+        self._first_frame_t: float | None = None
         self._cost_s: list[float] = []  # per-frame estimator cost (observe_features)
         self._cpu_s: list[float] = []  # the same in thread CPU time
         # (t, x, y, theta, Pxx, Pxy, Pyy, Pxt, Pyt, Ptt) about once per second: lets an
@@ -439,9 +452,28 @@ class AgentEstimator(EkfSlam):
             "history": self.history,
         }
 
+    def _mapping_allowed(self, t_s: float) -> bool:
+        """False while a wide start prior has not been narrowed yet (FeatureSlamConfig)."""
+        if self._mapping_since is not None:
+            return True
+        fc, P = self.fcfg, self._P
+        if self._first_frame_t is None:
+            self._first_frame_t = t_s
+        pos_std = math.sqrt(max(float(np.linalg.eigvalsh(P[:2, :2]).max()), 0.0))
+        if (
+            pos_std <= fc.map_start_std_m
+            and math.sqrt(max(P[2, 2], 0.0)) <= fc.map_start_yaw_std_rad
+        ) or t_s - self._first_frame_t >= fc.hold_mapping_max_s:
+            self._mapping_since = t_s
+            return True
+        return False
+
     def _observe_features(self, t_s: float, observations) -> int:
         fc = self.fcfg
         self.frame_stats["frames"] += 1
+        if not self._mapping_allowed(t_s):
+            self.frame_stats["held"] += 1
+            return 0
         cand = [o for o in observations if o.confirmed and o.range_m <= fc.max_range_m]
         if not cand or fc.max_per_frame == 0:
             return 0
