@@ -26,6 +26,7 @@ from services.sim.realism import (
     StartRealism,
     plain_surfaces,
     robot_rng,
+    room_lights,
 )
 from services.sim.realism_sensors import HeadEncoders, OdometryFaults, SonarEchoes, start_offset
 from services.sim.render_pool import RenderPool
@@ -178,6 +179,9 @@ class Simulation:
         self._head_enc: dict[str, HeadEncoders] = {}
         self._degrade: dict[str, CameraDegrader] = {}
         self._drop_rng = np.random.default_rng(np.random.SeedSequence([seed, 1999]))
+        self._lights = (
+            room_lights(realism.lighting, scenario.rooms, seed) if realism.lighting.active else {}
+        )
         self.dropped_frames = 0
         for i, rid in enumerate(self.ids):
             ri = self.world.robots[rid]
@@ -204,7 +208,7 @@ class Simulation:
                 )
             if realism.head != HeadRealism():
                 self._head_enc[rid] = HeadEncoders(realism.head, robot_rng(seed, i, 3))
-            if realism.camera.active:
+            if realism.camera.active or realism.lighting.active:
                 self._degrade[rid] = CameraDegrader(
                     realism.camera,
                     cfg.width_px,
@@ -538,7 +542,12 @@ class Simulation:
             vel = np.zeros(6)  # the camera's angular and linear velocity in its own frame
             cam = self.world.robots[rid].camera
             mujoco.mj_objectVelocity(self.model, self.data, mujoco.mjtObj.mjOBJ_CAMERA, cam, vel, 1)
-            img = deg.apply(img, self.t_s, deg.blur_px(vel[:3], vel[3:]))
+            light = None
+            if self._lights:
+                pos = self.data.cam_xpos[cam]
+                room = self.sc.room_at(float(pos[0]), float(pos[1]))
+                light = self._lights.get(room.name) if room is not None else None
+            img = deg.apply(img, self.t_s, deg.blur_px(vel[:3], vel[3:]), light)
             self.degrade_ms.append((time.perf_counter() - t0) * 1e3)
         hy, hp = self.head_angles(rid)
         enc = self._head_enc.get(rid)

@@ -158,12 +158,22 @@ class CameraDegrader:
         dy = (omega_cam[0] - v_cam[1] / depth_m) * t * f
         return float(dx), float(dy)
 
-    def apply(self, img: np.ndarray, t_s: float, blur: tuple[float, float]) -> np.ndarray:
+    def apply(
+        self,
+        img: np.ndarray,
+        t_s: float,
+        blur: tuple[float, float],
+        light: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """``light``: (3,) channel factors of the room's lamp (level and colour) on the
+        rendered irradiance (an image-space stand-in for per-room MuJoCo lights)."""
         p = self.p
         out = remap(img, self.dist_maps) if self.dist_maps is not None else img
         f = out.astype(np.float32)
         if self.vignette is not None:
             f = f * self.vignette
+        if light is not None:
+            f = f * np.asarray(light, np.float32)
         if p.exposure_s > 0:
             f = motion_blur(f, *blur)
         if p.ae_tau_s > 0:

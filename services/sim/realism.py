@@ -33,6 +33,10 @@ Sources of the ``nao`` numbers (where no source was found the comment says "assu
   backlash: noise 0.2 deg assumed; camera extrinsic error after a typical calibration: 0.5
   deg per axis assumed.
 * Start pose: a person puts the robot down by eye: 0.10 m and 3 deg std assumed.
+* Lighting: per room a lamp level (relative to the sim's rendered light) and colour
+  temperature, from warm 2700 K bulbs to 5000 K daylight-like LEDs (lamp datasheets span
+  2700-6500 K); levels assumed. Applied in image space to the room the camera is in (MuJoCo's
+  renderer has one global light set here; per-room lights would cost a render pass each).
 * Surfaces: homes mostly have plain painted walls and uniform floors: 60 % plain assumed for
   ``nao``, 90 % for ``harsh``.
 """
@@ -150,6 +154,59 @@ class SurfaceRealism:
 
 
 @dataclass(frozen=True)
+class LightingRealism:
+    level_min: float = 1.0  # per-room light level (factor on the rendered irradiance)...
+    level_max: float = 1.0  # ...drawn per room within [min, max] with the run's seed
+    cct_min_k: float = 6500.0  # per-room colour temperature (2700 K lamps ... 6500 K daylight)
+    cct_max_k: float = 6500.0
+
+    def __post_init__(self) -> None:
+        check(
+            0.05 <= self.level_min <= self.level_max <= 3.0,
+            "level_min",
+            "need 0.05 <= min <= max <= 3",
+        )
+        check(
+            1500.0 <= self.cct_min_k <= self.cct_max_k <= 10000.0,
+            "cct_min_k",
+            "need 1500 <= min <= max <= 10000 K",
+        )
+
+    @property
+    def active(self) -> bool:
+        return self != LightingRealism()
+
+
+# Approximate sRGB white of a black body (blackbody colour tables), normalised to 6500 K:
+# what a camera white-balanced for daylight sees of a white wall under that light.
+_CCT_K = (1500.0, 2700.0, 4000.0, 5000.0, 6500.0, 10000.0)
+_CCT_RGB = (
+    (1.0, 0.43, 0.05),
+    (1.0, 0.68, 0.34),
+    (1.0, 0.84, 0.64),
+    (1.0, 0.91, 0.81),
+    (1.0, 1.0, 1.0),
+    (0.79, 0.86, 1.0),
+)
+
+
+def cct_rgb(kelvin: float) -> np.ndarray:
+    """(3,) channel factors of a light of this colour temperature (interpolated table)."""
+    rgb = np.array(_CCT_RGB)
+    return np.array([np.interp(kelvin, _CCT_K, rgb[:, c]) for c in range(3)])
+
+
+def room_lights(r: LightingRealism, rooms: list, seed: int) -> dict[str, np.ndarray]:
+    """Per room name: its light's channel factors (level x colour), drawn with the seed."""
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 7002]))
+    out = {}
+    for room in rooms:
+        level = rng.uniform(r.level_min, r.level_max)
+        out[room.name] = level * cct_rgb(rng.uniform(r.cct_min_k, r.cct_max_k))
+    return out
+
+
+@dataclass(frozen=True)
 class Realism:
     name: str = "ideal"
     camera: CameraRealism = field(default_factory=CameraRealism)
@@ -158,6 +215,7 @@ class Realism:
     head: HeadRealism = field(default_factory=HeadRealism)
     start: StartRealism = field(default_factory=StartRealism)
     surfaces: SurfaceRealism = field(default_factory=SurfaceRealism)
+    lighting: LightingRealism = field(default_factory=LightingRealism)
 
 
 NAO_PROFILE = Realism(
@@ -184,6 +242,7 @@ NAO_PROFILE = Realism(
     HeadRealism(encoder_noise_deg=0.2, extrinsic_error_deg=0.5),
     StartRealism(xy_std_m=0.10, yaw_std_deg=3.0),
     SurfaceRealism(plain_frac=0.6),
+    LightingRealism(level_min=0.7, level_max=1.1, cct_min_k=2700.0, cct_max_k=5000.0),
 )
 
 # A dim home (gain up: 4x the noise, longer exposure), plain surfaces, a worn robot.
@@ -206,10 +265,11 @@ HARSH_PROFILE = Realism(
     HeadRealism(encoder_noise_deg=0.4, extrinsic_error_deg=1.0),
     StartRealism(xy_std_m=0.20, yaw_std_deg=6.0),
     SurfaceRealism(plain_frac=0.9),
+    LightingRealism(level_min=0.35, level_max=0.8, cct_min_k=2400.0, cct_max_k=4000.0),
 )
 
 PROFILES: dict[str, Realism] = {"ideal": Realism(), "nao": NAO_PROFILE, "harsh": HARSH_PROFILE}
-GROUPS = ("camera", "sonar", "odometry", "head", "start", "surfaces")
+GROUPS = ("camera", "sonar", "odometry", "head", "start", "surfaces", "lighting")
 
 
 def profile(name: str) -> Realism:

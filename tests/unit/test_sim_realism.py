@@ -7,6 +7,7 @@ from __future__ import annotations
 import tomllib
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
 from deploy.supervisor import agent_plan
@@ -133,3 +134,21 @@ def test_scenario_refuses_bad_calibration():
     assert exc.value.field == "robots[0].camera_k1"
     with pytest.raises(DecodeError):
         RealismParam("camera.read_noise_dn", float("nan"))
+
+
+def test_room_lights_are_drawn_per_room_within_the_profile():
+    from services.sim.realism import LightingRealism, cct_rgb, room_lights
+
+    warm, day = cct_rgb(2700.0), cct_rgb(6500.0)
+    assert np.allclose(day, 1.0) and warm[2] < 0.5 * warm[0]
+    sc = load_scenario(DEFAULT_SCENARIO)
+    lr = LightingRealism(level_min=0.5, level_max=0.8, cct_min_k=2700.0, cct_max_k=4000.0)
+    lights = room_lights(lr, sc.rooms, 3)
+    assert set(lights) == {r.name for r in sc.rooms}
+    again = room_lights(lr, sc.rooms, 3)
+    assert all(np.array_equal(lights[k], again[k]) for k in lights)
+    for rgb in lights.values():
+        assert 0.5 <= rgb[0] <= 0.8 and rgb[2] < rgb[1] < rgb[0]
+    assert not LightingRealism().active and lr.active
+    with pytest.raises(DecodeError):
+        LightingRealism(level_min=0.9, level_max=0.5)
