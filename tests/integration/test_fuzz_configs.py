@@ -19,6 +19,7 @@ CASES = [
     ("services.hazard_registry", "[registry]\nmax_batch = 0\n", "max_batch"),
     ("services.viewer", "[viewer]\njpeg_quality = 101\n", "jpeg_quality"),
     ("services.robot_agent", "[agent]\npose_every_ticks = 0\n", "pose_every_ticks"),
+    ("services.robot_agent", "[agent.estimator]\nadapt_step = 0.5\n", "adapt_step"),
     ("services.hazard_registry", "[registry]\nsqlite_synchronous = 'OFF'\n", "sqlite_synchronous"),
     ("services.web", "[web]\nhost = '0.0.0.0'\n", "host"),  # not loopback, no allow_remote
     ("services.web", "[web]\npose_push_hz = -1.0\n", "pose_push_hz"),
@@ -85,3 +86,24 @@ def test_supervisor_refuses_more_robots_than_the_scenario_has(tmp_path):
         tmp_path,
     )
     assert r.returncode == 2 and "robots" in r.stderr, r.stderr[-2000:]
+
+
+def test_bad_realism_row_is_refused_by_the_sim_and_the_supervisor(tmp_path):
+    bad = tmp_path / "bad_realism.toml"
+    text = DEFAULT_SCENARIO.read_text()
+    bad.write_text(text + '\n[[realism]]\nparam = "sonar.echo_colour"\nvalue = 1.0\n')
+    for args in (
+        ["services.sim", "--scenario", str(bad), "--connect", "tcp/127.0.0.1:9"],
+        [
+            "deploy.supervisor",
+            "--scenario",
+            str(bad),
+            "--out",
+            str(tmp_path / "r"),
+            "--no-progress",
+        ],
+    ):
+        r = _run(args, tmp_path)
+        assert r.returncode == 2, (args[0], r.returncode, r.stderr[-2000:])
+        assert "realism[0].param" in r.stderr and "no such field" in r.stderr, r.stderr[-2000:]
+        assert "Traceback" not in r.stderr
