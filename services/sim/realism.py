@@ -23,7 +23,7 @@ Sources of the ``nao`` numbers (where no source was found the comment says "assu
   frames over Wi-Fi: 2 % assumed.
 * Sonar: NAO v6 sonars (datasheet: 40 kHz, resolution 1 cm, detection range 0.20-0.80 m
   reliable (up to 2.55 m reported), effective cone 60 deg; below the minimum range only
-  "something is close"). Ultrasonic echoes from smooth walls are specular: beyond ~30-40 deg
+  "something is close", reported here at the blind zone's edge, 0.25 m). Ultrasonic echoes from smooth walls are specular: beyond ~30-40 deg
   of incidence the return is weak (assumed 35 deg, 70 % missed). Cross-talk between the
   two transducers firing together: assumed 3 %; ghost (multipath) echoes: assumed 1 %.
 * Odometry: NAO's walking engine has no foot-slip sensing; slips on smooth floors in
@@ -93,7 +93,7 @@ class SonarRealism:
     oblique_miss_prob: float = 0.0  # chance that a weak (oblique) echo is missed
     crosstalk_prob: float = 0.0  # chance that a side reports the other side's echo
     ghost_prob: float = 0.0  # chance of a ghost echo at a random range
-    blind_zone_m: float = 0.0  # closer than this: the reading is lost (0: saturate at min)
+    blind_zone_m: float = 0.0  # closer than this: reported at this range (presence, no distance)
 
     def __post_init__(self) -> None:
         check(0.0 < self.oblique_deg <= 90.0, "oblique_deg", "must be within (0, 90]")
@@ -260,7 +260,13 @@ HARSH_PROFILE = Realism(
         jpeg_quality=60,
         drop_prob=0.05,
     ),
-    replace(NAO_PROFILE.sonar, oblique_deg=30.0, crosstalk_prob=0.08, ghost_prob=0.03),
+    replace(
+        NAO_PROFILE.sonar,
+        oblique_deg=30.0,
+        crosstalk_prob=0.08,
+        ghost_prob=0.03,
+        blind_zone_m=0.30,
+    ),
     OdometryRealism(slip_bursts_per_min=3.0, slip_loss_frac=0.4, stumbles_per_min=0.5),
     HeadRealism(encoder_noise_deg=0.4, extrinsic_error_deg=1.0),
     StartRealism(xy_std_m=0.20, yaw_std_deg=6.0),

@@ -80,7 +80,7 @@ class SonarEchoes:
             if u[2 + k] < p.ghost_prob:
                 mine = float(g[k])
             if mine is not None and mine < p.blind_zone_m:
-                mine = None  # too close: NAO reports no distance
+                mine = p.blind_zone_m  # too close: NAO says "something is close", no distance
             out[k] = mine
         return out[0], out[1]
 

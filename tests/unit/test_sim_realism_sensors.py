@@ -64,7 +64,7 @@ def test_crosstalk_ghosts_and_blind_zone():
     out = [ghost.pair(1.0, 1.0, 0.25, 2.55) for _ in range(20)]
     assert len({o[0] for o in out}) > 10 and all(0.25 <= o[0] <= 2.55 for o in out)
     blind = SonarEchoes(SonarRealism(blind_zone_m=0.25), 13, rng)
-    assert blind.pair(0.2, 0.3, 0.2, 2.55) == (None, 0.3)
+    assert blind.pair(0.2, 0.3, 0.2, 2.55) == (0.25, 0.3)  # presence, not the distance
 
 
 def test_slip_bursts_over_report_steps_and_stumbles_turn_unseen():
