@@ -403,7 +403,22 @@ class Scenario(_HomeLayout):
         )
 
     def to_toml(self) -> str:
-        return dump_toml(to_dict(self))
+        return dump_toml(_without_unset(to_dict(self)))
+
+
+# Optional fields written only when set, so that a file without them reads and writes back
+# byte for byte as before they existed.
+_UNSET_TOP = {"realism_profile": ""}
+_UNSET_ROBOT = {"start_rough": False, "camera_k1": 0.0, "camera_k2": 0.0}
+
+
+def _without_unset(d: dict) -> dict:
+    out = {k: v for k, v in d.items() if k not in _UNSET_TOP or v != _UNSET_TOP[k]}
+    out["robots"] = [
+        {k: v for k, v in r.items() if k not in _UNSET_ROBOT or v != _UNSET_ROBOT[k]}
+        for r in d.get("robots", [])
+    ]
+    return out
 
 
 @dataclass(frozen=True)
@@ -435,7 +450,7 @@ class Plan(_HomeLayout):
     robots: list[RobotStart]
 
     def to_toml(self) -> str:
-        return dump_toml({"schema_version": SCHEMA_VERSION, **to_dict(self)})
+        return dump_toml(_without_unset({"schema_version": SCHEMA_VERSION, **to_dict(self)}))
 
 
 def _validate(sc: Scenario) -> None:
