@@ -39,7 +39,28 @@ Texture = Literal[
     "metal",
     "plain",
 ]
-ObjectKind = Literal["fire", "bottle", "plate", "red_box", "toy", "book"]
+ObjectKind = Literal[
+    "fire",
+    "bottle",
+    "plate",
+    "red_box",
+    "toy",
+    "book",
+    # Everyday floor clutter (never a hazard) and the fire's hard negatives (services/sim/
+    # catalogue.py): red or orange, but static.
+    "shoe",
+    "bag",
+    "cushion",
+    "rug",
+    "lampshade",
+    "sweater",
+    "poster",
+]
+# Object kinds that are never a hazard by themselves (the benchmark's hard negatives: fire
+# look-alikes and clutter).
+FIRE_LOOKALIKES: tuple[str, ...] = ("red_box", "rug", "lampshade", "sweater", "poster")
+CLUTTER: tuple[str, ...] = ("shoe", "bag", "cushion")
+PLATE_SHAPES: tuple[str, ...] = ("plate", "bowl")
 FurnitureKind = Literal["sofa", "table", "shelf", "bed", "counter", "chair", "cabinet"]
 HazardKind = Literal["fire", "bottle", "plate", "misplaced_object", "misaligned_furniture"]
 RoomKind = Literal[
@@ -268,17 +289,47 @@ class SceneObject:
     lying: bool = False  # bottles: standing (False) or lying on the floor (True)
     # Where the plan says it belongs (None: it has no fixed place); a misplaced object differs.
     expected_center_m: Vec2 | None = None
+    # Appearance (services/sim/catalogue.py draws them; absent: the classic look). ``variant``
+    # names the catalogue entry (e.g. "bowl", "blaze", "clear"), ``rgb`` the main colour
+    # (0..1), ``scale`` the size relative to the classic object, ``alpha`` < 1 a translucent
+    # body, ``pattern`` a second colour's layout ("plain", "rim", "centre", "stripes", ...),
+    # ``rgb2`` that colour, ``intensity`` a fire's strength (flame height factor).
+    variant: str = ""
+    rgb: Vec3 | None = None
+    rgb2: Vec3 | None = None
+    scale: float = 1.0
+    alpha: float = 1.0
+    pattern: str = ""
+    intensity: float = 1.0
+
+    def __post_init__(self) -> None:
+        check(0.3 <= self.scale <= 3.0, "scale", "must be within [0.3, 3]")
+        check(0.05 <= self.alpha <= 1.0, "alpha", "must be within [0.05, 1]")
+        check(0.1 <= self.intensity <= 3.0, "intensity", "must be within [0.1, 3]")
+        for name in ("rgb", "rgb2"):
+            c = getattr(self, name)
+            check(c is None or all(0.0 <= v <= 1.0 for v in c), name, "components within [0, 1]")
 
     @property
     def radius_m(self) -> float:
-        return {
+        """Footprint radius (reachability, clearances); flat things a robot walks over and
+        wall posters take no floor (0)."""
+        base = {
             "fire": 0.2,
             "bottle": 0.12 if self.lying else 0.05,
-            "plate": 0.12,
+            "plate": 0.12 if self.variant != "bowl" else 0.09,
             "red_box": 0.18,
             "toy": 0.1,
             "book": 0.12,
+            "shoe": 0.15,
+            "bag": 0.2,
+            "cushion": 0.18,
+            "rug": 0.0,
+            "lampshade": 0.2,
+            "sweater": 0.0,
+            "poster": 0.0,
         }[self.kind]
+        return base * self.scale
 
 
 @dataclass(frozen=True)

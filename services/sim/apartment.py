@@ -20,11 +20,20 @@ Deterministic per (seed, rooms, robots).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from services.sim.generator import RES_M, _Grid, _wall_mask, misaligned, truth_hazards
+from services.sim import catalogue
+from services.sim.generator import (
+    RES_M,
+    _Grid,
+    _wall_mask,
+    misalign,
+    misplaced_home,
+    place_extras,
+    truth_hazards,
+)
 from shared.codec import to_dict
 from shared.robot_model import NAO
 from shared.scenario import (
@@ -397,26 +406,18 @@ def _try_generate(
         keep_clear |= grid.disc(*d.center_m, KEEP_CLEAR_M)
     occupied = wall_mask.copy()
     furniture: list[Furniture] = []
-    free_standing: list[int] = []
     taken: set[str] = set()
     for room in rooms:
         specs = FURNITURE_BY_KIND[room.room_kind]
         placed = _place_furniture(rng, room, specs, grid, wall_mask, keep_clear, occupied, taken)
         if specs[0][5] >= 1.0 and f"{room.name}-{specs[0][0]}" not in taken:
             return None  # a room without its main piece (a bedroom without a bed): redraw
-        for f, against in placed:
-            if not against:
-                free_standing.append(len(furniture))
-            furniture.append(f)
-    tables = [i for i in free_standing if furniture[i].kind == "table"] or free_standing
-    if not tables:
+        furniture += [f for f, _ in placed]
+    # One piece of any kind is misaligned: shifted, turned or both.
+    found = misalign(rng, furniture, rooms, grid, wall_mask, occupied, keep_clear)
+    if found is None:
         return None
-    i = int(rng.choice(tables))
-    f = furniture[i]
-    moved = misaligned(f, rng)
-    occupied |= grid.rect(
-        *moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg)
-    )
+    i, moved, occupied = found
     furniture[i] = moved
     # Objects, in any room (weighted by floor area).
     many = max(2, round(n_rooms / 3))
@@ -442,28 +443,24 @@ def _try_generate(
                 kind,
                 (round(float(x), 3), round(float(y), 3)),
                 round(float(rng.uniform(0, 180)), 1),
-                kind == "bottle" and name == "bottle-1",
+                **catalogue.appearance(rng, kind),
             )
             if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | obj_mask | keep_clear)).any():
                 continue
-            if kind == "toy":  # misplaced: it belongs somewhere else in the home
-                er = rooms[int(rng.integers(len(rooms)))]
-                ex0, ey0, ex1, ey1 = er.bounds_m
-                ex, ey = rng.uniform(ex0 + 0.6, ex1 - 0.6), rng.uniform(ey0 + 0.6, ey1 - 0.6)
-                if math.hypot(ex - x, ey - y) < 1.5 or (grid.disc(ex, ey, 0.15) & occupied).any():
+            if kind == "toy":  # misplaced: it belongs anywhere else in the home, any distance
+                exp = misplaced_home(rng, rooms, (x, y), grid, occupied)
+                if exp is None:
                     continue
-                o = SceneObject(
-                    name,
-                    kind,
-                    o.center_m,
-                    o.yaw_deg,
-                    expected_center_m=(round(float(ex), 3), round(float(ey), 3)),
-                )
+                o = replace(o, expected_center_m=exp)
             objects.append(o)
             obj_mask |= grid.disc(x, y, o.radius_m)
             break
         else:
             return None
+    extras = place_extras(rng, rooms, walls, grid, occupied, wall_mask, obj_mask, keep_clear)
+    if extras is None:
+        return None
+    objects += extras
     # Robot starts in any rooms (several may share one), clear of everything, >= 1 m apart.
     robots: list[RobotStart] = []
     inflate = NAO.body_radius_m + 0.1

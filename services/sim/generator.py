@@ -2,8 +2,11 @@
 --seed N --out FILE``.
 
 Two rooms side by side joined by a door; furniture against the walls and in the middle,
-one piece misaligned from its plan pose; a fire, a red cushion (not fire), bottles (one
-lying), plates, a misplaced toy and a book. Nothing overlaps (footprints rasterised on a
+one piece of any kind misaligned from its plan pose (shifted, turned or both:
+:func:`misalign`); a fire, a red cushion (not fire), bottles, plates, a misplaced toy (its
+place anywhere in the home) and a book, each drawn from the appearance catalogue
+(services/sim/catalogue.py); floor clutter and the fire's hard negatives (:func:`place_extras`).
+Nothing overlaps (footprints rasterised on a
 5 cm grid with clearances), the door stays clear, and every hazard is reachable: a robot
 disc can drive from a start to within 0.6 m of it (breadth-first search on the grid).
 """
@@ -14,11 +17,13 @@ import argparse
 import math
 import sys
 from collections import deque
+from dataclasses import replace
 from pathlib import Path
 from typing import cast
 
 import numpy as np
 
+from services.sim import catalogue
 from shared.codec import to_dict
 from shared.robot_model import NAO
 from shared.scenario import (
@@ -44,6 +49,7 @@ FURNITURE: list[tuple[str, str, FurnitureKind, tuple[_Range, _Range, _Range], Te
     ("living", "sofa", "sofa", ((1.6, 2.2), (0.7, 0.9), (0.7, 0.9)), "fabric", True),
     ("living", "coffee-table", "table", ((0.9, 1.3), (0.5, 0.7), (0.4, 0.5)), "oak", False),
     ("living", "bookshelf", "shelf", ((0.9, 1.4), (0.3, 0.45), (1.0, 1.6)), "oak", True),
+    ("living", "armchair", "chair", ((0.6, 0.8), (0.6, 0.8), (0.8, 1.0)), "fabric", False),
     ("kitchen", "counter", "counter", ((2.0, 3.0), (0.55, 0.65), (0.85, 0.95)), "marble", True),
     ("kitchen", "dining-table", "table", ((1.1, 1.5), (0.7, 0.9), (0.7, 0.8)), "wood", False),
     ("kitchen", "cabinet", "cabinet", ((0.6, 1.0), (0.4, 0.5), (0.8, 1.2)), "metal", True),
@@ -179,14 +185,11 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
                 break
     if len(furniture) < len(FURNITURE) - 1:
         return None
-    # One free-standing piece is misaligned: rotated and/or shifted from its plan pose.
-    movable = [i for i, f in enumerate(furniture) if f.kind == "table"]
-    i = int(rng.choice(movable))
-    f = furniture[i]
-    moved = misaligned(f, rng)
-    occupied |= grid.rect(
-        *moved.center_m, moved.size_m[0], moved.size_m[1], math.radians(moved.yaw_deg)
-    )
+    # One piece of any kind is misaligned: shifted, turned or both from its plan pose.
+    found = misalign(rng, furniture, rooms, grid, wall_mask, occupied, keep_clear)
+    if found is None:
+        return None
+    i, moved, occupied = found
     furniture[i] = moved
     objects: list[SceneObject] = []
     obj_mask = np.zeros_like(occupied)
@@ -195,32 +198,29 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
             room = rooms[int(rng.integers(2))] if kind != "fire" else rooms[1]
             rx0, ry0, rx1, ry1 = room.bounds_m
             x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
-            lying = kind == "bottle" and name == "bottle-1"
             o = SceneObject(
                 name,
                 kind,
                 (round(float(x), 3), round(float(y), 3)),
                 round(float(rng.uniform(0, 180)), 1),
-                lying,
+                **catalogue.appearance(rng, kind),
             )
             if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | obj_mask | keep_clear)).any():
                 continue
-            if kind == "toy":  # misplaced: it belongs somewhere else (a shelf corner, a box)
-                ex, ey = rng.uniform(0.6, rooms[0].bounds_m[2] - 0.6), rng.uniform(0.6, depth - 0.6)
-                if math.hypot(ex - x, ey - y) < 1.5:
+            if kind == "toy":  # misplaced: it belongs anywhere else in the home, any distance
+                exp = misplaced_home(rng, rooms, (x, y), grid, occupied)
+                if exp is None:
                     continue
-                o = SceneObject(
-                    name,
-                    kind,
-                    o.center_m,
-                    o.yaw_deg,
-                    expected_center_m=(round(float(ex), 3), round(float(ey), 3)),
-                )
+                o = replace(o, expected_center_m=exp)
             objects.append(o)
             obj_mask |= grid.disc(x, y, o.radius_m)
             break
         else:
             return None
+    extras = place_extras(rng, rooms, walls, grid, occupied, wall_mask, obj_mask, keep_clear)
+    if extras is None:
+        return None
+    objects += extras
     # Robots: one start per room, clear of everything.
     robots: list[RobotStart] = []
     inflate = NAO.body_radius_m + 0.1
@@ -270,19 +270,153 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
     return parse_scenario(to_dict(sc), f"generated-{seed}")  # the loader's own validation
 
 
+MISALIGN_TURN_DEG = (5.0, 35.0)  # from barely noticeable to large
+MISALIGN_SHIFT_M = (0.1, 0.6)
+MISPLACED_MIN_M = 0.8  # a misplaced object's place is at least this far (up to the whole home)
+
+
 def misaligned(f: Furniture, rng: np.random.Generator) -> Furniture:
-    """``f`` turned 15-30 degrees either way in place; the plan keeps its old pose."""
-    turn = round(float(rng.choice([-1, 1]) * rng.uniform(15, 30)), 1)
+    """``f`` shifted (0.1-0.6 m any way), turned (5-35 degrees either way) or both; the plan
+    keeps its old pose. The caller checks that the new pose fits the room."""
+    mode = str(rng.choice(["shift", "turn", "both"]))
+    turn = shift = 0.0
+    if mode in ("turn", "both"):
+        turn = float(rng.choice([-1, 1]) * rng.uniform(*MISALIGN_TURN_DEG))
+    if mode in ("shift", "both"):
+        shift = float(rng.uniform(*MISALIGN_SHIFT_M))
+    a = float(rng.uniform(-math.pi, math.pi))
+    cx, cy = f.center_m[0] + shift * math.cos(a), f.center_m[1] + shift * math.sin(a)
     return Furniture(
         f.name,
         f.kind,
-        f.center_m,
+        (round(cx, 3), round(cy, 3)),
         f.size_m,
-        f.yaw_deg + turn,
+        round(f.yaw_deg + turn, 1),
         f.texture,
         expected_center_m=f.center_m,
         expected_yaw_deg=f.yaw_deg,
     )
+
+
+def misalign(
+    rng: np.random.Generator,
+    furniture: list[Furniture],
+    rooms: list[Room],
+    grid: _Grid,
+    wall_mask: np.ndarray,
+    occupied: np.ndarray,
+    keep_clear: np.ndarray,
+) -> tuple[int, Furniture, np.ndarray] | None:
+    """Pick any piece and move it (:func:`misaligned`) to a pose clear of walls, doors and the
+    other pieces (0.4 m: a NAO still passes), inside its room; returns (index, moved piece,
+    new occupancy) or None."""
+    for _ in range(80):
+        i = int(rng.integers(len(furniture)))
+        f = furniture[i]
+        own = grid.rect(*f.center_m, f.size_m[0], f.size_m[1], math.radians(f.yaw_deg))
+        others = occupied & ~own & ~wall_mask
+        moved = misaligned(f, rng)
+        yaw = math.radians(moved.yaw_deg)
+        fp = grid.rect(*moved.center_m, moved.size_m[0], moved.size_m[1], yaw)
+        pad = grid.rect(*moved.center_m, moved.size_m[0], moved.size_m[1], yaw, pad=0.4)
+        room = next((r for r in rooms if r.contains(*f.center_m)), None)
+        if room is None or not all(room.contains(*c, margin=0.06) for c in moved.footprint()):
+            continue
+        if (fp & (wall_mask | keep_clear)).any() or (pad & others).any():
+            continue
+        return i, moved, (occupied & ~own) | fp
+    return None
+
+
+def misplaced_home(
+    rng: np.random.Generator, rooms: list[Room], xy, grid: _Grid, occupied: np.ndarray
+) -> tuple[float, float] | None:
+    """Where a misplaced object belongs: any free floor point of any room at least
+    MISPLACED_MIN_M from where it lies (so from just beyond the detector's tolerance to the
+    other end of the home)."""
+    for _ in range(50):
+        room = rooms[int(rng.integers(len(rooms)))]
+        x0, y0, x1, y1 = room.bounds_m
+        ex, ey = rng.uniform(x0 + 0.6, x1 - 0.6), rng.uniform(y0 + 0.6, y1 - 0.6)
+        if math.hypot(ex - xy[0], ey - xy[1]) < MISPLACED_MIN_M:
+            continue
+        if not room.contains(ex, ey) or (grid.disc(ex, ey, 0.15) & occupied).any():
+            continue
+        return round(float(ex), 3), round(float(ey), 3)
+    return None
+
+
+def place_extras(
+    rng: np.random.Generator,
+    rooms: list[Room],
+    walls: list[Wall],
+    grid: _Grid,
+    occupied: np.ndarray,
+    wall_mask: np.ndarray,
+    obj_mask: np.ndarray,
+    keep_clear: np.ndarray,
+) -> list[SceneObject] | None:
+    """Two pieces of clutter and the four hard negatives (rug, lamp, sweater, poster), each
+    somewhere free; obj_mask is updated in place. None when something does not fit."""
+    kinds = [str(k) for k in rng.choice(catalogue.CLUTTER_KINDS, size=2)]
+    kinds += list(catalogue.HARD_NEGATIVES)
+    out: list[SceneObject] = []
+    for n, kind in enumerate(kinds):
+        look = catalogue.appearance(rng, kind)
+        for _ in range(150):
+            if kind == "poster":
+                pose = _poster_pose(rng, rooms, walls, grid, occupied & ~wall_mask)
+                if pose is None:
+                    continue
+                (x, y), yaw = pose
+            else:
+                room = rooms[int(rng.integers(len(rooms)))]
+                rx0, ry0, rx1, ry1 = room.rects[int(rng.integers(len(room.rects)))]
+                if rx1 - rx0 < 1.8 or ry1 - ry0 < 1.8:
+                    continue
+                x, y = rng.uniform(rx0 + 0.8, rx1 - 0.8), rng.uniform(ry0 + 0.8, ry1 - 0.8)
+                yaw = float(rng.uniform(0, 180))
+                if not room.contains(x, y, margin=0.7):
+                    continue
+            o = SceneObject(
+                f"{kind}-{n + 1}",
+                cast(ObjectKind, kind),
+                (round(float(x), 3), round(float(y), 3)),
+                round(yaw, 1),
+                **look,
+            )
+            if kind == "rug":
+                foot = grid.rect(x, y, 1.4, 0.9, math.radians(yaw), pad=0.3)
+            else:
+                foot = grid.disc(x, y, max(o.radius_m, 0.2) + 0.3)
+            if kind != "poster" and (foot & (occupied | obj_mask | keep_clear)).any():
+                continue
+            if kind != "poster":
+                obj_mask |= foot if kind == "rug" else grid.disc(x, y, max(o.radius_m, 0.2))
+            out.append(o)
+            break
+        else:
+            return None
+    return out
+
+
+def _poster_pose(rng, rooms, walls, grid, occupied):
+    """A point just off a wall's face (inside a room) with nothing standing in front of it
+    within 0.6 m; yaw along the wall."""
+    w = walls[int(rng.integers(len(walls)))]
+    (ax, ay), (bx, by) = w.start_m, w.end_m
+    length = math.hypot(bx - ax, by - ay)
+    if length < 1.4:
+        return None
+    t = rng.uniform(0.6 / length, 1 - 0.6 / length)
+    ux, uy = (bx - ax) / length, (by - ay) / length
+    off = w.thickness_m / 2 + 0.012
+    for side in (1.0, -1.0):
+        x = ax + t * (bx - ax) - side * uy * off
+        y = ay + t * (by - ay) + side * ux * off
+        if any(r.contains(x, y) for r in rooms) and not (grid.disc(x, y, 0.6) & occupied).any():
+            return (x, y), math.degrees(math.atan2(uy, ux))
+    return None
 
 
 def truth_hazards(objects: list[SceneObject], moved: Furniture) -> list[HazardTruth]:

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from services.sim import textures
+from services.sim import catalogue, textures
 from shared.robot_model import NAO, R_HEAD_OPTICAL, NaoGeometry
 from shared.scenario import Scenario, SceneObject
 
@@ -197,8 +197,9 @@ def _add_objects(
     for o in sc.objects:
         x, y = o.center_m
         yaw = math.radians(o.yaw_deg)
+        k = o.scale
         if o.kind == "fire":
-            w, h = FIRE_SIZE_M
+            w, h = FIRE_SIZE_M[0] * k, FIRE_SIZE_M[1] * o.intensity
             base = wb.add_geom(
                 name=f"object/{o.name}/embers",
                 type=mujoco.mjtGeom.mjGEOM_BOX,
@@ -207,9 +208,9 @@ def _add_objects(
                 quat=_quat_yaw(yaw),
             )
             _static(base, rgba=(0.15, 0.07, 0.03, 1))
-            for k, a in enumerate((0.0, math.pi / 2)):  # two crossed flame sheets
+            for j, a in enumerate((0.0, math.pi / 2)):  # two crossed flame sheets
                 g = wb.add_geom(
-                    name=f"object/{o.name}/flame{k}",
+                    name=f"object/{o.name}/flame{j}",
                     type=mujoco.mjtGeom.mjGEOM_BOX,
                     pos=[x, y, 0.06 + h / 2],
                     size=[w / 2, 0.01, h / 2],
@@ -218,54 +219,135 @@ def _add_objects(
                 _static(g, fire_mats[0])
                 flames.append(g.name)
         elif o.kind == "red_box":
-            g = wb.add_geom(
-                name=f"object/{o.name}",
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                pos=[x, y, RED_BOX_HALF_M[2]],
-                size=list(RED_BOX_HALF_M),
-                quat=_quat_yaw(yaw),
-            )
-            _static(g, cloth)
+            _box(wb, o, RED_BOX_HALF_M, material=cloth)
         elif o.kind == "bottle":
+            r, half = BOTTLE_RADIUS_M * k, BOTTLE_HALF_LEN_M * k
             if o.lying:  # axis horizontal along yaw: rotate the z axis onto (cos, sin, 0)
-                quat, z = _mat_quat(_yaw_lie(yaw)), BOTTLE_RADIUS_M
+                quat, z = _mat_quat(_yaw_lie(yaw)), r
             else:
-                quat, z = [1.0, 0, 0, 0], BOTTLE_HALF_LEN_M
+                quat, z = [1.0, 0, 0, 0], half
             g = wb.add_geom(
                 name=f"object/{o.name}",
                 type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                 pos=[x, y, z],
-                size=[BOTTLE_RADIUS_M, BOTTLE_HALF_LEN_M, 0],
+                size=[r, half, 0],
                 quat=quat,
             )
-            _static(g, rgba=(0.1, 0.3, 0.9, 1))
+            _static(g, rgba=(*(o.rgb or (0.1, 0.3, 0.9)), o.alpha))
         elif o.kind == "plate":
-            g = wb.add_geom(
-                name=f"object/{o.name}",
-                type=mujoco.mjtGeom.mjGEOM_CYLINDER,
-                pos=[x, y, PLATE_HALF_THICK_M],
-                size=[PLATE_RADIUS_M, PLATE_HALF_THICK_M, 0],
-            )
-            _static(g, rgba=(0.96, 0.96, 0.94, 1))
+            _plate(wb, o)
         elif o.kind == "toy":
-            g = wb.add_geom(
-                name=f"object/{o.name}",
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                pos=[x, y, TOY_HALF_M[2]],
-                size=list(TOY_HALF_M),
-                quat=_quat_yaw(yaw),
-            )
-            _static(g, rgba=(0.95, 0.85, 0.1, 1))
+            _box(wb, o, TOY_HALF_M, rgba=(0.95, 0.85, 0.1, 1))
         elif o.kind == "book":
+            _box(wb, o, BOOK_HALF_M, rgba=(0.1, 0.4, 0.2, 1))
+        elif o.kind in CLUTTER_HALF_M:
+            _box(wb, o, CLUTTER_HALF_M[o.kind], rgba=(*(o.rgb or (0.5, 0.5, 0.5)), 1))
+        elif o.kind in ("rug", "sweater", "poster"):
+            if o.kind == "rug":
+                img = catalogue.rug_texture(o.pattern or "stripes")
+            elif o.kind == "sweater":
+                img = catalogue.knit_texture(o.rgb or (0.8, 0.1, 0.1))
+            else:
+                img = catalogue.poster_texture(textures.flame(0))
+            tex = f"{o.kind}_{o.name}"
+            mat = mats.material(tex, img, repeat=(1, 1), specular=0.05, name=f"mat_{tex}")
+            half = {"rug": RUG_HALF_M, "sweater": SWEATER_HALF_M, "poster": POSTER_HALF_M}
+            hx, hy, hz = half[o.kind]
+            z = POSTER_CENTRE_Z_M if o.kind == "poster" else hz
             g = wb.add_geom(
                 name=f"object/{o.name}",
                 type=mujoco.mjtGeom.mjGEOM_BOX,
-                pos=[x, y, BOOK_HALF_M[2]],
-                size=list(BOOK_HALF_M),
+                pos=[x, y, z],
+                size=[hx * k, hy * k, hz if o.kind != "poster" else hz * k],
                 quat=_quat_yaw(yaw),
             )
-            _static(g, rgba=(0.1, 0.4, 0.2, 1))
+            _static(g, mat)
+            if o.kind in ("rug", "sweater"):
+                g.contype = 0  # walked over: no collision
+        elif o.kind == "lampshade":
+            _lamp(spec, wb, o)
     return flames
+
+
+# Clutter, hard negatives (half sizes, metres; times SceneObject.scale).
+CLUTTER_HALF_M = {"shoe": (0.14, 0.05, 0.05), "bag": (0.17, 0.08, 0.15), "cushion": RED_BOX_HALF_M}
+RUG_HALF_M = (0.7, 0.45, 0.003)
+SWEATER_HALF_M = (0.24, 0.18, 0.015)
+POSTER_HALF_M = (0.4, 0.01, 0.3)  # along the wall, out of it, up
+POSTER_CENTRE_Z_M = 0.6
+LAMP_SHADE_Z_M, LAMP_SHADE_R_M, LAMP_SHADE_HALF_M = 0.62, 0.17, 0.12
+
+
+def _box(wb, o: SceneObject, half, rgba=None, material: str | None = None) -> None:
+    h = [v * o.scale for v in half]
+    g = wb.add_geom(
+        name=f"object/{o.name}",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        pos=[o.center_m[0], o.center_m[1], h[2]],
+        size=h,
+        quat=_quat_yaw(math.radians(o.yaw_deg)),
+    )
+    _static(g, material, rgba)
+
+
+def _plate(wb, o: SceneObject) -> None:
+    """A plate (flat disc) or a bowl (a deeper, narrower cylinder), with an optional second
+    colour: a rim (the inner disc in the main colour, the outer ring in the second) or a
+    centre spot."""
+    x, y = o.center_m
+    main = o.rgb or (0.96, 0.96, 0.94)
+    second = o.rgb2 or main
+    bowl = o.variant == "bowl"
+    r = (0.085 if bowl else PLATE_RADIUS_M) * o.scale
+    half = 0.03 if bowl else PLATE_HALF_THICK_M
+    outer = second if o.pattern == "rim" else main
+    g = wb.add_geom(
+        name=f"object/{o.name}",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[x, y, half],
+        size=[r, half, 0],
+    )
+    _static(g, rgba=(*outer, 1))
+    if o.pattern in ("rim", "centre"):
+        inner_r = r * (0.75 if o.pattern == "rim" else 0.4)
+        g2 = wb.add_geom(
+            name=f"object/{o.name}/pattern",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            pos=[x, y, 2 * half + 0.001],
+            size=[inner_r, 0.001, 0],
+        )
+        _static(g2, rgba=(*(main if o.pattern == "rim" else second), 1))
+        g2.contype = 0
+
+
+def _lamp(spec: mujoco.MjSpec, wb, o: SceneObject) -> None:
+    """A floor lamp: a grey base and pole and a shade glowing (emission) in its colour."""
+    x, y = o.center_m
+    base = wb.add_geom(
+        name=f"object/{o.name}",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[x, y, 0.01],
+        size=[0.15, 0.01, 0],
+    )
+    _static(base, rgba=(0.3, 0.3, 0.3, 1))
+    pole = wb.add_geom(
+        name=f"object/{o.name}/pole",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[x, y, LAMP_SHADE_Z_M / 2],
+        size=[0.015, LAMP_SHADE_Z_M / 2, 0],
+    )
+    _static(pole, rgba=(0.35, 0.35, 0.35, 1))
+    mat = spec.add_material(name=f"mat_lamp_{o.name}")
+    mat.rgba = [*(o.rgb or (0.95, 0.5, 0.12)), 1.0]
+    mat.emission = 0.6  # lit from inside
+    mat.specular = 0.0
+    shade = wb.add_geom(
+        name=f"object/{o.name}/shade",
+        type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+        pos=[x, y, LAMP_SHADE_Z_M + LAMP_SHADE_HALF_M],
+        size=[LAMP_SHADE_R_M * o.scale, LAMP_SHADE_HALF_M, 0],
+    )
+    _static(shade, mat.name)
 
 
 def _yaw_lie(yaw: float) -> np.ndarray:
