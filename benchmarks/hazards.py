@@ -14,6 +14,15 @@ Fire/red confusions (the paper's texture test, judged on the registry's output):
   per-scenario table says which.
 ``fire_red_confusions`` is their sum.
 
+It cannot flatter (issue #19): every registry hazard that matches no true hazard is a false
+positive, duplicates included; a run that failed or did not finish (no hazards.json, a
+non-zero exit) counts every true hazard of its home as missed; per class it reports
+precision, recall and the time to first detection (the registry's ``first_seen_t_s`` of the
+matched hazard; missed hazards count as never); the hard negatives (fire look-alikes and
+clutter: shared.scenario.FIRE_LOOKALIKES, CLUTTER) are scored apart: how many were ever
+reported (a hazard within 0.5 m of one that matches no truth) and as what. Seeds in
+evaluation/tuning_seeds.py are refused.
+
     PYTHONPATH=. python benchmarks/hazards.py --seeds 1-10 --duration 300 --json OUT
     PYTHONPATH=. python benchmarks/hazards.py --scenario scenarios/default_home.toml --duration 120
 """
@@ -33,9 +42,10 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.metrics import HAZARD_MATCH_RADIUS_M, hazard_metrics
+from evaluation.tuning_seeds import refused
 from services.sim.generator import generate
 from shared.net import free_port
-from shared.scenario import Scenario, load_scenario
+from shared.scenario import CLUTTER, FIRE_LOOKALIKES, Scenario, load_scenario
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -102,7 +112,67 @@ def confusions(hazards: list[dict], sc: Scenario, radius_m: float = HAZARD_MATCH
 def score(hazards: list[dict], sc: Scenario) -> dict:
     m = hazard_metrics(hazards, sc)
     m.update(confusions(hazards, sc))
+    live = {h["hazard_id"]: h for h in hazards if h.get("state") != "cleared"}
+    # Duplicates are false positives too: every report not matched to a truth.
+    m["false_positives"] = len(live) - m["matched"]
+    m["registry_duplicates_in_fp"] = m["registry_duplicates"]
+    rep = m["matched"] + m["false_positives"]
+    m["precision"] = m["matched"] / rep if rep else None
+    for mt in m["matches"]:
+        mt["first_seen_t_s"] = live[mt["hazard_id"]].get("first_seen_t_s")
+    m["hard_negatives"] = hard_negatives(list(live.values()), m, sc)
     return m
+
+
+def failed_run(sc: Scenario, why: str) -> dict:
+    """A run without a result: every true hazard missed, nothing reported."""
+    per_class: dict[str, dict] = {}
+    for t in sc.hazards:
+        pc = per_class.setdefault(t.type, {"truth": 0, "reported": 0, "matched": 0})
+        pc["truth"] += 1
+    n_neg = sum(1 for o in sc.objects if o.kind in FIRE_LOOKALIKES + CLUTTER)
+    return {
+        "failed": why,
+        "reported": 0,
+        "truth": len(sc.hazards),
+        "matched": 0,
+        "false_positives": 0,
+        "registry_duplicates": 0,
+        "precision": None,
+        "recall": 0.0,
+        "red_as_fire": 0,
+        "fire_missed": sum(1 for t in sc.hazards if t.type == "fire"),
+        "fire_red_confusions": sum(1 for t in sc.hazards if t.type == "fire"),
+        "per_class": per_class,
+        "matches": [],
+        "hard_negatives": {"objects": n_neg, "reported": 0, "as": {}, "by_kind": {}},
+    }
+
+
+def hard_negatives(live: list[dict], m: dict, sc: Scenario) -> dict:
+    """Hard-negative objects ever reported: an unmatched registry hazard within the match
+    radius of one (each object counts once; 'as' counts the reports' types)."""
+    matched = {mt["hazard_id"] for mt in m["matches"]}
+    negs = [o for o in sc.objects if o.kind in FIRE_LOOKALIKES + CLUTTER]
+    by_kind: dict[str, dict] = {}
+    as_type: dict[str, int] = {}
+    hit_objects = 0
+    for o in negs:
+        bk = by_kind.setdefault(o.kind, {"objects": 0, "reported": 0})
+        bk["objects"] += 1
+        hits = [
+            h
+            for h in live
+            if h["hazard_id"] not in matched
+            and math.dist((h["x_m"], h["y_m"]), o.center_m) <= HAZARD_MATCH_RADIUS_M
+        ]
+        if hits:
+            hit_objects += 1
+            bk["reported"] += 1
+            for h in hits:
+                key = f"{o.kind}->{h['hazard_type']}"
+                as_type[key] = as_type.get(key, 0) + 1
+    return {"objects": len(negs), "reported": hit_objects, "as": as_type, "by_kind": by_kind}
 
 
 def aggregate(results: list[dict]) -> dict:
@@ -120,6 +190,27 @@ def aggregate(results: list[dict]) -> dict:
             pc["matched"] += c["matched"]
         for mt in r["matches"]:
             per_class[mt["type"]]["errors"].append(mt["error_m"])
+    firsts: dict[str, list[float]] = {}
+    for r in results:
+        for mt in r["matches"]:
+            if mt.get("first_seen_t_s") is not None:
+                firsts.setdefault(mt["type"], []).append(float(mt["first_seen_t_s"]))
+    for cls, pc in per_class.items():
+        f = firsts.get(cls, [])
+        pc["median_first_detection_s"] = float(np.median(f)) if f else None
+        pc["max_first_detection_s"] = float(np.max(f)) if f else None
+    neg: dict = {"objects": 0, "reported": 0, "as": {}, "by_kind": {}}
+    for r in results:
+        hn = r["hard_negatives"]
+        neg["objects"] += hn["objects"]
+        neg["reported"] += hn["reported"]
+        for k, v in hn["as"].items():
+            neg["as"][k] = neg["as"].get(k, 0) + v
+        for k, v in hn["by_kind"].items():
+            bk = neg["by_kind"].setdefault(k, {"objects": 0, "reported": 0})
+            bk["objects"] += v["objects"]
+            bk["reported"] += v["reported"]
+    neg["reported_as_fire"] = sum(v for k, v in neg["as"].items() if k.endswith("->fire"))
     for pc in per_class.values():
         e = pc.pop("errors")
         pc["precision"] = pc["matched"] / pc["reported"] if pc["reported"] else None
@@ -128,6 +219,8 @@ def aggregate(results: list[dict]) -> dict:
         pc["p90_position_error_m"] = float(np.percentile(e, 90)) if e else None
     return {
         "scenarios": len(results),
+        "failed_runs": sum(1 for r in results if r.get("failed")),
+        "hard_negatives": neg,
         "truth": truth,
         "matched": tp,
         "false_positives": fp,
@@ -153,8 +246,8 @@ def print_table(agg: dict, per_scenario: dict) -> None:
         f"{'recall':>6} {'fire/red':>8} {'med m':>6} {'p90 m':>6}"
     )
     for name, r in per_scenario.items():
-        if "error" in r:
-            print(f"{name:<22} {r['error']}")
+        if r.get("failed"):
+            print(f"{name:<22} FAILED ({r['failed']}): all {r['truth']} hazards counted missed")
             continue
         print(
             f"{name:<22} {r['truth']:>5} {r['matched']:>5} {r['false_positives']:>3} "
@@ -170,14 +263,22 @@ def print_table(agg: dict, per_scenario: dict) -> None:
     )
     print(
         f"\n{'class':<22} {'truth':>5} {'rep':>5} {'hit':>5} {'prec':>5} {'recall':>6} "
-        f"{'med m':>6} {'p90 m':>6}"
+        f"{'med m':>6} {'p90 m':>6} {'t1 med s':>8} {'t1 max s':>8}"
     )
     for cls, c in agg["per_class"].items():
         print(
             f"{cls:<22} {c['truth']:>5} {c['reported']:>5} {c['matched']:>5} "
             f"{_f(c['precision']):>5} {_f(c['recall']):>6} {_f(c['median_position_error_m']):>6} "
-            f"{_f(c['p90_position_error_m']):>6}"
+            f"{_f(c['p90_position_error_m']):>6} {_f(c['median_first_detection_s'], 0):>8} "
+            f"{_f(c['max_first_detection_s'], 0):>8}"
         )
+    hn = agg["hard_negatives"]
+    print(
+        f"\nhard negatives: {hn['reported']} of {hn['objects']} ever reported "
+        f"({hn['reported_as_fire']} reports as fire); as: {hn['as'] or '-'}"
+    )
+    for k, v in sorted(hn["by_kind"].items()):
+        print(f"  {k:<12} {v['reported']}/{v['objects']} reported")
     print(
         f"\nfire/red confusions: {agg['fire_red_confusions']} "
         f"(red_as_fire {agg['red_as_fire']}, fire_missed {agg['fire_missed']})"
@@ -200,7 +301,11 @@ def main(argv=None) -> int:
     work = Path(args.work or tempfile.mkdtemp(prefix="hazards_bench_"))
     work.mkdir(parents=True, exist_ok=True)
     jobs: list[tuple[str, Path]] = []
-    for seed in parse_seeds(args.seeds) if args.seeds else []:
+    seeds = parse_seeds(args.seeds) if args.seeds else []
+    bad = refused(seeds)
+    if bad:
+        ap.error(f"seeds {bad} are tuning/test seeds (evaluation/tuning_seeds.py): not scored")
+    for seed in seeds:
         path = work / f"seed{seed}.toml"
         if not args.rescore:
             path.write_text(generate(seed).to_toml())
@@ -218,8 +323,10 @@ def main(argv=None) -> int:
             print(f"[{name}] running {args.duration:.0f} sim s ...", flush=True)
             info = run_system(path, run_dir, args.duration, timeout_s=60 + 20 * args.duration)
         hz_path = run_dir / "hazards.json"
-        if not hz_path.is_file():
-            per_scenario[name] = {"error": f"no hazards.json (rc {info['returncode']})", **info}
+        if not hz_path.is_file() or info["returncode"] not in (0, None):
+            why = f"rc {info['returncode']}" + ("" if hz_path.is_file() else ", no hazards.json")
+            per_scenario[name] = {**failed_run(sc, why), **info}
+            print(f"[{name}] FAILED ({why}): counted as all missed", flush=True)
             continue
         r = score(json.loads(hz_path.read_text()), sc)
         r.update(info)
@@ -230,15 +337,25 @@ def main(argv=None) -> int:
             f"wall {info['wall_s']} s",
             flush=True,
         )
-    ok = [r for r in per_scenario.values() if "error" not in r]
+    ok = list(per_scenario.values())  # failed runs included: they count as misses
     agg = aggregate(ok) if ok else {}
     if agg:
         print()
         print_table(agg, per_scenario)
-    result = {"duration_s": args.duration, "work": str(work), **agg, "per_scenario": per_scenario}
+    from benchmarks.sim_speed import machine_reference_ms
+
+    ref_ms = machine_reference_ms()
+    result = {
+        "duration_s": args.duration,
+        "work": str(work),
+        "machine_ref_ms": round(ref_ms, 1),
+        **agg,
+        "per_scenario": per_scenario,
+    }
+    print(f"machine_ref_ms {ref_ms:.1f}")
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=2))
-    return 0 if ok else 1
+    return 0 if ok and not agg.get("failed_runs") else 1
 
 
 def _false_reports(hazards: list[dict], r: dict) -> list[dict]:

@@ -32,6 +32,24 @@ class PerceptionConfig:
     # S ~118 and produced false bottles at S >= 90.
     hsv_blue: HsvRange = (95, 130, 170, 255, 40, 255)
     hsv_yellow: HsvRange = (22, 35, 110, 255, 110, 255)  # toys: saturated yellow
+    # Floor objects of any other colour (issue #19: bottles and plates are not one hue). Each
+    # band's blobs are judged by *shape* (a disc seen flat: plate; a rectangle: bottle), and
+    # by their size on the floor (locate), never by which band they came from. The bands are
+    # broad families, not catalogue colours; what each one must keep out is said.
+    # Saturated cool colours (green through blue to navy): floors, walls and furniture
+    # textures are S <= ~175 except the brick (hue 13, outside the band).
+    hsv_cool: HsvRange = (35, 135, 140, 255, 35, 255)
+    # Dark saturated browns/ambers (brown glass): wood and oak floors are S 140-155 at this
+    # hue, brick S ~173 and brighter (V > 150).
+    hsv_amber: HsvRange = (8, 25, 185, 255, 30, 140)
+    # Pale warm (cream, ivory): plaster and marble are S <= ~30, wallpaper V ~200.
+    hsv_pale: HsvRange = (8, 40, 38, 110, 222, 255)
+    # Pastels (sky, sage): moderately saturated and bright; the blue-grey sofa fabric falls in
+    # here too, but it is large and rectangular, which the shape tests refuse.
+    hsv_pastel: HsvRange = (38, 120, 45, 140, 175, 255)
+    # Warm earthen (terracotta): red-orange, less saturated than the red mask (S >= 180) and
+    # brighter than carpet; brick shares it (walls are large boxes: refused by shape).
+    hsv_earthen: HsvRange = (0, 12, 120, 179, 150, 255)
     # --- blobs --------------------------------------------------------------------------------
     min_area_px: int = 40  # smaller blobs are noise at 320x240 (a bottle at 3 m is ~60 px)
     max_area_frac: float = 0.35  # larger blobs are walls or floor, never a floor object
@@ -53,6 +71,11 @@ class PerceptionConfig:
     fire_weight_entropy: float = 0.15
     fire_weight_flicker: float = 0.15
     fire_min_score: float = 0.55  # decision threshold on the weighted score (0..1)
+    # Flicker gate, on top of the score: a flame changes between frames, a rug, a lampshade, a
+    # sweater or a flame poster does not. Mean |dV| of a motion-compensated blob: the sim's
+    # flames 25-60, static red things seen by a walking robot 2-8 (gait shake, texture
+    # shifting by a pixel). Without a previous frame a red blob is never fire.
+    fire_min_flicker_v: float = 12.0
     # Texture statistics need pixels: smaller red blobs are skipped (a 97 px piece of the red
     # cushion scored as fire; the fire at 4 m is 400-450 px; docs/experiments-robot_agent.md).
     fire_min_area_px: int = 200
@@ -66,10 +89,30 @@ class PerceptionConfig:
     # <= ~0.8) with a near-horizontal major axis; a ball (a robot's head) is round.
     plate_max_aspect: float = 0.85
     plate_max_axis_tilt_deg: float = 30.0
+    # A disc's outline is curved: approximated to within this share of its perimeter it keeps
+    # >= plate_min_poly_vertices corners; a book or box top seen in perspective keeps 4-5.
+    plate_poly_eps_frac: float = 0.02
+    plate_min_poly_vertices: int = 6
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
     bottle_standing_max_tilt_deg: float = (
         30.0  # long axis within this of image vertical -> standing
     )
+    # A bottle's silhouette is a rectangle: a blob filling less of its min-area rectangle is
+    # a cushion's or a bag's curved outline, a shoe's heel or texture.
+    bottle_min_rect_fill: float = 0.7
+    # Sizes on the floor (locate, from the contact distance): what a bottle and a plate can be.
+    # Bottles 0.18-0.31 m long, 0.06-0.10 m thick; shoes are 0.28 m but 0.10 m high *and*
+    # wide, cushions 0.34 m and 0.16 m high, books 0.22 x 0.04 (thin, refused by width).
+    bottle_min_long_m: float = 0.12
+    bottle_max_long_m: float = 0.40
+    bottle_min_short_m: float = 0.045
+    bottle_max_short_m: float = 0.12
+    # Plates and bowls 0.17-0.30 m across; a rug is 1.4 m, a cushion face 0.34 m.
+    plate_min_width_m: float = 0.12
+    plate_max_width_m: float = 0.36
+    # Camera height above the floor for the metres-per-pixel of those sizes (NAO's CameraTop
+    # with the head pitched down; a few cm off changes a size by < 2 %).
+    size_camera_height_m: float = 0.5
     # --- locating on the floor ----------------------------------------------------------------
     pixel_sigma_px: float = 2.0  # contact-point noise (blob edges, mask threshold)
     # Gait pitch oscillation the head angles do not report: half its amplitude (0.02 made the
@@ -117,6 +160,11 @@ class PerceptionConfig:
             "hsv_white",
             "hsv_blue",
             "hsv_yellow",
+            "hsv_cool",
+            "hsv_amber",
+            "hsv_pale",
+            "hsv_pastel",
+            "hsv_earthen",
         ):
             h0, h1, s0, s1, v0, v1 = getattr(self, name)
             check(
@@ -134,6 +182,14 @@ class PerceptionConfig:
         )
         check(abs(w - 1.0) < 1e-6, "fire_weight_hue", "the four fire weights must sum to 1")
         check(0.0 < self.fire_min_score < 1.0, "fire_min_score", "must be within (0, 1)")
+        check(self.fire_min_flicker_v >= 0.0, "fire_min_flicker_v", "must be >= 0")
+        check(
+            0 < self.bottle_min_long_m <= self.bottle_max_long_m
+            and 0 < self.bottle_min_short_m <= self.bottle_max_short_m
+            and 0 < self.plate_min_width_m <= self.plate_max_width_m,
+            "bottle_min_long_m",
+            "size bounds must be positive with min <= max",
+        )
         check(
             self.pixel_sigma_px > 0 and self.head_pitch_sigma_rad >= 0,
             "pixel_sigma_px",

@@ -9,9 +9,14 @@ RGB -> HSV -> colour masks (red/orange, white, blue, yellow) -> contours -> per-
   circular hue std, mean |Laplacian(V)| (roughness), V entropy, and flicker (mean |dV|
   against the previous frame at the blob's motion-compensated position). Their weighted,
   saturated mean is the fire score.
-* white blobs: a plate is a disc on the floor, an ellipse in the image: the blob must fill its
-  fitted ellipse and must *not* fill its minimum-area rectangle (walls, doors, paper are boxes).
-* blue blobs: bottles; the minimum-area rectangle's long axis says standing or lying.
+  A red blob is fire only if it also flickers (``fire_min_flicker_v``): a red-orange rug, a lit
+  lampshade, a red sweater or a flame poster can score high on texture but never change.
+* object blobs of any colour family (white, cool, amber, pale, pastel, earthen masks: broad
+  families, not the catalogue's colours) are judged by shape: a plate is a disc on the floor,
+  an ellipse in the image: the blob must fill its fitted ellipse and must *not* fill its
+  minimum-area rectangle (walls, doors, paper are boxes); otherwise a bottle is an elongated
+  rectangle (its min-area rectangle's long axis says standing or lying). Their size on the
+  floor is checked where they are located (perception.locate.size_fits).
 * yellow blobs: toys (for placement validation; never a hazard by themselves).
 
 Each Detection carries the pixel where the object touches the floor (contact_px), which
@@ -45,6 +50,7 @@ class Detection:
     texture: dict[str, float] = field(default_factory=dict)  # red blobs: the four measurements
     centre_offset_m: float = 0.0  # contact point -> object centre along the view direction
     contact_height_m: float = 0.0  # the contact pixel lies on the plane z = this (metres)
+    rect_px: tuple[float, float] = (0.0, 0.0)  # min-area rectangle (long, short) side, pixels
 
 
 def _mask(hsv: np.ndarray, r: HsvRange) -> np.ndarray:
@@ -114,12 +120,24 @@ class HazardDetector:
             red_now.append(blob)
         fires = [d.bbox for d in dets if d.kind == "fire"]
 
-        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_white), max_area, cfg.min_area_px):
-            d = self._plate(cnt, area, rgb.shape)
-            if d is not None:
-                dets.append(d)
-        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_blue), max_area, cfg.min_area_px):
-            dets.append(self._bottle(cnt, area))
+        taken: list[tuple[int, int, int, int]] = []
+        for band in (
+            cfg.hsv_white,
+            cfg.hsv_blue,
+            cfg.hsv_cool,
+            cfg.hsv_amber,
+            cfg.hsv_pale,
+            cfg.hsv_pastel,
+            cfg.hsv_earthen,
+        ):
+            for cnt, area in self._blobs(_mask(hsv, band), max_area, cfg.min_area_px):
+                box = cv2.boundingRect(cnt)
+                if any(_overlap(box, t) > 0.5 for t in taken):
+                    continue  # the same object through two overlapping bands
+                d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
+                if d is not None:
+                    dets.append(d)
+                    taken.append(box)
         for cnt, area in self._blobs(_mask(hsv, cfg.hsv_yellow), max_area, cfg.min_area_px):
             x, y, w, h = cv2.boundingRect(cnt)
             if any(_overlap((x, y, w, h), f) > 0.3 for f in fires):
@@ -215,7 +233,7 @@ class HazardDetector:
                 )
         m = self.texture_metrics(cnt, hsv, shift)
         score = self.fire_score(m)
-        fire = score >= cfg.fire_min_score
+        fire = score >= cfg.fire_min_score and m["flicker_v"] >= cfg.fire_min_flicker_v
         det = Detection(
             "fire" if fire else "red_object",
             (x, y, w, h),
@@ -247,6 +265,9 @@ class HazardDetector:
         rect_fill = area / (rw * rh) if rw * rh > 0 else 1.0
         if ell_fill < cfg.plate_min_ellipse_fill or rect_fill > cfg.plate_max_rect_fill:
             return None
+        poly = cv2.approxPolyDP(cnt, cfg.plate_poly_eps_frac * cv2.arcLength(cnt, True), True)
+        if len(poly) < cfg.plate_min_poly_vertices:
+            return None  # a few straight sides: a box seen in perspective (a book), not a disc
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection(
@@ -258,14 +279,17 @@ class HazardDetector:
             "ellipse",
             ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)),
             contact_height_m=cfg.contact_height_plate_m,
+            rect_px=(float(max(ea, eb)), float(min(ea, eb))),
         )
 
-    def _bottle(self, cnt, area) -> Detection:
+    def _bottle(self, cnt, area) -> Detection | None:
         cfg = self.cfg
         x, y, w, h = cv2.boundingRect(cnt)
         (rx, ry), (rw, rh), ang = cv2.minAreaRect(cnt)
         long_side, short_side = max(rw, rh), max(1e-6, min(rw, rh))
         elong = long_side / short_side
+        if elong < cfg.bottle_min_elongation or area / (rw * rh + 1e-6) < cfg.bottle_min_rect_fill:
+            return None  # not an elongated rectangle: not a bottle (a cushion, a bag, a patch)
         # Angle of the long axis from the image x axis, folded to [0, 90].
         axis_deg = ang if rw >= rh else ang + 90.0
         tilt_from_vertical = abs(90.0 - (axis_deg % 180.0))
@@ -294,6 +318,7 @@ class HazardDetector:
             score,
             "standing" if standing else "lying",
             centre_offset_m=cfg.centre_offset_bottle_m,
+            rect_px=(float(long_side), float(short_side)),
         )
 
 

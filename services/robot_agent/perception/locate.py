@@ -107,6 +107,8 @@ def locate_full(
     xy = floor_point(u, v, pose, head_yaw, head_pitch, intr, off, hgt)
     if xy is None or math.dist(xy, pose[:2]) > cfg.max_locate_range_m:
         return None
+    if not size_fits(det, math.dist(xy, pose[:2]), intr, cfg):
+        return None
     # Frame-to-frame part: numerical Jacobian in (u, v, pitch, yaw).
     p0 = np.array([u, v, head_pitch, head_yaw])
     jac = np.zeros((2, 4))
@@ -138,6 +140,23 @@ def locate_full(
     cov_frame = 0.5 * (cov_frame + cov_frame.T)
     cov = cov_frame + jac_pose @ pcov @ jac_pose.T
     return Location(xy, 0.5 * (cov + cov.T), cov_frame, jac_pose, pcov)
+
+
+def size_fits(det: Detection, dist_m: float, intr: Intrinsics, cfg: PerceptionConfig) -> bool:
+    """Whether a bottle's or plate's size on the floor, from its pixel size at the contact
+    distance, is one a bottle or plate can have (other kinds: always). Lying bottles can be
+    foreshortened along the view, so only their thickness and an upper length bound count."""
+    if det.kind not in ("bottle", "plate") or det.rect_px == (0.0, 0.0):
+        return True
+    m_per_px = math.hypot(dist_m, cfg.size_camera_height_m) / intr.fx
+    long_m, short_m = det.rect_px[0] * m_per_px, det.rect_px[1] * m_per_px
+    if det.kind == "plate":
+        return cfg.plate_min_width_m <= long_m <= cfg.plate_max_width_m
+    if not cfg.bottle_min_short_m <= short_m <= cfg.bottle_max_short_m:
+        return False
+    if long_m > cfg.bottle_max_long_m:
+        return False
+    return det.shape != "standing" or long_m >= cfg.bottle_min_long_m
 
 
 def locate(
