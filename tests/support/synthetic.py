@@ -70,6 +70,19 @@ def outline_points(t: Thing) -> np.ndarray:
     raise ValueError(t.kind)
 
 
+def paint_colour(
+    things: list[Thing],
+    pose,
+    head_yaw: float,
+    head_pitch: float,
+    intr: Intrinsics,
+    rng: np.random.Generator,
+    rgb: tuple[int, int, int],
+) -> np.ndarray:
+    """:func:`paint` with every non-fire object in one colour ``rgb`` (catalogue looks)."""
+    return paint(things, pose, head_yaw, head_pitch, intr, rng, 0, rgb)
+
+
 def paint(
     things: list[Thing],
     pose,
@@ -78,8 +91,10 @@ def paint(
     intr: Intrinsics,
     rng: np.random.Generator,
     flame_phase: int = 0,
+    colour: tuple[int, int, int] | None = None,
 ) -> np.ndarray:
-    """An RGB image of ``things`` (farthest first) over a textured floor and a grey wall."""
+    """An RGB image of ``things`` (farthest first) over a textured floor and a grey wall;
+    ``colour`` overrides the objects' classic colours."""
     h, w = intr.height, intr.width
     img = np.empty((h, w, 3), np.uint8)
     img[:] = (150, 100, 60)  # the sim's wood floor colour
@@ -106,11 +121,13 @@ def paint(
         sel = mask > 0
         if not sel.any():
             continue
-        img[sel] = _texture(t.kind, sel, rng, flame_phase)
+        img[sel] = _texture(t.kind, sel, rng, flame_phase, colour)
     return img
 
 
-def _texture(kind: str, sel: np.ndarray, rng: np.random.Generator, phase: int) -> np.ndarray:
+def _texture(
+    kind: str, sel: np.ndarray, rng: np.random.Generator, phase: int, colour=None
+) -> np.ndarray:
     n = int(sel.sum())
     ys = np.nonzero(sel)[0].astype(np.float32)
     shade = 1.0 - 0.25 * (ys - ys.min()) / max(1.0, float(np.ptp(ys)))  # smooth top-lit shading
@@ -130,5 +147,7 @@ def _texture(kind: str, sel: np.ndarray, rng: np.random.Generator, phase: int) -
         "plate": (252, 252, 248),
         "toy": (235, 205, 30),
     }[kind]
+    if colour is not None:
+        base = colour
     col = np.array(base, np.float32)[None] * shade[:, None] + rng.normal(0, 2.0, (n, 1))
     return np.clip(col, 0, 255).astype(np.uint8)

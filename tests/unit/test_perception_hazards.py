@@ -42,7 +42,11 @@ def _detect_all(frames):
 
 def test_every_class_is_found_and_red_box_is_not_fire():
     dets = _detect_all(_frames(3))
-    for ds in dets:  # the first frame (no flicker yet) as well as the later ones
+    # The first frame has nothing to measure flicker against: no fire yet (issue #19: a red
+    # thing is fire only if it changes), the flame is a red_object there.
+    kinds = sorted(d.kind for d in dets[0])
+    assert kinds == ["bottle", "bottle", "plate", "red_object", "red_object", "toy"], kinds
+    for ds in dets[1:]:
         kinds = sorted(d.kind for d in ds)
         assert kinds == ["bottle", "bottle", "fire", "plate", "red_object", "toy"], kinds
     last = {d.kind: d for d in dets[-1]}
@@ -70,17 +74,82 @@ def test_positions_match_the_projection_model():
         assert err < 3 * math.sqrt(np.linalg.eigvalsh(cov).max()), (d.kind, err, cov)
 
 
-def test_uniform_red_vs_flame_noise_rectangles():
-    rng = np.random.default_rng(3)
-    img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
-    img[60:140, 30:110] = (200, 25, 30)  # uniform red with a soft gradient
-    img[60:140, 30:110, 0] = np.linspace(170, 210, 80, dtype=np.uint8)[:, None]
-    heat = rng.random((80, 80))
+def _flame_noise(rng, h=80, w=60) -> np.ndarray:
+    heat = rng.random((h, w))
     flame = np.stack([150 + 105 * heat, 30 + 200 * heat**2, 20 * heat], axis=-1)  # red..yellow
-    img[60:140, 200:280] = flame.astype(np.uint8)
-    ds = HazardDetector().detect(img, 0.0)
-    by_x = sorted(ds, key=lambda d: d.bbox[0])
-    assert [d.kind for d in by_x] == ["red_object", "fire"]
+    return flame.astype(np.uint8)
+
+
+def test_uniform_red_vs_flame_noise_vs_static_flame_picture():
+    # Left: uniform red (a cushion). Middle: flame-coloured noise that changes every frame (a
+    # fire). Right: the same kind of noise, frozen (a flame poster, a red-orange rug): it has
+    # the texture of a flame but no flicker, so it must never be fire (issue #19).
+    rng = np.random.default_rng(3)
+    static = _flame_noise(np.random.default_rng(99))
+    det, kinds = HazardDetector(), []
+    for k in range(3):
+        img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
+        img[60:140, 20:90] = (200, 25, 30)  # uniform red with a soft gradient
+        img[60:140, 20:90, 0] = np.linspace(170, 210, 80, dtype=np.uint8)[:, None]
+        img[60:140, 130:190] = _flame_noise(rng)
+        img[60:140, 240:300] = static
+        ds = det.detect(img, 0.1 * k)
+        kinds.append([d.kind for d in sorted(ds, key=lambda d: d.bbox[0])])
+        by_x = sorted(ds, key=lambda d: d.bbox[0])
+        if k:
+            assert by_x[2].texture["flicker_v"] < 2.0 < by_x[1].texture["flicker_v"]
+    assert kinds[0] == ["red_object", "red_object", "red_object"]  # nothing to compare yet
+    assert kinds[1] == kinds[2] == ["red_object", "fire", "red_object"]
+
+
+def test_static_red_things_are_never_fire_over_many_frames():
+    # A red sweater's knit, a lampshade's glow, a rug's stripes: textured red/orange, each
+    # static; seen for 20 frames with a pixel of gait shake, none is ever fire.
+    rng = np.random.default_rng(5)
+    yy, xx = np.mgrid[0:70, 0:70]
+    knit = np.stack([190 + 20 * np.sin(xx), 30 + 10 * np.sin(xx), 25 + 0 * xx], -1)
+    stripes = np.where(((xx // 8) % 2 == 0)[..., None], (200, 40, 25), (235, 120, 30))
+    glow = np.stack([250 + 0 * xx, 130 + 40 * np.cos(yy / 20), 30 + 0 * xx], -1)
+    det = HazardDetector()
+    for k in range(20):
+        img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
+        img += rng.integers(0, 4, img.shape, dtype=np.uint8)  # sensor noise
+        dx = k % 2  # gait shake
+        for x0, tex in ((10, knit), (120, stripes), (230, glow)):
+            img[80:150, x0 + dx : x0 + dx + 70] = np.clip(tex, 0, 255).astype(np.uint8)
+        assert "fire" not in [d.kind for d in det.detect(img, 0.1 * k)], k
+
+
+def test_bottles_and_plates_of_other_colours_are_found_by_shape():
+    # Green, brown and blue bottles and cream, navy and terracotta plates: the same shapes in
+    # other colours (the catalogue's families) are found as bottles and plates.
+    looks = [
+        ("bottle", (35, 115, 40)),
+        ("bottle", (105, 55, 18)),
+        ("plate", (237, 224, 190)),
+        ("plate", (40, 56, 115)),
+        ("plate", (199, 107, 71)),
+    ]
+    from tests.support.synthetic import paint_colour
+
+    for kind, rgb in looks:
+        thing = Thing(kind, (2.0, 1.0))
+        img = paint_colour([thing], POSE, 0.0, PITCH, INTR, np.random.default_rng(1), rgb)
+        ds = [d for d in HazardDetector().detect(img, 0.0) if d.kind in ("bottle", "plate")]
+        assert [d.kind for d in ds] == [kind], (kind, rgb, [d.kind for d in ds])
+        xy, _ = locate(ds[0], POSE, 0.0, PITCH, INTR, np.diag([1e-4, 1e-4, 1e-4]))
+        assert math.dist(xy, (2.0, 1.0)) < 0.12, (kind, rgb, xy)
+
+
+def test_shapes_the_wrong_size_on_the_floor_are_not_located():
+    # A bottle-shaped blob twice as thick as any bottle (a bolster cushion) is detected by
+    # shape but refused where its floor size is known.
+    big = Thing("bottle", (2.0, 1.0))
+    img = paint([big], POSE, 0.0, PITCH, INTR, np.random.default_rng(1))
+    d = next(d for d in HazardDetector().detect(img, 0.0) if d.kind == "bottle")
+    assert locate(d, POSE, 0.0, PITCH, INTR) is not None
+    fat = type(d)(**{**d.__dict__, "rect_px": (d.rect_px[0], d.rect_px[1] * 2.5)})
+    assert locate(fat, POSE, 0.0, PITCH, INTR) is None
 
 
 def test_walls_and_tiles_are_not_plates():

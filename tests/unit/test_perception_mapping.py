@@ -119,3 +119,50 @@ def test_placement_finds_the_misplaced_toy_and_the_rotated_table():
     table = evidence["coffee-table"]
     assert table["reported"] and table["inliers"] > table["plan_inliers"]
     assert abs(table["yaw_deg"] - 25.0) <= 5.0
+
+
+def _outline_points(f, rng, n=300):
+    cx, cy = f.center_m
+    yaw = math.radians(f.yaw_deg)
+    t = rng.uniform(-0.5, 0.5, n)
+    side = rng.integers(0, 4, n)
+    lx = np.where(side < 2, t * f.size_m[0], np.where(side == 2, 0.5, -0.5) * f.size_m[0])
+    ly = np.where(side < 2, np.where(side == 0, 0.5, -0.5) * f.size_m[1], t * f.size_m[1])
+    return np.stack(
+        [
+            cx + lx * math.cos(yaw) - ly * math.sin(yaw),
+            cy + lx * math.sin(yaw) + ly * math.cos(yaw),
+        ],
+        1,
+    ) + rng.normal(0, 0.02, (n, 2))
+
+
+def test_placement_finds_shifted_pieces_of_any_kind_and_not_the_ones_in_place():
+    # Issue #19: a piece may be shifted without turning, also one standing against a wall
+    # (pulled out of it); the plan keeps the old pose.
+    from dataclasses import replace
+
+    sc = load_scenario(DEFAULT_SCENARIO)
+    kinds = {f.kind for f in sc.furniture}
+    rng = np.random.default_rng(4)
+    for f in sc.furniture:
+        if f.expected_center_m is not None or f.expected_yaw_deg is not None:
+            continue
+        for dx, dy in ((0.4, 0.0), (0.0, -0.3), (0.25, 0.25)):
+            moved = replace(f, center_m=(f.center_m[0] + dx, f.center_m[1] + dy))
+            plan_f = replace(f)
+            pv = PlacementValidator(
+                replace(sc, furniture=[plan_f]).plan(), None
+            )  # the plan: the piece where it was
+            events = pv.add_obstacle_points(_outline_points(moved, rng))
+            if len(events) == 0:
+                continue  # this shift pushes the outline into a wall's margin: try another
+            assert events[0].name == f.name and events[0].hazard_type == "misaligned_furniture"
+            assert math.dist(events[0].xy, moved.center_m) < 0.15, (f.name, events[0].xy)
+            break
+        else:
+            raise AssertionError(f"no shift of {f.name} ({f.kind}) was found")
+        # in place: nothing
+        pv = PlacementValidator(replace(sc, furniture=[replace(f)]).plan(), None)
+        assert pv.add_obstacle_points(_outline_points(f, rng)) == [], f.name
+    assert len(kinds) >= 3

@@ -81,10 +81,11 @@ class PerceptionConfig:
     fire_min_area_px: int = 200
     flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
     # --- shape analysis -----------------------------------------------------------------------
-    plate_min_ellipse_fill: float = (
-        0.80  # blob area / fitted ellipse area (a disc seen at any angle)
-    )
-    plate_max_rect_fill: float = 0.90  # blob area / min-area rectangle (a rectangle is ~1.0)
+    # A disc fills its fitted ellipse (~1.0) and about pi/4 of its min-area rectangle; a lying
+    # bottle (a rounded rectangle) fills ~0.85 of both, walls, doors and paper (boxes) ~1.0
+    # of the rectangle.
+    plate_min_ellipse_fill: float = 0.9  # blob area / fitted ellipse area
+    plate_max_rect_fill: float = 0.84  # blob area / min-area rectangle area
     # A disc on the floor seen from 0.53 m height at 0.4-4 m is a flat ellipse (minor/major
     # <= ~0.8) with a near-horizontal major axis; a ball (a robot's head) is round.
     plate_max_aspect: float = 0.85

@@ -14,9 +14,11 @@ edges. If the best yaw differs from the plan by more than ``yaw_tol_deg`` (modul
 rectangle's 180 deg symmetry), the best fit explains clearly more points than the plan pose
 (``min_gain``, ``min_gain_points``) and a good part of all the evidence
 (``min_explained_frac``), a misaligned_furniture event is raised at the fitted centre.
-Pieces standing against a wall are not judged (they cannot turn), and a pure shift is not
-reported (the centre search is only wide enough to absorb pose error): with edge and
-floor-colour evidence from a walking robot, both gave more false alarms than detections.
+Issue #19: any piece may be shifted (0.1-0.6 m), turned or both, so the search covers
+shifts up to ``search_shift_m`` (coarse grid, then a fine one around the best) and a fit
+whose centre is more than ``shift_tol_m`` from the plan is misaligned too (with the same
+gain conditions). Pieces standing against a wall are judged as well (they can be pulled
+out or slid along it); points within ``wall_margin_m`` of a wall still belong to the wall.
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ from shared.scenario import Plan, PlanFurniture
 class PlacementConfig:
     misplaced_distance_m: float = 0.6  # farther than this from its place: misplaced
     dedup_radius_m: float = 0.6  # one report per object
-    furniture_margin_m: float = 0.5  # points this close to a planned footprint belong to it
+    # Points this close to a planned footprint belong to it: the largest shift (0.6 m) plus
+    # the outline tolerance, or a far-moved piece's evidence would be thrown away.
+    furniture_margin_m: float = 0.7
     wall_margin_m: float = 0.15  # points this close to a wall are the wall's
     # A piece whose planned footprint is this close to a wall stands against it: it cannot
     # turn by more than a few degrees without going through the wall, so it is not judged.
@@ -48,11 +52,17 @@ class PlacementConfig:
     # near a piece are spread out, an outline seen from the floor is not.
     min_explained_frac: float = 0.3
     search_yaw_deg: float = 45.0  # yaw search range around the plan, step below
-    search_yaw_step_deg: float = 2.5
-    # Centre search range (absorbs pose and projection bias); a pure shift is not reported:
-    # with these points a 0.3 m shift is within the noise of floor-texture alignments.
-    search_shift_m: float = 0.1
-    search_shift_step_m: float = 0.05
+    search_yaw_step_deg: float = 5.0
+    # Centre search range: the largest shift the generator makes (0.6 m). Coarse steps, then a
+    # fine search of one coarse step around the best.
+    search_shift_m: float = 0.6
+    search_shift_step_m: float = 0.1
+    search_fine_shift_step_m: float = 0.025
+    search_fine_yaw_step_deg: float = 1.25
+    # A fitted centre this far from the plan is a shift (pose and projection bias are
+    # ~0.05-0.1 m; the generator's smallest shift is 0.1 m, so the smallest are not found).
+    shift_tol_m: float = 0.15
+    max_fit_points: int = 400  # coarse search on at most this many points (cost bound)
 
     def __post_init__(self) -> None:
         check(self.furniture_min_points >= 3, "furniture_min_points", "must be >= 3")
@@ -115,8 +125,6 @@ class PlacementValidator:
         the plan pose's (the stats file's account of what the check saw)."""
         out: dict[str, dict] = {}
         for name, ev in self._furniture.items():
-            if ev.against_wall:
-                continue
             n = sum(len(p) for p in ev.points)
             fit = self.fit(name) if n else None
             out[name] = {"points": n, "reported": bool(ev.reported)}
@@ -125,8 +133,9 @@ class PlacementValidator:
         return out
 
     def free_standing(self) -> list[PlanFurniture]:
-        """The plan's furniture this validator judges (not standing against a wall)."""
-        return [e.plan for e in self._furniture.values() if not e.against_wall]
+        """The plan's furniture this validator judges: every piece since issue #19 (a piece
+        against a wall can be pulled out or slid along it); the explorer inspects them."""
+        return [e.plan for e in self._furniture.values()]
 
     def _against_wall(self, f: PlanFurniture) -> bool:
         corners = _rect_corners(f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
@@ -201,38 +210,80 @@ class PlacementValidator:
             ).sum()
         )
         best = (f.center_m, f.yaw_deg, plan_in)
-        shifts = np.arange(-cfg.search_shift_m, cfg.search_shift_m + 1e-9, cfg.search_shift_step_m)
-        for dyaw in np.arange(
-            -cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg
-        ):
-            yaw = math.radians(f.yaw_deg + dyaw)
-            for dx in shifts:
-                for dy in shifts:
-                    c = (f.center_m[0] + dx, f.center_m[1] + dy)
-                    n = int((_rect_distance(pts, c, f.size_m[:2], yaw) <= cfg.outline_tol_m).sum())
-                    if n > best[2]:
-                        best = (c, f.yaw_deg + float(dyaw), n)
+
+        def search(c0, yaw0, shift_m, shift_step, yaw_m, yaw_step, sample):
+            # Vectorised over all shifts of one yaw: points in the piece's frame minus each
+            # shift (rotated into that frame), the outline distance of every pair at once.
+            nonlocal best
+            p = sample - np.asarray(c0)
+            g = np.arange(-shift_m, shift_m + 1e-9, shift_step)
+            sx, sy = (a.ravel() for a in np.meshgrid(g, g))
+            hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
+            for dyaw in np.arange(-yaw_m, yaw_m + 1e-9, yaw_step):
+                yaw = math.radians(yaw0 + dyaw)
+                c, s_ = math.cos(yaw), math.sin(yaw)
+                lx = (p[:, 0] * c + p[:, 1] * s_)[None, :] - (sx * c + sy * s_)[:, None]
+                ly = (-p[:, 0] * s_ + p[:, 1] * c)[None, :] - (-sx * s_ + sy * c)[:, None]
+                qx, qy = np.abs(lx) - hx, np.abs(ly) - hy
+                out = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
+                d = np.abs(out + np.minimum(np.maximum(qx, qy), 0.0))
+                counts = (d <= cfg.outline_tol_m).sum(axis=1) * (len(pts) / len(sample))
+                k = int(np.argmax(counts))
+                if counts[k] > best[2]:
+                    best = ((c0[0] + sx[k], c0[1] + sy[k]), yaw0 + float(dyaw), int(counts[k]))
+
+        # The coarse search on at most max_fit_points evenly taken points (its cost is
+        # shifts x yaws x points), the fine one on all of them.
+        step = max(1, len(pts) // cfg.max_fit_points)
+        search(
+            f.center_m,
+            f.yaw_deg,
+            cfg.search_shift_m,
+            cfg.search_shift_step_m,
+            cfg.search_yaw_deg,
+            cfg.search_yaw_step_deg,
+            pts[::step],
+        )
+        best = (best[0], best[1], -1)  # the fine search recounts (on up to 2x as many points)
+        search(
+            best[0],
+            best[1],
+            cfg.search_shift_step_m,
+            cfg.search_fine_shift_step_m,
+            cfg.search_yaw_step_deg,
+            cfg.search_fine_yaw_step_deg,
+            pts[:: max(1, len(pts) // (2 * cfg.max_fit_points))],
+        )
+        n_fit = int(
+            (
+                _rect_distance(pts, best[0], f.size_m[:2], math.radians(best[1]))
+                <= cfg.outline_tol_m
+            ).sum()
+        )
+        best = (best[0], best[1], n_fit)  # the exact count on every point
+        if best[2] < plan_in:
+            best = (f.center_m, f.yaw_deg, plan_in)
         return best[0], best[1], best[2], plan_in
 
     def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
         cfg, f = self.cfg, ev.plan
         n = sum(len(p) for p in ev.points)
-        if ev.against_wall or n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
+        if n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
             return None  # the grid search costs ~tens of ms: run it as evidence grows
         ev.judged_n = n
         fitted = self.fit(f.name)
         assert fitted is not None  # n >= furniture_min_points: there are points to fit
         centre, yaw, n_best, n_plan = fitted
         dyaw = abs((yaw - f.yaw_deg + 90.0) % 180.0 - 90.0)
+        shift = math.dist(centre, f.center_m)
         if (
-            dyaw <= cfg.yaw_tol_deg
+            (dyaw <= cfg.yaw_tol_deg and shift <= cfg.shift_tol_m)
             or n_best < cfg.min_gain * n_plan
             or n_best - n_plan < cfg.min_gain_points
             or n_best < cfg.min_explained_frac * n
         ):
             return None
         ev.reported = True
-        shift = math.dist(centre, f.center_m)
         return PlacementEvent(
             "misaligned_furniture",
             f.name,
