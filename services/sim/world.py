@@ -251,8 +251,8 @@ def _add_objects(
                 img = catalogue.poster_texture(textures.flame(0))
             tex = f"{o.kind}_{o.name}"
             mat = mats.material(tex, img, repeat=(1, 1), specular=0.05, name=f"mat_{tex}")
-            half = {"rug": RUG_HALF_M, "sweater": SWEATER_HALF_M, "poster": POSTER_HALF_M}
-            hx, hy, hz = half[o.kind]
+            sizes = {"rug": RUG_HALF_M, "sweater": SWEATER_HALF_M, "poster": POSTER_HALF_M}
+            hx, hy, hz = sizes[o.kind]
             z = POSTER_CENTRE_Z_M if o.kind == "poster" else hz
             g = wb.add_geom(
                 name=f"object/{o.name}",

@@ -131,7 +131,8 @@ class HazardDetector:
             cfg.hsv_earthen,
         ):
             for cnt, area in self._blobs(_mask(hsv, band), max_area, cfg.min_area_px):
-                box = cv2.boundingRect(cnt)
+                bx, by, bw, bh = cv2.boundingRect(cnt)
+                box = (bx, by, bw, bh)
                 if any(_overlap(box, t) > 0.5 for t in taken):
                     continue  # the same object through two overlapping bands
                 d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
