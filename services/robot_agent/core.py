@@ -167,7 +167,7 @@ class AgentCore:
         mates = TeammateStage(self.teammates)
         self.stages = FrameStages(
             teammates=mates,
-            hazards=HazardStage(self.detector, mates),
+            hazards=HazardStage(self.detector, mates, plan.rooms if plan is not None else ()),
             absence=AbsenceStage(robot_id, self.absence, self.teammates),
             tracks=TrackStage(robot_id, self.tracker),
             features=FeatureStage(self.features, self.feature_map),

@@ -186,9 +186,10 @@ class HazardResult:
 class HazardStage:
     """Detect (Algorithm 2), locate with the pose covariance, drop the teammates' bodies."""
 
-    def __init__(self, detector: HazardDetector, teammates: TeammateStage) -> None:
+    def __init__(self, detector: HazardDetector, teammates: TeammateStage, rooms=()) -> None:
         self.detector = detector
         self.teammates = teammates
+        self.rooms = tuple(rooms)  # the plan's rooms: a floor object lies on their floor
 
     def run(self, ctx: FrameContext) -> HazardResult:
         t_s, mask = ctx.t_s, self.teammates.mask
@@ -205,12 +206,20 @@ class HazardStage:
                 lines += self.teammates.seen(mate, det.kind, t_s)
                 continue
             detections.append(det)
+            if loc is not None and not on_the_floor(self.rooms, loc.xy):
+                loc = None  # located beyond the plan's floor: a wall's pattern, not an object
             if loc is not None:
                 observations.append((det.kind, loc))
             seen.append(SeenBox(det.kind, det.bbox, xy))
         return HazardResult(
             tuple(detections), tuple(observations), tuple(seen), mates, Console.both(lines)
         )
+
+
+def on_the_floor(rooms, xy) -> bool:
+    """Whether ``xy`` is on a planned room's floor (no rooms known: anywhere). Issue #19: a
+    wall's bricks or a poster's picture seen above the floor project beyond the wall."""
+    return not rooms or any(r.contains(float(xy[0]), float(xy[1])) for r in rooms)
 
 
 # --- 2. absence ---------------------------------------------------------------------------
