@@ -137,32 +137,29 @@ def _outline_points(f, rng, n=300):
     ) + rng.normal(0, 0.02, (n, 2))
 
 
-def test_placement_finds_shifted_pieces_of_any_kind_and_not_the_ones_in_place():
-    # Issue #19: a piece may be shifted without turning, also one standing against a wall
-    # (pulled out of it); the plan keeps the old pose.
+def test_placement_finds_shifted_free_standing_pieces_and_not_the_ones_in_place():
+    # Issue #19: a piece may be shifted without turning; the plan keeps the old pose. Pieces
+    # against a wall are not judged (a known limit: their false reports outnumbered finds).
     from dataclasses import replace
 
     sc = load_scenario(DEFAULT_SCENARIO)
-    kinds = {f.kind for f in sc.furniture}
     rng = np.random.default_rng(4)
+    judged = 0
     for f in sc.furniture:
-        if f.expected_center_m is not None or f.expected_yaw_deg is not None:
-            continue
+        f = replace(f, expected_center_m=None, expected_yaw_deg=None)
+        pv = PlacementValidator(replace(sc, furniture=[f]).plan())
+        against = not pv.free_standing()
         for dx, dy in ((0.4, 0.0), (0.0, -0.3), (0.25, 0.25)):
             moved = replace(f, center_m=(f.center_m[0] + dx, f.center_m[1] + dy))
-            plan_f = replace(f)
-            pv = PlacementValidator(
-                replace(sc, furniture=[plan_f]).plan(), None
-            )  # the plan: the piece where it was
+            pv = PlacementValidator(replace(sc, furniture=[f]).plan())
             events = pv.add_obstacle_points(_outline_points(moved, rng))
-            if len(events) == 0:
-                continue  # this shift pushes the outline into a wall's margin: try another
-            assert events[0].name == f.name and events[0].hazard_type == "misaligned_furniture"
+            if against:
+                assert events == [], f.name
+                continue
+            assert [e.name for e in events] == [f.name], (f.name, dx, dy)
+            assert events[0].hazard_type == "misaligned_furniture"
             assert math.dist(events[0].xy, moved.center_m) < 0.15, (f.name, events[0].xy)
-            break
-        else:
-            raise AssertionError(f"no shift of {f.name} ({f.kind}) was found")
-        # in place: nothing
-        pv = PlacementValidator(replace(sc, furniture=[replace(f)]).plan(), None)
-        assert pv.add_obstacle_points(_outline_points(f, rng)) == [], f.name
-    assert len(kinds) >= 3
+        judged += not against
+        pv = PlacementValidator(replace(sc, furniture=[f]).plan())
+        assert pv.add_obstacle_points(_outline_points(f, rng)) == [], f.name  # in place
+    assert judged >= 2

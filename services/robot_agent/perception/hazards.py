@@ -118,7 +118,9 @@ class HazardDetector:
             det, blob = self._red_blob(cnt, area, hsv, v, prev_ok)
             dets.append(det)
             red_now.append(blob)
-        fires = [d.bbox for d in dets if d.kind == "fire"]
+        # Red blobs with a flame's texture (flickering or not yet): their yellow core is not a
+        # toy and their dark embers are not a brown bottle.
+        fires = [d.bbox for d in dets if d.score >= cfg.fire_min_score]
 
         taken: list[tuple[int, int, int, int]] = []
         for band in (
@@ -135,7 +137,11 @@ class HazardDetector:
                 box = (bx, by, bw, bh)
                 if any(_overlap(box, t) > 0.5 for t in taken):
                     continue  # the same object through two overlapping bands
-                d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
+                if any(_overlap(box, f) > 0.3 for f in fires):
+                    continue  # a fire's embers or core
+                # A rectangle (bottle) first: a disc's ellipse fills too little of its
+                # min-area rectangle to pass as one, a rounded bottle may pass as an ellipse.
+                d = self._bottle(cnt, area) or self._plate(cnt, area, rgb.shape)
                 if d is not None:
                     dets.append(d)
                     taken.append(box)

@@ -17,8 +17,9 @@ rectangle's 180 deg symmetry), the best fit explains clearly more points than th
 Issue #19: any piece may be shifted (0.1-0.6 m), turned or both, so the search covers
 shifts up to ``search_shift_m`` (coarse grid, then a fine one around the best) and a fit
 whose centre is more than ``shift_tol_m`` from the plan is misaligned too (with the same
-gain conditions). Pieces standing against a wall are judged as well (they can be pulled
-out or slid along it); points within ``wall_margin_m`` of a wall still belong to the wall.
+gain conditions). Pieces standing against a wall are still not judged: judging them (a
+sofa pulled out, a shelf slid along its wall) gave three false reports in one default-home
+e2e run (their outline is mostly hidden against the wall), so such a move is not found.
 """
 
 from __future__ import annotations
@@ -125,6 +126,8 @@ class PlacementValidator:
         the plan pose's (the stats file's account of what the check saw)."""
         out: dict[str, dict] = {}
         for name, ev in self._furniture.items():
+            if ev.against_wall:
+                continue
             n = sum(len(p) for p in ev.points)
             fit = self.fit(name) if n else None
             out[name] = {"points": n, "reported": bool(ev.reported)}
@@ -133,9 +136,8 @@ class PlacementValidator:
         return out
 
     def free_standing(self) -> list[PlanFurniture]:
-        """The plan's furniture this validator judges: every piece since issue #19 (a piece
-        against a wall can be pulled out or slid along it); the explorer inspects them."""
-        return [e.plan for e in self._furniture.values()]
+        """The plan's furniture this validator judges (not standing against a wall)."""
+        return [e.plan for e in self._furniture.values() if not e.against_wall]
 
     def _against_wall(self, f: PlanFurniture) -> bool:
         corners = _rect_corners(f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
@@ -268,7 +270,7 @@ class PlacementValidator:
     def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
         cfg, f = self.cfg, ev.plan
         n = sum(len(p) for p in ev.points)
-        if n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
+        if ev.against_wall or n < cfg.furniture_min_points or n < 1.5 * ev.judged_n:
             return None  # the grid search costs ~tens of ms: run it as evidence grows
         ev.judged_n = n
         fitted = self.fit(f.name)
