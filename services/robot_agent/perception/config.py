@@ -94,6 +94,9 @@ class PerceptionConfig:
     # >= plate_min_poly_vertices corners; a book or box top seen in perspective keeps 4-5.
     plate_poly_eps_frac: float = 0.02
     plate_min_poly_vertices: int = 6
+    # ... judged only on blobs at least this many pixels across the minor axis: a far plate
+    # (8 px high at 2.2 m) is a few pixel rows whose outline approximates to 4-5 corners.
+    plate_poly_min_px: float = 12.0
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
     bottle_standing_max_tilt_deg: float = (
         30.0  # long axis within this of image vertical -> standing

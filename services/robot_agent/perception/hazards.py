@@ -123,16 +123,25 @@ class HazardDetector:
         fires = [d.bbox for d in dets if d.score >= cfg.fire_min_score]
 
         taken: list[tuple[int, int, int, int]] = []
-        for band in (
-            cfg.hsv_white,
-            cfg.hsv_blue,
-            cfg.hsv_cool,
-            cfg.hsv_amber,
-            cfg.hsv_pale,
-            cfg.hsv_pastel,
-            cfg.hsv_earthen,
-        ):
-            for cnt, area in self._blobs(_mask(hsv, band), max_area, cfg.min_area_px):
+        bands = [
+            _mask(hsv, b)
+            for b in (
+                cfg.hsv_white,
+                cfg.hsv_blue,
+                cfg.hsv_cool,
+                cfg.hsv_amber,
+                cfg.hsv_pale,
+                cfg.hsv_pastel,
+                cfg.hsv_earthen,
+            )
+        ]
+        # The union first: a plate with a rim or centre of another colour family is one disc
+        # only there; then each band alone (two touching objects of different colours).
+        union = bands[0].copy()
+        for b in bands[1:]:
+            union |= b
+        for mask in [union, *bands]:
+            for cnt, area in self._blobs(mask, max_area, cfg.min_area_px):
                 bx, by, bw, bh = cv2.boundingRect(cnt)
                 box = (bx, by, bw, bh)
                 if any(_overlap(box, t) > 0.5 for t in taken):
@@ -273,7 +282,7 @@ class HazardDetector:
         if ell_fill < cfg.plate_min_ellipse_fill or rect_fill > cfg.plate_max_rect_fill:
             return None
         poly = cv2.approxPolyDP(cnt, cfg.plate_poly_eps_frac * cv2.arcLength(cnt, True), True)
-        if len(poly) < cfg.plate_min_poly_vertices:
+        if min(ea, eb) >= cfg.plate_poly_min_px and len(poly) < cfg.plate_min_poly_vertices:
             return None  # a few straight sides: a box seen in perspective (a book), not a disc
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
