@@ -101,10 +101,10 @@ class PerceptionConfig:
     bottle_standing_max_tilt_deg: float = (
         30.0  # long axis within this of image vertical -> standing
     )
-    # A bottle's silhouette is a rectangle (a lying one with rounded ends fills ~0.85 of its
-    # min-area rectangle): a blob filling less is an ellipse (a plate fills pi/4 = 0.785), a
-    # cushion's or a bag's curved outline, a shoe's heel or texture.
-    bottle_min_rect_fill: float = 0.82
+    # A bottle's silhouette is a rectangle (a lying one seen obliquely, a rounded
+    # parallelogram, fills ~0.8-0.9 of its min-area rectangle): a blob filling less is a
+    # cushion's or a bag's curved outline, a shoe's heel or texture. (Plates are tested first.)
+    bottle_min_rect_fill: float = 0.75
     # Sizes on the floor (locate, from the contact distance): what a bottle and a plate can be.
     # Bottles 0.18-0.31 m long, 0.06-0.10 m thick; shoes are 0.28 m but 0.10 m high *and*
     # wide, cushions 0.34 m and 0.16 m high, books 0.22 x 0.04 (thin, refused by width).

@@ -135,12 +135,14 @@ class HazardDetector:
                 cfg.hsv_earthen,
             )
         ]
-        # The union first: a plate with a rim or centre of another colour family is one disc
-        # only there; then each band alone (two touching objects of different colours).
+        # One union mask: a plate with a rim or centre of another colour family is one disc
+        # only there. (Each band on its own as well found two touching objects of different
+        # colours but doubled the detector's cost: benchmarks/perception.py detect p50 7 ->
+        # 14 ms.)
         union = bands[0].copy()
         for b in bands[1:]:
             union |= b
-        for mask in [union, *bands]:
+        for mask in (union,):
             for cnt, area in self._blobs(mask, max_area, cfg.min_area_px):
                 bx, by, bw, bh = cv2.boundingRect(cnt)
                 box = (bx, by, bw, bh)
@@ -148,9 +150,9 @@ class HazardDetector:
                     continue  # the same object through two overlapping bands
                 if any(_overlap(box, f) > 0.3 for f in fires):
                     continue  # a fire's embers or core
-                # A rectangle (bottle) first: a disc's ellipse fills too little of its
-                # min-area rectangle to pass as one, a rounded bottle may pass as an ellipse.
-                d = self._bottle(cnt, area) or self._plate(cnt, area, rgb.shape)
+                # The plate test is strict (a disc fills its ellipse, ~0.95-1.0, and pi/4 of
+                # its rectangle; a lying bottle ~0.85 of both): what fails it may be a bottle.
+                d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
                 if d is not None:
                     dets.append(d)
                     taken.append(box)

@@ -64,6 +64,10 @@ class PlacementConfig:
     # ~0.05-0.1 m; the generator's smallest shift is 0.1 m, so the smallest are not found).
     shift_tol_m: float = 0.15
     max_fit_points: int = 400  # coarse search on at most this many points (cost bound)
+    # A shifted fit must explain this share of the points more per metre of shift: the wide
+    # search otherwise slid a table turned in place 0.7 m along its own outline points
+    # (default-home e2e run), off the 0.5 m match radius.
+    shift_penalty_frac_per_m: float = 0.15
 
     def __post_init__(self) -> None:
         check(self.furniture_min_points >= 3, "furniture_min_points", "must be >= 3")
@@ -230,6 +234,8 @@ class PlacementValidator:
                 out = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
                 d = np.abs(out + np.minimum(np.maximum(qx, qy), 0.0))
                 counts = (d <= cfg.outline_tol_m).sum(axis=1) * (len(pts) / len(sample))
+                shift = np.hypot(c0[0] + sx - f.center_m[0], c0[1] + sy - f.center_m[1])
+                counts = counts - cfg.shift_penalty_frac_per_m * len(pts) * shift
                 k = int(np.argmax(counts))
                 if counts[k] > best[2]:
                     best = ((c0[0] + sx[k], c0[1] + sy[k]), yaw0 + float(dyaw), int(counts[k]))
