@@ -98,8 +98,9 @@ def _walls(
         Wall((x1, 0.0), (x1, depth), texture="brick"),
         Wall((x1, depth), (0.0, depth), texture="wallpaper"),
         Wall((0.0, depth), (0.0, 0.0), texture="brick"),
-        Wall((width_l, 0.0), (width_l, door_y - door_w / 2), texture="plaster"),
-        Wall((width_l, door_y + door_w / 2), (width_l, depth), texture="plaster"),
+        # rounded as the TOML file keeps them (a round trip gives the same home)
+        Wall((width_l, 0.0), (width_l, round(door_y - door_w / 2, 6)), texture="plaster"),
+        Wall((width_l, round(door_y + door_w / 2, 6)), (width_l, depth), texture="plaster"),
     ]
 
 
