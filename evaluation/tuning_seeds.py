@@ -9,8 +9,9 @@ score them; a test checks that the seeds the perception tests use are listed her
 from __future__ import annotations
 
 # 1-4: the perception tests' homes and the issue #19 probes (catalogue detector tuning);
-# 11: the first whole-system pilot of issue #19, whose false reports were looked at.
-TUNING_SEEDS: frozenset[int] = frozenset({1, 2, 3, 4, 11})
+# 11, 12: whole-system runs of issue #19 whose false reports were read (12 was scored unseen
+# at commit 57848c1 first, then its false misalignment reports set the placement rule).
+TUNING_SEEDS: frozenset[int] = frozenset({1, 2, 3, 4, 11, 12})
 
 
 def refused(seeds: list[int]) -> list[int]:

@@ -23,7 +23,7 @@ def _h(hid, typ, xy, t=10.0):
 
 @pytest.fixture(scope="module")
 def home():
-    return generate(12)
+    return generate(13)
 
 
 def test_duplicates_and_hard_negative_reports_are_false_positives(home):

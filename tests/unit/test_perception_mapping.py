@@ -137,9 +137,10 @@ def _outline_points(f, rng, n=300):
     ) + rng.normal(0, 0.02, (n, 2))
 
 
-def test_placement_finds_shifted_free_standing_pieces_and_not_the_ones_in_place():
-    # Issue #19: a piece may be shifted without turning; the plan keeps the old pose. Pieces
-    # against a wall are not judged (a known limit: their false reports outnumbered finds).
+def test_placement_finds_turned_and_shifted_pieces_at_their_new_centre():
+    # Issue #19: a piece may be shifted and turned; it is reported at its new centre. A pure
+    # shift is not reported (whole-system runs: only false reports), nor is a piece in place
+    # or one against a wall.
     from dataclasses import replace
 
     sc = load_scenario(DEFAULT_SCENARIO)
@@ -149,14 +150,16 @@ def test_placement_finds_shifted_free_standing_pieces_and_not_the_ones_in_place(
         f = replace(f, expected_center_m=None, expected_yaw_deg=None)
         pv = PlacementValidator(replace(sc, furniture=[f]).plan())
         against = not pv.free_standing()
-        for dx, dy in ((0.4, 0.0), (0.0, -0.3), (0.25, 0.25)):
-            moved = replace(f, center_m=(f.center_m[0] + dx, f.center_m[1] + dy))
+        for dx, dy, turn in ((0.3, 0.0, 20.0), (0.0, -0.25, -25.0), (0.3, 0.0, 0.0)):
+            moved = replace(
+                f, center_m=(f.center_m[0] + dx, f.center_m[1] + dy), yaw_deg=f.yaw_deg + turn
+            )
             pv = PlacementValidator(replace(sc, furniture=[f]).plan())
             events = pv.add_obstacle_points(_outline_points(moved, rng))
-            if against:
-                assert events == [], f.name
+            if against or turn == 0.0:
+                assert events == [], (f.name, dx, dy, turn)
                 continue
-            assert [e.name for e in events] == [f.name], (f.name, dx, dy)
+            assert [e.name for e in events] == [f.name], (f.name, dx, dy, turn)
             assert events[0].hazard_type == "misaligned_furniture"
             assert math.dist(events[0].xy, moved.center_m) < 0.15, (f.name, events[0].xy)
         judged += not against
