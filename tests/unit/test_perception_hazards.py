@@ -226,3 +226,19 @@ def test_config_is_validated():
         PerceptionConfig(hsv_blue=(130, 95, 0, 255, 0, 255))
     with pytest.raises(DecodeError):
         PerceptionConfig(fire_weight_hue=0.9)
+
+
+def test_tracker_one_floor_object_one_class_by_majority():
+    # Issue #19: a lying bottle seen end-on passes as a plate in some frames; one object is
+    # one track whose class is the majority, never a bottle and a plate on the same spot.
+    tr = HazardTracker(PerceptionConfig(), "nao1")
+    events = []
+    for k in range(30):
+        kind = "plate" if k % 3 == 0 else "bottle"
+        events += tr.update(0.1 * k, [(kind, (2.0, 1.0), np.eye(2) * 0.004)])
+    new = [e for e in events if e.is_new]
+    assert [e.hazard_type for e in new] == ["bottle"]
+    # ... and a plate 0.9 m away is another object
+    ev = tr.update(3.1, [("plate", (2.9, 1.0), np.eye(2) * 0.004)])
+    ev += tr.update(3.2, [("plate", (2.9, 1.0), np.eye(2) * 0.004)])
+    assert [e.hazard_type for e in ev if e.is_new] == ["plate"]

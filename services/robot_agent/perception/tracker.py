@@ -2,7 +2,8 @@
 
 Each observation (a :class:`~.locate.Location`, or a plain (xy, 2x2 cov)) is associated with
 the nearest track of its family (fire and red_object share the "red" family, so a flame that
-texture analysis misreads in a frame does not start a second object) inside a Mahalanobis
+texture analysis misreads in a frame does not start a second object; bottle and plate the
+"floor" family) inside a Mahalanobis
 gate and a hard distance gate; unmatched observations open tentative tracks.
 
 Fusion with correlated errors. A location's error is a frame part w_i (pixel, head angles,
@@ -46,7 +47,11 @@ HAZARD_KINDS = ("fire", "bottle", "plate")
 # this many observations, and this many times the announced class's own count.
 RETRACT_MIN_OBSERVATIONS = 10
 RETRACT_RATIO = 2.0
-_FAMILY = {"fire": "red", "red_object": "red", "bottle": "bottle", "plate": "plate", "toy": "toy"}
+# Bottles and plates share a family too (issue #19): found by shape in any colour, a lying
+# bottle seen end-on can pass as a plate and a far plate as a bottle; one object is one
+# track, its class the majority (default-home e2e run: 3 of 4 false reports were the other
+# class on a true object).
+_FAMILY = {"fire": "red", "red_object": "red", "bottle": "floor", "plate": "floor", "toy": "toy"}
 _WARN = {
     "fire": "WARNING: Fire detected - hazard!",
     "bottle": "WARNING: Bottle detected on the floor - hazard!",
@@ -247,6 +252,8 @@ class HazardTracker:
             )
             self.console.append(line)
             ev = self._event(tr, t_s, False, (line,))
+            if kind in HAZARD_KINDS:
+                tr.announced = None  # announced anew as its majority class (a new alert)
             return replace(ev, hazard_type=was, retract=True)
         if (
             tr.announced != kind
