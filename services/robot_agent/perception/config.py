@@ -97,6 +97,10 @@ class PerceptionConfig:
     # ... judged only on blobs at least this many pixels across the minor axis: a far plate
     # (8 px high at 2.2 m) is a few pixel rows whose outline approximates to 4-5 corners.
     plate_poly_min_px: float = 12.0
+    # A plate's top is flat, evenly lit (two-tone with a rim or centre): its two most common
+    # V levels (of 16) hold >= this share of its pixels; a lying bottle's curved side spreads
+    # V (sim renders: lying bottles 0.60-0.68, plates and bowls 0.70-1.0: a close call).
+    plate_min_flat_frac: float = 0.69
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
     bottle_standing_max_tilt_deg: float = (
         30.0  # long axis within this of image vertical -> standing

@@ -94,6 +94,7 @@ class HazardDetector:
         self._prev_v: np.ndarray | None = None
         self._prev_t: float = -math.inf
         self._prev_red: list[_RedBlob] = []
+        self._v = np.zeros((1, 1), np.uint8)  # this frame's V channel (plate flatness)
         # The floor's colours over the last frames, for floor_boundary(floor=...): kept here
         # because this is the agent's per-camera image state (the detector sees every frame).
         self.floor = FloorColours()
@@ -103,6 +104,7 @@ class HazardDetector:
         cfg = self.cfg
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         v = hsv[:, :, 2]
+        self._v = v
         max_area = cfg.max_area_frac * rgb.shape[0] * rgb.shape[1]
         prev_ok = self._prev_v is not None and 0.0 < t_s - self._prev_t <= cfg.flicker_max_dt_s
         dets: list[Detection] = []
@@ -286,6 +288,8 @@ class HazardDetector:
         poly = cv2.approxPolyDP(cnt, cfg.plate_poly_eps_frac * cv2.arcLength(cnt, True), True)
         if min(ea, eb) >= cfg.plate_poly_min_px and len(poly) < cfg.plate_min_poly_vertices:
             return None  # a few straight sides: a box seen in perspective (a book), not a disc
+        if self._flat_frac(cnt, x, y, w, h) < cfg.plate_min_flat_frac:
+            return None  # shaded across: a curved surface (a lying bottle), not a flat top
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection(
@@ -299,6 +303,17 @@ class HazardDetector:
             contact_height_m=cfg.contact_height_plate_m,
             rect_px=(float(max(ea, eb)), float(min(ea, eb))),
         )
+
+    def _flat_frac(self, cnt, x: int, y: int, w: int, h: int) -> float:
+        """Share of the (eroded) blob's pixels in its two most common V levels (of 16)."""
+        filled = np.zeros((h, w), np.uint8)
+        cv2.drawContours(filled, [cnt - np.array([x, y])], -1, 255, thickness=cv2.FILLED)
+        inner = cv2.erode(filled, self._kernel)
+        v = self._v[y : y + h, x : x + w][(inner if inner.any() else filled) > 0]
+        if v.size < 10:
+            return 1.0
+        hist = np.bincount(v >> 4, minlength=16)
+        return float(np.sort(hist)[-2:].sum() / v.size)
 
     def _bottle(self, cnt, area) -> Detection | None:
         cfg = self.cfg
