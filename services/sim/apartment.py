@@ -457,10 +457,6 @@ def _try_generate(
             break
         else:
             return None
-    extras = place_extras(rng, rooms, walls, grid, occupied, wall_mask, obj_mask, keep_clear)
-    if extras is None:
-        return None
-    objects += extras
     # Robot starts in any rooms (several may share one), clear of everything, >= 1 m apart.
     robots: list[RobotStart] = []
     inflate = NAO.body_radius_m + 0.1
@@ -489,6 +485,19 @@ def _try_generate(
                 break
         else:
             return None
+    # Clutter and fire look-alikes last, clear of the robot starts too (in a small crowded
+    # apartment what does not fit is left out).
+    starts = np.zeros_like(obj_mask)
+    for r in robots:
+        starts |= grid.disc(*r.start_m, inflate + 0.2)
+    spare = obj_mask | starts
+    objects += (
+        place_extras(
+            rng, rooms, walls, grid, occupied, wall_mask, spare, keep_clear, required=False
+        )
+        or []
+    )
+    obj_mask |= spare & ~starts
     hazards = truth_hazards(objects, moved)
     kinds = ", ".join(r.name for r in rooms)
     sc = Scenario(

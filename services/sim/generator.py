@@ -356,9 +356,11 @@ def place_extras(
     wall_mask: np.ndarray,
     obj_mask: np.ndarray,
     keep_clear: np.ndarray,
+    required: bool = True,
 ) -> list[SceneObject] | None:
     """Two pieces of clutter and the four hard negatives (rug, lamp, sweater, poster), each
-    somewhere free; obj_mask is updated in place. None when something does not fit."""
+    somewhere free; obj_mask is updated in place. None when something does not fit (with
+    ``required`` False, what does not fit is left out: small crowded apartments)."""
     kinds = [str(k) for k in rng.choice(catalogue.CLUTTER_KINDS, size=2)]
     kinds += list(catalogue.HARD_NEGATIVES)
     out: list[SceneObject] = []
@@ -397,7 +399,8 @@ def place_extras(
             out.append(o)
             break
         else:
-            return None
+            if required:
+                return None
     return out
 
 

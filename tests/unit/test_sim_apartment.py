@@ -67,7 +67,7 @@ def test_apartments_load_validate_and_fit(homes, rooms, seed):
     objs = [o.kind for o in sc.objects]
     assert objs.count("bottle") == objs.count("plate") == max(2, round(rooms / 3))
     assert "red_box" in objs and "book" in objs
-    assert any(o.lying for o in sc.objects if o.kind == "bottle")
+    # lying or standing is drawn per bottle by the catalogue (issue #19), not fixed per home
     # Robots: K starts, >= 1 m apart.
     assert [r.id for r in sc.robots] == [f"nao{i + 1}" for i in range(k)]
     for i, a in enumerate(sc.robots):
@@ -100,13 +100,14 @@ def test_same_seed_same_file_other_args_other_home(tmp_path):
     assert apartment.generate(3, 6, 2).rooms != apartment.generate(3, 7, 2).rooms
 
 
-# sha256 of `python -m services.sim.generator --seed N --out F` on main before apartments.
+# sha256 of `python -m services.sim.generator --seed N --out F` since issue #19 (the
+# appearance catalogue, clutter, fire look-alikes, any-kind misalignment: changed on purpose).
 TWO_ROOM_SHA = {
-    1: "cd516fc8b07bbe8cde827a47c88b15dc579928793b9685fb76b3ad107f57b813",
-    2: "d3efed7788afa4f7720b4e7e9a72f7aa162bf0d29634065aa7657042e5f511cd",
-    3: "719fc812b570adfec2f5e0fa0f6867f5a007bd8260d423cbc66416566fe67299",
-    4: "5e34f03ae6e6c4e7ec7abe753576321270a9458344ceb226abc30d2e5f173542",
-    5: "4dc4fa4a84229bd3a49f5390c55c57c381bde347c87089b9169b2fcdab6c232e",
+    1: "ce096b737ffce96384d95c8e2bea9e23d742a78b2faa66a4320437ffb7c01ef9",
+    2: "ade860da3b28d1cd8b6989ba2db2b6074d2c5f1b1bd88a034816d825ba9a106c",
+    3: "840c5f4c273fcc1b3b73212a998fa4cc82c4a46cb8a467b6f6900fd942cb1fe1",
+    4: "dd9cd35c9a12714d14217569401b866d4e42455f5d3ea2c89ba926cde6550ebb",
+    5: "1782e67d152e0faaf7c0dba5df20a4c6d7ff34fa2d5b0d768592528f8ffe61c4",
 }
 
 
