@@ -94,7 +94,7 @@ class HazardDetector:
         self._prev_v: np.ndarray | None = None
         self._prev_t: float = -math.inf
         self._prev_red: list[_RedBlob] = []
-        self._v = np.zeros((1, 1), np.uint8)  # this frame's V channel (plate flatness)
+        self._v: np.ndarray = np.zeros((1, 1), np.uint8)  # this frame's V (plate flatness)
         # The floor's colours over the last frames, for floor_boundary(floor=...): kept here
         # because this is the agent's per-camera image state (the detector sees every frame).
         self.floor = FloorColours()
