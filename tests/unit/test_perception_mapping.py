@@ -119,3 +119,50 @@ def test_placement_finds_the_misplaced_toy_and_the_rotated_table():
     table = evidence["coffee-table"]
     assert table["reported"] and table["inliers"] > table["plan_inliers"]
     assert abs(table["yaw_deg"] - 25.0) <= 5.0
+
+
+def _outline_points(f, rng, n=300):
+    cx, cy = f.center_m
+    yaw = math.radians(f.yaw_deg)
+    t = rng.uniform(-0.5, 0.5, n)
+    side = rng.integers(0, 4, n)
+    lx = np.where(side < 2, t * f.size_m[0], np.where(side == 2, 0.5, -0.5) * f.size_m[0])
+    ly = np.where(side < 2, np.where(side == 0, 0.5, -0.5) * f.size_m[1], t * f.size_m[1])
+    return np.stack(
+        [
+            cx + lx * math.cos(yaw) - ly * math.sin(yaw),
+            cy + lx * math.sin(yaw) + ly * math.cos(yaw),
+        ],
+        1,
+    ) + rng.normal(0, 0.02, (n, 2))
+
+
+def test_placement_finds_turned_and_shifted_pieces_at_their_new_centre():
+    # Issue #19: a piece may be shifted and turned; it is reported at its new centre. A pure
+    # shift is not reported (whole-system runs: only false reports), nor is a piece in place
+    # or one against a wall.
+    from dataclasses import replace
+
+    sc = load_scenario(DEFAULT_SCENARIO)
+    rng = np.random.default_rng(4)
+    judged = 0
+    for f in sc.furniture:
+        f = replace(f, expected_center_m=None, expected_yaw_deg=None)
+        pv = PlacementValidator(replace(sc, furniture=[f]).plan())
+        against = not pv.free_standing()
+        for dx, dy, turn in ((0.3, 0.0, 20.0), (0.0, -0.25, -25.0), (0.3, 0.0, 0.0)):
+            moved = replace(
+                f, center_m=(f.center_m[0] + dx, f.center_m[1] + dy), yaw_deg=f.yaw_deg + turn
+            )
+            pv = PlacementValidator(replace(sc, furniture=[f]).plan())
+            events = pv.add_obstacle_points(_outline_points(moved, rng))
+            if against or turn == 0.0:
+                assert events == [], (f.name, dx, dy, turn)
+                continue
+            assert [e.name for e in events] == [f.name], (f.name, dx, dy, turn)
+            assert events[0].hazard_type == "misaligned_furniture"
+            assert math.dist(events[0].xy, moved.center_m) < 0.15, (f.name, events[0].xy)
+        judged += not against
+        pv = PlacementValidator(replace(sc, furniture=[f]).plan())
+        assert pv.add_obstacle_points(_outline_points(f, rng)) == [], f.name  # in place
+    assert judged >= 2

@@ -9,9 +9,14 @@ RGB -> HSV -> colour masks (red/orange, white, blue, yellow) -> contours -> per-
   circular hue std, mean |Laplacian(V)| (roughness), V entropy, and flicker (mean |dV|
   against the previous frame at the blob's motion-compensated position). Their weighted,
   saturated mean is the fire score.
-* white blobs: a plate is a disc on the floor, an ellipse in the image: the blob must fill its
-  fitted ellipse and must *not* fill its minimum-area rectangle (walls, doors, paper are boxes).
-* blue blobs: bottles; the minimum-area rectangle's long axis says standing or lying.
+  A red blob is fire only if it also flickers (``fire_min_flicker_v``): a red-orange rug, a lit
+  lampshade, a red sweater or a flame poster can score high on texture but never change.
+* object blobs of any colour family (white, cool, amber, pale, pastel, earthen masks: broad
+  families, not the catalogue's colours) are judged by shape: a plate is a disc on the floor,
+  an ellipse in the image: the blob must fill its fitted ellipse and must *not* fill its
+  minimum-area rectangle (walls, doors, paper are boxes); otherwise a bottle is an elongated
+  rectangle (its min-area rectangle's long axis says standing or lying). Their size on the
+  floor is checked where they are located (perception.locate.size_fits).
 * yellow blobs: toys (for placement validation; never a hazard by themselves).
 
 Each Detection carries the pixel where the object touches the floor (contact_px), which
@@ -45,6 +50,7 @@ class Detection:
     texture: dict[str, float] = field(default_factory=dict)  # red blobs: the four measurements
     centre_offset_m: float = 0.0  # contact point -> object centre along the view direction
     contact_height_m: float = 0.0  # the contact pixel lies on the plane z = this (metres)
+    rect_px: tuple[float, float] = (0.0, 0.0)  # min-area rectangle (long, short) side, pixels
 
 
 def _mask(hsv: np.ndarray, r: HsvRange) -> np.ndarray:
@@ -88,6 +94,7 @@ class HazardDetector:
         self._prev_v: np.ndarray | None = None
         self._prev_t: float = -math.inf
         self._prev_red: list[_RedBlob] = []
+        self._v: np.ndarray = np.zeros((1, 1), np.uint8)  # this frame's V (plate flatness)
         # The floor's colours over the last frames, for floor_boundary(floor=...): kept here
         # because this is the agent's per-camera image state (the detector sees every frame).
         self.floor = FloorColours()
@@ -97,6 +104,7 @@ class HazardDetector:
         cfg = self.cfg
         hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
         v = hsv[:, :, 2]
+        self._v = v
         max_area = cfg.max_area_frac * rgb.shape[0] * rgb.shape[1]
         prev_ok = self._prev_v is not None and 0.0 < t_s - self._prev_t <= cfg.flicker_max_dt_s
         dets: list[Detection] = []
@@ -112,14 +120,44 @@ class HazardDetector:
             det, blob = self._red_blob(cnt, area, hsv, v, prev_ok)
             dets.append(det)
             red_now.append(blob)
-        fires = [d.bbox for d in dets if d.kind == "fire"]
+        # Red blobs with a flame's texture (flickering or not yet): their yellow core is not a
+        # toy and their dark embers are not a brown bottle.
+        fires = [d.bbox for d in dets if d.score >= cfg.fire_min_score]
 
-        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_white), max_area, cfg.min_area_px):
-            d = self._plate(cnt, area, rgb.shape)
-            if d is not None:
-                dets.append(d)
-        for cnt, area in self._blobs(_mask(hsv, cfg.hsv_blue), max_area, cfg.min_area_px):
-            dets.append(self._bottle(cnt, area))
+        taken: list[tuple[int, int, int, int]] = []
+        bands = [
+            _mask(hsv, b)
+            for b in (
+                cfg.hsv_white,
+                cfg.hsv_blue,
+                cfg.hsv_cool,
+                cfg.hsv_amber,
+                cfg.hsv_pale,
+                cfg.hsv_pastel,
+                cfg.hsv_earthen,
+            )
+        ]
+        # One union mask: a plate with a rim or centre of another colour family is one disc
+        # only there. (Each band on its own as well found two touching objects of different
+        # colours but doubled the detector's cost: benchmarks/perception.py detect p50 7 ->
+        # 14 ms.)
+        union = bands[0].copy()
+        for b in bands[1:]:
+            union |= b
+        for mask in (union,):
+            for cnt, area in self._blobs(mask, max_area, cfg.min_area_px):
+                bx, by, bw, bh = cv2.boundingRect(cnt)
+                box = (bx, by, bw, bh)
+                if any(_overlap(box, t) > 0.5 for t in taken):
+                    continue  # the same object through two overlapping bands
+                if any(_overlap(box, f) > 0.3 for f in fires):
+                    continue  # a fire's embers or core
+                # The plate test is strict (a disc fills its ellipse, ~0.95-1.0, and pi/4 of
+                # its rectangle; a lying bottle ~0.85 of both): what fails it may be a bottle.
+                d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
+                if d is not None:
+                    dets.append(d)
+                    taken.append(box)
         for cnt, area in self._blobs(_mask(hsv, cfg.hsv_yellow), max_area, cfg.min_area_px):
             x, y, w, h = cv2.boundingRect(cnt)
             if any(_overlap((x, y, w, h), f) > 0.3 for f in fires):
@@ -215,7 +253,7 @@ class HazardDetector:
                 )
         m = self.texture_metrics(cnt, hsv, shift)
         score = self.fire_score(m)
-        fire = score >= cfg.fire_min_score
+        fire = score >= cfg.fire_min_score and m["flicker_v"] >= cfg.fire_min_flicker_v
         det = Detection(
             "fire" if fire else "red_object",
             (x, y, w, h),
@@ -247,6 +285,11 @@ class HazardDetector:
         rect_fill = area / (rw * rh) if rw * rh > 0 else 1.0
         if ell_fill < cfg.plate_min_ellipse_fill or rect_fill > cfg.plate_max_rect_fill:
             return None
+        poly = cv2.approxPolyDP(cnt, cfg.plate_poly_eps_frac * cv2.arcLength(cnt, True), True)
+        if min(ea, eb) >= cfg.plate_poly_min_px and len(poly) < cfg.plate_min_poly_vertices:
+            return None  # a few straight sides: a box seen in perspective (a book), not a disc
+        if self._flat_frac(cnt, x, y, w, h) < cfg.plate_min_flat_frac:
+            return None  # shaded across: a curved surface (a lying bottle), not a flat top
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection(
@@ -258,14 +301,28 @@ class HazardDetector:
             "ellipse",
             ellipse=((float(ex), float(ey)), (float(ea), float(eb)), float(eang)),
             contact_height_m=cfg.contact_height_plate_m,
+            rect_px=(float(max(ea, eb)), float(min(ea, eb))),
         )
 
-    def _bottle(self, cnt, area) -> Detection:
+    def _flat_frac(self, cnt, x: int, y: int, w: int, h: int) -> float:
+        """Share of the (eroded) blob's pixels in its two most common V levels (of 16)."""
+        filled = np.zeros((h, w), np.uint8)
+        cv2.drawContours(filled, [cnt - np.array([x, y])], -1, 255, thickness=cv2.FILLED)
+        inner = cv2.erode(filled, self._kernel)
+        v = self._v[y : y + h, x : x + w][(inner if inner.any() else filled) > 0]
+        if v.size < 10:
+            return 1.0
+        hist = np.bincount(v >> 4, minlength=16)
+        return float(np.sort(hist)[-2:].sum() / v.size)
+
+    def _bottle(self, cnt, area) -> Detection | None:
         cfg = self.cfg
         x, y, w, h = cv2.boundingRect(cnt)
         (rx, ry), (rw, rh), ang = cv2.minAreaRect(cnt)
         long_side, short_side = max(rw, rh), max(1e-6, min(rw, rh))
         elong = long_side / short_side
+        if elong < cfg.bottle_min_elongation or area / (rw * rh + 1e-6) < cfg.bottle_min_rect_fill:
+            return None  # not an elongated rectangle: not a bottle (a cushion, a bag, a patch)
         # Angle of the long axis from the image x axis, folded to [0, 90].
         axis_deg = ang if rw >= rh else ang + 90.0
         tilt_from_vertical = abs(90.0 - (axis_deg % 180.0))
@@ -294,6 +351,7 @@ class HazardDetector:
             score,
             "standing" if standing else "lying",
             centre_offset_m=cfg.centre_offset_bottle_m,
+            rect_px=(float(long_side), float(short_side)),
         )
 
 

@@ -14,9 +14,12 @@ edges. If the best yaw differs from the plan by more than ``yaw_tol_deg`` (modul
 rectangle's 180 deg symmetry), the best fit explains clearly more points than the plan pose
 (``min_gain``, ``min_gain_points``) and a good part of all the evidence
 (``min_explained_frac``), a misaligned_furniture event is raised at the fitted centre.
-Pieces standing against a wall are not judged (they cannot turn), and a pure shift is not
-reported (the centre search is only wide enough to absorb pose error): with edge and
-floor-colour evidence from a walking robot, both gave more false alarms than detections.
+Issue #19: any piece may be shifted (0.1-0.6 m), turned or both, so the search covers
+shifts up to ``search_shift_m`` (coarse grid, then a fine one around the best, a penalty
+per metre of shift) and a turned piece is reported at its fitted, shifted centre; a pure
+shift is still not reported (it gave only false reports in a whole-system run). Pieces standing against a wall are still not judged: judging them (a
+sofa pulled out, a shelf slid along its wall) gave three false reports in one default-home
+e2e run (their outline is mostly hidden against the wall), so such a move is not found.
 """
 
 from __future__ import annotations
@@ -34,7 +37,9 @@ from shared.scenario import Plan, PlanFurniture
 class PlacementConfig:
     misplaced_distance_m: float = 0.6  # farther than this from its place: misplaced
     dedup_radius_m: float = 0.6  # one report per object
-    furniture_margin_m: float = 0.5  # points this close to a planned footprint belong to it
+    # Points this close to a planned footprint belong to it: the largest shift (0.6 m) plus
+    # the outline tolerance, or a far-moved piece's evidence would be thrown away.
+    furniture_margin_m: float = 0.7
     wall_margin_m: float = 0.15  # points this close to a wall are the wall's
     # A piece whose planned footprint is this close to a wall stands against it: it cannot
     # turn by more than a few degrees without going through the wall, so it is not judged.
@@ -48,11 +53,22 @@ class PlacementConfig:
     # near a piece are spread out, an outline seen from the floor is not.
     min_explained_frac: float = 0.3
     search_yaw_deg: float = 45.0  # yaw search range around the plan, step below
-    search_yaw_step_deg: float = 2.5
-    # Centre search range (absorbs pose and projection bias); a pure shift is not reported:
-    # with these points a 0.3 m shift is within the noise of floor-texture alignments.
-    search_shift_m: float = 0.1
-    search_shift_step_m: float = 0.05
+    search_yaw_step_deg: float = 5.0
+    # Centre search range (the generator shifts up to 0.6 m; wider fits slid onto other
+    # pieces' points). Coarse steps, then a
+    # fine search of one coarse step around the best.
+    search_shift_m: float = 0.4
+    search_shift_step_m: float = 0.1
+    search_fine_shift_step_m: float = 0.025
+    search_fine_yaw_step_deg: float = 1.25
+    # A shift alone is not reported: fits shifted 0.18 and 0.56 m onto the outline points of
+    # two pieces in place were reported in the seed-12 benchmark home (2 false, 0 found); the
+    # search range still finds a piece turned *and* shifted at its new centre.
+    max_fit_points: int = 400  # coarse search on at most this many points (cost bound)
+    # A shifted fit must explain this share of the points more per metre of shift: the wide
+    # search otherwise slid a table turned in place 0.7 m along its own outline points
+    # (default-home e2e run), off the 0.5 m match radius.
+    shift_penalty_frac_per_m: float = 0.15
     # Evidence kept per piece (the oldest frames' points go first): memory and the fit's
     # cost stay bounded on a long patrol; a judgement needs far fewer points.
     max_points_per_piece: int = 6000
@@ -213,28 +229,61 @@ class PlacementValidator:
             ).sum()
         )
         best = (f.center_m, f.yaw_deg, plan_in)
-        shifts = np.arange(-cfg.search_shift_m, cfg.search_shift_m + 1e-9, cfg.search_shift_step_m)
-        # Every (dx, dy) centre of one yaw at once, in the loop's order (dx outer, dy inner):
-        # the same arithmetic per point as _rect_distance, so the same counts and the same
-        # first best (strictly more inliers) as one call per centre.
-        cx = (f.center_m[0] + shifts)[:, None].repeat(len(shifts), 1).ravel()
-        cy = (f.center_m[1] + shifts)[None, :].repeat(len(shifts), 0).ravel()
-        dxs = pts[None, :, 0] - cx[:, None]  # (centres, points)
-        dys = pts[None, :, 1] - cy[:, None]
-        hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
-        for dyaw in np.arange(
-            -cfg.search_yaw_deg, cfg.search_yaw_deg + 1e-9, cfg.search_yaw_step_deg
-        ):
-            yaw = math.radians(f.yaw_deg + dyaw)
-            c, s = math.cos(yaw), math.sin(yaw)
-            qx = np.abs(dxs * c + dys * s) - hx
-            qy = np.abs(-dxs * s + dys * c) - hy
-            outside = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
-            inside = np.minimum(np.maximum(qx, qy), 0.0)
-            counts = (np.abs(outside + inside) <= cfg.outline_tol_m).sum(1)
-            k = int(np.argmax(counts))  # the first of the largest count
-            if counts[k] > best[2]:
-                best = ((float(cx[k]), float(cy[k])), f.yaw_deg + float(dyaw), int(counts[k]))
+
+        def search(c0, yaw0, shift_m, shift_step, yaw_m, yaw_step, sample):
+            # Vectorised over all shifts of one yaw: points in the piece's frame minus each
+            # shift (rotated into that frame), the outline distance of every pair at once.
+            nonlocal best
+            p = sample - np.asarray(c0)
+            g = np.arange(-shift_m, shift_m + 1e-9, shift_step)
+            sx, sy = (a.ravel() for a in np.meshgrid(g, g))
+            hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
+            for dyaw in np.arange(-yaw_m, yaw_m + 1e-9, yaw_step):
+                yaw = math.radians(yaw0 + dyaw)
+                c, s_ = math.cos(yaw), math.sin(yaw)
+                lx = (p[:, 0] * c + p[:, 1] * s_)[None, :] - (sx * c + sy * s_)[:, None]
+                ly = (-p[:, 0] * s_ + p[:, 1] * c)[None, :] - (-sx * s_ + sy * c)[:, None]
+                qx, qy = np.abs(lx) - hx, np.abs(ly) - hy
+                out = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0))
+                d = np.abs(out + np.minimum(np.maximum(qx, qy), 0.0))
+                counts = (d <= cfg.outline_tol_m).sum(axis=1) * (len(pts) / len(sample))
+                shift = np.hypot(c0[0] + sx - f.center_m[0], c0[1] + sy - f.center_m[1])
+                counts = counts - cfg.shift_penalty_frac_per_m * len(pts) * shift
+                k = int(np.argmax(counts))
+                if counts[k] > best[2]:
+                    best = ((c0[0] + sx[k], c0[1] + sy[k]), yaw0 + float(dyaw), int(counts[k]))
+
+        # The coarse search on at most max_fit_points evenly taken points (its cost is
+        # shifts x yaws x points), the fine one on all of them.
+        step = max(1, len(pts) // cfg.max_fit_points)
+        search(
+            f.center_m,
+            f.yaw_deg,
+            cfg.search_shift_m,
+            cfg.search_shift_step_m,
+            cfg.search_yaw_deg,
+            cfg.search_yaw_step_deg,
+            pts[::step],
+        )
+        best = (best[0], best[1], -1)  # the fine search recounts (on up to 2x as many points)
+        search(
+            best[0],
+            best[1],
+            cfg.search_shift_step_m,
+            cfg.search_fine_shift_step_m,
+            cfg.search_yaw_step_deg,
+            cfg.search_fine_yaw_step_deg,
+            pts[:: max(1, len(pts) // (2 * cfg.max_fit_points))],
+        )
+        n_fit = int(
+            (
+                _rect_distance(pts, best[0], f.size_m[:2], math.radians(best[1]))
+                <= cfg.outline_tol_m
+            ).sum()
+        )
+        best = (best[0], best[1], n_fit)  # the exact count on every point
+        if best[2] < plan_in:
+            best = (f.center_m, f.yaw_deg, plan_in)
         return best[0], best[1], best[2], plan_in
 
     def _judge(self, ev: _FurnitureEvidence) -> PlacementEvent | None:
@@ -247,6 +296,7 @@ class PlacementValidator:
         assert fitted is not None  # n >= furniture_min_points: there are points to fit
         centre, yaw, n_best, n_plan = fitted
         dyaw = abs((yaw - f.yaw_deg + 90.0) % 180.0 - 90.0)
+        shift = math.dist(centre, f.center_m)
         if (
             dyaw <= cfg.yaw_tol_deg
             or n_best < cfg.min_gain * n_plan
@@ -255,7 +305,6 @@ class PlacementValidator:
         ):
             return None
         ev.reported = True
-        shift = math.dist(centre, f.center_m)
         return PlacementEvent(
             "misaligned_furniture",
             f.name,
