@@ -21,7 +21,7 @@ from services.robot_agent.perception.obstacles import (
 )
 from shared.codec import DecodeError
 from shared.robot_model import NAO, Intrinsics
-from shared.scenario import DEFAULT_SCENARIO, load_scenario
+from shared.scenario import DEFAULT_SCENARIO, REPO_ROOT, load_scenario
 from tests.support import require
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -130,7 +130,6 @@ def test_config_is_validated():
 # --- the real case: sim-rendered frames of generated home seed 1 -----------------------------
 mujoco = pytest.importorskip("mujoco")
 world_mod = pytest.importorskip("services.sim.world")
-generator = pytest.importorskip("services.sim.generator")
 
 from services.robot_agent.perception import (  # noqa: E402
     FloorColours,
@@ -143,8 +142,14 @@ from services.robot_agent.perception.teammates import TeammateMask  # noqa: E402
 FAR = (20.0, 20.0)  # where the teammate stands when it is not part of the view
 
 
+# The homes these views were made in: generated seeds 1 and 3 as the generator drew them
+# before its appearance catalogue (issue 19), kept as files so the views stay where the
+# book is (the generator's homes of a seed change when it does).
+SCENES = REPO_ROOT / "tests" / "scenarios"
+
+
 def _home(seed: int):
-    sc = generator.generate(seed)
+    sc = load_scenario(SCENES / f"generated_seed{seed}_v1.toml")
     try:
         w = world_mod.build_world(sc, ["nao1", "nao2"])
         renderer = mujoco.Renderer(w.model, 240, 320)
