@@ -133,6 +133,10 @@ def _texture(
     shade = 1.0 - 0.25 * (ys - ys.min()) / max(1.0, float(np.ptp(ys)))  # smooth top-lit shading
     if kind == "plate":
         shade[:] = 1.0  # a flat top facing the light: evenly lit (the sim renders it at V=255)
+    if kind == "bottle_lying":
+        # A lying cylinder: lit on top, dark on its near, lower side (the sim's lying bottles
+        # spread V over 3+ of 16 levels: perception config bottle_box_min_flat_frac).
+        shade = 1.0 - 0.5 * (ys - ys.min()) / max(1.0, float(np.ptp(ys)))
     if kind == "fire":
         r = np.random.default_rng(int(rng.integers(1 << 30)) + phase)
         heat = np.clip(r.random(n) ** 0.7, 0, 1)

@@ -101,6 +101,21 @@ class PerceptionConfig:
     # V levels (of 16) hold >= this share of its pixels; a lying bottle's curved side spreads
     # V (sim renders: lying bottles 0.60-0.68, plates and bowls 0.70-1.0: a close call).
     plate_min_flat_frac: float = 0.69
+    # A box (a book lying on the floor: its top and one or two sides) has straight edges and
+    # corners: its convex hull fills almost all of the smallest quadrilateral around it
+    # (cv2.approxPolyN with 4 sides). An ellipse fills pi/4 ~ 0.785 of its smallest
+    # quadrilateral (sim renders: plates and bowls 0.69-0.84; the 0.22 x 0.16 m book from
+    # 1-2 m 0.87-0.97). A plate candidate filling more is a box, not a disc. Judged on blobs
+    # at least plate_poly_min_px across, like the corner count.
+    box_min_quad_fill: float = 0.85
+    # A lying bottle is a cylinder, shaded across its axis; a book's top is a flat, evenly lit
+    # face. A lying bottle candidate that is both box-like (quadrilateral fill >=
+    # bottle_box_min_quad_fill) and flat (two V levels hold >= bottle_box_min_flat_frac of it)
+    # is a box (sim renders: lying bottles <= 0.77 flat, one far one 0.885 flat but 0.80 quad
+    # fill; the synthetic lying bottle of tests/support/synthetic.py 0.85-0.86 flat; the book
+    # 0.88-0.98 flat and 0.90-0.97 quad fill: the flatness is a close call at 0.88).
+    bottle_box_min_quad_fill: float = 0.84
+    bottle_box_min_flat_frac: float = 0.84
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
     bottle_standing_max_tilt_deg: float = (
         30.0  # long axis within this of image vertical -> standing
@@ -119,6 +134,12 @@ class PerceptionConfig:
     # Plates and bowls 0.17-0.30 m across; a rug is 1.4 m, a cushion face 0.34 m.
     plate_min_width_m: float = 0.12
     plate_max_width_m: float = 0.36
+    # A disc on the floor seen from the camera height H at distance d is an ellipse of
+    # minor/major ~ sin(depression) = H / hypot(d, H), plus what its side adds: at most this
+    # height (m) over its width. A box (the 0.04 m thick book, whose top is 0.16 m deep) is
+    # taller than that far away, where its 8-10 px outline no longer shows its corners (sim:
+    # plates 1.0x, bowls up to 1.3x the disc's ratio at 2.2 m; the book 1.8-1.9x at 2.4-2.8 m).
+    plate_max_side_height_m: float = 0.035
     # Camera height above the floor for the metres-per-pixel of those sizes (NAO's CameraTop
     # with the head pitched down; a few cm off changes a size by < 2 %).
     size_camera_height_m: float = 0.5

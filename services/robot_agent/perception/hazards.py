@@ -288,6 +288,8 @@ class HazardDetector:
         poly = cv2.approxPolyDP(cnt, cfg.plate_poly_eps_frac * cv2.arcLength(cnt, True), True)
         if min(ea, eb) >= cfg.plate_poly_min_px and len(poly) < cfg.plate_min_poly_vertices:
             return None  # a few straight sides: a box seen in perspective (a book), not a disc
+        if min(ea, eb) >= cfg.plate_poly_min_px and _quad_fill(cnt) >= cfg.box_min_quad_fill:
+            return None  # straight edges and corners: a box lying on the floor, not a disc
         if self._flat_frac(cnt, x, y, w, h) < cfg.plate_min_flat_frac:
             return None  # shaded across: a curved surface (a lying bottle), not a flat top
         # A flat disc: its centre on the floor projects near the ellipse centre.
@@ -330,6 +332,12 @@ class HazardDetector:
             elong >= cfg.bottle_min_elongation
             and tilt_from_vertical <= cfg.bottle_standing_max_tilt_deg
         )
+        if (
+            not standing
+            and _quad_fill(cnt) >= cfg.bottle_box_min_quad_fill
+            and self._flat_frac(cnt, x, y, w, h) >= cfg.bottle_box_min_flat_frac
+        ):
+            return None  # a straight-edged box with a flat, evenly lit top (a book)
         if standing:
             contact = (x + w / 2.0, float(y + h))  # the base: bottom-centre
         else:
@@ -353,6 +361,15 @@ class HazardDetector:
             centre_offset_m=cfg.centre_offset_bottle_m,
             rect_px=(float(long_side), float(short_side)),
         )
+
+
+def _quad_fill(cnt: np.ndarray) -> float:
+    """Convex hull area / area of the smallest quadrilateral around it: ~1 for a box's
+    silhouette (straight edges, corners), pi/4 for an ellipse."""
+    hull = cv2.convexHull(cnt)
+    quad = cv2.approxPolyN(hull, 4)
+    qa = cv2.contourArea(quad)
+    return float(cv2.contourArea(hull) / qa) if qa > 0 else 0.0
 
 
 def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> float:

@@ -151,7 +151,13 @@ def size_fits(det: Detection, dist_m: float, intr: Intrinsics, cfg: PerceptionCo
     m_per_px = math.hypot(dist_m, cfg.size_camera_height_m) / intr.fx
     long_m, short_m = det.rect_px[0] * m_per_px, det.rect_px[1] * m_per_px
     if det.kind == "plate":
-        return cfg.plate_min_width_m <= long_m <= cfg.plate_max_width_m
+        if not cfg.plate_min_width_m <= long_m <= cfg.plate_max_width_m:
+            return False
+        # Not taller than a disc on the floor (with a low side) seen from here: see the config.
+        h = cfg.size_camera_height_m
+        disc = h / math.hypot(dist_m, h)
+        max_aspect = disc + cfg.plate_max_side_height_m * dist_m / math.hypot(dist_m, h) / long_m
+        return short_m / long_m <= max_aspect
     if not cfg.bottle_min_short_m <= short_m <= cfg.bottle_max_short_m:
         return False
     if long_m > cfg.bottle_max_long_m:
