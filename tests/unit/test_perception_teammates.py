@@ -139,7 +139,11 @@ def test_a_rendered_teammate_is_detected_as_its_colour_and_masked(
         and colour_kind == "red"
         and d.bbox[2] > 20
     ]
-    assert chest, [(d.kind, d.bbox) for d in dets]
+    # Issue #19: bottles are found by shape; nao2's blue chest (a box on a body) is no bottle
+    # to the detector any more, so only the orange one must be reported, and any chest
+    # detection must be explained by the teammate.
+    if colour_kind == "red":
+        assert chest, [(d.kind, d.bbox) for d in dets]
     assert all(m.explains(d.bbox, None, 0.1, boxes) == mate for d in chest), (chest, boxes)
     toy = [d for d in dets if d.kind == "toy"]
     assert toy and m.explains(toy[0].bbox, None, 0.1, boxes) is None
