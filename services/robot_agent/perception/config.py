@@ -104,16 +104,16 @@ class PerceptionConfig:
     # A box (a book lying on the floor: its top and one or two sides) has straight edges and
     # corners: its convex hull fills almost all of the smallest quadrilateral around it
     # (cv2.approxPolyN with 4 sides). An ellipse fills pi/4 ~ 0.785 of its smallest
-    # quadrilateral (sim renders: plates and bowls 0.69-0.84; the 0.22 x 0.16 m book from
-    # 1-2 m 0.87-0.97). A plate candidate filling more is a box, not a disc. Judged on blobs
-    # at least plate_poly_min_px across, like the corner count.
+    # quadrilateral (sim renders: plates and bowls 0.69-0.84 at >= 12 px; the 0.22 x 0.16 m
+    # book from 1-2 m 0.857-0.97: a close call at 1.6 m). A plate candidate filling more is a
+    # box, not a disc. Judged on blobs at least plate_poly_min_px across, like the corner count.
     box_min_quad_fill: float = 0.85
     # A lying bottle is a cylinder, shaded across its axis; a book's top is a flat, evenly lit
     # face. A lying bottle candidate that is both box-like (quadrilateral fill >=
     # bottle_box_min_quad_fill) and flat (two V levels hold >= bottle_box_min_flat_frac of it)
-    # is a box (sim renders: lying bottles <= 0.77 flat, one far one 0.885 flat but 0.80 quad
-    # fill; the synthetic lying bottle of tests/support/synthetic.py 0.85-0.86 flat; the book
-    # 0.88-0.98 flat and 0.90-0.97 quad fill: the flatness is a close call at 0.88).
+    # is a box (sim renders: lying bottles <= 0.77 flat at >= 0.84 quad fill, one far one
+    # 0.885 flat but 0.80 quad fill; the book 0.85-0.98 flat and 0.84-0.97 quad fill, its
+    # lowest at 2.0-2.3 m: both thresholds sit close to the book's far views).
     bottle_box_min_quad_fill: float = 0.84
     bottle_box_min_flat_frac: float = 0.84
     bottle_min_elongation: float = 1.4  # long/short side of the min-area rectangle
