@@ -273,6 +273,20 @@ class AgentService:
             self._maybe_answer(force=False)
             if self._clock is not None and self._clock.final:
                 break
+        self._drain_outbox(self.core.cfg.final_ack_timeout_s)
+
+    def _drain_outbox(self, timeout_s: float) -> None:
+        """At the end: wait for the acknowledgements of the alerts still held (resent as
+        due), up to ``timeout_s``; everything but acknowledgements is dropped by then."""
+        deadline = time.monotonic() + timeout_s
+        while len(self.outbox) and time.monotonic() < deadline:
+            self._resend()
+            try:
+                kind, msg = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if kind == "ack" and msg.robot_id == self.rid:
+                self.outbox.ack(msg)
 
     def handle(self, kind: str, msg) -> None:
         core = self.core

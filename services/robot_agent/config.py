@@ -33,6 +33,10 @@ class AgentConfig:
     imu_yaw_std_rad: float = 0.02
     # Resend an unacknowledged alert after this long (the registry may be restarting).
     alert_resend_s: float = 1.0
+    # After the final tick (or SIGTERM) the agent waits up to this long for the registry to
+    # acknowledge the alerts it still holds, resending them as due: an alert made on the
+    # run's last frames is delivered, not left in the outbox.
+    final_ack_timeout_s: float = 5.0
     # Keep this far from a known fire; other hazards get half of it.
     fire_margin_m: float = 1.0
     # Niceness of the agent's session scheduler group when it leads its session (as under
@@ -67,6 +71,7 @@ class AgentConfig:
 
     def __post_init__(self) -> None:
         check(self.sensor_wait_timeout_s > 0, "sensor_wait_timeout_s", "must be > 0")
+        check(self.final_ack_timeout_s >= 0, "final_ack_timeout_s", "must be >= 0")
         check(self.pose_every_ticks >= 1, "pose_every_ticks", "must be >= 1")
         check(self.position_log_period_s > 0, "position_log_period_s", "must be > 0")
         check(self.datalog_period_s > 0, "datalog_period_s", "must be > 0")
