@@ -453,13 +453,20 @@ def plot(rows: list[dict], path: Path, title: str) -> bool:
     return True
 
 
+def _repo_relative(path) -> str:
+    """A scenario path as recorded: relative to the repository when inside it (a record
+    must not name the machine it was made on)."""
+    p = Path(path).resolve()
+    return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(path)
+
+
 def _write(path: Path, args: argparse.Namespace, rows: list[dict], failed: list[dict]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     doc = {
         "python": sys.version.split()[0],
         "cpus": os.cpu_count(),
         "duration_s": args.duration,
-        "scenario": str(args.scenario),
+        "scenario": _repo_relative(args.scenario),
         "records": rows,
         "failed": failed,
     }
