@@ -604,6 +604,14 @@ def _validate(sc: Scenario) -> None:
 REACH_RES_M = 0.05  # raster cell of the reachability check
 REACH_DISC_M = NAO.body_radius_m + 0.04  # the robot disc that must pass every door
 HAZARD_REACH_M = 0.6  # a hazard is reachable when the robot's centre gets this close
+# The disc a patrolling robot needs, not just its body: the agent's planner closes gaps
+# narrower than twice its hard clearance (0.30 m, services/robot_agent/exploration.py) so
+# that the sonar guard (0.32 m) does not stop it in them. The generators redraw a home
+# whose rooms or hazards this disc cannot reach; a hand-made file is held only to the body.
+PATROL_DISC_M = 0.32
+PATROL_SIGHT_M = (
+    2.0  # ...and come this close to every hazard (the head camera sees the floor to ~3 m)
+)
 
 
 def _box_mask(xx: np.ndarray, yy: np.ndarray, w: Wall) -> np.ndarray:
@@ -657,12 +665,15 @@ def free_space(sc: Scenario, res_m: float = REACH_RES_M, disc_m: float = REACH_D
     return clearance > disc_m, xx, yy, label
 
 
-def _validate_reach(sc: Scenario) -> None:
-    """Every room reachable through doors by a robot disc from every other room, every robot
-    start on that connected floor, every hazard within HAZARD_REACH_M of it."""
+def _validate_reach(
+    sc: Scenario, disc_m: float = REACH_DISC_M, hazard_reach_m: float = HAZARD_REACH_M
+) -> None:
+    """Every room reachable through doors by a robot disc of radius ``disc_m`` from every
+    other room, every robot start on that connected floor, every hazard within
+    ``hazard_reach_m`` of it."""
     from scipy import ndimage
 
-    free, xx, yy, label = free_space(sc)
+    free, xx, yy, label = free_space(sc, disc_m=disc_m)
     comp, n = ndimage.label(free)
     res = xx[0, 1] - xx[0, 0]
     x_org, y_org = xx[0, 0] - res / 2, yy[0, 0] - res / 2
@@ -677,8 +688,7 @@ def _validate_reach(sc: Scenario) -> None:
         check(
             bool(s),
             f"rooms[{k}]",
-            f"room {sc.rooms[k].name!r} has no floor a robot disc of radius "
-            f"{REACH_DISC_M:.2f} m fits on",
+            f"room {sc.rooms[k].name!r} has no floor a robot disc of radius {disc_m:.2f} m fits on",
         )
     # The home's connected floor: the component of the first robot's start.
     starts = []
@@ -688,7 +698,7 @@ def _validate_reach(sc: Scenario) -> None:
         check(
             bool(ids),
             f"robots[{i}].start_m",
-            f"{r.id!r} at {r.start_m} has no room for a robot disc of radius {REACH_DISC_M:.2f} m",
+            f"{r.id!r} at {r.start_m} has no room for a robot disc of radius {disc_m:.2f} m",
         )
         starts.append(ids)
     main = min(starts[0])
@@ -697,7 +707,7 @@ def _validate_reach(sc: Scenario) -> None:
             main in s,
             f"rooms[{k}]",
             f"room {sc.rooms[k].name!r} is not reachable through doors from "
-            f"{sc.robots[0].id!r}'s start by a robot disc of radius {REACH_DISC_M:.2f} m "
+            f"{sc.robots[0].id!r}'s start by a robot disc of radius {disc_m:.2f} m "
             "(a door blocked or missing?)",
         )
     for i, ids in enumerate(starts):
@@ -717,11 +727,21 @@ def _validate_reach(sc: Scenario) -> None:
         else:
             dist = np.hypot(xx - h.position_m[0], yy - h.position_m[1])
         check(
-            bool((reach & (dist <= HAZARD_REACH_M)).any()),
+            bool((reach & (dist <= hazard_reach_m)).any()),
             f"hazards[{i}].position_m",
-            f"{h.id!r} at {h.position_m} cannot be reached within {HAZARD_REACH_M} m by a "
-            f"robot disc of radius {REACH_DISC_M:.2f} m from the robots' starts",
+            f"{h.id!r} at {h.position_m} cannot be reached within {hazard_reach_m} m by a "
+            f"robot disc of radius {disc_m:.2f} m from the robots' starts",
         )
+
+
+def patrol_reach_problem(sc: Scenario) -> str | None:
+    """Why a patrolling robot (disc PATROL_DISC_M) could not reach every room and hazard of
+    ``sc`` from every start, or None when it can (the generators' acceptance test)."""
+    try:
+        _validate_reach(sc, PATROL_DISC_M, PATROL_SIGHT_M)
+    except DecodeError as exc:
+        return f"{exc.field}: {exc.reason}"
+    return None
 
 
 def parse_scenario(data: dict, source: str = "<scenario>") -> Scenario:

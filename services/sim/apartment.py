@@ -12,7 +12,9 @@ join neighbouring rooms: a random spanning tree of the rooms that share enough w
 (fire, standing and lying bottles, plates, a misplaced toy, one misaligned table; plus
 the red cushion and a book), in any room, counts growing mildly with the home. Robot
 starts go in any rooms, >= 1 m apart. The loader's own validation (every room and hazard
-reachable by a robot disc) accepts the result, or the attempt is redrawn.
+reachable by a robot disc) and the patrol's (every room and start joined by gaps of at least
+2 x ``PATROL_DISC_M``, every hazard within ``PATROL_SIGHT_M`` of that floor) accept the
+result, or the attempt is redrawn.
 
 Deterministic per (seed, rooms, robots).
 """
@@ -46,6 +48,7 @@ from shared.scenario import (
     SceneObject,
     Wall,
     parse_scenario,
+    patrol_reach_problem,
 )
 
 MIN_ROOMS, MAX_ROOMS = 2, 10
@@ -302,6 +305,14 @@ def _walls(lay: _Layout, edges, doors) -> list[Wall]:
     return walls
 
 
+def _along(rng: np.random.Generator, lo: float, hi: float, length: float) -> float:
+    """A centre for a piece of ``length`` along a wall from ``lo`` to ``hi``, 0.1 m from both
+    ends. A piece that fits exactly leaves a span that rounding can make slightly negative
+    (seed 23, 4 rooms crashed on it): that span is taken as zero."""
+    a, b = lo + length / 2 + 0.1, hi - length / 2 - 0.1
+    return float(rng.uniform(a, max(a, b)))
+
+
 def _place_furniture(
     rng: np.random.Generator,
     room: Room,
@@ -336,16 +347,16 @@ def _place_furniture(
                 ):
                     continue
                 if side == 0:
-                    cx, cy = rng.uniform(rx0 + lx / 2 + 0.1, rx1 - lx / 2 - 0.1), ry0 + inset
+                    cx, cy = _along(rng, rx0, rx1, lx), ry0 + inset
                     back = (0.0, -1.0)
                 elif side == 1:
-                    cx, cy = rx1 - inset, rng.uniform(ry0 + lx / 2 + 0.1, ry1 - lx / 2 - 0.1)
+                    cx, cy = rx1 - inset, _along(rng, ry0, ry1, lx)
                     back = (1.0, 0.0)
                 elif side == 2:
-                    cx, cy = rng.uniform(rx0 + lx / 2 + 0.1, rx1 - lx / 2 - 0.1), ry1 - inset
+                    cx, cy = _along(rng, rx0, rx1, lx), ry1 - inset
                     back = (0.0, 1.0)
                 else:
-                    cx, cy = rx0 + inset, rng.uniform(ry0 + lx / 2 + 0.1, ry1 - lx / 2 - 0.1)
+                    cx, cy = rx0 + inset, _along(rng, ry0, ry1, lx)
                     back = (-1.0, 0.0)
                 bx, by = cx + back[0] * (ly / 2 + 0.04), cy + back[1] * (ly / 2 + 0.04)
                 if not wall_mask[grid.cell(bx, by)]:  # its back must be against a real wall
@@ -514,9 +525,12 @@ def _try_generate(
         seed,
     )
     try:
-        return parse_scenario(to_dict(sc), sc.name)  # the loader's own validation
+        sc = parse_scenario(to_dict(sc), sc.name)  # the loader's own validation
     except ScenarioError:
         return None
+    # ...and the patrol's: a door that a turned table narrows to 0.5 m passes the body but
+    # not the agent's planner, which would leave the room beyond it unvisited.
+    return sc if patrol_reach_problem(sc) is None else None
 
 
 def generate(seed: int, rooms: int = 6, robots: int = 2) -> Scenario:

@@ -11,6 +11,7 @@ from shared.scenario import (
     load_plan,
     load_scenario,
     parse_scenario,
+    patrol_reach_problem,
 )
 
 
@@ -175,6 +176,22 @@ def test_blocked_door_is_refused(raw):
     assert err.value.field == "rooms[1]"
     assert "'kitchen' is not reachable through doors" in err.value.reason
     assert "door blocked" in err.value.reason
+
+
+def test_door_narrowed_below_the_patrol_disc_is_loaded_but_not_patrollable(raw):
+    # A cabinet in the south half of the 1 m door leaves 0.5 m: the body (0.40 m) passes,
+    # the agent's planner (gaps of 0.64 m) does not; the generators redraw such a home.
+    cabinet = {
+        "name": "narrow",
+        "kind": "cabinet",
+        "center_m": [6.0, 2.25],
+        "size_m": [0.3, 0.5, 1.0],
+    }
+    sc = parse_scenario(_mutate(raw, lambda d: d["furniture"].append(cabinet)), "test.toml")
+    problem = patrol_reach_problem(sc)
+    assert problem is not None and "'kitchen' is not reachable through doors" in problem
+    assert "0.32 m" in problem
+    assert patrol_reach_problem(parse_scenario(raw, "default.toml")) is None
 
 
 def test_unreachable_hazard_is_refused(raw):

@@ -14,7 +14,7 @@ import pytest
 
 from services.sim import apartment
 from services.sim.generator import main
-from shared.scenario import REPO_ROOT, load_scenario, parse_scenario
+from shared.scenario import REPO_ROOT, load_scenario, parse_scenario, patrol_reach_problem
 
 CASES = [(rooms, seed) for rooms in range(3, 11) for seed in (0, 1)]
 
@@ -33,6 +33,7 @@ def test_apartments_load_validate_and_fit(homes, rooms, seed):
     sc = homes[(rooms, seed)]
     k = _robots(rooms, seed)
     assert parse_scenario(tomllib.loads(sc.to_toml())) == sc  # the loader's validation again
+    assert patrol_reach_problem(sc) is None  # and every room is open to the agent's planner
     assert len(sc.rooms) == rooms
     kinds = [r.room_kind for r in sc.rooms]
     assert ("hallway" in kinds) == (rooms >= apartment.HALLWAY_FROM_ROOMS)
@@ -147,3 +148,9 @@ def test_apartment_builds_in_the_sim_and_renders():
     img = sim.render(ids[0])
     assert img.shape == (120, 160, 3) and img.std() > 5  # a textured view, not a blank frame
     assert sim.collisions() == dict.fromkeys(ids, 0)
+
+
+def test_a_piece_that_fits_its_wall_exactly_does_not_crash_the_generator():
+    # Seed 23 with 4 rooms drew a wall piece whose free span rounded below zero.
+    sc = apartment.generate(23, 4, 2)
+    assert len(sc.rooms) == 4 and patrol_reach_problem(sc) is None
