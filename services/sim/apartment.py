@@ -22,17 +22,16 @@ Deterministic per (seed, rooms, robots).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
-from services.sim import catalogue
 from services.sim.generator import (
     RES_M,
     _Grid,
     _wall_mask,
     misalign,
-    misplaced_home,
+    object_at,
     place_extras,
     truth_hazards,
 )
@@ -449,20 +448,9 @@ def _try_generate(
             x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
             if not room.contains(x, y, margin=0.45):
                 continue
-            o = SceneObject(
-                name,
-                kind,
-                (round(float(x), 3), round(float(y), 3)),
-                round(float(rng.uniform(0, 180)), 1),
-                **catalogue.appearance(rng, kind),
-            )
-            if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | obj_mask | keep_clear)).any():
+            o = object_at(rng, name, kind, (x, y), rooms, grid, occupied, obj_mask | keep_clear)
+            if o is None:
                 continue
-            if kind == "toy":  # misplaced: it belongs anywhere else in the home, any distance
-                exp = misplaced_home(rng, rooms, (x, y), grid, occupied)
-                if exp is None:
-                    continue
-                o = replace(o, expected_center_m=exp)
             objects.append(o)
             obj_mask |= grid.disc(x, y, o.radius_m)
             break

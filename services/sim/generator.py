@@ -199,20 +199,9 @@ def _try_generate(rng: np.random.Generator, seed: int) -> Scenario | None:
             room = rooms[int(rng.integers(2))] if kind != "fire" else rooms[1]
             rx0, ry0, rx1, ry1 = room.bounds_m
             x, y = rng.uniform(rx0 + 0.5, rx1 - 0.5), rng.uniform(ry0 + 0.5, ry1 - 0.5)
-            o = SceneObject(
-                name,
-                kind,
-                (round(float(x), 3), round(float(y), 3)),
-                round(float(rng.uniform(0, 180)), 1),
-                **catalogue.appearance(rng, kind),
-            )
-            if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | obj_mask | keep_clear)).any():
+            o = object_at(rng, name, kind, (x, y), rooms, grid, occupied, obj_mask | keep_clear)
+            if o is None:
                 continue
-            if kind == "toy":  # misplaced: it belongs anywhere else in the home, any distance
-                exp = misplaced_home(rng, rooms, (x, y), grid, occupied)
-                if exp is None:
-                    continue
-                o = replace(o, expected_center_m=exp)
             objects.append(o)
             obj_mask |= grid.disc(x, y, o.radius_m)
             break
@@ -327,6 +316,37 @@ def misalign(
             continue
         return i, moved, (occupied & ~own) | fp
     return None
+
+
+def object_at(
+    rng: np.random.Generator,
+    name: str,
+    kind: str,
+    at: tuple[float, float],
+    rooms: list[Room],
+    grid: _Grid,
+    occupied: np.ndarray,
+    keep_off: np.ndarray,
+) -> SceneObject | None:
+    """An object of ``kind`` drawn from the catalogue at ``at``, 0.35 m clear of furniture
+    and of ``keep_off`` (other objects, door zones), or None; a toy also gets the place it
+    belongs to (anywhere else in the home). Both generators place their objects with it."""
+    x, y = at
+    o = SceneObject(
+        name,
+        kind,
+        (round(float(x), 3), round(float(y), 3)),
+        round(float(rng.uniform(0, 180)), 1),
+        **catalogue.appearance(rng, kind),
+    )
+    if (grid.disc(x, y, o.radius_m + 0.35) & (occupied | keep_off)).any():
+        return None
+    if kind == "toy":  # misplaced: it belongs anywhere else in the home, any distance
+        exp = misplaced_home(rng, rooms, (x, y), grid, occupied)
+        if exp is None:
+            return None
+        o = replace(o, expected_center_m=exp)
+    return o
 
 
 def misplaced_home(
