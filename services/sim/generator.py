@@ -321,7 +321,7 @@ def misalign(
 def object_at(
     rng: np.random.Generator,
     name: str,
-    kind: str,
+    kind: ObjectKind,
     at: tuple[float, float],
     rooms: list[Room],
     grid: _Grid,
