@@ -175,6 +175,8 @@ def replay(trace: list, overrides: dict, sonar_map=None):
             est.observe_features(rec[1], obs)
         elif rec[0] == "sonar":
             est.update_sonar(rec[1], rec[2], rec[3], sonar_map)
+        elif rec[0] == "pose_fix":
+            est.update_pose_fix(rec[1], rec[2])
     return est
 
 

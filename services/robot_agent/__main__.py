@@ -226,6 +226,17 @@ class AgentService:
             "bad_input": self.ctx.bad_input.counts,
             "alerts_unacked": len(self.outbox),
         }
+        sf = self.core.start_fix
+        if sf is not None:  # a rough start: what its match against the plan found
+            fix = sf.fix
+            stats["start_fix"] = {
+                "fixed": fix is not None,
+                "attempts": sf.attempts,
+                "reason": sf.last_reason,
+                "moved_m": None if fix is None else round(math.hypot(fix.dx_m, fix.dy_m), 3),
+                "turned_deg": None if fix is None else round(math.degrees(fix.dtheta_rad), 2),
+                "points": None if fix is None else fix.points,
+            }
         ex = self.core.explorer
         if ex is not None:
             stats["explorer"] = {

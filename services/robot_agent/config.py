@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from services.robot_agent.estimator import EkfConfig
 from services.robot_agent.estimator.agent import FeatureSlamConfig
 from services.robot_agent.estimator.coop import CoopConfig
+from services.robot_agent.estimator.start_fix import StartFixConfig
 from services.robot_agent.exploration import ExplorerConfig
 from services.robot_agent.mapping import GridConfig
 from services.robot_agent.motion import MotionConfig
@@ -54,6 +55,9 @@ class AgentConfig:
     # The SLAM estimator's own noise model, start prior and noise adaptation
     # (estimator/agent.py FeatureSlamConfig; the robot_agent README's estimator table).
     estimator: FeatureSlamConfig = field(default_factory=FeatureSlamConfig)
+    # A robot put down by hand (plan: start_rough) matches its first seconds of floor
+    # boundary against the plan to find its start (estimator/start_fix.py).
+    start_fix: StartFixConfig = field(default_factory=StartFixConfig)
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     # Occupancy grid (sonar cones, camera floor rays) and the frontier/patrol planner above it.
     grid: GridConfig = field(default_factory=GridConfig)

@@ -10,6 +10,7 @@ messages and publishes what it returns; tests drive it directly with synthetic m
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,6 +21,7 @@ from services.robot_agent.config import AgentConfig
 from services.robot_agent.estimator import compose_odometry
 from services.robot_agent.estimator.agent import AgentEstimator
 from services.robot_agent.estimator.sonar_map import SonarMap
+from services.robot_agent.estimator.start_fix import PlanField, StartLocalizer
 from services.robot_agent.exploration import Explorer, plan_bounds, room_at
 from services.robot_agent.frame_pipeline import (
     AbsenceStage,
@@ -117,6 +119,26 @@ class AgentCore:
         )
         self.ekf = AgentEstimator(
             cfg.ekf, start_xy[0], start_xy[1], start_yaw_rad, pose_std=pose_std, features=fc
+        )
+        # Put down by hand: the first seconds' floor boundary is matched against the plan.
+        self.start_fix = (
+            StartLocalizer(
+                PlanField.from_plan(plan, cfg.start_fix.res_m),
+                (start_xy[0], start_xy[1], start_yaw_rad),
+                pose_std,
+                cfg.start_fix,
+            )
+            if plan is not None
+            and start is not None
+            and start.start_rough
+            and cfg.start_fix.enabled
+            else None
+        )
+        # The match's own trajectory: the odometry's steps turned by the inertial yaw, from
+        # the prior start. Not the filter's pose: the filter may jump while its prior is wide
+        # (a wall echo taken for another), and points collected across a jump fit no pose.
+        self._start_track: tuple[float, float, float] | None = (
+            (start_xy[0], start_xy[1], start_yaw_rad) if self.start_fix is not None else None
         )
         # The robot's camera calibration file (plan): frames are undistorted with it.
         self.undistort = (
@@ -236,6 +258,8 @@ class AgentCore:
             dx, dy, dth = relative_pose(self._resume_odometry, (msg.x_m, msg.y_m, msg.theta_rad))
             self._resume_odometry = None
         self.ekf.predict_odometry(dx, dy, dth, t_s=msg.t_s)
+        if self._start_track is not None:
+            self._start_track = compose_odometry(*self._start_track, dx, dy, dth)
         # Dead reckoning on the same increments: the baseline every metric is compared with.
         self.dead_reckoning = compose_odometry(*self.dead_reckoning, dx, dy, dth)
         self.distance_m += math.hypot(dx, dy)
@@ -247,6 +271,9 @@ class AgentCore:
         if self._imu_yaw_offset is None:
             self._imu_yaw_offset = wrap(self.ekf.theta_rad - msg.yaw_rad)
         self.ekf.update_yaw(wrap(msg.yaw_rad + self._imu_yaw_offset), self.cfg.imu_yaw_std_rad)
+        if self._start_track is not None:  # its heading: the inertial yaw, not the steps'
+            x, y, _ = self._start_track
+            self._start_track = (x, y, wrap(msg.yaw_rad + self._imu_yaw_offset))
         self.imu_rpy = (msg.roll_rad, msg.pitch_rad, msg.yaw_rad)
         self.sync.mark(msg.tick, "imu")
 
@@ -296,6 +323,8 @@ class AgentCore:
         floor = st.floor.run(ctx)
         self._restore_cells(held)
         self.last_edges, self.last_boundary = floor.edges, floor.boundary
+        if self.start_fix is not None and not self.start_fix.done:
+            self._match_start(frame.t_s, floor.obstacles)
         if self.cfg.obstacles.enabled:
             self._say(st.obstacles.run(ctx, hazards, self.known_hazards))
         if st.placement is not None:
@@ -303,6 +332,44 @@ class AgentCore:
             self._say(placed.console)
             alerts += placed.alerts
         return alerts
+
+    def _match_start(self, t_s: float, obstacles: np.ndarray) -> None:
+        """Collect the frame's boundary (under the match's own trajectory) for the rough
+        start's match; fuse a fix once one is accepted (or say that none was)."""
+        sf, pose = self.start_fix, self._start_track
+        assert sf is not None and pose is not None
+        sf.add(t_s, pose, obstacles)
+        due = sf.due(t_s)
+        fix = sf.step(t_s)
+        dump = os.environ.get("NAO_START_FIX_DUMP")  # diagnostics only: the match's input
+        if due and dump and sf._pts:
+            np.savez(
+                os.path.join(dump, f"start_fix_{self.robot_id}_{sf.attempts}.npz"),
+                points=np.vstack(sf._pts), start=sf.start, std=np.asarray(sf.std),
+                pose=np.asarray(pose), t_s=t_s,
+            )  # fmt: skip
+        if fix is not None:
+            cfg = self.cfg.start_fix
+            z = fix.apply((sf.start[0], sf.start[1], 0.0), pose)
+            resets = self.ekf.resets
+            self.ekf.update_pose_fix(z, (cfg.fix_std_m, cfg.fix_std_m, cfg.fix_yaw_std_rad))
+            lines = [
+                (
+                    "INFO",
+                    f"Start pose found against the plan after {sf.attempts} attempt(s): "
+                    f"moved {math.hypot(fix.dx_m, fix.dy_m):.2f} m, turned "
+                    f"{math.degrees(fix.dtheta_rad):+.1f}° ({fix.points} boundary points, "
+                    f"{fix.inlier_fraction:.0%} on the plan)",
+                )
+            ]
+            if self.ekf.resets > resets:
+                lines.append(("WARNING", "The start fix contradicts the estimate: pose reset"))
+            self._say(Console.both(lines))
+        elif sf.done:
+            text = f"Start pose not matched against the plan: {sf.last_reason}"
+            self._say(Console.both([("WARNING", text)]))
+        if sf.done:
+            self._start_track = None
 
     def _hold_teammate_cells(self, t_s: float) -> list:
         """The grid cells under teammates' bodies, as they are before a camera frame: the

@@ -1,6 +1,7 @@
-"""End to end: ``nao-home run --realism nao`` runs the real services (one robot, 10 sim s, no
+"""End to end: ``nao-home run --realism nao`` runs the real services (one robot, 20 sim s, no
 viewer or web page) and the profile reaches both sides: the sim degraded frames and drew a
-start error, the agent got a calibration file and a rough start, and never the profile."""
+start error, the agent got a calibration file and a rough start (which it matched against the
+plan), and never the profile."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 def test_nao_profile_runs_end_to_end(tmp_path):
     out = tmp_path / "run"
     cmd = [sys.executable, "-m", "deploy.cli", "run", "--realism", "nao", "--robots", "1"]
-    cmd += ["--duration", "10", "--out", str(out), "--no-viewer", "--no-web", "--no-progress"]
+    cmd += ["--duration", "20", "--out", str(out), "--no-viewer", "--no-web", "--no-progress"]
     cmd += ["--router-endpoint", f"tcp/127.0.0.1:{free_port()}"]
     proc = subprocess.Popen(
         cmd, cwd=REPO, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -44,3 +45,7 @@ def test_nao_profile_runs_end_to_end(tmp_path):
     assert (float(truth[1]), float(truth[2])) != tuple(start["start_m"])  # put down off it
     state = json.loads((out / "agent_nao1_state.json").read_text())
     assert state["estimator"]["frames"]["frames"] > 0
+    # The rough start was matched against the plan (its accuracy: benchmarks/realism.py).
+    fix = json.loads((out / "agent_nao1_stats.json").read_text())["start_fix"]
+    assert fix["attempts"] >= 1
+    assert fix["fixed"], fix

@@ -30,6 +30,7 @@ from shared.codec import check
 
 from .adaptive import NoiseAdapter
 from .association import JointModel, jcbb
+from .geometry import wrap
 from .pose_ekf import EkfConfig
 from .slam import IB, EkfSlam, SlamConfig
 from .sonar_map import EDGE, PERP, SonarMap, SonarUpdateConfig
@@ -219,6 +220,7 @@ class AgentEstimator(EkfSlam):
             "joint_rejected": 0,
             "held": 0,  # frames before mapping started (a wide start prior)
         }
+        self.resets = 0  # poses reset by an incredible start fix (update_pose_fix)
         self._mapping_since: float | None = None  # when landmark mapping started
         self._first_frame_t: float | None = None
         self._cost_s: list[float] = []  # per-frame estimator cost (observe_features)
@@ -385,6 +387,41 @@ class AgentEstimator(EkfSlam):
 
     def _fuse_yaw(self, yaw_rad: float) -> float:
         return super().update_yaw(yaw_rad, None, self.fcfg.imu_period_s)
+
+    def update_pose_fix(self, pose, std, reset_chi2: float = 16.27) -> float:
+        """An absolute pose measurement of the current pose (the rough start's match against
+        the plan, start_fix.py) with stds (x, y, theta); the filter's correlations carry it
+        to the inertial offset and any landmark. A fix the filter finds incredible (NIS
+        above ``reset_chi2``, 99.9 % for 3 dof) means the filter went wrong while its prior
+        was wide (a wall echo taken for another): the pose is then reset to the fix instead
+        (:meth:`reset_pose`). Returns NIS."""
+        self._log("pose_fix", [float(v) for v in pose], [float(v) for v in std])
+        x, P = self._x, self._P
+        y = np.array([pose[0] - x[0], pose[1] - x[1], wrap(pose[2] - x[2])])
+        R = np.diag(np.square(np.asarray(std, float)))
+        nis = float(y @ np.linalg.solve(P[:3, :3] + R, y))
+        if nis > reset_chi2:
+            self.reset_pose(pose, std)
+            return nis
+        return self._update(np.array([0, 1, 2]), np.eye(3), y, R, None)
+
+    def reset_pose(self, pose, std) -> None:
+        """The pose becomes ``pose`` with stds ``std``, uncorrelated with the rest; the
+        inertial offset moves by the opposite of the heading change, so that the inertial
+        yaw (theta + b) stays explained, and is as uncertain as the new heading."""
+        x, P = self._x, self._P
+        dth = wrap(float(pose[2]) - x[2])
+        var = np.square(np.asarray(std, float))
+        offset_extra = max(float(P[IB, IB] + 2 * P[2, IB] + P[2, 2]), 0.0)  # var of theta + b
+        P[:3, :] = 0.0
+        P[:, :3] = 0.0
+        P[:3, :3] = np.diag(var)
+        x[0], x[1], x[2] = float(pose[0]), float(pose[1]), wrap(float(pose[2]))
+        if P[IB, IB] > 0.0:
+            x[IB] = wrap(x[IB] - dth)
+            P[IB, IB] = offset_extra + var[2]
+            P[2, IB] = P[IB, 2] = -var[2]
+        self.resets += 1
 
     def measurement_cov(self, r_m: float) -> np.ndarray:
         fc = self.fcfg
