@@ -55,6 +55,18 @@ def point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> float:
     return math.hypot(px - ax - t * dx, py - ay - t * dy)
 
 
+def box_corners(center, size_xy, yaw_rad: float) -> list[tuple[float, float]]:
+    """The four corners of a box of ``size_xy`` at ``center`` turned by ``yaw_rad`` (the
+    footprint of a piece of furniture), counter-clockwise from its front-left."""
+    cx, cy = center
+    hx, hy = size_xy[0] / 2, size_xy[1] / 2
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return [
+        (cx + c * dx - s * dy, cy + s * dx + c * dy)
+        for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+    ]
+
+
 def segment_distance(xx: np.ndarray, yy: np.ndarray, a, b) -> np.ndarray:
     """Distance from each point (xx, yy) to the segment ``a``-``b`` (arrays)."""
     ax, ay = a

@@ -19,7 +19,7 @@ import numpy as np
 
 from shared import keys
 from shared.codec import DecodeError, check, from_dict, to_dict
-from shared.geometry import inside_polygon, point_segment_distance, polygon_mask
+from shared.geometry import box_corners, inside_polygon, point_segment_distance, polygon_mask
 from shared.robot_model import NAO
 
 SCHEMA_VERSION = 1
@@ -270,14 +270,11 @@ class Furniture:
         return self.expected_yaw_deg if self.expected_yaw_deg is not None else self.yaw_deg
 
     def footprint(self, center: Vec2 | None = None, yaw_deg: float | None = None) -> list[Vec2]:
-        cx, cy = center if center is not None else self.center_m
-        yaw = math.radians(self.yaw_deg if yaw_deg is None else yaw_deg)
-        hx, hy = self.size_m[0] / 2, self.size_m[1] / 2
-        c, s = math.cos(yaw), math.sin(yaw)
-        return [
-            (cx + c * dx - s * dy, cy + s * dx + c * dy)
-            for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
-        ]
+        return box_corners(
+            center if center is not None else self.center_m,
+            self.size_m,
+            math.radians(self.yaw_deg if yaw_deg is None else yaw_deg),
+        )
 
 
 @dataclass(frozen=True)
@@ -479,6 +476,10 @@ class PlanFurniture:
     center_m: Vec2
     size_m: Vec3
     yaw_deg: float
+
+    def footprint(self) -> list[Vec2]:
+        """Where the plan says it stands."""
+        return box_corners(self.center_m, self.size_m, math.radians(self.yaw_deg))
 
 
 @dataclass(frozen=True)

@@ -99,15 +99,8 @@ class PlanField:
         occ = np.zeros(xx.shape, bool)
         for w in walls:
             occ |= segment_distance(xx, yy, w.start_m, w.end_m) <= w.thickness_m / 2 + 1e-6
-        for f in furniture:
-            yaw = math.radians(f.yaw_deg)
-            c, s = math.cos(yaw), math.sin(yaw)
-            hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
-            poly = [
-                (f.center_m[0] + c * dx - s * dy, f.center_m[1] + s * dx + c * dy)
-                for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
-            ]
-            occ |= polygon_mask(xx, yy, poly)
+        for f in furniture:  # planned footprints
+            occ |= polygon_mask(xx, yy, f.footprint())
         # The outline (occupied cells next to free ones): a point inside a wall is as wrong
         # as one in the middle of the floor.
         outline = occ & ~ndimage.binary_erosion(occ, border_value=1)

@@ -189,14 +189,7 @@ class OccupancyGrid:
             d = segment_distance(self.xx, self.yy, w.start_m, w.end_m)
             prior[d <= w.thickness_m / 2 + 1e-6] = c.prior_wall
         for f in plan.furniture:
-            yaw = math.radians(f.yaw_deg)
-            cs, sn = math.cos(yaw), math.sin(yaw)
-            hx, hy = f.size_m[0] / 2, f.size_m[1] / 2
-            poly = [
-                (f.center_m[0] + cs * dx - sn * dy, f.center_m[1] + sn * dx + cs * dy)
-                for dx, dy in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
-            ]
-            m = polygon_mask(self.xx, self.yy, poly) & (prior == 0)
+            m = polygon_mask(self.xx, self.yy, f.footprint()) & (prior == 0)
             prior[m] = c.prior_furniture
         # Outside every room (behind the outer walls) is not floor.
         in_room = np.zeros(self.logodds.shape, bool)
