@@ -108,6 +108,25 @@ def test_a_corridor_without_ends_in_view_is_ambiguous():
     assert loc.last_reason.startswith("ambiguous")
 
 
+def test_a_match_far_out_in_the_prior_is_refused():
+    # The robot really is 0.75 m and 0.2 rad off (2.5 sigma in x, 2 in heading): the
+    # match finds it, but a start that far out is taken for a wrong match.
+    true_start = (2.0, 2.0, 0.3)
+    prior = (2.75, 2.0, 0.5)
+    loc = _localizer(ROOM, TABLE, true_start, prior)
+    assert loc.solve() is None and "far out in the prior" in loc.last_reason
+    relaxed = StartFixConfig(max_prior_chi2=20.0)
+    fix = _localizer(ROOM, TABLE, true_start, prior, cfg=relaxed).solve()
+    assert fix is not None and abs(fix.dx_m + 0.75) < 0.05
+
+
+def test_points_stop_after_the_track_walked_too_far():
+    loc = StartLocalizer(PlanField(ROOM, [], CFG.res_m), (2.0, 2.0, 0.0), (0.3, 0.3, 0.1), CFG)
+    for k in range(40):  # walking 0.1 m a frame
+        loc.add(0.1 * k, (2.0 + 0.1 * k, 2.0, 0.0), np.array([[1.0, 0.0]]))
+    assert loc._n == int(CFG.max_track_m / 0.1) + 1
+
+
 def test_it_waits_for_points_and_gives_up_in_time():
     cfg = StartFixConfig(first_solve_s=1.0, solve_every_s=1.0, give_up_s=3.0)
     field = PlanField(ROOM, [], cfg.res_m)
@@ -138,6 +157,7 @@ def test_step_accepts_once_and_then_stops_collecting():
         ({"min_points": 0}, "min_points"),
         ({"min_inlier_fraction": 1.5}, "min_inlier_fraction"),
         ({"fix_yaw_std_rad": -1.0}, "fix_std_m"),
+        ({"max_prior_chi2": 0.0}, "max_prior_chi2"),
     ],
 )
 def test_bad_config_names_the_field(kw, field):

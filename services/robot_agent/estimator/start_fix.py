@@ -60,6 +60,13 @@ class StartFixConfig:
     min_margin: float = 0.2
     distinct_m: float = 0.2
     distinct_rad: float = 0.06
+    # ...and the best lies within this Mahalanobis distance squared of the prior (chi-square
+    # 95 % for 3 dof): the robot was put down within its prior, and a match at the edge of
+    # the search is far more often a wrong one (a run of boundary that fits another wall).
+    max_prior_chi2: float = 7.81
+    # Points are collected only over the first this many metres walked: the match's track
+    # is dead reckoning, whose slips would bend the collected outline.
+    max_track_m: float = 1.5
     # The fix enters the filter as a pose measurement with these stds (the match's
     # resolution and the odometry drift of the collection window, not its curvature, which
     # correlated points make overconfident).
@@ -76,6 +83,8 @@ class StartFixConfig:
         check(1 <= self.min_points <= self.max_points, "min_points", "need 1 <= min <= max")
         check(0 < self.min_inlier_fraction <= 1, "min_inlier_fraction", "must be in (0, 1]")
         check(self.min_margin >= 0, "min_margin", "must be >= 0")
+        check(self.max_prior_chi2 > 0, "max_prior_chi2", "must be > 0")
+        check(self.max_track_m > 0, "max_track_m", "must be > 0")
 
 
 class PlanField:
@@ -160,6 +169,8 @@ class StartLocalizer:
         self.done = False  # a fix accepted, or given up
         self.attempts = 0
         self.last_reason = ""
+        self._walked_m = 0.0
+        self._last_xy: tuple[float, float] | None = None
 
     def add(self, t_s: float, pose, points_robot: np.ndarray) -> None:
         """One frame: its boundary points (robot frame) and the filter's pose at the frame."""
@@ -168,8 +179,11 @@ class StartLocalizer:
         if self._t0 is None:
             self._t0 = t_s
             self._next_t = t_s + self.cfg.first_solve_s
+        if self._last_xy is not None:
+            self._walked_m += math.hypot(pose[0] - self._last_xy[0], pose[1] - self._last_xy[1])
+        self._last_xy = (float(pose[0]), float(pose[1]))
         p = np.asarray(points_robot, float).reshape(-1, 2)
-        if len(p) == 0:
+        if len(p) == 0 or self._walked_m > self.cfg.max_track_m:
             return
         if len(p) > self.cfg.per_frame_points:
             p = p[np.linspace(0, len(p) - 1, self.cfg.per_frame_points).astype(int)]
@@ -255,6 +269,10 @@ class StartLocalizer:
             return None
         if margin < cfg.min_margin:
             self.last_reason = f"ambiguous: the best rival costs only {margin:.0%} more"
+            return None
+        chi2 = (shifts[j, 0] / sx) ** 2 + (shifts[j, 1] / sy) ** 2 + (yaws[k] / st) ** 2
+        if chi2 > cfg.max_prior_chi2:
+            self.last_reason = f"the best match lies far out in the prior (chi2 {chi2:.1f})"
             return None
         # Refine: an eighth of the coarse steps around the best.
         fy = yaws[k] + np.linspace(-cfg.yaw_step_rad, cfg.yaw_step_rad, 9)
