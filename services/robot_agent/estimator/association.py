@@ -51,6 +51,17 @@ class AssociationConfig:
     new_prob: float = 1.0 - 1e-6
     # A pairing must be this many times more likely than the same one given to any free rival.
     min_likelihood_ratio: float = 10.0
+    # Single-robot filter: a pairing must also be this many times more likely than the sighting
+    # being of a landmark not in the map (density: the map's own landmarks per area of their
+    # bounding box, see ``unmapped``); 0 disables. A pose too uncertain to tell landmarks
+    # apart gives a vague prediction whose likelihood loses to that rival, so it pairs (and
+    # relocalises) only on the joint geometry of several sightings.
+    min_new_ratio: float = 0.0
+    # Single-robot filter: a sighting ambiguous between confirmed landmarks (a tight cluster)
+    # still updates the pose, not the map, against the likelihood-weighted mean of its
+    # candidates' innovations with their spread added to its noise (probabilistic data
+    # association, PDA): a robot that sees only a cluster for minutes does not drift blind.
+    pda_ambiguous: bool = False
     # Branch-and-bound nodes per instant (bounds the cost of a crowded instant).
     max_nodes: int = 2000
     # Merge two confirmed landmarks never seen at the same instant whose difference passes
@@ -67,6 +78,7 @@ class AssociationConfig:
         check(self.new_prob >= self.gate_prob, "new_prob", "must be >= gate_prob")
         check(self.min_likelihood_ratio >= 1.0, "min_likelihood_ratio", "must be >= 1")
         check(self.max_nodes >= 1, "max_nodes", "must be >= 1")
+        check(self.min_new_ratio >= 0.0, "min_new_ratio", "must be >= 0")
         check(self.merge_sharpness > 0.0, "merge_sharpness", "must be > 0")
 
 
@@ -217,6 +229,27 @@ def ambiguous(
             if model.nll2(alt) < base + margin:
                 out.add(i)
                 break
+    return out
+
+
+def unmapped(
+    assign: list[int], model: JointModel, log_new: list[float], min_ratio: float
+) -> set[int]:
+    """Sightings whose pairing is less than ``min_ratio`` times as likely as that sighting
+    being of an unmapped landmark, given the hypothesis' other pairings. ``log_new[i]``: log
+    density of an unmapped landmark's sighting i in (range, bearing) space (a uniform density
+    lambda per m^2 gives lambda * range)."""
+    pairs = [(i, j) for i, j in enumerate(assign) if j >= 0]
+    if not pairs or min_ratio <= 0.0:
+        return set()
+    full = model.nll2(pairs)
+    out = set()
+    for k, (i, _) in enumerate(pairs):
+        rest = pairs[:k] + pairs[k + 1 :]
+        # -2 log p(z_i | paired, the others): the constant of a 2-d Gaussian included.
+        m2 = full - (model.nll2(rest) if rest else 0.0) + 2.0 * math.log(2.0 * math.pi)
+        if -0.5 * m2 < log_new[i] + math.log(min_ratio):
+            out.add(i)
     return out
 
 

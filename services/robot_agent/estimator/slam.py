@@ -46,6 +46,7 @@ from .association import (
     chi2_gate,
     jcbb,
     merge_test,
+    unmapped,
 )
 from .geometry import landmark_from_range_bearing, range_bearing, wrap
 
@@ -91,10 +92,20 @@ class SlamConfig:
     heading_drift_std_rad_per_m: float = 0.0
     # Random walk of the scales per sqrt(second) (lets them follow battery, floor, wear).
     scale_rw_per_sqrt_s: float = 2e-4
+    # Random walk of every landmark's position, m^2 per second of prediction: the landmarks do
+    # not move; it stands in for sighting errors that are correlated over time (a biased
+    # range of one landmark from one side), which a white-noise model counts as new evidence
+    # at every frame (overconfidence). 0: landmarks are static. O(n) per prediction.
+    landmark_rw_m2_per_s: float = 0.0
     # Default range std of a range-bearing sighting.
     range_std_m: float = 0.1
     # Default bearing std of a range-bearing sighting.
     bearing_std_rad: float = 0.02
+    # Timing uncertainty of a sighting against the odometry, s (the command-to-motion lag is
+    # known only to a few hundredths of a second, and a camera frame's time stamp jitters):
+    # the sighting's covariance gains J J^T t^2, J = d(range, bearing)/dt at the current
+    # velocity, so sightings taken while turning fast count for less. 0 disables.
+    timing_std_s: float = 0.0
     # Std of an absolute yaw measurement (inertial unit).
     yaw_meas_std_rad: float = 0.02
     # Mahalanobis gate (chi-square, 2 dof) to accept a sighting of a landmark (99.9 %).
@@ -231,7 +242,9 @@ class EkfSlam:
         # Multiplies the pose part of the odometry process noise (1: as configured); set by an
         # adaptive caller (AgentEstimator's NoiseAdapter).
         self.q_scale = 1.0
+        self._vel = (0.0, 0.0, 0.0)  # robot-frame (vx, vy, w) of the last prediction
         self.merges: list[tuple[int, int]] = []  # (kept key, merged key)
+        self.pda_updates = 0  # observe_frame: pose-only updates of ambiguous sightings
 
     # -- read-out ---------------------------------------------------------------------------
     @property
@@ -309,6 +322,8 @@ class EkfSlam:
         F[2, 4] = dtheta_rad
         F[2, 5] = sgn * dtheta_rad
         F[2, IC] = d0
+        if dt_s > 0.0:
+            self._vel = (ex / dt_s, ey / dt_s, et / dt_s)
         d = math.hypot(ex, ey)
         sx = cfg.trans_noise_frac * d
         sy = cfg.lateral_noise_frac * d
@@ -338,6 +353,9 @@ class EkfSlam:
         if n > NR:
             P[:NR, NR:n] = F @ P[:NR, NR:n]
             P[NR:n, :NR] = P[:NR, NR:n].T
+            if cfg.landmark_rw_m2_per_s > 0.0 and dt_s > 0.0:
+                di = np.arange(NR, n)
+                P[di, di] += cfg.landmark_rw_m2_per_s * dt_s
 
     def predict_velocity(self, v_mps: float, w_radps: float, dt_s: float) -> None:
         """Constant (v, w) for dt: exact arc chord as a robot-frame increment."""
@@ -420,10 +438,20 @@ class EkfSlam:
             np.array([2, IB]), np.array([[1.0, 1.0]]), y, np.array([[std * std]]), None
         )
 
-    def _meas_cov(self, R) -> np.ndarray:
+    def _meas_cov(self, R, r_m: float | None = None, bearing_rad: float = 0.0) -> np.ndarray:
+        """The sighting's covariance; with ``r_m`` and ``timing_std_s`` > 0 it includes the
+        timing uncertainty at the current velocity (see SlamConfig.timing_std_s)."""
         if R is None:
-            return np.diag([self.cfg.range_std_m**2, self.cfg.bearing_std_rad**2])
-        return np.asarray(R, dtype=float)
+            R = np.diag([self.cfg.range_std_m**2, self.cfg.bearing_std_rad**2])
+        R = np.asarray(R, dtype=float)
+        ts = self.cfg.timing_std_s
+        if ts > 0.0 and r_m is not None and r_m > 0.0:
+            vx, vy, w = self._vel
+            c, s = math.cos(bearing_rad), math.sin(bearing_rad)
+            # The landmark moves in the robot frame at -(v + w x p): rates of range and bearing.
+            J = np.array([-(vx * c + vy * s), -w + (vx * s - vy * c) / r_m]) * ts
+            R = R + np.outer(J, J)
+        return R
 
     def update_range_bearing(self, landmark_xy, r_m: float, bearing_rad: float, R=None) -> float:
         """Sighting of a landmark at a known (map) position; pose-only update, gated."""
@@ -580,7 +608,7 @@ class EkfSlam:
         ``new_landmark_chi2`` of every landmark starts a new one, one in between is ignored.
         """
         cfg = self.cfg
-        R = self._meas_cov(R)
+        R = self._meas_cov(R, r_m, bearing_rad)
         t = self.t_s if t_s is None else t_s
         self.t_s = t
         if key is not None:
@@ -683,7 +711,7 @@ class EkfSlam:
         cfg, ac = self.cfg, self.cfg.association
         t = self.t_s if t_s is None else t_s
         self.t_s = t
-        obs = [(float(r), float(b), self._meas_cov(R)) for r, b, R in sightings]
+        obs = [(float(r), float(b), self._meas_cov(R, float(r), float(b))) for r, b, R in sightings]
         out: list[ObserveResult | None] = [None] * len(obs)
         lost = self.monitor.lost
         mapped = any(inf.confirmed for inf in self.info)
@@ -709,12 +737,20 @@ class EkfSlam:
             model = self._joint_model([obs[i] for i in free], cands)
             assign = jcbb(cands, model, ac.gate_prob, ac.max_nodes)
             amb = ambiguous(assign, cands, model, ac.min_likelihood_ratio)
+            vague_pose: set[int] = set()
+            if stage and ac.min_new_ratio > 0.0:
+                sub = [obs[i] for i in free]
+                vague_pose = unmapped(assign, model, self._log_new(sub, conf), ac.min_new_ratio)
+            taken = {j for j in assign if j >= 0}
+            pda = []
             for k, j in enumerate(assign):  # slots are stable: nothing is added or removed yet
                 i = free[k]
                 if j < 0:
                     continue
-                if k in amb:
+                if k in amb or k in vague_pose:
                     out[i] = self._count(ObserveResult("ambiguous", keys[j], float(D[i, j])))
+                    if stage and ac.pda_ambiguous and k not in vague_pose:
+                        pda.append((i, [j] + [c for c in cands[k] if c not in taken]))
                     continue  # a cluster is no symptom: not counted by the monitor
                 r, b, R = obs[i]
                 nis = self._lm_update(j, r, b, R, None, cfg.huber_chi2, pose_only=lost)
@@ -724,6 +760,8 @@ class EkfSlam:
                 out[i] = self._count(ObserveResult("updated", keys[j], nis))
                 # A sighting of a tentative landmark is map growth, as one that starts it.
                 self.monitor.add(t, "accepted" if stage else "new", nis, mapped)
+            for i, js in pda:
+                self._pda_update(obs[i], js)
         g_new = chi2_gate(2, ac.new_prob)
         for i, (r, b, R) in enumerate(obs):
             if out[i] is not None:
@@ -759,6 +797,43 @@ class EkfSlam:
         elif not self.monitor.lost:
             self.merge_duplicates([k for k in seen if k in self.slot])
         return cast("list[ObserveResult]", out)  # every slot is filled by now
+
+    def _pda_update(self, ob, js: list[int]) -> None:
+        """Pose-only update of a sighting ambiguous between landmarks ``js`` (PDA): the
+        likelihood-weighted mean innovation, the spread of the candidates' innovations added
+        to the noise, the Jacobian of the most likely one (the candidates are close: that is
+        why they are ambiguous). The landmarks are not changed (a Schmidt update)."""
+        r, b, R = ob
+        rows = []
+        for j in js:
+            idx, Hs, y = self._lm_innovation(j, r, b)
+            S = Hs @ self._P[np.ix_(idx, idx)] @ Hs.T + R
+            ll = -0.5 * (float(y @ np.linalg.solve(S, y)) + float(np.linalg.slogdet(S)[1]))
+            rows.append((ll, idx, Hs, y))
+        ll = np.array([row[0] for row in rows])
+        w = np.exp(ll - ll.max())
+        w /= w.sum()
+        Y = np.array([row[3] for row in rows])
+        ybar = w @ Y
+        spread = (Y - ybar).T @ ((Y - ybar) * w[:, None])
+        _, idx, Hs, _ = rows[int(np.argmax(w))]
+        self._update(idx, Hs, ybar, R + spread, None, self.cfg.huber_chi2, slice(0, NR))
+        self.pda_updates += 1
+
+    def _log_new(self, obs, conf: np.ndarray) -> list[float]:
+        """Log density of a sighting of an unmapped landmark, (range, bearing) space: the
+        confirmed landmarks per area of the bounding box of them, the robot and the sightings
+        (the map's own density, nothing in metres set by hand), times the range (polar area)."""
+        x = self._x
+        L = x[NR : self.n].reshape(-1, 2)[conf]
+        pts = [L, x[None, :2]]
+        for r, b, _ in obs:
+            a = x[2] + b
+            pts.append(np.array([[x[0] + r * math.cos(a), x[1] + r * math.sin(a)]]))
+        P = np.vstack(pts)
+        area = max(float(np.prod(P.max(axis=0) - P.min(axis=0))), 1e-6)
+        lam = max(len(L), 1) / area
+        return [math.log(lam * max(r, 1e-3)) for r, _, _ in obs]
 
     def _joint_model(self, obs, cands: list[list[int]]) -> JointModel:
         """Innovations of the candidate pairings over (pose, candidate landmarks)."""
