@@ -71,6 +71,11 @@ class SlamConfig:
     trans_std_per_sqrt_s: float = 0.02
     # Heading noise growing with time, rad/sqrt(s).
     rot_std_per_sqrt_s: float = 0.02
+    # False: the two time-growing terms above count only time with a non-zero motion
+    # increment (a robot commanded to stand still does not move: at standstill a wheeled
+    # base's pose does not random-walk, and minutes of inflated covariance make landmarks
+    # indistinguishable). True keeps them at standstill too (a legged robot sways).
+    time_noise_while_still: bool = True
     # Heading random walk per sqrt(radian turned): unlike the per-step fractions above it does
     # not shrink when the same motion arrives in more, smaller increments (rate invariant).
     rot_std_per_sqrt_rad: float = 0.0
@@ -324,11 +329,13 @@ class EkfSlam:
         F[2, IC] = d0
         if dt_s > 0.0:
             self._vel = (ex / dt_s, ey / dt_s, et / dt_s)
+        still = dx_m == 0.0 and dy_m == 0.0 and dtheta_rad == 0.0
+        dt_pose = 0.0 if still and not cfg.time_noise_while_still else dt_s
         d = math.hypot(ex, ey)
         sx = cfg.trans_noise_frac * d
         sy = cfg.lateral_noise_frac * d
         st = cfg.rot_noise_frac * abs(et) + cfg.rot_per_m_rad * d
-        qt = cfg.trans_std_per_sqrt_s**2 * dt_s + cfg.trans_std_per_sqrt_m**2 * d + 1e-10
+        qt = cfg.trans_std_per_sqrt_s**2 * dt_pose + cfg.trans_std_per_sqrt_m**2 * d + 1e-10
         sx2, sy2 = sx * sx + qt, sy * sy + qt
         Q = np.zeros((NR, NR))
         Q[0, 0] = c * c * sx2 + s * s * sy2
@@ -336,7 +343,7 @@ class EkfSlam:
         Q[0, 1] = Q[1, 0] = c * s * (sx2 - sy2)
         Q[2, 2] = (
             st * st
-            + cfg.rot_std_per_sqrt_s**2 * dt_s
+            + cfg.rot_std_per_sqrt_s**2 * dt_pose
             + cfg.rot_std_per_sqrt_rad**2 * abs(et)
             + 1e-10
         )
