@@ -823,6 +823,11 @@ class EkfSlam:
         Y = np.array([row[3] for row in rows])
         ybar = w @ Y
         spread = (Y - ybar).T @ ((Y - ybar) * w[:, None])
+        # Only candidates the sensor itself cannot tell apart (their predicted sightings
+        # within one noise sigma of each other): far-apart modes would bias the mean.
+        dev = np.linalg.solve(R, (Y - Y[int(np.argmax(w))]).T)
+        if float(np.max(np.einsum("ij,ji->i", Y - Y[int(np.argmax(w))], dev))) > 1.0:
+            return
         _, idx, Hs, _ = rows[int(np.argmax(w))]
         self._update(idx, Hs, ybar, R + spread, None, self.cfg.huber_chi2, slice(0, NR))
         self.pda_updates += 1
