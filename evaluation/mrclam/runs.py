@@ -133,6 +133,8 @@ def ekf_slam(
     known: bool,
     others: dict[int, Trajectory] | None = None,
     calibration_pass: bool = False,
+    ekf_factory=EkfSlam,
+    on_time=None,
 ) -> Trajectory:
     """Range-bearing EKF-SLAM; landmarks are not given (known: barcode = landmark key).
 
@@ -146,7 +148,11 @@ def ekf_slam(
     starting from it (prior stds quartered). It targets the heading drift of the first,
     uncalibrated minute, which a filter cannot undo later: the map is built in that frame.
     It is offline (it reads the log twice), so it is reported as its own method.
+
+    ``ekf_factory``: builds the filter (an EkfSlam subclass that records the run, as in
+    single_rts.py); ``on_time(t)``: called with the filter's time after each prediction.
     """
+    tick = on_time or (lambda _t: None)
     t_start, c_start = time.perf_counter(), time.thread_time()
     scales, factor = (1.0, 1.0, 0.0), 1.0
     if calibration_pass:
@@ -155,7 +161,7 @@ def ekf_slam(
     ts, v, w = segments(log, cfg.lag_s)
     meas = usable_measurements(log, cfg, cooperative=others is not None)
     x0, y0, th0 = initial_pose(log, log.odom[0, 0])
-    ekf = EkfSlam(
+    ekf = ekf_factory(
         scfg,
         x0,
         y0,
@@ -202,6 +208,7 @@ def ekf_slam(
         out[n_out] = t_now, *ekf.pose, c[0, 0], c[0, 1], c[1, 1]
         n_out += 1
 
+    tick(t_now)
     # Sightings before motion starts: the robot stands still at its initial pose.
     while mi < len(meas) and meas[mi, 0] < t_now:
         mj = next_frame(mi)
@@ -214,6 +221,7 @@ def ekf_slam(
             if tm > t_now:
                 ekf.predict_velocity(v[k], w[k], tm - t_now)
                 t_now = tm
+                tick(t_now)
             mj = next_frame(mi)
             observe(meas[mi:mj])
             mi = mj
@@ -221,6 +229,7 @@ def ekf_slam(
         if t_end > t_now:
             ekf.predict_velocity(v[k], w[k], t_end - t_now)
             t_now = t_end
+            tick(t_now)
         if k % 64 == 0 and not known:
             ekf.prune(t_now)
         record()

@@ -356,6 +356,7 @@ class EkfSlam:
                     Q[i, i] = q
         if self.q_scale != 1.0:  # the agent's noise adaptation (estimator/adaptive.py)
             Q[:3, :3] *= self.q_scale
+        self._on_predict(F, Q)
         P[:NR, :NR] = F @ P[:NR, :NR] @ F.T + Q
         if n > NR:
             P[:NR, NR:n] = F @ P[:NR, NR:n]
@@ -387,6 +388,7 @@ class EkfSlam:
         """EKF update with H nonzero only in columns ``idx``; returns NIS (before update).
         ``only``: update just these states and keep the others (a Schmidt "consider" update:
         the gain is zero elsewhere; the Joseph form below stays exact for any gain)."""
+        self._on_update()
         n, P = self.n, self._P
         C = P[:n, idx] @ Hs.T  # P H^T, n x m
         HPH = Hs @ C[idx]
@@ -416,6 +418,17 @@ class EkfSlam:
         if self._since_sym >= self.cfg.symmetrize_every:
             self.symmetrize()
         return nis
+
+    # Hooks for a subclass that records the run (evaluation/mrclam/single_rts.py stores what
+    # a Rauch-Tung-Striebel backward pass needs); no-ops here.
+    def _on_predict(self, F: np.ndarray, Q: np.ndarray) -> None:
+        """Called before the robot block is propagated: P_rr <- F P_rr F^T + Q."""
+
+    def _on_update(self) -> None:
+        """Called before every measurement update of the state."""
+
+    def _on_add(self, Jp: np.ndarray, Q_new: np.ndarray) -> None:
+        """Called when a landmark is appended: its entry is Jp (pose) plus noise Q_new."""
 
     def symmetrize(self) -> None:
         """P <- (P + P^T) / 2 with a positive diagonal (undo round-off of the updates)."""
@@ -539,6 +552,7 @@ class EkfSlam:
         P[:n, :n] = self._P
         self._x, self._P = x, P
         xy, Jp, Jz = landmark_from_range_bearing(self._x, r, b)
+        self._on_add(Jp, Jz @ R @ Jz.T)
         self._x[n : n + 2] = xy
         cross = Jp @ P[:3, :n]  # 2 x n
         P[n : n + 2, :n] = cross
