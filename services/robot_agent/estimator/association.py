@@ -62,6 +62,12 @@ class AssociationConfig:
     # candidates' innovations with their spread added to its noise (probabilistic data
     # association, PDA): a robot that sees only a cluster for minutes does not drift blind.
     pda_ambiguous: bool = False
+    # Single-robot filter: a pairing is also ambiguous when the best joint hypothesis that
+    # forbids it pairs as many sightings and is within min_likelihood_ratio of it (a row of
+    # alike landmarks seen with a pose too uncertain to tell a shift by one; ``ambiguous``
+    # tries only rivals that no other sighting took). One extra JCBB per paired sighting
+    # with more than one candidate.
+    joint_rivals: bool = False
     # Branch-and-bound nodes per instant (bounds the cost of a crowded instant).
     max_nodes: int = 2000
     # Merge two confirmed landmarks never seen at the same instant whose difference passes
@@ -229,6 +235,29 @@ def ambiguous(
             if model.nll2(alt) < base + margin:
                 out.add(i)
                 break
+    return out
+
+
+def joint_rivals(
+    assign: list[int], cands: list[list[int]], model: JointModel, cfg: AssociationConfig
+) -> set[int]:
+    """Sightings i whose pairing assign[i] has a rival hypothesis: the best joint
+    hypothesis with that pairing forbidden pairs as many sightings and its likelihood is
+    within ``min_likelihood_ratio`` of the chosen one's."""
+    pairs = [(i, j) for i, j in enumerate(assign) if j >= 0]
+    if not pairs:
+        return set()
+    base = model.nll2(pairs)
+    margin = 2.0 * math.log(cfg.min_likelihood_ratio)
+    out = set()
+    for i, j in pairs:
+        if len(cands[i]) < 2:
+            continue
+        alt_c = [c if k != i else [x for x in c if x != j] for k, c in enumerate(cands)]
+        alt = jcbb(alt_c, model, cfg.gate_prob, cfg.max_nodes)
+        ap = [(k, x) for k, x in enumerate(alt) if x >= 0]
+        if len(ap) == len(pairs) and model.nll2(ap) < base + margin:
+            out.add(i)
     return out
 
 

@@ -45,6 +45,7 @@ from .association import (
     ambiguous,
     chi2_gate,
     jcbb,
+    joint_rivals,
     merge_test,
     unmapped,
 )
@@ -758,6 +759,8 @@ class EkfSlam:
             model = self._joint_model([obs[i] for i in free], cands)
             assign = jcbb(cands, model, ac.gate_prob, ac.max_nodes)
             amb = ambiguous(assign, cands, model, ac.min_likelihood_ratio)
+            if ac.joint_rivals:
+                amb |= joint_rivals(assign, cands, model, ac)
             vague_pose: set[int] = set()
             if stage and ac.min_new_ratio > 0.0:
                 sub = [obs[i] for i in free]
