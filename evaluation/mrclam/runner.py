@@ -27,11 +27,13 @@ from .data import RobotLog, load_dataset
 from .runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
 from .team import team_ekf_slam_rts
 
-METHODS = ("ekf", "ekf_calibrated", "dead_reckoning", "gtsam")
+METHODS = ("ekf", "ekf_calibrated", "ekf_rts", "dead_reckoning", "gtsam")
 # How each method is described in reports.
 METHOD_NOTES = {
     "ekf": "EKF-SLAM, one causal pass",
     "ekf_calibrated": "EKF-SLAM started from the odometry calibration of a first EKF pass (offline)",
+    "ekf_rts": "ekf smoothed by a Rauch-Tung-Striebel backward pass (offline, like gtsam; known "
+    "correspondences only; runtime = forward + backward pass)",
     "ekf_cooperative": "EKF-SLAM + sightings of other robots at their EKF estimates (--cooperative)",
     "ekf_team": "one EKF-SLAM over all robots and their shared map, every robot's sightings in "
     "time order (--cooperative; runtime = the whole team's)",
@@ -171,6 +173,11 @@ def run_robot(
     trajectories from the team EKF, the team GTSAM batch and the team EKF's RTS smoothing
     (add "ekf_team", "gtsam_team", "ekf_team_rts")."""
     trajs: dict[str, Trajectory] = {}
+    if "ekf_rts" in methods and known:
+        from .single_rts import ekf_slam_rts
+
+        filtered, trajs["ekf_rts"] = ekf_slam_rts(log, cfg, scfg)
+        ekf = ekf if ekf is not None else filtered  # the same causal run
     if "ekf" in methods or "gtsam" in methods:
         trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
     if "ekf_calibrated" in methods:

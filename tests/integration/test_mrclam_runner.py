@@ -42,11 +42,14 @@ def test_runner_whole_log_beats_dead_reckoning(tmp_path):
     )
     assert rc == 0
     res = json.loads(out.read_text())["robots"]["4"]
-    assert set(res) == {"ekf", "ekf_calibrated", "dead_reckoning", "gtsam"}
+    assert set(res) == {"ekf", "ekf_calibrated", "ekf_rts", "dead_reckoning", "gtsam"}
     for m in res.values():
         assert m["evaluated_poses"] > 8000 and m["path_length_m"] > 30
     assert res["ekf"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
     assert res["gtsam"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
+    # The smoothed filter (offline, as GTSAM) beats the causal one (Dataset 6 robot 4:
+    # 0.545 against 0.762 m; GTSAM 0.402).
+    assert res["ekf_rts"]["ate_rmse_m"] < 0.9 * res["ekf"]["ate_rmse_m"]
     assert res["ekf"]["realtime_factor"] > 100
     assert res["ekf"]["landmarks"] >= 10
 

@@ -1,0 +1,137 @@
+"""MR.CLAM single-robot benchmark: the causal EKF-SLAM, the same filter smoothed (RTS), GTSAM
+and dead reckoning per robot, known and unknown correspondences, on slices of the log.
+
+    PYTHONPATH=. python benchmarks/mrclam_single.py [DATASET_DIR] --json out/mrclam_single.json
+
+Per robot: ATE RMSE (no alignment), position NEES (2 for a consistent filter), CPU seconds;
+unknown correspondences also landmarks made (15 true) and association errors (barcodes,
+evaluation/mrclam/association_score.py) and lost events. ``unknown_rivals`` is the
+unknown-correspondence filter with AssociationConfig.joint_rivals on (measured, not the
+default). Baseline in the same run: dead reckoning and GTSAM. Slices (s after the first
+odometry): ``tune`` 0-450 is where association settings were chosen (issue #25);
+``report`` 450-end and ``late`` 600-end were not; ``whole`` is the issues' target. ekf_rts
+has no setting of its own (every slice reports it). DATASET_DIR defaults to
+$NAO_HOME_MRCLAM_DIR or ../shared/datasets/mrclam6.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.mrclam import default_dataset
+from benchmarks.sim_speed import machine_reference_ms
+from evaluation.mrclam import runner as mrclam
+from evaluation.mrclam.association_score import score
+from evaluation.mrclam.data import load_dataset
+from evaluation.mrclam.gtsam_batch import gtsam_batch
+from evaluation.mrclam.runs import MrclamConfig, dead_reckoning, ekf_slam
+from evaluation.mrclam.single_rts import ekf_slam_rts
+
+SLICES = {"whole": (0.0, 1e9), "tune": (0.0, 450.0), "report": (450.0, 1e9), "late": (600.0, 1e9)}
+
+
+def _scored(tr, log, cfg, cpu: float) -> dict:
+    m = mrclam.evaluate(tr, log, cfg)
+    out = {"ate_rmse_m": m["ate_rmse_m"], "max_error_m": m["max_error_m"], "cpu_s": cpu}
+    if "nees_pos" in m:
+        out["nees_pos"] = m["nees_pos"]
+        out["nees_pos_bounds_95"] = m["nees_pos_bounds_95"]
+    return out
+
+
+def _timed(fn):
+    c0 = time.thread_time()
+    r = fn()
+    return r, time.thread_time() - c0
+
+
+def run_robot(log, cfg: MrclamConfig) -> dict:
+    row: dict = {}
+    dr, c = _timed(lambda: dead_reckoning(log, cfg))
+    row["dead_reckoning"] = _scored(dr, log, cfg, c)
+    known = mrclam.slam_config(True)
+    (filt, smooth), c = _timed(lambda: ekf_slam_rts(log, cfg, known))
+    row["ekf_known"] = _scored(filt, log, cfg, filt.extra["cpu_s"])
+    row["ekf_rts"] = _scored(smooth, log, cfg, c)
+    g, c = _timed(lambda: gtsam_batch(log, cfg, known, calibration=filt.extra["calibration"]))
+    row["gtsam"] = _scored(g, log, cfg, c)
+    base = mrclam.slam_config(False)
+    rivals = replace(base, association=replace(base.association, joint_rivals=True))
+    for name, scfg in (("ekf_unknown", base), ("unknown_rivals", rivals)):
+        tr, c = _timed(lambda s=scfg: ekf_slam(log, cfg, s, known=False))
+        r = _scored(tr, log, cfg, c)
+        x = tr.extra
+        a = score(x["association"], x["merges"], x["landmark_map"].keys())
+        r.update(
+            landmarks=a["landmarks_made"],
+            association_errors=a["association_errors"],
+            accepted=a["accepted"],
+            lost_events=x["monitor"]["lost_events"],
+        )
+        row[name] = r
+    return row
+
+
+COLS = ("dead_reckoning", "ekf_known", "ekf_rts", "gtsam", "ekf_unknown", "unknown_rivals")
+
+
+def table(name: str, rows: dict) -> str:
+    head = f"{'robot':>5}" + "".join(f"{c:>16}" for c in COLS)
+    lines = [f"## {name}: ATE RMSE m (NEES)", head + f"{'lm/err':>12}{'rivals lm/err':>15}"]
+    for n, r in rows.items():
+        cells = []
+        for c in COLS:
+            nees = r[c].get("nees_pos")
+            cells.append(
+                f"{r[c]['ate_rmse_m']:>9.3f}" + (f" ({nees:4.1f})" if nees is not None else " " * 7)
+            )
+        u, v = r["ekf_unknown"], r["unknown_rivals"]
+        lines.append(
+            f"{n:>5}"
+            + "".join(cells)
+            + f"{u['landmarks']:>6}/{u['association_errors']:<5}"
+            + f"{v['landmarks']:>9}/{v['association_errors']:<5}"
+        )
+    mean = [np.mean([r[c]["ate_rmse_m"] for r in rows.values()]) for c in COLS]
+    lines.append(f"{'mean':>5}" + "".join(f"{m:>9.3f}       " for m in mean))
+    cpu = {c: sum(r[c]["cpu_s"] for r in rows.values()) for c in COLS}
+    lines.append("CPU s (sum over robots): " + ", ".join(f"{c} {v:.1f}" for c, v in cpu.items()))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("dataset_dir", nargs="?", type=Path, default=None)
+    p.add_argument("--json", type=Path, default=Path("out/mrclam_single.json"))
+    p.add_argument("--slices", nargs="+", default=list(SLICES), choices=list(SLICES))
+    p.add_argument("--robots", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    args = p.parse_args(argv)
+    folder = args.dataset_dir or default_dataset()
+    if not folder.is_dir():
+        print(f"MR.CLAM data not found at {folder} (set NAO_HOME_MRCLAM_DIR)", file=sys.stderr)
+        return 2
+    data = load_dataset(folder)
+    cfg = MrclamConfig()
+    results: dict = {"machine_ref_ms": machine_reference_ms(), "slices": {}}
+    for name in args.slices:
+        a, b = SLICES[name]
+        rows = {
+            n: run_robot(mrclam.slice_log(data.robots[n], a, b), cfg) for n in args.robots
+        }
+        results["slices"][name] = rows
+        print(table(f"{name} {SLICES[name]}", rows), flush=True)
+    print(f"machine_ref_ms {results['machine_ref_ms']:.1f}")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    args.json.write_text(json.dumps(results, indent=2, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
