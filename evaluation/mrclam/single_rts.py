@@ -126,11 +126,36 @@ def ekf_slam_rts(
         holder["f"] = StoredEkfSlam(*a, **k)
         return holder["f"]
 
-    filtered = ekf_slam(log, cfg, scfg, known=True, ekf_factory=make, on_time=_on_time(holder))
+    filtered = ekf_slam(log, cfg, scfg, known=True, ekf_factory=make, on_time=_on_time(holder, checkpoint_s))
     f = holder["f"]
     f.finish()
     f.times[0] = float(filtered.t[0])
 
+    t, xs, Ps, nfixed = smooth(f)
+    X = np.array([x[:3] for x in xs])
+    cov = np.array([[P[0, 0], P[0, 1], P[1, 1]] for P in Ps])
+    order = np.argsort(t, kind="stable")
+    extra = dict(filtered.extra)
+    extra["cpu_s"] = time.thread_time() - c0
+    extra["instants"] = len(xs)
+    extra["landmark_map"] = {
+        int(inf.key): xs[-1][NR - nfixed + 2 * j :][:2].tolist() for j, inf in enumerate(f.info)
+    }
+    smoothed = Trajectory(
+        t[order],
+        X[order, 0],
+        X[order, 1],
+        X[order, 2],
+        time.perf_counter() - t0,
+        extra,
+        cov_xy=cov[order],
+    )
+    return filtered, smoothed
+
+
+def smooth(f: StoredEkfSlam) -> tuple[np.ndarray, list[np.ndarray], list[np.ndarray], int]:
+    """RTS backward pass over a finished StoredEkfSlam: (times, smoothed means, smoothed
+    covariances, number of fixed robot states dropped from both)."""
     # States held fixed (a zero prior std: the inertial ones on MR.CLAM) have zero rows in
     # P; they are dropped (exactly: they are decoupled) so that P_pred can be inverted.
     fixed = [i for i in range(NR) if f.P_post[0][i, i] <= 0.0]
@@ -152,29 +177,10 @@ def ekf_slam_rts(
     res = rts_smooth(xp, Pp, xq, transition, angles=np.array([2]))  # type: ignore[arg-type]
     assert res is not None
     xs, Ps = res
-    t = np.array(f.times)
-    X = np.array([x[:3] for x in xs])
-    cov = np.array([[P[0, 0], P[0, 1], P[1, 1]] for P in Ps])
-    order = np.argsort(t, kind="stable")
-    extra = dict(filtered.extra)
-    extra["cpu_s"] = time.thread_time() - c0
-    extra["instants"] = len(xs)
-    extra["landmark_map"] = {
-        int(inf.key): xs[-1][NR - len(fixed) + 2 * j :][:2].tolist() for j, inf in enumerate(f.info)
-    }
-    smoothed = Trajectory(
-        t[order],
-        X[order, 0],
-        X[order, 1],
-        X[order, 2],
-        time.perf_counter() - t0,
-        extra,
-        cov_xy=cov[order],
-    )
-    return filtered, smoothed
+    return np.array(f.times), xs, Ps, len(fixed)
 
 
-def _on_time(holder: dict):
+def _on_time(holder: dict, every_s: float):
     """Called by the run loop with the time of each prediction end (checkpoints)."""
     last = {"t": -np.inf}
 
@@ -183,7 +189,7 @@ def _on_time(holder: dict):
         if f is None:
             return
         f.mark_time(t_s)
-        if t_s - last["t"] >= 0.5:
+        if t_s - last["t"] >= every_s:
             last["t"] = t_s
             f.checkpoint(t_s)
 
