@@ -122,9 +122,7 @@ def main(argv=None) -> int:
     results: dict = {"machine_ref_ms": machine_reference_ms(), "slices": {}}
     for name in args.slices:
         a, b = SLICES[name]
-        rows = {
-            n: run_robot(mrclam.slice_log(data.robots[n], a, b), cfg) for n in args.robots
-        }
+        rows = {n: run_robot(mrclam.slice_log(data.robots[n], a, b), cfg) for n in args.robots}
         results["slices"][name] = rows
         print(table(f"{name} {SLICES[name]}", rows), flush=True)
     print(f"machine_ref_ms {results['machine_ref_ms']:.1f}")

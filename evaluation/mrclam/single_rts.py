@@ -126,7 +126,9 @@ def ekf_slam_rts(
         holder["f"] = StoredEkfSlam(*a, **k)
         return holder["f"]
 
-    filtered = ekf_slam(log, cfg, scfg, known=True, ekf_factory=make, on_time=_on_time(holder, checkpoint_s))
+    filtered = ekf_slam(
+        log, cfg, scfg, known=True, ekf_factory=make, on_time=_on_time(holder, checkpoint_s)
+    )
     f = holder["f"]
     f.finish()
     f.times[0] = float(filtered.t[0])

@@ -104,7 +104,8 @@ def test_pda_skips_candidates_the_sensor_can_tell_apart():
     assert ekf.pda_updates == 0
 
 
-def _row_model(pose_std_m: float, zs, lms, pose=np.zeros(3)):
+def _row_model(pose_std_m: float, zs, lms):
+    pose = np.zeros(3)
     d = 3 + 2 * len(lms)
     P = np.zeros((d, d))
     P[:3, :3] = np.diag([pose_std_m**2, pose_std_m**2, 0.001**2])

@@ -832,8 +832,8 @@ class EkfSlam:
         for j in js:
             idx, Hs, y = self._lm_innovation(j, r, b)
             S = Hs @ self._P[np.ix_(idx, idx)] @ Hs.T + R
-            ll = -0.5 * (float(y @ np.linalg.solve(S, y)) + float(np.linalg.slogdet(S)[1]))
-            rows.append((ll, idx, Hs, y))
+            lj = -0.5 * (float(y @ np.linalg.solve(S, y)) + float(np.linalg.slogdet(S)[1]))
+            rows.append((lj, idx, Hs, y))
         ll = np.array([row[0] for row in rows])
         w = np.exp(ll - ll.max())
         w /= w.sum()
