@@ -242,3 +242,25 @@ def test_plain_and_gzipped_copies_give_the_same_result(tmp_path):
         out[label] = json.loads(path.read_text())["robots"]["2"]["ekf"]
     assert out["plain"]["evaluated_poses"] == out["gz"]["evaluated_poses"] > 500
     assert out["plain"]["ate_rmse_m"] == out["gz"]["ate_rmse_m"]
+
+
+@pytest.mark.slow  # five whole logs through the EKF + RTS (~18 s CPU) and GTSAM (~3 s)
+def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
+    # Issue 20 item 5 (the README's ekf_rts row): the single-robot EKF-SLAM smoothed by RTS,
+    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam25b):
+    # ekf_rts 0.201/0.280/0.167/0.545/0.373 (0.313) m, gtsam 0.216/0.318/0.170/0.402/0.474
+    # (0.316); the causal ekf 0.433.
+    from evaluation.mrclam.gtsam_batch import gtsam_batch
+    from evaluation.mrclam.single_rts import ekf_slam_rts
+
+    data = load_dataset(_dataset())
+    cfg, scfg = mrclam.mrclam_config(True), mrclam.slam_config(True)
+    rts, gts, filt = [], [], []
+    for log in data.robots.values():
+        f, s = ekf_slam_rts(log, cfg, scfg)
+        g = gtsam_batch(log, cfg, scfg, calibration=f.extra["calibration"])
+        rts.append(mrclam.evaluate(s, log, cfg)["ate_rmse_m"])
+        gts.append(mrclam.evaluate(g, log, cfg)["ate_rmse_m"])
+        filt.append(mrclam.evaluate(f, log, cfg)["ate_rmse_m"])
+    assert np.mean(rts) <= 0.34 and np.mean(rts) <= 1.05 * np.mean(gts)
+    assert np.mean(rts) < 0.8 * np.mean(filt)
