@@ -59,6 +59,11 @@ class StoredEkfSlam(EkfSlam):
         Qt[:, :NR] = Qt[:, :NR] @ F.T
         Qt[:NR, :NR] += Q
 
+    def _on_landmark_noise(self, q: float) -> None:
+        _, Qt = self._pending()
+        di = np.arange(NR, len(Qt))
+        Qt[di, di] += q
+
     def _on_add(self, Jp: np.ndarray, Q_new: np.ndarray) -> None:
         Ft, Qt = self._pending()
         n = len(Ft)

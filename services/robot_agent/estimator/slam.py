@@ -365,6 +365,7 @@ class EkfSlam:
             if cfg.landmark_rw_m2_per_s > 0.0 and dt_s > 0.0:
                 di = np.arange(NR, n)
                 P[di, di] += cfg.landmark_rw_m2_per_s * dt_s
+                self._on_landmark_noise(cfg.landmark_rw_m2_per_s * dt_s)
 
     def predict_velocity(self, v_mps: float, w_radps: float, dt_s: float) -> None:
         """Constant (v, w) for dt: exact arc chord as a robot-frame increment."""
@@ -424,6 +425,9 @@ class EkfSlam:
     # a Rauch-Tung-Striebel backward pass needs); no-ops here.
     def _on_predict(self, F: np.ndarray, Q: np.ndarray) -> None:
         """Called before the robot block is propagated: P_rr <- F P_rr F^T + Q."""
+
+    def _on_landmark_noise(self, q: float) -> None:
+        """Called after q was added to every landmark entry's variance (random walk)."""
 
     def _on_update(self) -> None:
         """Called before every measurement update of the state."""
