@@ -7,7 +7,8 @@ Per robot: ATE RMSE (no alignment), position NEES (2 for a consistent filter), C
 unknown correspondences also landmarks made (15 true) and association errors (barcodes,
 evaluation/mrclam/association_score.py) and lost events. ``unknown_rivals`` is the
 unknown-correspondence filter with AssociationConfig.joint_rivals on (measured, not the
-default). Baseline in the same run: dead reckoning and GTSAM. Slices (s after the first
+default). ``ekf_rts_cal``: ekf_rts started from a first pass's odometry calibration (as
+GTSAM is given it; three passes over the log, offline). Baseline in the same run: dead reckoning and GTSAM. Slices (s after the first
 odometry): ``tune`` 0-450 is where association settings were chosen (issue #25);
 ``report`` 450-end and ``late`` 600-end were not; ``whole`` is the issues' target. ekf_rts
 has no setting of its own (every slice reports it). DATASET_DIR defaults to
@@ -60,6 +61,8 @@ def run_robot(log, cfg: MrclamConfig) -> dict:
     (filt, smooth), c = _timed(lambda: ekf_slam_rts(log, cfg, known))
     row["ekf_known"] = _scored(filt, log, cfg, filt.extra["cpu_s"])
     row["ekf_rts"] = _scored(smooth, log, cfg, c)
+    (_, smooth2), c = _timed(lambda: ekf_slam_rts(log, cfg, known, calibration_pass=True))
+    row["ekf_rts_cal"] = _scored(smooth2, log, cfg, c)
     g, c = _timed(lambda: gtsam_batch(log, cfg, known, calibration=filt.extra["calibration"]))
     row["gtsam"] = _scored(g, log, cfg, c)
     base = mrclam.slam_config(False)
@@ -79,7 +82,15 @@ def run_robot(log, cfg: MrclamConfig) -> dict:
     return row
 
 
-COLS = ("dead_reckoning", "ekf_known", "ekf_rts", "gtsam", "ekf_unknown", "unknown_rivals")
+COLS = (
+    "dead_reckoning",
+    "ekf_known",
+    "ekf_rts",
+    "ekf_rts_cal",
+    "gtsam",
+    "ekf_unknown",
+    "unknown_rivals",
+)
 
 
 def table(name: str, rows: dict) -> str:

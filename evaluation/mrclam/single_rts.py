@@ -119,11 +119,18 @@ class StoredEkfSlam(EkfSlam):
 
 
 def ekf_slam_rts(
-    log: RobotLog, cfg: MrclamConfig, scfg, checkpoint_s: float = 0.5
+    log: RobotLog,
+    cfg: MrclamConfig,
+    scfg,
+    checkpoint_s: float = 0.5,
+    calibration_pass: bool = False,
 ) -> tuple[Trajectory, Trajectory]:
     """(filtered, smoothed) trajectories of one robot, known correspondences. The smoothed
     one has a pose per stored instant (every sighting time and at least every
-    ``checkpoint_s``) with its position covariance; its runtime is forward + backward."""
+    ``checkpoint_s``) with its position covariance; its runtime is forward + backward.
+    ``calibration_pass``: the filter starts from the odometry calibration of a first pass
+    (runs.ekf_slam's; GTSAM is given the same first-pass calibration), only the second pass
+    is stored and smoothed."""
     t0, c0 = time.perf_counter(), time.thread_time()
     holder: dict[str, StoredEkfSlam] = {}
 
@@ -132,7 +139,13 @@ def ekf_slam_rts(
         return holder["f"]
 
     filtered = ekf_slam(
-        log, cfg, scfg, known=True, ekf_factory=make, on_time=_on_time(holder, checkpoint_s)
+        log,
+        cfg,
+        scfg,
+        known=True,
+        calibration_pass=calibration_pass,
+        ekf_factory=make,
+        on_time=_on_time(holder, checkpoint_s),
     )
     f = holder["f"]
     f.finish()
@@ -189,12 +202,14 @@ def smooth(f: StoredEkfSlam) -> tuple[np.ndarray, list[np.ndarray], list[np.ndar
 
 def _on_time(holder: dict, every_s: float):
     """Called by the run loop with the time of each prediction end (checkpoints)."""
-    last = {"t": -np.inf}
+    last: dict = {"t": -np.inf, "f": None}
 
     def cb(t_s: float) -> None:
         f = holder.get("f")
         if f is None:
             return
+        if f is not last["f"]:  # a new pass (calibration_pass): its clock starts again
+            last["t"], last["f"] = -np.inf, f
         f.mark_time(t_s)
         if t_s - last["t"] >= every_s:
             last["t"] = t_s
