@@ -176,8 +176,9 @@ def run_robot(
     if "ekf_rts" in methods and known:
         from .single_rts import ekf_slam_rts
 
-        filtered, trajs["ekf_rts"] = ekf_slam_rts(log, cfg, scfg)
-        ekf = ekf if ekf is not None else filtered  # the same causal run
+        # Its forward pass is not reused as "ekf": the stored copies make it slower, and
+        # its round-off differs (robot 2 of Dataset 6: 0.391 against 0.399 m).
+        trajs["ekf_rts"] = ekf_slam_rts(log, cfg, scfg)[1]
     if "ekf" in methods or "gtsam" in methods:
         trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
     if "ekf_calibrated" in methods:
