@@ -42,11 +42,14 @@ def test_runner_whole_log_beats_dead_reckoning(tmp_path):
     )
     assert rc == 0
     res = json.loads(out.read_text())["robots"]["4"]
-    assert set(res) == {"ekf", "ekf_calibrated", "dead_reckoning", "gtsam"}
+    assert set(res) == {"ekf", "ekf_calibrated", "ekf_rts", "dead_reckoning", "gtsam"}
     for m in res.values():
         assert m["evaluated_poses"] > 8000 and m["path_length_m"] > 30
     assert res["ekf"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
     assert res["gtsam"]["ate_rmse_m"] < res["dead_reckoning"]["ate_rmse_m"]
+    # The smoothed filter (offline, as GTSAM) beats the causal one (Dataset 6 robot 4:
+    # 0.545 against 0.762 m; GTSAM 0.402).
+    assert res["ekf_rts"]["ate_rmse_m"] < 0.9 * res["ekf"]["ate_rmse_m"]
     assert res["ekf"]["realtime_factor"] > 100
     assert res["ekf"]["landmarks"] >= 10
 
@@ -239,3 +242,25 @@ def test_plain_and_gzipped_copies_give_the_same_result(tmp_path):
         out[label] = json.loads(path.read_text())["robots"]["2"]["ekf"]
     assert out["plain"]["evaluated_poses"] == out["gz"]["evaluated_poses"] > 500
     assert out["plain"]["ate_rmse_m"] == out["gz"]["ate_rmse_m"]
+
+
+@pytest.mark.slow  # five whole logs through the EKF + RTS (~18 s CPU) and GTSAM (~3 s)
+def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
+    # Issue 20 item 5 (the README's ekf_rts row): the single-robot EKF-SLAM smoothed by RTS,
+    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam25b):
+    # ekf_rts 0.201/0.280/0.167/0.545/0.373 (0.313) m, gtsam 0.216/0.318/0.170/0.402/0.474
+    # (0.316); the causal ekf 0.433.
+    from evaluation.mrclam.gtsam_batch import gtsam_batch
+    from evaluation.mrclam.single_rts import ekf_slam_rts
+
+    data = load_dataset(_dataset())
+    cfg, scfg = mrclam.mrclam_config(True), mrclam.slam_config(True)
+    rts, gts, filt = [], [], []
+    for log in data.robots.values():
+        f, s = ekf_slam_rts(log, cfg, scfg)
+        g = gtsam_batch(log, cfg, scfg, calibration=f.extra["calibration"])
+        rts.append(mrclam.evaluate(s, log, cfg)["ate_rmse_m"])
+        gts.append(mrclam.evaluate(g, log, cfg)["ate_rmse_m"])
+        filt.append(mrclam.evaluate(f, log, cfg)["ate_rmse_m"])
+    assert np.mean(rts) <= 0.34 and np.mean(rts) <= 1.05 * np.mean(gts)
+    assert np.mean(rts) < 0.8 * np.mean(filt)
