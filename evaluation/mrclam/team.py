@@ -27,12 +27,17 @@ from confirmed candidates, duplicates merge and a lost robot cannot move the map
 
 from __future__ import annotations
 
-import math
 import time
 
 import numpy as np
 
 from services.robot_agent.estimator.slam import SlamConfig
+from services.robot_agent.estimator.team_ekf import (
+    NB,
+    RobotSlot,
+    TeamFilter,
+    range_model_of,
+)
 from shared.geometry import wrap, wrap_angle
 
 from .data import RobotLog
@@ -42,14 +47,10 @@ from .runs import (
     MrclamConfig,
     Trajectory,
     initial_pose,
-    measurement_cov,
     segments,
     usable_measurements,
 )
 from .team_assoc import UnknownAssociation
-
-NB = 6  # per-robot block: x, y, theta, k_v, k_w, bias
-_EYE = np.eye(NB)  # copied, not rebuilt: np.eye costs more than a copy in the motion loop
 
 
 def command_runs(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -60,31 +61,15 @@ def command_runs(log: RobotLog, lag_s: float) -> tuple[np.ndarray, np.ndarray, n
     return np.r_[ts[keep], ts[-1] + 0.015], v[keep], w[keep]
 
 
-class _Robot:
-    """One robot's slot in the team state and its command stream."""
-
-    def __init__(self, base: int, log: RobotLog, cfg: MrclamConfig):
-        self.base = base
-        self.cfg = cfg
-        self.ts, self.v, self.w = command_runs(log, cfg.lag_s)
-        self.k = 0  # current command
-        self.t = float(self.ts[0])
-        self.F = _EYE.copy()  # motion Jacobian not yet applied to the cross terms
-        self.pending = False
-        self.inflate = False  # lost (team_assoc.py): widen the pose at the next motion step
-        self.rec: list[tuple] = []
-
-    @property
-    def t_first(self) -> float:
-        return float(self.ts[0])
-
-    @property
-    def t_last(self) -> float:
-        return float(self.ts[-1])
+def _slot(base: int, log: RobotLog, cfg: MrclamConfig) -> RobotSlot:
+    """One robot's slot with its whole command stream (the centralized filter has the logs)."""
+    ts, v, w = command_runs(log, cfg.lag_s)
+    return RobotSlot(base, ts, v, w, cfg.turn_bias_std_radps, range_model_of(cfg))
 
 
-class TeamEkf(UnknownAssociation):
-    """The filter; ``run`` drives it over a set of robot logs."""
+class TeamEkf(TeamFilter, UnknownAssociation):
+    """The filter core (estimator/team_ekf.py) on whole logs, with the RTS store mode and
+    unknown correspondences; ``_run`` drives it over a set of robot logs."""
 
     def __init__(
         self,
@@ -95,39 +80,12 @@ class TeamEkf(UnknownAssociation):
         landmark_rw_m2_per_s: float = 0.0,
         store: bool = False,
     ):
-        self.scfg = scfg
-        # Random walk of the landmark positions (m^2/s), see team_ekf_slam.
-        self.landmark_rw = landmark_rw_m2_per_s
-        self.t_map: float | None = None  # time up to which the map's random walk is applied
-        self.known = known  # False: landmarks are associated by distance, not barcode
-        self._next_key = 1_000_000  # keys of landmarks found with unknown correspondences
         self.ids = sorted(logs)
-        self.robots = {n: _Robot(NB * i, logs[n], cfgs[n]) for i, n in enumerate(self.ids)}
-        n0 = NB * len(self.ids)
-        self.x = np.zeros(n0)
-        self.P = np.zeros((n0, n0))
-        for n in self.ids:
-            b, c = self.robots[n].base, cfgs[n]
-            self.x[b : b + 3] = initial_pose(logs[n], logs[n].odom[0, 0])
-            self.x[b + 3 : b + 6] = 1.0, 1.0, 0.0
-            self.P[b : b + 3, b : b + 3] = np.diag([0.02**2, 0.02**2, 0.01**2])
-            self.P[b + 3, b + 3] = scfg.speed_scale_std**2
-            self.P[b + 4, b + 4] = scfg.turn_scale_std**2
-            self.P[b + 5, b + 5] = c.turn_bias_std_radps**2
-        self.slot: dict[int, int] = {}  # landmark subject -> state index
-        self.nll = 0.0  # see _update
-        self.nll_count = 0
-        self.counts = {
-            "landmark": 0,
-            "robot": 0,
-            "new": 0,
-            "rejected": 0,
-            "robot_rejected": 0,
-            "ambiguous": 0,
-            "skipped": 0,
-        }
+        robots = {n: _slot(NB * i, logs[n], cfgs[n]) for i, n in enumerate(self.ids)}
+        starts = {n: tuple(initial_pose(logs[n], logs[n].odom[0, 0])) for n in self.ids}
+        super().__init__(robots, starts, scfg, landmark_rw_m2_per_s, known)
+        self._next_key = 1_000_000  # keys of landmarks found with unknown correspondences
         self.dead: list[int] = []  # state indices of merged-away landmarks (team_assoc.py)
-        self.last_nis = float("nan")
         if not known:
             self._init_association()
         # store: keep what the RTS backward pass needs (see smooth); every cross term is
@@ -155,7 +113,7 @@ class TeamEkf(UnknownAssociation):
         self.rec_x_post.append(self.x.copy())
         self.rec_P_post.append(self.P.copy())
 
-    def _move(self, t: float, robots: list[_Robot]) -> None:
+    def _move(self, t: float, robots: list[RobotSlot]) -> None:
         """Store mode: the map's random walk to t and ``robots`` (the sighting's ends) to
         time t, every robot's cross terms applied, in a new instant (the open one committed
         first) if anything is to change. The other robots stay at their own last times, as
@@ -201,158 +159,6 @@ class TeamEkf(UnknownAssociation):
         _, moved, Qr, map_q = trans
         return BlockTransition(moved, Qr, np.arange(NB * len(self.ids), n0), map_q)
 
-    # -- motion -----------------------------------------------------------------------------
-    def _step(self, r: _Robot, v: float, w: float, dt: float) -> None:
-        if dt <= 0.0 or (v == 0.0 and w == 0.0):
-            return  # standing still: no motion, no motion noise
-        x, b, s = self.x, r.base, self.scfg
-        a = (x[b + 4] * w + x[b + 5]) * dt
-        half = 0.5 * a
-        sk = math.sin(half) / half if abs(half) > 1e-9 else 1.0
-        d = x[b + 3] * v * dt * sk
-        th = x[b + 2]
-        c, sn = math.cos(th + half), math.sin(th + half)
-        x[b] += d * c
-        x[b + 1] += d * sn
-        x[b + 2] = wrap(th + a)
-        F = _EYE.copy()
-        F[0, 2], F[1, 2] = -d * sn, d * c
-        F[0, 3], F[1, 3] = v * dt * sk * c, v * dt * sk * sn
-        F[2, 4], F[2, 5] = w * dt, dt
-        # Half the heading change steers the chord (sinc's derivative neglected).
-        F[0, 4], F[1, 4] = -0.5 * d * sn * w * dt, 0.5 * d * c * w * dt
-        F[0, 5], F[1, 5] = -0.5 * d * sn * dt, 0.5 * d * c * dt
-        Q = np.zeros((NB, NB))
-        q = s.trans_std_per_sqrt_s**2 * dt + s.trans_std_per_sqrt_m**2 * abs(d)
-        Q[0, 0] = Q[1, 1] = q
-        Q[2, 2] = s.rot_std_per_sqrt_s**2 * dt + s.rot_std_per_sqrt_rad**2 * abs(a)
-        # Calibration random walks, only for states that are estimated (prior std > 0).
-        rw = s.scale_rw_per_sqrt_s**2 * dt
-        Q[3, 3] = rw if s.speed_scale_std > 0.0 else 0.0
-        Q[4, 4] = rw if s.turn_scale_std > 0.0 else 0.0
-        Q[5, 5] = 1e-4 * rw if r.cfg.turn_bias_std_radps > 0.0 else 0.0
-        if r.inflate:  # just lost: let the next sightings pull the pose back (a transition,
-            r.inflate = False  # so the RTS store mode records it like any motion noise)
-            Q[0, 0] += s.lost_inflate_m**2
-            Q[1, 1] += s.lost_inflate_m**2
-            Q[2, 2] += s.lost_inflate_rad**2
-        blk = slice(b, b + NB)
-        self.P[blk, blk] = F @ self.P[blk, blk] @ F.T + Q
-        r.F = F @ r.F
-        r.pending = True
-
-    def _advance(self, r: _Robot, t: float) -> None:
-        """Apply r's commands up to time t (its own block only; see _sync)."""
-        while r.t < t and r.k < len(r.v):
-            t_end = min(float(r.ts[r.k + 1]), t)
-            self._step(r, r.v[r.k], r.w[r.k], t_end - r.t)
-            r.t = t_end
-            if t_end >= r.ts[r.k + 1]:
-                r.k += 1
-                self._record(r)
-        r.t = max(r.t, t)
-
-    def _sync_all(self, moved: dict[int, np.ndarray]) -> None:
-        """_sync of every robot in ``moved`` (base -> pending Jacobian) at once: the robots'
-        rows and columns times the block-diagonal Jacobian, their own (already propagated)
-        blocks kept."""
-        if not moved:
-            return
-        m, P = NB * len(self.ids), self.P
-        F = np.eye(m)
-        for b, Fb in moved.items():
-            F[b : b + NB, b : b + NB] = Fb
-        own = {b: P[b : b + NB, b : b + NB].copy() for b in moved}
-        P[:m, :] = F @ P[:m, :]
-        P[:, :m] = P[:, :m] @ F.T
-        for b, blk in own.items():
-            P[b : b + NB, b : b + NB] = blk
-        for r in self.robots.values():
-            r.F = _EYE.copy()
-            r.pending = False
-
-    def _sync(self, r: _Robot) -> None:
-        """Apply r's accumulated motion Jacobian to its cross terms with the rest."""
-        if not r.pending:
-            return
-        b, n = r.base, len(self.x)
-        other = np.r_[0:b, b + NB : n]
-        blk = slice(b, b + NB)
-        cross = r.F @ self.P[blk, other]
-        self.P[blk, other] = cross
-        self.P[other, blk] = cross.T
-        r.F = _EYE.copy()
-        r.pending = False
-
-    def _record(self, r: _Robot) -> None:
-        b, P = r.base, self.P
-        r.rec.append((r.t, *self.x[b : b + 3], P[b, b], P[b, b + 1], P[b + 1, b + 1]))
-
-    # -- sightings --------------------------------------------------------------------------
-    def _add_landmark(self, r: _Robot, subj: int, rng: float, brg: float, R: np.ndarray):
-        b, n = r.base, len(self.x)
-        a = self.x[b + 2] + brg
-        c, s = math.cos(a), math.sin(a)
-        Jp = np.array([[1.0, 0.0, -rng * s], [0.0, 1.0, rng * c]])
-        Jz = np.array([[c, -rng * s], [s, rng * c]])
-        if self.store:  # augmentation is a transition of its own: [I; Jp] and Jz R Jz^T
-            self._commit()
-            trans = ("aug", b, Jp, Jz @ R @ Jz.T)
-        self.x = np.r_[self.x, self.x[b] + rng * c, self.x[b + 1] + rng * s]
-        P = np.zeros((n + 2, n + 2))
-        P[:n, :n] = self.P
-        cross = Jp @ self.P[b : b + 3, :n]
-        P[n:, :n] = cross
-        P[:n, n:] = cross.T
-        P[n:, n:] = Jp @ self.P[b : b + 3, b : b + 3] @ Jp.T + Jz @ R @ Jz.T
-        self.P = P
-        self.slot[subj] = n
-        self.counts["new"] += 1
-        if self.store:
-            self._open_instant(trans)
-
-    def _update(self, b: int, j: int, rng: float, brg: float, R: np.ndarray, only=None) -> bool:
-        """Range-bearing from the robot at state index b to the point at index j; ``only``:
-        state indices that may change (a Schmidt update: zero gain elsewhere; the Joseph
-        form below holds for any gain). The NIS is left in ``last_nis``."""
-        x, P, s = self.x, self.P, self.scfg
-        dx, dy = x[j] - x[b], x[j + 1] - x[b + 1]
-        q = max(dx * dx + dy * dy, 1e-12)
-        rr = math.sqrt(q)
-        y = np.array([rng - rr, wrap(brg - (math.atan2(dy, dx) - x[b + 2]))])
-        idx = np.array([b, b + 1, b + 2, j, j + 1])
-        H = np.array(
-            [[-dx / rr, -dy / rr, 0.0, dx / rr, dy / rr], [dy / q, -dx / q, -1.0, -dy / q, dx / q]]
-        )
-        C = P[:, idx] @ H.T  # P H^T
-        HPH = H @ C[idx]
-        S = HPH + R
-        nis = float(y @ np.linalg.solve(S, y))
-        self.last_nis = nis
-        # Predictive negative log-likelihood of the sightings, NIS capped (robust): a
-        # ground-truth-free score of the noise models (as EkfSlam.nll).
-        cap = s.huber_chi2 if s.huber_chi2 > 0.0 else 9.0
-        self.nll += 0.5 * (min(nis, cap) + math.log(max(float(np.linalg.det(S)), 1e-300)))
-        self.nll_count += 1
-        if nis > s.gate_chi2:
-            self.counts["rejected"] += 1
-            return False
-        if s.huber_chi2 > 0.0 and nis > s.huber_chi2:
-            S = HPH + R * math.sqrt(nis / s.huber_chi2)  # M-estimator weight
-        K = C @ np.linalg.inv(S)
-        if only is not None:
-            keep = np.zeros(len(K), bool)
-            keep[only] = True
-            K[~keep] = 0.0
-        self.x += K @ y
-        for r in self.robots.values():
-            x[r.base + 2] = wrap(x[r.base + 2])
-        # Joseph form (I - KH) P (I - KH)^T + K R K^T, expanded for the sparse H.
-        KC = K @ C.T
-        P += K @ S @ K.T - KC - KC.T
-        P[...] = 0.5 * (P + P.T)
-        return True
-
     def _merge_states(self, a: int, b: int) -> None:
         """The landmarks at state indices a and b are one point: exact update x_a = x_b."""
         idx = np.array([a, a + 1, b, b + 1])
@@ -368,16 +174,6 @@ class TeamEkf(UnknownAssociation):
         P += K @ S @ K.T - KC - KC.T
         P[...] = 0.5 * (P + P.T)
 
-    def _age_map(self, t: float) -> None:
-        """Add the landmarks' random walk up to time t (on their variances only)."""
-        if self.t_map is not None and t > self.t_map and self.slot and self.landmark_rw > 0.0:
-            j = np.fromiter(self.slot.values(), int)
-            q = self.landmark_rw * (t - self.t_map)
-            self.P[j, j] += q
-            self.P[j + 1, j + 1] += q
-            self._map_q += q
-        self.t_map = t if self.t_map is None else max(self.t_map, t)
-
     def observe_frame(self, n: int, t: float, rows) -> None:
         """Unknown correspondences: robot n's landmark sightings ``rows`` ((barcode, range,
         bearing); the barcode is only recorded for scoring) at time t (team_assoc.py)."""
@@ -385,51 +181,49 @@ class TeamEkf(UnknownAssociation):
         if not r.t_first <= t <= r.t_last:
             self.counts["skipped"] += len(rows)
             return
-        if self.store:
-            self._move(t, [r])
-        else:
-            self._age_map(t)
+        self._before_event(t, [r])
         self._advance(r, t)
         self._sync(r)
-        self.observe_landmarks(r, n, t, rows, lambda rng: measurement_cov(r.cfg, rng))
+        self.observe_landmarks(r, n, t, rows, r.meas_cov)
         self._record(r)
 
-    def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
-        r = self.robots[n]
-        if not r.t_first <= t <= r.t_last:
-            self.counts["skipped"] += 1
-            return
+    # -- hooks of the core (estimator/team_ekf.py) --------------------------------------
+    def _before_event(self, t: float, ends: list[RobotSlot]) -> None:
         if self.store:
-            ends = [r] + ([self.robots[subj]] if subj in self.robots and subj != n else [])
             self._move(t, ends)
         else:
             self._age_map(t)
-        self._advance(r, t)
-        self._sync(r)
-        R = measurement_cov(r.cfg, rng)
-        if subj > N_ROBOTS and not self.known:
+
+    def _before_augment(self, b: int, Jp: np.ndarray, Qz: np.ndarray):
+        if not self.store:
+            return None
+        self._commit()  # augmentation is a transition of its own: [I; Jp] and Jz R Jz^T
+        return ("aug", b, Jp, Qz)
+
+    def _after_augment(self, trans) -> None:
+        if self.store:
+            self._open_instant(trans)
+
+    def _robot_only(self, n: int, m: int):
+        return self._lost_only(n, m)
+
+    def _after_robot_sighting(self, n: int, m: int, t: float, ok: bool) -> None:
+        if not self.known:  # an innovation of both poses (a refused one cannot say
+            for k in (n, m):  # which of the two is wrong: both are told)
+                if self.monitors[k].add(t, "accepted" if ok else "refused", self.last_nis):
+                    self.robots[k].inflate = True
+
+    def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
+        r = self.robots[n]
+        if subj > N_ROBOTS and not self.known and r.t_first <= t <= r.t_last:
+            self._before_event(t, [r])
+            self._advance(r, t)
+            self._sync(r)
+            R = r.meas_cov(rng)
             self.observe_landmarks(r, n, t, [(subj, rng, brg)], lambda _: R)
-        elif subj > N_ROBOTS:
-            if subj not in self.slot:
-                self._add_landmark(r, subj, rng, brg, R)
-                return
-            if self._update(r.base, self.slot[subj], rng, brg, R):
-                self.counts["landmark"] += 1
-        else:
-            o = self.robots.get(subj)
-            if o is None or subj == n or not o.t_first <= t <= o.t_last:
-                self.counts["skipped"] += 1
-                return
-            self._advance(o, t)
-            self._sync(o)
-            only = self._lost_only(n, subj)
-            ok = self._update(r.base, o.base, rng, brg, R, only=only)
-            self.counts["robot" if ok else "robot_rejected"] += 1
-            if not self.known:  # an innovation of both poses (a refused one cannot say
-                for k in (n, subj):  # which of the two is wrong: both are told)
-                    if self.monitors[k].add(t, "accepted" if ok else "refused", self.last_nis):
-                        self.robots[k].inflate = True
-        self._record(r)
+            self._record(r)
+            return
+        super().observe(n, t, subj, rng, brg)
 
     def _lost_only(self, n: int, m: int):
         """A sighting between robots n and m when one of them is lost moves only the lost
@@ -443,7 +237,7 @@ class TeamEkf(UnknownAssociation):
             [np.arange(self.robots[k].base, self.robots[k].base + 3) for k in lost]
         )
 
-    def _landmark_d2(self, r: _Robot, obs) -> np.ndarray:
+    def _landmark_d2(self, r: RobotSlot, obs) -> np.ndarray:
         """Squared Mahalanobis distance of each sighting ``obs`` ((range, bearing, R)) from
         robot r to every landmark (k x m); the predicted covariance is shared by the
         sightings of one instant, only R differs."""
