@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from services.robot_agent.estimator.coop import CoopConfig, CoopSlam
+from services.robot_agent.estimator.coop import CoopConfig, CoopSlam, slam_config_for
+from services.robot_agent.estimator.replica import RawWindow, ReplicaSlam, WindowMaker, params_of
 
 from .data import RobotLog
 from .runs import N_ROBOTS, Trajectory, initial_pose
@@ -89,3 +90,70 @@ def run_decentralized(
         t = t1
     wall = time.perf_counter() - wall0
     return {n: trajectory(est, wall, cpu[n]) for n, est in ests.items()}
+
+
+def run_replica(
+    logs: dict[int, RobotLog],
+    cfg: CoopConfig,
+    window_s: float = 0.25,
+    drop: float = 0.0,
+    seed: int = 0,
+) -> dict[int, Trajectory]:
+    """The replica method (estimator/replica.py) with the agents' schedule: at window k an
+    agent adds its own window, publishes it, then fuses up to k - 1 and reports window
+    k - 1; after reporting it fetches the teammates' windows it misses (lost with
+    probability ``drop``, like the packets) from their histories."""
+    rng = np.random.default_rng(seed)
+    p = params_of(cfg)
+    scfg = slam_config_for(cfg)
+    t0 = min(float(lg.odom[0, 0]) for lg in logs.values())
+    t_end = max(float(lg.odom[-1, 0]) for lg in logs.values())
+    n_ticks = int(np.ceil((t_end - t0) / window_s))
+    team = sorted(logs)
+    ests = {n: ReplicaSlam(p, scfg, team, n, t0) for n in team}
+    makers = {
+        n: WindowMaker(n, tuple(initial_pose(lg, lg.odom[0, 0])), p) for n, lg in logs.items()
+    }
+    history: dict[int, dict[int, RawWindow]] = {n: {} for n in team}
+    cpu = dict.fromkeys(logs, 0.0)
+    wall0 = time.perf_counter()
+    for k in range(n_ticks + 1):
+        if k < n_ticks:
+            a, b = t0 + k * window_s, t0 + (k + 1) * window_s
+            for n, est in ests.items():
+                c0 = time.thread_time()
+                w = makers[n].make(k, b, *window_events(logs[n], a, b))
+                est.add(w)
+                history[n][k] = w
+                cpu[n] += time.thread_time() - c0
+            for n in team:
+                for m in team:
+                    if m != n and rng.random() >= drop:
+                        ests[m].add(history[n][k])
+        last = k - 1 if k < n_ticks else n_ticks - 1
+        if last < 0:
+            continue
+        for n, est in ests.items():
+            c0 = time.thread_time()
+            est.advance(last)
+            est.report(t0 + (last + 1) * window_s)
+            cpu[n] += time.thread_time() - c0
+            for m in team:
+                if m != n:
+                    for j in est.missing(m, last):
+                        if rng.random() >= drop:
+                            est.add(history[m][j])
+        if k == n_ticks:  # the last window: the teammates' final packets are in
+            for n, est in ests.items():
+                est.advance(last)
+                est.reported_t = min(est.reported_t, t0 + last * window_s)
+                est.report(t0 + (last + 1) * window_s)
+    wall = time.perf_counter() - wall0
+    out = {}
+    for n, est in ests.items():
+        rec = np.array(est.records, float)
+        extra = {"cpu_s": cpu[n], "counts": dict(est.counts)}
+        out[n] = Trajectory(
+            rec[:, 0], rec[:, 1], rec[:, 2], rec[:, 3], wall, extra, rec[:, [4, 5, 7]]
+        )
+    return out

@@ -93,10 +93,22 @@ class CoopConfig:
     # Publish the landmark map summary every this many seconds of log time (landmarks do
     # not move; Dataset 6: every 2 s made the filters more overconfident than every 10 s).
     map_period_s: float = 10.0
+    # "replica": every agent runs the team filter on every robot's raw data (replica.py,
+    # centralized-equivalent; Dataset 6 mean ATE 0.143 m as the centralized filter);
+    # "ci": this module's split covariance intersection (0.247 m), fewer bytes, no team state.
+    method: str = "replica"
+    # Replica: prior std of each robot's turn-rate bias while moving (the team filter's).
+    turn_bias_std_radps: float = 0.01
+    # Replica: a teammate whose data lag this many seconds of log behind is absent.
+    absent_after_s: float = 2.0
+    # Replica: late windows within this many seconds of the horizon are still fused; also
+    # how much of its own history an agent serves to teammates that lost packets.
+    lag_buffer_s: float = 120.0
 
     def __post_init__(self) -> None:
+        check(self.method in ("replica", "ci"), "method", "must be 'replica' or 'ci'")
         for name, v in self.__dict__.items():
-            if not isinstance(v, bool):
+            if not isinstance(v, (bool, str)):
                 check(math.isfinite(v) and v >= 0, name, "must be a finite number >= 0")
         check(self.max_range_m > self.min_range_m, "max_range_m", "must be > min_range_m")
         check(self.ci_weights >= 2, "ci_weights", "must be >= 2")

@@ -136,6 +136,7 @@ class TeamFilter:
             "skipped": 0,
         }
         self.last_nis = float("nan")
+        self._map_q = 0.0  # landmark variance added since the store mode's last instant
 
     # -- hooks (evaluation's store mode and unknown correspondences) ----------------------
     def _before_event(self, t: float, ends: list[RobotSlot]) -> None:
@@ -312,7 +313,6 @@ class TeamFilter:
             self.P[j + 1, j + 1] += q
             self._map_q += q
         self.t_map = t if self.t_map is None else max(self.t_map, t)
-
 
     def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
         """Robot n's sighting of ``subj`` (a landmark, or a robot if <= MAX_ROBOT_SUBJECT)
