@@ -68,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--window-s", type=float, default=0.25, help="lockstep window, log seconds")
     p.add_argument("--slice", type=float, nargs=2, metavar=("START_S", "END_S"))
     p.add_argument("--single", action="store_true", help="agents without teammates")
+    p.add_argument(
+        "--method",
+        choices=("replica", "ci"),
+        help="the agents' cooperative method ([agent.coop] method; default: the agent's)",
+    )
     p.add_argument("--kill", type=int, help="robot whose agent is killed and restarted")
     p.add_argument("--kill-at", type=float, default=300.0, help="log seconds")
     p.add_argument("--kill-for", type=float, default=60.0, help="log seconds")
@@ -137,9 +142,14 @@ class Replay:
         cmd += ["--team", ",".join(str(m) for m in a.robots), "--drop", str(a.drop)]
         cmd += ["--seed", str(a.seed), "--out-dir", str(self.run), "--connect", self.endpoint]
         cmd += ["--zenoh-config", str(self.sec.client_configs[f"agent-{rid}"])]
+        lines = ["[agent.coop]"]
         if a.single:
-            cfg = self.run / "agent_single.toml"
-            cfg.write_text("[agent.coop]\ncooperative = false\n")
+            lines.append("cooperative = false")
+        if a.method:
+            lines.append(f'method = "{a.method}"')
+        if len(lines) > 1:
+            cfg = self.run / "agent_coop.toml"
+            cfg.write_text("\n".join(lines) + "\n")
             cmd += ["--config", str(cfg)]
         env = dict(os.environ, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
         log = open(self.run / "logs" / f"agent_{rid}.log", "a")  # noqa: SIM115 - the child's
@@ -278,7 +288,13 @@ class Replay:
         del subs, watch
         from evaluation.mrclam.replay_eval import score_run
 
-        extra = {"drop": a.drop, "single": a.single, "window_s": a.window_s, "events": self.events}
+        extra = {
+            "drop": a.drop,
+            "single": a.single,
+            "method": a.method,
+            "window_s": a.window_s,
+            "events": self.events,
+        }
         m = score_run(self.run, self.data, a.robots, wall, extra)
         print(format_table(m))
         return 0

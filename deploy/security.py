@@ -89,6 +89,7 @@ def roles(robot_ids: list[str]) -> list[Role]:
                 keys.team_coverage(rid),
                 keys.team_estimate(rid),  # cooperative localization (mrclam-replay)
                 keys.team_landmarks(rid),
+                keys.team_raw(rid),  # raw windows for the teammates' replicas
             ],
             subscribe=[
                 keys.sensors_of(rid),
@@ -100,7 +101,8 @@ def roles(robot_ids: list[str]) -> list[Role]:
             ],
             tokens=[keys.alive(rid)],
             watch=[keys.alive_all()],  # a teammate's claim is released when its token goes
-            queries=[keys.hazards_all()],
+            queries=[keys.hazards_all(), keys.team_raw_all()],  # lost raw windows, again
+            queryables=[keys.team_raw(rid)],  # its own raw history
         )
         for rid in robot_ids
     ]

@@ -175,6 +175,16 @@ def team_landmarks_all() -> str:
     return f"{ROOT}/robot/*/team/landmarks"
 
 
+def team_raw(robot_id: str) -> str:
+    """The agent's raw windows for its teammates' replicas (shared.messages.TeamRawWindows),
+    one per lockstep window; also its queryable serving its recent history."""
+    return f"{robot_root(robot_id)}/team/raw"
+
+
+def team_raw_all() -> str:
+    return f"{ROOT}/robot/*/team/raw"
+
+
 def team_all() -> str:
     """Every robot's team messages (what an agent reads of its teammates)."""
     return f"{ROOT}/robot/*/team/**"

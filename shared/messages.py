@@ -796,3 +796,96 @@ def cov_list(matrix: np.ndarray) -> list[float]:
     m = np.asarray(matrix, dtype=float)
     m = 0.5 * (m + m.T)
     return [float(v) for v in m.ravel()]
+
+
+# --- cooperative localization: raw windows (binary, msgpack) ----------------------------------
+TEAM_RAW_ENCODING = "application/msgpack;nao-home/team-raw/1"
+_CMD_ROW = np.dtype([("dt_ms", "<i4"), ("v", "<i2"), ("w", "<i2")])  # 8 bytes
+_SIGHT_ROW = np.dtype([("dt_ms", "<i4"), ("subj", "<u2"), ("r", "<u2"), ("b", "<i2")])  # 10
+
+
+class RawWindowWire(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
+    """One lockstep window of a robot's raw inputs. Times in ms before ``t_end_ms``;
+    commands in mm/s and mrad/s, ranges in mm, bearings in mrad (MR.CLAM's own
+    resolution: its logs round-trip exactly)."""
+
+    tick: int
+    t_end_ms: int
+    cmds: bytes  # rows of _CMD_ROW: (dt_ms, v, w)
+    sights: bytes  # rows of _SIGHT_ROW: (dt_ms, subject, range, bearing)
+
+
+class TeamRawWindows(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
+    """Agent → teammates (``home/robot/<id>/team/raw``): its own raw windows (one per
+    packet when published, many in a reply to a history query), with its start pose.
+    msgpack: ``schema``, ``v`` first, then the fields, as an array."""
+
+    SCHEMA: ClassVar[str] = "nao-home/team-raw"
+    VERSION: ClassVar[int] = 1
+    ENCODING: ClassVar[str] = TEAM_RAW_ENCODING
+    schema: str
+    v: int
+    robot_id: str
+    start: tuple[float, float, float]
+    windows: list[RawWindowWire]
+
+    @classmethod
+    def build(cls, robot_id: str, start, windows: list[tuple]) -> TeamRawWindows:
+        """windows: (tick, t_end_s, cmds (t_s, v, w), sights (t_s, subject, range, bearing))."""
+        out = []
+        for tick, t_end, cmds, sights in windows:
+            te = int(round(t_end * 1000.0))
+            c = np.zeros(len(cmds), _CMD_ROW)
+            if cmds:
+                a = np.asarray(cmds, float)
+                c["dt_ms"] = np.round(a[:, 0] * 1000.0) - te
+                c["v"], c["w"] = np.round(a[:, 1] * 1000.0), np.round(a[:, 2] * 1000.0)
+            s = np.zeros(len(sights), _SIGHT_ROW)
+            if sights:
+                a = np.asarray(sights, float)
+                s["dt_ms"] = np.round(a[:, 0] * 1000.0) - te
+                s["subj"], s["r"] = a[:, 1], np.round(a[:, 2] * 1000.0)
+                s["b"] = np.round(a[:, 3] * 1000.0)
+            out.append(RawWindowWire(int(tick), te, c.tobytes(), s.tobytes()))
+        return cls(cls.SCHEMA, cls.VERSION, robot_id, tuple(float(x) for x in start), out)
+
+    def encode(self) -> bytes:
+        return _MSGPACK_ENC.encode(self)
+
+    @classmethod
+    def decode(cls, payload: bytes | bytearray | memoryview) -> TeamRawWindows:
+        try:
+            msg = _RAW_DEC.decode(bytes(payload))
+        except msgspec.ValidationError as exc:
+            err = translate(exc)
+            raise DecodeError(err.field, f"{cls.SCHEMA}: {err.reason}") from None
+        except msgspec.DecodeError as exc:
+            raise DecodeError("", f"{cls.SCHEMA}: not msgpack ({exc})") from None
+        if msg.schema != cls.SCHEMA:
+            raise DecodeError("schema", f"expected {cls.SCHEMA!r}, got {msg.schema!r}")
+        if msg.v != cls.VERSION:
+            raise DecodeError("v", f"{cls.SCHEMA}: unsupported version {msg.v}")
+        _robot(msg.robot_id)
+        for x in msg.start:
+            _finite(x, "start")
+        for w in msg.windows:
+            check(len(w.cmds) % _CMD_ROW.itemsize == 0, "cmds", "must be whole 8-byte rows")
+            check(len(w.sights) % _SIGHT_ROW.itemsize == 0, "sights", "must be 10-byte rows")
+            check(w.tick >= 0, "tick", "must be >= 0")
+        return msg
+
+    @staticmethod
+    def rows(w: RawWindowWire) -> tuple[list[tuple], list[tuple]]:
+        """(commands (t_s, v, w), sightings (t_s, subject, range, bearing)) of a window."""
+        c = np.frombuffer(w.cmds, _CMD_ROW)
+        s = np.frombuffer(w.sights, _SIGHT_ROW)
+        te = w.t_end_ms
+        cmds = [((te + int(a)) / 1000.0, int(v) / 1000.0, int(o) / 1000.0) for a, v, o in c]
+        sights = [
+            ((te + int(a)) / 1000.0, int(j), int(r) / 1000.0, int(b) / 1000.0) for a, j, r, b in s
+        ]
+        return cmds, sights
+
+
+_MSGPACK_ENC = msgspec.msgpack.Encoder()
+_RAW_DEC = msgspec.msgpack.Decoder(TeamRawWindows)

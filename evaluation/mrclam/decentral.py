@@ -143,11 +143,6 @@ def run_replica(
                     for j in est.missing(m, last):
                         if rng.random() >= drop:
                             est.add(history[m][j])
-        if k == n_ticks:  # the last window: the teammates' final packets are in
-            for n, est in ests.items():
-                est.advance(last)
-                est.reported_t = min(est.reported_t, t0 + last * window_s)
-                est.report(t0 + (last + 1) * window_s)
     wall = time.perf_counter() - wall0
     out = {}
     for n, est in ests.items():

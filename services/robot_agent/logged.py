@@ -182,7 +182,7 @@ class LoggedAgent:
                     self._process_ready()
             elif kind == "clock":
                 self.clock = msg
-            elif kind in ("estimate", "landmarks"):
+            elif kind in ("estimate", "landmarks", "raw", "reply"):
                 self._teammate(kind, msg)
             self._maybe_answer()
             if self.clock is not None and self.clock.final and self.done_tick >= self.clock.tick:
@@ -276,7 +276,7 @@ class LoggedAgent:
 
     # -- outputs ------------------------------------------------------------------------------
     def _write_records(self) -> None:
-        recs = self.est.records
+        recs = self.pending_records()
         if self.out_dir is not None:
             for t, x, y, th, xx, xy, xt, yy, yt, tt in recs:
                 self._tum.write(tum_line(t, x, y, th))
@@ -305,14 +305,14 @@ class LoggedAgent:
             "sent": self.sent,
             "cpu_s": self.cpu_s(),
             "received": self.received,
-            "estimator": self.est.checkpoint(),
+            "estimator": self.checkpoint_estimator(),
         }
         tmp = self._ckpt_path().with_suffix(".tmp")
         tmp.write_text(json.dumps(state))
         tmp.replace(self._ckpt_path())
 
     def _restore(self, state: dict) -> None:
-        self.est.restore(state["estimator"])
+        self.restore_estimator(state["estimator"])
         self._sizes = state["sizes"]
         self.done_tick, self.t_last = int(state["tick"]), float(state["t_s"])
         self.t_first = state["t_first"]
@@ -325,6 +325,25 @@ class LoggedAgent:
         log.warning(
             "%s: resumed from checkpoint at t=%.2f (tick %d)", self.rid, self.t_last, self.done_tick
         )
+
+    # -- what the replica method (logged_replica.py) replaces -------------------------------
+    def checkpoint_estimator(self) -> dict:
+        return self.est.checkpoint()
+
+    def restore_estimator(self, state: dict) -> None:
+        self.est.restore(state)
+
+    def team_totals(self) -> tuple[int, int]:
+        """(bytes, messages) published for the team."""
+        s = self.sent
+        return s["estimate_bytes"] + s["map_bytes"], s["estimate_msgs"] + s["map_msgs"]
+
+    def estimator_counts(self) -> dict:
+        return dict(self.est.counts)
+
+    def pending_records(self) -> list:
+        """The estimator's records not yet written (the list is cleared once written)."""
+        return self.est.records
 
     def cpu_s(self) -> float:
         return self.cpu_base + time.process_time() - self.cpu0
@@ -342,10 +361,10 @@ class LoggedAgent:
             "cpu_s": self.cpu_s(),
             "log_span_s": span,
             "team_sent": dict(self.sent),
-            "team_bytes_per_s": (self.sent["estimate_bytes"] + self.sent["map_bytes"]) / span,
-            "team_msgs_per_s": (self.sent["estimate_msgs"] + self.sent["map_msgs"]) / span,
+            "team_bytes_per_s": self.team_totals()[0] / span,
+            "team_msgs_per_s": self.team_totals()[1] / span,
             "team_received": dict(self.received),
-            "estimator_counts": dict(self.est.counts),
+            "estimator_counts": self.estimator_counts(),
             "resumed_from_s": self.resumed_from,
             "bad_input": self.ctx.bad_input.counts,
         }
@@ -362,7 +381,12 @@ def run_logged(
     drop: float,
     seed: int,
 ) -> None:
-    agent = LoggedAgent(ctx, robot_id, cfg, start, team, out_dir, drop, seed)
+    if cfg.method == "replica":
+        from .logged_replica import ReplicaAgent
+
+        agent: LoggedAgent = ReplicaAgent(ctx, robot_id, cfg, start, team, out_dir, drop, seed)
+    else:
+        agent = LoggedAgent(ctx, robot_id, cfg, start, team, out_dir, drop, seed)
     ctx.on_close(agent.close)
     agent.start()
     agent.run()
