@@ -7,9 +7,13 @@ the single-robot EKF-SLAM and single-robot GTSAM.
 Per robot: ATE RMSE (no alignment) and position NEES (with its 95 % interval) of
 
 - ``ekf_team``: the centralized team EKF in one process (evaluation/mrclam/team.py),
-- ``decentralized``: one agent process per robot, split CI of teammates' positions and CI of
-  their landmark maps (estimator/coop.py), replayed in lockstep over a secured router,
-- ``decentralized_drop30``: the same with 30 % of the team messages lost,
+- ``decentralized``: one agent process per robot, each with a replica of the team filter
+  fed with every robot's raw windows (estimator/replica.py, the agents' default method),
+  replayed in lockstep over a secured router,
+- ``decentralized_drop30``: the same with 30 % of the team messages lost (gaps repaired
+  from the teammates' histories),
+- ``ci``: the same agents with ``[agent.coop] method = "ci"``: split CI of teammates'
+  positions and CI of their landmark maps (estimator/coop.py), no team state,
 - ``single_ekf``: the same agents with no teammates (``--single``),
 - ``gtsam``: single-robot GTSAM batch (evaluation/mrclam/gtsam_batch.py).
 
@@ -60,7 +64,14 @@ def replay(folder: Path, robots: str, out: Path, *extra: str) -> dict:
 
 
 def _row(m: dict) -> dict:
-    keep = ("ate_rmse_m", "max_error_m", "final_error_m", "nees_pos", "nees_pos_bounds_95")
+    keep = (
+        "ate_rmse_m",
+        "max_error_m",
+        "final_error_m",
+        "nees_pos",
+        "nees_pos_bounds_95",
+        "nees_inside_or_below",
+    )
     out = {k: m[k] for k in keep if k in m}
     for k in ("team_bytes_per_s", "team_msgs_per_s", "cpu_s"):
         if k in m:
@@ -75,6 +86,7 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, default=Path("out/coop_benchmark.json"))
     p.add_argument("--kill", type=int, help="also a run with this robot's agent killed 60 s")
     p.add_argument("--runs-dir", type=Path, help="keep the replays' run folders here")
+    p.add_argument("--no-gtsam", action="store_true", help="skip single-robot GTSAM (slow)")
     args = p.parse_args(argv)
     folder = args.dataset_dir or default_dataset()
     if not folder.is_dir():
@@ -102,6 +114,8 @@ def main(argv=None) -> int:
 
     for n in robots:
         res[str(n)]["ekf_team"] = _row(mr.evaluate(team[n], logs[n], cfg))
+        if args.no_gtsam:
+            continue
         first = ekf_slam(logs[n], cfg, scfg, known=True)
         g = gtsam_batch(logs[n], cfg, scfg, calibration=first.extra["calibration"])
         res[str(n)]["gtsam"] = _row(mr.evaluate(g, logs[n], cfg))
@@ -109,6 +123,7 @@ def main(argv=None) -> int:
     runs = {
         "decentralized": [],
         "decentralized_drop30": ["--drop", "0.3"],
+        "ci": ["--method", "ci"],
         "single_ekf": ["--single"],
     }
     if args.kill is not None:
@@ -121,23 +136,25 @@ def main(argv=None) -> int:
         }
         for n in robots:
             res[str(n)][name] = _row(m["robots"][f"robot{n}"])
-    methods = ["ekf_team", *runs, "gtsam"]
+    methods = ["ekf_team", *runs] + ([] if args.no_gtsam else ["gtsam"])
     print(f"{'robot':<6}" + "".join(f"{m:>22}" for m in methods))
     for n in robots:
         cells = []
         for m in methods:
             r = res[str(n)][m]
             nees = r.get("nees_pos")
-            cells.append(f"{r['ate_rmse_m']:.3f}" + (f" ({nees:.1f})" if nees else ""))
+            cells.append(f"{r['ate_rmse_m']:.3f}" + (f" ({nees:.2f})" if nees else ""))
         print(f"{n:<6}" + "".join(f"{c:>22}" for c in cells))
     means = {m: float(np.mean([res[str(n)][m]["ate_rmse_m"] for n in robots])) for m in methods}
     print(f"{'mean':<6}" + "".join(f"{means[m]:>22.3f}" for m in methods))
     for name, r in replays.items():
         bps = [res[str(n)][name].get("team_bytes_per_s") or 0.0 for n in robots]
         cpu = [res[str(n)][name].get("cpu_s") or 0.0 for n in robots]
+        ok = all(res[str(n)][name].get("nees_inside_or_below", False) for n in robots)
         print(
             f"{name}: {r['realtime_factor']:.1f}x real time, team bytes/s per agent "
-            f"max {max(bps):.0f}, CPU per agent max {max(cpu):.1f} s"
+            f"max {max(bps):.0f}, CPU per agent max {max(cpu):.1f} s, "
+            f"every NEES inside its 95 % interval or below: {ok}"
         )
     print(f"ATE RMSE m (position NEES); machine_ref_ms {ref_ms:.1f}")
     args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -381,7 +381,7 @@ def run_logged(
     drop: float,
     seed: int,
 ) -> None:
-    if cfg.method == "replica":
+    if cfg.method == "replica" and cfg.cooperative:  # without teammates: the own EKF-SLAM
         from .logged_replica import ReplicaAgent
 
         agent: LoggedAgent = ReplicaAgent(ctx, robot_id, cfg, start, team, out_dir, drop, seed)

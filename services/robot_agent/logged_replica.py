@@ -35,7 +35,9 @@ from .logged import LoggedAgent, subject_of
 
 log = logging.getLogger("nao_home.agent.replica")
 
-QUERY_RETRY_S = 0.5  # wall seconds before a lost window is asked for again
+QUERY_RETRY_S = 0.02  # wall seconds before a lost window is asked for again (each report)
+ABSENT_QUERY_S = 1.0  # wall seconds between asks of an absent teammate
+MAX_ASK = 64  # windows named in one query
 HISTORY_WAIT_S = 5.0  # after a restart: wall seconds to wait for the teammates' history
 FINAL_WAIT_S = 5.0  # after the final window: wall seconds to wait for teammates' last ones
 MAX_REPLY_WINDOWS = 2000
@@ -54,7 +56,8 @@ class ReplicaAgent(LoggedAgent):
         self._early: list[RawWindow] = []  # teammates' windows before our first one
         self.history: OrderedDict[int, RawWindow] = OrderedDict()
         self._hist_lock = threading.Lock()
-        self._asked: dict[int, float] = {}  # teammate -> wall time of the last query
+        self._asked: dict[int, float] = {}  # absent teammate -> wall time of the last ask
+        self._asked_tick: dict[tuple[int, int], float] = {}  # (teammate, tick) -> last ask
         self._prev_t: float | None = None  # end of the previous own window
         self._history_wanted: set[int] = set()
         self._history_deadline = 0.0
@@ -89,7 +92,7 @@ class ReplicaAgent(LoggedAgent):
             self._history_wanted = {n for n in self.team if n != self.subject}
             self._history_deadline = time.monotonic() + HISTORY_WAIT_S
             for n in sorted(self._history_wanted):
-                self._query(n, self.rep.next_tick[n], 1 << 30)
+                self._query(n, f"{self.rep.next_tick[n]}-{1 << 30}")
 
     def _hello(self) -> None:
         if self._history_wanted and time.monotonic() < self._history_deadline:
@@ -97,15 +100,19 @@ class ReplicaAgent(LoggedAgent):
         super()._hello()
 
     def _on_query(self, query) -> None:
-        """A teammate's re-request: "first,last" ticks; one reply with those windows."""
+        """A teammate's re-request: ticks "k1,k2,a-b"; one reply with those windows."""
         try:
             raw = query.payload.to_bytes().decode() if query.payload is not None else ""
-            a, b = (int(v) for v in raw.split(","))
+            spans = []
+            for item in raw.split(","):
+                a, _, b = item.partition("-")
+                spans.append((int(a), int(b or a)))
         except (ValueError, UnicodeDecodeError):
-            self.ctx.bad_input.record(keys.team_raw(self.rid), DecodeError("query", "not a,b"))
+            self.ctx.bad_input.record(keys.team_raw(self.rid), DecodeError("query", "not ticks"))
             return
         with self._hist_lock:
-            wins = [w for k, w in self.history.items() if a <= k <= b][:MAX_REPLY_WINDOWS]
+            wins = [w for k, w in self.history.items() if any(a <= k <= b for a, b in spans)]
+        wins = wins[:MAX_REPLY_WINDOWS]
         if not wins:
             return
         body = self._encode(wins)
@@ -113,8 +120,7 @@ class ReplicaAgent(LoggedAgent):
         self.sent["reply_bytes"] += len(body)
         self.sent["reply_msgs"] += 1
 
-    def _query(self, n: int, a: int, b: int) -> None:
-        self._asked[n] = time.monotonic()
+    def _query(self, n: int, ticks: str) -> None:
         self.sent["queries"] += 1
         assert self.ctx.session is not None
 
@@ -129,7 +135,7 @@ class ReplicaAgent(LoggedAgent):
             self.inbox.put(("reply", msg))
 
         self.ctx.session.get(
-            keys.team_raw(f"robot{n}"), on_reply, payload=f"{a},{b}".encode(), timeout=5.0
+            keys.team_raw(f"robot{n}"), on_reply, payload=ticks.encode(), timeout=5.0
         )
 
     def _encode(self, wins: list[RawWindow]) -> bytes:
@@ -206,11 +212,25 @@ class ReplicaAgent(LoggedAgent):
         rep.report(t_end)
         now = time.monotonic()
         for n in self.team:
-            if n == self.subject or now - self._asked.get(n, -1e9) < QUERY_RETRY_S:
+            if n == self.subject:
                 continue
             miss = rep.missing(n, tick)
-            if miss:
-                self._query(n, miss[0], miss[-1])
+            if not miss:
+                continue
+            if n in rep.absent:  # silent (perhaps down): its range, now and then
+                if now - self._asked.get(n, -1e9) >= ABSENT_QUERY_S:
+                    self._asked[n] = now
+                    self._query(n, f"{miss[0]}-{miss[-1]}")
+                continue
+            want = [k for k in miss if now - self._asked_tick.get((n, k), -1e9) >= QUERY_RETRY_S]
+            for k in want:
+                self._asked_tick[(n, k)] = now
+            if want:
+                self._query(n, ",".join(str(k) for k in want[:MAX_ASK]))
+        if len(self._asked_tick) > 4096:  # bounded: forget asks of windows since received
+            self._asked_tick = {
+                key: t for key, t in self._asked_tick.items() if now - t < 10 * QUERY_RETRY_S
+            }
 
     def _remember(self, w: RawWindow) -> None:
         with self._hist_lock:

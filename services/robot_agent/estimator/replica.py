@@ -26,8 +26,9 @@ agent fetches it from the teammate's history (a Zenoh queryable, services/robot_
 logged.py): bytes only on loss, where repeating the last windows in every packet would
 double or triple the steady traffic.
 
-Absence: a teammate whose data lag ``absent_after_s`` of log time behind the newest data
-held is absent: the horizon goes on without it and its slot is frozen (not moved; sightings
+Absence: a teammate silent for ``absent_after_s`` of log time (no window of it newer than
+that behind the newest data held), or with a gap not repaired for ``gap_timeout_s``, is
+absent: the horizon goes on without it and its slot is frozen (not moved; sightings
 of it are not fused, since its motion is unknown). Its late windows (a restart from a
 checkpoint, a long outage) are fused when they come, in its own order, if they are within
 ``lag_buffer_s`` of the horizon: its commands and its landmark sightings (landmarks are
@@ -81,6 +82,7 @@ class ReplicaParams:
     landmark_rw_m2_per_s: float
     absent_after_s: float
     lag_buffer_s: float
+    gap_timeout_s: float = 10.0
     max_pending_windows: int = 1200  # per robot, waiting for their turn (bounded memory)
     reanchor_std_m: float = 1.0
     reanchor_std_rad: float = 0.5
@@ -104,6 +106,7 @@ class ReplicaSlam:
         self.pending: dict[int, dict[int, RawWindow]] = {n: {} for n in self.team}
         self.next_tick = {n: 0 for n in self.team}  # next window of each robot to fuse
         self.t_held = {n: t_begin for n in self.team}  # end time of its last fused window
+        self.t_heard = {n: t_begin for n in self.team}  # end time of its newest window held
         self.done = -1  # last window of the horizon fused
         self.t_done = t_begin
         self.t_newest = t_begin  # newest window end held (any robot)
@@ -140,6 +143,7 @@ class ReplicaSlam:
         buf[w.tick] = w
         self.counts["windows"] += 1
         self.t_newest = max(self.t_newest, w.t_end_s)
+        self.t_heard[n] = max(self.t_heard[n], w.t_end_s)
         return True
 
     def contiguous(self, n: int) -> tuple[int, float]:
@@ -171,12 +175,15 @@ class ReplicaSlam:
         return self.done
 
     def _update_absent(self) -> None:
+        """Absent: silent for absent_after_s (nothing newer held), or a gap in its windows
+        not repaired for gap_timeout_s."""
         for n in self.team:
             if n == self.own:
                 continue
             _, t = self.contiguous(n)
-            lag = self.t_newest - t
-            if n not in self.absent and lag > self.p.absent_after_s:
+            silent = self.t_newest - self.t_heard[n] > self.p.absent_after_s
+            stuck = self.t_newest - t > self.p.gap_timeout_s
+            if n not in self.absent and (silent or stuck):
                 self.absent.add(n)
                 self.counts["became_absent"] += 1
 
@@ -352,6 +359,7 @@ class ReplicaSlam:
             "done": self.done,
             "t_done": self.t_done,
             "t_newest": self.t_newest,
+            "t_heard": {str(n): t for n, t in self.t_heard.items()},
             "absent": sorted(self.absent),
             "reported_t": self.reported_t,
             "rcounts": dict(self.counts),
@@ -376,6 +384,7 @@ class ReplicaSlam:
         self.t_held = {int(n): float(t) for n, t in st["t_held"].items()}
         self.done, self.t_done = int(st["done"]), float(st["t_done"])
         self.t_newest = float(st["t_newest"])
+        self.t_heard = {int(n): float(t) for n, t in st["t_heard"].items()}
         self.absent = set(st["absent"])
         self.reported_t = float(st["reported_t"])
         self.counts.update(st["rcounts"])
