@@ -210,6 +210,12 @@ class ReplicaAgent(LoggedAgent):
         assert rep is not None
         rep.advance(tick)
         rep.report(t_end)
+        self._ask_missing(tick)
+
+    def _ask_missing(self, tick: int) -> None:
+        """Query the teammates for their windows up to ``tick`` that have not come."""
+        rep = self.rep
+        assert rep is not None
         now = time.monotonic()
         for n in self.team:
             if n == self.subject:
@@ -248,6 +254,7 @@ class ReplicaAgent(LoggedAgent):
         last = self.done_tick
         deadline = time.monotonic() + FINAL_WAIT_S
         while time.monotonic() < deadline and rep.advance(last) < last:
+            self._ask_missing(last)
             try:
                 kind, msg = self.inbox.get(timeout=0.05)
             except queue.Empty:

@@ -38,26 +38,43 @@ def _replay(tmp_path: Path, *args: str, timeout_s: float = 240.0) -> dict:
     return json.loads((run / "metrics.json").read_text())
 
 
-def test_two_agents_over_zenoh_fuse_each_other_on_a_slice(tmp_path):
-    m = _replay(tmp_path, "--robots", "1-2", "--slice", "0", "45")
+def test_two_replica_agents_over_zenoh_with_losses_on_a_slice(tmp_path):
+    """The default method (replicas of the team filter): each agent gets the other's raw
+    windows, lost ones again from its history queryable."""
+    m = _replay(tmp_path, "--robots", "1-2", "--slice", "0", "45", "--drop", "0.3")
     run = tmp_path / "run"
     assert set(m["robots"]) == {"robot1", "robot2"}
-    fused = 0
     for rid, r in m["robots"].items():
         assert np.isfinite(r["ate_rmse_m"]) and r["ate_rmse_m"] < 1.0, (rid, r["ate_rmse_m"])
         assert 0 < r["team_bytes_per_s"] < 2000
-        assert r["team_received"]["estimate"] > 0  # the teammate's estimates came over Zenoh
-        assert r["estimator_counts"]["landmark"] > 20
-        fused += r["estimator_counts"]["teammate_fused"] + r["estimator_counts"]["map_adopted"]
+        assert r["team_received"]["raw"] > 100  # the teammate's windows came over Zenoh
+        assert r["team_received"]["replies"] > 0  # and lost ones from its queryable
+        c = r["estimator_counts"]
+        assert c["landmark"] > 20 and c["robot"] > 0  # sightings of each other were fused
+        assert c["windows"] >= 2 * 175  # every window of both robots (45 s / 0.25 s)
+        assert c["became_absent"] == 0
         assert (run / f"{rid}_est.tum").stat().st_size > 0
-    assert fused > 0  # the robots used each other
+    # Both replicas fused the same data: the same map.
+    a, b = (m["robots"][r]["estimator_counts"] for r in ("robot1", "robot2"))
+    assert a["landmark"] == b["landmark"] and a["robot"] == b["robot"]
     assert (run / "recording.rrd").stat().st_size > 1000
     # The router's ACL lets each agent publish its own team keys only.
     router = json.loads((run / "secrets" / "router.json5").read_text())
     rules = {r["id"]: r for r in router["access_control"]["rules"]}
     mine = rules["agent-robot1:publish"]["key_exprs"]
-    assert "home/robot/robot1/team/estimate" in mine
+    assert "home/robot/robot1/team/raw" in mine
     assert not any("robot2" in k for k in mine)
+
+
+def test_two_ci_agents_over_zenoh_fuse_each_other_on_a_slice(tmp_path):
+    m = _replay(tmp_path, "--robots", "1-2", "--slice", "0", "30", "--method", "ci")
+    fused = 0
+    for rid, r in m["robots"].items():
+        assert np.isfinite(r["ate_rmse_m"]) and r["ate_rmse_m"] < 1.0, (rid, r["ate_rmse_m"])
+        assert 0 < r["team_bytes_per_s"] < 2000
+        assert r["team_received"]["estimate"] > 0  # the teammate's estimates came over Zenoh
+        fused += r["estimator_counts"]["teammate_fused"] + r["estimator_counts"]["map_adopted"]
+    assert fused > 0  # the robots used each other
 
 
 def test_a_killed_agent_resumes_from_its_checkpoint(tmp_path):
@@ -86,11 +103,13 @@ def test_a_killed_agent_resumes_from_its_checkpoint(tmp_path):
     assert t[-1] - t[0] > 35.0  # the estimate reaches the end of the slice
 
 
-@pytest.mark.slow  # the whole 15-minute log through five agent processes (~70-100 s)
-def test_whole_log_five_agents_consistent(tmp_path):
-    m = _replay(tmp_path, "--robots", "1-5", timeout_s=900.0)
-    # Floors of the numbers in the closing note (Dataset 6: mean 0.26 m, NEES 1.3-1.9).
-    assert m["mean_ate_rmse_m"] < 0.30
+@pytest.mark.slow  # the whole 15-minute log through five agent processes (~70-110 s)
+@pytest.mark.parametrize("drop", ["0", "0.3"])
+def test_whole_log_five_agents_consistent(tmp_path, drop):
+    m = _replay(tmp_path, "--robots", "1-5", "--drop", drop, timeout_s=900.0)
+    # Floors of the numbers in the closing note (Dataset 6, replicas: mean 0.142 m without
+    # and 0.143 m with 30 % loss, the centralized filter's 0.143; NEES 1.7-2.9 inside).
+    assert m["mean_ate_rmse_m"] < 0.155
     for rid, r in m["robots"].items():
         assert r["nees_inside_or_below"], (rid, r["nees_pos"], r["nees_pos_bounds_95"])
         assert r["team_bytes_per_s"] < 2000
