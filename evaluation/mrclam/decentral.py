@@ -1,5 +1,6 @@
-"""The decentralized estimator (services/robot_agent/estimator/coop.py) run in one process
-on MR.CLAM logs, with the replay's lockstep: the log is cut in windows; every robot's filter
+"""The decentralized estimators run in one process on MR.CLAM logs: ``run_replica``
+(estimator/replica.py, the agents' default) and ``run_decentralized`` (the CI method,
+estimator/coop.py), with the replay's lockstep: the log is cut in windows; every robot's filter
 takes its own commands and sightings of a window, then publishes its estimate, which its
 teammates receive (or lose, with probability ``drop``) before the next window.
 

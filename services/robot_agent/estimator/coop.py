@@ -17,9 +17,9 @@ our pose and j's position as of unknown correlation:
 
 then a Kalman update of the pose with (P1, R2), w chosen to minimise the fused pose
 covariance's determinant. For any true correlation the result is not overconfident. The
-alternative, exchanging raw sightings with bookkeeping of who used what, is exact but needs
-every robot's odometry and landmark sightings on the wire (kilobytes per second) or a
-delayed-state filter; CI costs one small message per publication.
+alternative, exchanging raw data with bookkeeping, is replica.py (``method = "replica"``,
+the default): exact, ~0.5 kB/s per robot, but every agent carries the team's state; CI
+costs one small message per publication and no team state, and loses accuracy.
 
 Only the pose marginal is fused that way; the rest of the state (odometry calibration, map)
 keeps its conditional distribution given the pose (its cross-covariance gain carries the
