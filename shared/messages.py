@@ -847,7 +847,8 @@ class TeamRawWindows(msgspec.Struct, array_like=True, frozen=True, forbid_unknow
                 s["subj"], s["r"] = a[:, 1], np.round(a[:, 2] * 1000.0)
                 s["b"] = np.round(a[:, 3] * 1000.0)
             out.append(RawWindowWire(int(tick), te, c.tobytes(), s.tobytes()))
-        return cls(cls.SCHEMA, cls.VERSION, robot_id, tuple(float(x) for x in start), out)
+        x, y, th = (float(v) for v in start)
+        return cls(cls.SCHEMA, cls.VERSION, robot_id, (x, y, th), out)
 
     def encode(self) -> bytes:
         return _MSGPACK_ENC.encode(self)

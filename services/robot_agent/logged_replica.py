@@ -19,8 +19,9 @@ import queue
 import threading
 import time
 from collections import OrderedDict
+from pathlib import Path
 
-from services.robot_agent.estimator.coop import slam_config_for
+from services.robot_agent.estimator.coop import CoopConfig, slam_config_for
 from services.robot_agent.estimator.replica import (
     RawWindow,
     ReplicaSlam,
@@ -30,6 +31,7 @@ from services.robot_agent.estimator.replica import (
 from shared import keys
 from shared.codec import DecodeError
 from shared.messages import TEAM_RAW_ENCODING, TeamRawWindows
+from shared.session import ServiceContext
 
 from .logged import LoggedAgent, subject_of
 
@@ -46,11 +48,21 @@ MAX_REPLY_WINDOWS = 2000
 class ReplicaAgent(LoggedAgent):
     """LoggedAgent whose estimator is a replica of the team filter."""
 
-    def __init__(self, ctx, robot_id, cfg, start, team, out_dir, drop=0.0, seed=0):
+    def __init__(
+        self,
+        ctx: ServiceContext,
+        robot_id: str,
+        cfg: CoopConfig,
+        start: tuple[float, float, float],
+        team: list[int],
+        out_dir: Path | None,
+        drop: float = 0.0,
+        seed: int = 0,
+    ):
         super().__init__(ctx, robot_id, cfg, start, team, out_dir, drop, seed)
         self.params = params_of(cfg)
         self.team = sorted(team)
-        self.start_pose = tuple(float(a) for a in start)
+        self.start_pose = (float(start[0]), float(start[1]), float(start[2]))
         self.maker = WindowMaker(self.subject, self.start_pose, self.params)
         self.rep: ReplicaSlam | None = None
         self._early: list[RawWindow] = []  # teammates' windows before our first one
