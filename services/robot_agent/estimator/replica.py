@@ -32,7 +32,8 @@ absent: the horizon goes on without it and its slot is frozen (not moved; sighti
 of it are not fused, since its motion is unknown). Its late windows (a restart from a
 checkpoint, a long outage) are fused when they come, in its own order, if they are within
 ``lag_buffer_s`` of the horizon: its commands and its landmark sightings (landmarks are
-static, so a late sighting is still a valid one against the current map); its sightings of
+static, so a late sighting is still a valid one against the current map, its noise widened
+by the landmarks' random walk since its time); its sightings of
 robots are discarded (their ends have moved on). Older ones are discarded and the robot's
 pose variance is widened (``reanchor_std_m``, ``reanchor_std_rad``) for its next sightings
 to pull it back. After such a catch-up the replicas differ (they fused different data);
@@ -259,7 +260,11 @@ class ReplicaSlam:
             if s <= MAX_ROBOT_SUBJECT:
                 self.counts["skipped_late_robot"] += 1
                 continue
-            self.f.observe(w.robot, t, int(s), r, b)
+            # The map has random-walked since t (its landmarks are at t_map): that walk,
+            # q I on the landmark, is q diag(1, 1 / r^2) in range and bearing.
+            q = self.p.landmark_rw_m2_per_s * max((self.f.t_map or t) - t, 0.0)
+            extra = np.diag([q, q / max(r * r, 1e-6)])
+            self.f.observe(w.robot, t, int(s), r, b, extra)
         self.counts["late_fused"] += 1
         self._trim()
 

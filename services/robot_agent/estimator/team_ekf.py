@@ -314,9 +314,9 @@ class TeamFilter:
             self._map_q += q
         self.t_map = t if self.t_map is None else max(self.t_map, t)
 
-    def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
+    def observe(self, n: int, t: float, subj: int, rng: float, brg: float, r_extra=None) -> None:
         """Robot n's sighting of ``subj`` (a landmark, or a robot if <= MAX_ROBOT_SUBJECT)
-        at range ``rng``, bearing ``brg`` at time t."""
+        at range ``rng``, bearing ``brg`` at time t; ``r_extra`` is added to its noise."""
         r = self.robots[n]
         if not r.t_first <= t <= r.t_last:
             self.counts["skipped"] += 1
@@ -325,7 +325,7 @@ class TeamFilter:
         self._before_event(t, ends)
         self._advance(r, t)
         self._sync(r)
-        R = r.meas_cov(rng)
+        R = r.meas_cov(rng) if r_extra is None else r.meas_cov(rng) + r_extra
         if subj > MAX_ROBOT_SUBJECT:
             if subj not in self.slot:
                 self._add_landmark(r, subj, rng, brg, R)
