@@ -2,8 +2,9 @@
 
 Replays an MR.CLAM data set to one real agent process per robot over Zenoh: the agents run
 ``python -m services.robot_agent --log-sensors`` (the agent service in its logged-sensor
-mode, services/robot_agent/logged.py) and estimate cooperatively (estimator/coop.py), each
-publishing only its own keys under the router's access control (deploy/security.py: the
+mode, services/robot_agent/logged.py) and estimate cooperatively (``--method``: replicas
+of the team filter over every robot's raw windows, estimator/replica.py, the default; or
+covariance intersection, estimator/coop.py), each publishing only its own keys under the router's access control (deploy/security.py: the
 replay logs in as the sim, whose place it takes).
 
 Lockstep: the log is cut into windows (``--window-s``); for each one the replay publishes
