@@ -213,7 +213,7 @@ class TeamEkf(TeamFilter, UnknownAssociation):
                 if self.monitors[k].add(t, "accepted" if ok else "refused", self.last_nis):
                     self.robots[k].inflate = True
 
-    def observe(self, n: int, t: float, subj: int, rng: float, brg: float) -> None:
+    def observe(self, n: int, t: float, subj: int, rng: float, brg: float, r_extra=None) -> None:
         r = self.robots[n]
         if subj > N_ROBOTS and not self.known and r.t_first <= t <= r.t_last:
             self._before_event(t, [r])
@@ -223,7 +223,7 @@ class TeamEkf(TeamFilter, UnknownAssociation):
             self.observe_landmarks(r, n, t, [(subj, rng, brg)], lambda _: R)
             self._record(r)
             return
-        super().observe(n, t, subj, rng, brg)
+        super().observe(n, t, subj, rng, brg, r_extra)
 
     def _lost_only(self, n: int, m: int):
         """A sighting between robots n and m when one of them is lost moves only the lost
