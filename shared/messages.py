@@ -881,10 +881,9 @@ class TeamRawWindows(msgspec.Struct, array_like=True, frozen=True, forbid_unknow
         c = np.frombuffer(w.cmds, _CMD_ROW)
         s = np.frombuffer(w.sights, _SIGHT_ROW)
         te = w.t_end_ms
-        cmds = [((te + int(a)) / 1000.0, int(v) / 1000.0, int(o) / 1000.0) for a, v, o in c]
-        sights = [
-            ((te + int(a)) / 1000.0, int(j), int(r) / 1000.0, int(b) / 1000.0) for a, j, r, b in s
-        ]
+        # tolist(): Python ints at once (iterating the structured array is ~10x slower).
+        cmds = [((te + a) / 1000.0, v / 1000.0, o / 1000.0) for a, v, o in c.tolist()]
+        sights = [((te + a) / 1000.0, j, r / 1000.0, b / 1000.0) for a, j, r, b in s.tolist()]
         return cmds, sights
 
 

@@ -21,6 +21,8 @@ import time
 from collections import OrderedDict
 from pathlib import Path
 
+import zenoh
+
 from services.robot_agent.estimator.coop import CoopConfig, slam_config_for
 from services.robot_agent.estimator.replica import (
     RawWindow,
@@ -86,16 +88,17 @@ class ReplicaAgent(LoggedAgent):
             sender = keys.robot_of(key)
             if sender == self.rid or sender is None:
                 return
-            msg = TeamRawWindows.decode(payload)
-            if msg.robot_id != sender:
-                raise DecodeError("robot_id", f"{msg.robot_id!r} on {sender}'s key")
-            self.inbox.put(("raw", msg))
+            self.inbox.put(("raw", (key, sender, payload)))  # decoded unless lost
 
         # On the receive thread, as the sensors: a teammate's window published before it
         # answered the clock is queued before our next window.
         ctx.subscribe(keys.team_raw_all(), on_raw, indirect=False)
         assert ctx.session is not None
-        self._qbl = ctx.session.declare_queryable(keys.team_raw(self.rid), self._on_query)
+        # Callbacks on Zenoh's own thread (quick: a lookup or a queue put): an indirect
+        # callback costs a thread hop per query, and per get() a thread of its own.
+        self._qbl = ctx.session.declare_queryable(
+            keys.team_raw(self.rid), zenoh.handlers.Callback(self._on_query, indirect=False)
+        )
         super().start()
 
     def _restore(self, state: dict) -> None:
@@ -139,15 +142,14 @@ class ReplicaAgent(LoggedAgent):
         def on_reply(reply) -> None:
             if reply.ok is None:
                 return
-            try:
-                msg = TeamRawWindows.decode(reply.ok.payload.to_bytes())
-            except DecodeError as exc:
-                self.ctx.bad_input.record(keys.team_raw(f"robot{n}"), exc)
-                return
-            self.inbox.put(("reply", msg))
+            key = keys.team_raw(f"robot{n}")
+            self.inbox.put(("reply", (key, f"robot{n}", reply.ok.payload.to_bytes())))
 
         self.ctx.session.get(
-            keys.team_raw(f"robot{n}"), on_reply, payload=ticks.encode(), timeout=5.0
+            keys.team_raw(f"robot{n}"),
+            zenoh.handlers.Callback(on_reply, indirect=False),
+            payload=ticks.encode(),
+            timeout=5.0,
         )
 
     def _encode(self, wins: list[RawWindow]) -> bytes:
@@ -159,11 +161,19 @@ class ReplicaAgent(LoggedAgent):
         super().run()
         self._final()
 
-    def _teammate(self, kind: str, msg) -> None:
+    def _teammate(self, kind: str, item) -> None:
         if kind not in ("raw", "reply"):
             return
         if self.drop > 0.0 and self.rng.random() < self.drop:
             self.received["dropped"] += 1
+            return
+        key, sender, payload = item
+        try:
+            msg = TeamRawWindows.decode(payload)
+            if msg.robot_id != sender:
+                raise DecodeError("robot_id", f"{msg.robot_id!r} on {sender}'s key")
+        except DecodeError as exc:  # counted and logged; the agent goes on
+            self.ctx.bad_input.record(key, exc)
             return
         self.received["raw" if kind == "raw" else "replies"] += 1
         try:
