@@ -42,6 +42,10 @@ log = logging.getLogger("nao_home.agent.replica")
 QUERY_RETRY_S = 0.02  # wall seconds before a lost window is asked for again (each report)
 ABSENT_QUERY_S = 1.0  # wall seconds between asks of an absent teammate
 MAX_ASK = 64  # windows named in one query
+# Each packet also carries the window before (Dataset 6, 30 % loss: a lost window is then
+# repaired by the next packet 70 % of the time, a query per 4 lost windows instead of one
+# per lost window, fewer bytes in all: the replies and queries cost more than the repeat).
+REPEAT_WINDOWS = 1
 HISTORY_WAIT_S = 5.0  # after a restart: wall seconds to wait for the teammates' history
 FINAL_WAIT_S = 5.0  # after the final window: wall seconds to wait for teammates' last ones
 MAX_REPLY_WINDOWS = 2000
@@ -219,7 +223,8 @@ class ReplicaAgent(LoggedAgent):
         self.rep.add(w)
         self._remember(w)
         if self.cfg.cooperative and len(self.team) > 1:
-            body = self._encode([w])
+            prev = self.history.get(tick - REPEAT_WINDOWS) if REPEAT_WINDOWS else None
+            body = self._encode([prev, w] if prev is not None else [w])
             self.pub_raw.put(body)
             self.sent["raw_bytes"] += len(body)
             self.sent["raw_msgs"] += 1
@@ -232,7 +237,9 @@ class ReplicaAgent(LoggedAgent):
         assert rep is not None
         rep.advance(tick)
         rep.report(t_end)
-        self._ask_missing(tick)
+        # A window lost now comes again in the teammate's next packet (REPEAT_WINDOWS):
+        # only windows missing one report later are asked for.
+        self._ask_missing(tick - REPEAT_WINDOWS)
 
     def _ask_missing(self, tick: int) -> None:
         """Query the teammates for their windows up to ``tick`` that have not come."""
