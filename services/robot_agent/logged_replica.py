@@ -1,14 +1,14 @@
 """The logged-sensor agent with the replica method (``[agent.coop] method = "replica"``):
 estimator/replica.py over Zenoh.
 
-Per window the agent publishes its own raw window (``team/raw``, TeamRawWindows, msgpack),
-adds it to its replica, then fuses up to the previous window and reports it (the
-teammates' windows of that one have come by then: they publish before they answer the
-clock, and the replay sends the next window only after every answer). Lost windows
-(sequence gaps) are fetched from the teammate's queryable on its own ``team/raw`` key,
-which serves the agent's last ``lag_buffer_s`` of windows; the query names the first and
-last tick wanted. ``--drop P`` loses that fraction of received team messages, replies
-included. A restarted agent first fetches its teammates' windows since its checkpoint,
+Per window the agent publishes its own raw window and the one before (``team/raw``,
+TeamRawWindows, msgpack), adds it to its replica, then fuses up to the previous window and
+reports it (the teammates' windows of that one have come by then: they publish before they
+answer the clock, and the replay sends the next window only after every answer). Lost
+windows (sequence gaps) still missing one report later are fetched from the teammate's
+queryable on its own ``team/raw`` key, which serves the agent's last ``lag_buffer_s`` of
+windows; the query names the ticks wanted ("k1,k2,a-b"). ``--drop P`` loses that fraction
+of received team messages, replies included. A restarted agent first fetches its teammates' windows since its checkpoint,
 then tells the replay where it resumes (it serves its own history from the restart on).
 """
 

@@ -22,9 +22,9 @@ is the centralized filter's estimate; a late window costs one window of dead rec
 from an exact state, and the replica itself is exact again once the window is repaired.
 
 Gaps: a missing window (sequence numbers) is listed by :meth:`ReplicaSlam.missing`; the
-agent fetches it from the teammate's history (a Zenoh queryable, services/robot_agent/
-logged.py): bytes only on loss, where repeating the last windows in every packet would
-double or triple the steady traffic.
+agent gets it again in the teammate's next packet (each repeats the window before) or
+fetches it from the teammate's history (a Zenoh queryable, services/robot_agent/
+logged_replica.py, which says why both, by bytes).
 
 Absence: a teammate silent for ``absent_after_s`` of log time (no window of it newer than
 that behind the newest data held), or with a gap not repaired for ``gap_timeout_s``, is
