@@ -8,8 +8,9 @@ answer the clock, and the replay sends the next window only after every answer).
 windows (sequence gaps) still missing one report later are fetched from the teammate's
 queryable on its own ``team/raw`` key, which serves the agent's last ``lag_buffer_s`` of
 windows; the query names the ticks wanted ("k1,k2,a-b"). ``--drop P`` loses that fraction
-of received team messages, replies included. A restarted agent first fetches its teammates' windows since its checkpoint,
-then tells the replay where it resumes (it serves its own history from the restart on).
+of received team messages, replies included. A restarted agent first fetches its
+teammates' windows since its checkpoint, then tells the replay where it resumes (it serves
+its own history from the restart on).
 """
 
 from __future__ import annotations
