@@ -217,7 +217,6 @@ class AgentCore:
         self.imu_rpy = (0.0, 0.0, 0.0)
         self.known_hazards: dict[str, Hazard] = {}
         self.distance_m = 0.0
-        self.trajectory: list[tuple[float, float, float, float]] = []
         self._next_position_log = 0.0
         self._next_datalog = 0.0
         self._pending_info: list[str] = []
@@ -625,7 +624,6 @@ class AgentCore:
         self._pending_logs.clear()
         logs.extend(("INFO", e) for e in self.motion.events)
         x, y, th = (float(v) for v in self.ekf.pose)
-        self.trajectory.append((t, x, y, th))
         if t >= self._next_position_log:
             self._next_position_log = t + self.cfg.position_log_period_s
             logs.append(

@@ -55,6 +55,10 @@ class SimConfig:
     # rest (services.sim.render_pool; same pixels); 0: the sim renders every camera itself.
     # Only with 2 or more robots. Measurements: docs/experiments-sim.md.
     render_helpers: int = 1
+    # Per-tick timings held for sim_stats.json (tick, step, render, publish, wait): the
+    # newest this many values of each (36000: 30 sim-minutes at 20 Hz, about 0.3 MB each),
+    # so a run of days does not grow; n, mean and max still count every tick.
+    timing_keep_ticks: int = 36000
     gait: GaitParams = field(default_factory=GaitParams)  # walking oscillation the IMU sees
     sonar: SonarParams = field(default_factory=SonarParams)  # sonar cone and noise
     imu: ImuParams = field(default_factory=ImuParams)  # gyro/accel/angle noise
@@ -101,6 +105,7 @@ class SimConfig:
         check(self.fire_flicker_period_ticks >= 1, "fire_flicker_period_ticks", "must be >= 1")
         check(self.render_threads >= -1, "render_threads", "must be >= -1 (-1: Mesa's default)")
         check(0 <= self.render_helpers <= 8, "render_helpers", "must be within [0, 8]")
+        check(self.timing_keep_ticks >= 1, "timing_keep_ticks", "must be >= 1")
 
     @property
     def substeps(self) -> int:

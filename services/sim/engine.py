@@ -19,7 +19,7 @@ import numpy as np
 from services.sim.camera import HeadCameras
 from services.sim.config import SimConfig
 from services.sim.imaging import CameraDegrader
-from services.sim.output import summary_ms
+from services.sim.output import Timings, summary_ms
 from services.sim.realism import (
     HeadRealism,
     Realism,
@@ -235,9 +235,10 @@ class Simulation:
         self.cameras = HeadCameras(self.world, self.ids, cfg, self.data) if render else None
         if self.render_pool is not None:
             self.render_pool.wait_ready()
-        self.step_ms: list[float] = []
-        self.render_ms: list[float] = []
-        self.degrade_ms: list[float] = []  # the camera realism chain, per frame
+        # The newest timings (a ring; the summaries count every value): bounded in a long run.
+        self.step_ms = Timings(cfg.timing_keep_ticks)
+        self.render_ms = Timings(cfg.timing_keep_ticks)
+        self.degrade_ms = Timings(cfg.timing_keep_ticks)  # the camera realism chain, per frame
 
     # --- time -----------------------------------------------------------------------------
     @property

@@ -26,7 +26,7 @@ import zenoh
 from services.sim.config import SimConfig
 from services.sim.engine import RobotSensors, Simulation
 from services.sim.lockstep import CommandInbox
-from services.sim.output import jitter_ms, summary_ms, write_outputs
+from services.sim.output import Timings, TruthLog, jitter_ms, summary_ms, write_stats
 from services.sim.realism import PROFILES, for_scenario
 from shared import keys
 from shared.codec import DecodeError
@@ -55,7 +55,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         "--realtime", action="store_true", help="pace to the wall clock, apply the latest commands"
     )
     p.add_argument(
-        "--out-dir", default=None, help="write truth_<id>.tum and sim_stats.json here at the end"
+        "--out-dir",
+        default=None,
+        help="write truth_<id>.tum (as the run goes) and sim_stats.json (at the end) here",
     )
     p.add_argument("--resolution", default=None, help="camera WxH (default 320x240)")
     p.add_argument(
@@ -90,19 +92,22 @@ class SimService:
         n_ticks: int | None,
         realtime: bool,
         wait_agents: bool,
+        truth_dir: Path | None = None,
     ):
         self.ctx, self.sim, self.cfg = ctx, sim, cfg
         self.n_ticks, self.realtime, self.wait_agents = n_ticks, realtime, wait_agents
         self.inbox = CommandInbox(sim.ids)
         self.timeouts = 0
-        self.tick_ms: list[float] = []
-        self.tick_start_s: list[float] = []  # time.monotonic() at each tick's start
-        self.publish_ms: list[float] = []  # sense (render included) + publish, per tick
-        self.wait_ms: list[float] = []  # lockstep wait for the commands, or realtime sleep
-        self.start_err_ms: list[float] = []  # realtime: tick start minus its wall-clock slot
+        keep = cfg.timing_keep_ticks  # the newest ticks' timings; summaries count them all
+        self.tick_ms = Timings(keep)
+        self.tick_start_s = Timings(keep)  # time.monotonic() at each tick's start
+        self.publish_ms = Timings(keep)  # sense (render included) + publish, per tick
+        self.wait_ms = Timings(keep)  # lockstep wait for the commands, or realtime sleep
+        self.start_err_ms = Timings(keep)  # realtime: tick start minus its wall-clock slot
         self.overruns = 0  # realtime: ticks that started over a tick late (schedule restarted)
         self.slip_s = 0.0  # realtime: wall time given up by those restarts
-        self.trajectories: dict[str, list] = {rid: [] for rid in sim.ids}
+        # Written to truth_dir as it comes (a run of days would hold millions of rows).
+        self.truth = TruthLog(truth_dir, list(sim.ids))
         self.final_published = False
         self.camera_frames = 0
         self._outage = False  # lockstep: every agent vanished and we waited once already
@@ -155,7 +160,7 @@ class SimService:
             self.camera_frames += 1
         self.truth_pub[rid].put(rs.truth.encode())
         t = rs.truth
-        self.trajectories[rid].append((t_s, t.x_m, t.y_m, t.z_m, t.theta_rad))
+        self.truth.add(rid, t_s, t.x_m, t.y_m, t.z_m, t.theta_rad)
 
     def publish(self, final: bool) -> None:
         """Sense and publish tick k: robot by robot, then the truth objects, then the clock."""
@@ -317,22 +322,22 @@ class SimService:
             "tick_start_error_ms": jitter_ms(self.start_err_ms) if self.realtime else None,
             "realtime_overruns": self.overruns,
             "realtime_slip_s": round(self.slip_s, 4),
-            "per_tick_step_ms": [round(v, 3) for v in sim.step_ms],
-            # Wall time of every tick (sense, publish, lockstep wait, step) and when it started
+            "per_tick_step_ms": sim.step_ms.rounded(3),
+            # Wall time of each tick (sense, publish, lockstep wait, step; the newest
+            # timing_keep_ticks of them) and when it started
             # on the machine's monotonic clock, which every process shares: lines the ticks
             # up with what another process did meanwhile (benchmarks/viewer_duty.py).
-            "per_tick_ms": [round(v, 3) for v in self.tick_ms],
-            "per_tick_start_monotonic_s": [round(v, 4) for v in self.tick_start_s],
-            "per_frame_render_ms": [round(v, 3) for v in sim.render_ms],
-            "per_tick_start_error_ms": [round(v, 3) for v in self.start_err_ms]
-            if self.realtime
-            else None,
+            "per_tick_ms": self.tick_ms.rounded(3),
+            "per_tick_start_monotonic_s": self.tick_start_s.rounded(4),
+            "per_frame_render_ms": sim.render_ms.rounded(3),
+            "per_tick_start_error_ms": self.start_err_ms.rounded(3) if self.realtime else None,
         }
 
     def close(self) -> None:
         for s in self._subs:
             s.undeclare()
         self.inbox.wake()
+        self.truth.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -371,7 +376,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     n_ticks = round(args.duration / cfg.dt_s) if args.duration > 0 else None
     with profiled("sim"), ServiceContext("sim", zcfg) as ctx:
-        svc = SimService(ctx, sim, cfg, n_ticks, args.realtime, not args.no_wait)
+        out_dir = Path(args.out_dir) if args.out_dir else None
+        svc = SimService(ctx, sim, cfg, n_ticks, args.realtime, not args.no_wait, out_dir)
 
         # ServiceContext's handler sets the stop event; also wake the lockstep wait at once.
         def _on_signal(*_: object) -> None:
@@ -385,8 +391,9 @@ def main(argv: list[str] | None = None) -> int:
             svc.run()
         finally:
             stats = svc.stats()
-            if args.out_dir:
-                write_outputs(Path(args.out_dir), svc.trajectories, stats)
+            svc.truth.close()
+            if out_dir is not None:
+                write_stats(out_dir, stats)
             log.info(
                 "sim done: %d ticks, %.1f s sim, rtf %.2f, %d lockstep timeouts, collisions %s",
                 stats["ticks"],

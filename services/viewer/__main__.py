@@ -60,6 +60,7 @@ from shared.messages import (
     TruthPose,
 )
 from shared.priority import lower_session_group
+from shared.profiling import memtraced
 from shared.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 from shared.session import ServiceContext, add_zenoh_args, setup_logging, zenoh_config_from_args
 
@@ -411,7 +412,7 @@ def main(argv: list[str] | None = None) -> int:
     ctx = ServiceContext(NAME, zcfg)
     disk_full = False
     try:
-        with ctx:
+        with memtraced(NAME), ctx:
             ctx.on_close(recorder.close)  # runs last: after every subscriber is gone
             trace_path = os.environ.get(trace.ENV_VAR)
             trace_file = open(trace_path, "wb") if trace_path else None  # noqa: SIM115

@@ -123,3 +123,51 @@ def _camera(pose, yaw, pitch):
     r_wb, t_wb = base_to_world(*pose)
     r_bc, t_bc = camera_in_base(yaw, pitch)
     return r_wb @ r_bc, r_wb @ t_bc + t_wb
+
+
+def test_sim_timings_hold_the_newest_values_and_count_them_all():
+    from services.sim.output import Timings, summary_ms
+
+    ring = Timings(keep=100)
+    for k in range(10_000):  # a long run: a hundred times the ring
+        ring.append(float(k))
+        assert len(ring) <= 100
+    assert len(ring._a) == 100  # the storage stopped growing at the cap
+    assert ring.values().tolist() == [float(k) for k in range(9_900, 10_000)]  # oldest first
+    s = summary_ms(ring)
+    assert s["n"] == 10_000 and s["max"] == 9_999.0 and s["mean"] == 4_999.5  # every value
+    assert s["p50"] == 9_949.5  # the percentiles are of the held (newest) values
+    # Below the cap a ring is the plain list it replaced.
+    short = Timings(keep=100)
+    vals = [0.5 * k for k in range(37)]
+    for v in vals:
+        short.append(v)
+    assert summary_ms(short) == summary_ms(vals)
+
+
+def test_sim_truth_rows_go_to_the_file_not_to_memory(tmp_path):
+    from services.sim.output import TruthLog
+    from shared.tum import read_tum, write_tum
+
+    log = TruthLog(tmp_path, ["nao1"])
+    rows = [(0.05 * k, 1.0 + 0.01 * k, 2.0, 0.3, 0.001 * k) for k in range(5000)]
+    for r in rows:
+        log.add("nao1", *r)
+    assert not hasattr(log, "trajectories") and log.rows == {"nao1": 5000}
+    log.close()
+    # Byte for byte what the whole-run writer made from rows held in memory.
+    a = np.asarray(rows)
+    write_tum(tmp_path / "whole.tum", a[:, 0], a[:, 1], a[:, 2], a[:, 4], z=a[:, 3])
+    assert (tmp_path / "truth_nao1.tum").read_bytes() == (tmp_path / "whole.tum").read_bytes()
+    assert len(read_tum(tmp_path / "truth_nao1.tum")[0]) == 5000
+    assert TruthLog(None, ["nao1"])._files == {}  # no folder: nothing kept
+
+
+def test_sim_config_refuses_an_empty_timing_ring():
+    import pytest
+
+    from services.sim.config import SimConfig
+    from shared.codec import DecodeError
+
+    with pytest.raises(DecodeError, match="timing_keep_ticks"):
+        SimConfig(timing_keep_ticks=0)
