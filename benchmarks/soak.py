@@ -11,9 +11,12 @@ the logs, and whether anything was lost (run complete, no restart, lockstep time
 unacknowledged alerts, the registry's rejected alerts). Writes ``soak.json`` in ``--out``.
 
 It also samples each process's CPU time (utime + stime) and reports CPU seconds per sim
-second in windows of sim time, with the first and the last third of the run after the first
-minute (the issue's check that it does not grow: last within 5 % of first), and the sizes of
-the registry's database (with its WAL) and of the recording over sim time. SIGINT (Ctrl-C)
+second in windows of sim time, with the first and the last hour of the run after the first
+minute (the first and last third when it ran less than two hours; the issue's check that it
+does not grow: last within 5 % of first), the sizes of the registry's database (with its
+WAL) and of the recording over sim time, each against its retention (the recording's kept
+segments, the cleared hazards the database still holds), the machine's reference time
+(``machine_ref_ms``, before the run) and its load average during the run. SIGINT (Ctrl-C)
 stops the run early through the supervisor's clean stop; the report covers what ran.
 """
 
@@ -32,9 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
-from services.viewer.segments import finished_segments
-
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))  # this tree's modules, also when run as a script
+
+from benchmarks.sim_speed import machine_reference_ms  # noqa: E402
+from services.hazard_registry.config import RegistryConfig  # noqa: E402
+from services.viewer.config import ViewerConfig  # noqa: E402
+from services.viewer.segments import finished_segments  # noqa: E402
 ERROR_RE = re.compile(r"\b(ERROR|CRITICAL|Traceback)\b")
 
 
@@ -58,9 +65,12 @@ def cpu_s(pid: int) -> float | None:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def cpu_per_sim_s(samples: list[tuple[float, float]], skip_s: float = 60.0) -> dict | None:
-    """CPU seconds per sim second: per tenth of the run, and over its first and last third
-    (after ``skip_s`` of start-up). ``samples``: (sim time, cumulative CPU s) of one process."""
+def cpu_per_sim_s(
+    samples: list[tuple[float, float]], skip_s: float = 60.0, hour_s: float = 3600.0
+) -> dict | None:
+    """CPU seconds per sim second: per tenth of the run, and over its first and last hour
+    when the run (after ``skip_s`` of start-up) spans two hours or more, else over its first
+    and last third (``basis`` says which). ``samples``: (sim time, cumulative CPU s)."""
     pts = [(t, c) for t, c in samples if t >= skip_s]
     if len(pts) < 6 or pts[-1][0] - pts[0][0] <= 0:
         return None
@@ -73,11 +83,14 @@ def cpu_per_sim_s(samples: list[tuple[float, float]], skip_s: float = 60.0) -> d
 
     span = t[-1] - t[0]
     windows = [rate(t[0] + k * span / 10, t[0] + (k + 1) * span / 10) for k in range(10)]
-    first, last = rate(t[0], t[0] + span / 3), rate(t[-1] - span / 3, t[-1])
+    part = hour_s if span >= 2 * hour_s else span / 3
+    first, last = rate(t[0], t[0] + part), rate(t[-1] - part, t[-1])
     return {
+        "basis": "first and last hour" if span >= 2 * hour_s else "first and last third",
+        "part_sim_s": round(float(part), 1),
         "windows": [None if w is None else round(w, 4) for w in windows],
-        "first_third": None if first is None else round(first, 4),
-        "last_third": None if last is None else round(last, 4),
+        "first": None if first is None else round(first, 4),
+        "last": None if last is None else round(last, 4),
         "last_over_first": None if not first or last is None else round(last / first, 3),
     }
 
@@ -192,6 +205,63 @@ def recording_growth(rrd: Path, sizes: list[tuple[float, float]]) -> dict | None
     }
 
 
+def recording_retention(rrd: Path, segment_s: float) -> dict:
+    """Every kept file's size against the viewer's retention (its default config: the
+    supervisor passes only the segment length): at most ``segment_keep`` finished segments
+    and ``segment_keep_mb`` MB of them."""
+    cfg = ViewerConfig()
+    segs = finished_segments(rrd)
+    seg_mb = [round(f.stat().st_size / 1e6, 1) for f in segs]
+    return {
+        "segment_sim_s": segment_s,
+        "segment_keep": cfg.segment_keep,
+        "segment_keep_mb": cfg.segment_keep_mb,
+        "segments_mb": seg_mb,
+        "current_mb": round(rrd.stat().st_size / 1e6, 1) if rrd.is_file() else None,
+        "within": (cfg.segment_keep == 0 or len(segs) <= cfg.segment_keep)
+        and (cfg.segment_keep_mb == 0 or sum(seg_mb) <= cfg.segment_keep_mb),
+    }
+
+
+def db_retention(db: Path, end_t_s: float | None) -> dict:
+    """What the registry's database holds at the end against ``retention_cleared_s``: its
+    rows, and the cleared hazards in it that are older than the retention allows (its pass
+    runs once a sim minute, so one minute more is allowed)."""
+    import sqlite3
+
+    keep_s = RegistryConfig().retention_cleared_s
+    out: dict = {"retention_cleared_s": keep_s}
+    if not db.is_file():
+        return out
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    try:
+        bodies = [json.loads(b) for (b,) in con.execute("SELECT body FROM hazards")]
+        out["tracks"] = con.execute("SELECT COUNT(*) FROM tracks").fetchone()[0]
+    except sqlite3.Error as exc:
+        return {**out, "error": str(exc)}
+    finally:
+        con.close()
+    cleared = [h for h in bodies if h.get("state") == "cleared"]
+    out["hazards"] = len(bodies)
+    out["cleared"] = len(cleared)
+    if end_t_s is not None:
+        late = [h for h in cleared if h.get("last_seen_t_s", 0.0) < end_t_s - keep_s - 60.0]
+        out["cleared_beyond_retention"] = len(late)
+        out["within"] = not late
+    return out
+
+
+def series_table(samples: list[tuple[float, float]], rows: int = 10) -> list[list[float]]:
+    """(sim s, MB) at ``rows`` evenly spaced sim times, nearest sample: RSS over time, which
+    tells a plateau (warm-up that stops) from a steady climb."""
+    if not samples:
+        return []
+    t = np.array([p[0] for p in samples])
+    want = np.linspace(t[0], t[-1], rows)
+    idx = sorted({int(np.abs(t - w).argmin()) for w in want})
+    return [[round(samples[i][0], 1), round(samples[i][1], 1)] for i in idx]
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sim-minutes", type=float, default=30.0, help="run length in sim minutes")
@@ -205,6 +275,10 @@ def main(argv: list[str] | None = None) -> int:
         "--segment-s", type=float, help="recording segment length in sim-s (default: the run's)"
     )
     a = p.parse_args(argv)
+    # Started in the background by a shell, SIGINT arrives ignored: take it (and SIGTERM) as
+    # the request to stop the run early, through the supervisor's clean stop.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     if a.sim_hours is not None:
         a.sim_minutes = 60.0 * a.sim_hours
     out = Path(a.out)
@@ -226,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
         cmd.append("--no-viewer")
     if a.segment_s is not None:
         cmd += ["--recording-segment-s", f"{a.segment_s:g}"]
+    # The machine's speed, measured before the run starts (its baseline, same session).
+    machine_ref_ms = machine_reference_ms()
     env = dict(os.environ, PYTHONPATH=str(REPO), MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
     out.mkdir(parents=True, exist_ok=True)
     with open(out.parent / f"{out.name}.supervisor.out", "w") as log:
@@ -236,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     rrd_mb: list[tuple[float, float]] = []  # recording size against sim time (it grows linearly)
     cpu: dict[str, list[tuple[float, float]]] = {}  # name -> (sim time, cumulative CPU s)
     db_mb: list[tuple[float, float]] = []  # registry database + WAL against sim time
+    loads: list[float] = []  # the machine's 1-minute load average at each sample
     wall0 = time.monotonic()
     try:
         while sup.poll() is None:
@@ -246,6 +323,8 @@ def main(argv: list[str] | None = None) -> int:
                 t_sim, phase = 0.0, None
             # Only while the sim runs: the report at the end (plots) is not a leak.
             running = phase == "running" and t_sim < a.sim_minutes * 60 - 1e-6
+            if running:
+                loads.append(os.getloadavg()[0])
             procs = [(pid, process_name(pid)) for pid in [sup.pid, *children_of(sup.pid)]]
             for pid, name in procs if running else []:
                 mb = rss_mb(pid)
@@ -266,6 +345,8 @@ def main(argv: list[str] | None = None) -> int:
         os.killpg(sup.pid, signal.SIGINT)
         sup.wait(120)
     wall_s = time.monotonic() - wall0
+    ts = [t for s in samples.values() for t, _ in s]
+    sim_end = max(ts) if ts else None
     report = {
         "command": " ".join(cmd[1:]),
         "supervisor_exit": sup.returncode,
@@ -284,11 +365,27 @@ def main(argv: list[str] | None = None) -> int:
         },
         "recording": recording_growth(out / "recording.rrd", rrd_mb),
         "cpu_per_sim_s": {name: cpu_per_sim_s(c) for name, c in sorted(cpu.items())},
+        "recording_retention": recording_retention(
+            out / "recording.rrd",
+            ViewerConfig().segment_sim_s if a.segment_s is None else a.segment_s,
+        ),
         "registry_db_mb": {
             "first": round(db_mb[0][1], 3) if db_mb else None,
             "last": round(db_mb[-1][1], 3) if db_mb else None,
             "max": round(max(m for _, m in db_mb), 3) if db_mb else None,
+            "slope_mb_per_sim_min_last_half": (
+                None if (k := slope_mb_per_min(db_mb)) is None else round(k, 4)
+            ),
         },
+        "registry_db_retention": db_retention(out / "registry.sqlite", sim_end),
+        "machine_ref_ms": machine_ref_ms,
+        "load_avg_1min": {
+            "min": round(min(loads), 2) if loads else None,
+            "mean": round(float(np.mean(loads)), 2) if loads else None,
+            "max": round(max(loads), 2) if loads else None,
+        },
+        "sim_time_reached_s": round(sim_end, 1) if sim_end is not None else None,
+        "rss_over_time": {name: series_table(s) for name, s in sorted(samples.items())},
         "sim_minutes_asked": a.sim_minutes,
         "error_lines": error_lines(out / "logs") if (out / "logs").is_dir() else {},
         "lost": lost(out),
@@ -310,10 +407,18 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in report["cpu_per_sim_s"].items():
         if r:
             print(
-                f"  {name:<16} CPU/sim-s first third {r['first_third']}, last third "
-                f"{r['last_third']} (ratio {r['last_over_first']})"
+                f"  {name:<16} CPU/sim-s {r['basis']}: {r['first']} -> {r['last']} "
+                f"(ratio {r['last_over_first']})"
             )
+    print(f"  recording retention: {json.dumps(report['recording_retention'])}")
     print(f"  registry db MB: {report['registry_db_mb']}")
+    print(f"  registry db retention: {json.dumps(report['registry_db_retention'])}")
+    print(
+        f"  machine_ref_ms {machine_ref_ms}; load average (1 min) {report['load_avg_1min']}; "
+        f"sim time reached {report['sim_time_reached_s']} s"
+    )
+    for name, rows in report["rss_over_time"].items():
+        print(f"  {name:<16} RSS over sim time: " + ", ".join(f"{t:g}s {m}" for t, m in rows))
     print(f"  error lines: {sum(len(v) for v in report['error_lines'].values())}")
     print(f"  lost: {json.dumps(report['lost'])}")
     return 0 if sup.returncode == 0 else 1

@@ -159,6 +159,21 @@ def decode(cls, payload: bytes):
     return cls.decode(payload)
 
 
+def stream_keys() -> frozenset[str]:
+    """The high-rate streams, read through ring channels (``stream_channel_capacity``): when
+    the viewer is far behind, their oldest samples go. The clock is one: its newest tick (the
+    final one at the end) is never the one dropped."""
+    return frozenset(
+        {
+            keys.sensors_all(),
+            keys.pose_all(),
+            keys.truth_pose_all(),
+            keys.detections_all(),
+            keys.clock(),
+        }
+    )
+
+
 def handlers(recorder: Recorder) -> dict[str, Callable[[str, bytes], None]]:
     """Key expression -> handler(key, payload); decoding errors propagate as DecodeError."""
 
@@ -293,7 +308,8 @@ def _clock_handler(
                 msg.t_s,
                 "INFO",
                 f"viewer: run finished at tick {msg.tick}; recorded {counts}; "
-                f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; {dropped}"
+                f"bad input {ctx.bad_input.total}; max backlog {pump.max_backlog}; "
+                f"full stream channels {pump.ring_full} (oldest samples dropped); {dropped}"
                 f"cpu {cpu:.1f} s ({cpu - first[0]:.2f} s since the first tick; worker "
                 f"{pump.cpu_s():.2f} s; by thread: "
                 + ", ".join(f"{n} {c:.2f}" for n, c in list(thread_cpu_s().items())[:6])
@@ -434,13 +450,23 @@ def main(argv: list[str] | None = None) -> int:
             ]
             table = {k: table[k] for k in [*order, keys.clock()]}
             assert ctx.session is not None
+            streams = stream_keys()
             for key_expr, handler in table.items():
                 # Zenoh's receive threads fill the channel without Python (no GIL wait)
-                sub = ctx.session.declare_subscriber(
-                    key_expr, zenoh.handlers.FifoChannel(cfg.channel_capacity)
+                ring = key_expr in streams
+                channel = (
+                    zenoh.handlers.RingChannel(cfg.stream_channel_capacity)
+                    if ring
+                    else zenoh.handlers.FifoChannel(cfg.channel_capacity)
                 )
+                sub = ctx.session.declare_subscriber(key_expr, channel)
                 ctx.on_close(sub.undeclare)
-                pump.add(sub, handler, always=key_expr == keys.clock())
+                pump.add(
+                    sub,
+                    handler,
+                    always=key_expr == keys.clock(),
+                    ring=cfg.stream_channel_capacity if ring else 0,
+                )
             ctx.on_close(pump.close)  # runs before the undeclares: what is waiting is handled
             pump.start()
             _query_hazards(ctx, lambda k, p: pump.put(table[keys.hazards_all()], k, p))
@@ -465,7 +491,12 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("viewer: %s kept as streamed (stopped for lack of space)", cfg.out_path)
         return 0
     complete = finish_file(cfg)
-    log.info("viewer: stopped; logged %s; bad input %d", recorder.counts, ctx.bad_input.total)
+    log.info(
+        "viewer: stopped; logged %s; bad input %d; full stream channels %d",
+        recorder.counts,
+        ctx.bad_input.total,
+        pump.ring_full,
+    )
     if not complete:
         log.warning("viewer: %s has no footer (the supervisor repairs it)", cfg.out_path)
         return 3

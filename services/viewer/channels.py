@@ -6,6 +6,10 @@ the worker (niced, see ``lower_priority``) holding the GIL could stall them; the
 held back the sim's reliable publishers behind the viewer (measurements:
 docs/experiments-viewer.md).
 
+The high-rate streams come through ring channels (the oldest sample dropped when full: a
+viewer that falls behind for good must not hold ever more samples) and the others through
+FIFO channels (a full one makes Zenoh wait); a sweep that finds a ring full is counted.
+
 Every ``batch_period_s`` the worker sweeps the channels in the order they were added (the
 clock's last, so a final tick is handled after what came before it in that sweep) and runs
 each sample's handler. DecodeError goes to ``on_bad(key, exc)``, anything else is logged. With
@@ -68,7 +72,10 @@ class ChannelPump:
         self._duty_s = duty_s
         self.dropped = 0  # samples dropped unread in the duty cycle's off windows
         self.discarding = False  # drop every sample unread (the recording was stopped)
-        self._subs: list[tuple[Any, Handler, bool]] = []
+        self._subs: list[tuple[Any, Handler, bool, int]] = []
+        # Sweeps that found a ring channel full: its oldest samples were (likely) dropped.
+        self.ring_full = 0
+        self._ring_warned_s = -float("inf")
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
         self._lock = threading.Lock()  # one sweep at a time (the worker's, or close()'s)
@@ -76,10 +83,11 @@ class ChannelPump:
         self.handled = 0
         self._thread = threading.Thread(target=self._run, name="viewer-pump", daemon=True)
 
-    def add(self, subscriber: Any, handler: Handler, always: bool = False) -> None:
-        """A Zenoh subscriber declared with a FifoChannel handler, and what handles its samples
-        (``always``: in the duty cycle's off windows too)."""
-        self._subs.append((subscriber, handler, always))
+    def add(self, subscriber: Any, handler: Handler, always: bool = False, ring: int = 0) -> None:
+        """A Zenoh subscriber declared with a FifoChannel handler (or, ``ring`` > 0, a
+        RingChannel of that capacity), and what handles its samples (``always``: in the duty
+        cycle's off windows too)."""
+        self._subs.append((subscriber, handler, always, ring))
 
     def start(self) -> None:
         self._thread.start()
@@ -142,12 +150,26 @@ class ChannelPump:
                 else:
                     self._handle(handler, key, payload)
                 n += 1
-            for sub, handler, always in self._subs:
+            for sub, handler, always, ring in self._subs:
                 keep = always and not self.discarding
-                n += self._drain(sub, None if off and not keep else handler)
+                got = self._drain(sub, None if off and not keep else handler)
+                if ring and got >= ring:
+                    self._ring_full()
+                n += got
         if not off:
             self.max_backlog = max(self.max_backlog, n)
         return n
+
+    def _ring_full(self) -> None:
+        self.ring_full += 1
+        now = time.monotonic()
+        if now - self._ring_warned_s >= 60.0:  # at most a line a minute
+            self._ring_warned_s = now
+            log.warning(
+                "viewer: behind, a stream channel was full (%d times so far): its oldest "
+                "samples were dropped (a gap in the recording)",
+                self.ring_full,
+            )
 
     def discard(self) -> None:
         """From now on drop every sample unread (the channels keep being drained, so the

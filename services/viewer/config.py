@@ -87,9 +87,19 @@ class ViewerConfig:
     # The worker sweeps the Zenoh channels this often (it polls them: there is no wake-up per
     # sample). Batches cost less CPU than the same samples one wake-up each.
     batch_period_s: float = 0.1
-    # Samples each key expression's Zenoh channel holds (a full channel makes Zenoh wait, i.e.
-    # back-pressure; 4096 is minutes of every stream at 20 Hz).
-    channel_capacity: int = 4096
+    # Samples each low-rate stream's Zenoh channel holds (maps, grids, logs, alerts, hazards,
+    # the team map, truth objects: nothing of them may be lost, so a full channel makes Zenoh
+    # wait, i.e. back-pressure). 512 is minutes of each of them.
+    channel_capacity: int = 512
+    # Samples each high-rate stream's channel holds (sensors, poses, truth poses, detections,
+    # the clock): a ring, the oldest dropped when the viewer is that far behind (a gap in the
+    # recording, counted; the fleet is never held up by its observer). It bounds the memory
+    # of a viewer that falls behind for good on a loaded machine: each waiting sample holds
+    # its Zenoh receive buffer (a camera frame: ~230 KB), so 256 is at most ~60 MB a stream;
+    # with 4096 FIFO slots a starved viewer grew 20-47 MB per sim-minute (issue #21's soak).
+    # 256 is ~2 sim-s of a two-robot fleet's sensors; a quiet machine's largest sweep, all
+    # streams together, was 65-119 samples (docs/experiments-viewer.md).
+    stream_channel_capacity: int = 256
     # Niceness added to the viewer's threads once they are up (0-19; Linux), all but Zenoh's
     # (which only copy samples into the queue and must keep reading the socket). The recorder
     # is not on the lockstep's path: it yields the cores to the sim and the agents and
@@ -147,6 +157,7 @@ class ViewerConfig:
         check(self.series_flush_rows >= 1, "series_flush_rows", "must be >= 1")
         check(0.005 <= self.batch_period_s <= 1.0, "batch_period_s", "must be within [0.005, 1]")
         check(self.channel_capacity >= 16, "channel_capacity", "must be >= 16")
+        check(self.stream_channel_capacity >= 16, "stream_channel_capacity", "must be >= 16")
         check(0 <= self.nice <= 19, "nice", "must be within [0, 19]")
         check(self.flush_timeout_s > 0, "flush_timeout_s", "must be > 0")
         check(self.map_every_s >= 0, "map_every_s", "must be >= 0")

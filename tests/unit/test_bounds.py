@@ -171,3 +171,34 @@ def test_sim_config_refuses_an_empty_timing_ring():
 
     with pytest.raises(DecodeError, match="timing_keep_ticks"):
         SimConfig(timing_keep_ticks=0)
+
+
+def test_a_viewer_far_behind_holds_at_most_a_ring_of_each_stream():
+    """Through the viewer's ring channel, a stream the worker does not read for a while keeps
+    its newest samples only (a real Zenoh session, local delivery, no network)."""
+    import json
+
+    import zenoh
+
+    from services.viewer.__main__ import stream_keys
+    from services.viewer.channels import ChannelPump
+    from shared import keys
+
+    assert keys.sensors_all() in stream_keys() and keys.clock() in stream_keys()
+    assert keys.hazards_all() not in stream_keys()  # never dropped: FIFO
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("peer"))
+    cfg.insert_json5("listen/endpoints", "[]")
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    got: list[bytes] = []
+    with zenoh.open(cfg) as s:
+        sub = s.declare_subscriber("home/test/stream", zenoh.handlers.RingChannel(16))
+        pump = ChannelPump(lambda k, e: None)
+        pump.add(sub, lambda k, p: got.append(p), ring=16)
+        pub = s.declare_publisher("home/test/stream")
+        for i in range(1000):  # the worker is not reading: a viewer starved for a while
+            pub.put(i.to_bytes(2, "big"))
+        pump.sweep()
+    assert len(got) == 16  # not 1000 held
+    assert [int.from_bytes(p, "big") for p in got] == list(range(984, 1000))  # the newest
+    assert pump.ring_full == 1
