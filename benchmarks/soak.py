@@ -42,6 +42,7 @@ from benchmarks.sim_speed import machine_reference_ms  # noqa: E402
 from services.hazard_registry.config import RegistryConfig  # noqa: E402
 from services.viewer.config import ViewerConfig  # noqa: E402
 from services.viewer.segments import finished_segments  # noqa: E402
+
 ERROR_RE = re.compile(r"\b(ERROR|CRITICAL|Traceback)\b")
 
 
