@@ -454,12 +454,14 @@ def main(argv: list[str] | None = None) -> int:
             for key_expr, handler in table.items():
                 # Zenoh's receive threads fill the channel without Python (no GIL wait)
                 ring = key_expr in streams
-                channel = (
-                    zenoh.handlers.RingChannel(cfg.stream_channel_capacity)
-                    if ring
-                    else zenoh.handlers.FifoChannel(cfg.channel_capacity)
-                )
-                sub = ctx.session.declare_subscriber(key_expr, channel)
+                if ring:
+                    sub = ctx.session.declare_subscriber(
+                        key_expr, zenoh.handlers.RingChannel(cfg.stream_channel_capacity)
+                    )
+                else:
+                    sub = ctx.session.declare_subscriber(
+                        key_expr, zenoh.handlers.FifoChannel(cfg.channel_capacity)
+                    )
                 ctx.on_close(sub.undeclare)
                 pump.add(
                     sub,
