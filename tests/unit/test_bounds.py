@@ -202,3 +202,29 @@ def test_a_viewer_far_behind_holds_at_most_a_ring_of_each_stream():
     assert len(got) == 16  # not 1000 held
     assert [int.from_bytes(p, "big") for p in got] == list(range(984, 1000))  # the newest
     assert pump.ring_full == 1
+
+
+def test_the_estimators_cost_and_history_stay_within_their_caps():
+    from services.robot_agent.estimator import agent as est_mod
+
+    rows = est_mod._Rows(keep=50, width=3)
+    for k in range(500):
+        rows.append([0.1 * k, 1.0, 2.0])
+    assert len(rows) == 50 and rows.full and rows._a.shape == (50, 3)
+    assert rows.tolist()[0] == [0.0, 1.0, 2.0] and rows.tolist()[-1][0] == 0.1 * 49  # first ones
+    # The per-frame cost is a ring of the newest frames (shared.timings), bounded.
+    e = _estimator()
+    assert e._cost_s.keep == e._cpu_s.keep == est_mod.FRAME_COST_KEEP
+    for _ in range(3):
+        e._cost_s.append(0.001)
+    assert e.report()["frame_cost_ms"]["max"] == 1.0
+
+
+def _estimator():
+    from services.robot_agent.config import AgentConfig
+    from services.robot_agent.core import AgentCore
+
+    sc = load_scenario(DEFAULT_SCENARIO)
+    r = sc.robots[0]
+    core = AgentCore(r.id, AgentConfig(), r.start_m, math.radians(r.start_yaw_deg), sc.plan())
+    return core.ekf

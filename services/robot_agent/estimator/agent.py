@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.codec import check
+from shared.timings import Timings
 
 from .adaptive import NoiseAdapter
 from .association import JointModel, jcbb
@@ -163,6 +164,37 @@ def slam_config(ekf: EkfConfig, fc: FeatureSlamConfig) -> SlamConfig:
     )
 
 
+FRAME_COST_KEEP = 100_000  # frames whose estimator cost is held (2.8 sim-hours at 10 Hz)
+HISTORY_KEEP = 20_000  # pose/covariance history rows kept (5.5 sim-hours at 1 Hz)
+
+
+class _Rows:
+    """The first ``keep`` rows of ``width`` floats, in a float64 array grown by doubling."""
+
+    def __init__(self, keep: int, width: int):
+        self.keep, self._a, self._n = keep, np.empty((0, width)), 0
+
+    @property
+    def full(self) -> bool:
+        return self._n >= self.keep
+
+    def append(self, row: list[float]) -> None:
+        if self.full:
+            return
+        if self._n == len(self._a):
+            grown = np.empty((min(self.keep, max(16, 2 * len(self._a))), self._a.shape[1]))
+            grown[: self._n] = self._a[: self._n]
+            self._a = grown
+        self._a[self._n] = row
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def tolist(self) -> list[list[float]]:
+        return self._a[: self._n].tolist()
+
+
 class AgentEstimator(EkfSlam):
     """EkfSlam with the agent's feature policy; constructed like PoseEkf."""
 
@@ -221,11 +253,15 @@ class AgentEstimator(EkfSlam):
         }
         self._mapping_since: float | None = None  # when landmark mapping started
         self._first_frame_t: float | None = None
-        self._cost_s: list[float] = []  # per-frame estimator cost (observe_features)
-        self._cpu_s: list[float] = []  # the same in thread CPU time
+        # Per-frame estimator cost (observe_features), wall and thread CPU: rings of the
+        # newest FRAME_COST_KEEP frames (float64, 0.8 MB each when full; Python lists of the
+        # first 100 000 grew 0.04 MB per sim-minute for 2.8 sim-hours).
+        self._cost_s = Timings(FRAME_COST_KEEP)
+        self._cpu_s = Timings(FRAME_COST_KEEP)
         # (t, x, y, theta, Pxx, Pxy, Pyy, Pxt, Pyt, Ptt) about once per second: lets an
         # evaluation compute NEES against ground truth afterwards (the agent never reads it).
-        self.history: list[list[float]] = []
+        # The first HISTORY_KEEP rows, as float64 (80 bytes a row, not ~380 as lists).
+        self.history = _Rows(HISTORY_KEEP, 10)
         self._next_hist_t = -1.0
         # Input trace for offline replay (benchmarks/slam_sim.py --replay): JSON lines of every
         # call, written only when the environment names a directory (never in normal runs).
@@ -406,11 +442,10 @@ class AgentEstimator(EkfSlam):
         try:
             return self._observe_features(t_s, observations)
         finally:
-            if len(self._cost_s) < 100_000:
-                self._cost_s.append(time.perf_counter() - t0)
-                # Thread CPU time too: on a loaded machine wall time counts preemption.
-                self._cpu_s.append(time.thread_time() - c0)
-            if t_s >= self._next_hist_t and len(self.history) < 20_000:
+            self._cost_s.append(time.perf_counter() - t0)
+            # Thread CPU time too: on a loaded machine wall time counts preemption.
+            self._cpu_s.append(time.thread_time() - c0)
+            if t_s >= self._next_hist_t and not self.history.full:
                 self._next_hist_t = t_s + 1.0
                 P = self.cov
                 self.history.append(
@@ -426,8 +461,8 @@ class AgentEstimator(EkfSlam):
 
     def report(self) -> dict:
         """Counters, per-frame cost and the pose/covariance history (JSON-ready)."""
-        c = np.asarray(self._cost_s) * 1e3
-        u = np.asarray(self._cpu_s) * 1e3
+        c = self._cost_s.values() * 1e3
+        u = self._cpu_s.values() * 1e3
         return {
             "frames": dict(self.frame_stats),
             "counts": dict(self.counts),
@@ -449,7 +484,7 @@ class AgentEstimator(EkfSlam):
                 "mean": float(u.mean()) if len(u) else 0.0,
                 "p95": float(np.percentile(u, 95)) if len(u) else 0.0,
             },
-            "history": self.history,
+            "history": self.history.tolist(),
         }
 
     def _mapping_allowed(self, t_s: float) -> bool:
