@@ -123,3 +123,108 @@ def _camera(pose, yaw, pitch):
     r_wb, t_wb = base_to_world(*pose)
     r_bc, t_bc = camera_in_base(yaw, pitch)
     return r_wb @ r_bc, r_wb @ t_bc + t_wb
+
+
+def test_sim_timings_hold_the_newest_values_and_count_them_all():
+    from services.sim.output import Timings, summary_ms
+
+    ring = Timings(keep=100)
+    for k in range(10_000):  # a long run: a hundred times the ring
+        ring.append(float(k))
+        assert len(ring) <= 100
+    assert len(ring._a) == 100  # the storage stopped growing at the cap
+    assert ring.values().tolist() == [float(k) for k in range(9_900, 10_000)]  # oldest first
+    s = summary_ms(ring)
+    assert s["n"] == 10_000 and s["max"] == 9_999.0 and s["mean"] == 4_999.5  # every value
+    assert s["p50"] == 9_949.5  # the percentiles are of the held (newest) values
+    # Below the cap a ring is the plain list it replaced.
+    short = Timings(keep=100)
+    vals = [0.5 * k for k in range(37)]
+    for v in vals:
+        short.append(v)
+    assert summary_ms(short) == summary_ms(vals)
+
+
+def test_sim_truth_rows_go_to_the_file_not_to_memory(tmp_path):
+    from services.sim.output import TruthLog
+    from shared.tum import read_tum, write_tum
+
+    log = TruthLog(tmp_path, ["nao1"])
+    rows = [(0.05 * k, 1.0 + 0.01 * k, 2.0, 0.3, 0.001 * k) for k in range(5000)]
+    for r in rows:
+        log.add("nao1", *r)
+    assert not hasattr(log, "trajectories") and log.rows == {"nao1": 5000}
+    log.close()
+    # Byte for byte what the whole-run writer made from rows held in memory.
+    a = np.asarray(rows)
+    write_tum(tmp_path / "whole.tum", a[:, 0], a[:, 1], a[:, 2], a[:, 4], z=a[:, 3])
+    assert (tmp_path / "truth_nao1.tum").read_bytes() == (tmp_path / "whole.tum").read_bytes()
+    assert len(read_tum(tmp_path / "truth_nao1.tum")[0]) == 5000
+    assert TruthLog(None, ["nao1"])._files == {}  # no folder: nothing kept
+
+
+def test_sim_config_refuses_an_empty_timing_ring():
+    import pytest
+
+    from services.sim.config import SimConfig
+    from shared.codec import DecodeError
+
+    with pytest.raises(DecodeError, match="timing_keep_ticks"):
+        SimConfig(timing_keep_ticks=0)
+
+
+def test_a_viewer_far_behind_holds_at_most_a_ring_of_each_stream():
+    """Through the viewer's ring channel, a stream the worker does not read for a while keeps
+    its newest samples only (a real Zenoh session, local delivery, no network)."""
+    import json
+
+    import zenoh
+
+    from services.viewer.__main__ import stream_keys
+    from services.viewer.channels import ChannelPump
+    from shared import keys
+
+    assert keys.sensors_all() in stream_keys() and keys.clock() in stream_keys()
+    assert keys.hazards_all() not in stream_keys()  # never dropped: FIFO
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps("peer"))
+    cfg.insert_json5("listen/endpoints", "[]")
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    got: list[bytes] = []
+    with zenoh.open(cfg) as s:
+        sub = s.declare_subscriber("home/test/stream", zenoh.handlers.RingChannel(16))
+        pump = ChannelPump(lambda k, e: None)
+        pump.add(sub, lambda k, p: got.append(p), ring=16)
+        pub = s.declare_publisher("home/test/stream")
+        for i in range(1000):  # the worker is not reading: a viewer starved for a while
+            pub.put(i.to_bytes(2, "big"))
+        pump.sweep()
+    assert len(got) == 16  # not 1000 held
+    assert [int.from_bytes(p, "big") for p in got] == list(range(984, 1000))  # the newest
+    assert pump.ring_full == 1
+
+
+def test_the_estimators_cost_and_history_stay_within_their_caps():
+    from services.robot_agent.estimator import agent as est_mod
+
+    rows = est_mod._Rows(keep=50, width=3)
+    for k in range(500):
+        rows.append([0.1 * k, 1.0, 2.0])
+    assert len(rows) == 50 and rows.full and rows._a.shape == (50, 3)
+    assert rows.tolist()[0] == [0.0, 1.0, 2.0] and rows.tolist()[-1][0] == 0.1 * 49  # first ones
+    # The per-frame cost is a ring of the newest frames (shared.timings), bounded.
+    e = _estimator()
+    assert e._cost_s.keep == e._cpu_s.keep == est_mod.FRAME_COST_KEEP
+    for _ in range(3):
+        e._cost_s.append(0.001)
+    assert e.report()["frame_cost_ms"]["max"] == 1.0
+
+
+def _estimator():
+    from services.robot_agent.config import AgentConfig
+    from services.robot_agent.core import AgentCore
+
+    sc = load_scenario(DEFAULT_SCENARIO)
+    r = sc.robots[0]
+    core = AgentCore(r.id, AgentConfig(), r.start_m, math.radians(r.start_yaw_deg), sc.plan())
+    return core.ekf
