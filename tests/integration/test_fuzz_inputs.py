@@ -346,16 +346,22 @@ def test_viewer_counts_malformed_input_on_each_of_its_keys(tmp_path):
         (keys.sensor(RID, "imu"), ImuBatch),
         (keys.sensor(RID, "camera"), CameraFrame),
     ]
+    # The high-rate streams come through ring channels that drop the oldest samples when
+    # the viewer falls behind (a burst of 1000 on one key does that); make the rings deeper
+    # than the burst so that every malformed sample reaches the decoder and is counted
+    # there. The ring itself (newest kept, drops counted): tests/unit/test_bounds.py.
+    cfg = tmp_path / "viewer.toml"
+    cfg.write_text(f"[viewer]\nstream_channel_capacity = {2 * N_PER_KEY}\n")
     code, log = _run_service(
         tmp_path,
-        ["services.viewer", "--out", str(tmp_path / "rec.rrd")],
+        ["services.viewer", "--out", str(tmp_path / "rec.rrd"), "--config", str(cfg)],
         keys.service_alive("viewer"),
         plan,
     )
     assert code == 0, log[-3000:]
     total = len(plan) * N_PER_KEY
     counted = [
-        int(line.rsplit("bad input", 1)[1])
+        int(line.rsplit("bad input", 1)[1].split(";")[0])
         for line in log.splitlines()
         if "viewer: stopped" in line and "bad input" in line
     ]
