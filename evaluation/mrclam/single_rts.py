@@ -10,9 +10,9 @@ what ``ekf_rts`` reports: the same information as the batch, the filter's linear
 measurement updates (and one every ``checkpoint``): the predicted and the posterior mean,
 the posterior covariance, and the transition from the previous instant, i.e. the product
 of the motion Jacobians (robot block; the landmarks are static) and the noise they added,
-with a landmark's augmentation [I; Jp] and its initial noise composed in. Known
-correspondences only: unknown ones prune and merge landmarks, which a stored transition
-cannot express.
+with a landmark's augmentation [I; Jp] and its initial noise composed in, and a dropped
+tentative landmark's selection. Known correspondences only: unknown ones also merge
+landmarks, which this does not store.
 """
 
 from __future__ import annotations
@@ -115,7 +115,13 @@ class StoredEkfSlam(EkfSlam):
             self._close()
 
     def remove_landmark(self, key: int) -> None:
-        raise NotImplementedError("StoredEkfSlam: landmarks cannot be removed (known only)")
+        """A tentative landmark dropped (pruned, or restarted from a better sighting): in the
+        stored transition a selection that leaves out its two rows (no noise)."""
+        Ft, Qt = self._pending()
+        a = NR + 2 * self.slot[key]
+        keep = np.r_[0:a, a + 2 : len(Ft)]
+        self._pend = (Ft[keep], Qt[np.ix_(keep, keep)])
+        super().remove_landmark(key)
 
 
 def ekf_slam_rts(

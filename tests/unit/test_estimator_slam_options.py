@@ -148,7 +148,7 @@ def test_joint_rivals_flag_a_row_shifted_by_one():
         assert bool(joint_rivals(assign, cands, model, cfg)) is flagged
 
 
-def _synthetic_run(seed: int = 3):
+def _synthetic_run(seed: int = 3, bogus: bool = False):
     """A robot driving a circle among four landmarks, biased odometry (turn scale 0.95),
     noisy sightings in its first and last 5 s only (a loop closed after a blind stretch:
     what smoothing is for); returns (stored filter, times, true poses at them)."""
@@ -163,6 +163,10 @@ def _synthetic_run(seed: int = 3):
         f.predict_velocity(v, w, dt)
         t += dt
         f.checkpoint(t)
+        if bogus and k == 300:  # a landmark started from one sighting...
+            f.observe(1.0, 0.0, R, key=99, t_s=t)
+        if bogus and k == 320:  # ...and dropped before it was seen again
+            f.remove_landmark(99)
         if k % 5 == 0 and (k < 50 or k > 550):
             for key, lm in enumerate(lms):
                 z, _, _ = range_bearing(truth, lm)
@@ -208,5 +212,20 @@ def test_stored_filter_is_the_plain_filter():
                     zn = z + rng.normal(0, [0.05, 0.01])
                     g.observe(zn[0], zn[1], R, key=key, t_s=t)
     np.testing.assert_allclose(f.state, g.state, atol=1e-12)
-    with pytest.raises(NotImplementedError):
-        f.remove_landmark(0)
+
+
+def test_a_dropped_landmark_leaves_the_smoothed_run_as_if_it_never_was():
+    """Starting a landmark (an augmentation, no pose update) and dropping it unseen is a
+    marginalisation: the stored selection keeps the smoothed poses those of the plain run."""
+    a, _, _ = _synthetic_run(seed=7)
+    b, _, _ = _synthetic_run(seed=7, bogus=True)
+    assert len(b.info) == len(a.info) and 99 not in b.slot
+    ta, xa, _, _ = smooth(a)
+    tb, xb, Pb, _ = smooth(b)
+    # Instants in between held it (two states more), and the smoothed poses are the same.
+    assert len(b.x_post[-1]) == len(a.x_post[-1])
+    assert any(len(xb_) == len(xa_) + 2 for xa_, xb_ in zip(a.x_post, b.x_post, strict=True))
+    np.testing.assert_array_equal(tb, ta)
+    for k in range(len(ta)):
+        np.testing.assert_allclose(xb[k][:3], xa[k][:3], atol=1e-7)
+    assert all(np.all(np.linalg.eigvalsh(P) > -1e-9) for P in Pb[::50])
