@@ -134,6 +134,8 @@ class AgentCore:
             and cfg.start_fix.enabled
             else None
         )
+        # Diagnostics only: a folder to dump each match attempt's input to (off by default).
+        self._start_fix_dump = os.environ.get("NAO_START_FIX_DUMP", "")
         # The match's own trajectory: the odometry's steps turned by the inertial yaw, from
         # the prior start. Not the filter's pose: the filter may jump while its prior is wide
         # (a wall echo taken for another), and points collected across a jump fit no pose.
@@ -340,7 +342,7 @@ class AgentCore:
         sf.add(t_s, pose, obstacles)
         due = sf.due(t_s)
         fix = sf.step(t_s)
-        dump = os.environ.get("NAO_START_FIX_DUMP")  # diagnostics only: the match's input
+        dump = self._start_fix_dump
         if due and dump and sf._pts:
             np.savez(
                 os.path.join(dump, f"start_fix_{self.robot_id}_{sf.attempts}.npz"),
