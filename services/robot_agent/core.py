@@ -108,8 +108,10 @@ class AgentCore:
         self.plan = plan
         self.cfg = cfg
         # EKF-SLAM: odometry + inertial yaw + camera floor features as landmarks.
-        mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
-        start = mine[0] if mine else None
+        # This robot's entry in the plan (None without a plan or when it is not listed).
+        start = (
+            next((r for r in plan.robots if r.id == robot_id), None) if plan is not None else None
+        )
         fc = cfg.estimator
         # Put down by hand (the plan says so): the agent's own wide start prior.
         pose_std = (
@@ -163,9 +165,8 @@ class AgentCore:
         self.doors: list[tuple[float, float]] = (
             [(d.center_m[0], d.center_m[1]) for d in plan.doors] if plan is not None else []
         )
-        mine = [r for r in plan.robots if r.id == robot_id] if plan is not None else []
-        if mine and plan is not None:
-            self.room_name = mine[0].room
+        if start is not None and plan is not None:
+            self.room_name = start.room
             self.explorer = Explorer(cfg.explorer, plan_bounds(plan.rooms), plan.rooms)
             if cfg.team.enabled:
                 self.explorer.team = self.team
