@@ -34,6 +34,7 @@ from .association import JointModel, jcbb
 from .geometry import wrap
 from .pose_ekf import EkfConfig
 from .slam import IB, EkfSlam, SlamConfig
+from .sonar_consensus import pose_consensus
 from .sonar_map import EDGE, PERP, SonarMap, SonarUpdateConfig
 
 
@@ -243,7 +244,15 @@ class AgentEstimator(EkfSlam):
             "doubtful": 0,
             "lost": 0,
             "limits": 0,
+            "pooled": 0,  # waited for a consensus (wide prior)
+            "consensus": 0,  # corrections agreed on by pooled readings
+            "outvoted": 0,  # pooled readings that disagreed with the agreed correction
+            "unconfirmed": 0,  # pooled readings that expired without a consensus
         }
+        # Readings pooled while the prior is wide: (t, H, innovation, noise var, the sum of
+        # the updates' pose corrections when pooled), see _pool_sonar.
+        self._sonar_pool: list[tuple[float, np.ndarray, float, float, np.ndarray]] = []
+        self._upd_acc = np.zeros(3)
         self.frame_stats = {
             "frames": 0,
             "used": 0,
@@ -350,10 +359,12 @@ class AgentEstimator(EkfSlam):
         )
         n = 0
         for (_side, z), pred in zip(todo, preds, strict=True):
-            n += self._sonar_reading(z, pred, sonar_map, x0)
+            n += self._sonar_reading(t_s, z, pred, sonar_map, x0)
         return n
 
-    def _sonar_reading(self, z: float, pred, sonar_map: SonarMap, x0: np.ndarray) -> int:
+    def _sonar_reading(
+        self, t_s: float, z: float, pred, sonar_map: SonarMap, x0: np.ndarray
+    ) -> int:
         sc, g, st = self.scfg, sonar_map.geom, self.sonar_stats
         if pred.kind not in (PERP, EDGE) and not (sc.allow_vertex and pred.kind != "none"):
             st["vertex" if pred.kind == "vertex" else "no_surface"] += 1
@@ -373,6 +384,11 @@ class AgentEstimator(EkfSlam):
         dx = self._x[:3] - x0
         dx[2] = math.remainder(dx[2], 2 * math.pi)
         y = z - pred.range_m - float(pred.H @ dx)
+        if sc.consensus_std_m > 0.0 and hph > sc.consensus_std_m**2:
+            return self._pool_sonar(t_s, pred.H, y, sd * sd)
+        if self._sonar_pool:  # the prior narrowed otherwise: what waited is not needed
+            st["unconfirmed"] += len(self._sonar_pool)
+            self._sonar_pool.clear()
         nis = self._update(np.arange(3), H, np.array([y]), np.array([[sd * sd]]), sc.gate_chi2)
         grp = int(sonar_map.group[pred.face])
         # Sized for this map by the caller before any reading.
@@ -403,6 +419,70 @@ class AgentEstimator(EkfSlam):
         st["used"] += 1
         self._sonar_streak = 0
         return 1
+
+    def _pool_sonar(self, t_s: float, H: np.ndarray, y: float, var: float) -> int:
+        """Pool a reading taken under a wide prior; fuse the pool's agreed correction once
+        there is one (sonar_consensus.py). Returns the readings fused now."""
+        sc, st, pool = self.scfg, self.sonar_stats, self._sonar_pool
+        st["pooled"] += 1
+        expired = [r for r in pool if r[0] < t_s - sc.consensus_window_s]
+        del pool[: len(expired)]  # pooled in time order
+        pool.append((t_s, np.array(H, float), y, var, self._upd_acc.copy()))
+        if len(pool) > sc.consensus_max_readings:
+            expired.append(pool.pop(0))
+        st["unconfirmed"] += len(expired)
+        if len(pool) < sc.consensus_min_inliers:
+            return 0
+        Hs = np.array([r[1] for r in pool])
+        # Each innovation as of now: the updates since it was pooled moved the pose.
+        moved = self._upd_acc[None, :] - np.array([r[4] for r in pool])
+        ys = np.array([r[2] for r in pool]) - np.einsum("ij,ij->i", Hs, moved)
+        var_s = np.array([r[3] for r in pool])
+        res = pose_consensus(
+            Hs,
+            ys,
+            var_s,
+            self._P[:3, :3],
+            sc.consensus_tol_m + 3.0 * np.sqrt(var_s),
+            sc.consensus_min_inliers,
+            sc.consensus_min_fraction,
+            sc.consensus_distinct_m,
+            sc.consensus_prior_chi2,
+            sc.consensus_min_spread,
+            sc.consensus_two_sided_m,
+        )
+        if isinstance(res, str):
+            return 0
+        inl = res.inliers
+        pool.clear()
+        self._update(np.arange(3), Hs[inl], ys[inl], np.diag(var_s[inl]), None)
+        n = int(inl.sum())
+        st["consensus"] += 1
+        st["used"] += n
+        st["outvoted"] += len(inl) - n
+        self._sonar_streak = 0
+        return n
+
+    def _update(
+        self,
+        idx: np.ndarray,
+        Hs: np.ndarray,
+        y: np.ndarray,
+        R: np.ndarray,
+        gate: float | None,
+        huber: float = 0.0,
+        only: slice | None = None,
+    ) -> float:
+        # While readings wait in the sonar pool, the sum of the pose corrections the updates
+        # make: a pooled innovation is then brought up to date (y - H (acc_now - acc_then)).
+        if not self._sonar_pool:
+            return super()._update(idx, Hs, y, R, gate, huber, only)
+        before = self._x[:3].copy()
+        nis = super()._update(idx, Hs, y, R, gate, huber, only)
+        d = self._x[:3] - before
+        d[2] = wrap(d[2])
+        self._upd_acc += d
+        return nis
 
     # No dt_s: the offset model counts its own IMU periods.
     def update_yaw(self, yaw_rad: float, std_rad: float | None = None) -> float:  # type: ignore[override]
@@ -446,6 +526,7 @@ class AgentEstimator(EkfSlam):
         inertial offset moves by the opposite of the heading change, so that the inertial
         yaw (theta + b) stays explained, and is as uncertain as the new heading."""
         x, P = self._x, self._P
+        self._sonar_pool.clear()  # their innovations were against the pose being replaced
         dth = wrap(float(pose[2]) - x[2])
         var = np.square(np.asarray(std, float))
         offset_extra = max(float(P[IB, IB] + 2 * P[2, IB] + P[2, 2]), 0.0)  # var of theta + b

@@ -70,6 +70,31 @@ class SonarUpdateConfig:
     # Readings this close to the sonar's limits are clipped or missing: not used.
     min_margin_m: float = 0.02
     max_margin_m: float = 0.1
+    # A wide prior (a robot put down by hand): a reading whose predicted range is more
+    # uncertain than this std (m, from the pose covariance) is not fused alone, where the
+    # gate would let an unplanned echo through, but pooled until a pose correction that
+    # ``consensus_min_inliers`` readings and ``consensus_min_fraction`` of the pool agree on
+    # (within ``consensus_tol_m`` plus 3 noise stds) is found (sonar_consensus.py). None is
+    # taken when a hypothesis ``consensus_distinct_m`` away does nearly as well (a symmetric
+    # room). Pooled readings expire after ``consensus_window_s`` (long enough for a half turn
+    # in place, so that opposite walls are in it); the pool keeps the latest
+    # ``consensus_max_readings``. 0 for consensus_std_m: every reading is fused alone.
+    consensus_std_m: float = 0.10
+    consensus_min_inliers: int = 6
+    consensus_min_fraction: float = 0.6
+    consensus_tol_m: float = 0.05
+    consensus_distinct_m: float = 0.15
+    consensus_window_s: float = 6.0
+    consensus_max_readings: int = 60
+    # A hypothesis counts only when it is credible under the prior (chi-square 3 dof below
+    # ``consensus_prior_chi2``, 99 %), when its agreeing readings look in more than one
+    # direction (``consensus_min_spread``: smallest eigenvalue of their unit gradients'
+    # mean outer product; 0.1 is about 18 degrees apart) and, when it moves the pose more
+    # than ``consensus_two_sided_m``, when it is seen from both sides (readings it shortens
+    # and readings it lengthens: an unplanned object only shortens them).
+    consensus_prior_chi2: float = 11.34
+    consensus_min_spread: float = 0.1
+    consensus_two_sided_m: float = 0.1
 
     def __post_init__(self) -> None:
         for name in (
@@ -84,6 +109,13 @@ class SonarUpdateConfig:
             "doubt_margin_m",
             "lost_inflate_m",
             "lost_inflate_rad",
+            "consensus_std_m",
+            "consensus_tol_m",
+            "consensus_distinct_m",
+            "consensus_window_s",
+            "consensus_prior_chi2",
+            "consensus_min_spread",
+            "consensus_two_sided_m",
         ):
             check(
                 math.isfinite(getattr(self, name)) and getattr(self, name) >= 0,
@@ -91,6 +123,17 @@ class SonarUpdateConfig:
                 "must be a finite number >= 0",
             )
         check(self.range_std_m > 0 and self.gate_chi2 > 0, "range_std_m", "must be > 0")
+        check(self.consensus_min_inliers >= 2, "consensus_min_inliers", "must be >= 2")
+        check(
+            0.0 < self.consensus_min_fraction <= 1.0,
+            "consensus_min_fraction",
+            "must be in (0, 1]",
+        )
+        check(
+            self.consensus_max_readings >= self.consensus_min_inliers,
+            "consensus_max_readings",
+            "must be >= consensus_min_inliers",
+        )
 
     def std_m(self, r_m: float) -> float:
         return self.range_std_m + self.range_std_frac * r_m
