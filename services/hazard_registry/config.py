@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -56,6 +57,9 @@ class RegistryConfig:
     batch_per_robot: int = 64
     # Payloads of recently stored alerts kept to ack byte-identical resends without decoding.
     dedup_cache_alerts: int = 20000
+    # ... and none older than this (wall s): resends come within the outbox's retry or after
+    # a partition heals; an older one is still found a duplicate, after a decode.
+    dedup_cache_s: float = 600.0
     # SQLite synchronous mode: NORMAL survives a killed process (WAL), FULL also power loss.
     sqlite_synchronous: Literal["NORMAL", "FULL"] = "NORMAL"
     # Output folder (hazards.json at stop; the database unless db_file is set).
@@ -71,6 +75,11 @@ class RegistryConfig:
         check(self.max_batch >= 1, "max_batch", "must be >= 1")
         check(self.batch_per_robot >= 1, "batch_per_robot", "must be >= 1")
         check(self.dedup_cache_alerts >= 1, "dedup_cache_alerts", "must be >= 1")
+        check(
+            math.isfinite(self.dedup_cache_s) and self.dedup_cache_s > 0,
+            "dedup_cache_s",
+            "must be a finite number > 0",
+        )
         check(bool(self.out_dir), "out_dir", "must not be empty")
 
     def fusion_params(self) -> FusionParams:

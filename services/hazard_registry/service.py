@@ -24,6 +24,7 @@ from services.hazard_registry.config import RegistryConfig
 from services.hazard_registry.fusion import HazardFusion, Track
 from services.hazard_registry.guard import AlertGuard
 from services.hazard_registry.query import QueryError, parse_filter, split_parameters
+from services.hazard_registry.recent import RecentPayloads
 from services.hazard_registry.store import RegistryStore, StoreError
 from shared import keys
 from shared.messages import JSON_ENCODING, Alert, AlertAck, ClockTick, Hazard
@@ -88,7 +89,7 @@ class Registry:
         self._cond = threading.Condition()
         # Payload bytes of recently stored alerts -> (robot_id, alert_id, seq): a byte-identical
         # resend is acknowledged without decoding it again (a resend is the common duplicate).
-        self._seen: dict[bytes, tuple[str, str, int]] = {}
+        self._seen = RecentPayloads(cfg.dedup_cache_alerts, cfg.dedup_cache_s)
         # Payloads validated and queued but not yet committed -> sender robot id.
         self._inflight: dict[bytes, str] = {}
         self._hazard_pubs: dict[str, zenoh.Publisher] = {}
@@ -343,11 +344,7 @@ class Registry:
 
     def _remember(self, payload: bytes, ident: tuple[str, str, int]) -> None:
         self._inflight.pop(payload, None)
-        if payload in self._seen:
-            return
-        if len(self._seen) >= self.cfg.dedup_cache_alerts:
-            del self._seen[next(iter(self._seen))]  # the oldest
-        self._seen[payload] = ident
+        self._seen.add(payload, ident, time.monotonic())
 
     def _publish(self, hazard_id: str, body: bytes) -> None:
         pub = self._hazard_pubs.get(hazard_id)
