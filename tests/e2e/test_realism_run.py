@@ -1,7 +1,8 @@
 """End to end: ``nao-home run --realism nao`` runs the real services (one robot, 20 sim s, no
 viewer or web page) and the profile reaches both sides: the sim degraded frames and drew a
 start error, the agent got a calibration file and a rough start (which it matched against the
-plan), and never the profile."""
+plan, and under which its sonar waited for a consensus), and never the profile; its filter
+stayed honest about the start."""
 
 from __future__ import annotations
 
@@ -45,7 +46,15 @@ def test_nao_profile_runs_end_to_end(tmp_path):
     assert (float(truth[1]), float(truth[2])) != tuple(start["start_m"])  # put down off it
     state = json.loads((out / "agent_nao1_state.json").read_text())
     assert state["estimator"]["frames"]["frames"] > 0
-    # The rough start was matched against the plan (its accuracy: benchmarks/realism.py).
+    # The rough start was matched against the plan (its accuracy: benchmarks/realism.py),
+    # and its wide prior sent the sonar readings to the consensus pool. Whether the match
+    # is accepted depends on what the robot saw (on this start it is refused as ambiguous
+    # since the pool: the robot walks elsewhere): either way the filter must stay honest,
+    # its pose NEES not above its 95 % interval.
     fix = json.loads((out / "agent_nao1_stats.json").read_text())["start_fix"]
     assert fix["attempts"] >= 1
-    assert fix["fixed"], fix
+    assert fix["fixed"] or fix["reason"], fix
+    assert state["estimator"]["sonar"]["pooled"] > 0
+    m = json.loads((out / "metrics.json").read_text())["robots"]["nao1"]
+    assert m["nees_pose"] <= m["nees_pose_bounds_95"][1], m
+    assert m["ate_rmse_m"] < 0.5, m  # within the rough start's prior (0.3 m std)

@@ -51,15 +51,19 @@ def test_consensus_refuses_too_few_and_a_split_pool():
     assert consensus(np.vstack([H1, H2]), np.concatenate([y1, y2])) in ("split", "ambiguous")
 
 
-def test_consensus_needs_readings_from_several_directions_and_both_sides():
+def test_consensus_needs_readings_from_both_sides_and_optionally_several_directions():
     rng = np.random.default_rng(6)
     n = 10
     delta = np.array([0.2, -0.15, 0.0])
-    # Walls along x only (a corridor): however many agree, y is not seen.
+    # Walls along x only (a corridor): y is not seen. With a spread asked for, no consensus;
+    # without (the default), a correction along x only, the prior keeping y.
     sx = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)
     Hx = np.stack([sx, np.zeros(n), np.zeros(n)], axis=1)
     yx = Hx @ delta + rng.normal(0.0, 0.01, n)
-    assert consensus(Hx, yx) == "few"
+    assert consensus(Hx, yx, min_spread=0.1) == "few"
+    res = consensus(Hx, yx)
+    assert isinstance(res, Consensus)
+    assert abs(res.delta_pose[0] - delta[0]) < 0.02 and abs(res.delta_pose[1]) < 1e-6
     # The same shift seen from one side only: one object, or a wall, ahead.
     Hs = np.stack([-np.ones(n), rng.uniform(-0.3, 0.3, n), np.zeros(n)], axis=1)
     Hs[:, :2] /= np.linalg.norm(Hs[:, :2], axis=1)[:, None]

@@ -38,7 +38,7 @@ def pose_consensus(
     min_fraction: float,
     distinct_m: float,
     prior_chi2: float = 11.34,
-    min_spread: float = 0.1,
+    min_spread: float = 0.0,
     two_sided_m: float = 0.1,
     max_pairs: int = 600,
 ) -> Consensus | str:

@@ -89,11 +89,14 @@ class SonarUpdateConfig:
     # A hypothesis counts only when it is credible under the prior (chi-square 3 dof below
     # ``consensus_prior_chi2``, 99 %), when its agreeing readings look in more than one
     # direction (``consensus_min_spread``: smallest eigenvalue of their unit gradients'
-    # mean outer product; 0.1 is about 18 degrees apart) and, when it moves the pose more
+    # mean outer product, 0.1 is about 18 degrees apart; off by default: a robot facing one
+    # wall is then corrected along that wall's normal only, the prior keeping the rest, and
+    # 0.1 left a hand-placed robot uncorrected, and worse, on the traces it was tried on:
+    # the default home's and seed 3's, then seed 11's) and, when it moves the pose more
     # than ``consensus_two_sided_m``, when it is seen from both sides (readings it shortens
     # and readings it lengthens: an unplanned object only shortens them).
     consensus_prior_chi2: float = 11.34
-    consensus_min_spread: float = 0.1
+    consensus_min_spread: float = 0.0
     consensus_two_sided_m: float = 0.1
 
     def __post_init__(self) -> None:
