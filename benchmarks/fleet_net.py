@@ -33,10 +33,9 @@ Needs root, ``ip`` and ``nft`` (deploy/install.sh installs both).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
-import os
 import shlex
-import signal
 import subprocess
 import sys
 import time
@@ -49,24 +48,24 @@ from benchmarks.hazards import score  # noqa: E402
 from benchmarks.sim_speed import FLEET_HOME, machine_reference_ms  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 from tests.support.netbed import NetBed  # noqa: E402
-from tests.support.procs import child_env  # noqa: E402
+from tests.support.procs import child_env, spawn, stop  # noqa: E402
 
 REMOTE = "runs elsewhere; on its machine: "
 ROUTER_PORT = 7447
 
 
 def agent_argv(line: str, run: Path) -> tuple[str, list[str]]:
-    """The robot id and the argv of a supervisor's remote-agent line, with every file it
-    names by basename replaced by that file's path (its "# needs" list; the out dir "."
-    becomes the run folder, which the namespaces share)."""
+    """The robot id and the ``python -m`` arguments of a supervisor's remote-agent line,
+    with every file it names by basename replaced by that file's path (its "# needs" list;
+    the out dir "." becomes the run folder, which the namespaces share)."""
     rid = line.split("nao-home: agent ", 1)[1].split(" ", 1)[0]
     cmd, _, needs = line.split(REMOTE, 1)[1].partition("   # needs ")
     paths = {Path(p.strip()).name: p.strip() for p in needs.split(",") if p.strip()}
     argv = shlex.split(cmd)
     argv = [paths.get(a, a) for a in argv]
     argv[argv.index("--out-dir") + 1] = str(run)
-    argv[0] = sys.executable
-    return rid, argv
+    assert argv[:2] == ["python", "-m"], argv
+    return rid, argv[2:]
 
 
 def without_shared_memory(config: Path, endpoint: str) -> None:
@@ -101,18 +100,11 @@ def link_bytes(bed: NetBed) -> dict[str, tuple[int, int]]:
     return out
 
 
-def _stop(p: subprocess.Popen, wait_s: float = 60.0) -> int:
-    if p.poll() is None:
-        try:
-            p.wait(wait_s)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGTERM)
-            try:
-                p.wait(30)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
-    return int(p.returncode)
+def _finish(p: subprocess.Popen, wait_s: float = 60.0) -> int:
+    """Wait up to ``wait_s`` for ``p`` to end by itself, then stop it with SIGTERM."""
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        p.wait(wait_s)
+    return int(stop(p, timeout_s=30.0))
 
 
 def run_fleet(
@@ -147,14 +139,12 @@ def run_fleet(
         endpoint = f"tcp/{bed.addr('core')}:{ROUTER_PORT}"
         agent_endpoint = endpoint
         if delay_ms:
-            relay_log = open(out / "relay.log", "w")  # noqa: SIM115 - the child owns it
-            relay = subprocess.Popen(
-                [*bed.prefix("core"), sys.executable, "-m", "tests.support.delay_relay",
+            relay = spawn(
+                ["tests.support.delay_relay",
                  "--listen", f"{bed.addr('core')}:{ROUTER_PORT + 1}",
                  "--to", f"{bed.addr('core')}:{ROUTER_PORT}",
                  "--delay-ms", str(delay_ms), "--jitter-ms", str(jitter_ms)],
-                cwd=REPO, env=child_env(), stdout=relay_log, stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL, start_new_session=True,
+                out / "relay.log", bed.prefix("core"),
             )  # fmt: skip
             agent_endpoint = f"tcp/{bed.addr('core')}:{ROUTER_PORT + 1}"
         argv = [
@@ -191,27 +181,18 @@ def run_fleet(
                 a_argv[a_argv.index("--connect") + 1] = agent_endpoint
                 if not before:
                     before = link_bytes(bed)
-                log = open(out / f"agent_{rid}.log", "w")  # noqa: SIM115 - the child owns it
-                agents[rid] = subprocess.Popen(
-                    [*bed.prefix(placed[rid]), *a_argv],
-                    cwd=run,
-                    env=child_env(),
-                    stdout=log,
-                    stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL,
-                    start_new_session=True,
+                agents[rid] = spawn(
+                    a_argv, out / f"agent_{rid}.log", bed.prefix(placed[rid]), cwd=run
                 )
         sup_code = sup.wait(60)
         wall_s = time.monotonic() - t0
         sup_log.close()
-        agent_codes = {rid: _stop(p) for rid, p in agents.items()}
+        agent_codes = {rid: _finish(p) for rid, p in agents.items()}
         after = link_bytes(bed)
     finally:
-        for p in agents.values():
-            _stop(p, 0.0)
-        for q in (sup, relay):
+        for q in (*agents.values(), sup, relay):
             if q is not None:
-                _stop(q, 0.0)
+                stop(q)
         bed.down()
     sim = json.loads((run / "sim_stats.json").read_text())
     sim_s = float(sim["sim_time_s"])

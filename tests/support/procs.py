@@ -29,12 +29,15 @@ def child_env() -> dict[str, str]:
     return env
 
 
-def spawn(args: list[str], log_path: Path) -> subprocess.Popen:
-    """``python -m <args>`` in its own process group, output to ``log_path``."""
+def spawn(
+    args: list[str], log_path: Path, prefix: list[str] | None = None, cwd: Path = REPO
+) -> subprocess.Popen:
+    """``python -m <args>`` in its own process group, output to ``log_path``; ``prefix``
+    runs it through another command (``ip netns exec NS``: on another host)."""
     log = open(log_path, "w")  # noqa: SIM115 - the child owns it
     return subprocess.Popen(
-        [sys.executable, "-m", *args],
-        cwd=REPO,
+        [*(prefix or []), sys.executable, "-m", *args],
+        cwd=cwd,
         env=child_env(),
         stdout=log,
         stderr=subprocess.STDOUT,
