@@ -210,6 +210,17 @@ class Liveliness:
                 self._cond.wait(min(left, 0.2))
             return True
 
+    def wait_gone(self, wanted: list[str], timeout_s: float) -> list[str]:
+        """Wait until none of ``wanted`` is alive (or ``timeout_s``); returns those still up."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                left = [k for k in wanted if k in self._alive]
+                wait = deadline - time.monotonic()
+                if not left or wait <= 0:
+                    return left
+                self._cond.wait(min(wait, 0.2))
+
     def is_alive(self, key: str) -> bool:
         with self._cond:
             return key in self._alive
@@ -640,16 +651,32 @@ class Supervisor:
             wait += COMPACT_S_PER_MB * rrd.stat().st_size / 1e6
         return wait
 
-    def stop_all(self) -> None:
+    def stop_all(self, live: Liveliness | None = None) -> None:
         """Stop in order: the sim first (no more ticks), then agents, the team map (after the
-        agents' last grids), registry, viewer, and the router (when it is a process) last."""
+        agents' last grids), registry, viewer, and the router (when it is a process) last.
+        With ``live``, before the team map and the registry stop, wait (up to
+        ``stop_timeout_s``) for the remote agents' liveliness tokens to go: after the final
+        tick an agent waits for its last alerts' acknowledgements, and a registry stopped
+        under it would leave them unacknowledged."""
         self.stopping = True
         order = [c for c in self.children if c.name == "sim"]
         order += [c for c in self.children if c.name.startswith("agent-")]
-        order += [c for c in self.children if c.name == "team_map"]
+        self._stop_children(order)
+        remote = [keys.alive(rid) for rid in self.cfg.remote_agents]
+        if live is not None and remote:
+            left = live.wait_gone(remote, self.cfg.stop_timeout_s)
+            if left:
+                self.note(
+                    f"remote agents still up after {self.cfg.stop_timeout_s:g} s: {left}; "
+                    "their unacknowledged alerts stay in their outboxes"
+                )
+        order = [c for c in self.children if c.name == "team_map"]
         order += [c for c in self.children if c.name == "hazard_registry"]
         order += [c for c in self.children if c.name in ("viewer", "web")]
         order += [c for c in self.children if c.name == ROUTER_SERVICE]
+        self._stop_children(order)
+
+    def _stop_children(self, order: list[Child]) -> None:
         for child in order:
             self._signal(child, signal.SIGTERM)
             try:
@@ -737,7 +764,7 @@ def run(cfg: SupervisorConfig) -> int:
             print(f"nao-home: {exc}", file=sys.stderr)
         finally:
             progress.stop()
-            sup.stop_all()
+            sup.stop_all(live)
             status_done.set()
             status_thread.join()
             clock_sub.undeclare()
