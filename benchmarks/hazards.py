@@ -20,7 +20,8 @@ non-zero exit) counts every true hazard of its home as missed; per class it repo
 precision, recall and the time to first detection (the registry's ``first_seen_t_s`` of the
 matched hazard; missed hazards count as never); the hard negatives (fire look-alikes and
 clutter: shared.scenario.FIRE_LOOKALIKES, CLUTTER) are scored apart: how many were ever
-reported (a hazard within 0.5 m of one that matches no truth) and as what. Seeds in
+reported (a hazard that matches no truth within 0.5 m of one's footprint: a 1.4 m rug's
+reports land far from its centre) and as what. Seeds in
 evaluation/tuning_seeds.py are refused.
 
     PYTHONPATH=. python benchmarks/hazards.py --seeds 1-10 --duration 300 --json OUT
@@ -149,9 +150,20 @@ def failed_run(sc: Scenario, why: str) -> dict:
     }
 
 
+# Half the longest side of the flat hard negatives (services/sim/world.py's sizes at scale 1),
+# whose floor footprint radius is 0 (walked over, or on a wall): a report anywhere on a 1.4 m
+# rug is the rug's.
+FLAT_HALF_LENGTH_M = {"rug": 0.7, "sweater": 0.24, "poster": 0.4}
+
+
+def _extent_m(o) -> float:
+    return max(o.radius_m, FLAT_HALF_LENGTH_M.get(o.kind, 0.0) * o.scale)
+
+
 def hard_negatives(live: list[dict], m: dict, sc: Scenario) -> dict:
     """Hard-negative objects ever reported: an unmatched registry hazard within the match
-    radius of one (each object counts once; 'as' counts the reports' types)."""
+    radius of one's footprint (its centre distance minus its half length; each object counts
+    once; 'as' counts the reports' types)."""
     matched = {mt["hazard_id"] for mt in m["matches"]}
     negs = [o for o in sc.objects if o.kind in FIRE_LOOKALIKES + CLUTTER]
     by_kind: dict[str, dict] = {}
@@ -164,7 +176,7 @@ def hard_negatives(live: list[dict], m: dict, sc: Scenario) -> dict:
             h
             for h in live
             if h["hazard_id"] not in matched
-            and math.dist((h["x_m"], h["y_m"]), o.center_m) <= HAZARD_MATCH_RADIUS_M
+            and math.dist((h["x_m"], h["y_m"]), o.center_m) <= HAZARD_MATCH_RADIUS_M + _extent_m(o)
         ]
         if hits:
             hit_objects += 1

@@ -3,6 +3,8 @@ a failed run counts as all missed, hard negatives are scored apart, tuning seeds
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from benchmarks import hazards as bench
@@ -42,6 +44,17 @@ def test_duplicates_and_hard_negative_reports_are_false_positives(home):
     agg = bench.aggregate([r])
     assert agg["hard_negatives"]["reported_as_fire"] == 1
     assert agg["per_class"]["fire"]["median_first_detection_s"] == 12.0
+
+
+def test_a_report_on_the_edge_of_the_rug_is_the_rug(home):
+    # The 1.4 m rug's red blobs are located all over it: a fire reported 0.9 m from its centre
+    # along its long side is still the rug's (issue #19: no hard negative reported as fire).
+    rug = next(o for o in home.objects if o.kind == "rug")
+    a = math.radians(rug.yaw_deg)
+    xy = (rug.center_m[0] + 0.9 * math.cos(a), rug.center_m[1] + 0.9 * math.sin(a))
+    assert all(math.dist(xy, t.position_m) > 0.5 for t in home.hazards if t.type == "fire")
+    r = bench.score([_h("c", "fire", xy)], home)
+    assert r["hard_negatives"]["as"] == {"rug->fire": 1}
 
 
 def test_a_failed_run_counts_every_hazard_missed(home):

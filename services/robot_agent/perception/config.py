@@ -72,14 +72,23 @@ class PerceptionConfig:
     fire_weight_flicker: float = 0.15
     fire_min_score: float = 0.55  # decision threshold on the weighted score (0..1)
     # Flicker gate, on top of the score: a flame changes between frames, a rug, a lampshade, a
-    # sweater or a flame poster does not. Mean |dV| of a motion-compensated blob: the sim's
-    # flames 25-60, static red things seen by a walking robot 2-8 (gait shake, texture
-    # shifting by a pixel). Without a previous frame a red blob is never fire.
-    fire_min_flicker_v: float = 12.0
+    # sweater or a flame poster does not. Flicker is the blob's mean |dV| left after motion
+    # compensation (flicker_search_px). Sim renders, camera shaken by ~0.35 deg per frame
+    # (tuning seeds 1-4, 11, 12): flames 9-17 at 1.2-2.2 m (embers 9-15), 3-11 at 3.2 m;
+    # sweaters, rugs, shoes, the red box and cushion 0-7; the flame poster 7-11 (its texture
+    # aliases; it is on a wall, and its floor point beyond the wall is dropped). Without a
+    # previous frame a red blob is never fire.
+    fire_min_flicker_v: float = 9.0
     # Texture statistics need pixels: smaller red blobs are skipped (a 97 px piece of the red
     # cushion scored as fire; the fire at 4 m is 400-450 px; docs/experiments-robot_agent.md).
     fire_min_area_px: int = 200
     flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
+    # Flicker is the mean |dV| at the best of the offsets within this many pixels of the
+    # centroid-matched shift: a static texture's misregistration (gait shake, a blob's
+    # centroid moving by a pixel as its edge changes) is explained by an offset, a flame's
+    # changing tongues by none (see fire_min_flicker_v for the measured values).
+    flicker_search_px: int = 2
+    flicker_max_pixels: int = 1500  # the offset search on at most this many pixels (cost)
     # --- shape analysis -----------------------------------------------------------------------
     # A disc fills its fitted ellipse (~1.0) and about pi/4 of its min-area rectangle; a lying
     # bottle (a rounded rectangle) fills ~0.85 of both, walls, doors and paper (boxes) ~1.0
@@ -178,6 +187,11 @@ class PerceptionConfig:
     track_min_sigma_m: float = 0.05
     track_frame_min_sigma_m: float = 0.02  # floor of one frame's own (independent) noise
     track_confirm_observations: int = 2  # frames before a track is announced (one-frame noise)
+    # A fire track is announced after this many fire frames (its majority class fire): a
+    # static look-alike whose flicker passes fire_min_flicker_v in one frame of gait shake
+    # rarely does so in three (seed-11 tuning run: 5 fire reports on the rug, the red box and
+    # the sweater); a real flame passes in most frames near by, so it costs a few frames.
+    fire_confirm_observations: int = 3
     track_confirm_window_s: float = 3.0  # ...within this time, else the tentative track is dropped
     track_confidence_half_obs: float = 3.0  # confidence = n / (n + this): 2 obs 0.4, 10 obs 0.77
     track_republish_s: float = 1.0  # re-publish a track with new evidence at most this often
@@ -233,6 +247,13 @@ class PerceptionConfig:
             "gates must be positive (and the ray gate >= track_gate_max_m)",
         )
         check(self.track_confirm_observations >= 1, "track_confirm_observations", "must be >= 1")
+        check(
+            self.fire_confirm_observations >= self.track_confirm_observations,
+            "fire_confirm_observations",
+            "must be >= track_confirm_observations",
+        )
+        check(self.flicker_search_px >= 0, "flicker_search_px", "must be >= 0")
+        check(self.flicker_max_pixels >= 10, "flicker_max_pixels", "must be >= 10")
         check(
             self.track_min_sigma_m > 0 and self.track_frame_min_sigma_m > 0,
             "track_min_sigma_m",

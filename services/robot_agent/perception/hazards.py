@@ -212,13 +212,50 @@ class HazardDetector:
             dx, dy = prev_shift
             ys, xs = np.nonzero(sel)
             px, py = xs + x - dx, ys + y - dy
-            hh, ww = self._prev_v.shape
-            ok = (px >= 0) & (px < ww) & (py >= 0) & (py < hh)
-            if ok.sum() >= 10:
-                now = v_roi[ys[ok], xs[ok]].astype(np.int16)
-                before = self._prev_v[py[ok], px[ok]].astype(np.int16)
-                m["flicker_v"] = float(np.abs(now - before).mean())
+            m["flicker_v"] = self._aligned_flicker(v_roi[ys, xs], px, py)
         return m
+
+    def _aligned_flicker(self, now_v: np.ndarray, px: np.ndarray, py: np.ndarray) -> float:
+        """Mean |V_t - V_t-1| of the blob's pixels left after motion compensation (-1: too
+        few pixels in view): the best whole-pixel offset within ``flicker_search_px`` of the
+        centroid-matched shift, then a sub-pixel shift and a brightness offset fitted by
+        least squares on the previous frame's gradient (one Lucas-Kanade step).
+
+        A static texture (a rug's stripes, a sweater's knit, a poster's flames) seen through a
+        shaking camera differs from the previous frame only by its misregistration, which the
+        shift explains: what is left is sensor noise. A flame's tongues change in place, so no
+        shift explains them (issue #19: temporal change is what look-alikes lack)."""
+        assert self._prev_v is not None
+        prev = self._prev_v
+        r = self.cfg.flicker_search_px
+        hh, ww = prev.shape
+        step = max(1, len(now_v) // self.cfg.flicker_max_pixels)  # cost bound on large blobs
+        now, px, py = now_v[::step].astype(np.float32), px[::step], py[::step]
+        best: tuple[float, int, int] | None = None
+        for oy in range(-r, r + 1):
+            for ox in range(-r, r + 1):
+                qx, qy = px + ox, py + oy
+                ok = (qx >= 1) & (qx < ww - 1) & (qy >= 1) & (qy < hh - 1)
+                if ok.sum() < 10:
+                    continue
+                m = float(np.abs(now[ok] - prev[qy[ok], qx[ok]]).mean())
+                if best is None or m < best[0]:
+                    best = (m, ox, oy)
+        if best is None:
+            return -1.0
+        _, ox, oy = best
+        qx, qy = px + ox, py + oy
+        ok = (qx >= 1) & (qx < ww - 1) & (qy >= 1) & (qy < hh - 1)
+        qx, qy, now = qx[ok], qy[ok], now[ok]
+        p = prev.astype(np.float32)
+        d = now - p[qy, qx]
+        gx = 0.5 * (p[qy, qx + 1] - p[qy, qx - 1])
+        gy = 0.5 * (p[qy + 1, qx] - p[qy - 1, qx])
+        a = np.stack([gx, gy, np.ones_like(gx)], axis=1)
+        u, *_ = np.linalg.lstsq(a, d, rcond=None)
+        if abs(u[0]) > 1.0 or abs(u[1]) > 1.0:
+            return best[0]  # not a sub-pixel shift: the linear model does not hold
+        return float(np.abs(d - a @ u).mean())
 
     def fire_score(self, m: dict[str, float]) -> float:
         """Weighted mean of the measurements' ratios to their references, each capped at 1.

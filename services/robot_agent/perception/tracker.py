@@ -21,7 +21,7 @@ detection biases the model does not have (contact pixel vs the object's footprin
 (xy, cov) observation is all frame noise (L = 0).
 
 A track is announced (``is_new``) once it has ``track_confirm_observations`` observations
-of its class within ``track_confirm_window_s``; that is when the paper's console lines are
+of its class within ``track_confirm_window_s`` (a fire: ``fire_confirm_observations``); that is when the paper's console lines are
 produced, once per object. Afterwards it is re-published (seq + 1) with growing confidence
 at most every ``track_republish_s`` while new evidence arrives. red_object and toy tracks
 never produce TrackEvents: red objects only print their console line, toys are kept for
@@ -255,11 +255,8 @@ class HazardTracker:
             if kind in HAZARD_KINDS:
                 tr.announced = None  # announced anew as its majority class (a new alert)
             return replace(ev, hazard_type=was, retract=True)
-        if (
-            tr.announced != kind
-            and tr.announced not in HAZARD_KINDS
-            and n >= cfg.track_confirm_observations
-        ):
+        need = cfg.fire_confirm_observations if kind == "fire" else cfg.track_confirm_observations
+        if tr.announced != kind and tr.announced not in HAZARD_KINDS and n >= need:
             tr.announced = kind
             if kind == "red_object":
                 self.console.append(RED_OBJECT_LINE)
