@@ -515,7 +515,8 @@ class PlacementStage:
     """Misplaced objects (tracked toys far from their planned place) and misaligned
     furniture (obstacle outlines from the edge image fitted against the plan).
 
-    Not furniture evidence: boundary points inside a teammate's body disc (a robot standing
+    Not furniture evidence: boundary points near a confirmed track of any class (a floor
+    object's own outline, ``PlacementConfig.object_clear_m``), inside a teammate's body disc (a robot standing
     beside a table adds an outline that rotates the fit), and the boundary of frames taken
     before the floor's colours are learnt (``FloorColours.learnt``): on the kitchen's tiles
     the first frames' dark inset squares are "not floor", and in the e2e run of #17 42 of the
@@ -561,6 +562,16 @@ class PlacementStage:
             self.dropped_points += len(obstacles_robot)
             return np.zeros((0, 2))
         pts = robot_to_world(ctx.pose, obstacles_robot)
+        # A tracked floor object's outline (a bottle, a plate, a toy, a red thing) is not a
+        # piece of furniture's: near a table it would turn the table's fit onto it.
+        objects = [tr.xy for tr in self.tracker.tracks(None, confirmed_only=True)]
+        clear_m = self.validator.cfg.object_clear_m
+        if objects and len(pts):
+            keep = np.ones(len(pts), bool)
+            for ox, oy in objects:
+                keep &= np.hypot(pts[:, 0] - ox, pts[:, 1] - oy) > clear_m
+            self.dropped_points += int((~keep).sum())
+            pts = pts[keep]
         if self.teammates is not None:
             keep = np.ones(len(pts), bool)
             for (cx, cy), r in self.teammates.discs(ctx.t_s).values():

@@ -103,6 +103,9 @@ class FakeValidator:
     """Every toy is misplaced (once checked); no furniture evidence."""
 
     def __init__(self):
+        from services.robot_agent.perception.placement import PlacementConfig
+
+        self.cfg = PlacementConfig()
         self.checked = 0
 
     def check_object(self, kind, xy):
@@ -224,6 +227,19 @@ def test_boundary_points_on_a_teammate_are_not_furniture_evidence():
     # An old teammate pose (beyond max_age_s) says nothing: every point is evidence.
     _placement_run(stage, body, t_s=5.0 + mask.cfg.max_age_s + 0.5)
     assert len(validator.points[-1]) == 3
+
+
+def test_boundary_points_on_a_tracked_floor_object_are_not_furniture_evidence():
+    """A bottle lying 0.3 m from the table's edge: its outline points (within
+    object_clear_m of its confirmed track) are the bottle's; the table's edge still counts."""
+    bottle = Track(3, "floor", np.array([8.6, 1.6]), np.eye(2) * 0.01, 0.0, 0.0, {"bottle": 4})
+    validator = RecordingValidator()
+    stage = PlacementStage("nao1", validator, FakeTracker([bottle]), republish_s=2.0)
+    own = [(8.6 + 0.12 * math.cos(a), 1.6 + 0.05 * math.sin(a)) for a in (0.0, 1.5, 3.0)]
+    table = [(8.3, 2.0), (8.6, 2.0), (8.9, 2.0)]
+    _placement_run(stage, own + table)
+    assert np.vstack(validator.points) == pytest.approx(np.array(table))
+    assert stage.dropped_points == 3
 
 
 def test_no_furniture_evidence_before_the_floor_colours_are_learnt():

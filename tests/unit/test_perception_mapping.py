@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from services.robot_agent.perception import (
     FeatureExtractor,
@@ -166,3 +167,32 @@ def test_placement_finds_turned_and_shifted_pieces_at_their_new_centre():
         pv = PlacementValidator(replace(sc, furniture=[f]).plan())
         assert pv.add_obstacle_points(_outline_points(f, rng)) == [], f.name  # in place
     assert judged >= 2
+
+
+def test_each_point_is_evidence_for_the_nearest_piece_only():
+    # Issue #19 (seed-11 tuning run): an armchair 0.6 m beside a coffee table in place gave the
+    # table its outline points (within furniture_margin_m), and the table's fit turned onto
+    # them. A point belongs to the piece whose planned outline is nearest.
+    from dataclasses import replace
+
+    sc = load_scenario(DEFAULT_SCENARIO)
+    table = next(f for f in sc.furniture if f.name == "coffee-table")
+    table = replace(
+        table, center_m=(2.6, 2.9), yaw_deg=0.0, expected_center_m=None, expected_yaw_deg=None
+    )
+    chair = replace(
+        table,
+        name="armchair",
+        kind="armchair",
+        size_m=(0.7, 0.7, 0.9),
+        center_m=(2.6 + table.size_m[0] / 2 + 0.5 + 0.35, 2.9),
+    )
+    pv = PlacementValidator(replace(sc, furniture=[table, chair], objects=[]).plan())
+    rng = np.random.default_rng(6)
+    events = pv.add_obstacle_points(
+        np.vstack([_outline_points(table, rng), _outline_points(chair, rng)])
+    )
+    assert events == []
+    ev = pv.evidence()
+    assert ev["coffee-table"]["points"] == pytest.approx(300, abs=10)  # not the chair's 300 too
+    assert ev["armchair"]["points"] == pytest.approx(300, abs=10)

@@ -7,7 +7,8 @@ reported one are the same object).
 
 Furniture: obstacle boundary points in the world frame (sonar echoes, edge-map floor
 boundaries) are accumulated per piece of furniture (points within ``furniture_margin_m``
-of its planned footprint, and not within ``wall_margin_m`` of a wall). Once a piece has
+of its planned footprint and nearer to it than to any other piece's, and not within
+``wall_margin_m`` of a wall). Once a piece has
 ``furniture_min_points``, its outline is fitted by a grid search over yaw (and a small
 centre shift) maximising the number of points within ``outline_tol_m`` of the rectangle's
 edges. If the best yaw differs from the plan by more than ``yaw_tol_deg`` (modulo the
@@ -41,6 +42,11 @@ class PlacementConfig:
     # the outline tolerance, or a far-moved piece's evidence would be thrown away.
     furniture_margin_m: float = 0.7
     wall_margin_m: float = 0.15  # points this close to a wall are the wall's
+    # Points this close to a confirmed hazard/object track (any class) are that object's
+    # outline, not furniture (frame_pipeline.PlacementStage): the catalogue's floor objects
+    # are at most ~0.34 m long (a bag, a lying bottle 0.31 m), so 0.25 m from their tracked
+    # centre covers them while a table's edge 0.3 m away still counts.
+    object_clear_m: float = 0.25
     # A piece whose planned footprint is this close to a wall stands against it: it cannot
     # turn by more than a few degrees without going through the wall, so it is not judged.
     wall_contact_m: float = 0.2
@@ -199,11 +205,20 @@ class PlacementValidator:
             )
         pts = pts[~near_wall]
         events = []
-        for ev in self._furniture.values():
+        pieces = list(self._furniture.values())
+        # Each point is evidence for one piece only: the one whose planned outline is nearest
+        # (0 inside its footprint). With the wide margin, an armchair 0.6 m beside a coffee
+        # table gave the table its outline points, and the fit turned the table onto them
+        # (seed-11 tuning run: two false coffee-table reports, the table in place).
+        dist = np.full((len(pieces), len(pts)), np.inf)
+        for i, ev in enumerate(pieces):
             f = ev.plan
             d = _rect_distance(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
             inside = _inside_rect(pts, f.center_m, f.size_m[:2], math.radians(f.yaw_deg))
-            mine = pts[(d <= cfg.furniture_margin_m) | inside]
+            dist[i] = np.where(inside, 0.0, d)
+        owner = np.argmin(dist, axis=0) if len(pieces) and len(pts) else np.zeros(0, int)
+        for i, ev in enumerate(pieces):
+            mine = pts[(owner == i) & (dist[i] <= cfg.furniture_margin_m)]
             if len(mine):
                 ev.points.append(mine)
                 ev.n += len(mine)
