@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -242,3 +243,29 @@ def test_tracker_one_floor_object_one_class_by_majority():
     ev = tr.update(3.1, [("plate", (2.9, 1.0), np.eye(2) * 0.004)])
     ev += tr.update(3.2, [("plate", (2.9, 1.0), np.eye(2) * 0.004)])
     assert [e.hazard_type for e in ev if e.is_new] == ["plate"]
+
+
+def test_a_static_flame_picture_shaken_by_sub_pixel_shifts_is_never_fire():
+    # A flame poster (flame-coloured noise, frozen) seen through gait shake moves by fractions
+    # of a pixel between frames: without motion compensation its rough texture differs
+    # everywhere, like a flame. The sub-pixel step explains the shift; real flicker (the
+    # noise redrawn every frame) is not explained by any shift.
+    rng = np.random.default_rng(8)
+    poster = cv2.GaussianBlur(_flame_noise(np.random.default_rng(98), 90, 90), (3, 3), 0.5)
+    det = HazardDetector()
+    flick: dict[str, list[float]] = {"poster": [], "flame": []}
+    for k in range(12):
+        img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
+        dx, dy = rng.uniform(-1.5, 1.5, 2)
+        m = np.float32([[1, 0, 20 + dx], [0, 1, 70 + dy]])
+        cv2.warpAffine(poster, m, (320, 240), img, borderMode=cv2.BORDER_TRANSPARENT)
+        flame = cv2.GaussianBlur(_flame_noise(rng, 90, 90), (3, 3), 0.5)
+        m = np.float32([[1, 0, 200 + dx], [0, 1, 70 + dy]])
+        cv2.warpAffine(flame, m, (320, 240), img, borderMode=cv2.BORDER_TRANSPARENT)
+        ds = sorted(det.detect(img, 0.1 * k), key=lambda d: d.bbox[0])
+        assert [d.kind for d in ds][:1] == ["red_object"], k  # the poster: never fire
+        if k:
+            flick["poster"].append(ds[0].texture["flicker_v"])
+            flick["flame"].append(ds[1].texture["flicker_v"])
+            assert ds[1].kind == "fire", (k, ds[1].texture)
+    assert max(flick["poster"]) < PerceptionConfig().fire_min_flicker_v < min(flick["flame"])
