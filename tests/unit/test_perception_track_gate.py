@@ -75,8 +75,13 @@ def test_a_few_fire_frames_of_a_far_red_object_join_its_track():
 
 
 def test_with_the_old_isotropic_gate_they_were_a_fire():
-    _, events = _run(PerceptionConfig(track_gate_ray_max_m=0.8))
+    # (With #17's confirmation of a fire after two frames; issue #19 asks for three, which
+    # alone keeps these two frames from being announced.)
+    cfg = PerceptionConfig(track_gate_ray_max_m=0.8, fire_confirm_observations=2)
+    _, events = _run(cfg)
     assert [e.hazard_type for e in events if e.is_new] == ["fire"]
+    _, events = _run(PerceptionConfig(track_gate_ray_max_m=0.8))
+    assert not [e for e in events if e.is_new]
 
 
 def test_the_ray_gate_does_not_widen_across_the_ray_or_for_near_points():
