@@ -217,3 +217,40 @@ def test_turned_table_reported_and_wall_pieces_never(homes, seed):
     # Wall-standing pieces (counter, cabinet, bookshelf, sofa) made most false reports; the
     # free-standing dining table on tiles can still fit a false turn (a known weakness).
     assert {e.name for e in events} <= {turned.name, "dining-table"}, events
+
+
+@pytest.mark.parametrize("seed", [11, 12])
+def test_the_book_from_1_8_m_is_no_plate_and_the_plates_still_are(homes, seed):
+    # Issue #19 tuning runs of seeds 11 and 12: the book (a green box, 0.22 x 0.16 x 0.04 m)
+    # was reported as a plate in both. From 1.8 m straight ahead its lit top and shaded side
+    # give few corners and two V levels (box_max_poly_vertices, box_max_flat_frac); the
+    # home's plates and bowls from the same distance are still plates.
+    sc, sim = homes(seed)
+    book = next(o for o in sc.objects if o.kind == "book")
+    a = math.pi if seed == 11 else 0.0  # views that passed every other plate test
+    xy = (book.center_m[0] + 1.8 * math.cos(a), book.center_m[1] + 1.8 * math.sin(a))
+    pose, _, dets = _view(sim, xy, book.center_m)
+    near = [
+        d
+        for d in dets
+        if d.kind == "plate"
+        and (loc := locate(d, pose, 0.0, PITCH, INTR)) is not None
+        and math.dist(loc[0], book.center_m) < 0.35
+    ]
+    assert near == []
+    found = 0
+    for p in (o for o in sc.objects if o.kind == "plate"):
+        for a in np.linspace(-math.pi, math.pi, 12, endpoint=False):
+            xy = (p.center_m[0] + 1.4 * math.cos(a), p.center_m[1] + 1.4 * math.sin(a))
+            room = sc.room_at(*xy)
+            if room is None or not room.contains(*xy, margin=0.3):
+                continue
+            pose, _, dets = _view(sim, xy, p.center_m)
+            found += any(
+                d.kind == "plate"
+                and (loc := locate(d, pose, 0.0, PITCH, INTR)) is not None
+                and math.dist(loc[0], p.center_m) < 0.35
+                for d in dets
+            )
+            break
+    assert found >= 1

@@ -117,6 +117,14 @@ class PerceptionConfig:
     # book from 1-2 m 0.857-0.97: a close call at 1.6 m). A plate candidate filling more is a
     # box, not a disc. Judged on blobs at least plate_poly_min_px across, like the corner count.
     box_min_quad_fill: float = 0.85
+    # ... and at any size: a plate candidate with at most box_max_poly_vertices corners whose
+    # two most common V levels hold less than box_max_flat_frac of it is a box's lit top and
+    # shaded side, not a disc's evenly lit top. Sim renders (tuning seeds 1-4, 11, 12, views
+    # at 1.0-2.6 m that passed every other plate test): the book 6-7 corners, 0.69-0.80 flat
+    # in 20 of 30 views (1.0 in most of the rest: top face only); plates and bowls 5-9
+    # corners, 0.85-1.0 flat.
+    box_max_poly_vertices: int = 7
+    box_max_flat_frac: float = 0.84
     # A lying bottle is a cylinder, shaded across its axis; a book's top is a flat, evenly lit
     # face. A lying bottle candidate that is both box-like (quadrilateral fill >=
     # bottle_box_min_quad_fill) and flat (two V levels hold >= bottle_box_min_flat_frac of it)

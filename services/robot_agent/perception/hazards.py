@@ -327,8 +327,11 @@ class HazardDetector:
             return None  # a few straight sides: a box seen in perspective (a book), not a disc
         if min(ea, eb) >= cfg.plate_poly_min_px and _quad_fill(cnt) >= cfg.box_min_quad_fill:
             return None  # straight edges and corners: a box lying on the floor, not a disc
-        if self._flat_frac(cnt, x, y, w, h) < cfg.plate_min_flat_frac:
+        flat = self._flat_frac(cnt, x, y, w, h)
+        if flat < cfg.plate_min_flat_frac:
             return None  # shaded across: a curved surface (a lying bottle), not a flat top
+        if len(poly) <= cfg.box_max_poly_vertices and flat < cfg.box_max_flat_frac:
+            return None  # few corners and two faces lit differently: a box's top and side
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection(
