@@ -245,13 +245,23 @@ def test_tracker_one_floor_object_one_class_by_majority():
     assert [e.hazard_type for e in ev if e.is_new] == ["plate"]
 
 
+def _flame_colours(rng, h=90, w=90) -> np.ndarray:
+    """A flame-like picture with the sim flame's colour ramp: hot (yellow) at the bottom, red
+    tips at the top, rough noise throughout; ``rng`` draws the noise (a new draw flickers)."""
+    heat = np.clip(np.linspace(0.2, 0.95, h)[:, None] + 0.5 * (rng.random((h, w)) - 0.5), 0, 1)
+    r = np.clip(150 + 200 * heat, 0, 255)
+    g = np.clip(255 * heat**1.3 * 1.15, 0, 255)
+    b = np.clip(255 * np.clip(heat - 0.75, 0, 1) * 2.5, 0, 255)
+    return np.stack([r, g, b], axis=-1).astype(np.uint8)
+
+
 def test_a_static_flame_picture_shaken_by_sub_pixel_shifts_is_never_fire():
     # A flame poster (flame-coloured noise, frozen) seen through gait shake moves by fractions
     # of a pixel between frames: without motion compensation its rough texture differs
     # everywhere, like a flame. The sub-pixel step explains the shift; real flicker (the
     # noise redrawn every frame) is not explained by any shift.
     rng = np.random.default_rng(8)
-    poster = cv2.GaussianBlur(_flame_noise(np.random.default_rng(98), 90, 90), (3, 3), 0.5)
+    poster = cv2.GaussianBlur(_flame_colours(np.random.default_rng(98)), (3, 3), 0.5)
     det = HazardDetector()
     flick: dict[str, list[float]] = {"poster": [], "flame": []}
     for k in range(12):
@@ -259,7 +269,7 @@ def test_a_static_flame_picture_shaken_by_sub_pixel_shifts_is_never_fire():
         dx, dy = rng.uniform(-1.5, 1.5, 2)
         m = np.float32([[1, 0, 20 + dx], [0, 1, 70 + dy]])
         cv2.warpAffine(poster, m, (320, 240), img, borderMode=cv2.BORDER_TRANSPARENT)
-        flame = cv2.GaussianBlur(_flame_noise(rng, 90, 90), (3, 3), 0.5)
+        flame = cv2.GaussianBlur(_flame_colours(rng), (3, 3), 0.5)
         m = np.float32([[1, 0, 200 + dx], [0, 1, 70 + dy]])
         cv2.warpAffine(flame, m, (320, 240), img, borderMode=cv2.BORDER_TRANSPARENT)
         ds = sorted(det.detect(img, 0.1 * k), key=lambda d: d.bbox[0])
@@ -269,3 +279,21 @@ def test_a_static_flame_picture_shaken_by_sub_pixel_shifts_is_never_fire():
             flick["flame"].append(ds[1].texture["flicker_v"])
             assert ds[1].kind == "fire", (k, ds[1].texture)
     assert max(flick["poster"]) < PerceptionConfig().fire_min_flicker_v < min(flick["flame"])
+
+
+def test_a_flickering_red_thing_of_one_hue_is_not_fire():
+    # A red cloth with rough, changing brightness (a screen's red noise, a red knit under a
+    # flickering lamp) flickers and is rough, but has one hue: a flame mixes red, orange and
+    # yellow (fire_min_hue_std_deg).
+    rng = np.random.default_rng(11)
+    det = HazardDetector()
+    for k in range(6):
+        img = np.full((240, 320, 3), (150, 100, 60), np.uint8)
+        v = rng.uniform(0.55, 1.0, (80, 80))
+        img[80:160, 120:200] = np.stack([235 * v, 20 * v, 25 * v], -1).astype(np.uint8)
+        ds = det.detect(img, 0.1 * k)
+        assert [d.kind for d in ds] == ["red_object"], k
+        if k:
+            t = ds[0].texture
+            assert t["flicker_v"] >= det.cfg.fire_min_flicker_v  # it does flicker ...
+            assert t["hue_std_deg"] < det.cfg.fire_min_hue_std_deg  # ... in one hue

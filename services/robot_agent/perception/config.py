@@ -79,6 +79,11 @@ class PerceptionConfig:
     # aliases; it is on a wall, and its floor point beyond the wall is dropped). Without a
     # previous frame a red blob is never fire.
     fire_min_flicker_v: float = 9.0
+    # Colour gate: a flame mixes red, orange and yellow; a red thing is one hue, a rug two
+    # close ones. Circular hue std inside the blob, sim renders (tuning seeds 1, 3, 12,
+    # 1.2-3.2 m): flames 10-12 deg, sweaters 0-4, rugs 4-7, the red box 0-2 (the flame
+    # poster 10-12: it is a picture of a flame; the floor filter keeps it out).
+    fire_min_hue_std_deg: float = 8.5
     # Texture statistics need pixels: smaller red blobs are skipped (a 97 px piece of the red
     # cushion scored as fire; the fire at 4 m is 400-450 px; docs/experiments-robot_agent.md).
     fire_min_area_px: int = 200
@@ -235,6 +240,7 @@ class PerceptionConfig:
         check(abs(w - 1.0) < 1e-6, "fire_weight_hue", "the four fire weights must sum to 1")
         check(0.0 < self.fire_min_score < 1.0, "fire_min_score", "must be within (0, 1)")
         check(self.fire_min_flicker_v >= 0.0, "fire_min_flicker_v", "must be >= 0")
+        check(self.fire_min_hue_std_deg >= 0.0, "fire_min_hue_std_deg", "must be >= 0")
         check(
             0 < self.bottle_min_long_m <= self.bottle_max_long_m
             and 0 < self.bottle_min_short_m <= self.bottle_max_short_m

@@ -209,52 +209,53 @@ class HazardDetector:
             "flicker_v": -1.0,  # unknown (no previous frame)
         }
         if prev_shift is not None and self._prev_v is not None:
-            dx, dy = prev_shift
-            ys, xs = np.nonzero(sel)
-            px, py = xs + x - dx, ys + y - dy
-            m["flicker_v"] = self._aligned_flicker(v_roi[ys, xs], px, py)
+            m["flicker_v"] = self._aligned_flicker(v_roi, sel, x - prev_shift[0], y - prev_shift[1])
         return m
 
-    def _aligned_flicker(self, now_v: np.ndarray, px: np.ndarray, py: np.ndarray) -> float:
-        """Mean |V_t - V_t-1| of the blob's pixels left after motion compensation (-1: too
-        few pixels in view): the best whole-pixel offset within ``flicker_search_px`` of the
-        centroid-matched shift, then a sub-pixel shift and a brightness offset fitted by
-        least squares on the previous frame's gradient (one Lucas-Kanade step).
+    def _aligned_flicker(self, v_roi: np.ndarray, sel: np.ndarray, px: int, py: int) -> float:
+        """Mean |V_t - V_t-1| of the blob's pixels ``sel`` left after motion compensation
+        (-1: its previous position is out of view): the best whole-pixel offset within
+        ``flicker_search_px`` of the centroid-matched position (px, py) of the blob's box in
+        the previous frame, then a sub-pixel shift and a brightness offset fitted by least
+        squares on the previous frame's gradient (one Lucas-Kanade step).
 
         A static texture (a rug's stripes, a sweater's knit, a poster's flames) seen through a
         shaking camera differs from the previous frame only by its misregistration, which the
         shift explains: what is left is sensor noise. A flame's tongues change in place, so no
         shift explains them (issue #19: temporal change is what look-alikes lack)."""
         assert self._prev_v is not None
-        prev = self._prev_v
+        # The previous frame padded by replication: a blob at the image border (a fire close
+        # by fills the bottom rows) still has a search window.
+        pad = _FLICKER_PAD_PX
+        prev = cv2.copyMakeBorder(self._prev_v, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
         r = self.cfg.flicker_search_px
-        hh, ww = prev.shape
-        step = max(1, len(now_v) // self.cfg.flicker_max_pixels)  # cost bound on large blobs
-        now, px, py = now_v[::step].astype(np.float32), px[::step], py[::step]
-        best: tuple[float, int, int] | None = None
-        for oy in range(-r, r + 1):
-            for ox in range(-r, r + 1):
-                qx, qy = px + ox, py + oy
-                ok = (qx >= 1) & (qx < ww - 1) & (qy >= 1) & (qy < hh - 1)
-                if ok.sum() < 10:
-                    continue
-                m = float(np.abs(now[ok] - prev[qy[ok], qx[ok]]).mean())
-                if best is None or m < best[0]:
-                    best = (m, ox, oy)
-        if best is None:
+        h, w = sel.shape
+        # The search window in the padded frame, one more pixel for the gradient.
+        y0, x0 = py - r - 1 + pad, px - r - 1 + pad
+        if (
+            y0 < 0
+            or x0 < 0
+            or y0 + h + 2 * r + 2 > prev.shape[0]
+            or x0 + w + 2 * r + 2 > prev.shape[1]
+        ):
             return -1.0
-        _, ox, oy = best
-        qx, qy = px + ox, py + oy
-        ok = (qx >= 1) & (qx < ww - 1) & (qy >= 1) & (qy < hh - 1)
-        qx, qy, now = qx[ok], qy[ok], now[ok]
-        p = prev.astype(np.float32)
-        d = now - p[qy, qx]
-        gx = 0.5 * (p[qy, qx + 1] - p[qy, qx - 1])
-        gy = 0.5 * (p[qy + 1, qx] - p[qy - 1, qx])
+        win = prev[y0 : y0 + h + 2 * r + 2, x0 : x0 + w + 2 * r + 2].astype(np.float32)
+        now = v_roi.astype(np.float32)
+        mask = sel.astype(np.float32)
+        # Sum of squared differences over the blob at every offset, in one call.
+        ssd = cv2.matchTemplate(win[1:-1, 1:-1], now, cv2.TM_SQDIFF, mask=mask)
+        oy, ox = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
+        ys, xs = np.nonzero(sel)
+        step = max(1, len(ys) // self.cfg.flicker_max_pixels)  # cost bound on large blobs
+        ys, xs = ys[::step], xs[::step]
+        qy, qx = ys + oy + 1, xs + ox + 1  # the matched pixels in ``win``
+        d = now[ys, xs] - win[qy, qx]
+        gx = 0.5 * (win[qy, qx + 1] - win[qy, qx - 1])
+        gy = 0.5 * (win[qy + 1, qx] - win[qy - 1, qx])
         a = np.stack([gx, gy, np.ones_like(gx)], axis=1)
         u, *_ = np.linalg.lstsq(a, d, rcond=None)
         if abs(u[0]) > 1.0 or abs(u[1]) > 1.0:
-            return best[0]  # not a sub-pixel shift: the linear model does not hold
+            return float(np.abs(d).mean())  # not a sub-pixel shift: the linear model fails
         return float(np.abs(d - a @ u).mean())
 
     def fire_score(self, m: dict[str, float]) -> float:
@@ -290,7 +291,11 @@ class HazardDetector:
                 )
         m = self.texture_metrics(cnt, hsv, shift)
         score = self.fire_score(m)
-        fire = score >= cfg.fire_min_score and m["flicker_v"] >= cfg.fire_min_flicker_v
+        fire = (
+            score >= cfg.fire_min_score
+            and m["flicker_v"] >= cfg.fire_min_flicker_v
+            and m["hue_std_deg"] >= cfg.fire_min_hue_std_deg
+        )
         det = Detection(
             "fire" if fire else "red_object",
             (x, y, w, h),
@@ -401,6 +406,11 @@ class HazardDetector:
             centre_offset_m=cfg.centre_offset_bottle_m,
             rect_px=(float(long_side), float(short_side)),
         )
+
+
+# Padding of the previous frame for the flicker search (> flicker_search_px + 1; a blob whose
+# matched position lies farther out of view has no flicker measurement in that frame).
+_FLICKER_PAD_PX = 16
 
 
 def _quad_fill(cnt: np.ndarray) -> float:
