@@ -154,7 +154,10 @@ class HazardDetector:
                     continue  # a fire's embers or core
                 # The plate test is strict (a disc fills its ellipse, ~0.95-1.0, and pi/4 of
                 # its rectangle; a lying bottle ~0.85 of both): what fails it may be a bottle.
-                d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
+                p = self._plate(cnt, area, rgb.shape)
+                d = p if isinstance(p, Detection) else None
+                if p is None:
+                    d = self._bottle(cnt, area)
                 if d is not None:
                     dets.append(d)
                     taken.append(box)
@@ -309,7 +312,8 @@ class HazardDetector:
         )
         return det, _RedBlob(cen, (x, y, w, h))
 
-    def _plate(self, cnt, area, shape) -> Detection | None:
+    def _plate(self, cnt, area, shape) -> Detection | object | None:
+        """A plate Detection, None (not a plate: may be a bottle) or _BOX (a box: neither)."""
         cfg = self.cfg
         x, y, w, h = cv2.boundingRect(cnt)
         if len(cnt) < 5 or x <= 0 or y <= 0 or x + w >= shape[1] or y + h >= shape[0]:
@@ -336,7 +340,9 @@ class HazardDetector:
         if flat < cfg.plate_min_flat_frac:
             return None  # shaded across: a curved surface (a lying bottle), not a flat top
         if len(poly) <= cfg.box_max_poly_vertices and flat < cfg.box_max_flat_frac:
-            return None  # few corners and two faces lit differently: a box's top and side
+            # Few corners and two faces lit differently: a box's top and side. Not a bottle
+            # either (an elongated box passes the bottle test).
+            return _BOX
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection(
@@ -407,6 +413,8 @@ class HazardDetector:
             rect_px=(float(long_side), float(short_side)),
         )
 
+
+_BOX = object()  # _plate's answer for a box lying on the floor (neither plate nor bottle)
 
 # Padding of the previous frame for the flicker search (> flicker_search_px + 1; a blob whose
 # matched position lies farther out of view has no flicker measurement in that frame).
