@@ -72,14 +72,28 @@ class PerceptionConfig:
     fire_weight_flicker: float = 0.15
     fire_min_score: float = 0.55  # decision threshold on the weighted score (0..1)
     # Flicker gate, on top of the score: a flame changes between frames, a rug, a lampshade, a
-    # sweater or a flame poster does not. Mean |dV| of a motion-compensated blob: the sim's
-    # flames 25-60, static red things seen by a walking robot 2-8 (gait shake, texture
-    # shifting by a pixel). Without a previous frame a red blob is never fire.
-    fire_min_flicker_v: float = 12.0
+    # sweater or a flame poster does not. Flicker is the blob's mean |dV| left after motion
+    # compensation (flicker_search_px). Sim renders, camera shaken by ~0.35 deg per frame
+    # (tuning seeds 1-4, 11, 12): flames 9-17 at 1.2-2.2 m (embers 9-15), 3-11 at 3.2 m;
+    # sweaters, rugs, shoes, the red box and cushion 0-7; the flame poster 7-11 (its texture
+    # aliases; it is on a wall, and its floor point beyond the wall is dropped). Without a
+    # previous frame a red blob is never fire.
+    fire_min_flicker_v: float = 9.0
+    # Colour gate: a flame mixes red, orange and yellow; a red thing is one hue, a rug two
+    # close ones. Circular hue std inside the blob, sim renders (tuning seeds 1, 3, 12,
+    # 1.2-3.2 m): flames 10-12 deg, sweaters 0-4, rugs 4-7, the red box 0-2 (the flame
+    # poster 10-12: it is a picture of a flame; the floor filter keeps it out).
+    fire_min_hue_std_deg: float = 8.5
     # Texture statistics need pixels: smaller red blobs are skipped (a 97 px piece of the red
     # cushion scored as fire; the fire at 4 m is 400-450 px; docs/experiments-robot_agent.md).
     fire_min_area_px: int = 200
     flicker_max_dt_s: float = 0.25  # only compare with a frame at most this old (10 Hz camera)
+    # Flicker is the mean |dV| at the best of the offsets within this many pixels of the
+    # centroid-matched shift: a static texture's misregistration (gait shake, a blob's
+    # centroid moving by a pixel as its edge changes) is explained by an offset, a flame's
+    # changing tongues by none (see fire_min_flicker_v for the measured values).
+    flicker_search_px: int = 2
+    flicker_max_pixels: int = 1500  # the offset search on at most this many pixels (cost)
     # --- shape analysis -----------------------------------------------------------------------
     # A disc fills its fitted ellipse (~1.0) and about pi/4 of its min-area rectangle; a lying
     # bottle (a rounded rectangle) fills ~0.85 of both, walls, doors and paper (boxes) ~1.0
@@ -108,6 +122,14 @@ class PerceptionConfig:
     # book from 1-2 m 0.857-0.97: a close call at 1.6 m). A plate candidate filling more is a
     # box, not a disc. Judged on blobs at least plate_poly_min_px across, like the corner count.
     box_min_quad_fill: float = 0.85
+    # ... and at any size: a plate candidate with at most box_max_poly_vertices corners whose
+    # two most common V levels hold less than box_max_flat_frac of it is a box's lit top and
+    # shaded side, not a disc's evenly lit top. Sim renders (tuning seeds 1-4, 11, 12, views
+    # at 1.0-2.6 m that passed every other plate test): the book 6-7 corners, 0.69-0.80 flat
+    # in 20 of 30 views (1.0 in most of the rest: top face only); plates and bowls 5-9
+    # corners, 0.85-1.0 flat.
+    box_max_poly_vertices: int = 7
+    box_max_flat_frac: float = 0.84
     # A lying bottle is a cylinder, shaded across its axis; a book's top is a flat, evenly lit
     # face. A lying bottle candidate that is both box-like (quadrilateral fill >=
     # bottle_box_min_quad_fill) and flat (two V levels hold >= bottle_box_min_flat_frac of it)
@@ -178,6 +200,11 @@ class PerceptionConfig:
     track_min_sigma_m: float = 0.05
     track_frame_min_sigma_m: float = 0.02  # floor of one frame's own (independent) noise
     track_confirm_observations: int = 2  # frames before a track is announced (one-frame noise)
+    # A fire track is announced after this many fire frames (its majority class fire): a
+    # static look-alike whose flicker passes fire_min_flicker_v in one frame of gait shake
+    # rarely does so in three (seed-11 tuning run: 5 fire reports on the rug, the red box and
+    # the sweater); a real flame passes in most frames near by, so it costs a few frames.
+    fire_confirm_observations: int = 3
     track_confirm_window_s: float = 3.0  # ...within this time, else the tentative track is dropped
     track_confidence_half_obs: float = 3.0  # confidence = n / (n + this): 2 obs 0.4, 10 obs 0.77
     track_republish_s: float = 1.0  # re-publish a track with new evidence at most this often
@@ -213,6 +240,7 @@ class PerceptionConfig:
         check(abs(w - 1.0) < 1e-6, "fire_weight_hue", "the four fire weights must sum to 1")
         check(0.0 < self.fire_min_score < 1.0, "fire_min_score", "must be within (0, 1)")
         check(self.fire_min_flicker_v >= 0.0, "fire_min_flicker_v", "must be >= 0")
+        check(self.fire_min_hue_std_deg >= 0.0, "fire_min_hue_std_deg", "must be >= 0")
         check(
             0 < self.bottle_min_long_m <= self.bottle_max_long_m
             and 0 < self.bottle_min_short_m <= self.bottle_max_short_m
@@ -233,6 +261,13 @@ class PerceptionConfig:
             "gates must be positive (and the ray gate >= track_gate_max_m)",
         )
         check(self.track_confirm_observations >= 1, "track_confirm_observations", "must be >= 1")
+        check(
+            self.fire_confirm_observations >= self.track_confirm_observations,
+            "fire_confirm_observations",
+            "must be >= track_confirm_observations",
+        )
+        check(self.flicker_search_px >= 0, "flicker_search_px", "must be >= 0")
+        check(self.flicker_max_pixels >= 10, "flicker_max_pixels", "must be >= 10")
         check(
             self.track_min_sigma_m > 0 and self.track_frame_min_sigma_m > 0,
             "track_min_sigma_m",

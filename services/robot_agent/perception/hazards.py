@@ -154,7 +154,10 @@ class HazardDetector:
                     continue  # a fire's embers or core
                 # The plate test is strict (a disc fills its ellipse, ~0.95-1.0, and pi/4 of
                 # its rectangle; a lying bottle ~0.85 of both): what fails it may be a bottle.
-                d = self._plate(cnt, area, rgb.shape) or self._bottle(cnt, area)
+                p = self._plate(cnt, area, rgb.shape)
+                d = p if isinstance(p, Detection) else None
+                if p is None:
+                    d = self._bottle(cnt, area)
                 if d is not None:
                     dets.append(d)
                     taken.append(box)
@@ -209,16 +212,54 @@ class HazardDetector:
             "flicker_v": -1.0,  # unknown (no previous frame)
         }
         if prev_shift is not None and self._prev_v is not None:
-            dx, dy = prev_shift
-            ys, xs = np.nonzero(sel)
-            px, py = xs + x - dx, ys + y - dy
-            hh, ww = self._prev_v.shape
-            ok = (px >= 0) & (px < ww) & (py >= 0) & (py < hh)
-            if ok.sum() >= 10:
-                now = v_roi[ys[ok], xs[ok]].astype(np.int16)
-                before = self._prev_v[py[ok], px[ok]].astype(np.int16)
-                m["flicker_v"] = float(np.abs(now - before).mean())
+            m["flicker_v"] = self._aligned_flicker(v_roi, sel, x - prev_shift[0], y - prev_shift[1])
         return m
+
+    def _aligned_flicker(self, v_roi: np.ndarray, sel: np.ndarray, px: int, py: int) -> float:
+        """Mean |V_t - V_t-1| of the blob's pixels ``sel`` left after motion compensation
+        (-1: its previous position is out of view): the best whole-pixel offset within
+        ``flicker_search_px`` of the centroid-matched position (px, py) of the blob's box in
+        the previous frame, then a sub-pixel shift and a brightness offset fitted by least
+        squares on the previous frame's gradient (one Lucas-Kanade step).
+
+        A static texture (a rug's stripes, a sweater's knit, a poster's flames) seen through a
+        shaking camera differs from the previous frame only by its misregistration, which the
+        shift explains: what is left is sensor noise. A flame's tongues change in place, so no
+        shift explains them (issue #19: temporal change is what look-alikes lack)."""
+        assert self._prev_v is not None
+        # The previous frame padded by replication: a blob at the image border (a fire close
+        # by fills the bottom rows) still has a search window.
+        pad = _FLICKER_PAD_PX
+        prev = cv2.copyMakeBorder(self._prev_v, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+        r = self.cfg.flicker_search_px
+        h, w = sel.shape
+        # The search window in the padded frame, one more pixel for the gradient.
+        y0, x0 = py - r - 1 + pad, px - r - 1 + pad
+        if (
+            y0 < 0
+            or x0 < 0
+            or y0 + h + 2 * r + 2 > prev.shape[0]
+            or x0 + w + 2 * r + 2 > prev.shape[1]
+        ):
+            return -1.0
+        win = prev[y0 : y0 + h + 2 * r + 2, x0 : x0 + w + 2 * r + 2].astype(np.float32)
+        now = v_roi.astype(np.float32)
+        mask = sel.astype(np.float32)
+        # Sum of squared differences over the blob at every offset, in one call.
+        ssd = cv2.matchTemplate(win[1:-1, 1:-1], now, cv2.TM_SQDIFF, mask=mask)
+        oy, ox = np.unravel_index(int(np.argmin(ssd)), ssd.shape)
+        ys, xs = np.nonzero(sel)
+        step = max(1, len(ys) // self.cfg.flicker_max_pixels)  # cost bound on large blobs
+        ys, xs = ys[::step], xs[::step]
+        qy, qx = ys + oy + 1, xs + ox + 1  # the matched pixels in ``win``
+        d = now[ys, xs] - win[qy, qx]
+        gx = 0.5 * (win[qy, qx + 1] - win[qy, qx - 1])
+        gy = 0.5 * (win[qy + 1, qx] - win[qy - 1, qx])
+        a = np.stack([gx, gy, np.ones_like(gx)], axis=1)
+        u, *_ = np.linalg.lstsq(a, d, rcond=None)
+        if abs(u[0]) > 1.0 or abs(u[1]) > 1.0:
+            return float(np.abs(d).mean())  # not a sub-pixel shift: the linear model fails
+        return float(np.abs(d - a @ u).mean())
 
     def fire_score(self, m: dict[str, float]) -> float:
         """Weighted mean of the measurements' ratios to their references, each capped at 1.
@@ -253,7 +294,11 @@ class HazardDetector:
                 )
         m = self.texture_metrics(cnt, hsv, shift)
         score = self.fire_score(m)
-        fire = score >= cfg.fire_min_score and m["flicker_v"] >= cfg.fire_min_flicker_v
+        fire = (
+            score >= cfg.fire_min_score
+            and m["flicker_v"] >= cfg.fire_min_flicker_v
+            and m["hue_std_deg"] >= cfg.fire_min_hue_std_deg
+        )
         det = Detection(
             "fire" if fire else "red_object",
             (x, y, w, h),
@@ -267,7 +312,8 @@ class HazardDetector:
         )
         return det, _RedBlob(cen, (x, y, w, h))
 
-    def _plate(self, cnt, area, shape) -> Detection | None:
+    def _plate(self, cnt, area, shape) -> Detection | object | None:
+        """A plate Detection, None (not a plate: may be a bottle) or _BOX (a box: neither)."""
         cfg = self.cfg
         x, y, w, h = cv2.boundingRect(cnt)
         if len(cnt) < 5 or x <= 0 or y <= 0 or x + w >= shape[1] or y + h >= shape[0]:
@@ -290,8 +336,13 @@ class HazardDetector:
             return None  # a few straight sides: a box seen in perspective (a book), not a disc
         if min(ea, eb) >= cfg.plate_poly_min_px and _quad_fill(cnt) >= cfg.box_min_quad_fill:
             return None  # straight edges and corners: a box lying on the floor, not a disc
-        if self._flat_frac(cnt, x, y, w, h) < cfg.plate_min_flat_frac:
+        flat = self._flat_frac(cnt, x, y, w, h)
+        if flat < cfg.plate_min_flat_frac:
             return None  # shaded across: a curved surface (a lying bottle), not a flat top
+        if len(poly) <= cfg.box_max_poly_vertices and flat < cfg.box_max_flat_frac:
+            # Few corners and two faces lit differently: a box's top and side. Not a bottle
+            # either (an elongated box passes the bottle test).
+            return _BOX
         # A flat disc: its centre on the floor projects near the ellipse centre.
         score = float(min(1.0, ell_fill) * min(1.0, (1.0 - rect_fill) / (1.0 - math.pi / 4)))
         return Detection(
@@ -361,6 +412,13 @@ class HazardDetector:
             centre_offset_m=cfg.centre_offset_bottle_m,
             rect_px=(float(long_side), float(short_side)),
         )
+
+
+_BOX = object()  # _plate's answer for a box lying on the floor (neither plate nor bottle)
+
+# Padding of the previous frame for the flicker search (> flicker_search_px + 1; a blob whose
+# matched position lies farther out of view has no flicker measurement in that frame).
+_FLICKER_PAD_PX = 16
 
 
 def _quad_fill(cnt: np.ndarray) -> float:
