@@ -141,12 +141,25 @@ def _odometry_chain(
     growing with time counts the whole gap, or with ``moving_only`` only the time with a
     non-zero command (as the team EKF: no motion noise at standstill)."""
     pose = gtsam.Pose2(*p0)
-    graph.add(
-        gtsam.PriorFactorPose2(
-            X(0), pose, gtsam.noiseModel.Diagonal.Sigmas(np.array([0.02, 0.02, 0.01]))
-        )
-    )
+    graph.add(gtsam.PriorFactorPose2(X(0), pose, PRIOR_NOISE))
     values.insert(X(0), pose)
+    for i, rel, sigmas in odometry_steps(ts, v, w, kf, scfg, moving_only):
+        graph.add(
+            gtsam.BetweenFactorPose2(
+                X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(sigmas)
+            )
+        )
+        pose = pose.compose(rel)
+        values.insert(X(i), pose)
+
+
+PRIOR_NOISE = gtsam.noiseModel.Diagonal.Sigmas(np.array([0.02, 0.02, 0.01]))
+
+
+def odometry_steps(ts, v, w, kf, scfg: SlamConfig, moving_only: bool = False):
+    """(i, relative Pose2 from keyframe i-1 to i, its sigmas (along, lateral, turn)) for
+    every keyframe i >= 1: the held commands (ts, v, w) integrated between the keyframe
+    times kf, the noise as in _odometry_chain."""
     k = 0
     t_now = kf[0]
     for i in range(1, len(kf)):
@@ -175,14 +188,7 @@ def _odometry_chain(
         sr = math.sqrt(
             (scfg.rot_noise_frac * abs(dth)) ** 2 + scfg.rot_std_per_sqrt_s**2 * T + 1e-8
         )
-        rel = gtsam.Pose2(dx, dy, dth)
-        graph.add(
-            gtsam.BetweenFactorPose2(
-                X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(np.array([st, sl, sr]))
-            )
-        )
-        pose = pose.compose(rel)
-        values.insert(X(i), pose)
+        yield i, gtsam.Pose2(dx, dy, dth), np.array([st, sl, sr])
 
 
 def _sighting_noise(cfg: MrclamConfig, r: float, huber):

@@ -52,6 +52,14 @@ class StoredEkfSlam(EkfSlam):
             self._pend = (np.eye(n), np.zeros((n, n)))
         return self._pend
 
+    def predict_odometry(self, *args, **kwargs) -> None:
+        # An open instant's posterior is final now, before the mean moves (the hook below
+        # runs after EkfSlam has propagated the mean: closing there stored the mean one
+        # prediction step later as the instant's posterior).
+        if self._open:
+            self._close()
+        super().predict_odometry(*args, **kwargs)
+
     def _on_predict(self, F: np.ndarray, Q: np.ndarray) -> None:
         Ft, Qt = self._pending()
         Ft[:NR] = F @ Ft[:NR]
@@ -156,6 +164,11 @@ def ekf_slam_rts(
     f = holder["f"]
     f.finish()
     f.times[0] = float(filtered.t[0])
+    # The filter's odometry calibration (k_v, k_w, a) at each stored instant: causal.
+    filtered.extra["calibration_track"] = (
+        np.array(f.times),
+        np.array([x[3:6] for x in f.x_post]),
+    )
 
     t, xs, Ps, nfixed = smooth(f)
     X = np.array([x[:3] for x in xs])

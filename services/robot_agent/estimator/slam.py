@@ -556,7 +556,7 @@ class EkfSlam:
         P = np.zeros((n + 2, n + 2))
         P[:n, :n] = self._P
         self._x, self._P = x, P
-        xy, Jp, Jz = landmark_from_range_bearing(self._x, r, b)
+        xy, Jp, Jz = self._landmark_init(key, r, b)
         self._on_add(Jp, Jz @ R @ Jz.T)
         self._x[n : n + 2] = xy
         cross = Jp @ P[:3, :n]  # 2 x n
@@ -567,6 +567,11 @@ class EkfSlam:
         self.slot[key] = len(self.info)
         self.info.append(LandmarkInfo(key, t_s, t_s))
         return True
+
+    def _landmark_init(self, key: int, r: float, b: float):
+        """A new landmark's position from its first sighting and the Jacobians (d/d pose,
+        d/d (r, b)); a subclass may linearise elsewhere (evaluation/mrclam/single_ieks.py)."""
+        return landmark_from_range_bearing(self._x, r, b)
 
     def remove_landmark(self, key: int) -> None:
         """Drop a landmark and its rows/columns (O(n^2) copy; rare)."""
