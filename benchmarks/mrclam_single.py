@@ -32,7 +32,9 @@ from evaluation.mrclam import runner as mrclam
 from evaluation.mrclam.association_score import score
 from evaluation.mrclam.data import load_dataset
 from evaluation.mrclam.gtsam_batch import gtsam_batch
+from evaluation.mrclam.gtsam_causal import gtsam_causal
 from evaluation.mrclam.runs import MrclamConfig, dead_reckoning, ekf_slam
+from evaluation.mrclam.single_ieks import ekf_slam_ieks
 from evaluation.mrclam.single_rts import ekf_slam_rts
 
 SLICES = {"whole": (0.0, 1e9), "tune": (0.0, 450.0), "report": (450.0, 1e9), "late": (600.0, 1e9)}
@@ -53,7 +55,7 @@ def _timed(fn):
     return r, time.thread_time() - c0
 
 
-def run_robot(log, cfg: MrclamConfig) -> dict:
+def run_robot(log, cfg: MrclamConfig, unknown: bool = True) -> dict:
     row: dict = {}
     dr, c = _timed(lambda: dead_reckoning(log, cfg))
     row["dead_reckoning"] = _scored(dr, log, cfg, c)
@@ -63,8 +65,16 @@ def run_robot(log, cfg: MrclamConfig) -> dict:
     row["ekf_rts"] = _scored(smooth, log, cfg, c)
     (_, smooth2), c = _timed(lambda: ekf_slam_rts(log, cfg, known, calibration_pass=True))
     row["ekf_rts_cal"] = _scored(smooth2, log, cfg, c)
+    ie, c = _timed(lambda: ekf_slam_ieks(log, cfg, known))
+    row["ekf_ieks"] = _scored(ie, log, cfg, c)
+    row["ekf_ieks"]["passes"] = ie.extra["passes"]
     g, c = _timed(lambda: gtsam_batch(log, cfg, known, calibration=filt.extra["calibration"]))
     row["gtsam"] = _scored(g, log, cfg, c)
+    track = filt.extra["calibration_track"]
+    g, c = _timed(lambda: gtsam_causal(log, cfg, known, calibration_track=track))
+    row["gtsam_causal"] = _scored(g, log, cfg, c)
+    if not unknown:
+        return row
     base = mrclam.slam_config(False)
     rivals = replace(base, association=replace(base.association, joint_rivals=True))
     for name, scfg in (("ekf_unknown", base), ("unknown_rivals", rivals)):
@@ -82,27 +92,36 @@ def run_robot(log, cfg: MrclamConfig) -> dict:
     return row
 
 
-COLS = (
+KNOWN_COLS = (
     "dead_reckoning",
     "ekf_known",
+    "gtsam_causal",
     "ekf_rts",
     "ekf_rts_cal",
+    "ekf_ieks",
     "gtsam",
-    "ekf_unknown",
-    "unknown_rivals",
 )
+COLS = (*KNOWN_COLS, "ekf_unknown", "unknown_rivals")
 
 
 def table(name: str, rows: dict) -> str:
-    head = f"{'robot':>5}" + "".join(f"{c:>16}" for c in COLS)
-    lines = [f"## {name}: ATE RMSE m (NEES)", head + f"{'lm/err':>12}{'rivals lm/err':>15}"]
+    unknown = all("ekf_unknown" in r for r in rows.values())
+    cols = COLS if unknown else KNOWN_COLS
+    head = f"{'robot':>5}" + "".join(f"{c:>16}" for c in cols)
+    lines = [
+        f"## {name}: ATE RMSE m (NEES)",
+        head + (f"{'lm/err':>12}{'rivals lm/err':>15}" if unknown else ""),
+    ]
     for n, r in rows.items():
         cells = []
-        for c in COLS:
+        for c in cols:
             nees = r[c].get("nees_pos")
             cells.append(
                 f"{r[c]['ate_rmse_m']:>9.3f}" + (f" ({nees:4.1f})" if nees is not None else " " * 7)
             )
+        if not unknown:
+            lines.append(f"{n:>5}" + "".join(cells))
+            continue
         u, v = r["ekf_unknown"], r["unknown_rivals"]
         lines.append(
             f"{n:>5}"
@@ -110,9 +129,12 @@ def table(name: str, rows: dict) -> str:
             + f"{u['landmarks']:>6}/{u['association_errors']:<5}"
             + f"{v['landmarks']:>9}/{v['association_errors']:<5}"
         )
-    mean = [np.mean([r[c]["ate_rmse_m"] for r in rows.values()]) for c in COLS]
+    mean = [np.mean([r[c]["ate_rmse_m"] for r in rows.values()]) for c in cols]
     lines.append(f"{'mean':>5}" + "".join(f"{m:>9.3f}       " for m in mean))
-    cpu = {c: sum(r[c]["cpu_s"] for r in rows.values()) for c in COLS}
+    lines.append(
+        "ekf_ieks passes: " + " ".join(str(r["ekf_ieks"]["passes"]) for r in rows.values())
+    )
+    cpu = {c: sum(r[c]["cpu_s"] for r in rows.values()) for c in cols}
     lines.append("CPU s (sum over robots): " + ", ".join(f"{c} {v:.1f}" for c, v in cpu.items()))
     return "\n".join(lines)
 
@@ -123,6 +145,9 @@ def main(argv=None) -> int:
     p.add_argument("--json", type=Path, default=Path("out/mrclam_single.json"))
     p.add_argument("--slices", nargs="+", default=list(SLICES), choices=list(SLICES))
     p.add_argument("--robots", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    p.add_argument(
+        "--known-only", action="store_true", help="skip the unknown-correspondence columns"
+    )
     args = p.parse_args(argv)
     folder = args.dataset_dir or default_dataset()
     if not folder.is_dir():
@@ -133,7 +158,10 @@ def main(argv=None) -> int:
     results: dict = {"machine_ref_ms": machine_reference_ms(), "slices": {}}
     for name in args.slices:
         a, b = SLICES[name]
-        rows = {n: run_robot(mrclam.slice_log(data.robots[n], a, b), cfg) for n in args.robots}
+        rows = {
+            n: run_robot(mrclam.slice_log(data.robots[n], a, b), cfg, not args.known_only)
+            for n in args.robots
+        }
         results["slices"][name] = rows
         print(table(f"{name} {SLICES[name]}", rows), flush=True)
     print(f"machine_ref_ms {results['machine_ref_ms']:.1f}")

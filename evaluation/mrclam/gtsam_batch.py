@@ -145,9 +145,7 @@ def _odometry_chain(
     values.insert(X(0), pose)
     for i, rel, sigmas in odometry_steps(ts, v, w, kf, scfg, moving_only):
         graph.add(
-            gtsam.BetweenFactorPose2(
-                X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(sigmas)
-            )
+            gtsam.BetweenFactorPose2(X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(sigmas))
         )
         pose = pose.compose(rel)
         values.insert(X(i), pose)

@@ -80,9 +80,7 @@ def gtsam_causal(
         else:
             _, rel, sig = next(steps)
             graph.add(
-                gtsam.BetweenFactorPose2(
-                    X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(sig)
-                )
+                gtsam.BetweenFactorPose2(X(i - 1), X(i), rel, gtsam.noiseModel.Diagonal.Sigmas(sig))
             )
             pose = pose.compose(rel)  # the previous estimate moved by the odometry
         values.insert(X(i), pose)

@@ -22,6 +22,7 @@ Known correspondences only, as single_rts.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -62,18 +63,68 @@ class IteratedEkfSlam(StoredEkfSlam):
         self.ref = reference
         self._xr = self._x[:NR].copy()  # the robot reference, propagated between instants
         self._last_F: np.ndarray | None = None
+        # The smoothing cost at the reference (its nonlinear residuals; for the line search):
+        # prior, motion residual between consecutive reference instants, sightings (Huber).
+        self.ref_cost = 0.0
+        self._act = np.array([i for i in range(NR) if self._P[i, i] > 0.0])
+        self._qacc = np.zeros((NR, NR))  # motion noise since the last reference instant
         if reference is not None:
             r0 = reference.robot[0]
             self._xr = r0.copy()
+            e = r0 - self._x[:NR]
+            e[2] = wrap(float(e[2]))
+            a = self._act
+            self.ref_cost += 0.5 * float(e[a] @ np.linalg.solve(self._P[np.ix_(a, a)], e[a]))
 
     def _sync(self) -> None:
         if self.ref is not None:
             r = self.ref.at(self._clock)
             if r is not None:
+                a = self._act
+                Q = self._qacc[np.ix_(a, a)]
+                if np.any(Q.diagonal() > 0.0):  # motion since the last reference instant
+                    e = r - self._xr
+                    e[2] = wrap(float(e[2]))
+                    self.ref_cost += 0.5 * float(e[a] @ np.linalg.solve(Q, e[a]))
+                self._qacc[:] = 0.0
                 self._xr = r.copy()
+
+    def _robust(self, e: np.ndarray, R: np.ndarray) -> float:
+        """A sighting's cost: half its squared normalised residual, Huber beyond
+        ``huber_chi2`` (as the filter weights it), constant beyond the gate (rejected)."""
+        m = min(float(e @ np.linalg.solve(R, e)), self.cfg.gate_chi2)
+        k2 = self.cfg.huber_chi2
+        if k2 > 0.0 and m > k2:
+            return math.sqrt(k2 * m) - 0.5 * k2
+        return 0.5 * m
+
+    def _residual(self, key: int, r: float, b: float) -> np.ndarray | None:
+        assert self.ref is not None
+        lr = self.ref.landmarks.get(key)
+        if lr is None:
+            return None
+        zh, _, _ = range_bearing(self._xr[:3], lr)
+        return np.array([r - zh[0], wrap(b - zh[1])])
+
+    def _lm_update(self, j, r, b, R, gate, huber=0.0, pose_only=False):
+        if self.ref is not None:
+            self._sync()
+            e = self._residual(self.info[j].key, r, b)
+            if e is not None:
+                self.ref_cost += self._robust(e, R)
+        return super()._lm_update(j, r, b, R, gate, huber, pose_only)
+
+    def _add(self, key: int, r: float, b: float, R: np.ndarray, t_s: float) -> bool:
+        if self.ref is not None:
+            self._sync()
+            e = self._residual(key, r, b)
+            if e is not None:
+                self.ref_cost += self._robust(e, R)
+        return super()._add(key, r, b, R, t_s)
 
     def _on_predict(self, F: np.ndarray, Q: np.ndarray) -> None:
         self._last_F = F
+        self._qacc = F @ self._qacc @ F.T + Q
         super()._on_predict(F, Q)
 
     def predict_odometry(
@@ -144,6 +195,30 @@ def reference_from(f: StoredEkfSlam):
     return Reference(t[order], robot[order], lms), t, xs, Ps, nfixed
 
 
+def blend(old: Reference, new: Reference, step: float) -> Reference:
+    """old + step (new - old): a damped Gauss-Newton step (1: the plain one). Robot blocks
+    are matched by time (old interpolated at new's instants; headings unwrapped), landmarks
+    by key (one only in new: new's value)."""
+    if step == 1.0:
+        return new
+    robot = new.robot.copy()
+    for i in range(old.robot.shape[1]):
+        col = old.robot[:, i]
+        if i == 2:
+            col = np.unwrap(col)
+        o = np.interp(new.times, old.times, col)
+        d = new.robot[:, i] - o
+        if i == 2:
+            d = np.array([wrap(float(a)) for a in d])
+        robot[:, i] = o + step * d
+    robot[:, 2] = [wrap(float(a)) for a in robot[:, 2]]
+    lms = {
+        k: (old.landmarks[k] + step * (v - old.landmarks[k])) if k in old.landmarks else v
+        for k, v in new.landmarks.items()
+    }
+    return Reference(new.times, robot, lms)
+
+
 def _run(log, cfg, scfg, reference: Reference | None, checkpoint_s: float):
     holder: dict[str, IteratedEkfSlam] = {}
 
@@ -160,53 +235,66 @@ def _run(log, cfg, scfg, reference: Reference | None, checkpoint_s: float):
     return filtered, f
 
 
+def _max_move(a: Reference, b: Reference) -> float:
+    """Largest position difference of b's instants from a (interpolated at b's times)."""
+    ax = np.interp(b.times, a.times, a.robot[:, 0])
+    ay = np.interp(b.times, a.times, a.robot[:, 1])
+    return float(np.max(np.hypot(b.robot[:, 0] - ax, b.robot[:, 1] - ay)))
+
+
 def ekf_slam_ieks(
     log: RobotLog,
     cfg: MrclamConfig,
     scfg,
-    max_iterations: int = 5,
+    max_passes: int = 8,
     tol_m: float = 0.01,
+    min_step: float = 0.25,
     checkpoint_s: float = 0.5,
-) -> tuple[Trajectory, list[float]]:
-    """The smoothed trajectory after at most ``max_iterations`` relinearised passes (0:
-    ekf_rts), stopping once no smoothed position moved more than ``tol_m``; also the
-    largest position change of each pass (ground-truth free)."""
+) -> Trajectory:
+    """The IEKS trajectory of one robot (known correspondences), offline.
+
+    Pass 1 is ekf_rts; every further pass is the filter + RTS linearised about the current
+    iterate, which also gives that iterate's smoothing cost (IteratedEkfSlam.ref_cost) and
+    the Gauss-Newton proposal. A step toward the proposal (first the whole one, then halved
+    down to ``min_step``) is taken if its cost is lower (a backtracking line search: plain
+    Gauss-Newton overshoots when the early heading is far off, and oscillates). Stops after
+    ``max_passes`` forward-backward passes, when no step lowers the cost, or when an accepted
+    step moved no position more than ``tol_m``. Ground-truth free. extra: ``passes``,
+    ``costs`` (of the accepted iterates), ``moves_m``."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    ref = None
-    changes: list[float] = []
-    prev: tuple[np.ndarray, np.ndarray] | None = None
-    for _ in range(max_iterations + 1):
-        filtered, f = _run(log, cfg, scfg, ref, checkpoint_s)
-        ref, t, xs, Ps, nfixed = reference_from(f)
-        pos = ref.robot[:, :2]
-        if prev is not None:
-            px = np.interp(ref.times, prev[0], prev[1][:, 0])
-            py = np.interp(ref.times, prev[0], prev[1][:, 1])
-            changes.append(float(np.max(np.hypot(pos[:, 0] - px, pos[:, 1] - py))))
-            if changes[-1] < tol_m:
+    filtered, f = _run(log, cfg, scfg, None, checkpoint_s)
+    cur = reference_from(f)[0]
+    _, f = _run(log, cfg, scfg, cur, checkpoint_s)
+    J, prop = f.ref_cost, reference_from(f)
+    passes, costs, moves, step = 2, [f.ref_cost], [], 1.0
+    while passes < max_passes:
+        cand = blend(cur, prop[0], step)
+        _, f = _run(log, cfg, scfg, cand, checkpoint_s)
+        passes += 1
+        if f.ref_cost < J:
+            moves.append(_max_move(cur, cand))
+            cur, J, prop, step = cand, f.ref_cost, reference_from(f), 1.0
+            costs.append(J)
+            if moves[-1] < tol_m:
                 break
-        prev = (ref.times, pos.copy())
-    order = np.argsort(t, kind="stable")
-    X = np.array([x[:3] for x in xs])
+        else:
+            step *= 0.5
+            if step < min_step:
+                break
+    # The accepted iterate, with the covariances of the pass linearised about it.
+    _, t, _, Ps, _ = prop
     cov = np.array([[P[0, 0], P[0, 1], P[1, 1]] for P in Ps])
+    order = np.argsort(t, kind="stable")
+    cov_at = np.column_stack([np.interp(cur.times, t[order], cov[order, i]) for i in range(3)])
     extra = dict(filtered.extra)
     extra.update(
         cpu_s=time.thread_time() - c0,
-        iterations=len(changes),
-        changes_m=changes,
-        landmark_map={k: v.tolist() for k, v in ref.landmarks.items()},
+        passes=passes,
+        costs=costs,
+        moves_m=moves,
+        landmark_map={k: v.tolist() for k, v in cur.landmarks.items()},
     )
-    th = np.array([wrap(float(a)) for a in X[order, 2]])
-    return (
-        Trajectory(
-            t[order],
-            X[order, 0],
-            X[order, 1],
-            th,
-            time.perf_counter() - t0,
-            extra,
-            cov_xy=cov[order],
-        ),
-        changes,
+    R = cur.robot
+    return Trajectory(
+        cur.times, R[:, 0], R[:, 1], R[:, 2], time.perf_counter() - t0, extra, cov_xy=cov_at
     )
-
