@@ -55,7 +55,7 @@ def _timed(fn):
     return r, time.thread_time() - c0
 
 
-def run_robot(log, cfg: MrclamConfig, unknown: bool = True) -> dict:
+def run_robot(log, cfg: MrclamConfig, unknown: bool = True, cal: bool = True) -> dict:
     row: dict = {}
     dr, c = _timed(lambda: dead_reckoning(log, cfg))
     row["dead_reckoning"] = _scored(dr, log, cfg, c)
@@ -63,8 +63,9 @@ def run_robot(log, cfg: MrclamConfig, unknown: bool = True) -> dict:
     (filt, smooth), c = _timed(lambda: ekf_slam_rts(log, cfg, known))
     row["ekf_known"] = _scored(filt, log, cfg, filt.extra["cpu_s"])
     row["ekf_rts"] = _scored(smooth, log, cfg, c)
-    (_, smooth2), c = _timed(lambda: ekf_slam_rts(log, cfg, known, calibration_pass=True))
-    row["ekf_rts_cal"] = _scored(smooth2, log, cfg, c)
+    if cal:
+        (_, smooth2), c = _timed(lambda: ekf_slam_rts(log, cfg, known, calibration_pass=True))
+        row["ekf_rts_cal"] = _scored(smooth2, log, cfg, c)
     ie, c = _timed(lambda: ekf_slam_ieks(log, cfg, known))
     row["ekf_ieks"] = _scored(ie, log, cfg, c)
     row["ekf_ieks"]["passes"] = ie.extra["passes"]
@@ -106,7 +107,7 @@ COLS = (*KNOWN_COLS, "ekf_unknown", "unknown_rivals")
 
 def table(name: str, rows: dict) -> str:
     unknown = all("ekf_unknown" in r for r in rows.values())
-    cols = COLS if unknown else KNOWN_COLS
+    cols = [c for c in (COLS if unknown else KNOWN_COLS) if all(c in r for r in rows.values())]
     head = f"{'robot':>5}" + "".join(f"{c:>16}" for c in cols)
     lines = [
         f"## {name}: ATE RMSE m (NEES)",
@@ -148,6 +149,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--known-only", action="store_true", help="skip the unknown-correspondence columns"
     )
+    p.add_argument("--no-cal", action="store_true", help="skip the ekf_rts_cal column")
     args = p.parse_args(argv)
     folder = args.dataset_dir or default_dataset()
     if not folder.is_dir():
@@ -159,7 +161,9 @@ def main(argv=None) -> int:
     for name in args.slices:
         a, b = SLICES[name]
         rows = {
-            n: run_robot(mrclam.slice_log(data.robots[n], a, b), cfg, not args.known_only)
+            n: run_robot(
+                mrclam.slice_log(data.robots[n], a, b), cfg, not args.known_only, not args.no_cal
+            )
             for n in args.robots
         }
         results["slices"][name] = rows

@@ -27,13 +27,19 @@ from .data import RobotLog, load_dataset
 from .runs import MrclamConfig, Trajectory, dead_reckoning, ekf_slam, estimate_lag
 from .team import team_ekf_slam_rts
 
-METHODS = ("ekf", "ekf_calibrated", "ekf_rts", "dead_reckoning", "gtsam")
+DEFAULT_METHODS = ("ekf", "ekf_calibrated", "ekf_rts", "dead_reckoning", "gtsam")
+# Opt-in (--methods): the iterated smoother runs the filter several times over.
+METHODS = (*DEFAULT_METHODS, "ekf_ieks", "gtsam_causal")
 # How each method is described in reports.
 METHOD_NOTES = {
     "ekf": "EKF-SLAM, one causal pass",
     "ekf_calibrated": "EKF-SLAM started from the odometry calibration of a first EKF pass (offline)",
     "ekf_rts": "ekf smoothed by a Rauch-Tung-Striebel backward pass (offline, like gtsam; known "
     "correspondences only; runtime = forward + backward pass)",
+    "ekf_ieks": "iterated extended Kalman smoother: ekf + RTS relinearised about the previous "
+    "smoothed run, line-searched on the smoothing cost (offline; known correspondences only)",
+    "gtsam_causal": "GTSAM incremental (iSAM2), each pose estimated at its own time (causal, the "
+    "counterpart of ekf); odometry calibrated with the EKF's estimate at that time",
     "ekf_cooperative": "EKF-SLAM + sightings of other robots at their EKF estimates (--cooperative)",
     "ekf_team": "one EKF-SLAM over all robots and their shared map, every robot's sightings in "
     "time order (--cooperative; runtime = the whole team's)",
@@ -161,7 +167,7 @@ def run_robot(
     cfg: MrclamConfig,
     scfg: SlamConfig,
     known: bool,
-    methods=METHODS,
+    methods=DEFAULT_METHODS,
     others: dict[int, Trajectory] | None = None,
     ekf: Trajectory | None = None,
     team: Trajectory | None = None,
@@ -173,12 +179,24 @@ def run_robot(
     trajectories from the team EKF, the team GTSAM batch and the team EKF's RTS smoothing
     (add "ekf_team", "gtsam_team", "ekf_team_rts")."""
     trajs: dict[str, Trajectory] = {}
-    if "ekf_rts" in methods and known:
+    stored = None
+    if ("ekf_rts" in methods or "gtsam_causal" in methods) and known:
         from .single_rts import ekf_slam_rts
 
         # Its forward pass is not reused as "ekf": the stored copies make it slower, and
         # its round-off differs (robot 2 of Dataset 6: 0.391 against 0.399 m).
-        trajs["ekf_rts"] = ekf_slam_rts(log, cfg, scfg)[1]
+        stored = ekf_slam_rts(log, cfg, scfg)
+        if "ekf_rts" in methods:
+            trajs["ekf_rts"] = stored[1]
+    if "ekf_ieks" in methods and known:
+        from .single_ieks import ekf_slam_ieks
+
+        trajs["ekf_ieks"] = ekf_slam_ieks(log, cfg, scfg)
+    if "gtsam_causal" in methods and stored is not None:
+        from .gtsam_causal import gtsam_causal
+
+        track = stored[0].extra["calibration_track"]  # the filter's calibration at each time
+        trajs["gtsam_causal"] = gtsam_causal(log, cfg, scfg, calibration_track=track)
     if "ekf" in methods or "gtsam" in methods:
         trajs["ekf"] = ekf if ekf is not None else ekf_slam(log, cfg, scfg, known=known)
     if "ekf_calibrated" in methods:
@@ -266,7 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
         "their own (non-cooperative) EKF estimates, and one team EKF-SLAM over all "
         "robots and their shared map: needs every robot's logs",
     )
-    p.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
+    p.add_argument(
+        "--methods",
+        default=",".join(DEFAULT_METHODS),
+        help=f"comma-separated, of {','.join(METHODS)}",
+    )
     p.add_argument(
         "--lag-s",
         type=_lag_arg,

@@ -242,6 +242,31 @@ def _max_move(a: Reference, b: Reference) -> float:
     return float(np.max(np.hypot(b.robot[:, 0] - ax, b.robot[:, 1] - ay)))
 
 
+def iterate(run, max_passes: int = 8, tol_m: float = 0.01, min_step: float = 0.25):
+    """The line-searched iterations of ekf_slam_ieks over ``run(reference) -> finished
+    IteratedEkfSlam`` (None: not relinearised). Returns the accepted iterate (a Reference),
+    reference_from() of the pass linearised about it, and {passes, costs, moves_m}."""
+    cur = reference_from(run(None))[0]
+    f = run(cur)
+    J, prop = f.ref_cost, reference_from(f)
+    passes, costs, moves, step = 2, [f.ref_cost], [], 1.0
+    while passes < max_passes:
+        cand = blend(cur, prop[0], step)
+        f = run(cand)
+        passes += 1
+        if f.ref_cost < J:
+            moves.append(_max_move(cur, cand))
+            cur, J, prop, step = cand, f.ref_cost, reference_from(f), 1.0
+            costs.append(J)
+            if moves[-1] < tol_m:
+                break
+        else:
+            step *= 0.5
+            if step < min_step:
+                break
+    return cur, prop, {"passes": passes, "costs": costs, "moves_m": moves}
+
+
 def ekf_slam_ieks(
     log: RobotLog,
     cfg: MrclamConfig,
@@ -262,25 +287,16 @@ def ekf_slam_ieks(
     step moved no position more than ``tol_m``. Ground-truth free. extra: ``passes``,
     ``costs`` (of the accepted iterates), ``moves_m``."""
     t0, c0 = time.perf_counter(), time.thread_time()
-    filtered, f = _run(log, cfg, scfg, None, checkpoint_s)
-    cur = reference_from(f)[0]
-    _, f = _run(log, cfg, scfg, cur, checkpoint_s)
-    J, prop = f.ref_cost, reference_from(f)
-    passes, costs, moves, step = 2, [f.ref_cost], [], 1.0
-    while passes < max_passes:
-        cand = blend(cur, prop[0], step)
-        _, f = _run(log, cfg, scfg, cand, checkpoint_s)
-        passes += 1
-        if f.ref_cost < J:
-            moves.append(_max_move(cur, cand))
-            cur, J, prop, step = cand, f.ref_cost, reference_from(f), 1.0
-            costs.append(J)
-            if moves[-1] < tol_m:
-                break
-        else:
-            step *= 0.5
-            if step < min_step:
-                break
+    runs: list = []
+
+    def run(ref: Reference | None) -> IteratedEkfSlam:
+        filtered, f = _run(log, cfg, scfg, ref, checkpoint_s)
+        if not runs:  # the first pass is the causal filter (ekf_known) itself
+            runs.append(filtered)
+        return f
+
+    cur, prop, info = iterate(run, max_passes, tol_m, min_step)
+    filtered = runs[0]
     # The accepted iterate, with the covariances of the pass linearised about it.
     _, t, _, Ps, _ = prop
     cov = np.array([[P[0, 0], P[0, 1], P[1, 1]] for P in Ps])
@@ -289,9 +305,7 @@ def ekf_slam_ieks(
     extra = dict(filtered.extra)
     extra.update(
         cpu_s=time.thread_time() - c0,
-        passes=passes,
-        costs=costs,
-        moves_m=moves,
+        **info,
         landmark_map={k: v.tolist() for k, v in cur.landmarks.items()},
     )
     R = cur.robot
