@@ -1,17 +1,25 @@
-"""MR.CLAM single-robot benchmark: the causal EKF-SLAM, the same filter smoothed (RTS), GTSAM
-and dead reckoning per robot, known and unknown correspondences, on slices of the log.
+"""MR.CLAM single-robot benchmark: the causal EKF-SLAM against causal GTSAM, the smoothed
+EKF (RTS, and the iterated smoother) against batch GTSAM, and dead reckoning, per robot,
+known and unknown correspondences, on slices of the log.
 
     PYTHONPATH=. python benchmarks/mrclam_single.py [DATASET_DIR] --json out/mrclam_single.json
+        [--slices whole report late tune] [--known-only] [--no-cal]
 
-Per robot: ATE RMSE (no alignment), position NEES (2 for a consistent filter), CPU seconds;
-unknown correspondences also landmarks made (15 true) and association errors (barcodes,
+Like for like: ``ekf_known`` (causal) with ``gtsam_causal`` (iSAM2, each keyframe's pose
+read when it is added, odometry calibrated with the filter's calibration at that time:
+evaluation/mrclam/gtsam_causal.py); ``ekf_rts``, ``ekf_ieks`` (the iterated extended Kalman
+smoother, evaluation/mrclam/single_ieks.py) and ``ekf_rts_cal`` (offline) with ``gtsam``
+(batch, given the filter's end-of-log calibration). Per robot: ATE RMSE (no alignment),
+position NEES (2 for a consistent filter), CPU seconds; unknown correspondences also
+landmarks made (15 true) and association errors (barcodes,
 evaluation/mrclam/association_score.py) and lost events. ``unknown_rivals`` is the
 unknown-correspondence filter with AssociationConfig.joint_rivals on (measured, not the
 default). ``ekf_rts_cal``: ekf_rts started from a first pass's odometry calibration (as
-GTSAM is given it; three passes over the log, offline). Baseline in the same run: dead reckoning and GTSAM. Slices (s after the first
-odometry): ``tune`` 0-450 is where association settings were chosen (issue #25);
-``report`` 450-end and ``late`` 600-end were not; ``whole`` is the issues' target. ekf_rts
-has no setting of its own (every slice reports it). DATASET_DIR defaults to
+GTSAM is given it; three passes over the log, offline). Baseline in the same run: dead
+reckoning and GTSAM. Slices (s after the first odometry): ``tune`` 0-450 is where
+association settings were chosen (issue #25); ``report`` 450-end and ``late`` 600-end were
+not; ``whole`` is the issues' target. ekf_rts, ekf_ieks and gtsam_causal have no setting
+fitted to the data (every slice reports them). DATASET_DIR defaults to
 $NAO_HOME_MRCLAM_DIR or ../shared/datasets/mrclam6.
 """
 

@@ -264,3 +264,16 @@ def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
         filt.append(mrclam.evaluate(f, log, cfg)["ate_rmse_m"])
     assert np.mean(rts) <= 0.34 and np.mean(rts) <= 1.05 * np.mean(gts)
     assert np.mean(rts) < 0.8 * np.mean(filt)
+
+
+def test_runner_opt_in_iterated_smoother_and_causal_gtsam(tmp_path):
+    # Robot 4, 60-180 s: the IEKS lowers its smoothing cost at every accepted pass and runs
+    # through the runner; causal GTSAM gives a pose per keyframe; both beat dead reckoning.
+    path = tmp_path / "m.json"
+    argv = [str(_dataset()), "--robot", "4", "--slice", "60", "180"]
+    methods = "ekf_ieks,gtsam_causal,dead_reckoning"
+    assert mrclam.main([*argv, "--methods", methods, "--json", str(path)]) == 0
+    r = json.loads(path.read_text())["robots"]["4"]
+    assert set(r) == {"ekf_ieks", "gtsam_causal", "dead_reckoning"}
+    for m in ("ekf_ieks", "gtsam_causal"):
+        assert r[m]["ate_rmse_m"] < r["dead_reckoning"]["ate_rmse_m"]

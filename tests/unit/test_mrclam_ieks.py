@@ -278,7 +278,9 @@ def _log(seed: int = 2, T: float = 40.0) -> RobotLog:
             for s, lm in enumerate(lms):
                 z, _, _ = range_bearing(pose, np.array(lm))
                 if z[0] < 4.0 and abs(z[1]) < 0.8:
-                    meas.append([t[i], 6 + s, z[0] + rng.normal(0, 0.03), z[1] + rng.normal(0, 0.01)])
+                    meas.append(
+                        [t[i], 6 + s, z[0] + rng.normal(0, 0.03), z[1] + rng.normal(0, 0.01)]
+                    )
         gt.append([t[i], *pose])
         a = pose[2] + 0.5 * ww * dt
         pose = np.array(
