@@ -266,6 +266,35 @@ def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
     assert np.mean(rts) < 0.8 * np.mean(filt)
 
 
+@pytest.mark.slow  # five whole logs: the IEKS (up to 8 filter + RTS passes each, ~200 s CPU)
+def test_single_robot_iterated_smoother_and_causal_gtsam_on_dataset_6():
+    # The README's ekf_ieks and gtsam_causal numbers (slam20c, benchmarks/mrclam_single.py):
+    # ekf_ieks 0.232/0.324/0.158/0.422/0.446 (0.316) m against batch gtsam 0.316;
+    # gtsam_causal 0.257/0.462/0.293/0.408/0.518 (0.388) against the causal ekf 0.433.
+    from evaluation.mrclam.gtsam_batch import gtsam_batch
+    from evaluation.mrclam.gtsam_causal import gtsam_causal
+    from evaluation.mrclam.single_ieks import ekf_slam_ieks
+    from evaluation.mrclam.single_rts import ekf_slam_rts
+
+    data = load_dataset(_dataset())
+    cfg, scfg = mrclam.mrclam_config(True), mrclam.slam_config(True)
+    ate: dict[str, list[float]] = {"ieks": [], "rts": [], "gtsam": [], "causal": []}
+    for _, log in sorted(data.robots.items()):  # robots 1-5 in order
+        f, s = ekf_slam_rts(log, cfg, scfg)
+        trs = {
+            "rts": s,
+            "ieks": ekf_slam_ieks(log, cfg, scfg),
+            "gtsam": gtsam_batch(log, cfg, scfg, calibration=f.extra["calibration"]),
+            "causal": gtsam_causal(log, cfg, scfg, calibration_track=f.extra["calibration_track"]),
+        }
+        for k, tr in trs.items():
+            ate[k].append(mrclam.evaluate(tr, log, cfg)["ate_rmse_m"])
+    m = {k: float(np.mean(v)) for k, v in ate.items()}
+    assert m["ieks"] <= 0.34 and m["ieks"] <= 1.05 * m["gtsam"]
+    assert ate["ieks"][3] < 0.85 * ate["rts"][3]  # robot 4: the relinearised early heading
+    assert m["causal"] <= 0.42
+
+
 def test_runner_opt_in_iterated_smoother_and_causal_gtsam(tmp_path):
     # Robot 4, 60-180 s: the IEKS lowers its smoothing cost at every accepted pass and runs
     # through the runner; causal GTSAM gives a pose per keyframe; both beat dead reckoning.
