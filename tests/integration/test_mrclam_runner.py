@@ -247,9 +247,9 @@ def test_plain_and_gzipped_copies_give_the_same_result(tmp_path):
 @pytest.mark.slow  # five whole logs through the EKF + RTS (~18 s CPU) and GTSAM (~3 s)
 def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
     # Issue 20 item 5 (the README's ekf_rts row): the single-robot EKF-SLAM smoothed by RTS,
-    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam25b):
-    # ekf_rts 0.201/0.280/0.167/0.545/0.373 (0.313) m, gtsam 0.216/0.318/0.170/0.402/0.474
-    # (0.316); the causal ekf 0.433.
+    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam20c,
+    # after the stored-posterior fix): ekf_rts 0.195/0.281/0.171/0.541/0.378 (0.313) m,
+    # gtsam 0.216/0.318/0.170/0.402/0.474 (0.316); the causal ekf 0.433.
     from evaluation.mrclam.gtsam_batch import gtsam_batch
     from evaluation.mrclam.single_rts import ekf_slam_rts
 
