@@ -296,13 +296,14 @@ def test_single_robot_iterated_smoother_and_causal_gtsam_on_dataset_6():
 
 
 def test_runner_opt_in_iterated_smoother_and_causal_gtsam(tmp_path):
-    # Robot 4, 60-180 s: the IEKS lowers its smoothing cost at every accepted pass and runs
-    # through the runner; causal GTSAM gives a pose per keyframe; both beat dead reckoning.
+    # Robot 4, 0-180 s, where the causal filter's early heading goes wrong (measured: ekf
+    # 0.666, ekf_rts 0.617, ekf_ieks 0.483, gtsam_causal 0.269 m): relinearising undoes part
+    # of it, which RTS over the filter's own linearisation cannot.
     path = tmp_path / "m.json"
-    argv = [str(_dataset()), "--robot", "4", "--slice", "60", "180"]
-    methods = "ekf_ieks,gtsam_causal,dead_reckoning"
+    argv = [str(_dataset()), "--robot", "4", "--slice", "0", "180"]
+    methods = "ekf_ieks,ekf_rts,gtsam_causal,ekf"
     assert mrclam.main([*argv, "--methods", methods, "--json", str(path)]) == 0
     r = json.loads(path.read_text())["robots"]["4"]
-    assert set(r) == {"ekf_ieks", "gtsam_causal", "dead_reckoning"}
-    for m in ("ekf_ieks", "gtsam_causal"):
-        assert r[m]["ate_rmse_m"] < r["dead_reckoning"]["ate_rmse_m"]
+    assert set(r) == set(methods.split(","))
+    assert r["ekf_ieks"]["ate_rmse_m"] < 0.85 * r["ekf_rts"]["ate_rmse_m"]
+    assert r["gtsam_causal"]["ate_rmse_m"] < r["ekf"]["ate_rmse_m"]
