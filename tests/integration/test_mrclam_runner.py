@@ -247,9 +247,9 @@ def test_plain_and_gzipped_copies_give_the_same_result(tmp_path):
 @pytest.mark.slow  # five whole logs through the EKF + RTS (~18 s CPU) and GTSAM (~3 s)
 def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
     # Issue 20 item 5 (the README's ekf_rts row): the single-robot EKF-SLAM smoothed by RTS,
-    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam25b):
-    # ekf_rts 0.201/0.280/0.167/0.545/0.373 (0.313) m, gtsam 0.216/0.318/0.170/0.402/0.474
-    # (0.316); the causal ekf 0.433.
+    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam20c,
+    # after the stored-posterior fix): ekf_rts 0.195/0.281/0.171/0.541/0.378 (0.313) m,
+    # gtsam 0.216/0.318/0.170/0.402/0.474 (0.316); the causal ekf 0.433.
     from evaluation.mrclam.gtsam_batch import gtsam_batch
     from evaluation.mrclam.single_rts import ekf_slam_rts
 
@@ -264,3 +264,46 @@ def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
         filt.append(mrclam.evaluate(f, log, cfg)["ate_rmse_m"])
     assert np.mean(rts) <= 0.34 and np.mean(rts) <= 1.05 * np.mean(gts)
     assert np.mean(rts) < 0.8 * np.mean(filt)
+
+
+@pytest.mark.slow  # five whole logs: the IEKS (up to 8 filter + RTS passes each, ~200 s CPU)
+def test_single_robot_iterated_smoother_and_causal_gtsam_on_dataset_6():
+    # The README's ekf_ieks and gtsam_causal numbers (slam20c, benchmarks/mrclam_single.py):
+    # ekf_ieks 0.232/0.324/0.158/0.422/0.446 (0.316) m against batch gtsam 0.316;
+    # gtsam_causal 0.257/0.462/0.293/0.408/0.518 (0.388) against the causal ekf 0.433.
+    from evaluation.mrclam.gtsam_batch import gtsam_batch
+    from evaluation.mrclam.gtsam_causal import gtsam_causal
+    from evaluation.mrclam.single_ieks import ekf_slam_ieks
+    from evaluation.mrclam.single_rts import ekf_slam_rts
+
+    data = load_dataset(_dataset())
+    cfg, scfg = mrclam.mrclam_config(True), mrclam.slam_config(True)
+    ate: dict[str, list[float]] = {"ieks": [], "rts": [], "gtsam": [], "causal": []}
+    for _, log in sorted(data.robots.items()):  # robots 1-5 in order
+        f, s = ekf_slam_rts(log, cfg, scfg)
+        trs = {
+            "rts": s,
+            "ieks": ekf_slam_ieks(log, cfg, scfg),
+            "gtsam": gtsam_batch(log, cfg, scfg, calibration=f.extra["calibration"]),
+            "causal": gtsam_causal(log, cfg, scfg, calibration_track=f.extra["calibration_track"]),
+        }
+        for k, tr in trs.items():
+            ate[k].append(mrclam.evaluate(tr, log, cfg)["ate_rmse_m"])
+    m = {k: float(np.mean(v)) for k, v in ate.items()}
+    assert m["ieks"] <= 0.34 and m["ieks"] <= 1.05 * m["gtsam"]
+    assert ate["ieks"][3] < 0.85 * ate["rts"][3]  # robot 4: the relinearised early heading
+    assert m["causal"] <= 0.42
+
+
+def test_runner_opt_in_iterated_smoother_and_causal_gtsam(tmp_path):
+    # Robot 4, 0-180 s, where the causal filter's early heading goes wrong (measured: ekf
+    # 0.666, ekf_rts 0.617, ekf_ieks 0.483, gtsam_causal 0.269 m): relinearising undoes part
+    # of it, which RTS over the filter's own linearisation cannot.
+    path = tmp_path / "m.json"
+    argv = [str(_dataset()), "--robot", "4", "--slice", "0", "180"]
+    methods = "ekf_ieks,ekf_rts,gtsam_causal,ekf"
+    assert mrclam.main([*argv, "--methods", methods, "--json", str(path)]) == 0
+    r = json.loads(path.read_text())["robots"]["4"]
+    assert set(r) == set(methods.split(","))
+    assert r["ekf_ieks"]["ate_rmse_m"] < 0.85 * r["ekf_rts"]["ate_rmse_m"]
+    assert r["gtsam_causal"]["ate_rmse_m"] < r["ekf"]["ate_rmse_m"]
