@@ -247,7 +247,7 @@ def test_plain_and_gzipped_copies_give_the_same_result(tmp_path):
 @pytest.mark.slow  # five whole logs through the EKF + RTS (~18 s CPU) and GTSAM (~3 s)
 def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
     # Issue 20 item 5 (the README's ekf_rts row): the single-robot EKF-SLAM smoothed by RTS,
-    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (slam20c,
+    # offline like GTSAM, against single-robot GTSAM on the same data. Measured (
     # after the stored-posterior fix): ekf_rts 0.195/0.281/0.171/0.541/0.378 (0.313) m,
     # gtsam 0.216/0.318/0.170/0.402/0.474 (0.316); the causal ekf 0.433.
     from evaluation.mrclam.gtsam_batch import gtsam_batch
@@ -268,7 +268,7 @@ def test_single_robot_smoothed_ekf_is_no_worse_than_gtsam_on_dataset_6():
 
 @pytest.mark.slow  # five whole logs: the IEKS (up to 8 filter + RTS passes each, ~200 s CPU)
 def test_single_robot_iterated_smoother_and_causal_gtsam_on_dataset_6():
-    # The README's ekf_ieks and gtsam_causal numbers (slam20c, benchmarks/mrclam_single.py):
+    # The README's ekf_ieks and gtsam_causal numbers (benchmarks/mrclam_single.py):
     # ekf_ieks 0.232/0.324/0.158/0.422/0.446 (0.316) m against batch gtsam 0.316;
     # gtsam_causal 0.257/0.462/0.293/0.408/0.518 (0.388) against the causal ekf 0.433.
     from evaluation.mrclam.gtsam_batch import gtsam_batch

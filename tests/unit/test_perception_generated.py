@@ -79,7 +79,7 @@ def test_blue_grey_sofa_is_not_a_bottle(homes):
 
 @pytest.mark.xfail(
     reason="issue #19: seed 4's fire is now a 'small' catalogue fire; from 1.6 m its flicker "
-    "stays under fire_min_flicker_v in these two frames (known gap, see percep19 report)",
+    "stays under fire_min_flicker_v in these two frames (known gap, docs/experiments-robot_agent.md)",
     strict=True,
 )
 def test_flame_sheet_edges_are_not_a_second_fire_and_fire_is_located(homes):
@@ -100,7 +100,7 @@ def test_flame_sheet_edges_are_not_a_second_fire_and_fire_is_located(homes):
 
 @pytest.mark.xfail(
     reason="issue #19: seed 2's plain navy plate at 2.2 m is not found by shape in this view "
-    "(known gap, see percep19 report)",
+    "(known gap, docs/experiments-robot_agent.md)",
     strict=True,
 )
 def test_plate_centre_on_its_top_face(homes):
@@ -178,7 +178,7 @@ def _clear_view(sc, target, dist):
             3,
             marks=pytest.mark.xfail(
                 reason="issue #19: seed 3's turned armchair is not found and the dining table "
-                "fits a false 20 deg turn (known gap, see percep19 report)",
+                "fits a false 20 deg turn (known gap, docs/experiments-robot_agent.md)",
                 strict=True,
             ),
         ),

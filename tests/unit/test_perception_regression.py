@@ -37,7 +37,7 @@ REGRESSION_SEEDS = (1, 2, 3)
 # found, 3/3 correct; bottle 6/11, 21/33; plate 8/12, 13/17 (per view and frame, so far
 # below what tracking over many frames reaches). Fire precision 1.0: no view of a rug,
 # lampshade, sweater, poster or cushion may give a located fire.
-# Remeasured by percep19c (motion-compensated flicker, gate 9, hue gate): fire 6/6 views
+# Remeasured (motion-compensated flicker, gate 9, hue gate): fire 6/6 views
 # found, 8/8 correct (main then: 3/6, 3/3); bottle 6/11, 21/27; plate 8/12, 13/14 (the same on
 # main): the fire recall floor rises to 0.8.
 FLOORS = {"fire": (0.8, 1.0), "bottle": (0.45, 0.55), "plate": (0.55, 0.65)}
