@@ -11,6 +11,10 @@ import numpy as np
 from services.robot_agent.perception.features import FeatureConfig, FeatureMap
 from shared.robot_model import Intrinsics
 
+# The plain matrix form below has the fixed gate and no repeat refusal (the rule it was
+# written against); the repetitive-texture rules are tested in test_perception_features_repeat.
+FIXED_GATE = {"gate_base_m": 0.15, "gate_per_m2": 0.0, "repeat_margin_bits": 0}
+
 
 def reference_match(fm: FeatureMap, world, desc, robot_xy) -> np.ndarray:
     """The matrix form the array version replaced (from the map's MapPoint objects)."""
@@ -53,7 +57,7 @@ def _frame(rng, base_desc, n=120):
 def test_array_matching_equals_matrix_matching_over_a_walk():
     rng = np.random.default_rng(7)
     intr = Intrinsics.from_fovy(160, 120, 47.6)
-    fm = FeatureMap(FeatureConfig(max_points=400, merge_radius_m=0.15))
+    fm = FeatureMap(FeatureConfig(max_points=400, merge_radius_m=0.15, **FIXED_GATE))
     base = rng.integers(0, 256, (6, 32), dtype=np.uint8)
     checked = matched = 0
     for k in range(60):
@@ -63,9 +67,9 @@ def test_array_matching_equals_matrix_matching_over_a_walk():
         seen = {}
         orig = fm._match
 
-        def spy(world, d, robot_xy, orig=orig, seen=seen):
+        def spy(world, d, robot_xy, gate=None, orig=orig, seen=seen):
             seen["ref"] = reference_match(fm, world, d, robot_xy)
-            seen["got"] = orig(world, d, robot_xy)
+            seen["got"] = orig(world, d, robot_xy, gate)
             return seen["got"]
 
         fm._match = spy
@@ -90,7 +94,7 @@ def test_array_matching_equals_matrix_matching_over_a_walk():
 def test_array_pruning_drops_what_a_stable_sort_of_the_points_drops():
     rng = np.random.default_rng(11)
     intr = Intrinsics.from_fovy(160, 120, 47.6)
-    fm = FeatureMap(FeatureConfig(max_points=150, merge_radius_m=0.15))
+    fm = FeatureMap(FeatureConfig(max_points=150, merge_radius_m=0.15, **FIXED_GATE))
     base = rng.integers(0, 256, (6, 32), dtype=np.uint8)
     drops: list[int] = []
     orig = fm._prune

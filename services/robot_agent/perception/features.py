@@ -12,10 +12,18 @@ furniture; corners higher up project too far. Those are rejected by the range li
 the merge step: a point on a wall 0.5 m high projects to different floor points from
 different distances, so it never gathers ``confirm_sightings`` consistent sightings.
 
-Merging: an observation joins the nearest map point within ``merge_radius_m`` whose
-descriptor is within ``merge_hamming`` bits; it updates a running mean of the position and
+Merging: an observation joins the map point within ``merge_radius_m`` whose descriptor is
+nearest (within ``merge_hamming`` bits); it updates a running mean of the position and
 keeps the first descriptor. A point is announced ("New feature detected at (x, y)") when
 it is confirmed.
+
+Repetitive texture: a wooden floor's rings repeat every ~8 cm, closer than the position
+gate, and their corners look alike. Taking the nearest descriptor there picks the ring
+next to the right one about as often as the right one, and every sighting of a frame is off
+by the same period, so the estimator's joint gate accepts the shift (a robot walking along
+the rings was held back 3.4 m in 30 s). So when a second descriptor-compatible map point
+lies inside the gate and its descriptor is not ``repeat_margin_bits`` worse than the best,
+the sighting is refused: it neither updates a point nor makes a new one (``refused``).
 """
 
 from __future__ import annotations
@@ -36,18 +44,31 @@ class FeatureConfig:
     max_keypoints: int = 150  # strongest kept per frame: bounds ORB and map cost
     max_range_m: float = 3.0  # floor points farther than this are too sensitive to head pitch
     min_range_m: float = 0.2  # nearer than the feet is the robot itself
-    merge_radius_m: float = 0.12  # position gate for "same point" (projection error at ~2 m)
+    merge_radius_m: float = 0.04  # position gate for "same point": its upper bound (half the
+    # ~8 cm ring period of a wooden floor; 0.12 before, see the module docstring)
+    # The gate grows with range like the projection error (a small camera pitch error moves a
+    # floor point by ~ r^2 / h): gate_base_m + gate_per_m2 * r^2, at most merge_radius_m. Near
+    # points get a gate tighter than a wooden floor's ring period; 0 per m2: a fixed gate.
+    gate_base_m: float = 0.03
+    gate_per_m2: float = 0.01
     merge_hamming: int = 48  # descriptor gate, bits out of 256 (ORB; same point from new views)
     confirm_sightings: int = 2  # sightings before a point is announced and used as landmark
     max_points: int = 3000  # map size cap; the least seen unconfirmed points go first
+    # A sighting whose second-best compatible point in the gate is fewer than this many bits
+    # worse than the best is ambiguous (repetitive texture) and refused; 0 turns it off.
+    repeat_margin_bits: int = 12
 
     def __post_init__(self) -> None:
         check(self.fast_threshold >= 1, "fast_threshold", "must be >= 1")
         check(self.max_keypoints >= 1, "max_keypoints", "must be >= 1")
         check(0 <= self.min_range_m < self.max_range_m, "max_range_m", "must exceed min_range_m")
         check(0 <= self.merge_hamming <= 256, "merge_hamming", "must be within 0..256")
+        check(self.gate_base_m > 0, "gate_base_m", "must be > 0")
+        check(self.gate_per_m2 >= 0, "gate_per_m2", "must be >= 0")
+        check(0 <= self.repeat_margin_bits <= 256, "repeat_margin_bits", "must be within 0..256")
 
 
+REFUSED = -2  # _match's mark of an ambiguous sighting (repetitive texture)
 _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], np.uint8)  # bits set per byte
 
 
@@ -121,6 +142,7 @@ class FeatureMap:
         self._sight = np.zeros(256, np.int64)  # sightings and last_t_s: what pruning sorts by
         self._last = np.zeros(256)
         self._row: dict[int, int] = {}
+        self.refused = 0  # sightings refused as ambiguous (repetitive texture), in total
 
     def _append(self, p: MapPoint) -> None:
         if self._n == len(self._ids):
@@ -155,7 +177,8 @@ class FeatureMap:
         c, s = math.cos(th), math.sin(th)
         world = np.stack([x + rel[:, 0] * c - rel[:, 1] * s, y + rel[:, 0] * s + rel[:, 1] * c], 1)
         sel = np.nonzero(ok)[0]
-        match = self._match(world[sel], desc[sel], (x, y))
+        gate = np.minimum(cfg.gate_base_m + cfg.gate_per_m2 * rng[sel] ** 2, cfg.merge_radius_m)
+        match = self._match(world[sel], desc[sel], (x, y), gate)
         out: list[FeatureObservation] = []
         rel_l, rng_l = rel.tolist(), rng.tolist()  # Python floats: no numpy scalars per point
         sel_l, match_l = sel.tolist(), match.tolist()
@@ -170,6 +193,9 @@ class FeatureMap:
             self._sight[rows] += 1
             self._last[rows] = t_s
         for k, pid in zip(sel_l, match_l, strict=True):
+            if pid == REFUSED:
+                self.refused += 1
+                continue
             if pid < 0:
                 pid = self._next
                 self._next += 1
@@ -194,9 +220,13 @@ class FeatureMap:
         self._prune()
         return out
 
-    def _match(self, world: np.ndarray, desc: np.ndarray, robot_xy) -> np.ndarray:
-        """Map point id per observation (-1: new), vectorised: position gate, then the smallest
-        Hamming distance under the descriptor gate, each map point used at most once.
+    def _match(
+        self, world: np.ndarray, desc: np.ndarray, robot_xy, gate: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Map point id per observation (-1: new, REFUSED: ambiguous), vectorised: position
+        gate, then the smallest Hamming distance under the descriptor gate, each map point used
+        at most once; an observation with two compatible points in its gate whose distances
+        differ by less than ``repeat_margin_bits`` is refused.
 
         Candidate pairs come from the points sorted by x (a window of 2 merge radii per
         observation) instead of the full observation x point distance matrix; they are then
@@ -226,7 +256,7 @@ class FeatureMap:
         start = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
         mi = order[np.arange(total) + start]  # rows of the map arrays
         d2 = ((world[oi] - pos[mi]) ** 2).sum(-1)
-        hit = d2 <= r**2
+        hit = d2 <= (r**2 if gate is None else gate[oi] ** 2)
         oi, mi = oi[hit], mi[hit]
         if not len(oi):
             return out
@@ -235,6 +265,17 @@ class FeatureMap:
         ham = _POPCOUNT[self._desc[mi] ^ desc[oi]].sum(1)
         keep = ham <= cfg.merge_hamming
         oi, mi, ham = oi[keep], mi[keep], ham[keep]
+        if cfg.repeat_margin_bits > 0 and len(oi) > 1:
+            # Per observation, its best and second-best distance (sorted by obs, then ham).
+            g = np.lexsort((ham, oi))
+            go, gh = oi[g], ham[g]
+            second = go[1:] == go[:-1]
+            first = np.r_[True, go[1:] != go[:-1]][:-1]  # row j starts its group
+            amb = go[1:][second & first & (gh[1:] - gh[:-1] < cfg.repeat_margin_bits)]
+            if len(amb):
+                out[amb] = REFUSED
+                drop = np.isin(oi, amb)
+                oi, mi, ham = oi[~drop], mi[~drop], ham[~drop]
         best = np.argsort(ham, kind="stable")
         taken = [False] * len(world)
         used: set[int] = set()
