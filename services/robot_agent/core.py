@@ -180,6 +180,7 @@ class AgentCore:
         self._yield_cooldown: dict[str, float] = {}
         self._yield_ref = (0.0, 0.0, 0.0)  # (t, x, y): the teammate's last progress
         self.yield_stats = {"yields": 0, "wait_total_s": 0.0, "wait_max_s": 0.0, "timeouts": 0}
+        self.yield_stats["in_room_ends"] = 0  # yields ended early: the teammate works in its room
         # Low floor objects located by the camera (the sonar cannot see them): keep-out discs
         # for the planner and virtual sonar echoes for the safety layer.
         self.floor_objects = FloorObjects(cfg.explorer.floor_objects)
@@ -558,6 +559,14 @@ class AgentCore:
             self.robot_id, me, path, rid, mate, self.team.mate_path(rid, t), self.doors, cfg
         )
         self._yield_ref, stalled = teamlib.mate_stalled(self._yield_ref, t, mate, cfg)
+        rooms = self.plan.rooms if self.plan is not None else ()
+        limit = teamlib.yield_limit_s(
+            cfg, self.team.mate_claim(rid, t), room_at(rooms, *mate) if rooms else None
+        )
+        if limit < cfg.yield_timeout_s and waited > limit:
+            # It explores the room it stands in: it is not passing the door, go on.
+            self._end_yield(t, timed_out=True, keep_goal=True)
+            return
         if waited > cfg.yield_timeout_s or stalled:
             self._end_yield(t, timed_out=True)
             return
@@ -566,14 +575,22 @@ class AgentCore:
             return
         ex.set_yield(teamlib.yield_discs(mate, self.team.mate_path(rid, t), cfg))
 
-    def _end_yield(self, t: float, timed_out: bool) -> None:
+    def _end_yield(self, t: float, timed_out: bool, keep_goal: bool = False) -> None:
         ex = self.explorer
         rid = self._yield_to
         waited = max(0.0, t - self._yield_t0)
         st = self.yield_stats
         st["wait_total_s"] = round(st["wait_total_s"] + waited, 2)
         st["wait_max_s"] = round(max(st["wait_max_s"], waited), 2)
-        if timed_out:
+        if keep_goal:
+            # Not waited for again for a while (no chain of short waits), the goal is kept.
+            st["in_room_ends"] += 1
+            if rid is not None:
+                self._yield_cooldown[rid] = t + self.cfg.team.yield_cooldown_s
+            self._pending_logs.append(
+                ("INFO", f"Gave way to {rid} for {waited:.0f} s - it works in its room, going on")
+            )
+        elif timed_out:
             st["timeouts"] += 1
             if rid is not None:
                 self._yield_cooldown[rid] = t + self.cfg.team.yield_cooldown_s

@@ -21,7 +21,9 @@ Every agent runs the same code on the same messages, so the team needs no coordi
   way) decides who gives way when two robots are near each other and a door: the robot of
   lower priority backs out of the other's path corridor (:func:`yield_discs`) and waits,
   at most ``yield_timeout_s`` (25 s), then drops that goal and re-plans elsewhere (the same
-  teammate is not yielded to again for ``yield_cooldown_s``). The robot of higher priority
+  teammate is not yielded to again for ``yield_cooldown_s``). Only a teammate whose route
+  goes through the door is given way, and one that explores the room it stands in only for
+  ``yield_in_room_s`` (:func:`yield_limit_s`): then I keep my goal and go on. The robot of higher priority
   never yields to it, and nobody waits for a robot that has no route, so one of the two
   always makes progress: no livelock, and no wait reaches the timeout's bound.
 
@@ -70,6 +72,11 @@ class TeamConfig:
     # Yielding: a higher-priority teammate this near, and a door this near both robots' paths.
     conflict_distance_m: float = 2.2
     door_radius_m: float = 1.6
+    # ... and the teammate's route goes *through* that door (passes this near it): a teammate
+    # that only works near a door (its room's frontier by the door) is not waited for.
+    door_pass_m: float = 0.6
+    # ... or it is this near me (face to face by the door: one of us must back out).
+    block_distance_m: float = 1.0
     # Half width of the higher-priority robot's path corridor the yielding robot leaves.
     corridor_half_width_m: float = 0.55
     # Only the path's first this many metres count (the stretch through the door).
@@ -82,6 +89,10 @@ class TeamConfig:
     yield_stall_s: float = 8.0
     # After a timed-out yield, the same teammate is not yielded to for this long.
     yield_cooldown_s: float = 15.0
+    # A teammate whose explore claim is the room it stands in works there and stays near the
+    # door: it is given way this long only, and I keep my goal (two robots that start in one
+    # room: the second went out of its only door 25 s late and gave that frontier up).
+    yield_in_room_s: float = 4.0
 
     def __post_init__(self) -> None:
         check(self.claim_period_s > 0, "claim_period_s", "must be > 0")
@@ -90,6 +101,12 @@ class TeamConfig:
         check(self.coverage_resolution_m > 0, "coverage_resolution_m", "must be > 0")
         check(self.claim_radius_m >= 0, "claim_radius_m", "must be >= 0")
         check(self.yield_timeout_s > 0, "yield_timeout_s", "must be > 0")
+        check(self.door_pass_m > 0, "door_pass_m", "must be > 0")
+        check(
+            0 < self.yield_in_room_s <= self.yield_timeout_s,
+            "yield_in_room_s",
+            "must be > 0 and <= yield_timeout_s",
+        )
 
 
 def beats(cost_a: float, id_a: str, cost_b: float, id_b: str) -> bool:
@@ -384,6 +401,13 @@ class TeamState:
                 out.append((rid, m.pose[1], m.pose[2]))
         return out
 
+    def mate_claim(self, rid: str, t_s: float) -> TeamClaim | None:
+        """The teammate's live claim (None: none, expired, or its robot gone)."""
+        m = self.mates.get(rid)
+        if m is None or m.claim is None or not m.alive:
+            return None
+        return m.claim if t_s - m.claim.t_s <= self.cfg.claim_expiry_s else None
+
     def mate_path(self, rid: str, t_s: float) -> list[XY]:
         m = self.mates.get(rid)
         if m is None or m.claim is None or t_s - m.claim.t_s > self.cfg.claim_expiry_s:
@@ -431,10 +455,13 @@ def must_yield(
     """The door at which I must give way to ``mate_id``, or None.
 
     I yield only to a teammate of higher priority (:func:`has_priority`) that is within
-    ``conflict_distance_m``, when a door lies within ``door_radius_m`` of both our routes
-    and our routes come within a corridor's width of each other (so also when I follow it
-    through the door). Never both of two robots: the order is total. A teammate with no
-    route (idle, or backing out itself) is not waited for: it would not clear the door."""
+    ``conflict_distance_m``, when a door lies within ``door_radius_m`` of my route and
+    ``door_pass_m`` of its route (it goes through the door; or, within ``block_distance_m``
+    of me, ``door_radius_m``: face to face by the door, one must back out) and our routes
+    come within a
+    corridor's width of each other (so also when I follow it through the door). Never both
+    of two robots: the order is total. A teammate with no route (idle, or backing out
+    itself) is not waited for: it would not clear the door."""
     if not has_priority(mate_id, my_id):
         return None
     if not mate_path:
@@ -449,13 +476,29 @@ def must_yield(
     )
     if not crossing:
         return None
+    close = math.dist(my_xy, mate_xy) <= cfg.block_distance_m
     for d in doors:
-        if (
-            distance_to_route(d, mine) <= cfg.door_radius_m
-            and distance_to_route(d, theirs) <= cfg.door_radius_m
+        near_theirs = distance_to_route(d, theirs)
+        if distance_to_route(d, mine) <= cfg.door_radius_m and (
+            near_theirs <= cfg.door_pass_m or (close and near_theirs <= cfg.door_radius_m)
         ):
             return d
     return None
+
+
+def yield_limit_s(cfg: TeamConfig, mate_claim: TeamClaim | None, mate_room: str | None) -> float:
+    """How long I give way to a teammate: ``yield_in_room_s`` when its explore claim is the
+    room it stands in (it explores that room, it is not passing the door), else
+    ``yield_timeout_s``. Either bound ends every yield, so waits cannot chain into a livelock
+    (and the higher-priority robot never waits for me at all)."""
+    if (
+        mate_claim is not None
+        and mate_claim.mode == "explore"
+        and mate_room
+        and mate_claim.goal_room == mate_room
+    ):
+        return cfg.yield_in_room_s
+    return cfg.yield_timeout_s
 
 
 def yield_discs(
