@@ -96,9 +96,10 @@ def walk(scenario: Path, x: float, y: float, yaw_deg: float, secs: float, mode: 
             gait = "Forwards" if vx else "Stop"
             sim.apply(rid, MotionCommand(rid, k, gait, vx, 0.0, 0.0, 0.0, 0.38))
             sim.advance()
-            if k % round(1.0 / cfg.dt_s) == 0:
+            if (k + 1) % round(1.0 / cfg.dt_s) == 0:  # each whole second after the step
                 tp, e = sim.truth_pose(rid), core.ekf.pose
-                err.append((round(t - START_S, 2), math.hypot(tp[0] - e[0], tp[1] - e[1])))
+                t_walk = round((k + 1) * cfg.dt_s - START_S, 2)
+                err.append((t_walk, math.hypot(tp[0] - e[0], tp[1] - e[1])))
     finally:
         svc.close()
         sim.close()
