@@ -60,16 +60,17 @@ def _walk_over_rings(cfg: FeatureConfig, offset_m: float, repetitive: bool, seed
         fm = FeatureMap(cfg)
         proto = rng.integers(0, 256, 32, dtype=np.uint8)
         mine = _add(fm, rel[k], _noisy(rng, proto, 8))
+        rings = set()
         for j in (-2, -1, 1, 2):
             d = _noisy(rng, proto, 8) if repetitive else rng.integers(0, 256, 32, dtype=np.uint8)
-            _add(fm, rel[k] + (j * PERIOD_M, 0.0), d)
+            rings.add(_add(fm, rel[k] + (j * PERIOD_M, 0.0), d))
         obs = fm.update(
             1.0, uv[k : k + 1], _noisy(rng, proto, 8)[None], (offset_m, 0, 0), 0.0, PITCH, INTR
         )
         refused += fm.refused
         if obs and obs[0].point_id == mine:
             own += 1
-        elif obs and obs[0].point_id < fm._next - 1:  # an existing point that is not its own
+        elif obs and obs[0].point_id in rings:
             wrong += 1
     return own, wrong, refused, len(uv)
 
