@@ -54,20 +54,27 @@ def _problem(seed: int = 1):
     return obs
 
 
+def _feed(f, obs):
+    """Drive ``f`` (a stored or iterated filter) through the problem's steps and sightings."""
+    f.checkpoint(0.0)
+    oi = 0
+    for k in range(1, N + 1):
+        f.predict_velocity(V, W, DT)
+        f.checkpoint(k * DT)
+        while oi < len(obs) and obs[oi][0] == k:
+            _, key, r, b = obs[oi]
+            f.observe(r, b, np.diag(SIG**2), key=key, t_s=k * DT)
+            oi += 1
+    f.finish()
+    return f
+
+
 def _runner(obs, th0: float, heading_std: float):
     def run(ref: Reference | None) -> IteratedEkfSlam:
-        f = IteratedEkfSlam(CFG, 0.0, -1.0, th0, pose_std=(0.02, 0.02, heading_std), reference=ref)
-        f.checkpoint(0.0)
-        oi = 0
-        for k in range(1, N + 1):
-            f.predict_velocity(V, W, DT)
-            f.checkpoint(k * DT)
-            while oi < len(obs) and obs[oi][0] == k:
-                _, key, r, b = obs[oi]
-                f.observe(r, b, np.diag(SIG**2), key=key, t_s=k * DT)
-                oi += 1
-        f.finish()
-        return f
+        return _feed(
+            IteratedEkfSlam(CFG, 0.0, -1.0, th0, pose_std=(0.02, 0.02, heading_std), reference=ref),
+            obs,
+        )
 
     return run
 
@@ -230,17 +237,7 @@ def test_line_searched_iterations_reach_the_batch_optimum_from_rts(hard):
 def test_without_reference_it_is_the_stored_filter():
     obs = _problem(seed=4)
     a = _runner(obs, 0.1, 0.1)(None)
-    b = StoredEkfSlam(CFG, 0.0, -1.0, 0.1, pose_std=(0.02, 0.02, 0.1))
-    b.checkpoint(0.0)
-    oi = 0
-    for k in range(1, N + 1):
-        b.predict_velocity(V, W, DT)
-        b.checkpoint(k * DT)
-        while oi < len(obs) and obs[oi][0] == k:
-            _, key, r, bb = obs[oi]
-            b.observe(r, bb, np.diag(SIG**2), key=key, t_s=k * DT)
-            oi += 1
-    b.finish()
+    b = _feed(StoredEkfSlam(CFG, 0.0, -1.0, 0.1, pose_std=(0.02, 0.02, 0.1)), obs)
     np.testing.assert_array_equal(a.state, b.state)
     assert len(a.x_post) == len(b.x_post)
 
